@@ -1,0 +1,140 @@
+"""Named, versioned scenarios shared by the CLI, the benchmarks and the tests (like Gymnasium).
+
+There is no module-level registry object: :func:`builtin_registry` builds a fresh one, so no
+state leaks between callers. Register your own with :meth:`Registry.register`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from planner.errors import InputError
+from planner.formation import Team
+from planner.results import FormationPlan
+
+__all__ = ["Scenario", "Registry", "builtin_registry", "make", "names"]
+
+_NAME = re.compile(r"^[a-z0-9][a-z0-9.\-]*-v\d+$")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete planning task: where, the dog's route, the team.
+
+    Attributes
+    ----------
+    name
+        Registered name (``narrow-gap-v0``) or the scene file's ``name``.
+    scene
+        An :class:`environments.scene.Scene` (obstacles, flight volume), or ``None`` for free
+        space.
+    route
+        The dog's route, a :class:`environments.routes.DogTrajectory`.
+    team
+        Team parameters.
+    baseline
+        The paper's schedule for this scenario when it has one (a
+        :class:`planner.schedule.PhaseSchedule`), else ``None``.
+    description
+        One line for ``--list`` and the README.
+    metadata
+        Generator parameters (e.g. ``{"width": 1.6, "offset": 0.0, "gap_x": 6.0}``).
+    """
+
+    name: str
+    scene: Any
+    route: Any
+    team: Team = field(default_factory=Team)
+    baseline: FormationPlan | None = None
+    description: str = ""
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def duration(self) -> float:
+        """Mission length, s: the dog's route, or the baseline schedule if that is longer."""
+        d = float(self.route.duration)
+        if self.baseline is not None:
+            d = max(d, float(self.baseline.tf))
+        return d
+
+
+@dataclass
+class Registry:
+    """Scenario factories by versioned name."""
+
+    factories: dict[str, tuple[Callable[..., Scenario], str]] = field(default_factory=dict)
+
+    def register(self, name: str, factory: Callable[..., Scenario], description: str = "") -> None:
+        """Add a factory under ``name`` (lower case, ending in ``-vN``)."""
+        if not _NAME.match(name):
+            raise InputError(f"scenario name '{name}' must be lower case and end in -vN",
+                             field="name")
+        if name in self.factories:
+            raise InputError(f"scenario '{name}' is already registered", field="name")
+        self.factories[name] = (factory, description)
+
+    def names(self) -> list[str]:
+        """Registered names, sorted."""
+        return sorted(self.factories)
+
+    def describe(self) -> dict[str, str]:
+        """Name to one-line description."""
+        return {n: self.factories[n][1] for n in self.names()}
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.factories
+
+    def make(self, name: str, **kwargs: Any) -> Scenario:
+        """Build the scenario ``name``; keyword arguments go to its factory."""
+        if name not in self.factories:
+            close = difflib.get_close_matches(name, self.names(), n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise InputError(f"no scenario named '{name}'{hint}", field="scenario")
+        return self.factories[name][0](**kwargs)
+
+
+def _paper_hardware(team: Team | None = None) -> Scenario:
+    from environments.routes import StraightRoute
+    from planner.schedule import paper_hardware_schedule
+
+    team = team or Team()
+    # Table I: rigid formation for 35 s; the dog walks the lab's 1 m box in the hardware run.
+    route = StraightRoute(start=(-0.5, 0.0), heading=0.0, speed=1.0 / 35.0, length=1.0)
+    return Scenario(name="paper-hardware-v0", scene=None, route=route, team=team,
+                    baseline=paper_hardware_schedule(team),
+                    description="Paper Table I: rigid team (l = 1.25 m) follows the dog 35 s",
+                    metadata={"paper": "Table I"})
+
+
+def _paper_mixed(team: Team | None = None) -> Scenario:
+    from environments.routes import StraightRoute
+    from planner.schedule import paper_mixed_schedule
+
+    team = team or Team()
+    route = StraightRoute(start=(0.0, 0.0), heading=0.0, speed=0.3, length=0.3 * 35.0)
+    return Scenario(name="paper-mixed-v0", scene=None, route=route, team=team,
+                    baseline=paper_mixed_schedule(team),
+                    description="Paper Table II: contract 5-15 s to (0.5, 0.7), hold, expand",
+                    metadata={"paper": "Table II"})
+
+
+def builtin_registry() -> Registry:
+    """A fresh registry with every built-in scenario."""
+    reg = Registry()
+    reg.register("paper-hardware-v0", _paper_hardware, _paper_hardware().description)
+    reg.register("paper-mixed-v0", _paper_mixed, _paper_mixed().description)
+    return reg
+
+
+def make(name: str, **kwargs: Any) -> Scenario:
+    """Build a built-in scenario by name."""
+    return builtin_registry().make(name, **kwargs)
+
+
+def names() -> list[str]:
+    """Names of the built-in scenarios."""
+    return builtin_registry().names()
