@@ -17,7 +17,7 @@ import dataclasses
 import difflib
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -622,9 +622,10 @@ def edge_margins(p1: Sequence[Any], p2: Sequence[Any], p3: Sequence[Any],
                  point: Sequence[Any] = (0.0, 0.0)) -> tuple:
     """Signed distances from ``point`` to the edge lines 1-2, 2-3, 3-1 (positive inside).
 
-    The triangle 1-2-3 is counter-clockwise for every admissible shape (``theta2 < theta3``),
-    so a point inside has three positive margins. Each argument is an ``(x, y)`` pair of NumPy
-    arrays or CasADi scalars.
+    The triangle 1-2-3 is counter-clockwise for every admissible shape (``theta2 < theta3`` and
+    the dog inside), so a point inside has three positive margins; a clockwise triangle gives
+    negative margins everywhere, which the enclosure test then rejects. Each argument is an
+    ``(x, y)`` pair of NumPy arrays or CasADi scalars.
     """
     op = _ops(*p1, *p2, *p3, *point)
     out = []
