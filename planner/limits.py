@@ -1,0 +1,683 @@
+"""The narrowest passage a team can pass, and the passages along a dog's route.
+
+The physical limit (DESIGN.md section 2): with the dog walking through a straight gap, the team
+fits when every drone's lateral position plus ``r_drone + clearance`` stays inside the gap. Over
+all shapes ``(l2, l3, theta2, theta3)`` that satisfy the model's constraints (bounds on ``l_i``,
+``theta2 < theta3``, ``det Q > 0``, ``lambda2 >= lambda_min`` for ``Q`` and, with interior agents,
+for the affine Jacobian ``Q_A``, enclosure of the dog with margin ``r_dog``, separation of every
+pair of drones of at least ``d_sep``) we minimise the largest lateral extent. This is a small
+non-convex problem; it is solved by SLSQP from a grid of starts with exact derivatives from
+CasADi, and every candidate is re-checked with the direct (eigenvalue, geometric) tests of
+:mod:`planner.formation` before it is accepted.
+
+The width is a necessary condition: a planner can still fail (time to deform, tracking, the
+passage's length or bends), but no shape can get through a narrower straight gap.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from scipy.ndimage import minimum_filter1d
+from scipy.optimize import minimize
+
+from planner.errors import ConfigError, InfeasibleError
+from planner.formation import (
+    Team,
+    affine_jacobian,
+    edge_margins,
+    jacobian,
+    jacobian_elements,
+    lambda_polynomials,
+    lambda_test_direct,
+    local_kinematics_elements,
+    local_positions,
+)
+
+__all__ = [
+    "PassableWidth",
+    "Passage",
+    "shape_constraint_margins",
+    "shape_is_admissible",
+    "shape_width",
+    "narrowest_passable_width",
+    "fixed_theta_width",
+    "widest_fitting_design",
+    "route_passages",
+    "check_route_passable",
+]
+
+#: Round-off allowed when a solver's answer is re-checked with the direct tests (m, or the
+#: dimensionless lambda).
+_CHECK_TOL = 1e-6
+#: Margin added to every constraint inside the solver so that its answers pass the re-check.
+_SOLVER_MARGIN = 1e-7
+
+
+@dataclass(frozen=True, eq=False)
+class PassableWidth:
+    """The narrowest straight gap a team can pass and the shape that does it.
+
+    Attributes
+    ----------
+    width_m
+        Narrowest gap width, m: ``2 (lateral_offset_m + r_drone + clearance)``.
+    design
+        ``(l2, l3, theta2, theta3)`` of the best shape, shape ``(4,)``; m, m, rad, rad
+        (read-only).
+    lateral_offset_m
+        Largest distance of a drone centre from the gap's centre line for that shape, m.
+    dog_offset_m
+        The dog's distance from the gap's centre line (positive to the left of its heading), m.
+    fixed_theta
+        True when the thetas were held at their reference values.
+    """
+
+    width_m: float
+    design: np.ndarray
+    lateral_offset_m: float
+    dog_offset_m: float = 0.0
+    fixed_theta: bool = False
+
+
+@dataclass(frozen=True)
+class Passage:
+    """A place on the route where the free width across the route has a local minimum.
+
+    Attributes
+    ----------
+    t
+        Time the dog is there, s.
+    x, y
+        The dog's position there in G, m.
+    s_m
+        Distance walked along the route to that place, m.
+    width_m
+        Free width across the route (perpendicular to the dog's heading), m: ``left_m +
+        right_m``.
+    left_m, right_m
+        Free distance from the dog's line to the nearest obstacle on its left and right, m
+        (capped at the search range).
+    required_m
+        The narrowest width this team passes with the dog ``(right_m - left_m) / 2`` off the
+        passage's centre line, m.
+    passable
+        True when some admissible shape fits between the two sides there.
+    s_enter_m, s_exit_m
+        Extent along the route of the stretch around this place where the reference shape does
+        not fit, m.
+    t_enter, t_exit
+        Times the dog reaches ``s_enter_m`` and ``s_exit_m``, s.
+    """
+
+    t: float
+    x: float
+    y: float
+    s_m: float
+    width_m: float
+    left_m: float
+    right_m: float
+    required_m: float
+    passable: bool
+    s_enter_m: float
+    s_exit_m: float
+    t_enter: float
+    t_exit: float
+
+    @property
+    def reason(self) -> str:
+        """One sentence naming the place and the shortfall."""
+        return (f"the gap at x = {self.x:.2f} m, y = {self.y:.2f} m is {self.width_m:.2f} m wide; "
+                f"this team needs at least {self.required_m:.2f} m")
+
+
+# ----------------------------------------------------------------------------------------------
+# constraints of one shape
+# ----------------------------------------------------------------------------------------------
+def _design4(design: Sequence[float] | np.ndarray) -> np.ndarray:
+    d = np.asarray(design, dtype=float).reshape(-1)
+    if d.shape[0] not in (4, 5) or not np.all(np.isfinite(d)):
+        raise ConfigError(f"expected (l2, l3, theta2, theta3) as 4 finite numbers, got "
+                          f"{design!r}", field="design")
+    return d[:4]
+
+
+def _offset(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ConfigError(f"expected a number in m, got {value!r}", field="offset")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"expected a finite number in m, got {value!r}", field="offset")
+    return value
+
+
+def shape_constraint_margins(team: Team, design: Sequence[float] | np.ndarray) -> dict[str, float]:
+    """How far one shape is inside each admissibility constraint (negative: violated).
+
+    Uses the direct tests (singular values, geometric distances), not the smooth polynomials.
+
+    Parameters
+    ----------
+    design
+        ``(l2, l3, theta2, theta3)``, shape ``(4,)``.
+
+    Returns
+    -------
+    Keys ``l_lower`` and ``l_upper`` (m), ``theta_order`` (rad), ``lambda2`` (and
+    ``lambda2_affine`` with interior agents; dimensionless, ``lambda2 - lambda_min``, negative
+    when ``det Q <= 0``), ``enclosure`` (m, ``margin - r_dog``), ``separation`` (m,
+    ``min distance - d_sep``).
+    """
+    l2, l3, th2, th3 = _design4(design)
+    out = {
+        "l_lower": min(l2, l3) - team.l_min,
+        "l_upper": team.l0 - max(l2, l3),
+        "theta_order": th3 - th2,
+    }
+
+    def lam_margin(Q: np.ndarray) -> float:
+        sv = np.linalg.svd(Q, compute_uv=False)
+        if np.linalg.det(Q) <= 0.0:
+            return -float(sv[-1]) - team.lambda_min
+        return float(sv[-1]) - team.lambda_min
+
+    out["lambda2"] = lam_margin(np.asarray(jacobian(team, l2, l3, th2, th3)))
+    if team.interior:
+        out["lambda2_affine"] = lam_margin(np.asarray(affine_jacobian(team, l2, l3, th2, th3)))
+    s = local_positions(team, np.array([[l2, l3, th2, th3]]))[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        em = float(min(edge_margins(s[0], s[1], s[2])))
+    # Coinciding boundary agents leave an edge undefined: that is no enclosure at all.
+    out["enclosure"] = (em if math.isfinite(em) else -1.0) - team.r_dog
+    i, j = np.triu_indices(len(s), k=1)
+    out["separation"] = float(np.min(np.linalg.norm(s[i] - s[j], axis=1))) - team.d_sep
+    return out
+
+
+def shape_is_admissible(team: Team, design: Sequence[float] | np.ndarray,
+                        tol: float = _CHECK_TOL) -> bool:
+    """True when ``design`` satisfies every constraint of DESIGN.md section 2 (within ``tol``)."""
+    m = shape_constraint_margins(team, design)
+    l2, l3, th2, th3 = _design4(design)
+    ok = all(v >= -tol for v in m.values()) and m["theta_order"] > 0.0
+    Q = np.asarray(jacobian(team, l2, l3, th2, th3))
+    return bool(ok and lambda_test_direct(Q[None], team.lambda_min - tol)[0])
+
+
+def _lateral_extent(team: Team, design: np.ndarray) -> tuple[float, float]:
+    """Largest and smallest lateral coordinate ``y`` over all drones in L, m."""
+    s = local_positions(team, design[None, :4])[0]
+    return float(np.max(s[:, 1])), float(np.min(s[:, 1]))
+
+
+def shape_width(team: Team, design: Sequence[float] | np.ndarray, offset: float = 0.0) -> float:
+    """Width of straight gap one fixed shape needs, m.
+
+    ``2 (max(y_max + offset, -(y_min + offset)) + r_drone + clearance)`` with ``y`` the drones'
+    lateral local coordinates and ``offset`` the dog's distance from the gap's centre line
+    (positive to the left of its heading), m. The shape's admissibility is not checked here
+    (see :func:`shape_is_admissible`).
+    """
+    d = _design4(design)
+    o = _offset(offset)
+    y_max, y_min = _lateral_extent(team, d)
+    return 2.0 * (max(y_max + o, -(y_min + o)) + team.min_obstacle_distance)
+
+
+# ----------------------------------------------------------------------------------------------
+# the global search
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _ShapeProgram:
+    """CasADi functions of the shape search: decision ``z = (l2, l3, th2, th3, e)``, parameter
+    ``p = (offset, left, right)``; constraints ``g(z, p) >= 0`` and the lateral positions."""
+
+    g: ca.Function
+    g_jac: ca.Function
+    lateral: ca.Function
+
+
+def _shape_program(team: Team) -> _ShapeProgram:
+    z = ca.SX.sym("z", 5)
+    p = ca.SX.sym("p", 3)
+    l2, l3, th2, th3, e = (z[k] for k in range(5))
+    off = p[0]
+    eps = _SOLVER_MARGIN
+    g = []
+    kin = local_kinematics_elements(team, [l2, l3, th2, th3])
+    pts = [(k[0], k[1]) for k in kin]
+    ys = [k[1] for k in kin]
+    # epigraph of the largest lateral offset from the gap's centre line
+    for y in ys:
+        g += [e - (y + off), e + (y + off)]
+    g.append(th3 - th2 - 1e-3)
+    lam = team.lambda_min + eps
+    # Scaled so that all constraint values are of order one for SLSQP.
+    for q in [jacobian_elements(team, l2, l3, th2, th3)] + (
+            [tuple(ca.vertsplit(ca.vec(affine_jacobian(team, l2, l3, th2, th3).T)))]
+            if team.interior else []):
+        g1, g2, g3 = lambda_polynomials(q[0], q[1], q[2], q[3], lam)
+        g += [g1 / lam**2, g2 / lam**4, g3 / lam**2 - 1e-6]
+    for m in edge_margins(pts[0], pts[1], pts[2]):
+        g.append(m - team.r_dog - eps)
+    n = len(pts)
+    for a in range(n):
+        for b in range(a + 1, n):
+            d2 = (pts[a][0] - pts[b][0]) ** 2 + (pts[a][1] - pts[b][1]) ** 2
+            g.append(d2 / team.d_sep**2 - (1.0 + eps) ** 2)
+    gv = ca.vertcat(*g)
+    return _ShapeProgram(
+        g=ca.Function("g", [z, p], [gv]),
+        g_jac=ca.Function("g_jac", [z, p], [ca.jacobian(gv, z)]),
+        lateral=ca.Function("lat", [z], [ca.vertcat(*ys)]),
+    )
+
+
+@functools.lru_cache(maxsize=64)
+def _program(team: Team) -> _ShapeProgram:
+    return _shape_program(team)
+
+
+def _grid_margins(team: Team, designs: np.ndarray) -> np.ndarray:
+    """Smallest constraint margin of many shapes at once (negative: violated), shape ``(K,)``.
+
+    The vectorised counterpart of :func:`shape_constraint_margins`, used to pick starts.
+    """
+    l2, l3, th2, th3 = (designs[:, k] for k in range(4))
+    cols = [np.minimum(l2, l3) - team.l_min, team.l0 - np.maximum(l2, l3), th3 - th2]
+    Qs = [np.asarray(jacobian(team, l2, l3, th2, th3))]
+    if team.interior:
+        Qs.append(np.asarray(affine_jacobian(team, l2, l3, th2, th3)))
+    for Q in Qs:
+        sv = np.linalg.svd(Q, compute_uv=False)[:, -1]
+        cols.append(np.where(np.linalg.det(Q) > 0.0, sv, -sv) - team.lambda_min)
+    s = local_positions(team, designs)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        em = np.min(np.stack(edge_margins(*(s[:, k].T for k in range(3))), -1), -1)
+    cols.append(np.nan_to_num(em, nan=-1.0) - team.r_dog)
+    i, j = np.triu_indices(s.shape[1], k=1)
+    cols.append(np.min(np.linalg.norm(s[:, i] - s[:, j], axis=-1), -1) - team.d_sep)
+    return np.min(np.stack(cols, -1), -1)
+
+
+def _starts(team: Team, fixed_theta: bool, offset: float, left_right: tuple | None = None,
+            n_best: int = 10) -> list[np.ndarray]:
+    """Starting shapes for the local solver: the best admissible points of a coarse grid.
+
+    With ``left_right = None`` "best" is the smallest lateral extent about the gap's centre
+    line; otherwise the largest ``l2 + l3`` among shapes that fit between the walls. Starts
+    are spread out (no two within one grid cell of each other) so the local solves explore
+    different basins; a few fixed starts are added in case the grid finds nothing admissible.
+    """
+    ls = np.linspace(team.l_min, team.l0, 9)
+    if fixed_theta:
+        g2, g3 = np.array([team.theta2_0]), np.array([team.theta3_0])
+    else:
+        g2 = np.linspace(0.05, 2.0 * math.pi - 0.05, 24)
+        g3 = g2
+    grid = np.stack(np.meshgrid(ls, ls, g2, g3, indexing="ij"), -1).reshape(-1, 4)
+    grid = grid[grid[:, 3] > grid[:, 2]]
+    ok = _grid_margins(team, grid) >= 0.0
+    s = local_positions(team, grid)
+    y = s[..., 1]
+    m = team.min_obstacle_distance
+    if left_right is None:
+        score = np.max(np.abs(y + offset), axis=1)
+    else:
+        left, right = left_right
+        ok &= (np.max(y, 1) + m <= left) & (-np.min(y, 1) + m <= right)
+        score = -(grid[:, 0] + grid[:, 1])
+    cand = grid[ok][np.argsort(score[ok], kind="stable")]
+    cell = np.array([ls[1] - ls[0]] * 2 + ([g2[1] - g2[0]] * 2 if len(g2) > 1 else [1.0] * 2))
+    chosen: list[np.ndarray] = []
+    for c in cand:
+        if all(np.any(np.abs(c - o) > 1.01 * cell) for o in chosen):
+            chosen.append(c)
+        if len(chosen) >= n_best:
+            break
+    mid = 0.5 * (team.l_min + team.l0)
+    chosen += [np.array([a, b, team.theta2_0, team.theta3_0])
+               for a in (mid, team.l0) for b in (mid, team.l0)]
+    return chosen
+
+
+def _solve(team: Team, offset: float, fixed_theta: bool) -> PassableWidth | None:
+    prog = _program(team)
+    p = np.array([offset, 0.0, 0.0])
+    two_pi = 2.0 * math.pi
+    if fixed_theta:
+        bounds = [(team.l_min, team.l0), (team.l_min, team.l0),
+                  (team.theta2_0, team.theta2_0), (team.theta3_0, team.theta3_0), (0.0, None)]
+    else:
+        bounds = [(team.l_min, team.l0), (team.l_min, team.l0), (0.0, two_pi), (0.0, two_pi),
+                  (0.0, None)]
+    cons = [{"type": "ineq",
+             "fun": lambda z: np.asarray(prog.g(z, p)).ravel(),
+             "jac": lambda z: np.asarray(prog.g_jac(z, p))}]
+    best: PassableWidth | None = None
+    for d0 in _starts(team, fixed_theta, offset):
+        y = np.asarray(prog.lateral(np.r_[d0, 0.0])).ravel()
+        z0 = np.r_[d0, float(np.max(np.abs(y + offset)))]
+        res = minimize(lambda z: z[4], z0, jac=lambda z: np.array([0, 0, 0, 0, 1.0]),
+                       method="SLSQP", bounds=bounds, constraints=cons,
+                       options={"maxiter": 200, "ftol": 1e-10})
+        design = np.asarray(res.x[:4], dtype=float)
+        if fixed_theta:
+            design[2:] = (team.theta2_0, team.theta3_0)
+        if not shape_is_admissible(team, design):
+            continue
+        w = shape_width(team, design, offset)
+        if best is None or w < best.width_m - 1e-12:
+            design.setflags(write=False)
+            best = PassableWidth(width_m=w, design=design,
+                                 lateral_offset_m=0.5 * w - team.min_obstacle_distance,
+                                 dog_offset_m=offset, fixed_theta=fixed_theta)
+    return best
+
+
+@functools.lru_cache(maxsize=1024)
+def _cached(team: Team, offset_mm: int, fixed_theta: bool) -> PassableWidth | None:
+    return _solve(team, offset_mm * 1e-3, fixed_theta)
+
+
+def _narrowest(team: Team, offset: float, fixed_theta: bool) -> PassableWidth:
+    if not isinstance(team, Team):
+        raise ConfigError(f"expected a planner.formation.Team, got {type(team).__name__}",
+                          field="team")
+    o = _offset(offset)
+    # Offsets are cached to the millimetre: the width moves by at most 2 mm per mm of offset.
+    res = _cached(team, int(round(o * 1000.0)), fixed_theta)
+    if res is None:
+        raise InfeasibleError(
+            "no shape satisfies the team's constraints (l_min, lambda_min, r_dog, d_sep)"
+            + (" with the thetas at their reference values" if fixed_theta else ""))
+    return res
+
+
+def narrowest_passable_width(team: Team, offset: float = 0.0) -> PassableWidth:
+    """The narrowest straight gap the team can pass, over all admissible shapes.
+
+    Parameters
+    ----------
+    team
+        Team parameters (the result is cached per team and offset).
+    offset
+        The dog's distance from the gap's centre line, m, positive to the left of its heading;
+        rounded to the millimetre.
+
+    Returns
+    -------
+    PassableWidth
+        Under the defaults and ``offset = 0``: about 1.458 m, agents 2 and 3 side by side at
+        ``d_sep``.
+
+    Raises
+    ------
+    InfeasibleError
+        When no shape satisfies the constraints at all.
+    ConfigError
+        For a non-numeric offset or a team that is not a :class:`Team`.
+    """
+    return _narrowest(team, offset, fixed_theta=False)
+
+
+def fixed_theta_width(team: Team, offset: float = 0.0) -> PassableWidth:
+    """As :func:`narrowest_passable_width` with ``theta2, theta3`` held at their reference.
+
+    Only ``l2, l3`` vary (the paper's schedule family); about 1.566 m under the defaults
+    (``l2 = l3 = 0.5``, bound by the enclosure of the dog).
+    """
+    return _narrowest(team, offset, fixed_theta=True)
+
+
+def widest_fitting_design(team: Team, left_m: float, right_m: float, *,
+                          fixed_theta: bool = True) -> np.ndarray | None:
+    """The admissible shape closest to the reference that fits between two walls.
+
+    The walls are ``left_m`` and ``right_m`` from the dog's line (each drone's centre must stay
+    ``r_drone + clearance`` inside). "Closest" maximises ``l2 + l3`` (and, with free thetas,
+    penalises their departure from the reference), which is the paper's method tuned at its
+    best: deform no more than the gap needs.
+
+    Returns
+    -------
+    ``(l2, l3, theta2, theta3)``, shape ``(4,)``, or ``None`` when no admissible shape fits.
+    """
+    for name, v in (("left_m", left_m), ("right_m", right_m)):
+        if not isinstance(v, (int, float, np.floating)) or not math.isfinite(float(v)):
+            raise ConfigError(f"expected a finite distance in m, got {v!r}", field=name)
+    m = team.min_obstacle_distance
+    prog = _program(team)
+    p = np.zeros(3)
+    n_lat = team.n_agents
+    two_pi = 2.0 * math.pi
+    ref = np.array([team.l0, team.l0, team.theta2_0, team.theta3_0])
+
+    def fit(z: np.ndarray) -> np.ndarray:
+        y = np.asarray(prog.lateral(z)).ravel()
+        return np.r_[(left_m - m) - y, y + (right_m - m)]
+
+    def fit_jac(z: np.ndarray) -> np.ndarray:
+        J = np.asarray(prog.g_jac(z, p))[: 2 * n_lat : 2]
+        # rows 0, 2, 4, ... of g are e - y_i: their z-gradient is (-dy_i/dz, 1)
+        dy = -J
+        dy[:, 4] = 0.0
+        return np.vstack([-dy, dy])
+
+    # The shape-only constraints are g without the epigraph rows (e is unused here).
+    def shape_g(z):
+        return np.asarray(prog.g(z, p)).ravel()[2 * n_lat:]
+
+    def shape_gj(z):
+        return np.asarray(prog.g_jac(z, p))[2 * n_lat:]
+
+    w_th = 0.0 if fixed_theta else 0.05
+
+    def cost(z):
+        return -(z[0] + z[1]) + w_th * float(np.sum((z[2:4] - ref[2:]) ** 2))
+
+    def cost_jac(z):
+        g = np.zeros(5)
+        g[0] = g[1] = -1.0
+        g[2:4] = 2.0 * w_th * (z[2:4] - ref[2:])
+        return g
+
+    if fixed_theta:
+        bounds = [(team.l_min, team.l0), (team.l_min, team.l0),
+                  (team.theta2_0, team.theta2_0), (team.theta3_0, team.theta3_0), (0.0, 0.0)]
+    else:
+        bounds = [(team.l_min, team.l0), (team.l_min, team.l0), (0.0, two_pi), (0.0, two_pi),
+                  (0.0, 0.0)]
+    cons = [{"type": "ineq", "fun": shape_g, "jac": shape_gj},
+            {"type": "ineq", "fun": fit, "jac": fit_jac}]
+    best, best_cost = None, math.inf
+    for d0 in _starts(team, fixed_theta, 0.0, (left_m, right_m)):
+        res = minimize(cost, np.r_[d0, 0.0], jac=cost_jac, method="SLSQP", bounds=bounds,
+                       constraints=cons, options={"maxiter": 200, "ftol": 1e-10})
+        design = np.asarray(res.x[:4], dtype=float)
+        if fixed_theta:
+            design[2:] = (team.theta2_0, team.theta3_0)
+        if not shape_is_admissible(team, design):
+            continue
+        y_max, y_min = _lateral_extent(team, design)
+        if y_max + m > left_m + _CHECK_TOL or -y_min + m > right_m + _CHECK_TOL:
+            continue
+        c = cost(np.r_[design, 0.0])
+        if c < best_cost - 1e-12:
+            best, best_cost = design, c
+    return best
+
+
+# ----------------------------------------------------------------------------------------------
+# passages along a route
+# ----------------------------------------------------------------------------------------------
+def _route_samples(route: Any, spacing: float) -> tuple[np.ndarray, Any, np.ndarray]:
+    """Times, states and arc lengths of the route resampled every ``spacing`` metres walked."""
+    duration = float(route.duration)
+    n = max(400, int(math.ceil(duration / 0.01)) + 1)
+    t = np.linspace(0.0, duration, n)
+    st = route.sample(t)
+    step = np.linalg.norm(np.diff(st.position, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(step)]
+    if s[-1] <= 0.0:
+        return t[:1], route.sample(t[:1]), s[:1]
+    marks = np.arange(0.0, s[-1] + 1e-9, spacing)
+    # Invert s(t) where the dog moves (s is flat while it stands) to sample at exact marks.
+    moving = np.r_[True, np.diff(s) > 0.0]
+    ts = np.interp(marks, s[moving], t[moving])
+    return ts, route.sample(ts), marks
+
+
+def _side_distances(footprint: Any, points: np.ndarray, normals: np.ndarray,
+                    reach: float) -> np.ndarray:
+    """Distance along each ray ``point + r normal`` (``0 <= r <= reach``) to the footprint."""
+    import shapely
+
+    if footprint is None or footprint.is_empty:
+        return np.full(len(points), reach)
+    ends = points + reach * normals
+    rays = shapely.linestrings(np.stack([points, ends], axis=1))
+    starts = shapely.points(points)
+    hits = shapely.intersection(rays, footprint)
+    dist = shapely.distance(starts, hits)
+    dist = np.where(shapely.is_empty(hits) | ~np.isfinite(dist), reach, dist)
+    return np.minimum(np.asarray(dist, dtype=float), reach)
+
+
+def _bounds_polygon(scene: Any) -> Any:
+    """The flight volume's outline as a shapely polygon, or ``None`` when the scene has none."""
+    from shapely.geometry import box
+
+    b = getattr(scene, "bounds", None)
+    if b is None:
+        return None
+    lo = getattr(b, "min", None) if not isinstance(b, dict) else b.get("min")
+    hi = getattr(b, "max", None) if not isinstance(b, dict) else b.get("max")
+    if lo is None or hi is None:
+        return None
+    return box(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+
+
+def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None,
+                   spacing: float = 0.05, window_m: float = 0.5,
+                   reach_m: float | None = None) -> list[Passage]:
+    """The narrow places along a route and what this team needs there.
+
+    At every ``spacing`` metres the dog walks, rays perpendicular to its heading measure the
+    free distance to the scene's footprint at altitude ``z`` on each side (and to the flight
+    volume's outline when the scene has one). A place is reported when its free width is the
+    smallest within ``window_m`` along the route and the reference shape does not fit there.
+
+    Parameters
+    ----------
+    scene
+        Anything with ``footprint(z)`` returning a shapely geometry of the obstacles' cross
+        section at altitude ``z`` (an :class:`environments.scene.Scene`), or ``None`` (free
+        space: no passages).
+    route
+        A :class:`environments.routes.DogTrajectory`.
+    team
+        Team parameters.
+    z
+        Altitude of the cross section, m; default ``team.z_d``.
+    spacing
+        Distance walked between samples, m.
+    window_m
+        Two minima closer than this along the route are one passage, m.
+    reach_m
+        How far the rays look, m; default the reference shape's half width plus one metre.
+
+    Returns
+    -------
+    list of Passage
+        In route order. A passage with ``passable = False`` means no admissible shape fits
+        (the planner can refuse with :attr:`Passage.reason`); ``passable = True`` is only a
+        necessary condition.
+    """
+    for name, v in (("spacing", spacing), ("window_m", window_m)):
+        if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0.0:
+            raise ConfigError(f"must be a positive number of metres, got {v!r}", field=name)
+    if scene is None:
+        return []
+    zz = team.z_d if z is None else float(z)
+    ref = np.array([team.l0, team.l0, team.theta2_0, team.theta3_0])
+    y_max_ref, y_min_ref = _lateral_extent(team, ref)
+    m = team.min_obstacle_distance
+    reach = (max(y_max_ref, -y_min_ref) + m + 1.0) if reach_m is None else float(reach_m)
+
+    footprint = scene.footprint(zz)
+    outline = _bounds_polygon(scene)
+    if outline is not None:
+        walls = outline.exterior.buffer(1e-6)
+        footprint = walls if footprint is None or footprint.is_empty else footprint.union(walls)
+
+    ts, st, s = _route_samples(route, spacing)
+    th = st.heading
+    left_n = np.stack([-np.sin(th), np.cos(th)], axis=1)
+    left = _side_distances(footprint, st.position, left_n, reach)
+    right = _side_distances(footprint, st.position, -left_n, reach)
+    width = left + right
+    blocked = (y_max_ref + m > left + 1e-9) | (-y_min_ref + m > right + 1e-9)
+    if not np.any(blocked):
+        return []
+    size = max(3, int(round(window_m / spacing)) | 1)
+    local_min = width <= minimum_filter1d(width, size=size, mode="nearest") + 1e-9
+    cand = local_min & blocked
+
+    out: list[Passage] = []
+    k = 0
+    n = len(width)
+    while k < n:
+        if not cand[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < n and cand[j + 1]:
+            j += 1
+        c = (k + j) // 2  # middle of a plateau of equal minima
+        a, b = c, c
+        while a > 0 and blocked[a - 1]:
+            a -= 1
+        while b + 1 < n and blocked[b + 1]:
+            b += 1
+        if out and out[-1].s_enter_m == float(s[a]) and out[-1].width_m <= width[c] + 1e-9:
+            k = j + 1  # same blocked stretch, not narrower than the one already reported
+            continue
+        offset = 0.5 * (right[c] - left[c])
+        try:
+            need = narrowest_passable_width(team, offset)
+            required = need.width_m
+            y_max, y_min = _lateral_extent(team, need.design)
+            passable = bool(y_max + m <= left[c] + _CHECK_TOL
+                            and -y_min + m <= right[c] + _CHECK_TOL)
+        except InfeasibleError:
+            required, passable = math.inf, False
+        out.append(Passage(t=float(ts[c]), x=float(st.position[c, 0]),
+                           y=float(st.position[c, 1]), s_m=float(s[c]), width_m=float(width[c]),
+                           left_m=float(left[c]), right_m=float(right[c]),
+                           required_m=float(required), passable=passable,
+                           s_enter_m=float(s[a]), s_exit_m=float(s[b]),
+                           t_enter=float(ts[a]), t_exit=float(ts[b])))
+        k = j + 1
+    return out
+
+
+def check_route_passable(scene: Any, route: Any, team: Team, **kwargs: Any) -> list[Passage]:
+    """:func:`route_passages`, raising at the first place no admissible shape fits.
+
+    Raises
+    ------
+    InfeasibleError
+        With :attr:`Passage.reason` and the place as ``location``.
+    """
+    passages = route_passages(scene, route, team, **kwargs)
+    for p in passages:
+        if not p.passable:
+            raise InfeasibleError(p.reason, location=(p.x, p.y))
+    return passages

@@ -1,0 +1,214 @@
+"""The narrowest passable width against independent checks, and passages along a route."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from shapely.geometry import box
+from shapely.ops import unary_union
+
+from environments.routes import StraightRoute
+from planner.errors import ConfigError, InfeasibleError
+from planner.formation import (
+    Team,
+    edge_margins,
+    jacobian,
+    local_positions,
+    pairwise_separations,
+    strain_eigenvalues,
+)
+from planner.limits import (
+    check_route_passable,
+    fixed_theta_width,
+    narrowest_passable_width,
+    route_passages,
+    shape_constraint_margins,
+    shape_is_admissible,
+    shape_width,
+    widest_fitting_design,
+)
+
+TH2, TH3 = 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0
+
+
+def _brute_force_widths(team: Team, designs: np.ndarray, offset: float = 0.0) -> np.ndarray:
+    """Width each shape needs, ``inf`` where it breaks a constraint; written from DESIGN.md
+    with the vectorised model functions only (no solver)."""
+    l2, l3, th2, th3 = designs.T
+    lam2 = strain_eigenvalues(jacobian(team, l2, l3, th2, th3))[1]
+    s = local_positions(team, designs)
+    enc = np.min(np.stack(edge_margins(*(s[:, k].T for k in range(3))), -1), -1)
+    sep = np.min(pairwise_separations(s)[0], -1)
+    ok = ((l2 >= team.l_min) & (l3 >= team.l_min) & (l2 <= team.l0) & (l3 <= team.l0)
+          & (th2 < th3) & (lam2 >= team.lambda_min) & (enc >= team.r_dog) & (sep >= team.d_sep))
+    y = s[..., 1] + offset
+    need = 2.0 * (np.max(np.abs(y), -1) + team.min_obstacle_distance)
+    return np.where(ok, need, np.inf)
+
+
+def _refined_brute_force(team: Team, offset: float = 0.0, seed: int = 0) -> float:
+    rng = np.random.default_rng(seed)
+    lo = np.array([team.l_min, team.l_min, 0.0, 0.0])
+    hi = np.array([team.l0, team.l0, 2 * math.pi, 2 * math.pi])
+    d = lo + (hi - lo) * rng.random((200_000, 4))
+    w = _brute_force_widths(team, d, offset)
+    best = d[np.argsort(w)[:20]]
+    for scale in (0.05, 0.01, 0.002):
+        cloud = np.repeat(best, 2000, axis=0) + scale * (hi - lo) * rng.standard_normal(
+            (len(best) * 2000, 4))
+        cloud = np.clip(cloud, lo, hi)
+        cloud = np.vstack([best, cloud])
+        wc = _brute_force_widths(team, cloud, offset)
+        best = cloud[np.argsort(wc)[:20]]
+    return float(np.min(_brute_force_widths(team, best, offset)))
+
+
+def test_limit_matches_side_by_side_configuration():
+    team = Team()
+    res = narrowest_passable_width(team)
+    analytic = 2.0 * (team.d_sep / 2.0 + team.r_drone + team.clearance)
+    assert res.width_m == pytest.approx(analytic, abs=1e-5)
+    assert res.width_m == pytest.approx(1.458, abs=1e-3)
+    s = local_positions(team, res.design[None])[0]
+    # agents 2 and 3 side by side: same x, lateral +-d_sep/2, and lambda2 at its bound
+    assert s[1, 0] == pytest.approx(s[2, 0], abs=1e-4)
+    assert s[1, 1] == pytest.approx(team.d_sep / 2.0, abs=1e-5)
+    assert s[2, 1] == pytest.approx(-team.d_sep / 2.0, abs=1e-5)
+    lam2 = strain_eigenvalues(jacobian(team, *res.design))[1]
+    assert float(lam2) >= team.lambda_min - 1e-6
+    assert shape_is_admissible(team, res.design)
+
+
+def test_limit_is_not_beaten_by_brute_force_and_is_close_to_it():
+    team = Team()
+    res = narrowest_passable_width(team)
+    brute = _refined_brute_force(team)
+    assert brute >= res.width_m - 1e-6
+    assert brute == pytest.approx(res.width_m, abs=5e-3)
+
+
+@pytest.mark.parametrize("offset", [0.1, -0.25])
+def test_offset_limit_agrees_with_brute_force(offset):
+    team = Team()
+    res = narrowest_passable_width(team, offset=offset)
+    brute = _refined_brute_force(team, offset=offset, seed=1)
+    assert brute >= res.width_m - 1e-6
+    assert brute == pytest.approx(res.width_m, abs=5e-3)
+    # off the centre line the team cannot do better than centred
+    assert res.width_m > narrowest_passable_width(team).width_m
+
+
+def test_offset_is_symmetric_for_a_symmetric_team():
+    team = Team()
+    a = narrowest_passable_width(team, offset=0.2).width_m
+    b = narrowest_passable_width(team, offset=-0.2).width_m
+    assert a == pytest.approx(b, abs=1e-6)
+
+
+def test_paper_shape_and_fixed_theta_widths():
+    team = Team()
+    assert shape_width(team, [0.5, 0.7, TH2, TH3]) == pytest.approx(1.912, abs=1e-3)
+    ft = fixed_theta_width(team)
+    assert ft.width_m == pytest.approx(1.566, abs=1e-3)
+    # bound by the enclosure: edge 2-3 at x = -l/2 must be r_dog from the dog, so l = 2 r_dog
+    assert ft.design[:2] == pytest.approx([2 * team.r_dog, 2 * team.r_dog], abs=1e-5)
+    assert ft.design[2:] == pytest.approx([TH2, TH3], abs=1e-12)
+    grid = np.linspace(team.l_min, team.l0, 301)
+    l2, l3 = np.meshgrid(grid, grid)
+    d = np.column_stack([l2.ravel(), l3.ravel(), np.full(l2.size, TH2), np.full(l2.size, TH3)])
+    assert float(np.min(_brute_force_widths(team, d))) >= ft.width_m - 1e-6
+
+
+def test_shape_width_with_offset_takes_the_worse_side():
+    team = Team()
+    d = [0.5, 0.7, TH2, TH3]
+    y2, y3 = 0.5 * math.sin(TH2), 0.7 * math.sin(TH3)
+    expected = 2.0 * (max(y2 + 0.3, -(y3 + 0.3)) + 0.35)
+    assert shape_width(team, d, offset=0.3) == pytest.approx(expected, abs=1e-12)
+
+
+def test_interior_agents_make_the_limit_no_smaller():
+    team = Team(interior=((0.0, 0.0),))
+    base = narrowest_passable_width(Team()).width_m
+    res = narrowest_passable_width(team)
+    assert res.width_m >= base - 1e-6
+    assert shape_is_admissible(team, res.design)
+    assert "lambda2_affine" in shape_constraint_margins(team, res.design)
+
+
+def test_impossible_team_is_infeasible():
+    # two interior agents closer than d_sep even in the reference shape
+    team = Team(interior=((0.2, 0.0), (-0.2, 0.1)))
+    with pytest.raises(InfeasibleError, match="no shape satisfies"):
+        narrowest_passable_width(team)
+
+
+@pytest.mark.parametrize("offset, match", [("a", "expected a number"),
+                                           (float("nan"), "finite")])
+def test_bad_offset(offset, match):
+    with pytest.raises(ConfigError, match=match):
+        narrowest_passable_width(Team(), offset=offset)
+
+
+def test_bad_team_and_design():
+    with pytest.raises(ConfigError, match="expected a planner.formation.Team"):
+        narrowest_passable_width({"l0": 1.0})
+    with pytest.raises(ConfigError, match="4 finite numbers"):
+        shape_width(Team(), [0.5, 0.7])
+
+
+def test_widest_fitting_design_fixed_theta():
+    team = Team()
+    d = widest_fitting_design(team, 0.8, 0.8)
+    # l sin(theta) + 0.35 = 0.8 on both sides
+    assert d[:2] == pytest.approx([0.45 / math.sin(TH2)] * 2, abs=1e-5)
+    assert widest_fitting_design(team, 0.6, 0.8) is None
+    free = widest_fitting_design(team, 0.8, 0.8, fixed_theta=False)
+    assert shape_is_admissible(team, free)
+    assert shape_width(team, free) <= 1.6 + 1e-5
+    with pytest.raises(ConfigError, match="left_m"):
+        widest_fitting_design(team, float("inf"), 0.8)
+
+
+class _Gap:
+    """A scene with one straight gap of ``width`` across x in [5.8, 6.2], centre at ``-off``."""
+
+    def __init__(self, width: float, off: float = 0.0) -> None:
+        self.fp = unary_union([box(5.8, width / 2 - off, 6.2, 3.0),
+                               box(5.8, -3.0, 6.2, -width / 2 - off)])
+
+    def footprint(self, z: float):
+        return self.fp
+
+
+def test_route_passages_finds_the_gap_and_refuses_too_narrow():
+    team = Team()
+    route = StraightRoute(start=(0.0, 0.0), speed=0.3, length=12.0)
+    (p,) = route_passages(_Gap(1.35), route, team)
+    assert (p.x, p.y, p.t) == pytest.approx((6.0, 0.0, 20.0), abs=1e-9)
+    assert p.width_m == pytest.approx(1.35, abs=1e-9)
+    assert p.left_m == pytest.approx(0.675, abs=1e-9)
+    assert p.required_m == pytest.approx(1.458, abs=1e-3)
+    assert not p.passable
+    assert (p.s_enter_m, p.s_exit_m) == pytest.approx((5.8, 6.2), abs=1e-9)
+    assert p.reason.startswith("the gap at x = 6.00 m")
+    assert "1.35 m wide; this team needs at least 1.46 m" in p.reason
+    with pytest.raises(InfeasibleError, match="1.35 m wide"):
+        check_route_passable(_Gap(1.35), route, team)
+    (q,) = check_route_passable(_Gap(1.6), route, team)
+    assert q.passable
+
+
+def test_route_passages_off_centre():
+    team = Team()
+    route = StraightRoute(start=(0.0, 0.0), speed=0.3, length=12.0)
+    (p,) = route_passages(_Gap(1.6, off=0.2), route, team)
+    assert (p.left_m, p.right_m) == pytest.approx((0.6, 1.0), abs=1e-9)
+    assert p.required_m == pytest.approx(narrowest_passable_width(team, 0.2).width_m, abs=1e-9)
+    assert not p.passable
+    assert route_passages(_Gap(3.0), route, team) == []
+    assert route_passages(None, route, team) == []
+    with pytest.raises(ConfigError, match="spacing"):
+        route_passages(_Gap(1.6), route, team, spacing=0.0)
