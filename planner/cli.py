@@ -1,0 +1,266 @@
+"""``plan-from-map``: plan, fly and verify a formation around the dog, and write the plan folder.
+
+A thin layer over :func:`planner.pipeline.run`; see ``plan-from-map --help``.
+
+Exit codes (DESIGN.md section 4): 0 a verified plan was written; 2 bad input (unreadable or
+invalid file, bad option), one line naming file, field and problem, nothing written; 3 no safe
+plan exists or was found (``report.json`` says why); 1 anything else (one line; the traceback
+only with ``--verbose``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+import traceback
+from collections.abc import Sequence
+from typing import IO, Any, NoReturn
+
+from planner.errors import InputError, PlannerError
+
+__all__ = ["main", "build_parser", "parse_point", "parse_points", "version"]
+
+EXIT_OK, EXIT_ERROR, EXIT_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
+_PROG = "plan-from-map"
+
+_EPILOG = """\
+examples:
+  plan-from-map --out plan-out
+      plan the built-in default scenario (the paper's mixed virtual-hardware run)
+  plan-from-map paper-mixed-v0 --planner quintic --out mixed --animate
+  plan-from-map my_scene.yaml --tracker mpc --export px4,crazyswarm --out flight
+  plan-from-map map.yaml --start 1.0,2.0 --goal 12.5,4.0 --team team.yaml --out depot
+  plan-from-map --list
+
+outputs (in --out DIR): trajectory.csv (desired), tracked.csv (simulated), formation.csv,
+report.json, plots/*.png, export/<stack>/ with --export. A plan that is not verified safe
+writes report.json with the reason and puts its trajectories under DIR/unverified/.
+
+exit codes: 0 verified plan written; 2 bad input (nothing written); 3 no safe plan
+(report.json says why); 1 anything else.
+"""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports errors in one line and exits 2, as every other bad input does."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message.splitlines()[0]}\n")
+
+
+def version() -> str:
+    """The installed package's version, or the source tree's when not installed."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("quadruped-formation-planner")
+    except metadata.PackageNotFoundError:
+        import tomllib
+        from pathlib import Path
+
+        pyproject = Path(__file__).resolve().parent.parent / "pyproject.toml"
+        try:
+            return tomllib.loads(pyproject.read_text(encoding="utf-8"))["project"]["version"]
+        except (OSError, KeyError, tomllib.TOMLDecodeError):
+            return "unknown"
+
+
+def parse_point(text: str, option: str = "--start") -> tuple[float, float]:
+    """``"X,Y"`` in metres -> ``(x, y)``.
+
+    Raises
+    ------
+    InputError
+        Naming the option and the text.
+    """
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) != 2:
+        raise InputError(f"expected X,Y in metres, got '{text}'", field=option)
+    try:
+        x, y = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise InputError(f"expected X,Y in metres, got '{text}'", field=option) from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise InputError(f"expected finite X,Y, got '{text}'", field=option)
+    return x, y
+
+
+def parse_points(text: str, option: str = "--waypoints") -> list[tuple[float, float]]:
+    """``"X,Y;X,Y;..."`` -> ``[(x, y), ...]`` (at least two points)."""
+    items = [s for s in str(text).split(";") if s.strip()]
+    points = []
+    for k, item in enumerate(items):
+        try:
+            points.append(parse_point(item, option))
+        except InputError as exc:
+            raise InputError(f"point {k + 1}: {exc.problem}", field=option) from None
+    if len(points) < 2:
+        raise InputError(f"expected at least two points X,Y;X,Y, got '{text}'", field=option)
+    return points
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``plan-from-map`` (defaults from :mod:`planner.pipeline`)."""
+    from planner import pipeline
+
+    p = _Parser(
+        prog=_PROG,
+        description="Plan how a quadcopter team deforms around a walking quadruped through a "
+                    "map, fly it in simulation, verify it densely, and write trajectories, "
+                    "a report and figures.",
+        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scene", nargs="?", default=None, metavar="SCENE",
+                   help=f"a registered scenario name (see --list), a scene YAML, a bare ROS map "
+                        f"YAML or a mesh file (default: {pipeline.DEFAULT_SCENARIO})")
+    p.add_argument("--out", "-o", default="plan-out", metavar="DIR",
+                   help="output folder; replaced if it holds a previous run (default: plan-out)")
+    p.add_argument("--planner", choices=pipeline.PLANNERS, default=pipeline.DEFAULT_PLANNER,
+                   help="nlp: CasADi optimisation over the route; mpc: receding horizon; "
+                        "quintic: the paper's phase schedule (default: %(default)s)")
+    p.add_argument("--tracker", choices=pipeline.TRACKERS, default=pipeline.DEFAULT_TRACKER,
+                   help="simulated flight controller: px4 cascade or OSQP mpc "
+                        "(default: %(default)s)")
+    route = p.add_argument_group("route of the dog (bare maps and meshes)")
+    route.add_argument("--start", metavar="X,Y", help="start of the dog, m")
+    route.add_argument("--goal", metavar="X,Y", help="goal of the dog, m")
+    route.add_argument("--waypoints", metavar="'X,Y;X,Y;...'",
+                       help="the dog's waypoints, m, instead of --start/--goal")
+    route.add_argument("--speed", type=float, metavar="M_S",
+                       help="the dog's walking speed, m/s (default: the scene's, else 0.3)")
+    p.add_argument("--team", metavar="FILE",
+                   help="YAML file of team overrides (names as in report.json's team, e.g. "
+                        "lambda_min: 0.4)")
+    p.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
+                   help="write the PNG figures to DIR/plots/ (default: on)")
+    p.add_argument("--animate", action="store_true",
+                   help="also write an animation of the top view (GIF; MP4 too if ffmpeg exists)")
+    p.add_argument("--export", metavar="LIST", default=None,
+                   help=f"flight-stack files for a verified plan, any of "
+                        f"{','.join(pipeline.EXPORTS)} (written under DIR/export/<name>/)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the simulated disturbances (default: 0)")
+    talk = p.add_mutually_exclusive_group()
+    talk.add_argument("--quiet", "-q", action="store_true",
+                      help="print nothing but errors")
+    talk.add_argument("--verbose", "-v", action="store_true",
+                      help="show tracebacks of unexpected errors")
+    p.add_argument("--list", action="store_true",
+                   help="list the registered scenarios and exit")
+    p.add_argument("--version", action="version", version=f"%(prog)s {version()}")
+    return p
+
+
+def _list_scenarios(out: IO[str]) -> None:
+    from environments.registry import builtin_registry
+    from planner import pipeline
+
+    described = builtin_registry().describe()
+    width = max((len(n) for n in described), default=0)
+    for name, text in described.items():
+        mark = "  (default)" if name == pipeline.DEFAULT_SCENARIO else ""
+        out.write(f"{name:<{width}}  {text}{mark}\n")
+
+
+def _fmt(value: Any, unit: str = "", digits: int = 3) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "inf"
+    return f"{value:.{digits}f}{unit}"
+
+
+def _summary(outcome: Any) -> str:
+    r = outcome.report
+    clearance = r.get("min_clearance_m")
+    lines = [
+        f"status: {outcome.status}" + (f" -- {r['reason']}" if r.get("reason") else ""),
+        "  narrowest clearance: "
+        + ("no obstacles" if clearance is None and r.get("min_separation_m") is not None
+           else _fmt(clearance, " m")),
+        f"  smallest separation: {_fmt(r.get('min_separation_m'), ' m')}"
+        f" (d_sep {_fmt(r['team'].get('d_sep'), ' m')})",
+        f"  smallest lambda2:    {_fmt(r.get('min_lambda2'))}"
+        f" (lambda_min {_fmt(r['team'].get('lambda_min'))})",
+        f"  enclosure margin:    {_fmt(r.get('min_enclosure_margin_m'), ' m')}",
+        f"  tracking error:      {_fmt(r.get('max_tracking_error_m'), ' m')} (largest)",
+        f"  solve time:          {_fmt(r.get('solve_time_s'), ' s', 2)} ({r.get('planner')})",
+        f"  files:               {outcome.out_dir}/",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``plan-from-map`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version and argparse errors
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
+    out, err = sys.stdout, sys.stderr
+    if args.list:
+        _list_scenarios(out)
+        return EXIT_OK
+
+    started = time.perf_counter()
+
+    def progress(message: str) -> None:
+        if not args.quiet:
+            err.write(f"[{time.perf_counter() - started:6.1f} s] {message}\n")
+            err.flush()
+
+    from planner import pipeline
+
+    try:
+        start = parse_point(args.start, "--start") if args.start else None
+        goal = parse_point(args.goal, "--goal") if args.goal else None
+        waypoints = parse_points(args.waypoints) if args.waypoints else None
+        if waypoints is not None and (start is not None or goal is not None):
+            raise InputError("give either --waypoints or --start/--goal, not both",
+                             field="--waypoints")
+        if (start is None) != (goal is None):
+            raise InputError("--start and --goal go together", field="--goal"
+                             if goal is None else "--start")
+        if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
+            raise InputError(f"must be a positive speed in m/s, got {args.speed}",
+                             field="--speed")
+        outcome = pipeline.run(
+            args.scene, args.out, planner=args.planner, tracker=args.tracker, start=start,
+            goal=goal, waypoints=waypoints, speed=args.speed, team=args.team,
+            plots=args.plots, animate=args.animate, export=args.export, seed=args.seed,
+            progress=progress)
+    except InputError as exc:
+        err.write(f"{_PROG}: error: {exc}\n")
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        err.write(f"{_PROG}: interrupted; nothing written to {args.out}\n")
+        return 130
+    except PlannerError as exc:
+        if args.verbose:
+            traceback.print_exc(file=err)
+        err.write(f"{_PROG}: error: {_one_line(exc)}\n")
+        return EXIT_ERROR
+    except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
+        if args.verbose:
+            traceback.print_exc(file=err)
+        hint = "" if args.verbose else " (run with --verbose for the traceback)"
+        err.write(f"{_PROG}: unexpected error: {exc.__class__.__name__}: "
+                  f"{_one_line(exc)}{hint}\n")
+        return EXIT_ERROR
+    if not args.quiet:
+        out.write(_summary(outcome) + "\n")
+    return outcome.exit_code
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or exc.__class__.__name__
+
+
+def _entry() -> NoReturn:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    _entry()

@@ -1,0 +1,405 @@
+"""The output files of ``plan-from-map`` (DESIGN.md section 4), written atomically.
+
+Files, all in the global frame G (ENU, metres, seconds, radians):
+
+``trajectory.csv``
+    The desired motion, tidy: one row per agent per sample, columns :data:`TRAJECTORY_COLUMNS`,
+    agents ``dog``, ``q1``, ``q2``, ... in that order within each sample, samples in ascending
+    time. The dog's ``z`` is 0 (the ground). A drone's ``yaw`` is the dog's heading
+    ``theta0``: the formation frame L turns with the dog and the drones face along ``c1``.
+``tracked.csv``
+    The same columns for the simulated drones and the dog as flown. The tracker reports only
+    the dog's position and heading, so the dog's velocity and acceleration there are central
+    differences of its position (:func:`numpy.gradient`).
+``formation.csv``
+    The design variables and the quantities derived from them, columns
+    :data:`FORMATION_COLUMNS` (``enclosure_margin`` in m, signed, positive inside).
+``report.json``
+    The verification report, fields :data:`REPORT_FIELDS` first, then any extras.
+
+Atomic writing: :class:`StagedOutput` builds everything in a hidden sibling folder of the
+target and renames it into place only when every file is complete, so an interrupted run
+(Ctrl-C, crash, full disk) leaves either the previous folder or nothing, never a half-written
+plan that looks complete.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import uuid
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.errors import InputError
+from planner.formation import (
+    AgentMotion,
+    Team,
+    enclosure_margin,
+    jacobian,
+    polar_decomposition,
+)
+
+__all__ = [
+    "TRAJECTORY_COLUMNS",
+    "FORMATION_COLUMNS",
+    "REPORT_FIELDS",
+    "MAX_SAMPLE_SPACING_S",
+    "trajectory_rows",
+    "write_trajectory_csv",
+    "formation_table",
+    "write_formation_csv",
+    "json_safe",
+    "write_report_json",
+    "read_tidy_csv",
+    "check_output_dir",
+    "StagedOutput",
+]
+
+#: Columns of ``trajectory.csv`` and ``tracked.csv``.
+TRAJECTORY_COLUMNS: tuple[str, ...] = ("t", "agent", "x", "y", "z", "yaw", "vx", "vy", "vz",
+                                       "ax", "ay", "az")
+#: Columns of ``formation.csv``.
+FORMATION_COLUMNS: tuple[str, ...] = ("t", "l2", "l3", "theta2", "theta3", "z_d", "Q11", "Q12",
+                                      "Q21", "Q22", "lambda1", "lambda2", "psi_r", "psi_d",
+                                      "enclosure_margin")
+#: The fields every ``report.json`` has (DESIGN.md section 4), in this order.
+REPORT_FIELDS: tuple[str, ...] = ("status", "planner", "team", "min_clearance_m",
+                                  "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
+                                  "max_tracking_error_m", "solve_time_s", "violations", "reason")
+#: The contract's largest spacing between consecutive samples in the CSV files, s.
+MAX_SAMPLE_SPACING_S = 0.05
+
+# Marker left in every output folder; a folder holding it may be replaced by a new run.
+_MARKER = "report.json"
+
+
+# ----------------------------------------------------------------------------------------------
+# trajectories
+# ----------------------------------------------------------------------------------------------
+def _check_spacing(t: np.ndarray, what: str) -> None:
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"{what}: expected a non-empty time vector of shape (T,)")
+    if t.size > 1:
+        dt = np.diff(t)
+        if np.any(dt <= 0.0):
+            raise ValueError(f"{what}: times must increase strictly")
+        if float(dt.max()) > MAX_SAMPLE_SPACING_S + 1e-9:
+            raise ValueError(f"{what}: samples are {dt.max():.3f} s apart; the file format "
+                             f"allows at most {MAX_SAMPLE_SPACING_S} s")
+
+
+def trajectory_rows(t: np.ndarray, dog_position: np.ndarray, dog_heading: np.ndarray,
+                    motion: AgentMotion, *, dog_velocity: np.ndarray | None = None,
+                    dog_acceleration: np.ndarray | None = None,
+                    agent_names: Sequence[str] | None = None) -> tuple[list[str], np.ndarray]:
+    """The tidy table of one motion: agent labels and numeric columns.
+
+    Parameters
+    ----------
+    t
+        Sample times, s, shape ``(T,)``; strictly increasing, at most
+        :data:`MAX_SAMPLE_SPACING_S` apart.
+    dog_position
+        Shape ``(T, 2)``, m.
+    dog_heading
+        ``theta0``, shape ``(T,)``, rad.
+    motion
+        Drone motion at the same times, arrays of shape ``(T, N, 3)``.
+    dog_velocity, dog_acceleration
+        Shape ``(T, 2)``; ``None``: central differences of ``dog_position``.
+    agent_names
+        ``N`` drone labels; default ``q1..qN``.
+
+    Returns
+    -------
+    agents
+        Labels, length ``T * (N + 1)``: ``dog, q1, ..., qN`` for each sample.
+    values
+        Shape ``(T * (N + 1), 11)``: the numeric columns of :data:`TRAJECTORY_COLUMNS`
+        (everything but ``agent``) in order.
+    """
+    t = np.asarray(t, dtype=float)
+    _check_spacing(t, "trajectory")
+    pos = np.asarray(motion.positions, dtype=float)
+    T, N, _ = pos.shape
+    if T != t.size:
+        raise ValueError(f"trajectory: {t.size} times but motion has {T} samples")
+    dpos = np.asarray(dog_position, dtype=float)
+    heading = np.asarray(dog_heading, dtype=float)
+    if dog_velocity is None:
+        dog_velocity = np.gradient(dpos, t, axis=0) if T > 1 else np.zeros_like(dpos)
+    if dog_acceleration is None:
+        dog_acceleration = (np.gradient(dog_velocity, t, axis=0) if T > 1
+                            else np.zeros_like(dpos))
+    names = list(agent_names) if agent_names is not None else [f"q{i + 1}" for i in range(N)]
+    zeros = np.zeros(T)
+    dog = np.column_stack([t, dpos[:, 0], dpos[:, 1], zeros, heading,
+                           dog_velocity[:, 0], dog_velocity[:, 1], zeros,
+                           dog_acceleration[:, 0], dog_acceleration[:, 1], zeros])
+    blocks = [dog]
+    for i in range(N):
+        blocks.append(np.column_stack([t, pos[:, i, :], heading, motion.velocities[:, i, :],
+                                       motion.accelerations[:, i, :]]))
+    # (N+1, T, 11) -> time-major rows so each sample's agents are adjacent.
+    values = np.stack(blocks, 0).transpose(1, 0, 2).reshape(T * (N + 1), 11)
+    agents = (["dog"] + names) * T
+    return agents, values
+
+
+def _write_table(path: Path, header: Sequence[str], rows: Any) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+
+
+def _fmt(x: float) -> str:
+    # Micrometre / microradian resolution is far below anything a flight stack resolves.
+    return f"{x:.6f}"
+
+
+def write_trajectory_csv(path: str | os.PathLike, t: np.ndarray, dog_position: np.ndarray,
+                         dog_heading: np.ndarray, motion: AgentMotion, **kwargs: Any) -> Path:
+    """Write ``trajectory.csv`` / ``tracked.csv`` (see :func:`trajectory_rows` for arguments).
+
+    Returns
+    -------
+    The path written.
+    """
+    agents, values = trajectory_rows(t, dog_position, dog_heading, motion, **kwargs)
+    path = Path(path)
+    rows = ([_fmt(v[0]), a, *map(_fmt, v[1:])] for a, v in zip(agents, values, strict=True))
+    _write_table(path, TRAJECTORY_COLUMNS, rows)
+    return path
+
+
+def formation_table(team: Team, formation: Any, positions: np.ndarray,
+                    dog_position: np.ndarray) -> np.ndarray:
+    """The columns of ``formation.csv``.
+
+    Parameters
+    ----------
+    formation
+        A :class:`planner.formation.FormationSample`: ``t`` shape ``(T,)``, ``values`` shape
+        ``(T, 5)``.
+    positions
+        Drone positions at the same times, shape ``(T, N, 3)``, m (for the enclosure margin).
+    dog_position
+        Shape ``(T, 2)``, m.
+
+    Returns
+    -------
+    Shape ``(T, 15)`` in the order of :data:`FORMATION_COLUMNS`.
+    """
+    v = np.asarray(formation.values, dtype=float)
+    Q = jacobian(team, v[:, 0], v[:, 1], v[:, 2], v[:, 3]).reshape(-1, 2, 2)
+    pd = polar_decomposition(Q)
+    margin = enclosure_margin(positions, dog_position)
+    return np.column_stack([formation.t, v, Q[:, 0, 0], Q[:, 0, 1], Q[:, 1, 0], Q[:, 1, 1],
+                            pd.lambda1, pd.lambda2, pd.psi_r, pd.psi_d, margin])
+
+
+def write_formation_csv(path: str | os.PathLike, team: Team, formation: Any,
+                        positions: np.ndarray, dog_position: np.ndarray) -> Path:
+    """Write ``formation.csv`` (arguments as :func:`formation_table`)."""
+    table = formation_table(team, formation, positions, dog_position)
+    _check_spacing(table[:, 0], "formation")
+    path = Path(path)
+    _write_table(path, FORMATION_COLUMNS, ([_fmt(x) for x in row] for row in table))
+    return path
+
+
+def read_tidy_csv(path: str | os.PathLike) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """Read a ``trajectory.csv``/``tracked.csv`` back into arrays.
+
+    Returns
+    -------
+    t
+        Sample times, s, shape ``(T,)``.
+    agents
+        Agent labels in file order within a sample, length ``A`` (``dog`` first).
+    values
+        Shape ``(T, A, 10)``: ``x, y, z, yaw, vx, vy, vz, ax, ay, az``.
+
+    Raises
+    ------
+    InputError
+        If the header or the row layout is not the tidy format (names the file).
+    """
+    path = Path(path)
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header is None or tuple(header) != TRAJECTORY_COLUMNS:
+            raise InputError(f"expected header {','.join(TRAJECTORY_COLUMNS)}, got {header}",
+                             file=path, field="header")
+        rows = list(reader)
+    if not rows:
+        raise InputError("no rows", file=path)
+    labels = [r[1] for r in rows]
+    first_t = rows[0][0]
+    A = next((k for k, r in enumerate(rows) if r[0] != first_t), len(rows))
+    if len(rows) % A:
+        raise InputError(f"{len(rows)} rows are not a whole number of samples of {A} agents",
+                         file=path)
+    agents = labels[:A]
+    if labels != agents * (len(rows) // A):
+        raise InputError("agents are not listed in the same order in every sample", file=path,
+                         field="agent")
+    numbers = np.array([[float(x) for i, x in enumerate(r) if i != 1] for r in rows])
+    T = len(rows) // A
+    numbers = numbers.reshape(T, A, 11)
+    return numbers[:, 0, 0], agents, numbers[:, :, 1:]
+
+
+# ----------------------------------------------------------------------------------------------
+# report.json
+# ----------------------------------------------------------------------------------------------
+def json_safe(value: Any) -> Any:
+    """Convert NumPy scalars/arrays, tuples and non-finite floats for strict JSON.
+
+    Non-finite numbers become ``None`` (JSON ``null``): e.g. ``min_clearance_m`` in free space,
+    where no obstacle exists to measure against.
+    """
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return [json_safe(v) for v in value.tolist()]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    if value is None or isinstance(value, str):
+        return value
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    return str(value)
+
+
+def write_report_json(path: str | os.PathLike, report: Mapping[str, Any]) -> Path:
+    """Write ``report.json`` with the :data:`REPORT_FIELDS` first.
+
+    Raises
+    ------
+    ValueError
+        If a required field is missing or ``status`` is not ``ok|infeasible|failed``.
+    """
+    missing = [k for k in REPORT_FIELDS if k not in report]
+    if missing:
+        raise ValueError(f"report is missing {', '.join(missing)}")
+    if report["status"] not in ("ok", "infeasible", "failed"):
+        raise ValueError(f"report status must be ok|infeasible|failed, got {report['status']!r}")
+    ordered = {k: report[k] for k in REPORT_FIELDS}
+    ordered.update({k: v for k, v in report.items() if k not in ordered})
+    path = Path(path)
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(json_safe(ordered), fh, indent=2, allow_nan=False)
+        fh.write("\n")
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# atomic output folder
+# ----------------------------------------------------------------------------------------------
+def check_output_dir(out_dir: str | os.PathLike) -> Path:
+    """Check that ``out_dir`` may be written (before any work is done).
+
+    A folder may be (re)placed when it does not exist, is empty, or holds a previous run's
+    ``report.json``; anything else is refused so a typo cannot wipe a user's folder.
+
+    Raises
+    ------
+    InputError
+        Naming the folder and the problem (the CLI exits 2, nothing written).
+    """
+    out = Path(out_dir)
+    if out.exists() or out.is_symlink():
+        if not out.is_dir() or out.is_symlink():
+            raise InputError("exists and is not a folder", file=out, field="--out")
+        if any(out.iterdir()) and not (out / _MARKER).is_file():
+            raise InputError("folder is not empty and holds no previous plan-from-map output "
+                             "(report.json); choose another --out", file=out, field="--out")
+    parent = out.resolve().parent
+    if parent.exists() and not os.access(parent, os.W_OK):
+        raise InputError(f"cannot write into {parent.name or parent}", file=out, field="--out")
+    if parent.exists() and not parent.is_dir():
+        raise InputError("parent is not a folder", file=out, field="--out")
+    return out
+
+
+@dataclass
+class StagedOutput:
+    """A context manager that builds an output folder in a staging place, then renames it.
+
+    Use::
+
+        with StagedOutput(out_dir) as tmp:
+            write files under tmp
+        # now out_dir holds them all, or (after an exception) is as it was
+
+    The staging folder is a hidden sibling ``.<name>.partial-XXXX`` on the same file system, so
+    the final step is a rename. An existing ``out_dir`` (see :func:`check_output_dir`) is moved
+    aside first and deleted after the new folder is in place.
+
+    Attributes
+    ----------
+    out_dir
+        The final folder.
+    """
+
+    out_dir: Path
+
+    def __post_init__(self) -> None:
+        self.out_dir = check_output_dir(self.out_dir)
+        self._tmp: Path | None = None
+
+    def __enter__(self) -> Path:
+        parent = self.out_dir.resolve().parent
+        parent.mkdir(parents=True, exist_ok=True)
+        # mkdir (not mkdtemp) so the folder gets the user's umask, not mode 0700.
+        self._tmp = parent / f".{self.out_dir.name}.partial-{uuid.uuid4().hex[:12]}"
+        self._tmp.mkdir()
+        return self._tmp
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> bool:
+        tmp, self._tmp = self._tmp, None
+        if tmp is None:
+            return False
+        if exc_type is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+            return False
+        try:
+            self._commit(tmp)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return False
+
+    def _commit(self, tmp: Path) -> None:
+        final = self.out_dir.resolve()
+        check_output_dir(final)  # the folder may have changed while we worked
+        old: Path | None = None
+        if final.exists():
+            old = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:12]}"
+            os.replace(final, old)
+        try:
+            os.replace(tmp, final)
+        except BaseException:
+            if old is not None:
+                os.replace(old, final)
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)

@@ -1,0 +1,806 @@
+"""Library entry points: load a scenario, plan, track, verify, and write a plan folder.
+
+This is what ``plan-from-map`` does, as functions another tool can call::
+
+    from planner import pipeline
+    scenario = pipeline.load("paper-mixed-v0")
+    result = pipeline.plan(scenario, planner="quintic")
+    desired = pipeline.desired_trajectory(scenario, result)
+    tracked = pipeline.track(desired, scenario.team, controller="px4", seed=0)
+    report = pipeline.verify(scenario.team, scenario.scene, desired, tracked)
+
+or all of it, with the output files of DESIGN.md section 4::
+
+    outcome = pipeline.run("paper-mixed-v0", "plan-out", planner="quintic")
+    outcome.status, outcome.exit_code, outcome.report["min_lambda2"]
+
+The stages come from their own modules (``environments.scene``, ``planner.nlp``,
+``planner.smoothing``, ``planner.tracking``, ``planner.verification``, ``planner.export``);
+this module only wires them together, maps failures to a status, and writes the files.
+
+Status and files. ``ok`` only when the verification of both the desired and the tracked
+motion passes. When the status is ``infeasible`` or ``failed``, the folder holds
+``report.json`` (with the ``reason``) and no file at a contract path claims success: the
+trajectories that were produced but not verified, if any, go under ``DIR/unverified/`` so they
+can be inspected, and no flight-stack export is written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.errors import ConfigError, InfeasibleError, InputError, PlannerError, SceneError
+from planner.formation import (
+    AgentMotion,
+    FormationSample,
+    Team,
+    enclosure_margin,
+    jacobian_from_positions,
+    pairwise_separations,
+    strain_eigenvalues,
+    team_motion,
+)
+from planner.results import PlanResult
+
+__all__ = [
+    "DEFAULT_SCENARIO",
+    "DEFAULT_PLANNER",
+    "DEFAULT_TRACKER",
+    "PLANNERS",
+    "TRACKERS",
+    "EXPORTS",
+    "DESIRED_DT_S",
+    "TRACK_DT_S",
+    "RunOutcome",
+    "resolve_team",
+    "load",
+    "plan",
+    "desired_trajectory",
+    "track",
+    "verify",
+    "run",
+    "exit_code_for",
+]
+
+#: The scenario ``plan-from-map`` runs when given no SCENE.
+DEFAULT_SCENARIO = "paper-mixed-v0"
+#: The planner used when none is named (the lead switches this to ``nlp`` at integration).
+DEFAULT_PLANNER = "quintic"
+#: The tracker used when none is named.
+DEFAULT_TRACKER = "px4"
+#: Planner names accepted by :func:`plan`.
+PLANNERS: tuple[str, ...] = ("nlp", "mpc", "quintic")
+#: Tracker names accepted by :func:`track`.
+TRACKERS: tuple[str, ...] = ("px4", "mpc")
+#: Flight-stack export names accepted by :func:`run`.
+EXPORTS: tuple[str, ...] = ("px4", "crazyswarm", "local")
+#: Sample spacing of the desired trajectory, s (the contract allows at most 0.05 s).
+DESIRED_DT_S = 0.02
+#: Control period of the simulated tracker, s.
+TRACK_DT_S = 0.01
+
+Progress = Callable[[str], None]
+
+
+def _quiet(_: str) -> None:
+    """The default progress sink: say nothing."""
+
+
+def _optional(module: str) -> Any | None:
+    """Import a stage that may not be part of this build; ``None`` if it is absent.
+
+    Only a missing module counts as absent: an error raised while importing a module that
+    exists is a bug and propagates.
+    """
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name is not None and (module == exc.name or module.startswith(exc.name + ".")):
+            return None
+        raise
+
+
+# ----------------------------------------------------------------------------------------------
+# scenario and team
+# ----------------------------------------------------------------------------------------------
+def _read_team_file(path: Path) -> Mapping[str, Any]:
+    import yaml
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("no such file", file=path, field="--team") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read: {exc.__class__.__name__}", file=path,
+                          field="--team") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or "invalid YAML"
+        raise ConfigError(f"{where}{problem}", file=path) from None
+    if isinstance(data, Mapping) and set(data) == {"team"}:
+        data = data["team"]
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"expected a mapping of team parameters, got {type(data).__name__}",
+                          file=path, field="team")
+    return data
+
+
+def resolve_team(team: Team | Mapping[str, Any] | str | os.PathLike | None,
+                 base: Team | None = None) -> Team | None:
+    """Turn a team override into a :class:`Team`.
+
+    Parameters
+    ----------
+    team
+        A :class:`Team` (used as is), a mapping of overrides (DESIGN.md section 2 names), a path
+        to a YAML file holding such a mapping (optionally under a top-level ``team:`` key), or
+        ``None`` (no override).
+    base
+        The team the overrides apply to (a scene's own team); default the DESIGN.md defaults.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the field.
+    """
+    if team is None or isinstance(team, Team):
+        return team
+    if isinstance(team, (str, os.PathLike)):
+        path = Path(team)
+        return Team.from_mapping(_read_team_file(path), file=os.fspath(team), field="team",
+                                 base=base)
+    if isinstance(team, Mapping):
+        return Team.from_mapping(team, field="team", base=base)
+    raise ConfigError(f"expected a Team, a mapping or a YAML path, got {type(team).__name__}",
+                      field="team")
+
+
+def load(source: Any = None, *, start: Sequence[float] | None = None,
+         goal: Sequence[float] | None = None,
+         waypoints: Sequence[Sequence[float]] | None = None, speed: float | None = None,
+         team: Team | Mapping[str, Any] | str | os.PathLike | None = None) -> Any:
+    """Build the planning task from a registered name, a scene YAML, a ROS map or a mesh.
+
+    Parameters
+    ----------
+    source
+        A registered scenario name (``paper-mixed-v0``), a path to a scene YAML, a bare ROS
+        ``map_server`` YAML or a bare mesh file, or an
+        :class:`environments.registry.Scenario` (returned with the team override applied).
+        ``None``: :data:`DEFAULT_SCENARIO`.
+    start, goal
+        ``(x, y)`` in m for a bare map or mesh; the dog's route is planned between them.
+    waypoints
+        ``[(x, y), ...]`` in m, instead of ``start``/``goal``.
+    speed
+        The dog's walking speed, m/s.
+    team
+        Team overrides (see :func:`resolve_team`); applied on top of the scenario's team.
+
+    Returns
+    -------
+    An :class:`environments.registry.Scenario`.
+
+    Raises
+    ------
+    SceneError, ConfigError
+        One line naming the file, the field and the problem.
+    """
+    from environments.registry import Scenario, builtin_registry
+
+    if source is None:
+        source = DEFAULT_SCENARIO
+    if isinstance(source, Scenario):
+        override = resolve_team(team, base=source.team)
+        return source if override is None else dataclasses.replace(source, team=override)
+
+    scene_mod = _optional("environments.scene")
+    registry = builtin_registry()
+    name = os.fspath(source) if isinstance(source, os.PathLike) else source
+    if not isinstance(name, str):
+        raise SceneError(f"expected a scenario name or a file path, got {type(source).__name__}",
+                         field="scene")
+    route_given = start is not None or goal is not None or waypoints is not None
+    if name in registry:
+        if route_given:
+            raise InputError(f"'{name}' is a registered scenario with its own route; "
+                             "--start/--goal/--waypoints apply to bare maps and meshes",
+                             field="--start/--goal/--waypoints")
+        if speed is not None:
+            raise InputError(f"'{name}' is a registered scenario with its own route; --speed "
+                             "applies to scene files and bare maps", field="--speed")
+        # Scenario factories build their baseline schedule from the team, so the override goes
+        # into the factory rather than being swapped in afterwards.
+        override = resolve_team(team, base=registry.make(name).team)
+        return registry.make(name) if override is None else registry.make(name, team=override)
+    if scene_mod is None:
+        raise SceneError(f"no registered scenario named '{name}' (registered: "
+                         f"{', '.join(registry.names())}); loading scene files needs "
+                         "environments.scene, which this build does not have", file=name)
+    override = resolve_team(team) if isinstance(team, (str, os.PathLike)) else team
+    return scene_mod.load(name, start=start, goal=goal, waypoints=waypoints, speed=speed,
+                          team=override)
+
+
+# ----------------------------------------------------------------------------------------------
+# plan
+# ----------------------------------------------------------------------------------------------
+def _baseline_schedule(scenario: Any) -> Any:
+    if scenario.baseline is not None:
+        return scenario.baseline
+    baselines = _optional("planner.baselines")
+    if baselines is None:
+        raise PlannerError(f"scenario '{scenario.name}' has no built-in schedule and the "
+                           "baseline placer (planner.baselines) is not in this build; "
+                           "use --planner nlp")
+    return baselines.paper_schedule_for(scenario)
+
+
+def _schedule_knots(schedule: Any) -> tuple[np.ndarray, np.ndarray]:
+    phases = getattr(schedule, "phases", None)
+    if phases is None or not hasattr(schedule, "knot_values"):
+        return np.zeros(0), np.zeros((0, 5))
+    t = [schedule.t0] + [float(ph.tf) for ph in phases]
+    return np.asarray(t, float), np.asarray(schedule.knot_values(), float)
+
+
+def plan(scenario: Any, planner: str = DEFAULT_PLANNER, *, progress: Progress | None = None,
+         **options: Any) -> PlanResult:
+    """Plan the team's deformation along the scenario's route.
+
+    Parameters
+    ----------
+    scenario
+        An :class:`environments.registry.Scenario` (see :func:`load`).
+    planner
+        ``nlp`` (CasADi/IPOPT over the whole route), ``mpc`` (receding horizon) or ``quintic``
+        (the paper's phase schedule: the scenario's own, or placed around its gaps by
+        ``planner.baselines``).
+    progress
+        Called with one-line messages while it works.
+    **options
+        Passed to the optimiser (see ``planner.nlp``); the quintic planner takes none.
+
+    Returns
+    -------
+    A :class:`planner.results.PlanResult`. Not finding a plan is a result
+    (``success=False``, ``status``/``reason``), not an exception. For ``quintic`` the
+    schedule is verified on the densely sampled desired trajectory (see :func:`verify`):
+    ``success`` is that verdict.
+
+    Raises
+    ------
+    ConfigError
+        An unknown planner name or option.
+    PlannerError
+        The planner is not part of this build.
+    """
+    say = progress or _quiet
+    if planner not in PLANNERS:
+        raise ConfigError(f"unknown planner '{planner}', expected one of {', '.join(PLANNERS)}",
+                          field="--planner")
+    if planner == "quintic":
+        if options:
+            raise ConfigError(f"the quintic planner takes no options, got "
+                              f"{', '.join(sorted(options))}", field="planner options")
+        start = time.perf_counter()
+        schedule = _baseline_schedule(scenario)
+        t_knots, knots = _schedule_knots(schedule)
+        say(f"quintic schedule with {max(len(t_knots) - 1, 0)} phases over "
+            f"[{schedule.t0:.1f}, {schedule.tf:.1f}] s; verifying it densely")
+        desired = _sample_desired(scenario, schedule, DESIRED_DT_S)
+        report = verify(scenario.team, scenario.scene, desired)
+        elapsed = time.perf_counter() - start
+        ok = bool(report.ok)
+        return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="quintic",
+                          plan=schedule, t_knots=t_knots, knots=knots, solve_time_s=elapsed,
+                          reason="" if ok else _violations_reason(report, "the quintic schedule"),
+                          stats={"verified_samples": int(desired.t.size)})
+    module = _optional(f"planner.{planner}")
+    if module is None:
+        raise PlannerError(f"the '{planner}' planner is not available in this build "
+                           f"(planner/{planner}.py is missing); use --planner quintic")
+    return module.plan(scenario, progress=say, **options)
+
+
+# ----------------------------------------------------------------------------------------------
+# desired trajectory
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _SampledDesired:
+    """The desired motion sampled straight from a plan (when ``planner.smoothing`` is absent).
+
+    Same fields as ``planner.smoothing.DesiredTrajectory``: ``t`` (T,), ``dog`` (DogState),
+    ``formation`` (FormationSample), ``motion`` (AgentMotion).
+    """
+
+    t: np.ndarray
+    dog: Any
+    formation: FormationSample
+    motion: AgentMotion
+
+
+def _mission_times(scenario: Any, plan_: Any, dt: float) -> np.ndarray:
+    t0 = float(plan_.t0)
+    tf = max(float(plan_.tf), float(scenario.route.duration))
+    n = max(int(math.ceil((tf - t0) / dt - 1e-9)), 1)
+    return np.linspace(t0, tf, n + 1)
+
+
+def _sample_desired(scenario: Any, plan_: Any, dt: float) -> Any:
+    smoothing = _optional("planner.smoothing")
+    if smoothing is not None:
+        return smoothing.desired_trajectory(scenario.team, plan_, scenario.route, dt=dt)
+    t = _mission_times(scenario, plan_, dt)
+    formation = plan_.sample(t)
+    dog = scenario.route.sample(t)
+    return _SampledDesired(t=t, dog=dog, formation=formation,
+                           motion=team_motion(scenario.team, formation, dog))
+
+
+def desired_trajectory(scenario: Any, result: PlanResult, dt: float = DESIRED_DT_S) -> Any:
+    """The desired motion of the dog and every drone, densely sampled.
+
+    Parameters
+    ----------
+    scenario
+        The scenario that was planned.
+    result
+        A :class:`PlanResult` with a ``plan``.
+    dt
+        Sample spacing, s (at most 0.05 for the output files).
+
+    Returns
+    -------
+    A ``planner.smoothing.DesiredTrajectory``: ``t`` shape ``(T,)``, ``dog`` (DogState),
+    ``formation`` (FormationSample, ``(T, 5)``), ``motion`` (AgentMotion, ``(T, N, 3)``).
+
+    Raises
+    ------
+    PlannerError
+        If the result holds no plan.
+    """
+    if result.plan is None:
+        raise PlannerError(f"the {result.planner} planner produced no plan: "
+                           f"{result.reason or result.status}")
+    if not 0.0 < dt <= 0.05:
+        raise ConfigError(f"must be in (0, 0.05] s, got {dt!r}", field="dt")
+    return _sample_desired(scenario, result.plan, dt)
+
+
+# ----------------------------------------------------------------------------------------------
+# track and verify
+# ----------------------------------------------------------------------------------------------
+def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
+          disturbances: Any = None, dt: float = TRACK_DT_S, seed: int = 0) -> Any:
+    """Fly the desired motion with simulated double-integrator drones.
+
+    Parameters
+    ----------
+    desired
+        From :func:`desired_trajectory`.
+    team
+        The team (limits ``v_max``, ``a_max``).
+    controller
+        ``px4`` (PX4-style position/velocity cascade) or ``mpc`` (OSQP tracking MPC).
+    disturbances
+        Optional disturbance model of ``planner.tracking`` (wind, noise).
+    dt
+        Control period, s.
+    seed
+        Seed of the random disturbances.
+
+    Returns
+    -------
+    A ``planner.tracking.TrackedTrajectory``: ``t`` (T,), ``positions``/``velocities``/
+    ``accelerations`` (T, N, 3), ``dog_position`` (T, 2), ``dog_heading`` (T,).
+
+    Raises
+    ------
+    ConfigError
+        An unknown controller.
+    PlannerError
+        The tracker is not part of this build.
+    """
+    if controller not in TRACKERS:
+        raise ConfigError(f"unknown tracker '{controller}', expected one of "
+                          f"{', '.join(TRACKERS)}", field="--tracker")
+    tracking = _optional("planner.tracking")
+    if tracking is None:
+        raise PlannerError("the tracker (planner/tracking.py) is not available in this build")
+    return tracking.track(desired, team, controller=controller, disturbances=disturbances,
+                          dt=dt, seed=seed)
+
+
+@dataclass(frozen=True)
+class _FreeSpaceReport:
+    """Checks of separation, lambda2, enclosure and tracking error without obstacles.
+
+    Used only when ``planner.verification`` is absent and the scenario is free space; its
+    fields are those of ``planner.verification.Report``.
+    """
+
+    ok: bool
+    min_clearance_m: float
+    min_separation_m: float
+    min_lambda2: float
+    min_enclosure_margin_m: float
+    max_tracking_error_m: float
+    violations: tuple[str, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+
+def _free_space_verify(team: Team, desired: Any, tracked: Any) -> _FreeSpaceReport:
+    violations: list[str] = []
+    sep = math.inf
+    lam = math.inf
+    margin = math.inf
+    motions = [("desired", desired.t, desired.motion.positions, desired.dog.position,
+                desired.dog.heading)]
+    if tracked is not None:
+        motions.append(("tracked", tracked.t, tracked.positions, tracked.dog_position,
+                        tracked.dog_heading))
+    for label, t, pos, dog, heading in motions:
+        d, _ = pairwise_separations(pos)
+        m = enclosure_margin(pos, dog)
+        Q = jacobian_from_positions(team, pos, dog, heading)
+        lam2 = strain_eigenvalues(Q)[1]
+        for name, series, limit in (("separation", d.min(axis=1), team.d_sep),
+                                    ("lambda2", lam2, team.lambda_min),
+                                    ("enclosure margin", m, team.r_dog)):
+            k = int(np.argmin(series))
+            # 1e-6 absorbs round-off for shapes planned exactly at a limit.
+            if series[k] < limit - 1e-6:
+                violations.append(f"{label} {name} {series[k]:.3f} < {limit:.3f} at "
+                                  f"t = {t[k]:.2f} s")
+        sep, lam, margin = (min(sep, float(d.min())), min(lam, float(lam2.min())),
+                            min(margin, float(m.min())))
+    err = 0.0
+    if tracked is not None:
+        ref = _desired_at(desired, np.asarray(tracked.t))
+        err = float(np.max(np.linalg.norm(np.asarray(tracked.positions) - ref, axis=-1)))
+    return _FreeSpaceReport(ok=not violations, min_clearance_m=math.inf, min_separation_m=sep,
+                            min_lambda2=lam, min_enclosure_margin_m=margin,
+                            max_tracking_error_m=err, violations=tuple(violations))
+
+
+def _desired_at(desired: Any, t: np.ndarray) -> np.ndarray:
+    """Desired drone positions interpolated to times ``t``, shape ``(T, N, 3)``."""
+    pos = np.asarray(desired.motion.positions)
+    flat = pos.reshape(pos.shape[0], -1)
+    out = np.stack([np.interp(t, desired.t, flat[:, k]) for k in range(flat.shape[1])], -1)
+    return out.reshape(t.size, *pos.shape[1:])
+
+
+def verify(team: Team, scene: Any, desired: Any, tracked: Any = None) -> Any:
+    """Check the desired (and tracked) motion densely: the safety verdict.
+
+    Parameters
+    ----------
+    team
+        Limits: ``d_sep``, ``lambda_min``, ``r_dog``, ``r_drone + clearance``.
+    scene
+        An :class:`environments.scene.Scene` or ``None`` (free space).
+    desired
+        From :func:`desired_trajectory`.
+    tracked
+        From :func:`track`, or ``None`` to check the desired motion only.
+
+    Returns
+    -------
+    A ``planner.verification.Report`` (``ok``, ``min_clearance_m``, ``min_separation_m``,
+    ``min_lambda2``, ``min_enclosure_margin_m``, ``max_tracking_error_m``, ``violations``,
+    ``to_dict()``).
+
+    Raises
+    ------
+    PlannerError
+        The scene has obstacles and the verifier (``planner.verification``) is not in this
+        build: nothing is called safe unchecked.
+    """
+    verification = _optional("planner.verification")
+    if verification is not None:
+        return verification.verify(team, scene, desired, tracked)
+    if scene is not None:
+        raise PlannerError("cannot check obstacle clearance: the verifier "
+                           "(planner/verification.py) is not available in this build")
+    return _free_space_verify(team, desired, tracked)
+
+
+def _violations_reason(report: Any, what: str) -> str:
+    v = list(getattr(report, "violations", ()) or ())
+    if not v:
+        return f"{what} did not pass verification"
+    first = v[0] if isinstance(v[0], str) else _describe_violation(v[0])
+    more = f" (and {len(v) - 1} more)" if len(v) > 1 else ""
+    return f"{what} is not safe: {first}{more}"
+
+
+def _describe_violation(v: Any) -> str:
+    if isinstance(v, Mapping):
+        return "; ".join(f"{k}={v[k]}" for k in v)
+    return str(v)
+
+
+# ----------------------------------------------------------------------------------------------
+# run: the whole job and the files
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunOutcome:
+    """What :func:`run` did.
+
+    Attributes
+    ----------
+    status
+        ``ok`` | ``infeasible`` | ``failed``, as in ``report.json``.
+    exit_code
+        The command's exit code for this status: 0, 3 or 1 (see :func:`exit_code_for`).
+    out_dir
+        The folder written.
+    report
+        The content of ``report.json`` (JSON types).
+    files
+        Paths written, relative to ``out_dir``, sorted.
+    plan_result
+        The planner's :class:`PlanResult` (``None`` if planning raised).
+    desired, tracked
+        The desired and tracked motion, when they were produced.
+    """
+
+    status: str
+    exit_code: int
+    out_dir: Path
+    report: dict[str, Any]
+    files: tuple[str, ...] = ()
+    plan_result: PlanResult | None = None
+    desired: Any = None
+    tracked: Any = None
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def exit_code_for(status: str) -> int:
+    """``ok`` -> 0, ``infeasible`` -> 3 (no safe plan), ``failed`` -> 1."""
+    return {"ok": 0, "infeasible": 3}.get(status, 1)
+
+
+def _parse_exports(export: str | Sequence[str] | None) -> tuple[str, ...]:
+    if export is None:
+        return ()
+    items = [s.strip() for s in export.split(",")] if isinstance(export, str) else list(export)
+    items = [s for s in items if s]
+    bad = [s for s in items if s not in EXPORTS]
+    if bad:
+        raise ConfigError(f"unknown export '{bad[0]}', expected any of {', '.join(EXPORTS)}",
+                          field="--export")
+    return tuple(dict.fromkeys(items))
+
+
+def _metrics(report: Any) -> dict[str, Any]:
+    keys = ("min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
+            "max_tracking_error_m")
+    d = report.to_dict() if hasattr(report, "to_dict") else {}
+    out = {k: d.get(k, getattr(report, k, None)) for k in keys}
+    out["violations"] = list(d.get("violations", getattr(report, "violations", ())) or ())
+    extra = {k: v for k, v in d.items() if k not in out and k != "ok"}
+    if extra:
+        out["verification"] = extra
+    return out
+
+
+def _empty_metrics() -> dict[str, Any]:
+    return {"min_clearance_m": None, "min_separation_m": None, "min_lambda2": None,
+            "min_enclosure_margin_m": None, "max_tracking_error_m": None, "violations": []}
+
+
+def _write_motion_files(folder: Path, team: Team, desired: Any, tracked: Any) -> list[Path]:
+    from planner import outputs
+
+    folder.mkdir(parents=True, exist_ok=True)
+    written = [
+        outputs.write_trajectory_csv(folder / "trajectory.csv", desired.t, desired.dog.position,
+                                     desired.dog.heading, desired.motion,
+                                     dog_velocity=desired.dog.velocity,
+                                     dog_acceleration=desired.dog.acceleration,
+                                     agent_names=team.agent_names),
+        outputs.write_formation_csv(folder / "formation.csv", team, desired.formation,
+                                    desired.motion.positions, desired.dog.position),
+    ]
+    if tracked is not None:
+        motion = AgentMotion(t=tracked.t, positions=tracked.positions,
+                             velocities=tracked.velocities, accelerations=tracked.accelerations)
+        written.append(outputs.write_trajectory_csv(
+            folder / "tracked.csv", tracked.t, tracked.dog_position, tracked.dog_heading, motion,
+            agent_names=team.agent_names))
+    return written
+
+
+def _run_exports(names: Sequence[str], desired: Any, out: Path, team: Team,
+                 say: Progress) -> dict[str, Any]:
+    export = _optional("planner.export")
+    if export is None:
+        raise PlannerError("flight-stack exports (planner/export/) are not available in this "
+                           "build")
+    done: dict[str, Any] = {}
+    for name in names:
+        say(f"exporting {name}")
+        fn = getattr(export, f"export_{name}")
+        result = fn(desired, out / "export" / name, team=team)
+        done[name] = _json_summary(result)
+    return done
+
+
+def _json_summary(result: Any) -> Any:
+    if result is None or isinstance(result, (str, int, float, bool)):
+        return result
+    if hasattr(result, "to_dict"):
+        return result.to_dict()
+    if dataclasses.is_dataclass(result):
+        return {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
+    if isinstance(result, Mapping):
+        return dict(result)
+    if isinstance(result, (list, tuple)):
+        return [_json_summary(r) for r in result]
+    return str(result)
+
+
+def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
+        planner: str = DEFAULT_PLANNER, tracker: str = DEFAULT_TRACKER,
+        start: Sequence[float] | None = None, goal: Sequence[float] | None = None,
+        waypoints: Sequence[Sequence[float]] | None = None, speed: float | None = None,
+        team: Team | Mapping[str, Any] | str | os.PathLike | None = None, plots: bool = True,
+        animate: bool = False, export: str | Sequence[str] | None = None, seed: int = 0,
+        progress: Progress | None = None, planner_options: Mapping[str, Any] | None = None,
+        ) -> RunOutcome:
+    """Load, plan, track, verify, and write the plan folder of DESIGN.md section 4.
+
+    Parameters
+    ----------
+    source, start, goal, waypoints, speed, team
+        As :func:`load`.
+    out_dir
+        The folder to write. It must not exist, be empty, or hold a previous run (it is then
+        replaced). Written atomically: built in a hidden sibling folder and renamed into place.
+    planner, tracker
+        As :func:`plan` and :func:`track`.
+    plots, animate
+        Write ``plots/*.png``; also ``plots/top_view.gif`` (and ``.mp4`` when ffmpeg exists).
+    export
+        Any of ``px4``, ``crazyswarm``, ``local`` (a list or a comma-separated string),
+        written under ``out_dir/export/<name>/`` for a verified plan only.
+    seed
+        Seed of the tracker's random disturbances.
+    progress
+        Called with one-line messages as the stages run.
+    planner_options
+        Passed to the optimiser.
+
+    Returns
+    -------
+    A :class:`RunOutcome`; planning or verification failing is an outcome (``status``
+    ``infeasible`` or ``failed``, written to ``report.json``), not an exception.
+
+    Raises
+    ------
+    InputError
+        Bad input (scene, team, options, output folder): nothing is written.
+    PlannerError
+        A stage is missing or broke: nothing is written.
+    """
+    from planner import outputs
+
+    say = progress or _quiet
+    if planner not in PLANNERS:
+        raise ConfigError(f"unknown planner '{planner}', expected one of {', '.join(PLANNERS)}",
+                          field="--planner")
+    if tracker not in TRACKERS:
+        raise ConfigError(f"unknown tracker '{tracker}', expected one of "
+                          f"{', '.join(TRACKERS)}", field="--tracker")
+    exports = _parse_exports(export)
+    out = outputs.check_output_dir(out_dir)
+    timings: dict[str, float] = {}
+
+    def timed(stage: str, fn: Callable[[], Any]) -> Any:
+        t = time.perf_counter()
+        try:
+            return fn()
+        finally:
+            timings[stage] = time.perf_counter() - t
+
+    scenario = timed("load", lambda: load(source, start=start, goal=goal, waypoints=waypoints,
+                                          speed=speed, team=team))
+    team_ = scenario.team
+    say(f"scenario {scenario.name}: {team_.n_agents} drones, {scenario.duration:.1f} s, "
+        f"{'free space' if scenario.scene is None else 'with obstacles'}")
+    say(f"planning with {planner}")
+
+    result: PlanResult | None = None
+    desired = tracked = vreport = None
+    reason = ""
+    try:
+        result = timed("plan", lambda: plan(scenario, planner, progress=say,
+                                            **dict(planner_options or {})))
+    except InfeasibleError as exc:
+        status, reason = "infeasible", exc.reason
+    else:
+        status, reason = result.status, result.reason
+        if result.plan is not None:
+            desired = timed("desired", lambda: desired_trajectory(scenario, result))
+        if result.status == "ok" and desired is not None:
+            say(f"plan found in {result.solve_time_s:.2f} s; tracking with the {tracker} "
+                "controller")
+            tracked = timed("track", lambda: track(desired, team_, tracker, seed=seed))
+            say("verifying desired and tracked motion")
+            vreport = timed("verify", lambda: verify(team_, scenario.scene, desired, tracked))
+            if vreport.ok:
+                status, reason = "ok", ""
+            else:
+                status = "infeasible"
+                reason = _violations_reason(vreport, f"the {tracker}-tracked {planner} plan")
+        elif desired is not None:
+            vreport = timed("verify", lambda: verify(team_, scenario.scene, desired))
+
+    report: dict[str, Any] = {
+        "status": status,
+        "planner": planner,
+        "team": team_.to_dict(),
+        **(_metrics(vreport) if vreport is not None else _empty_metrics()),
+        "solve_time_s": None if result is None else float(result.solve_time_s),
+        "reason": reason,
+        "scenario": scenario.name,
+        "tracker": tracker if tracked is not None else None,
+        "seed": seed,
+        "duration_s": float(desired.t[-1] - desired.t[0]) if desired is not None else None,
+    }
+    if result is not None:
+        report["plan"] = {"status": result.status, "iterations": int(result.iterations),
+                          "knots": int(len(result.t_knots)), "stats": result.stats}
+
+    with outputs.StagedOutput(out) as tmp:
+        if desired is not None:
+            say("writing trajectories" if status == "ok" else
+                "writing the unverified trajectories under unverified/")
+            folder = tmp if status == "ok" else tmp / "unverified"
+            timed("write", lambda: _write_motion_files(folder, team_, desired, tracked))
+        if plots and desired is not None:
+            say("drawing figures")
+            plots_mod = importlib.import_module("planner.plots")
+            figs = timed("plots", lambda: plots_mod.write_figures(
+                tmp / "plots", scenario, desired, tracked, report))
+            report["figures"] = [p.name for p in figs]
+            if animate:
+                say("rendering the animation")
+                anim = importlib.import_module("planner.animation")
+                movies = timed("animate", lambda: anim.write_animation(
+                    tmp / "plots", scenario, desired, tracked))
+                report["figures"] += [p.name for p in movies]
+        if exports:
+            if status == "ok":
+                report["exports"] = timed("export", lambda: _run_exports(
+                    exports, desired, tmp, team_, say))
+            else:
+                report["exports"] = {"skipped": "the plan is not verified"}
+        report["timings_s"] = dict(timings)
+        outputs.write_report_json(tmp / "report.json", report)
+        files = tuple(sorted(os.path.relpath(os.path.join(r, f), tmp)
+                             for r, _, fs in os.walk(tmp) for f in fs))
+
+    return RunOutcome(status=status, exit_code=exit_code_for(status), out_dir=out,
+                      report=outputs.json_safe(report), files=files, plan_result=result,
+                      desired=desired, tracked=tracked, timings_s=dict(timings))

@@ -1,0 +1,460 @@
+"""Figures of a plan, like the paper's (matplotlib, Agg backend, PNG).
+
+Nothing in the core imports this module. Every function takes the objects the pipeline
+produces (``desired`` from ``planner.pipeline.desired_trajectory``, ``tracked`` from
+``planner.pipeline.track`` or ``None``) and returns a matplotlib ``Figure``;
+:func:`write_figures` draws them all into a folder.
+
+Figures (file names under ``plots/``):
+
+``positions.png``
+    x, y, z of every drone and the dog against time, desired dashed, tracked solid (the
+    paper's Figs. 3-5 and 9-10).
+``jacobian.png``
+    The elements of ``Q(t)`` (the paper's Fig. 6).
+``eigenvalues.png``
+    ``lambda1``, ``lambda2`` of ``U(t)`` against ``lambda_min`` (the paper's Fig. 7), with the
+    tracked team's ``lambda2`` rebuilt from its positions.
+``top_view.png``
+    Obstacles cut at the flight altitude, the dog's route, the team's paths, and snapshots of
+    the formation triangle with each drone's collision disk and the dog's enclosure disk.
+``safety.png``
+    Smallest clearance to obstacles, smallest separation between drones and the enclosure
+    margin against time, each against its limit.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
+
+from planner.formation import (
+    Team,
+    enclosure_margin,
+    jacobian,
+    jacobian_from_positions,
+    pairwise_separations,
+    polar_decomposition,
+    strain_eigenvalues,
+)
+
+__all__ = [
+    "agent_colors",
+    "snapshot_times",
+    "clearance_series",
+    "plot_positions",
+    "plot_jacobian",
+    "plot_eigenvalues",
+    "plot_top_view",
+    "plot_safety",
+    "write_figures",
+    "draw_footprint",
+]
+
+_DOG_COLOR = "black"
+_DPI = 130
+
+
+def _figure(figsize: tuple[float, float]) -> Figure:
+    # A bare Figure renders through the Agg canvas on savefig: no pyplot, no global figure
+    # registry, no backend switch, nothing to close.
+    return Figure(figsize=figsize, layout="constrained")
+
+
+def agent_colors(n: int) -> list[Any]:
+    """One colour per drone ``q1..qN`` (matplotlib's tab10 cycle)."""
+    cmap = matplotlib.colormaps["tab10"]
+    return [cmap(i % 10) for i in range(n)]
+
+
+def _tracked_parts(tracked: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    if tracked is None:
+        return None
+    return (np.asarray(tracked.t), np.asarray(tracked.positions),
+            np.asarray(tracked.dog_position), np.asarray(tracked.dog_heading))
+
+
+# ----------------------------------------------------------------------------------------------
+# time series
+# ----------------------------------------------------------------------------------------------
+def plot_positions(team: Team, desired: Any, tracked: Any = None) -> Figure:
+    """x, y, z in G against time: desired dashed, tracked solid, per drone and the dog."""
+    fig = _figure((9, 8))
+    axes = fig.subplots(3, 1, sharex=True)
+    colors = agent_colors(team.n_agents)
+    t = desired.t
+    pos = desired.motion.positions
+    dog = desired.dog.position
+    tr = _tracked_parts(tracked)
+    for k, (ax, axis) in enumerate(zip(axes, "xyz", strict=True)):
+        for i, name in enumerate(team.agent_names):
+            ax.plot(t, pos[:, i, k], "--", color=colors[i], lw=1.2, label=f"{name} desired")
+            if tr is not None:
+                ax.plot(tr[0], tr[1][:, i, k], "-", color=colors[i], lw=1.0, alpha=0.85,
+                        label=f"{name} tracked")
+        dog_k = dog[:, k] if k < 2 else np.zeros_like(t)
+        ax.plot(t, dog_k, "--", color=_DOG_COLOR, lw=1.2, label="dog desired")
+        if tr is not None:
+            tr_dog = tr[2][:, k] if k < 2 else np.zeros_like(tr[0])
+            ax.plot(tr[0], tr_dog, "-", color=_DOG_COLOR, lw=1.0, alpha=0.7,
+                    label="dog as walked")
+        ax.set_ylabel(f"{axis} [m]")
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time t [s]")
+    axes[0].set_title("Positions in G: desired (dashed) and tracked (solid)")
+    axes[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return fig
+
+
+def _q_and_polar(team: Team, desired: Any) -> tuple[np.ndarray, Any]:
+    v = desired.formation.values
+    Q = np.asarray(jacobian(team, v[:, 0], v[:, 1], v[:, 2], v[:, 3])).reshape(-1, 2, 2)
+    return Q, polar_decomposition(Q)
+
+
+def plot_jacobian(team: Team, desired: Any) -> Figure:
+    """The four elements of the Jacobian ``Q(t)`` against time."""
+    Q, _ = _q_and_polar(team, desired)
+    fig = _figure((8, 4.2))
+    ax = fig.subplots()
+    for (r, c), style in zip(((0, 0), (0, 1), (1, 0), (1, 1)), ("-", "--", "-.", ":"),
+                             strict=True):
+        ax.plot(desired.t, Q[:, r, c], style, lw=1.6, label=f"$Q_{{{r + 1}{c + 1}}}$")
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("element of Q [-]")
+    ax.set_title("Elements of the Jacobian Q(t)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    return fig
+
+
+def plot_eigenvalues(team: Team, desired: Any, tracked: Any = None) -> Figure:
+    """``lambda1``, ``lambda2`` of ``U(t)`` against ``lambda_min``."""
+    _, pd = _q_and_polar(team, desired)
+    fig = _figure((8, 4.2))
+    ax = fig.subplots()
+    ax.plot(desired.t, pd.lambda1, "-", lw=1.8, color="tab:blue", label=r"$\lambda_1$ planned")
+    ax.plot(desired.t, pd.lambda2, "-", lw=1.8, color="tab:orange",
+            label=r"$\lambda_2$ planned")
+    tr = _tracked_parts(tracked)
+    if tr is not None:
+        lam2 = strain_eigenvalues(jacobian_from_positions(team, tr[1], tr[2], tr[3]))[1]
+        ax.plot(tr[0], lam2, "-", lw=0.9, color="tab:red", alpha=0.8,
+                label=r"$\lambda_2$ tracked (from positions)")
+    ax.axhline(team.lambda_min, color="k", ls="--", lw=1.2,
+               label=rf"$\lambda_{{min}}$ = {team.lambda_min:g}")
+    ax.set_ylim(bottom=0.0)
+    ax.set_xlabel("time t [s]")
+    ax.set_ylabel("eigenvalue of U [-]")
+    ax.set_title(r"Eigenvalues $\lambda_1 \geq \lambda_2$ of U(t) against $\lambda_{min}$")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best")
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# obstacles and clearance
+# ----------------------------------------------------------------------------------------------
+def _footprint(scene: Any, z: float) -> Any:
+    if scene is None or not hasattr(scene, "footprint"):
+        return None
+    geom = scene.footprint(z)
+    return None if geom is None or geom.is_empty else geom
+
+
+def _polygons(geom: Any) -> list[Any]:
+    if geom is None:
+        return []
+    if geom.geom_type == "Polygon":
+        return [geom]
+    if hasattr(geom, "geoms"):
+        return [p for g in geom.geoms for p in _polygons(g)]
+    return []
+
+
+def draw_footprint(ax: Any, geom: Any, **style: Any) -> None:
+    """Fill the obstacle cross-section ``geom`` (shapely) on ``ax``; holes stay empty."""
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MplPath
+
+    kw = {"facecolor": "0.55", "edgecolor": "0.25", "lw": 0.6, "zorder": 1}
+    kw.update(style)
+    first = True
+    for poly in _polygons(geom):
+        rings = [np.asarray(poly.exterior.coords)] + [np.asarray(r.coords)
+                                                      for r in poly.interiors]
+        verts = np.concatenate(rings)
+        codes = np.concatenate([[MplPath.MOVETO] + [MplPath.LINETO] * (len(r) - 2)
+                                + [MplPath.CLOSEPOLY] for r in rings])
+        ax.add_patch(PathPatch(MplPath(verts, codes), label="obstacles" if first else None,
+                               **kw))
+        first = False
+
+
+def clearance_series(scenario: Any, t: np.ndarray, positions: np.ndarray,
+                     stride: int = 1) -> tuple[np.ndarray, np.ndarray] | None:
+    """Smallest horizontal clearance of any drone's sphere to the obstacles against time.
+
+    Measured in the plane of each drone's altitude with shapely against
+    ``scene.footprint(z)`` (the figure's view; the verdict in ``report.json`` comes from the
+    3-D FCL checks of ``planner.verification``). Negative inside an obstacle.
+
+    Parameters
+    ----------
+    t
+        Shape ``(T,)``, s.
+    positions
+        Shape ``(T, N, 3)``, m.
+    stride
+        Use every ``stride``-th sample.
+
+    Returns
+    -------
+    ``(t_used (T',), clearance (T',))`` in s and m, or ``None`` without obstacles.
+    """
+    import shapely
+
+    scene = scenario.scene
+    z = float(np.median(positions[:, :, 2]))
+    geom = _footprint(scene, z)
+    if geom is None:
+        return None
+    shapely.prepare(geom)
+    t_used = t[::stride]
+    p = positions[::stride]
+    pts = shapely.points(p[..., 0].ravel(), p[..., 1].ravel())
+    dist = shapely.distance(geom, pts)
+    inside = shapely.contains(geom, pts)
+    if np.any(inside):
+        dist[inside] = -shapely.distance(geom.boundary, pts[inside])
+    r = scenario.team.r_drone
+    return t_used, dist.reshape(p.shape[0], p.shape[1]).min(axis=1) - r
+
+
+def plot_safety(scenario: Any, desired: Any, tracked: Any = None) -> Figure:
+    """Clearance, separation and enclosure margin against time, each against its limit."""
+    team = scenario.team
+    fig = _figure((9, 8))
+    axes = fig.subplots(3, 1, sharex=True)
+    series = [("desired", "--", desired.t, desired.motion.positions, desired.dog.position)]
+    tr = _tracked_parts(tracked)
+    if tr is not None:
+        series.append(("tracked", "-", tr[0], tr[1], tr[2]))
+    has_obstacles = False
+    for label, style, t, pos, dog in series:
+        # Clearance needs a geometric query per drone and sample; 0.1 s resolves the figure.
+        stride = max(1, int(round(0.1 / max(float(np.median(np.diff(t))), 1e-6))))
+        c = clearance_series(scenario, t, pos, stride=stride)
+        if c is not None:
+            has_obstacles = True
+            axes[0].plot(c[0], c[1], style, lw=1.3, label=f"{label}")
+        d, _ = pairwise_separations(pos)
+        axes[1].plot(t, d.min(axis=1), style, lw=1.3, label=f"{label}")
+        axes[2].plot(t, enclosure_margin(pos, dog), style, lw=1.3, label=f"{label}")
+    if has_obstacles:
+        axes[0].axhline(team.clearance, color="r", ls=":", lw=1.3,
+                        label=f"required clearance {team.clearance:g} m")
+    else:
+        axes[0].text(0.5, 0.5, "free space: no obstacles", ha="center", va="center",
+                     transform=axes[0].transAxes, color="0.4")
+    axes[1].axhline(team.d_sep, color="r", ls=":", lw=1.3, label=f"d_sep = {team.d_sep:.3f} m")
+    axes[2].axhline(team.r_dog, color="r", ls=":", lw=1.3, label=f"r_dog = {team.r_dog:g} m")
+    axes[0].set_ylabel("clearance [m]")
+    axes[1].set_ylabel("min separation [m]")
+    axes[2].set_ylabel("enclosure margin [m]")
+    axes[0].set_title("Smallest drone-obstacle clearance (at flight altitude), drone-drone "
+                      "separation and dog enclosure margin", fontsize=10)
+    axes[-1].set_xlabel("time t [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# top view
+# ----------------------------------------------------------------------------------------------
+def snapshot_times(scenario: Any, desired: Any, count: int = 6) -> np.ndarray:
+    """Times for formation snapshots: evenly spaced, plus the most deformed moment.
+
+    Returns
+    -------
+    Sorted times, s, shape ``(K,)`` with ``K <= count + 1``.
+    """
+    t = desired.t
+    even = np.linspace(t[0], t[-1], count)
+    _, pd = _q_and_polar(scenario.team, desired)
+    chosen = np.concatenate([even, [t[int(np.argmin(pd.lambda2))]]])
+    chosen = np.unique(np.round(chosen, 6))
+    spacing = (t[-1] - t[0]) / (3.0 * count) if t[-1] > t[0] else 0.0
+    keep = [chosen[0]]
+    for x in chosen[1:]:
+        if x - keep[-1] >= spacing:
+            keep.append(x)
+    return np.asarray(keep)
+
+
+def _index_at(t: np.ndarray, when: float) -> int:
+    return int(np.clip(np.searchsorted(t, when), 0, t.size - 1))
+
+
+def draw_formation(ax: Any, team: Team, positions: np.ndarray, dog: np.ndarray,
+                   colors: Sequence[Any], *, alpha: float = 1.0, label: bool = False,
+                   text: str | None = None) -> list[Any]:
+    """One formation snapshot: triangle of agents 1-3, drone disks, the dog's enclosure disk.
+
+    Parameters
+    ----------
+    positions
+        Shape ``(N, 2|3)``, m.
+    dog
+        Shape ``(2,)``, m.
+
+    Returns
+    -------
+    The artists added.
+    """
+    artists = [ax.add_patch(Polygon(positions[:3, :2], closed=True, fill=False,
+                                    edgecolor="tab:purple", lw=1.2, alpha=alpha,
+                                    label="formation triangle" if label else None, zorder=4))]
+    for i, p in enumerate(positions):
+        artists.append(ax.add_patch(Circle(p[:2], team.r_drone, facecolor=colors[i],
+                                           edgecolor="none", alpha=0.35 * alpha, zorder=3,
+                                           label=("drone disk r_drone" if label and i == 0
+                                                  else None))))
+    artists.append(ax.add_patch(Circle(dog, team.r_dog, facecolor="none",
+                                       edgecolor=_DOG_COLOR, lw=1.0, alpha=alpha, zorder=4,
+                                       label="dog enclosure disk r_dog" if label else None)))
+    artists.append(ax.plot(*dog, "o", color=_DOG_COLOR, ms=3, alpha=alpha, zorder=5)[0])
+    if text:
+        artists.append(ax.annotate(text, dog, xytext=(0, -14),
+                                   textcoords="offset points", ha="center", fontsize=7,
+                                   color="0.2", zorder=6))
+    return artists
+
+
+def _extent(scenario: Any, desired: Any, tracked: Any) -> tuple[float, float, float, float]:
+    pts = [desired.motion.positions[..., :2].reshape(-1, 2), desired.dog.position]
+    if tracked is not None:
+        pts.append(np.asarray(tracked.positions)[..., :2].reshape(-1, 2))
+    allp = np.concatenate(pts)
+    pad = scenario.team.r_drone + 0.75
+    x0, y0 = allp.min(axis=0) - pad
+    x1, y1 = allp.max(axis=0) + pad
+    return float(x0), float(x1), float(y0), float(y1)
+
+
+def setup_top_view(ax: Any, scenario: Any, desired: Any, tracked: Any = None) -> None:
+    """Axes, obstacles (cut at the flight altitude) and the flight volume of a top view."""
+    z = float(np.median(desired.motion.positions[:, :, 2]))
+    draw_footprint(ax, _footprint(scenario.scene, z))
+    bounds = getattr(scenario.scene, "bounds", None) if scenario.scene is not None else None
+    x0, x1, y0, y1 = _extent(scenario, desired, tracked)
+    if bounds is not None:
+        lo, hi = _bounds_xy(bounds)
+        if lo is not None:
+            ax.add_patch(Polygon([(lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]),
+                                  (lo[0], hi[1])], closed=True, fill=False, ls="--",
+                                 edgecolor="0.4", lw=0.8, label="flight volume"))
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, alpha=0.25)
+
+
+def _bounds_xy(bounds: Any) -> tuple[Any, Any]:
+    for lo_name, hi_name in (("min", "max"), ("lower", "upper"), ("lo", "hi")):
+        lo, hi = getattr(bounds, lo_name, None), getattr(bounds, hi_name, None)
+        if lo is not None and hi is not None:
+            return np.asarray(lo, float)[:2], np.asarray(hi, float)[:2]
+    arr = np.asarray(bounds, dtype=float) if not hasattr(bounds, "__dict__") else None
+    if arr is not None and arr.shape == (2, 3):
+        return arr[0, :2], arr[1, :2]
+    return None, None
+
+
+def plot_top_view(scenario: Any, desired: Any, tracked: Any = None,
+                  times: Sequence[float] | None = None) -> Figure:
+    """Top view: obstacles, the dog's route, the team's paths, formation snapshots.
+
+    Parameters
+    ----------
+    times
+        Snapshot times, s; default :func:`snapshot_times`.
+    """
+    team = scenario.team
+    colors = agent_colors(team.n_agents)
+    x0, x1, y0, y1 = _extent(scenario, desired, tracked)
+    width = float(np.clip(10.0 * (x1 - x0) / max(y1 - y0, 1e-6), 5.0, 14.0))
+    fig = _figure((width, 6.0))
+    ax = fig.subplots()
+    setup_top_view(ax, scenario, desired, tracked)
+    ax.plot(desired.dog.position[:, 0], desired.dog.position[:, 1], "-", color=_DOG_COLOR,
+            lw=1.6, label="dog route", zorder=2)
+    tr = _tracked_parts(tracked)
+    for i, name in enumerate(team.agent_names):
+        p = desired.motion.positions[:, i]
+        ax.plot(p[:, 0], p[:, 1], "--", color=colors[i], lw=1.0, zorder=2,
+                label=f"{name} desired")
+        if tr is not None:
+            ax.plot(tr[1][:, i, 0], tr[1][:, i, 1], "-", color=colors[i], lw=0.9, alpha=0.8,
+                    zorder=2, label=f"{name} tracked")
+    times = snapshot_times(scenario, desired) if times is None else np.asarray(times, float)
+    for k, when in enumerate(times):
+        j = _index_at(desired.t, float(when))
+        draw_formation(ax, team, desired.motion.positions[j], desired.dog.position[j], colors,
+                       label=(k == 0), text=f"t = {desired.t[j]:.1f} s")
+    ax.set_title(f"Top view of {scenario.name}: route, paths and formation snapshots")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# all of them
+# ----------------------------------------------------------------------------------------------
+def write_figures(folder: str | os.PathLike, scenario: Any, desired: Any, tracked: Any = None,
+                  report: Any = None) -> list[Path]:
+    """Draw every figure into ``folder`` as PNG.
+
+    Parameters
+    ----------
+    scenario
+        The planned scenario (``team``, ``scene``, ``name``).
+    desired, tracked
+        The desired motion and the tracked motion (or ``None``).
+    report
+        Unused for now beyond the titles; kept so figures can show the verdict.
+
+    Returns
+    -------
+    The files written, in a fixed order.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    team = scenario.team
+    figures = {
+        "positions.png": lambda: plot_positions(team, desired, tracked),
+        "jacobian.png": lambda: plot_jacobian(team, desired),
+        "eigenvalues.png": lambda: plot_eigenvalues(team, desired, tracked),
+        "top_view.png": lambda: plot_top_view(scenario, desired, tracked),
+        "safety.png": lambda: plot_safety(scenario, desired, tracked),
+    }
+    written = []
+    for name, make in figures.items():
+        fig = make()
+        if report is not None and isinstance(report, dict) and report.get("status") != "ok":
+            fig.suptitle(f"NOT VERIFIED (status {report.get('status')})", color="r",
+                         fontsize=10)
+        fig.savefig(folder / name, dpi=_DPI)
+        written.append(folder / name)
+    return written
