@@ -49,6 +49,8 @@ __all__ = [
     "narrowest_passable_width",
     "fixed_theta_width",
     "widest_fitting_design",
+    "WidthProfile",
+    "route_width_profile",
     "route_passages",
     "check_route_passable",
 ]
@@ -564,6 +566,93 @@ def _bounds_polygon(scene: Any) -> Any:
     return box(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
 
 
+@dataclass(frozen=True)
+class WidthProfile:
+    """Free distances across a route, sampled every ``spacing`` metres walked.
+
+    Attributes
+    ----------
+    t
+        Times the dog is at each sample, s, shape ``(K,)``.
+    s
+        Distance walked, m, shape ``(K,)``.
+    position
+        The dog's position in G, m, shape ``(K, 2)``.
+    heading
+        The dog's heading, rad, shape ``(K,)``.
+    left, right
+        Free distance from the dog's position to the nearest obstacle (or the flight volume's
+        outline) perpendicular to its heading on the left and right, m, shape ``(K,)``; capped
+        at ``reach_m``.
+    reach_m
+        How far the rays looked, m.
+    """
+
+    t: np.ndarray
+    s: np.ndarray
+    position: np.ndarray
+    heading: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    reach_m: float
+
+    @property
+    def width(self) -> np.ndarray:
+        """``left + right``, m, shape ``(K,)``."""
+        return self.left + self.right
+
+    def time_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Time the dog has walked ``s`` metres (clipped to the route), s."""
+        return np.interp(s, self.s, self.t)
+
+
+def route_width_profile(scene: Any, route: Any, team: Team, *, z: float | None = None,
+                        spacing: float = 0.05, reach_m: float | None = None) -> WidthProfile:
+    """Free distances on both sides of the dog's line along a route.
+
+    Parameters
+    ----------
+    scene
+        Anything with ``footprint(z)`` returning a shapely geometry of the obstacles' cross
+        section at altitude ``z`` (an :class:`environments.scene.Scene`); its ``bounds`` (flight
+        volume), when present, count as walls. ``None``: free space.
+    route
+        A :class:`environments.routes.DogTrajectory`.
+    team
+        Team parameters.
+    z
+        Altitude of the cross section, m; default ``team.z_d``.
+    spacing
+        Distance walked between samples, m, > 0.
+    reach_m
+        How far the rays look, m; default the reference shape's half width plus one metre.
+    """
+    if not isinstance(spacing, (int, float)) or not math.isfinite(spacing) or spacing <= 0.0:
+        raise ConfigError(f"must be a positive number of metres, got {spacing!r}",
+                          field="spacing")
+    ref = np.array([team.l0, team.l0, team.theta2_0, team.theta3_0])
+    y_max_ref, y_min_ref = _lateral_extent(team, ref)
+    m = team.min_obstacle_distance
+    reach = (max(y_max_ref, -y_min_ref) + m + 1.0) if reach_m is None else float(reach_m)
+    ts, st, s = _route_samples(route, spacing)
+    if scene is None:
+        full = np.full(len(ts), reach)
+        return WidthProfile(t=ts, s=s, position=st.position, heading=st.heading, left=full,
+                            right=full.copy(), reach_m=reach)
+    zz = team.z_d if z is None else float(z)
+    footprint = scene.footprint(zz)
+    outline = _bounds_polygon(scene)
+    if outline is not None:
+        walls = outline.exterior.buffer(1e-6)
+        footprint = walls if footprint is None or footprint.is_empty else footprint.union(walls)
+    th = st.heading
+    left_n = np.stack([-np.sin(th), np.cos(th)], axis=1)
+    left = _side_distances(footprint, st.position, left_n, reach)
+    right = _side_distances(footprint, st.position, -left_n, reach)
+    return WidthProfile(t=ts, s=s, position=st.position, heading=th, left=left, right=right,
+                        reach_m=reach)
+
+
 def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None,
                    spacing: float = 0.05, window_m: float = 0.5,
                    reach_m: float | None = None) -> list[Passage]:
@@ -600,29 +689,18 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
         (the planner can refuse with :attr:`Passage.reason`); ``passable = True`` is only a
         necessary condition.
     """
-    for name, v in (("spacing", spacing), ("window_m", window_m)):
-        if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0.0:
-            raise ConfigError(f"must be a positive number of metres, got {v!r}", field=name)
+    if not isinstance(window_m, (int, float)) or not math.isfinite(window_m) or window_m <= 0.0:
+        raise ConfigError(f"must be a positive number of metres, got {window_m!r}",
+                          field="window_m")
+    prof = route_width_profile(scene, route, team, z=z, spacing=spacing, reach_m=reach_m)
     if scene is None:
         return []
-    zz = team.z_d if z is None else float(z)
     ref = np.array([team.l0, team.l0, team.theta2_0, team.theta3_0])
     y_max_ref, y_min_ref = _lateral_extent(team, ref)
     m = team.min_obstacle_distance
-    reach = (max(y_max_ref, -y_min_ref) + m + 1.0) if reach_m is None else float(reach_m)
-
-    footprint = scene.footprint(zz)
-    outline = _bounds_polygon(scene)
-    if outline is not None:
-        walls = outline.exterior.buffer(1e-6)
-        footprint = walls if footprint is None or footprint.is_empty else footprint.union(walls)
-
-    ts, st, s = _route_samples(route, spacing)
-    th = st.heading
-    left_n = np.stack([-np.sin(th), np.cos(th)], axis=1)
-    left = _side_distances(footprint, st.position, left_n, reach)
-    right = _side_distances(footprint, st.position, -left_n, reach)
-    width = left + right
+    ts, s, pos = prof.t, prof.s, prof.position
+    left, right = prof.left, prof.right
+    width = prof.width
     blocked = (y_max_ref + m > left + 1e-9) | (-y_min_ref + m > right + 1e-9)
     if not np.any(blocked):
         return []
@@ -646,9 +724,12 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
             a -= 1
         while b + 1 < n and blocked[b + 1]:
             b += 1
-        if out and out[-1].s_enter_m == float(s[a]) and out[-1].width_m <= width[c] + 1e-9:
-            k = j + 1  # same blocked stretch, not narrower than the one already reported
-            continue
+        if out and out[-1].s_enter_m == float(s[a]):
+            # one blocked stretch is one passage: keep its narrowest place
+            if out[-1].width_m <= width[c] + 1e-9:
+                k = j + 1
+                continue
+            out.pop()
         offset = 0.5 * (right[c] - left[c])
         try:
             need = narrowest_passable_width(team, offset)
@@ -658,8 +739,8 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
                             and -y_min + m <= right[c] + _CHECK_TOL)
         except InfeasibleError:
             required, passable = math.inf, False
-        out.append(Passage(t=float(ts[c]), x=float(st.position[c, 0]),
-                           y=float(st.position[c, 1]), s_m=float(s[c]), width_m=float(width[c]),
+        out.append(Passage(t=float(ts[c]), x=float(pos[c, 0]),
+                           y=float(pos[c, 1]), s_m=float(s[c]), width_m=float(width[c]),
                            left_m=float(left[c]), right_m=float(right[c]),
                            required_m=float(required), passable=passable,
                            s_enter_m=float(s[a]), s_exit_m=float(s[b]),
