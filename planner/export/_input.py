@@ -1,0 +1,278 @@
+"""The one input every exporter reads: a checked copy of the desired trajectory's arrays.
+
+The exporters accept any object with ``t``, ``dog`` and ``motion`` attributes (the
+``DesiredTrajectory`` of :mod:`planner.smoothing`, or one built by hand from
+:func:`planner.formation.team_motion`), check it once here and work on plain arrays.
+Resampling between the plan's samples uses quintic Hermite interpolation of position, velocity
+and acceleration (SciPy's ``BPoly.from_derivatives``), so resampled setpoints are C2 and agree
+with the plan exactly at its own samples.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from scipy.interpolate import BPoly
+
+from planner.errors import ConfigError, InputError
+
+__all__ = ["DesiredLike", "ExportTrajectory", "as_export_trajectory", "hermite_resample",
+           "yaw_profile"]
+
+
+@runtime_checkable
+class DesiredLike(Protocol):
+    """What the exporters need from a desired trajectory.
+
+    ``t`` (T,) s; ``dog`` an :class:`environments.routes.DogState` at those times; ``motion``
+    a :class:`planner.formation.AgentMotion` (positions, velocities, accelerations of shape
+    ``(T, N, 3)`` in G, agents ``q1..qN``).
+    """
+
+    t: Any
+    dog: Any
+    motion: Any
+
+
+@dataclass(frozen=True)
+class ExportTrajectory:
+    """Checked arrays of a desired trajectory, all in the global ENU frame G.
+
+    Attributes
+    ----------
+    t
+        Sample times, s, strictly increasing, shape ``(T,)``, ``T >= 2``.
+    positions, velocities, accelerations
+        Drones, shape ``(T, N, 3)``; m, m/s, m/s^2.
+    dog_position, dog_velocity, dog_acceleration
+        The dog, shape ``(T, 2)``; m, m/s, m/s^2.
+    heading, heading_rate, heading_accel
+        The dog's heading ``theta0`` (continuous, not wrapped) and its derivatives, shape
+        ``(T,)``; rad, rad/s, rad/s^2.
+    """
+
+    t: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
+    dog_position: np.ndarray
+    dog_velocity: np.ndarray
+    dog_acceleration: np.ndarray
+    heading: np.ndarray
+    heading_rate: np.ndarray
+    heading_accel: np.ndarray
+
+    @property
+    def n_agents(self) -> int:
+        """Number of drones N."""
+        return int(self.positions.shape[1])
+
+    @property
+    def agent_names(self) -> tuple[str, ...]:
+        """``q1``, ``q2``, ... as in ``trajectory.csv``."""
+        return tuple(f"q{i + 1}" for i in range(self.n_agents))
+
+    @property
+    def duration(self) -> float:
+        """``t[-1] - t[0]``, s."""
+        return float(self.t[-1] - self.t[0])
+
+    def jerks(self) -> np.ndarray:
+        """Drone jerks, m/s^3, shape ``(T, N, 3)``.
+
+        The desired trajectory carries no jerk, so it is the second-order finite difference of
+        the accelerations on the (possibly non-uniform) sample grid.
+        """
+        return np.gradient(self.accelerations, self.t, axis=0, edge_order=2)
+
+    def kinematic_residual(self) -> np.ndarray:
+        """How far the samples are from being one smooth motion, per drone, m, shape ``(N,)``.
+
+        Over each sample interval of length ``h`` the change in position must equal the
+        integral of the velocity, which the trapezoid rule with its end correction gives to
+        ``O(h^5)``: ``h (v0 + v1) / 2 - h^2 (a1 - a0) / 12``. The largest difference over the
+        mission is returned; a step in velocity (a route that starts walking at full speed)
+        shows up here as ``h * dv / 2``, and no interpolation can then follow the samples.
+        """
+        h = np.diff(self.t)[:, None, None]
+        p, v, a = self.positions, self.velocities, self.accelerations
+        predicted = 0.5 * h * (v[1:] + v[:-1]) - h**2 / 12.0 * (a[1:] - a[:-1])
+        residual = np.linalg.norm(np.diff(p, axis=0) - predicted, axis=2)
+        return residual.max(axis=0)
+
+    def resample(self, t_new: np.ndarray) -> ExportTrajectory:
+        """The trajectory at new times inside ``[t[0], t[-1]]``, by quintic Hermite interpolation.
+
+        Parameters
+        ----------
+        t_new
+            Strictly increasing times, s, shape ``(M,)``.
+        """
+        t_new = np.asarray(t_new, dtype=float)
+        if t_new.ndim != 1 or t_new.size < 1:
+            raise InputError("expected a 1-D array of times", field="t_new")
+        if t_new[0] < self.t[0] - 1e-9 or t_new[-1] > self.t[-1] + 1e-9:
+            raise InputError(f"times must lie in [{self.t[0]}, {self.t[-1]}] s", field="t_new")
+        t_new = np.clip(t_new, self.t[0], self.t[-1])
+
+        def interp(x: np.ndarray, dx: np.ndarray, ddx: np.ndarray) -> tuple[np.ndarray, ...]:
+            return hermite_resample(self.t, t_new, x, dx, ddx)
+
+        p, v, a = interp(self.positions, self.velocities, self.accelerations)
+        dp, dv, da = interp(self.dog_position, self.dog_velocity, self.dog_acceleration)
+        h, hr, ha = interp(self.heading, self.heading_rate, self.heading_accel)
+        return ExportTrajectory(t=t_new, positions=p, velocities=v, accelerations=a,
+                                dog_position=dp, dog_velocity=dv, dog_acceleration=da,
+                                heading=h, heading_rate=hr, heading_accel=ha)
+
+    def uniform(self, rate_hz: float) -> ExportTrajectory:
+        """Resampled at ``rate_hz`` from ``t[0]``, with ``t[-1]`` appended when off the grid."""
+        step = 1.0 / rate_hz
+        n = int(math.floor(self.duration / step + 1e-9))
+        t_new = self.t[0] + step * np.arange(n + 1)
+        if self.t[-1] - t_new[-1] > 1e-9:
+            t_new = np.append(t_new, self.t[-1])
+        return self.resample(t_new)
+
+
+def hermite_resample(t: np.ndarray, t_new: np.ndarray, x: np.ndarray, dx: np.ndarray,
+                     ddx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quintic Hermite interpolation of samples with their first two derivatives.
+
+    Parameters
+    ----------
+    t
+        Sample times, s, strictly increasing, shape ``(T,)``.
+    t_new
+        Query times inside ``[t[0], t[-1]]``, s, shape ``(M,)``.
+    x, dx, ddx
+        Values and their first and second time derivatives, shape ``(T, ...)``.
+
+    Returns
+    -------
+    Value, first and second derivative at ``t_new``, shape ``(M, ...)`` each.
+    """
+    shape = x.shape[1:]
+    flat = [np.asarray(a, float).reshape(a.shape[0], -1) for a in (x, dx, ddx)]
+    yi = np.stack(flat, axis=1)  # (T, 3 derivatives, channels)
+    poly = BPoly.from_derivatives(t, yi)
+    return tuple(poly(t_new, nu).reshape((t_new.size, *shape))  # type: ignore[return-value]
+                 for nu in (0, 1, 2))
+
+
+def _array(obj: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    field = f"desired.{name}"
+    try:
+        arr = np.asarray(obj, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"expected an array of numbers, got {type(obj).__name__}",
+                         field=field) from None
+    want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+    if arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape,
+                                                                               strict=True)):
+        raise InputError(f"expected shape {want}, got {arr.shape}", field=field)
+    if not np.all(np.isfinite(arr)):
+        k = int(np.argwhere(~np.isfinite(arr))[0][0])
+        raise InputError(f"contains a non-finite value at sample {k}", field=field)
+    return arr
+
+
+def as_export_trajectory(desired: Any) -> ExportTrajectory:
+    """Check a desired trajectory and copy its arrays into an :class:`ExportTrajectory`.
+
+    Raises
+    ------
+    InputError
+        Naming the attribute (``desired.motion.positions``, ...) and what is wrong with it.
+    """
+    if isinstance(desired, ExportTrajectory):
+        return desired
+    for attr in ("t", "dog", "motion"):
+        if not hasattr(desired, attr):
+            raise InputError(f"a desired trajectory needs 't', 'dog' and 'motion'; "
+                             f"{type(desired).__name__} has no '{attr}'", field="desired")
+    t = _array(desired.t, "t", (None,))
+    if t.size < 2:
+        raise InputError(f"need at least 2 samples, got {t.size}", field="desired.t")
+    if np.any(np.diff(t) <= 0.0):
+        k = int(np.argmax(np.diff(t) <= 0.0))
+        raise InputError(f"times must be strictly increasing; t[{k + 1}] = {t[k + 1]} s "
+                         f"follows t[{k}] = {t[k]} s", field="desired.t")
+    T = t.size
+    motion, dog = desired.motion, desired.dog
+    for attr in ("positions", "velocities", "accelerations"):
+        if not hasattr(motion, attr):
+            raise InputError(f"motion has no '{attr}'", field="desired.motion")
+    for attr in ("position", "velocity", "acceleration", "heading", "heading_rate",
+                 "heading_accel"):
+        if not hasattr(dog, attr):
+            raise InputError(f"dog state has no '{attr}'", field="desired.dog")
+    p = _array(motion.positions, "motion.positions", (T, None, 3))
+    if p.shape[1] < 1:
+        raise InputError("no drones in the trajectory", field="desired.motion.positions")
+    n = p.shape[1]
+    v = _array(motion.velocities, "motion.velocities", (T, n, 3))
+    a = _array(motion.accelerations, "motion.accelerations", (T, n, 3))
+    return ExportTrajectory(
+        t=t, positions=p, velocities=v, accelerations=a,
+        dog_position=_array(dog.position, "dog.position", (T, 2)),
+        dog_velocity=_array(dog.velocity, "dog.velocity", (T, 2)),
+        dog_acceleration=_array(dog.acceleration, "dog.acceleration", (T, 2)),
+        heading=_array(dog.heading, "dog.heading", (T,)),
+        heading_rate=_array(dog.heading_rate, "dog.heading_rate", (T,)),
+        heading_accel=_array(dog.heading_accel, "dog.heading_accel", (T,)),
+    )
+
+
+def yaw_profile(traj: ExportTrajectory, yaw: str | Sequence[float] | np.ndarray,
+                *, field: str, allow_none: bool = False
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Yaw of every drone in G (ENU, rad, continuous) and its first two derivatives.
+
+    Parameters
+    ----------
+    yaw
+        ``"heading"``: every drone faces the dog's heading ``theta0(t)``; ``"zero"``: every
+        drone faces G's +x axis; ``"none"`` (when ``allow_none``): not controlled (NaN);
+        or an array of ENU yaws, rad, shape ``(T,)`` (all drones) or ``(T, N)``, at the
+        trajectory's samples (derivatives by finite differences of the unwrapped angle).
+
+    Returns
+    -------
+    yaw, yaw_rate, yaw_accel
+        Shape ``(T, N)`` each; rad, rad/s, rad/s^2.
+    """
+    T, n = traj.t.size, traj.n_agents
+    if isinstance(yaw, str):
+        if yaw == "heading":
+            cols = (traj.heading, traj.heading_rate, traj.heading_accel)
+            return tuple(np.repeat(c[:, None], n, axis=1) for c in cols)  # type: ignore[return-value]
+        if yaw == "zero":
+            z = np.zeros((T, n))
+            return z, z.copy(), z.copy()
+        if yaw == "none" and allow_none:
+            nan = np.full((T, n), np.nan)
+            return nan, nan.copy(), nan.copy()
+        choices = "'heading', 'zero'" + (", 'none'" if allow_none else "")
+        raise ConfigError(f"unknown yaw mode {yaw!r}; expected {choices} or an array of "
+                          "yaws in rad", field=field)
+    try:
+        arr = np.asarray(yaw, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"expected a yaw mode or an array of yaws in rad, got {yaw!r}",
+                          field=field) from None
+    if arr.shape == (T,):
+        arr = np.repeat(arr[:, None], n, axis=1)
+    if arr.shape != (T, n):
+        raise ConfigError(f"expected yaws of shape ({T},) or ({T}, {n}), got {arr.shape}",
+                          field=field)
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError("yaw array contains a non-finite value", field=field)
+    arr = np.unwrap(arr, axis=0)
+    rate = np.gradient(arr, traj.t, axis=0, edge_order=2)
+    accel = np.gradient(rate, traj.t, axis=0, edge_order=2)
+    return arr, rate, accel

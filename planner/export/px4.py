@@ -1,0 +1,500 @@
+"""PX4 offboard export: ``px4_msgs/msg/TrajectorySetpoint`` setpoints per drone, CSV and ROS 2 bag.
+
+Every drone gets the fields of PX4's ``TrajectorySetpoint`` message in PX4's local NED frame
+(see :mod:`planner.export.frames` for the conversion from the planner's ENU world frame):
+``timestamp`` (microseconds), ``position[3]`` (m), ``velocity[3]`` (m/s), ``acceleration[3]``
+(m/s^2), ``jerk[3]`` (m/s^3, NaN unless asked for: PX4 logs it only, and NaN means "not set"),
+``yaw`` (rad, in ``[-pi, pi)``) and ``yawspeed`` (rad/s). Setpoints are resampled from the plan at
+``rate_hz`` by quintic Hermite interpolation (position, velocity, acceleration), so they agree
+with the plan exactly at its own samples and are C2 in between.
+
+Files written into ``out_dir``:
+
+- ``q<i>_trajectory_setpoint.csv``: one row per setpoint, columns in the message's field order
+  and named as PX4's ``ulog2csv`` names them (``timestamp, position[0], ..., yawspeed``);
+  values are the float32 values the message carries.
+- ``rosbag2_trajectory_setpoint/`` (with ``bag=True``): a rosbag2 (metadata version 9, sqlite3
+  or mcap storage) written by the ``rosbags`` package, no ROS install needed. Per drone, topic
+  ``/px4_<i>/fmu/in/trajectory_setpoint`` and, with ``offboard_mode=True``,
+  ``/px4_<i>/fmu/in/offboard_control_mode`` (position, velocity and acceleration control) at the
+  same instants, because PX4 leaves offboard mode when that heartbeat stops.
+  Bag receive times are ``start_time_ns`` plus the plan time.
+- ``px4_export.json``: what was written: frame, origin(s), rate, topics, message definitions.
+
+Namespaces. Drone ``q<i>`` is PX4 instance ``i`` with ROS 2 namespace ``px4_<i>``: PX4's
+multi-vehicle simulation gives instance ``k > 0`` the namespace ``px4_k`` (start instances from
+1, as ``sitl_multiple_run.sh`` does) and on real vehicles ``PX4_UXRCE_DDS_NS`` (or the
+``uxrce_dds_client -n`` option) sets it. A one-drone trajectory uses the un-namespaced
+``/fmu/in/trajectory_setpoint`` of a single vehicle. Pass ``namespaces`` to choose others.
+
+Message definitions follow PX4 1.16 and later (``TrajectorySetpoint`` is versioned,
+``MESSAGE_VERSION = 0``); ``px4_release="1.15"`` or ``"1.14"`` registers the earlier text without
+the constant. The serialised bytes are identical; only the recorded definition and type hash
+differ.
+
+Replay. The bag replays with ``ros2 bag play`` (Jazzy or later reads metadata version 9) once
+the vehicles are armed, airborne at the first setpoint and switched to offboard. The message
+``timestamp`` fields hold plan time plus ``timestamp_offset_us``; a replay node that republishes
+the CSV rows should stamp them with its own clock, as PX4's offboard examples do.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from planner.errors import ConfigError, InputError
+from planner.export._input import as_export_trajectory, hermite_resample, yaw_profile
+from planner.export.frames import (
+    LocalOrigin,
+    enu_to_ned_position,
+    enu_to_ned_vector,
+    enu_to_ned_yaw,
+    enu_to_ned_yawspeed,
+    world_to_origin,
+)
+
+__all__ = [
+    "TRAJECTORY_SETPOINT_TYPE",
+    "OFFBOARD_CONTROL_MODE_TYPE",
+    "CSV_COLUMNS",
+    "Px4Setpoints",
+    "trajectory_setpoint_msg",
+    "offboard_control_mode_msg",
+    "px4_typestore",
+    "topic_names",
+    "px4_setpoints",
+    "write_px4_csv",
+    "read_px4_csv",
+    "write_px4_bag",
+    "export_px4",
+]
+
+TRAJECTORY_SETPOINT_TYPE = "px4_msgs/msg/TrajectorySetpoint"
+OFFBOARD_CONTROL_MODE_TYPE = "px4_msgs/msg/OffboardControlMode"
+
+#: CSV header: the message's fields in order, arrays flattened as PX4's ulog2csv names them.
+CSV_COLUMNS: tuple[str, ...] = (
+    ("timestamp",)
+    + tuple(f"{name}[{k}]" for name in ("position", "velocity", "acceleration", "jerk")
+            for k in range(3))
+    + ("yaw", "yawspeed")
+)
+
+_RELEASES = ("1.14", "1.15", "1.16")
+_STORAGES = ("sqlite3", "mcap")
+BAG_DIR = "rosbag2_trajectory_setpoint"
+MANIFEST = "px4_export.json"
+
+
+def trajectory_setpoint_msg(px4_release: str = "1.16") -> str:
+    """The ``.msg`` text of ``px4_msgs/msg/TrajectorySetpoint`` for a PX4 release.
+
+    From 1.16 the message is versioned (``uint32 MESSAGE_VERSION = 0``); the fields are the
+    same in 1.14, 1.15 and 1.16.
+    """
+    _check_release(px4_release)
+    version = "uint32 MESSAGE_VERSION = 0\n\n" if px4_release == "1.16" else ""
+    return (
+        "# Trajectory setpoint in NED frame\n"
+        "# Input to PID position controller.\n"
+        "# Needs to be kinematically consistent and feasible for smooth flight.\n"
+        "# setting a value to NaN means the state should not be controlled\n\n"
+        f"{version}"
+        "uint64 timestamp # time since system start (microseconds)\n\n"
+        "# NED local world frame\n"
+        "float32[3] position # in meters\n"
+        "float32[3] velocity # in meters/second\n"
+        "float32[3] acceleration # in meters/second^2\n"
+        "float32[3] jerk # in meters/second^3 (for logging only)\n\n"
+        "float32 yaw # euler angle of desired attitude in radians -PI..+PI\n"
+        "float32 yawspeed # angular velocity around NED frame z-axis in radians/second\n"
+    )
+
+
+def offboard_control_mode_msg() -> str:
+    """The ``.msg`` text of ``px4_msgs/msg/OffboardControlMode`` (PX4 1.14 to 1.16)."""
+    return (
+        "# Off-board control mode\n\n"
+        "uint64 timestamp # time since system start (microseconds)\n\n"
+        "bool position\nbool velocity\nbool acceleration\nbool attitude\nbool body_rate\n"
+        "bool thrust_and_torque\nbool direct_actuator\n"
+    )
+
+
+def _check_release(px4_release: str) -> None:
+    if px4_release not in _RELEASES:
+        raise ConfigError(f"unknown PX4 release {px4_release!r}; expected one of "
+                          f"{', '.join(_RELEASES)}", field="px4.px4_release")
+
+
+def px4_typestore(px4_release: str = "1.16") -> Any:
+    """A fresh ``rosbags`` typestore with the two px4_msgs types registered.
+
+    Returns
+    -------
+    rosbags.typesys.store.Typestore
+        ``types[TRAJECTORY_SETPOINT_TYPE]`` and ``types[OFFBOARD_CONTROL_MODE_TYPE]`` are the
+        message classes; ``serialize_cdr`` / ``deserialize_cdr`` convert them.
+    """
+    store = get_typestore(Stores.EMPTY)
+    types = {}
+    types.update(get_types_from_msg(trajectory_setpoint_msg(px4_release),
+                                    TRAJECTORY_SETPOINT_TYPE))
+    types.update(get_types_from_msg(offboard_control_mode_msg(), OFFBOARD_CONTROL_MODE_TYPE))
+    store.register(types)
+    return store
+
+
+def topic_names(n_agents: int, namespaces: Sequence[str] | None = None,
+                suffix: str = "fmu/in/trajectory_setpoint") -> list[str]:
+    """Topic of each drone: ``/px4_<i>/<suffix>``, or ``/<suffix>`` for a single drone.
+
+    Parameters
+    ----------
+    namespaces
+        One ROS 2 namespace per drone (``""`` for none) instead of the default.
+    """
+    if namespaces is None:
+        if n_agents == 1:
+            return [f"/{suffix}"]
+        namespaces = [f"px4_{i + 1}" for i in range(n_agents)]
+    if isinstance(namespaces, str) or len(namespaces) != n_agents:
+        raise ConfigError(f"expected {n_agents} namespaces (one per drone), got "
+                          f"{namespaces!r}", field="px4.namespaces")
+    out = []
+    for k, ns in enumerate(namespaces):
+        if not isinstance(ns, str) or any(c.isspace() for c in ns):
+            raise ConfigError(f"expected a namespace without spaces, got {ns!r}",
+                              field=f"px4.namespaces[{k}]")
+        ns = ns.strip("/")
+        out.append(f"/{ns}/{suffix}" if ns else f"/{suffix}")
+    if len(set(out)) != len(out):
+        raise ConfigError(f"namespaces must differ between drones, got {list(namespaces)!r}",
+                          field="px4.namespaces")
+    return out
+
+
+@dataclass(frozen=True)
+class Px4Setpoints:
+    """One drone's setpoints, exactly what goes into its CSV and its bag topic.
+
+    Attributes
+    ----------
+    agent
+        ``q1``, ``q2``, ...
+    topic
+        ROS 2 topic of its ``TrajectorySetpoint`` messages.
+    t
+        Plan time of each setpoint, s, shape ``(M,)``.
+    timestamp
+        Message ``timestamp``, microseconds (plan time plus the offset), int64, shape ``(M,)``.
+    position, velocity, acceleration, jerk
+        In PX4's local NED frame, shape ``(M, 3)``; m, m/s, m/s^2, m/s^3 (jerk NaN when not
+        exported).
+    yaw, yawspeed
+        NED yaw in ``[-pi, pi)``, rad, and its rate, rad/s, shape ``(M,)``; NaN when yaw is not
+        controlled.
+    origin
+        The local frame these values are expressed in.
+    """
+
+    agent: str
+    topic: str
+    t: np.ndarray
+    timestamp: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+    yaw: np.ndarray
+    yawspeed: np.ndarray
+    origin: LocalOrigin
+
+    def table(self) -> np.ndarray:
+        """The CSV rows, shape ``(M, 18)`` in :data:`CSV_COLUMNS` order, float32-rounded."""
+        cols = [self.position, self.velocity, self.acceleration, self.jerk,
+                self.yaw[:, None], self.yawspeed[:, None]]
+        values = np.hstack(cols).astype(np.float32).astype(float)
+        return np.hstack([self.timestamp[:, None].astype(float), values])
+
+
+def _origins(origin: Any, n: int) -> list[LocalOrigin]:
+    """One origin for all drones, or one per drone."""
+    if origin is None or isinstance(origin, LocalOrigin):
+        return [LocalOrigin.coerce(origin, "px4.origin")] * n
+    if isinstance(origin, np.ndarray):
+        origin = origin.tolist() if origin.ndim == 2 else tuple(origin.tolist())
+    if isinstance(origin, Sequence) and not isinstance(origin, str) and len(origin) > 0 \
+            and all(isinstance(o, (LocalOrigin, Sequence)) and not isinstance(o, str)
+                    for o in origin):
+        if len(origin) != n:
+            raise ConfigError(f"expected one origin for all drones or {n} origins, got "
+                              f"{len(origin)}", field="px4.origin")
+        return [LocalOrigin.coerce(o, f"px4.origin[{k}]") for k, o in enumerate(origin)]
+    return [LocalOrigin.coerce(origin, "px4.origin")] * n
+
+
+def _positive(value: Any, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+            or not math.isfinite(float(value)) or float(value) <= 0.0:
+        raise ConfigError(f"expected a finite number > 0, got {value!r}", field=field)
+    return float(value)
+
+
+def _integer(value: Any, field: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ConfigError(f"expected an integer >= 0, got {value!r}", field=field)
+    return int(value)
+
+
+def px4_setpoints(desired: Any, *, yaw: str | Sequence[float] | np.ndarray = "heading",
+                  rate_hz: float = 50.0,
+                  origin: LocalOrigin | Sequence[float] | Sequence[Any] | None = None,
+                  include_jerk: bool = False, namespaces: Sequence[str] | None = None,
+                  timestamp_offset_us: int = 0) -> list[Px4Setpoints]:
+    """Compute every drone's ``TrajectorySetpoint`` values without writing anything.
+
+    Parameters
+    ----------
+    desired
+        The desired trajectory: ``t`` (T,), ``dog`` (DogState), ``motion`` (AgentMotion in G).
+    yaw
+        ``"heading"`` (face the dog's heading), ``"zero"`` (face G's +x axis, east),
+        ``"none"`` (NaN: PX4 does not control yaw) or ENU yaws, rad, shape ``(T,)`` or
+        ``(T, N)`` at the plan's samples.
+    rate_hz
+        Setpoint rate, Hz (PX4 needs more than 2 Hz in offboard; 50 Hz is typical).
+    origin
+        PX4's local origin in G: one :class:`~planner.export.frames.LocalOrigin` or
+        ``(x, y, z)`` for every drone, or a sequence of N of them (each simulated vehicle's
+        spawn point). Default: G's origin.
+    include_jerk
+        Fill ``jerk`` (finite differences of the plan's accelerations) instead of NaN.
+    namespaces
+        ROS 2 namespaces, one per drone; default ``px4_<i>`` (see the module docstring).
+    timestamp_offset_us
+        Added to the plan time in the ``timestamp`` field, microseconds.
+
+    Returns
+    -------
+    One :class:`Px4Setpoints` per drone, in agent order.
+    """
+    traj = as_export_trajectory(desired)
+    rate_hz = _positive(rate_hz, "px4.rate_hz")
+    offset = _integer(timestamp_offset_us, "px4.timestamp_offset_us")
+    if not isinstance(include_jerk, bool):
+        raise ConfigError(f"expected true or false, got {include_jerk!r}",
+                          field="px4.include_jerk")
+    n = traj.n_agents
+    origins = _origins(origin, n)
+    topics = topic_names(n, namespaces)
+    yaw_g, yaw_rate_g, yaw_acc_g = yaw_profile(traj, yaw, field="px4.yaw", allow_none=True)
+    jerk_g = traj.jerks() if include_jerk else None
+
+    res = traj.uniform(rate_hz)
+    t = res.t
+    yaw_r, yaw_rate_r, _ = hermite_resample(traj.t, t, yaw_g, yaw_rate_g, yaw_acc_g)
+    if jerk_g is not None:
+        # Jerk is not part of the C2 interpolant: interpolate it linearly between samples.
+        jerk_r = np.stack([np.stack([np.interp(t, traj.t, jerk_g[:, i, k]) for k in range(3)],
+                                    -1) for i in range(n)], 1)
+    stamps = offset + np.rint((t - traj.t[0]) * 1e6).astype(np.int64)
+    out = []
+    for i, name in enumerate(traj.agent_names):
+        o = origins[i]
+        jerk = (enu_to_ned_vector(world_to_origin(jerk_r[:, i], o, is_position=False))
+                if jerk_g is not None else np.full((t.size, 3), np.nan))
+        out.append(Px4Setpoints(
+            agent=name, topic=topics[i], t=t.copy(), timestamp=stamps.copy(),
+            position=enu_to_ned_position(res.positions[:, i], o),
+            velocity=enu_to_ned_vector(world_to_origin(res.velocities[:, i], o,
+                                                       is_position=False)),
+            acceleration=enu_to_ned_vector(world_to_origin(res.accelerations[:, i], o,
+                                                           is_position=False)),
+            jerk=jerk,
+            yaw=enu_to_ned_yaw(yaw_r[:, i], o),
+            yawspeed=enu_to_ned_yawspeed(yaw_rate_r[:, i]),
+            origin=o,
+        ))
+    return out
+
+
+def write_px4_csv(setpoints: Px4Setpoints, path: str | Path) -> Path:
+    """Write one drone's setpoints as CSV (header :data:`CSV_COLUMNS`); returns the path."""
+    path = Path(path)
+    fmt = ["%d"] + ["%.9g"] * (len(CSV_COLUMNS) - 1)
+    np.savetxt(path, setpoints.table() + 0.0, fmt=fmt, delimiter=",", header=",".join(CSV_COLUMNS),
+               comments="")
+    return path
+
+
+def read_px4_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a CSV written by :func:`write_px4_csv`.
+
+    Returns
+    -------
+    ``timestamp`` (M,) int64 microseconds; ``position``, ``velocity``, ``acceleration``,
+    ``jerk`` (M, 3); ``yaw``, ``yawspeed`` (M,).
+
+    Raises
+    ------
+    InputError
+        If the header is not :data:`CSV_COLUMNS`.
+    """
+    path = Path(path)
+    with path.open() as fh:
+        header = fh.readline().strip()
+    if tuple(header.split(",")) != CSV_COLUMNS:
+        raise InputError(f"not a TrajectorySetpoint CSV: header {header[:60]!r}", file=path,
+                         field="header")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    out: dict[str, np.ndarray] = {"timestamp": data[:, 0].astype(np.int64)}
+    for k, name in enumerate(("position", "velocity", "acceleration", "jerk")):
+        out[name] = data[:, 1 + 3 * k:4 + 3 * k]
+    out["yaw"], out["yawspeed"] = data[:, 13], data[:, 14]
+    return out
+
+
+def write_px4_bag(setpoints: Sequence[Px4Setpoints], path: str | Path, *,
+                  storage: str = "sqlite3", offboard_mode: bool = True,
+                  start_time_ns: int = 0, px4_release: str = "1.16") -> Path:
+    """Write all drones' setpoints into one rosbag2 directory at ``path``.
+
+    An existing rosbag2 directory at ``path`` (one holding ``metadata.yaml``) is replaced;
+    any other existing file or folder there is an error.
+
+    Parameters
+    ----------
+    storage
+        ``sqlite3`` (``.db3``, rosbag2's default before Iron) or ``mcap``.
+    offboard_mode
+        Also write ``OffboardControlMode`` (position, velocity, acceleration) beside every
+        setpoint, on ``<namespace>/fmu/in/offboard_control_mode``.
+    start_time_ns
+        Bag receive time of plan time 0 (of the first setpoint), ns.
+    """
+    if storage not in _STORAGES:
+        raise ConfigError(f"unknown bag storage {storage!r}; expected one of "
+                          f"{', '.join(_STORAGES)}", field="px4.storage")
+    start = _integer(start_time_ns, "px4.start_time_ns")
+    path = Path(path)
+    if path.exists():
+        if path.is_dir() and (path / "metadata.yaml").exists():
+            shutil.rmtree(path)
+        else:
+            raise InputError("exists and is not a rosbag2 directory; refusing to overwrite it",
+                             file=path)
+    store = px4_typestore(px4_release)
+    sp_cls = store.types[TRAJECTORY_SETPOINT_TYPE]
+    mode_cls = store.types[OFFBOARD_CONTROL_MODE_TYPE]
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as writer:
+        for sp in setpoints:
+            conn = writer.add_connection(sp.topic, TRAJECTORY_SETPOINT_TYPE, typestore=store)
+            mode_conn = None
+            if offboard_mode:
+                mode_topic = sp.topic.rsplit("/", 1)[0] + "/offboard_control_mode"
+                mode_conn = writer.add_connection(mode_topic, OFFBOARD_CONTROL_MODE_TYPE,
+                                                  typestore=store)
+            t0 = sp.t[0]
+            table = sp.table()[:, 1:].astype(np.float32)
+            for k in range(sp.t.size):
+                row = table[k]
+                log_ns = start + int(round((sp.t[k] - t0) * 1e9))
+                stamp = int(sp.timestamp[k])
+                msg = sp_cls(timestamp=stamp, position=row[0:3].copy(),
+                             velocity=row[3:6].copy(), acceleration=row[6:9].copy(),
+                             jerk=row[9:12].copy(), yaw=float(row[12]),
+                             yawspeed=float(row[13]))
+                writer.write(conn, log_ns, store.serialize_cdr(msg, TRAJECTORY_SETPOINT_TYPE))
+                if mode_conn is not None:
+                    mode = mode_cls(timestamp=stamp, position=True, velocity=True,
+                                    acceleration=True, attitude=False, body_rate=False,
+                                    thrust_and_torque=False, direct_actuator=False)
+                    writer.write(mode_conn, log_ns,
+                                 store.serialize_cdr(mode, OFFBOARD_CONTROL_MODE_TYPE))
+    return path
+
+
+def export_px4(desired: Any, out_dir: str | Path, *,
+               yaw: str | Sequence[float] | np.ndarray = "heading", rate_hz: float = 50.0,
+               bag: bool = True,
+               origin: LocalOrigin | Sequence[float] | Sequence[Any] | None = None,
+               include_jerk: bool = False, namespaces: Sequence[str] | None = None,
+               storage: str = "sqlite3", offboard_mode: bool = True,
+               timestamp_offset_us: int = 0, start_time_ns: int = 0,
+               px4_release: str = "1.16") -> list[Path]:
+    """Write PX4 offboard setpoints for every drone: CSVs, a ROS 2 bag and a manifest.
+
+    See the module docstring for the files, the frame and the topic names, and
+    :func:`px4_setpoints` and :func:`write_px4_bag` for the parameters.
+
+    Returns
+    -------
+    Paths written: the CSVs in agent order, then the bag directory (if ``bag``), then
+    ``px4_export.json``.
+
+    Raises
+    ------
+    InputError, ConfigError
+        Bad trajectory arrays or options, naming the field.
+    """
+    if not isinstance(bag, bool):
+        raise ConfigError(f"expected true or false, got {bag!r}", field="px4.bag")
+    _check_release(px4_release)
+    if storage not in _STORAGES:
+        raise ConfigError(f"unknown bag storage {storage!r}; expected one of "
+                          f"{', '.join(_STORAGES)}", field="px4.storage")
+    setpoints = px4_setpoints(desired, yaw=yaw, rate_hz=rate_hz, origin=origin,
+                              include_jerk=include_jerk, namespaces=namespaces,
+                              timestamp_offset_us=timestamp_offset_us)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [write_px4_csv(sp, out_dir / f"{sp.agent}_trajectory_setpoint.csv")
+             for sp in setpoints]
+    if bag:
+        paths.append(write_px4_bag(setpoints, out_dir / BAG_DIR, storage=storage,
+                                   offboard_mode=offboard_mode, start_time_ns=start_time_ns,
+                                   px4_release=px4_release))
+    manifest = {
+        "format": "px4_msgs/msg/TrajectorySetpoint",
+        "frame": "PX4 local NED: x_ned = y_enu, y_ned = x_enu, z_ned = -z_enu, "
+                 "yaw_ned = wrap(pi/2 - yaw_enu)",
+        "px4_release": px4_release,
+        "rate_hz": float(rate_hz),
+        "n_setpoints": int(setpoints[0].t.size),
+        "duration_s": float(setpoints[0].t[-1] - setpoints[0].t[0]),
+        "yaw": yaw if isinstance(yaw, str) else "array",
+        "jerk": "finite differences" if include_jerk else "NaN (not set)",
+        "timestamp_offset_us": int(timestamp_offset_us),
+        "drones": [
+            {"agent": sp.agent, "csv": f"{sp.agent}_trajectory_setpoint.csv",
+             "topic": sp.topic,
+             "offboard_control_mode_topic": (sp.topic.rsplit("/", 1)[0]
+                                             + "/offboard_control_mode") if bag and
+             offboard_mode else None,
+             "origin_enu_m": list(sp.origin.position), "origin_yaw_rad": sp.origin.yaw,
+             "first_position_ned_m": [float(v) for v in sp.position[0]]}
+            for sp in setpoints
+        ],
+        "bag": ({"path": BAG_DIR, "storage": storage, "rosbag2_version": 9,
+                 "start_time_ns": int(start_time_ns)} if bag else None),
+        "message_definitions": {
+            TRAJECTORY_SETPOINT_TYPE: trajectory_setpoint_msg(px4_release),
+            OFFBOARD_CONTROL_MODE_TYPE: offboard_control_mode_msg(),
+        },
+    }
+    manifest_path = out_dir / MANIFEST
+    manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+    paths.append(manifest_path)
+    return paths
