@@ -122,11 +122,19 @@ def _paper_mixed(team: Team | None = None) -> Scenario:
                     metadata={"paper": "Table II"})
 
 
+def _narrow_gap(**kwargs: Any) -> Scenario:
+    from environments.generators import narrow_gap
+
+    return narrow_gap(**kwargs)
+
+
 def builtin_registry() -> Registry:
     """A fresh registry with every built-in scenario."""
     reg = Registry()
     reg.register("paper-hardware-v0", _paper_hardware, _paper_hardware().description)
     reg.register("paper-mixed-v0", _paper_mixed, _paper_mixed().description)
+    reg.register("narrow-gap-v0", _narrow_gap,
+                 "Wall across the flight volume with one gap (width, offset, gap_length)")
     return reg
 
 

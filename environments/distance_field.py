@@ -1,0 +1,306 @@
+"""A 2-D signed distance field at the flight altitude, for the optimiser's obstacle constraint.
+
+The field holds, on a regular grid over a region of the plane ``z = const``, the exact signed
+distance (m, negative inside) from each node to the obstacles' cross-section at that altitude
+(:meth:`environments.scene.Scene.footprint`). Between nodes it is interpolated, bilinearly in
+NumPy (:meth:`DistanceField2D.__call__`) and bilinearly or with a cubic B-spline in CasADi
+(:meth:`DistanceField2D.casadi`).
+
+Error. The signed distance is 1-Lipschitz, so bilinear interpolation of exact node values is off
+by at most ``resolution / sqrt(2)`` (the distance from a cell's centre to its corners). The cubic
+B-spline has no such proof; the tests measure it against exact shapely distances and it stays
+below the same figure. ``error_bound`` states ``resolution / sqrt(2)`` plus the tolerance of the
+cross-section (circles are approximated by circumscribed polygons, which only ever makes the
+field smaller, i.e. conservative). A planner that wants a guarantee adds ``error_bound`` to its
+required clearance; the final word is always the dense FCL check.
+
+Outside its grid the field is continued conservatively: the value at the nearest grid point
+minus the distance to it (again by the Lipschitz bound).
+
+The field sees only what crosses the plane ``z``: an obstacle whose top is just below the
+flight altitude is not in it. That is what the 3-D FCL verification is for.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planner.errors import SceneError
+
+__all__ = ["DistanceField2D", "signed_distance_2d", "FAR"]
+
+#: Value of the field where there is no obstacle in the plane at all, m.
+FAR = 1.0e3
+
+# Smoothing length, m, of the distance to the grid outside it (keeps the CasADi gradient
+# defined on the grid's border).
+_EPS = 1.0e-6
+
+
+def signed_distance_2d(geometry: Any, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Exact signed distance from points to a planar shapely geometry (negative inside).
+
+    Parameters
+    ----------
+    geometry
+        Polygonal shapely geometry (``Polygon``/``MultiPolygon``/collection), m.
+    x, y
+        Coordinates, any equal shapes, m.
+
+    Returns
+    -------
+    Array of the shape of ``x``, m; ``FAR`` everywhere when the geometry is empty.
+    """
+    import shapely
+
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if geometry is None or geometry.is_empty:
+        return np.full(x.shape, FAR)
+    # The distance to the boundary is the unsigned distance both inside and outside; an
+    # STRtree of the boundary's segments makes the nearest query logarithmic in their number.
+    coords = []
+    for ring in shapely.get_parts(shapely.boundary(shapely.get_parts(geometry))):
+        for line in shapely.get_parts(ring):
+            c = shapely.get_coordinates(line)
+            if len(c) >= 2:
+                coords.append(np.stack([c[:-1], c[1:]], axis=1))
+    seg = np.concatenate(coords, axis=0)
+    tree = shapely.STRtree(shapely.linestrings(seg))
+    pts = shapely.points(np.column_stack([x.ravel(), y.ravel()]))
+    _, dist = tree.query_nearest(pts, return_distance=True, all_matches=False)
+    shapely.prepare(geometry)
+    inside = shapely.contains_xy(geometry, x.ravel(), y.ravel())
+    return np.where(inside, -dist, dist).reshape(x.shape)
+
+
+@dataclass(frozen=True, eq=False)
+class DistanceField2D:
+    """Signed distance (m, negative inside obstacles) on a regular grid in the plane ``z``.
+
+    Parameters
+    ----------
+    xs
+        Grid coordinates along x, strictly increasing and evenly spaced, shape ``(nx,)``, m,
+        ``nx >= 4``.
+    ys
+        Grid coordinates along y, likewise, shape ``(ny,)``, m.
+    values
+        Signed distance at the nodes, shape ``(nx, ny)`` (``values[i, j]`` at
+        ``(xs[i], ys[j])``), m, finite.
+    z
+        Altitude of the plane, m.
+    error_bound
+        Stated worst-case error of the interpolated field against the exact geometry, m.
+        ``None``: ``resolution / sqrt(2)`` (the bilinear bound for exact node values).
+    """
+
+    xs: np.ndarray
+    ys: np.ndarray
+    values: np.ndarray
+    z: float = 1.5
+    error_bound: float | None = None
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        xs = np.asarray(self.xs, dtype=float).ravel()
+        ys = np.asarray(self.ys, dtype=float).ravel()
+        v = np.asarray(self.values, dtype=float)
+        for name, a in (("xs", xs), ("ys", ys)):
+            if a.size < 4:
+                raise SceneError(f"need at least 4 grid coordinates, got {a.size}",
+                                 field=f"distance_field.{name}")
+            if not np.all(np.isfinite(a)):
+                raise SceneError("grid coordinates must be finite", field=f"distance_field.{name}")
+            step = np.diff(a)
+            if np.any(step <= 0.0):
+                raise SceneError("grid coordinates must be strictly increasing",
+                                 field=f"distance_field.{name}")
+            if np.ptp(step) > 1e-6 * max(abs(step[0]), 1e-12) + 1e-9:
+                raise SceneError("grid coordinates must be evenly spaced",
+                                 field=f"distance_field.{name}")
+        if v.shape != (xs.size, ys.size):
+            raise SceneError(f"values must have shape (nx, ny) = ({xs.size}, {ys.size}), got "
+                             f"{v.shape}", field="distance_field.values")
+        if not np.all(np.isfinite(v)):
+            raise SceneError("values must be finite", field="distance_field.values")
+        if not math.isfinite(float(self.z)):
+            raise SceneError(f"z must be finite, got {self.z!r}", field="distance_field.z")
+        h = max(float(xs[1] - xs[0]), float(ys[1] - ys[0]))
+        bound = h / math.sqrt(2.0) if self.error_bound is None else float(self.error_bound)
+        if not math.isfinite(bound) or bound < 0.0:
+            raise SceneError(f"error_bound must be finite and >= 0 m, got {bound!r}",
+                             field="distance_field.error_bound")
+        xs.setflags(write=False)
+        ys.setflags(write=False)
+        v = v.copy()
+        v.setflags(write=False)
+        object.__setattr__(self, "xs", xs)
+        object.__setattr__(self, "ys", ys)
+        object.__setattr__(self, "values", v)
+        object.__setattr__(self, "z", float(self.z))
+        object.__setattr__(self, "error_bound", bound)
+
+    # -- construction from geometry ------------------------------------------------------------
+    @classmethod
+    def from_footprint(cls, footprint: Any, z: float, region: tuple[float, float, float, float],
+                       resolution: float = 0.05, footprint_tolerance: float = 0.0
+                       ) -> DistanceField2D:
+        """Field of a planar shapely geometry (the obstacles' cross-section at altitude ``z``).
+
+        Parameters
+        ----------
+        footprint
+            Shapely geometry, m (may be empty).
+        z
+            Altitude it belongs to, m.
+        region
+            ``(xmin, ymin, xmax, ymax)``, m; the grid covers it (rounded outwards to whole
+            cells).
+        resolution
+            Grid spacing, m, > 0.
+        footprint_tolerance
+            How far the footprint may lie outside the true cross-section, m (added to the
+            error bound).
+        """
+        res = float(resolution)
+        if not math.isfinite(res) or res <= 0.0:
+            raise SceneError(f"resolution must be > 0 m, got {resolution!r}",
+                             field="distance_field.resolution")
+        try:
+            x0, y0, x1, y1 = (float(v) for v in region)
+        except (TypeError, ValueError):
+            raise SceneError(f"region must be (xmin, ymin, xmax, ymax), got {region!r}",
+                             field="distance_field.region") from None
+        if not all(map(math.isfinite, (x0, y0, x1, y1))) or x1 <= x0 or y1 <= y0:
+            raise SceneError(f"region must be finite with xmin < xmax and ymin < ymax, got "
+                             f"{region!r}", field="distance_field.region")
+        nx = max(4, int(math.ceil((x1 - x0) / res - 1e-9)) + 1)
+        ny = max(4, int(math.ceil((y1 - y0) / res - 1e-9)) + 1)
+        if nx * ny > 25_000_000:
+            raise SceneError(f"a grid of {nx} x {ny} nodes is too large; use a coarser "
+                             "resolution or a smaller region", field="distance_field.resolution")
+        xs = x0 + res * np.arange(nx)
+        ys = y0 + res * np.arange(ny)
+        X, Y = np.meshgrid(xs, ys, indexing="ij")
+        values = signed_distance_2d(footprint, X, Y)
+        return cls(xs, ys, values, z=z,
+                   error_bound=res / math.sqrt(2.0) + float(footprint_tolerance))
+
+    @classmethod
+    def from_scene(cls, scene: Any, z: float,
+                   region: tuple[float, float, float, float] | None = None,
+                   resolution: float = 0.05) -> DistanceField2D:
+        """Field of a scene's obstacles at altitude ``z``.
+
+        Parameters
+        ----------
+        scene
+            An :class:`environments.scene.Scene`.
+        z
+            Altitude, m.
+        region
+            ``(xmin, ymin, xmax, ymax)``, m; ``None``: the scene's bounds, or the obstacles'
+            extent plus 2 m when it has none.
+        resolution
+            Grid spacing, m.
+        """
+        if region is None:
+            region = scene.default_region()
+        return cls.from_footprint(scene.footprint(z), z, region, resolution,
+                                  footprint_tolerance=scene.footprint_tolerance)
+
+    # -- properties ----------------------------------------------------------------------------
+    @property
+    def resolution(self) -> float:
+        """Grid spacing, m (the larger of the two axes)."""
+        return max(float(self.xs[1] - self.xs[0]), float(self.ys[1] - self.ys[0]))
+
+    @property
+    def region(self) -> tuple[float, float, float, float]:
+        """``(xmin, ymin, xmax, ymax)`` covered by the grid, m."""
+        return (float(self.xs[0]), float(self.ys[0]), float(self.xs[-1]), float(self.ys[-1]))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(nx, ny)``."""
+        return self.values.shape
+
+    # -- evaluation ----------------------------------------------------------------------------
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        """Bilinear interpolation (the same numbers as ``casadi("linear")``).
+
+        Parameters
+        ----------
+        xy
+            Points, shape ``(K, 2)`` (or ``(2,)``), m.
+
+        Returns
+        -------
+        Shape ``(K,)``, m.
+        """
+        p = np.asarray(xy, dtype=float)
+        if p.ndim == 1:
+            p = p[None, :]
+        if p.ndim != 2 or p.shape[1] != 2:
+            raise SceneError(f"expected points of shape (K, 2), got {p.shape}", field="xy")
+        xs, ys, v = self.xs, self.ys, self.values
+        cx = np.clip(p[:, 0], xs[0], xs[-1])
+        cy = np.clip(p[:, 1], ys[0], ys[-1])
+        hx, hy = xs[1] - xs[0], ys[1] - ys[0]
+        i = np.clip(np.floor((cx - xs[0]) / hx).astype(int), 0, xs.size - 2)
+        j = np.clip(np.floor((cy - ys[0]) / hy).astype(int), 0, ys.size - 2)
+        tx = (cx - xs[i]) / hx
+        ty = (cy - ys[j]) / hy
+        val = ((1 - tx) * (1 - ty) * v[i, j] + tx * (1 - ty) * v[i + 1, j]
+               + (1 - tx) * ty * v[i, j + 1] + tx * ty * v[i + 1, j + 1])
+        out = np.hypot(p[:, 0] - cx, p[:, 1] - cy)
+        return val - np.sqrt(out * out + _EPS * _EPS) + _EPS
+
+    def gradient(self, xy: np.ndarray) -> np.ndarray:
+        """Central-difference gradient of :meth:`__call__`, shape ``(K, 2)``, 1/1."""
+        p = np.atleast_2d(np.asarray(xy, dtype=float))
+        h = 1e-6
+        ex = np.array([h, 0.0])
+        ey = np.array([0.0, h])
+        return np.column_stack([(self(p + ex) - self(p - ex)) / (2 * h),
+                                (self(p + ey) - self(p - ey)) / (2 * h)])
+
+    def casadi(self, method: str = "bspline") -> Any:
+        """A CasADi Function ``sdf`` mapping ``(x, y)`` (a 2-vector, m) to the distance, m.
+
+        Parameters
+        ----------
+        method
+            ``"bspline"`` (cubic, C2; about 0.5 s to build for 200 x 200) or ``"linear"``.
+
+        Notes
+        -----
+        The Function is built once per method and cached on the instance.
+        """
+        import casadi as ca
+
+        if method not in ("bspline", "linear"):
+            raise SceneError(f"method must be 'bspline' or 'linear', got {method!r}",
+                             field="distance_field.method")
+        if method in self._cache:
+            return self._cache[method]
+        grid = ca.interpolant(f"sdf_{method}_grid", method, [self.xs, self.ys],
+                              self.values.ravel(order="F"))
+        p = ca.MX.sym("xy", 2)
+        xc = ca.fmin(ca.fmax(p[0], self.xs[0]), self.xs[-1])
+        yc = ca.fmin(ca.fmax(p[1], self.ys[0]), self.ys[-1])
+        outside = ca.sqrt((p[0] - xc) ** 2 + (p[1] - yc) ** 2 + _EPS * _EPS) - _EPS
+        fn = ca.Function("sdf", [p], [grid(ca.vertcat(xc, yc)) - outside], ["xy"], ["distance"])
+        self._cache[method] = fn
+        return fn
+
+    def evaluate(self, xy: np.ndarray, method: str = "linear") -> np.ndarray:
+        """Evaluate through the CasADi Function ``method`` (vectorised), shape ``(K,)``, m."""
+        p = np.atleast_2d(np.asarray(xy, dtype=float))
+        fn = self.casadi(method)
+        return np.asarray(fn.map(p.shape[0])(p.T)).ravel()

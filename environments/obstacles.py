@@ -1,0 +1,289 @@
+"""Typed obstacles of a scene (DESIGN.md section 4) and their collision solids.
+
+Each obstacle knows two things: the solids it is made of (for the FCL world,
+:mod:`environments.collision`) and its cross-section at an altitude (a shapely geometry, for the
+distance field and the plots). Coordinates are in G, metres; yaw in radians about z.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from environments.collision import BoxSolid, CylinderSolid, MeshSolid, PrismSolid, Solid
+from planner.errors import SceneError
+
+__all__ = ["Box", "Cylinder", "Prism", "Mesh", "OccupancyGrid", "Obstacle", "CIRCLE_SEGMENTS"]
+
+#: Segments per quarter circle of a cylinder's cross-section polygon.
+CIRCLE_SEGMENTS = 32
+
+
+def _vec(name: str, value: Any, n: int) -> tuple[float, ...]:
+    try:
+        v = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        raise SceneError(f"expected {n} numbers, got {value!r}", field=name) from None
+    if len(v) != n:
+        raise SceneError(f"expected {n} numbers, got {len(v)}: {list(v)}", field=name)
+    if not all(map(math.isfinite, v)):
+        raise SceneError(f"expected finite numbers, got {list(v)}", field=name)
+    return v
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box standing on its own axes, rotated by ``yaw`` about z.
+
+    Attributes
+    ----------
+    center
+        Centre ``(x, y, z)``, m.
+    size
+        Edge lengths ``(sx, sy, sz)``, m, each > 0.
+    yaw
+        Rotation about z, rad.
+    """
+
+    center: tuple[float, float, float]
+    size: tuple[float, float, float]
+    yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", _vec("center", self.center, 3))
+        object.__setattr__(self, "size", _vec("size", self.size, 3))
+        if min(self.size) <= 0.0:
+            raise SceneError(f"sizes must be > 0 m, got {list(self.size)}", field="size")
+        if not math.isfinite(float(self.yaw)):
+            raise SceneError(f"expected a finite angle in rad, got {self.yaw!r}", field="yaw")
+        object.__setattr__(self, "yaw", float(self.yaw))
+
+    kind = "box"
+    footprint_tolerance = 0.0
+
+    def solids(self) -> list[Solid]:
+        return [BoxSolid(self.center, self.size, self.yaw)]
+
+    def section(self, z: float) -> Any:
+        import shapely
+        from shapely import affinity
+
+        if abs(z - self.center[2]) > 0.5 * self.size[2]:
+            return shapely.Polygon()
+        hx, hy = 0.5 * self.size[0], 0.5 * self.size[1]
+        poly = shapely.box(-hx, -hy, hx, hy)
+        poly = affinity.rotate(poly, self.yaw, origin=(0.0, 0.0), use_radians=True)
+        return affinity.translate(poly, self.center[0], self.center[1])
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """A vertical cylinder.
+
+    Attributes
+    ----------
+    center
+        Centre ``(x, y, z)`` half-way up, m.
+    radius
+        m, > 0.
+    height
+        m, > 0.
+    """
+
+    center: tuple[float, float, float]
+    radius: float
+    height: float
+
+    kind = "cylinder"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", _vec("center", self.center, 3))
+        for name in ("radius", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise SceneError(f"expected a finite number in m, got {v!r}", field=name)
+            if v <= 0.0:
+                raise SceneError(f"must be > 0 m, got {v!r}", field=name)
+            object.__setattr__(self, name, float(v))
+
+    @property
+    def footprint_tolerance(self) -> float:
+        """How far the circumscribed polygon reaches beyond the circle, m."""
+        return self.radius * (1.0 / math.cos(math.pi / (4 * CIRCLE_SEGMENTS)) - 1.0)
+
+    def solids(self) -> list[Solid]:
+        return [CylinderSolid(self.center, self.radius, self.height)]
+
+    def section(self, z: float) -> Any:
+        import shapely
+
+        if abs(z - self.center[2]) > 0.5 * self.height:
+            return shapely.Polygon()
+        # Circumscribed polygon: the cross-section never comes out smaller than the circle.
+        r = self.radius / math.cos(math.pi / (4 * CIRCLE_SEGMENTS))
+        a = (np.arange(4 * CIRCLE_SEGMENTS) + 0.5) * (2 * math.pi / (4 * CIRCLE_SEGMENTS))
+        return shapely.Polygon(np.column_stack([self.center[0] + r * np.cos(a),
+                                                self.center[1] + r * np.sin(a)]))
+
+
+@dataclass(frozen=True)
+class Prism:
+    """A polygon extruded from ``z[0]`` to ``z[1]``.
+
+    Attributes
+    ----------
+    polygon
+        Vertices ``((x, y), ...)``, m, at least 3, a simple polygon (either orientation).
+    z
+        ``(zmin, zmax)``, m, ``zmax > zmin``.
+    """
+
+    polygon: tuple[tuple[float, float], ...]
+    z: tuple[float, float]
+
+    kind = "prism"
+    footprint_tolerance = 0.0
+
+    def __post_init__(self) -> None:
+        import shapely
+
+        try:
+            pts = [tuple(p) for p in self.polygon]
+        except TypeError:
+            raise SceneError(f"expected a list of [x, y], got {self.polygon!r}",
+                             field="polygon") from None
+        pts = [_vec(f"polygon[{k}]", p, 2) for k, p in enumerate(pts)]
+        if len(pts) < 3:
+            raise SceneError(f"a polygon needs at least 3 vertices, got {len(pts)}",
+                             field="polygon")
+        z = _vec("z", self.z, 2)
+        if z[1] <= z[0]:
+            raise SceneError(f"need z = [zmin, zmax] with zmax > zmin, got {list(z)}", field="z")
+        poly = shapely.Polygon(pts)
+        if not poly.is_valid or poly.area <= 0.0:
+            reason = shapely.is_valid_reason(poly)
+            raise SceneError(f"polygon is not a simple polygon ({reason})", field="polygon")
+        object.__setattr__(self, "polygon", tuple(pts))
+        object.__setattr__(self, "z", z)
+
+    def shape(self) -> Any:
+        """The polygon as a shapely ``Polygon``."""
+        import shapely
+
+        return shapely.Polygon(self.polygon)
+
+    def solids(self) -> list[Solid]:
+        return [PrismSolid(self.shape(), self.z[0], self.z[1])]
+
+    def section(self, z: float) -> Any:
+        import shapely
+
+        if not self.z[0] <= z <= self.z[1]:
+            return shapely.Polygon()
+        return self.shape()
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A closed triangle mesh in G (already scaled, rotated and translated).
+
+    Attributes
+    ----------
+    mesh
+        A watertight ``trimesh.Trimesh``.
+    file
+        Where it came from (for messages), or None.
+    """
+
+    mesh: Any
+    file: str | None = None
+
+    kind = "mesh"
+    footprint_tolerance = 0.0
+
+    def __post_init__(self) -> None:
+        if len(self.mesh.faces) == 0:
+            raise SceneError("mesh has no triangles", file=self.file, field="file")
+        if not self.mesh.is_watertight:
+            raise SceneError("mesh is not watertight (closed), so its inside is undefined; "
+                             "close its holes", file=self.file, field="file")
+
+    def solids(self) -> list[Solid]:
+        return [MeshSolid(self.mesh)]
+
+    def section(self, z: float) -> Any:
+        import shapely
+
+        lo, hi = self.mesh.bounds
+        if not lo[2] <= z <= hi[2]:
+            return shapely.Polygon()
+        path = self.mesh.section(plane_origin=[0.0, 0.0, z], plane_normal=[0.0, 0.0, 1.0])
+        if path is None:
+            return shapely.Polygon()
+        planar, to_3d = path.to_2D()
+        polys = planar.polygons_full
+        if not polys:
+            return shapely.Polygon()
+        # to_2D picks its own planar frame; map back to G's xy with its transform.
+        m = np.asarray(to_3d)
+        out = [shapely.affinity.affine_transform(p, [m[0, 0], m[0, 1], m[1, 0], m[1, 1],
+                                                     m[0, 3], m[1, 3]]) for p in polys]
+        return shapely.union_all(out)
+
+
+@dataclass(frozen=True, eq=False)
+class OccupancyGrid:
+    """An occupancy grid map extruded to a wall height (see :mod:`environments.occupancy`).
+
+    Attributes
+    ----------
+    rectangles
+        Occupied space as axis-aligned rectangles in the map frame ``(x0, y0, x1, y1)``, m,
+        shape ``(R, 4)``.
+    origin
+        The map's origin ``(x, y, yaw)`` in G (m, m, rad): the map frame is rotated by yaw.
+    height
+        Wall height, m: the solids span ``z in [0, height]``.
+    file
+        The map YAML, for messages.
+    """
+
+    rectangles: np.ndarray
+    origin: tuple[float, float, float]
+    height: float
+    file: str | None = None
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    kind = "occupancy_grid"
+    footprint_tolerance = 0.0
+
+    def solids(self) -> list[Solid]:
+        ox, oy, yaw = self.origin
+        c, s = math.cos(yaw), math.sin(yaw)
+        out: list[Solid] = []
+        for x0, y0, x1, y1 in np.asarray(self.rectangles, float):
+            cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+            out.append(BoxSolid((ox + c * cx - s * cy, oy + s * cx + c * cy, 0.5 * self.height),
+                                (x1 - x0, y1 - y0, self.height), yaw))
+        return out
+
+    def section(self, z: float) -> Any:
+        import shapely
+        from shapely import affinity
+
+        if not 0.0 <= z <= self.height:
+            return shapely.Polygon()
+        if "union" not in self._cache:
+            r = np.asarray(self.rectangles, float)
+            boxes = shapely.box(r[:, 0], r[:, 1], r[:, 2], r[:, 3]) if len(r) else []
+            u = shapely.union_all(boxes) if len(r) else shapely.Polygon()
+            ox, oy, yaw = self.origin
+            u = affinity.rotate(u, yaw, origin=(0.0, 0.0), use_radians=True)
+            self._cache["union"] = affinity.translate(u, ox, oy)
+        return self._cache["union"]
+
+
+Obstacle = Box | Cylinder | Prism | Mesh | OccupancyGrid

@@ -1,0 +1,148 @@
+"""CollisionWorld against analytic distances (boxes, cylinders) and trimesh (meshes)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+import trimesh
+
+from environments.collision import (
+    BoxSolid,
+    CollisionWorld,
+    CylinderSolid,
+    MeshSolid,
+    PrismSolid,
+)
+from planner.errors import SceneError
+
+
+def box_sdf(p, center, size, yaw=0.0):
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = p - np.asarray(center)
+    q = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]])
+    q = np.abs(q) - 0.5 * np.asarray(size)
+    return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+
+
+def cyl_sdf(p, center, radius, height):
+    d = p - np.asarray(center)
+    q = np.column_stack([np.hypot(d[:, 0], d[:, 1]) - radius, np.abs(d[:, 2]) - 0.5 * height])
+    return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+
+
+@pytest.fixture(scope="module")
+def world():
+    return CollisionWorld([BoxSolid((1.0, 0.0, 1.5), (2.0, 1.0, 3.0), 0.3),
+                           CylinderSolid((5.0, 0.5, 1.0), 0.5, 2.0)])
+
+
+def test_box_and_cylinder_match_analytic_distance(world):
+    rng = np.random.default_rng(0)
+    p = rng.uniform([-1.5, -2.0, -1.0], [7.0, 2.5, 4.0], (400, 3))
+    r = 0.25
+    exact = np.minimum(box_sdf(p, (1.0, 0.0, 1.5), (2.0, 1.0, 3.0), 0.3),
+                       cyl_sdf(p, (5.0, 0.5, 1.0), 0.5, 2.0)) - r
+    res = world.distance(p, r)
+    assert np.any(exact < 0) and np.any(exact > 0)
+    np.testing.assert_allclose(res.distance, exact, atol=1e-6)
+    # The witness lies on the nearest obstacle's surface at the reported distance.
+    dist_to_witness = np.linalg.norm(res.witness - p, axis=1)
+    np.testing.assert_allclose(dist_to_witness, np.abs(exact + r), atol=1e-5)
+    nearest = np.where(box_sdf(p, (1.0, 0.0, 1.5), (2.0, 1.0, 3.0), 0.3)
+                       < cyl_sdf(p, (5.0, 0.5, 1.0), 0.5, 2.0), 0, 1)
+    assert np.array_equal(res.obstacle, nearest)
+
+
+def test_owner_indices_map_solids_to_obstacles():
+    w = CollisionWorld([BoxSolid((0, 0, 0), (1, 1, 1)), BoxSolid((5, 0, 0), (1, 1, 1))],
+                       owners=[7, 7])
+    assert w.distance(np.array([[5.0, 2.0, 0.0]])).obstacle.tolist() == [7]
+    with pytest.raises(SceneError, match="one owner per solid"):
+        CollisionWorld([BoxSolid((0, 0, 0), (1, 1, 1))], owners=[0, 1])
+
+
+def test_mesh_matches_trimesh_proximity_signed():
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    mesh.apply_translation([0.0, 0.0, 1.5])
+    w = CollisionWorld([MeshSolid(mesh)])
+    rng = np.random.default_rng(1)
+    p = rng.uniform([-2, -2, -0.5], [2, 2, 3.5], (300, 3))
+    # trimesh's signed_distance is positive inside: flip it to our convention.
+    exact = -trimesh.proximity.signed_distance(mesh, p)
+    assert np.any(exact < 0)
+    np.testing.assert_allclose(w.distance(p).distance, exact, atol=1e-4)
+
+
+def test_prism_is_solid_with_exact_depth():
+    poly = shapely.Polygon([(0, 0), (4, 0), (4, 1), (1, 1), (1, 3), (0, 3)])  # an L
+    w = CollisionWorld([PrismSolid(poly, 0.0, 2.0)])
+    p = np.array([[0.5, 2.0, 1.0], [0.5, 0.5, 1.9], [2.0, 2.0, 1.0], [2.0, 0.5, 3.0]])
+    d = w.distance(p).distance
+    np.testing.assert_allclose(d, [-0.5, -0.1, 1.0, 1.0], atol=1e-9)
+
+
+def test_swept_distance_catches_thin_wall_between_samples():
+    wall = CollisionWorld([BoxSolid((0.0, 0.0, 1.5), (0.02, 10.0, 3.0))])
+    p0 = np.array([[-0.5, 0.0, 1.5]])
+    p1 = np.array([[0.5, 0.0, 1.5]])
+    r = 0.25
+    # Both samples are clear of the wall ...
+    assert np.all(wall.distance(np.vstack([p0, p1]), r).distance > 0.2)
+    # ... but the sphere passes straight through it.
+    swept = wall.swept_distance(p0, p1, r)
+    assert swept[0] == pytest.approx(-(0.01 + r), abs=SWEEP_TOL)
+    clear = wall.swept_distance(p0, np.array([[-0.3, 2.0, 1.5]]), r)
+    assert clear[0] == pytest.approx(0.3 - 0.01 - r, abs=1e-4)
+
+
+SWEEP_TOL = 0.005  # samples every 5 mm when the capsule touches
+
+
+def test_path_clearance_is_minimum_over_segments():
+    w = CollisionWorld([BoxSolid((2.0, 1.0, 1.0), (1.0, 1.0, 2.0))])
+    path = np.column_stack([np.linspace(0, 4, 5), np.zeros(5), np.ones(5)])
+    pc = w.path_clearance(path, 0.1)
+    assert pc.shape == (4,)
+    # Segment 1.0 -> 2.0 and 2.0 -> 3.0 pass at y = 0, 0.5 below the box face.
+    np.testing.assert_allclose(pc[1:3], 0.4, atol=1e-4)
+    assert pc[0] == pytest.approx(math.hypot(0.5, 0.5) - 0.1, abs=1e-4)
+
+
+def test_empty_world_is_infinitely_far():
+    w = CollisionWorld([])
+    assert w.is_empty
+    res = w.distance(np.zeros((2, 3)), 0.25)
+    assert np.all(np.isinf(res.distance)) and np.all(res.obstacle == -1)
+    assert np.all(np.isinf(w.swept_distance(np.zeros((1, 3)), np.ones((1, 3)))))
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros((3, 2)), "shape"),
+    (np.array([[np.nan, 0.0, 0.0]]), "NaN"),
+])
+def test_bad_query_points_raise(world, bad, match):
+    with pytest.raises(SceneError, match=match):
+        world.distance(bad)
+
+
+def test_bad_radius_and_paths_raise(world):
+    with pytest.raises(SceneError, match="radius must be finite and >= 0"):
+        world.distance(np.zeros((1, 3)), -1.0)
+    with pytest.raises(SceneError, match="same shape"):
+        world.swept_distance(np.zeros((2, 3)), np.zeros((1, 3)))
+    with pytest.raises(SceneError, match="at least 2 samples"):
+        world.path_clearance(np.zeros((1, 3)))
+
+
+def test_bad_solids_raise():
+    with pytest.raises(SceneError, match="box sizes must be > 0"):
+        BoxSolid((0, 0, 0), (1, -1, 1))
+    with pytest.raises(SceneError, match="radius and height must be > 0"):
+        CylinderSolid((0, 0, 0), 0.0, 1.0)
+    with pytest.raises(SceneError, match="not watertight"):
+        MeshSolid(trimesh.Trimesh(vertices=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], faces=[[0, 1, 2]]))
+    with pytest.raises(SceneError, match="zmin < zmax"):
+        PrismSolid(shapely.box(0, 0, 1, 1), 1.0, 0.5)

@@ -1,0 +1,107 @@
+"""DistanceField2D: construction, NumPy/CasADi consistency, and its stated error bound."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+
+from environments.distance_field import FAR, DistanceField2D, signed_distance_2d
+from environments.registry import make
+from planner.errors import SceneError
+
+
+def analytic_field(nx=40, ny=30):
+    xs = np.linspace(-2.0, 2.0, nx)
+    ys = np.linspace(-1.5, 1.5, ny)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    return DistanceField2D(xs, ys, X + 2.0 * Y, z=1.5)  # a plane: every method is exact
+
+
+def test_linear_numpy_and_casadi_agree_and_are_exact_on_planes():
+    f = analytic_field()
+    rng = np.random.default_rng(0)
+    p = rng.uniform([-2, -1.5], [2, 1.5], (200, 2))
+    exact = p[:, 0] + 2.0 * p[:, 1]
+    np.testing.assert_allclose(f(p), exact, atol=1e-12)
+    np.testing.assert_allclose(f.evaluate(p, "linear"), exact, atol=1e-12)
+    np.testing.assert_allclose(f.evaluate(p, "bspline"), exact, atol=1e-9)
+
+
+def test_casadi_function_is_named_sdf_and_cached():
+    f = analytic_field()
+    fn = f.casadi("linear")
+    assert fn.name() == "sdf" and fn is f.casadi("linear")
+    assert float(fn([0.5, 0.25])) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_outside_the_grid_is_conservative():
+    f = analytic_field()
+    # Beyond the grid: the edge value minus the distance to the edge (1-Lipschitz bound).
+    assert f(np.array([[3.0, 0.0]]))[0] == pytest.approx(2.0 - 1.0, abs=1e-6)
+    assert float(f.casadi("linear")([3.0, 0.0])) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_field_of_a_scene_within_error_bound_of_fcl():
+    sc = make("narrow-gap-v0", width=1.5, offset=0.2)
+    f = sc.scene.distance_field(1.5, region=(3.0, -3.0, 9.0, 3.0), resolution=0.05)
+    assert f.resolution == pytest.approx(0.05)
+    assert f.error_bound == pytest.approx(0.05 / math.sqrt(2.0))
+    rng = np.random.default_rng(2)
+    p = rng.uniform([3.0, -3.0], [9.0, 3.0], (3000, 2))
+    exact = sc.scene.world.distance(np.column_stack([p, np.full(len(p), 1.5)])).distance
+    assert np.any(exact < 0)
+    err_lin = np.abs(f(p) - exact).max()
+    err_bs = np.abs(f.evaluate(p, "bspline") - exact).max()
+    assert err_lin <= f.error_bound
+    assert err_bs <= f.error_bound
+
+
+def test_cylinder_footprint_is_conservative():
+    from environments.obstacles import Cylinder
+    from environments.scene import Scene
+
+    scene = Scene("c", obstacles=(Cylinder((0.0, 0.0, 1.0), 0.5, 2.0),))
+    f = scene.distance_field(1.0, region=(-2, -2, 2, 2), resolution=0.1)
+    p = np.random.default_rng(3).uniform(-2, 2, (2000, 2))
+    exact = np.hypot(p[:, 0], p[:, 1]) - 0.5
+    err = f(p) - exact
+    assert np.abs(err).max() <= f.error_bound
+    assert f.error_bound > 0.1 / math.sqrt(2.0)  # includes the polygon tolerance
+
+
+def test_signed_distance_2d_exact_and_empty():
+    sq = shapely.box(0, 0, 2, 2)
+    d = signed_distance_2d(sq, np.array([1.0, 3.0, 0.5]), np.array([1.0, 1.0, 1.9]))
+    np.testing.assert_allclose(d, [-1.0, 1.0, -0.1], atol=1e-12)
+    assert np.all(signed_distance_2d(shapely.Polygon(), np.zeros(3), np.zeros(3)) == FAR)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(xs=np.arange(3.0), ys=np.arange(5.0), values=np.zeros((3, 5))), "at least 4"),
+    (dict(xs=np.array([0, 1, 3, 4.0]), ys=np.arange(5.0), values=np.zeros((4, 5))),
+     "evenly spaced"),
+    (dict(xs=np.arange(4.0)[::-1], ys=np.arange(5.0), values=np.zeros((4, 5))),
+     "strictly increasing"),
+    (dict(xs=np.arange(4.0), ys=np.arange(5.0), values=np.zeros((5, 4))), r"shape \(nx, ny\)"),
+    (dict(xs=np.arange(4.0), ys=np.arange(5.0), values=np.full((4, 5), np.nan)), "finite"),
+    (dict(xs=np.arange(4.0), ys=np.arange(5.0), values=np.zeros((4, 5)), error_bound=-1.0),
+     "error_bound"),
+])
+def test_bad_fields_raise(kwargs, match):
+    with pytest.raises(SceneError, match=match):
+        DistanceField2D(**kwargs)
+
+
+def test_bad_arguments_raise():
+    f = analytic_field()
+    with pytest.raises(SceneError, match="method must be"):
+        f.casadi("cubic")
+    with pytest.raises(SceneError, match=r"shape \(K, 2\)"):
+        f(np.zeros((3, 3)))
+    with pytest.raises(SceneError, match="resolution must be > 0"):
+        DistanceField2D.from_footprint(shapely.Polygon(), 1.5, (0, 0, 1, 1), 0.0)
+    with pytest.raises(SceneError, match="region must be finite"):
+        DistanceField2D.from_footprint(shapely.Polygon(), 1.5, (0, 0, -1, 1), 0.1)
