@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import math
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -42,13 +41,7 @@ import numpy as np
 from planner.errors import ConfigError, InfeasibleError, InputError, PlannerError, SceneError
 from planner.formation import (
     AgentMotion,
-    FormationSample,
     Team,
-    enclosure_margin,
-    jacobian_from_positions,
-    pairwise_separations,
-    strain_eigenvalues,
-    team_motion,
 )
 from planner.results import PlanResult
 
@@ -97,7 +90,7 @@ def _quiet(_: str) -> None:
 
 
 def _optional(module: str) -> Any | None:
-    """Import a stage that may not be part of this build; ``None`` if it is absent.
+    """Import an optional planner (``nlp``, ``mpc``); ``None`` if it is not in this build.
 
     Only a missing module counts as absent: an error raised while importing a module that
     exists is a bug and propagates.
@@ -243,12 +236,9 @@ def load(source: Any = None, *, start: Sequence[float] | None = None,
 def _baseline_schedule(scenario: Any) -> Any:
     if scenario.baseline is not None:
         return scenario.baseline
-    baselines = _optional("planner.baselines")
-    if baselines is None:
-        raise PlannerError(f"scenario '{scenario.name}' has no built-in schedule and the "
-                           "baseline placer (planner.baselines) is not in this build; "
-                           "use --planner nlp")
-    return baselines.paper_schedule_for(scenario)
+    from planner.baselines import paper_schedule_for
+
+    return paper_schedule_for(scenario)
 
 
 def _schedule_knots(schedule: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -315,42 +305,53 @@ def plan(scenario: Any, planner: str = DEFAULT_PLANNER, *, progress: Progress | 
     if module is None:
         raise PlannerError(f"the '{planner}' planner is not available in this build "
                            f"(planner/{planner}.py is missing); use --planner quintic")
-    return module.plan(scenario, progress=say, **options)
+    if planner == "nlp":
+        return _plan_nlp(module, scenario, say, options)
+    return _plan_mpc(module, scenario, say, options)
+
+
+def _split_options(options: Mapping[str, Any], *targets: type) -> list[dict[str, Any]]:
+    """Share keyword options out to the dataclasses that take them; reject the rest."""
+    out: list[dict[str, Any]] = [{} for _ in targets]
+    for key, value in options.items():
+        for k, cls in enumerate(targets):
+            if key in {f.name for f in dataclasses.fields(cls) if f.init}:
+                out[k][key] = value
+                break
+        else:
+            known = sorted({f.name for cls in targets for f in dataclasses.fields(cls)
+                            if f.init and not f.name.startswith("_")})
+            raise ConfigError(f"unknown planner option '{key}'; known: {', '.join(known)}",
+                              field="planner options")
+    return out
+
+
+def _plan_nlp(nlp: Any, scenario: Any, say: Progress, options: Mapping[str, Any]) -> PlanResult:
+    from planner.problem import PlanningProblem
+
+    problem_kw, solver_kw = _split_options(options, PlanningProblem, nlp.NLPOptions)
+    for key in ("route", "scene"):
+        if key in problem_kw:
+            raise ConfigError(f"'{key}' comes from the scenario, not from an option",
+                              field="planner options")
+    problem = PlanningProblem.from_scenario(scenario, **problem_kw)
+    say(f"NLP over [{problem.t0:.1f}, {problem.tf:.1f}] s with {problem.n_knots} knots, "
+        f"constraints at {problem.t_points.size} points; solving and verifying")
+    return nlp.solve(problem, nlp.NLPOptions(**solver_kw))
+
+
+def _plan_mpc(mpc: Any, scenario: Any, say: Progress, options: Mapping[str, Any]) -> PlanResult:
+    say("receding-horizon MPC along the route")
+    return mpc.plan(scenario, **options)
 
 
 # ----------------------------------------------------------------------------------------------
 # desired trajectory
 # ----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class _SampledDesired:
-    """The desired motion sampled straight from a plan (when ``planner.smoothing`` is absent).
-
-    Same fields as ``planner.smoothing.DesiredTrajectory``: ``t`` (T,), ``dog`` (DogState),
-    ``formation`` (FormationSample), ``motion`` (AgentMotion).
-    """
-
-    t: np.ndarray
-    dog: Any
-    formation: FormationSample
-    motion: AgentMotion
-
-
-def _mission_times(scenario: Any, plan_: Any, dt: float) -> np.ndarray:
-    t0 = float(plan_.t0)
-    tf = max(float(plan_.tf), float(scenario.route.duration))
-    n = max(int(math.ceil((tf - t0) / dt - 1e-9)), 1)
-    return np.linspace(t0, tf, n + 1)
-
-
 def _sample_desired(scenario: Any, plan_: Any, dt: float) -> Any:
-    smoothing = _optional("planner.smoothing")
-    if smoothing is not None:
-        return smoothing.desired_trajectory(scenario.team, plan_, scenario.route, dt=dt)
-    t = _mission_times(scenario, plan_, dt)
-    formation = plan_.sample(t)
-    dog = scenario.route.sample(t)
-    return _SampledDesired(t=t, dog=dog, formation=formation,
-                           motion=team_motion(scenario.team, formation, dog))
+    from planner.smoothing import desired_trajectory as _desired
+
+    return _desired(scenario.team, plan_, scenario.route, dt=dt)
 
 
 def desired_trajectory(scenario: Any, result: PlanResult, dt: float = DESIRED_DT_S) -> Any:
@@ -414,79 +415,16 @@ def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
     ------
     ConfigError
         An unknown controller.
-    PlannerError
-        The tracker is not part of this build.
+    SolverError
+        The simulation diverged.
     """
     if controller not in TRACKERS:
         raise ConfigError(f"unknown tracker '{controller}', expected one of "
                           f"{', '.join(TRACKERS)}", field="--tracker")
-    tracking = _optional("planner.tracking")
-    if tracking is None:
-        raise PlannerError("the tracker (planner/tracking.py) is not available in this build")
-    return tracking.track(desired, team, controller=controller, disturbances=disturbances,
-                          dt=dt, seed=seed)
+    from planner.tracking import track as _track
 
-
-@dataclass(frozen=True)
-class _FreeSpaceReport:
-    """Checks of separation, lambda2, enclosure and tracking error without obstacles.
-
-    Used only when ``planner.verification`` is absent and the scenario is free space; its
-    fields are those of ``planner.verification.Report``.
-    """
-
-    ok: bool
-    min_clearance_m: float
-    min_separation_m: float
-    min_lambda2: float
-    min_enclosure_margin_m: float
-    max_tracking_error_m: float
-    violations: tuple[str, ...]
-
-    def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-
-
-def _free_space_verify(team: Team, desired: Any, tracked: Any) -> _FreeSpaceReport:
-    violations: list[str] = []
-    sep = math.inf
-    lam = math.inf
-    margin = math.inf
-    motions = [("desired", desired.t, desired.motion.positions, desired.dog.position,
-                desired.dog.heading)]
-    if tracked is not None:
-        motions.append(("tracked", tracked.t, tracked.positions, tracked.dog_position,
-                        tracked.dog_heading))
-    for label, t, pos, dog, heading in motions:
-        d, _ = pairwise_separations(pos)
-        m = enclosure_margin(pos, dog)
-        Q = jacobian_from_positions(team, pos, dog, heading)
-        lam2 = strain_eigenvalues(Q)[1]
-        for name, series, limit in (("separation", d.min(axis=1), team.d_sep),
-                                    ("lambda2", lam2, team.lambda_min),
-                                    ("enclosure margin", m, team.r_dog)):
-            k = int(np.argmin(series))
-            # 1e-6 absorbs round-off for shapes planned exactly at a limit.
-            if series[k] < limit - 1e-6:
-                violations.append(f"{label} {name} {series[k]:.3f} < {limit:.3f} at "
-                                  f"t = {t[k]:.2f} s")
-        sep, lam, margin = (min(sep, float(d.min())), min(lam, float(lam2.min())),
-                            min(margin, float(m.min())))
-    err = 0.0
-    if tracked is not None:
-        ref = _desired_at(desired, np.asarray(tracked.t))
-        err = float(np.max(np.linalg.norm(np.asarray(tracked.positions) - ref, axis=-1)))
-    return _FreeSpaceReport(ok=not violations, min_clearance_m=math.inf, min_separation_m=sep,
-                            min_lambda2=lam, min_enclosure_margin_m=margin,
-                            max_tracking_error_m=err, violations=tuple(violations))
-
-
-def _desired_at(desired: Any, t: np.ndarray) -> np.ndarray:
-    """Desired drone positions interpolated to times ``t``, shape ``(T, N, 3)``."""
-    pos = np.asarray(desired.motion.positions)
-    flat = pos.reshape(pos.shape[0], -1)
-    out = np.stack([np.interp(t, desired.t, flat[:, k]) for k in range(flat.shape[1])], -1)
-    return out.reshape(t.size, *pos.shape[1:])
+    return _track(desired, team, controller=controller, disturbances=disturbances, dt=dt,
+                  seed=seed)
 
 
 def verify(team: Team, scene: Any, desired: Any, tracked: Any = None) -> Any:
@@ -508,20 +446,10 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None) -> Any:
     A ``planner.verification.Report`` (``ok``, ``min_clearance_m``, ``min_separation_m``,
     ``min_lambda2``, ``min_enclosure_margin_m``, ``max_tracking_error_m``, ``violations``,
     ``to_dict()``).
-
-    Raises
-    ------
-    PlannerError
-        The scene has obstacles and the verifier (``planner.verification``) is not in this
-        build: nothing is called safe unchecked.
     """
-    verification = _optional("planner.verification")
-    if verification is not None:
-        return verification.verify(team, scene, desired, tracked)
-    if scene is not None:
-        raise PlannerError("cannot check obstacle clearance: the verifier "
-                           "(planner/verification.py) is not available in this build")
-    return _free_space_verify(team, desired, tracked)
+    from planner.verification import verify as _verify
+
+    return _verify(team, scene, desired, tracked)
 
 
 def _violations_reason(report: Any, what: str) -> str:
@@ -583,13 +511,9 @@ def exit_code_for(status: str) -> int:
 def _parse_exports(export: str | Sequence[str] | None) -> tuple[str, ...]:
     if export is None:
         return ()
-    items = [s.strip() for s in export.split(",")] if isinstance(export, str) else list(export)
-    items = [s for s in items if s]
-    bad = [s for s in items if s not in EXPORTS]
-    if bad:
-        raise ConfigError(f"unknown export '{bad[0]}', expected any of {', '.join(EXPORTS)}",
-                          field="--export")
-    return tuple(dict.fromkeys(items))
+    from planner.export import parse_formats
+
+    return parse_formats(export, option="--export")
 
 
 def _metrics(report: Any) -> dict[str, Any]:
@@ -632,32 +556,13 @@ def _write_motion_files(folder: Path, team: Team, desired: Any, tracked: Any) ->
 
 
 def _run_exports(names: Sequence[str], desired: Any, out: Path, team: Team,
-                 say: Progress) -> dict[str, Any]:
-    export = _optional("planner.export")
-    if export is None:
-        raise PlannerError("flight-stack exports (planner/export/) are not available in this "
-                           "build")
-    done: dict[str, Any] = {}
-    for name in names:
-        say(f"exporting {name}")
-        fn = getattr(export, f"export_{name}")
-        result = fn(desired, out / "export" / name, team=team)
-        done[name] = _json_summary(result)
-    return done
+                 say: Progress) -> dict[str, list[str]]:
+    from planner.export import export_all
 
-
-def _json_summary(result: Any) -> Any:
-    if result is None or isinstance(result, (str, int, float, bool)):
-        return result
-    if hasattr(result, "to_dict"):
-        return result.to_dict()
-    if dataclasses.is_dataclass(result):
-        return {f.name: getattr(result, f.name) for f in dataclasses.fields(result)}
-    if isinstance(result, Mapping):
-        return dict(result)
-    if isinstance(result, (list, tuple)):
-        return [_json_summary(r) for r in result]
-    return str(result)
+    say(f"exporting {', '.join(names)} under export/")
+    written = export_all(desired, out / "export", names, team=team, option_name="--export")
+    return {fmt: sorted(os.path.relpath(p, out) for p in paths)
+            for fmt, paths in written.items()}
 
 
 def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,

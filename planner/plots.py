@@ -53,6 +53,9 @@ __all__ = [
     "plot_jacobian",
     "plot_eigenvalues",
     "plot_top_view",
+    "top_view_size",
+    "setup_top_view",
+    "draw_formation",
     "plot_safety",
     "write_figures",
     "draw_footprint",
@@ -335,9 +338,8 @@ def draw_formation(ax: Any, team: Team, positions: np.ndarray, dog: np.ndarray,
                                        label="dog enclosure disk r_dog" if label else None)))
     artists.append(ax.plot(*dog, "o", color=_DOG_COLOR, ms=3, alpha=alpha, zorder=5)[0])
     if text:
-        artists.append(ax.annotate(text, dog, xytext=(0, -14),
-                                   textcoords="offset points", ha="center", fontsize=7,
-                                   color="0.2", zorder=6))
+        artists.append(ax.text(dog[0], dog[1] - team.r_dog - 0.05, text, ha="center",
+                               va="top", fontsize=7, color="0.2", zorder=6))
     return artists
 
 
@@ -383,6 +385,15 @@ def _bounds_xy(bounds: Any) -> tuple[Any, Any]:
     return None, None
 
 
+def top_view_size(scenario: Any, desired: Any, tracked: Any = None,
+                  legend_in: float = 2.5) -> tuple[float, float]:
+    """Figure size, inches, that fits the scene's aspect with equal axes and a side legend."""
+    x0, x1, y0, y1 = _extent(scenario, desired, tracked)
+    aspect = (y1 - y0) / max(x1 - x0, 1e-6)
+    width = 12.0 if aspect < 1.0 else 9.0
+    return width, float(np.clip((width - legend_in) * aspect + 1.2, 3.0, 10.0))
+
+
 def plot_top_view(scenario: Any, desired: Any, tracked: Any = None,
                   times: Sequence[float] | None = None) -> Figure:
     """Top view: obstacles, the dog's route, the team's paths, formation snapshots.
@@ -394,9 +405,7 @@ def plot_top_view(scenario: Any, desired: Any, tracked: Any = None,
     """
     team = scenario.team
     colors = agent_colors(team.n_agents)
-    x0, x1, y0, y1 = _extent(scenario, desired, tracked)
-    width = float(np.clip(10.0 * (x1 - x0) / max(y1 - y0, 1e-6), 5.0, 14.0))
-    fig = _figure((width, 6.0))
+    fig = _figure(top_view_size(scenario, desired, tracked))
     ax = fig.subplots()
     setup_top_view(ax, scenario, desired, tracked)
     ax.plot(desired.dog.position[:, 0], desired.dog.position[:, 1], "-", color=_DOG_COLOR,
