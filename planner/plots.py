@@ -327,7 +327,8 @@ def draw_formation(ax: Any, team: Team, positions: np.ndarray, dog: np.ndarray,
     """
     artists = [ax.add_patch(Polygon(positions[:3, :2], closed=True, fill=False,
                                     edgecolor="tab:purple", lw=1.2, alpha=alpha,
-                                    label="formation triangle" if label else None, zorder=4))]
+                                    label="formation triangle" if label else None, zorder=4,
+                                    gid="formation-triangle"))]
     for i, p in enumerate(positions):
         artists.append(ax.add_patch(Circle(p[:2], team.r_drone, facecolor=colors[i],
                                            edgecolor="none", alpha=0.35 * alpha, zorder=3,

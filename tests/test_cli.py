@@ -1,0 +1,209 @@
+"""End-to-end tests of ``plan-from-map``: files, exit codes, and report.json against the CSVs."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import cli
+from planner.outputs import FORMATION_COLUMNS, TRAJECTORY_COLUMNS
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _read_tidy(path: Path) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """Read a tidy CSV with the csv module only (independent of planner.outputs)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    agents = list(dict.fromkeys(r["agent"] for r in rows))
+    t = np.array([float(r["t"]) for r in rows if r["agent"] == agents[0]])
+    cols = ("x", "y", "z", "vx", "vy", "vz")
+    values = np.array([[float(r[c]) for c in cols] for r in rows]).reshape(t.size, len(agents),
+                                                                         len(cols))
+    return t, agents, values
+
+
+def _lambda2_from_positions(pos: np.ndarray, dog: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Smallest singular value of Q = [s2 s3][s20 s30]^-1, from positions (paper, Theorem 1)."""
+    l0, th2, th3 = 1.25, 2 * math.pi / 3, 4 * math.pi / 3
+    S0 = l0 * np.array([[math.cos(th2), math.cos(th3)], [math.sin(th2), math.sin(th3)]])
+    out = []
+    for k in range(pos.shape[0]):
+        c, s = math.cos(heading[k]), math.sin(heading[k])
+        R_T = np.array([[c, s], [-s, c]])
+        S = R_T @ (pos[k, 1:3, :2] - dog[k]).T
+        out.append(np.linalg.svd(S @ np.linalg.inv(S0), compute_uv=False)[-1])
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def mixed_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "mixed"
+    code = cli.main(["paper-mixed-v0", "--planner", "quintic", "--out", str(out), "--quiet"])
+    return code, out
+
+
+def test_mixed_run_exits_0_and_writes_every_file(mixed_run):
+    code, out = mixed_run
+    assert code == 0
+    for name in ("trajectory.csv", "tracked.csv", "formation.csv", "report.json"):
+        assert (out / name).is_file(), name
+    for name in ("positions.png", "jacobian.png", "eigenvalues.png", "top_view.png",
+                 "safety.png"):
+        assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert [p.name for p in out.parent.iterdir()] == ["mixed"]  # no staging folder left
+
+
+def test_mixed_run_csv_layout(mixed_run):
+    _, out = mixed_run
+    for name in ("trajectory.csv", "tracked.csv"):
+        header = (out / name).read_text().splitlines()[0].split(",")
+        assert tuple(header) == TRAJECTORY_COLUMNS
+        t, agents, values = _read_tidy(out / name)
+        assert agents == ["dog", "q1", "q2", "q3"]
+        assert t[0] == 0.0 and t[-1] == pytest.approx(35.0)
+        assert float(np.max(np.diff(t))) <= 0.05
+        assert np.all(values[:, 0, 2] == 0.0)  # the dog walks on the ground
+    header = (out / "formation.csv").read_text().splitlines()[0].split(",")
+    assert tuple(header) == FORMATION_COLUMNS
+
+
+def test_report_agrees_with_the_csvs(mixed_run):
+    _, out = mixed_run
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "ok" and report["planner"] == "quintic"
+    assert report["violations"] == [] and report["min_clearance_m"] is None  # free space
+    assert report["team"]["lambda_min"] == 0.35 and report["team"]["d_sep"] == pytest.approx(
+        0.758, abs=1e-3)
+
+    sep, lam2, error = [], [], None
+    desired_pos = None
+    for name in ("trajectory.csv", "tracked.csv"):
+        t, _, v = _read_tidy(out / name)
+        pos, dog = v[:, 1:, :3], v[:, 0, :2]
+        with open(out / name, newline="") as fh:
+            heading = np.array([float(r["yaw"]) for r in csv.DictReader(fh)
+                                if r["agent"] == "dog"])
+        d = np.linalg.norm(pos[:, :, None, :] - pos[:, None, :, :], axis=-1)
+        d[:, np.arange(3), np.arange(3)] = np.inf
+        sep.append(d.min())
+        lam2.append(_lambda2_from_positions(pos, dog, heading).min())
+        if desired_pos is None:
+            desired_pos = pos
+        else:
+            error = float(np.max(np.linalg.norm(pos - desired_pos, axis=-1)))
+    # The verifier also takes the closest approach between samples, so it may be a little
+    # smaller than the smallest sampled distance; the CSVs round to 1e-6 m.
+    assert report["min_separation_m"] == pytest.approx(min(sep), abs=2e-3)
+    assert report["min_separation_m"] <= min(sep) + 1e-5
+    assert report["min_lambda2"] == pytest.approx(min(lam2), abs=1e-4)
+    assert report["max_tracking_error_m"] == pytest.approx(error, abs=1e-4)
+    # formation.csv's lambda2 is the planned one: the paper's 0.390 at (l2, l3) = (0.5, 0.7).
+    with open(out / "formation.csv", newline="") as fh:
+        planned = np.array([float(r["lambda2"]) for r in csv.DictReader(fh)])
+    assert planned.min() == pytest.approx(0.390, abs=1e-3)
+
+
+def test_infeasible_team_exits_3_with_the_reason(tmp_path, capsys):
+    team = tmp_path / "team.yaml"
+    team.write_text("lambda_min: 0.4\n")
+    out = tmp_path / "plan"
+    code = cli.main(["paper-mixed-v0", "--planner", "quintic", "--team", str(team),
+                     "--out", str(out), "--no-plots"])
+    assert code == 3
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "infeasible" and "lambda2" in report["reason"]
+    assert not (out / "trajectory.csv").exists()
+    assert "status: infeasible" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["no-such-scene.yaml"], "no-such-scene.yaml"),
+    (["--planner", "rrt"], "argument --planner: invalid choice: 'rrt'"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
+    (["--seed", "x"], "argument --seed: invalid int value: 'x'"),
+    (["paper-mixed-v0", "--export", "px5"], "--export: unknown export format 'px5'"),
+    (["map.yaml", "--start", "1,2"], "--goal: --start and --goal go together"),
+    (["map.yaml", "--start", "1;2", "--goal", "3,4"], "--start: expected X,Y in metres"),
+    (["map.yaml", "--waypoints", "1,2"], "--waypoints: expected at least two points"),
+    (["map.yaml", "--waypoints", "1,2;3,4", "--start", "0,0", "--goal", "1,1"],
+     "give either --waypoints or --start/--goal"),
+    (["--speed", "-1"], "--speed: must be a positive speed"),
+])
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, argv, message):
+    out = tmp_path / "plan"
+    code = cli.main([*argv, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_bad_team_field_exits_2_naming_file_and_field(tmp_path, capsys):
+    team = tmp_path / "team.yaml"
+    team.write_text("d_sep: -1\n")
+    out = tmp_path / "plan"
+    assert cli.main(["--team", str(team), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("team.yaml: team.d_sep: must be > 0, got -1.0")
+    assert not out.exists()
+
+
+def test_foreign_output_folder_is_refused(tmp_path, capsys):
+    out = tmp_path / "thesis"
+    out.mkdir()
+    (out / "notes.txt").write_text("keep me")
+    assert cli.main(["--out", str(out), "--no-plots"]) == 2
+    assert "--out: folder is not empty" in capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "keep me"
+
+
+@pytest.mark.parametrize("exc, code", [(RuntimeError("disk on fire"), 1),
+                                       (KeyboardInterrupt(), 130)])
+def test_a_failure_mid_way_leaves_no_output_folder(tmp_path, capsys, monkeypatch, exc, code):
+    import planner.plots
+
+    def broken(folder, *args, **kwargs):
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        (Path(folder) / "positions.png").write_bytes(b"half")
+        raise exc
+
+    monkeypatch.setattr(planner.plots, "write_figures", broken)
+    out = tmp_path / "plan"
+    assert cli.main(["--planner", "quintic", "--out", str(out), "--quiet"]) == code
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    assert "disk on fire" in err if code == 1 else "interrupted" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_list_and_help(capsys):
+    assert cli.main(["--list"]) == 0
+    listing = capsys.readouterr().out
+    assert "paper-mixed-v0" in listing and "(default)" in listing
+    assert "paper-hardware-v0" in listing
+    assert cli.main(["--help"]) == 0
+    text = capsys.readouterr().out
+    for option in ("--planner", "--tracker", "--start", "--team", "--animate", "--export",
+                   "--seed", "--quiet", "--list", "examples:", "exit codes:"):
+        assert option in text
+
+
+def test_python_dash_m_runs_the_command():
+    """The console script's module form, in a fresh interpreter: version, then a bad file."""
+    run = subprocess.run([sys.executable, "-m", "planner", "--version"], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and run.stdout.startswith("plan-from-map ")
+    run = subprocess.run([sys.executable, "-m", "planner", "missing.yaml", "--out", "unused"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 2
+    assert run.stderr.count("\n") == 1 and "missing.yaml" in run.stderr
+    assert not (REPO / "unused").exists()

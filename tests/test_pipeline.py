@@ -1,0 +1,166 @@
+"""Library entry points: load, plan, desired_trajectory, track, verify, run."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from planner import pipeline
+from planner.errors import ConfigError, InputError, PlannerError
+from planner.formation import Team
+from planner.results import PlanResult
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    return pipeline.load("paper-mixed-v0")
+
+
+def test_load_defaults_to_the_paper_mixed_run():
+    scenario = pipeline.load()
+    assert scenario.name == pipeline.DEFAULT_SCENARIO == "paper-mixed-v0"
+    assert scenario.team == Team()
+    assert scenario.scene is None
+
+
+def test_team_override_reaches_the_scenario_and_its_baseline():
+    scenario = pipeline.load("paper-mixed-v0", team={"lambda_min": 0.4, "l0": 1.3, "l1_0": 1.3})
+    assert scenario.team.lambda_min == 0.4
+    # d_sep stays derived from the new lambda_min and l0 (DESIGN.md section 2).
+    assert scenario.team.d_sep == pytest.approx(0.4 * math.sqrt(3.0) * 1.3)
+    # The factory built the schedule from the overridden team: it starts at l0 = 1.3.
+    np.testing.assert_allclose(scenario.baseline.initial[:2], [1.3, 1.3])
+
+
+def test_team_file_errors_name_file_and_field(tmp_path):
+    bad = tmp_path / "team.yaml"
+    bad.write_text("team:\n  lamda_min: 0.4\n")
+    with pytest.raises(ConfigError, match=r"team.yaml: team.lamda_min: unknown team parameter "
+                                          r"'lamda_min'; did you mean 'lambda_min'\?"):
+        pipeline.load("paper-mixed-v0", team=bad)
+    negative = tmp_path / "neg.yaml"
+    negative.write_text("r_drone: -0.1\n")
+    with pytest.raises(ConfigError, match=r"neg.yaml: team.r_drone: must be > 0"):
+        pipeline.resolve_team(negative)
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("l0: [1.0\n")
+    with pytest.raises(ConfigError, match=r"broken.yaml: line \d+: "):
+        pipeline.resolve_team(broken)
+    listed = tmp_path / "list.yaml"
+    listed.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match=r"list.yaml: team: expected a mapping of team "
+                                          r"parameters, got list"):
+        pipeline.resolve_team(listed)
+    with pytest.raises(ConfigError, match=r"missing.yaml: --team: no such file"):
+        pipeline.resolve_team(tmp_path / "missing.yaml")
+
+
+def test_team_file_applies_on_top_of_the_base_team(tmp_path):
+    path = tmp_path / "team.yaml"
+    path.write_text("clearance: 0.2\n")
+    team = pipeline.resolve_team(path, base=Team(r_drone=0.2))
+    assert (team.clearance, team.r_drone) == (0.2, 0.2)
+
+
+def test_registered_scenarios_refuse_route_options():
+    with pytest.raises(InputError, match=r"--start/--goal/--waypoints: 'paper-mixed-v0' is a "
+                                         r"registered scenario with its own route"):
+        pipeline.load("paper-mixed-v0", start=(0.0, 0.0), goal=(5.0, 0.0))
+    with pytest.raises(InputError, match=r"--speed: 'paper-mixed-v0' is a registered"):
+        pipeline.load("paper-mixed-v0", speed=0.5)
+
+
+def test_quintic_plan_is_the_papers_schedule_and_is_verified(mixed):
+    result = pipeline.plan(mixed, "quintic")
+    assert isinstance(result, PlanResult)
+    assert (result.success, result.status, result.planner) == (True, "ok", "quintic")
+    np.testing.assert_allclose(result.t_knots, [0.0, 15.0, 25.0, 35.0])
+    np.testing.assert_allclose(result.knots[:, :2], [[1.25, 1.25], [0.5, 0.7], [0.5, 0.7],
+                                                     [1.25, 1.25]])
+    assert result.stats["verified_samples"] == 1751  # 35 s every 0.02 s
+
+
+def test_quintic_plan_that_breaks_lambda_min_is_infeasible():
+    # The paper's phase-2 shape has lambda2 = 0.390 (DESIGN.md section 2): below 0.4.
+    scenario = pipeline.load("paper-mixed-v0", team={"lambda_min": 0.4})
+    result = pipeline.plan(scenario, "quintic")
+    assert (result.success, result.status) == (False, "infeasible")
+    assert "lambda2" in result.reason and "the quintic schedule is not safe" in result.reason
+
+
+def test_plan_rejects_unknown_planners_and_options(mixed):
+    with pytest.raises(ConfigError, match=r"--planner: unknown planner 'rrt', expected one of "
+                                          r"nlp, mpc, quintic"):
+        pipeline.plan(mixed, "rrt")
+    with pytest.raises(ConfigError, match="the quintic planner takes no options, got knots"):
+        pipeline.plan(mixed, "quintic", knots=3)
+
+
+def test_nlp_options_are_checked_before_solving(mixed):
+    pytest.importorskip("planner.nlp")
+    with pytest.raises(ConfigError, match=r"unknown planner option 'knot_spasing'; known: "):
+        pipeline.plan(mixed, "nlp", knot_spasing=1.0)
+    with pytest.raises(ConfigError, match="'route' comes from the scenario"):
+        pipeline.plan(mixed, "nlp", route=None)
+
+
+def test_desired_trajectory_checks_its_inputs(mixed):
+    result = pipeline.plan(mixed, "quintic")
+    with pytest.raises(ConfigError, match=r"dt: must be in \(0, 0.05\] s, got 0.1"):
+        pipeline.desired_trajectory(mixed, result, dt=0.1)
+    empty = PlanResult(success=False, status="failed", planner="nlp", plan=None,
+                       reason="IPOPT diverged")
+    with pytest.raises(PlannerError, match="the nlp planner produced no plan: IPOPT diverged"):
+        pipeline.desired_trajectory(mixed, empty)
+
+
+def test_desired_trajectory_follows_the_schedule(mixed):
+    desired = pipeline.desired_trajectory(mixed, pipeline.plan(mixed, "quintic"))
+    assert float(np.max(np.diff(desired.t))) <= 0.02 + 1e-12
+    k = int(np.searchsorted(desired.t, 20.0))
+    np.testing.assert_allclose(desired.formation.values[k, :2], [0.5, 0.7], atol=1e-12)
+    # Agent 2 at s_2 = l2 (cos theta2, sin theta2) from the dog, which walks along x at 0.3 m/s.
+    dog_x = 0.3 * desired.t[k]
+    theta2 = Team().theta2_0
+    np.testing.assert_allclose(desired.motion.positions[k, 1],
+                               [dog_x + 0.5 * math.cos(theta2), 0.5 * math.sin(theta2), 1.5],
+                               atol=1e-9)
+
+
+def test_track_rejects_unknown_trackers(mixed):
+    desired = pipeline.desired_trajectory(mixed, pipeline.plan(mixed, "quintic"))
+    with pytest.raises(ConfigError, match=r"--tracker: unknown tracker 'pid', expected one of "
+                                          r"px4, mpc"):
+        pipeline.track(desired, mixed.team, "pid")
+
+
+def test_exit_codes_follow_the_status():
+    assert [pipeline.exit_code_for(s) for s in ("ok", "infeasible", "failed")] == [0, 3, 1]
+
+
+def test_run_writes_an_unsafe_plan_only_as_unverified(tmp_path):
+    out = tmp_path / "plan"
+    outcome = pipeline.run("paper-mixed-v0", out, planner="quintic", plots=False,
+                           team={"lambda_min": 0.4}, export="px4")
+    assert (outcome.status, outcome.exit_code) == ("infeasible", 3)
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "infeasible" and "lambda2" in report["reason"]
+    assert report["min_lambda2"] == pytest.approx(0.390, abs=1e-3)
+    assert any(v["kind"] == "lambda2" for v in report["violations"])
+    # No file at a contract path claims success; the unverified motion is kept aside.
+    assert not (out / "trajectory.csv").exists() and not (out / "tracked.csv").exists()
+    assert (out / "unverified" / "trajectory.csv").is_file()
+    assert not (out / "export").exists()
+    assert report["exports"] == {"skipped": "the plan is not verified"}
+
+
+def test_run_rejects_bad_options_before_writing(tmp_path):
+    out = tmp_path / "plan"
+    with pytest.raises(InputError, match=r"--export: unknown export format 'px5'"):
+        pipeline.run("paper-mixed-v0", out, export="px5")
+    with pytest.raises(ConfigError, match=r"--tracker: unknown tracker"):
+        pipeline.run("paper-mixed-v0", out, tracker="pid")
+    assert not out.exists() and list(tmp_path.iterdir()) == []
