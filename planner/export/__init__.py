@@ -110,7 +110,7 @@ def _check_options(options: Mapping[str, Mapping[str, Any]] | None,
             raise ConfigError(f"expected a mapping of keyword options, got {kwargs!r}",
                               field=f"export.options.{fmt}")
         params = [p for p in inspect.signature(funcs[fmt]).parameters
-                  if p not in ("desired", "out_dir")]
+                  if p not in ("desired", "out_dir", "team")]
         for key in kwargs:
             if key not in params:
                 close = difflib.get_close_matches(str(key), params, n=1)
@@ -125,7 +125,8 @@ def _check_options(options: Mapping[str, Mapping[str, Any]] | None,
 def export_all(desired: Any, out_dir: str | Path,
                formats: str | Sequence[str] = FORMATS, *,
                options: Mapping[str, Mapping[str, Any]] | None = None,
-               option_name: str = "--export") -> dict[str, list[Path]]:
+               team: Any | None = None, option_name: str = "--export"
+               ) -> dict[str, list[Path]]:
     """Run the chosen exports, each into ``out_dir/<format>/``.
 
     Every format is written into a temporary folder beside its destination and moved into
@@ -143,6 +144,9 @@ def export_all(desired: Any, out_dir: str | Path,
     options
         Keyword options per format, e.g. ``{"px4": {"rate_hz": 100.0}, "local":
         {"lab_volume": LabVolume(size=(4, 4, 2))}}``; unknown keys are rejected.
+    team
+        The :class:`planner.formation.Team`, passed to every exporter (speed and acceleration
+        limits in the manifests, the drone radius as the lab margin).
     option_name
         How the caller names the format list in error messages (the CLI's ``--export``).
 
@@ -167,7 +171,7 @@ def export_all(desired: Any, out_dir: str | Path,
             tmp = Path(tempfile.mkdtemp(prefix=f".{fmt}-", dir=out_dir))
             tmp.chmod(0o755)  # mkdtemp's 0700 would stay on the final folder
             staged[fmt] = (tmp, [])
-            result = funcs[fmt](desired, tmp, **opts[fmt])
+            result = funcs[fmt](desired, tmp, team=team, **opts[fmt])
             paths = list(result.paths) if isinstance(result, LocalExportResult) else result
             staged[fmt] = (tmp, [Path(p).relative_to(tmp) for p in paths])
     except BaseException:

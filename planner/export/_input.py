@@ -4,7 +4,7 @@ The exporters accept any object with ``t``, ``dog`` and ``motion`` attributes (t
 ``DesiredTrajectory`` of :mod:`planner.smoothing`, or one built by hand from
 :func:`planner.formation.team_motion`), check it once here and work on plain arrays.
 Resampling between the plan's samples uses quintic Hermite interpolation of position, velocity
-and acceleration (SciPy's ``BPoly.from_derivatives``), so resampled setpoints are C2 and agree
+and acceleration, so resampled setpoints are C2 and agree
 with the plan exactly at its own samples.
 """
 
@@ -16,12 +16,11 @@ from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from scipy.interpolate import BPoly
 
 from planner.errors import ConfigError, InputError
 
-__all__ = ["DesiredLike", "ExportTrajectory", "as_export_trajectory", "hermite_resample",
-           "yaw_profile"]
+__all__ = ["DesiredLike", "ExportTrajectory", "as_export_trajectory", "hermite_matrix",
+           "hermite_resample", "limit_summary", "yaw_profile"]
 
 
 @runtime_checkable
@@ -139,9 +138,30 @@ class ExportTrajectory:
         return self.resample(t_new)
 
 
+def hermite_matrix(n_derivatives: int) -> np.ndarray:
+    """The Hermite interpolation matrix on the unit interval.
+
+    Rows: derivatives ``0 .. n-1`` at ``u = 0``, then at ``u = 1``, of the monomials
+    ``u^0 .. u^(2n-1)``; shape ``(2n, 2n)``. Solving ``M c = [x(0), x'(0), ..., x(1), x'(1),
+    ...]`` gives the ascending coefficients ``c`` of the unique polynomial of degree ``2n - 1``
+    with those end values.
+    """
+    n = int(n_derivatives)
+    m = np.zeros((2 * n, 2 * n))
+    for d in range(n):
+        m[d, d] = math.factorial(d)
+        for k in range(d, 2 * n):
+            m[n + d, k] = math.factorial(k) / math.factorial(k - d)
+    return m
+
+
 def hermite_resample(t: np.ndarray, t_new: np.ndarray, x: np.ndarray, dx: np.ndarray,
                      ddx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Quintic Hermite interpolation of samples with their first two derivatives.
+
+    Between two samples the interpolant is the quintic that matches value, first and second
+    derivative at both (what SciPy's ``BPoly.from_derivatives`` builds, vectorised here because
+    that one loops over the intervals in Python).
 
     Parameters
     ----------
@@ -156,12 +176,22 @@ def hermite_resample(t: np.ndarray, t_new: np.ndarray, x: np.ndarray, dx: np.nda
     -------
     Value, first and second derivative at ``t_new``, shape ``(M, ...)`` each.
     """
-    shape = x.shape[1:]
-    flat = [np.asarray(a, float).reshape(a.shape[0], -1) for a in (x, dx, ddx)]
-    yi = np.stack(flat, axis=1)  # (T, 3 derivatives, channels)
-    poly = BPoly.from_derivatives(t, yi)
-    return tuple(poly(t_new, nu).reshape((t_new.size, *shape))  # type: ignore[return-value]
-                 for nu in (0, 1, 2))
+    t = np.asarray(t, float)
+    t_new = np.asarray(t_new, float)
+    shape = np.shape(x)[1:]
+    x, dx, ddx = (np.asarray(a, float).reshape(t.size, -1) for a in (x, dx, ddx))
+    k = np.clip(np.searchsorted(t, t_new, side="right") - 1, 0, t.size - 2)
+    h = (t[k + 1] - t[k])[:, None]
+    u = ((t_new - t[k])[:, None]) / h
+    rhs = np.stack([x[k], h * dx[k], h**2 * ddx[k], x[k + 1], h * dx[k + 1], h**2 * ddx[k + 1]])
+    c = np.einsum("ij,jmc->imc", np.linalg.inv(hermite_matrix(3)), rhs)  # (6, M, C)
+    powers = u[None] ** np.arange(6)[:, None, None]  # (6, M, 1)
+    j = np.arange(6)[:, None, None]
+    value = np.sum(c * powers, axis=0)
+    first = np.sum((j * c)[1:] * powers[:-1], axis=0) / h
+    second = np.sum((j * (j - 1) * c)[2:] * powers[:-2], axis=0) / h**2
+    return tuple(a.reshape((t_new.size, *shape))  # type: ignore[return-value]
+                 for a in (value, first, second))
 
 
 def _array(obj: Any, name: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -276,3 +306,27 @@ def yaw_profile(traj: ExportTrajectory, yaw: str | Sequence[float] | np.ndarray,
     rate = np.gradient(arr, traj.t, axis=0, edge_order=2)
     accel = np.gradient(rate, traj.t, axis=0, edge_order=2)
     return arr, rate, accel
+
+
+def limit_summary(traj: ExportTrajectory, team: Any | None) -> dict[str, Any]:
+    """Largest horizontal speed and acceleration of the setpoints against the team's limits.
+
+    PX4 clips setpoints at ``MPC_XY_VEL_MAX`` / ``MPC_ACC_HOR`` (the team's ``v_max``,
+    ``a_max``), so an export that exceeds them will not be flown as planned.
+
+    Returns
+    -------
+    JSON-ready dict: ``max_horizontal_speed_mps``, ``max_horizontal_accel_mps2`` and, with a
+    team, ``v_max_mps``, ``a_max_mps2``, ``within_limits``.
+    """
+    speed = float(np.max(np.linalg.norm(traj.velocities[..., :2], axis=-1)))
+    accel = float(np.max(np.linalg.norm(traj.accelerations[..., :2], axis=-1)))
+    out: dict[str, Any] = {"max_horizontal_speed_mps": speed,
+                           "max_horizontal_accel_mps2": accel}
+    if team is not None:
+        if not all(hasattr(team, a) for a in ("v_max", "a_max")):
+            raise ConfigError(f"expected a Team, got {type(team).__name__}", field="team")
+        out.update(v_max_mps=float(team.v_max), a_max_mps2=float(team.a_max),
+                   within_limits=bool(speed <= team.v_max + 1e-9
+                                      and accel <= team.a_max + 1e-9))
+    return out

@@ -37,7 +37,9 @@ from planner.errors import ConfigError, InputError
 from planner.export._input import (
     ExportTrajectory,
     as_export_trajectory,
+    hermite_matrix,
     hermite_resample,
+    limit_summary,
     yaw_profile,
 )
 from planner.export.frames import LocalOrigin, world_to_origin
@@ -64,16 +66,6 @@ MANIFEST = "crazyswarm_export.json"
 _ORDER = 8  # coefficients per axis: a 7th-order polynomial
 
 
-def _hermite_matrix() -> np.ndarray:
-    """Rows: derivatives 0..3 at tau = 0, then at tau = 1, of the monomials tau^0..tau^7."""
-    m = np.zeros((_ORDER, _ORDER))
-    for n in range(4):
-        m[n, n] = math.factorial(n)
-        for k in range(n, _ORDER):
-            m[4 + n, k] = math.factorial(k) / math.factorial(k - n)
-    return m
-
-
 def hermite7(h: float, start: np.ndarray, end: np.ndarray) -> np.ndarray:
     """Coefficients of the 7th-order Hermite polynomial over a piece of duration ``h``.
 
@@ -92,7 +84,7 @@ def hermite7(h: float, start: np.ndarray, end: np.ndarray) -> np.ndarray:
     """
     scale = h ** np.arange(4)[:, None]
     rhs = np.vstack([np.asarray(start) * scale, np.asarray(end) * scale])  # (8, C)
-    c_unit = np.linalg.solve(_hermite_matrix(), rhs)  # coefficients in tau / h
+    c_unit = np.linalg.solve(hermite_matrix(4), rhs)  # coefficients in tau / h
     return (c_unit / h ** np.arange(_ORDER)[:, None]).T
 
 
@@ -241,6 +233,20 @@ def _greedy(drone: _DroneData, start: int, stop: int, tol: float, yaw_tol: float
     return breaks
 
 
+def _float32_durations(breaks: np.ndarray) -> np.ndarray:
+    """float32 piece durations whose running sum tracks the float64 break times.
+
+    Rounding each duration on its own lets the rounding errors add up along the mission;
+    rounding each against the time already covered keeps every break within one float32 step.
+    """
+    out = np.empty(breaks.size - 1)
+    covered = 0.0
+    for k in range(out.size):
+        out[k] = float(np.float32(breaks[k + 1] - breaks[0] - covered))
+        covered += out[k]
+    return out
+
+
 def fit_crazyswarm(desired: Any, *, max_pieces: int = MAX_PIECES, tolerance_m: float = 1e-3,
                    yaw: str | Sequence[float] | np.ndarray = "heading",
                    yaw_tolerance_rad: float = 1e-3,
@@ -309,7 +315,7 @@ def fit_crazyswarm(desired: Any, *, max_pieces: int = MAX_PIECES, tolerance_m: f
                 err, yerr = max(err, e), max(yerr, ey)
             row.append(CrazyswarmTrajectory(
                 agent=name, part=k + 1, n_parts=len(windows), t_start=float(traj.t[a]),
-                durations=np.diff(traj.t[brk]).astype(np.float32).astype(float),
+                durations=_float32_durations(traj.t[brk]),
                 coefficients=np.array(coeffs), max_error_m=err, max_yaw_error_rad=yerr))
         parts.append(row)
     # A drone's greedy fit of a shorter window can need more pieces than its greedy reach
@@ -365,10 +371,13 @@ def export_crazyswarm(desired: Any, out_dir: str | Path, *, max_pieces: int = MA
                       tolerance_m: float = 1e-3,
                       yaw: str | Sequence[float] | np.ndarray = "heading",
                       yaw_tolerance_rad: float = 1e-3,
-                      origin: LocalOrigin | Sequence[float] | None = None) -> list[Path]:
+                      origin: LocalOrigin | Sequence[float] | None = None,
+                      team: Any | None = None) -> list[Path]:
     """Write every drone's Crazyswarm2 trajectory CSV(s) and ``crazyswarm_export.json``.
 
-    Parameters are those of :func:`fit_crazyswarm`. One file per drone, ``q<i>.csv``, when
+    Parameters are those of :func:`fit_crazyswarm`; with a ``team`` the manifest compares the
+    largest horizontal speed and acceleration with its ``v_max`` and ``a_max``. One file per
+    drone, ``q<i>.csv``, when
     every drone fits in ``max_pieces`` pieces; otherwise ``q<i>_part<k>.csv`` for every drone
     and part, split at the same times for all drones (logged as a warning and listed in the
     manifest with each part's start time and duration).
@@ -380,6 +389,7 @@ def export_crazyswarm(desired: Any, out_dir: str | Path, *, max_pieces: int = MA
     parts = fit_crazyswarm(desired, max_pieces=max_pieces, tolerance_m=tolerance_m, yaw=yaw,
                            yaw_tolerance_rad=yaw_tolerance_rad, origin=origin)
     traj = as_export_trajectory(desired)
+    limits = limit_summary(traj, team)
     o = LocalOrigin.coerce(origin, "crazyswarm.origin")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -415,6 +425,7 @@ def export_crazyswarm(desired: Any, out_dir: str | Path, *, max_pieces: int = MA
         "max_error_m": worst,
         "within_tolerance": bool(worst <= tolerance_m),
         "kinematic_residual_m": [float(r) for r in traj.kinematic_residual()],
+        "limits": limits,
         "files": listing,
     }
     manifest_path = out_dir / MANIFEST

@@ -315,6 +315,14 @@ class LocalExportResult:
         object.__setattr__(self, "paths", (*self.files, self.combined, self.dog_world,
                                            self.check_json))
 
+    def to_dict(self) -> dict[str, Any]:
+        """A short JSON summary (for ``report.json``): the check's verdict and the files."""
+        c = self.check
+        return {"inside": c.inside, "n_setpoints": c.n_setpoints,
+                "n_outside": len(c.violations), "max_excess_m": c.max_excess_m,
+                "dense_max_excess_m": c.dense_max_excess_m,
+                "volume": c.volume.to_dict(), "files": [str(p) for p in self.paths]}
+
 
 def _local_frame(traj: ExportTrajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``s_i, s_i', s_i''`` (horizontal, in L) and z, each shape ``(T, N, 3)``."""
@@ -445,13 +453,14 @@ def _write_table(path: Path, t: np.ndarray, agent: str, p: np.ndarray, yaw: np.n
 def export_local(desired: Any, out_dir: str | Path, *, lab_volume: LabVolume | None = None,
                  lab_origin: LocalOrigin | Sequence[float] | None = None,
                  yaw: str | Sequence[float] | np.ndarray = "heading",
-                 rate_hz: float | None = None, check_rate_hz: float = 200.0
-                 ) -> LocalExportResult:
+                 rate_hz: float | None = None, check_rate_hz: float = 200.0,
+                 team: Any | None = None) -> LocalExportResult:
     """Write the mixed virtual-hardware setpoints and their lab-volume check.
 
     See the module docstring for the files and :func:`local_setpoints` and
     :func:`check_lab_volume` for the parameters. ``lab_volume`` defaults to
-    :class:`LabVolume` ``()`` (5 m x 5 m x 2 m, centred, 0.25 m margin).
+    :class:`LabVolume` ``()`` (5 m x 5 m x 2 m, centred, 0.25 m margin), with the margin set
+    to ``team.r_drone`` when a ``team`` (:class:`planner.formation.Team`) is given.
 
     Returns
     -------
@@ -462,7 +471,14 @@ def export_local(desired: Any, out_dir: str | Path, *, lab_volume: LabVolume | N
     if lab_volume is not None and not isinstance(lab_volume, LabVolume):
         raise ConfigError(f"expected a LabVolume, got {type(lab_volume).__name__}",
                           field="local.lab_volume")
-    volume = lab_volume or LabVolume()
+    if lab_volume is not None:
+        volume = lab_volume
+    elif team is not None:
+        if not hasattr(team, "r_drone"):
+            raise ConfigError(f"expected a Team, got {type(team).__name__}", field="team")
+        volume = LabVolume(margin=float(team.r_drone))
+    else:
+        volume = LabVolume()
     sp = local_setpoints(desired, lab_origin=lab_origin, yaw=yaw, rate_hz=rate_hz)
     check = check_lab_volume(sp, volume, check_rate_hz=check_rate_hz)
     traj = as_export_trajectory(desired)

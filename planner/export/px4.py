@@ -53,7 +53,12 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from planner.errors import ConfigError, InputError
-from planner.export._input import as_export_trajectory, hermite_resample, yaw_profile
+from planner.export._input import (
+    as_export_trajectory,
+    hermite_resample,
+    limit_summary,
+    yaw_profile,
+)
 from planner.export.frames import (
     LocalOrigin,
     enu_to_ned_position,
@@ -433,11 +438,14 @@ def export_px4(desired: Any, out_dir: str | Path, *,
                include_jerk: bool = False, namespaces: Sequence[str] | None = None,
                storage: str = "sqlite3", offboard_mode: bool = True,
                timestamp_offset_us: int = 0, start_time_ns: int = 0,
-               px4_release: str = "1.16") -> list[Path]:
+               px4_release: str = "1.16", team: Any | None = None) -> list[Path]:
     """Write PX4 offboard setpoints for every drone: CSVs, a ROS 2 bag and a manifest.
 
     See the module docstring for the files, the frame and the topic names, and
-    :func:`px4_setpoints` and :func:`write_px4_bag` for the parameters.
+    :func:`px4_setpoints` and :func:`write_px4_bag` for the parameters. With a ``team``
+    (:class:`planner.formation.Team`) the manifest compares the setpoints' largest horizontal
+    speed and acceleration with its ``v_max`` and ``a_max`` (PX4's ``MPC_XY_VEL_MAX`` and
+    ``MPC_ACC_HOR``, beyond which PX4 clips them).
 
     Returns
     -------
@@ -458,6 +466,9 @@ def export_px4(desired: Any, out_dir: str | Path, *,
     setpoints = px4_setpoints(desired, yaw=yaw, rate_hz=rate_hz, origin=origin,
                               include_jerk=include_jerk, namespaces=namespaces,
                               timestamp_offset_us=timestamp_offset_us)
+    traj = as_export_trajectory(desired)
+    limits = limit_summary(traj, team)
+    residual = traj.kinematic_residual()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [write_px4_csv(sp, out_dir / f"{sp.agent}_trajectory_setpoint.csv")
@@ -477,6 +488,8 @@ def export_px4(desired: Any, out_dir: str | Path, *,
         "yaw": yaw if isinstance(yaw, str) else "array",
         "jerk": "finite differences" if include_jerk else "NaN (not set)",
         "timestamp_offset_us": int(timestamp_offset_us),
+        "limits": limits,
+        "kinematic_residual_m": [float(r) for r in residual],
         "drones": [
             {"agent": sp.agent, "csv": f"{sp.agent}_trajectory_setpoint.csv",
              "topic": sp.topic,
