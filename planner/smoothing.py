@@ -148,9 +148,11 @@ class SmoothedPlan:
               spline the interior segments reproduce that cubic spline exactly. Like any
               spline it can overshoot the knot values slightly between knots; the dense
               verification sees that.
-            - ``"pchip"``: rates from the shape-preserving PCHIP interpolant (no overshoot in
-              the rates' sign: monotone data stays monotone), accelerations the mean of its
-              one-sided second derivatives at each knot (zero at the ends).
+            - ``"pchip"``: rates from the shape-preserving PCHIP interpolant (zero at flat
+              knots and local extrema, the sign of the data's trend elsewhere), accelerations
+              the mean of its one-sided second derivatives at each knot (zero at the ends).
+              Overshoots far less than the spline on step-like data, though a quintic
+              between knots is not guaranteed monotone.
             - ``"zero"``: zero rate and acceleration at every knot: each segment is the
               paper's quintic blend ``6 tau^5 - 15 tau^4 + 10 tau^3`` (stop at every knot).
 
@@ -175,6 +177,7 @@ class SmoothedPlan:
         elif method == "spline":
             cs = CubicSpline(t, vals, axis=0, bc_type="clamped")
             auto_r, auto_a = cs(t, 1), cs(t, 2)
+            auto_r[[0, -1]] = 0.0  # clamped already; drop the round-off
             auto_a[[0, -1]] = 0.0
         else:
             pc = PchipInterpolator(t, vals, axis=0)

@@ -66,13 +66,23 @@ def _number(field_name: str, value: Any, *, positive: bool = False, nonneg: bool
 
 
 def _saturate_xy(vec: np.ndarray, limit: float) -> np.ndarray:
-    """Scale the horizontal part of rows of ``vec`` (shape ``(N, 3)``) to norm <= ``limit``."""
-    n = np.hypot(vec[:, 0], vec[:, 1])
-    scale = np.minimum(1.0, limit / np.maximum(n, 1e-12))
+    """Scale the horizontal part of rows of ``vec`` (shape ``(N, 3)``) to norm <= ``limit``.
+
+    Returns ``vec`` itself when nothing exceeds (the common case in the loop), else a copy.
+    """
+    n2 = vec[:, 0] * vec[:, 0] + vec[:, 1] * vec[:, 1]
+    if n2.max() <= limit * limit:
+        return vec
+    scale = np.minimum(1.0, limit / np.sqrt(np.maximum(n2, 1e-300)))
     out = vec.copy()
     out[:, 0] *= scale
     out[:, 1] *= scale
     return out
+
+
+def _clamp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    # np.clip's dispatch costs several microseconds on these tiny arrays
+    return np.minimum(np.maximum(x, lo), hi)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -214,7 +224,7 @@ class DoubleIntegrator:
             u = _saturate_xy(u, self.a_max)
         if self.a_max_z is not None:
             u = u.copy()
-            u[:, 2] = np.clip(u[:, 2], -self.a_max_z, self.a_max_z)
+            u[:, 2] = _clamp(u[:, 2], -self.a_max_z, self.a_max_z)
         return u
 
     def step(self, command: np.ndarray, dt: float,
@@ -245,7 +255,7 @@ class DoubleIntegrator:
         if self.v_max is not None:
             v1 = _saturate_xy(v1, self.v_max)
         if self.v_max_z is not None:
-            v1[:, 2] = np.clip(v1[:, 2], -self.v_max_z, self.v_max_z)
+            v1[:, 2] = _clamp(v1[:, 2], -self.v_max_z, self.v_max_z)
         self._actuator = a1
         self._state = DroneState(p1, v1, total)
         return self._state
@@ -313,12 +323,11 @@ def _constrain_xy(primary: np.ndarray, secondary: np.ndarray, limit: float) -> n
     as PX4 prioritises the position correction over the velocity feed-forward. Rows ``(N, 2)``.
     """
     total = primary + secondary
-    n_total = np.linalg.norm(total, axis=1)
-    n_p = np.linalg.norm(primary, axis=1)
+    over = total[:, 0] * total[:, 0] + total[:, 1] * total[:, 1] > limit * limit
+    if not over.any():
+        return total
+    n_p = np.hypot(primary[:, 0], primary[:, 1])
     out = total.copy()
-    over = n_total > limit
-    if not np.any(over):
-        return out
     only_p = over & (n_p >= limit)
     out[only_p] = primary[only_p] * (limit / n_p[only_p])[:, None]
     mix = over & ~only_p
@@ -408,12 +417,12 @@ class PX4Cascade:
         vel_corr = self._kp * (p_ref - p)
         v_sp = np.empty_like(p)
         v_sp[:, :2] = _constrain_xy(vel_corr[:, :2], v_ff[:, :2], self.v_max)
-        v_sp[:, 2] = np.clip(vel_corr[:, 2] + v_ff[:, 2], -self.v_max_z, self.v_max_z)
+        v_sp[:, 2] = _clamp(vel_corr[:, 2] + v_ff[:, 2], -self.v_max_z, self.v_max_z)
 
         v_err = v_sp - v
         acc = a_ff + self._kv * v_err + self._integral - self._kd * a
-        acc_lim = _saturate_xy(acc, self.a_max)
-        acc_lim[:, 2] = np.clip(acc[:, 2], -self.a_max_z, self.a_max_z)
+        acc_lim = _saturate_xy(acc, self.a_max).copy()
+        acc_lim[:, 2] = _clamp(acc[:, 2], -self.a_max_z, self.a_max_z)
 
         # tracking anti-windup horizontally: bleed the integrator while the output saturates
         int_err = v_err.copy()
@@ -437,10 +446,13 @@ def _velocity_guard(acc: np.ndarray, v: np.ndarray, dt: float, v_max: float,
     ``v_max`` in one step; at or above it, the part along the velocity that would speed the
     drone up is removed (braking and turning stay). Vertically by clipping.
     """
+    v_next = v + acc * dt
+    over = v_next[:, 0] * v_next[:, 0] + v_next[:, 1] * v_next[:, 1] > v_max * v_max
+    any_xy = bool(over.any())
+    if not any_xy and float(np.abs(v_next[:, 2]).max()) <= v_max_z:
+        return acc
     out = acc.copy()
-    v_next = v[:, :2] + acc[:, :2] * dt
-    over = np.hypot(v_next[:, 0], v_next[:, 1]) > v_max
-    if np.any(over):
+    if any_xy:
         vv, aa = v[over, :2], acc[over, :2] * dt
         speed = np.hypot(vv[:, 0], vv[:, 1])
         inside = speed < v_max
@@ -687,7 +699,7 @@ class OSQPTracker:
         lo[self._idx_x0] = -x0.ravel()
         up[self._idx_x0] = -x0.ravel()
         self._prob.update(q=self._q, l=lo, u=up)
-        res = self._prob.solve()
+        res = self._prob.solve(raise_error=False)
         status = str(res.info.status)
         self.stats["solves"] += 1
         self.stats["statuses"][status] = self.stats["statuses"].get(status, 0) + 1
@@ -699,7 +711,7 @@ class OSQPTracker:
             u = np.asarray(x)[self._idx_u0]
             # the octagon is an inner bound; clip anyway against round-off of the solver
             u = _saturate_xy(u, self.a_max)
-            u[:, 2] = np.clip(u[:, 2], -self.a_max_z, self.a_max_z)
+            u[:, 2] = _clamp(u[:, 2], -self.a_max_z, self.a_max_z)
             self._fallback._t_last = float(t)
         else:
             self.stats["fallbacks"] += 1
