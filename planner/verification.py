@@ -241,16 +241,23 @@ def _pos3(p: Any) -> tuple[float, float, float]:
 def _bounds_arrays(bounds: Any) -> tuple[np.ndarray, np.ndarray] | None:
     if bounds is None:
         return None
+    wrong = ConfigError(f"expected a Bounds or (lower, upper), got {bounds!r}",
+                        field="verify.bounds")
+    if isinstance(bounds, (str, bytes)):
+        raise wrong
     if hasattr(bounds, "lower") and hasattr(bounds, "upper"):
         lo, hi = bounds.lower, bounds.upper
     elif isinstance(bounds, Sequence) and len(bounds) == 2:
         lo, hi = bounds
     else:
-        raise ConfigError(f"expected a Bounds or (lower, upper), got {type(bounds).__name__}",
-                          field="verify.bounds")
-    lo = np.asarray(lo, float).ravel()
-    hi = np.asarray(hi, float).ravel()
-    if lo.shape != (3,) or hi.shape != (3,) or np.any(hi <= lo):
+        raise wrong
+    try:
+        lo = np.asarray(lo, float).ravel()
+        hi = np.asarray(hi, float).ravel()
+    except (TypeError, ValueError):
+        raise wrong from None
+    if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(np.r_[lo, hi])) \
+            or np.any(hi <= lo):
         raise ConfigError(f"need lower (3,) < upper (3,), got {lo.tolist()} and {hi.tolist()}",
                           field="verify.bounds")
     return lo, hi

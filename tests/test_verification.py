@@ -1,0 +1,267 @@
+"""Dense verification: what it catches, where it says it happened, and the report."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from environments.registry import make
+from environments.routes import DogState, StraightRoute
+from environments.scene import Bounds, Box, Scene
+from planner.errors import ConfigError
+from planner.formation import (
+    AgentMotion,
+    FormationSample,
+    Team,
+    affine_jacobian,
+    enclosure_margin,
+    jacobian_from_positions,
+    pairwise_separations,
+    strain_eigenvalues,
+)
+from planner.schedule import paper_hardware_schedule
+from planner.smoothing import DesiredTrajectory, desired_trajectory
+from planner.tracking import track
+from planner.verification import Report, Violation, verify, verify_desired
+
+
+def _paper(team: Team | None = None):
+    sc = make("paper-mixed-v0")
+    team = team or sc.team
+    return sc, team, desired_trajectory(team, sc.baseline, sc.route)
+
+
+def _synthetic(t, positions, dog_xy=None, heading=None) -> DesiredTrajectory:
+    """A desired trajectory made of given drone positions (velocities by differences)."""
+    t = np.asarray(t, float)
+    P = np.asarray(positions, float)
+    T = t.size
+    dog_xy = np.zeros((T, 2)) if dog_xy is None else np.asarray(dog_xy, float)
+    heading = np.zeros(T) if heading is None else np.asarray(heading, float)
+    V = np.gradient(P, t, axis=0) if T > 2 else np.zeros_like(P)
+    z = np.zeros((T, 5))
+    dog = DogState(t=t, position=dog_xy, velocity=np.zeros((T, 2)),
+                   acceleration=np.zeros((T, 2)), heading=heading, heading_rate=np.zeros(T),
+                   heading_accel=np.zeros(T))
+    return DesiredTrajectory(t=t, dog=dog, formation=FormationSample(t, z, z, z),
+                             motion=AgentMotion(t, P, V, np.zeros_like(P)))
+
+
+def _rigid(team: Team, t, dog_x):
+    """Rigid reference triangle around a dog at (dog_x(t), 0), heading 0; shape (T, 3, 3)."""
+    s0 = team.reference_positions()
+    P = np.zeros((len(t), 3, 3))
+    P[..., 0] = dog_x[:, None] + s0[None, :, 0]
+    P[..., 1] = s0[None, :, 1]
+    P[..., 2] = team.z_d
+    return P
+
+
+# ----------------------------------------------------------------------------------------------
+# a clean run
+# ----------------------------------------------------------------------------------------------
+def test_paper_run_is_ok_and_the_figures_are_the_minima_of_the_samples():
+    sc, team, des = _paper()
+    tr = track(des, team, "px4")
+    rep = verify(team, sc.scene, des, tr)
+    assert isinstance(rep, Report) and rep.ok and rep.violations == ()
+    # recompute every figure from the positions alone (samples; swept minima are <= samples)
+    lam = min(strain_eigenvalues(jacobian_from_positions(team, p, d, h))[1].min()
+              for p, d, h in ((des.positions, des.dog.position, des.dog.heading),
+                              (tr.positions, tr.dog_position, tr.dog_heading)))
+    assert rep.min_lambda2 == pytest.approx(lam, abs=1e-12)
+    enc = min(enclosure_margin(des.positions, des.dog.position).min(),
+              enclosure_margin(tr.positions, tr.dog_position).min())
+    assert rep.min_enclosure_margin_m == pytest.approx(enc, abs=1e-12)
+    sep = min(pairwise_separations(des.positions)[0].min(),
+              pairwise_separations(tr.positions)[0].min())
+    assert sep - 1e-3 <= rep.min_separation_m <= sep + 1e-12
+    err = np.linalg.norm(tr.positions - des.positions, axis=-1).max()
+    assert rep.max_tracking_error_m == pytest.approx(err, abs=1e-12)
+    assert rep.min_clearance_m is None                    # free space
+    d = rep.to_dict()
+    for key in ("min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
+                "max_tracking_error_m", "violations", "where"):
+        assert key in d
+    assert d["where"]["lambda2"]["trajectory"] in ("desired", "tracked")
+    json.dumps(d, allow_nan=False)
+
+
+def test_verify_desired_is_verify_without_tracked():
+    sc, team, des = _paper()
+    a, b = verify_desired(team, sc.scene, des), verify(team, sc.scene, des)
+    assert a.to_dict() == b.to_dict()
+    assert a.max_tracking_error_m is None and a.checked["trajectories"] == ["desired"]
+
+
+# ----------------------------------------------------------------------------------------------
+# what it catches
+# ----------------------------------------------------------------------------------------------
+def test_catches_a_drone_grazing_an_obstacle_between_two_samples():
+    team = Team(v_max=6.0)
+    dt, speed = 0.02, 5.0                      # 10 cm between samples
+    t = np.arange(0.0, 1.0 + 1e-9, dt)
+    P = _rigid(team, t, speed * t)
+    k = 25
+    x_mid = 0.5 * (P[k, 1, 0] + P[k + 1, 1, 0])  # q2 passes the plate's edge half-way
+    edge_y = P[k, 1, 1] + 0.3495                 # 0.0995 m gap: 5 mm less than required
+    plate = Box(center=(x_mid, edge_y + 1.0, 1.5), size=(0.002, 2.0, 3.0))
+    scene = Scene(name="plate", obstacles=(plate,))
+    des = _synthetic(t, P, dog_xy=np.column_stack([speed * t, np.zeros(t.size)]))
+    # a check at the samples alone would pass: every sample keeps the clearance
+    at_samples = scene.world.distance(P[:, 1], team.r_drone).distance
+    assert at_samples.min() > team.clearance
+    rep = verify(team, scene, des)
+    assert not rep.ok
+    assert {v.kind for v in rep.violations} == {"clearance"}
+    (v,) = rep.violations
+    assert v.agents == ("q2",) and v.trajectory == "desired"
+    assert v.value == pytest.approx(0.3495 - team.r_drone, abs=1e-3)
+    assert v.t_start <= t[k] and v.t_end >= t[k + 1]
+    assert rep.min_clearance_m == pytest.approx(v.value)
+    assert rep.where["clearance"].agents == ("q2",)
+    assert rep.where["clearance"].obstacle == 0
+
+
+def test_catches_two_drones_closer_than_d_sep():
+    team = Team(d_sep=1.2)
+    sc, _, des = _paper(team)
+    rep = verify(team, sc.scene, des)
+    assert {v.kind for v in rep.violations} == {"separation"}
+    (v,) = rep.violations                       # consecutive samples merged into one interval
+    assert v.agents == ("q2", "q3")
+    # the hold shape (0.5, 0.7) at 120 and 240 degrees: analytic distance of agents 2 and 3
+    a2, a3 = 2 * math.pi / 3, 4 * math.pi / 3
+    gap = math.hypot(0.5 * math.cos(a2) - 0.7 * math.cos(a3),
+                     0.5 * math.sin(a2) - 0.7 * math.sin(a3))
+    assert rep.min_separation_m == pytest.approx(gap, abs=1e-9)
+    assert v.t_start < 15.0 and v.t_end > 25.0 and 15.0 <= v.t <= 25.0
+    assert "separation" in v.message and str(v) == v.message
+
+
+def test_catches_drones_crossing_between_samples():
+    team = Team()
+    t = np.array([0.0, 0.02, 0.04])
+    P = np.zeros((3, 3, 3))
+    P[:, :, 2] = 1.5
+    P[:, 0, :2] = [5.0, 0.0]
+    P[:, 1, :2] = [[0.0, -0.7], [0.0, 0.7], [0.0, 2.1]]   # q2 moves up through the origin
+    P[:, 2, :2] = [[-0.7, 0.0], [0.7, 0.0], [2.1, 0.0]]   # q3 moves right through it
+    rep = verify(team, None, _synthetic(t, P))
+    assert pairwise_separations(P)[0][:, 2].min() > 0.9   # never close at a sample
+    sep = rep.violations_of("separation")
+    assert sep and sep[0].agents == ("q2", "q3")
+    assert rep.min_separation_m == pytest.approx(0.0, abs=1e-12)
+    assert rep.where["separation"].t == pytest.approx(0.01)
+
+
+def test_catches_the_dog_leaving_the_hull():
+    team = Team()
+    route = StraightRoute(speed=0.1, length=2.0)
+    des = desired_trajectory(team, paper_hardware_schedule(team, t_end=20.0), route)
+    shifted = des.dog.position.copy()
+    window = (des.t >= 10.0) & (des.t <= 12.0)
+    shifted[window, 0] -= 0.5                  # the dog steps back towards edge 2-3
+    bad = replace(des, dog=replace(des.dog, position=shifted))
+    rep = verify(team, None, bad)
+    enc = rep.violations_of("enclosure")
+    assert len(enc) == 1
+    (v,) = enc
+    # the inradius of the rigid triangle is l0 cos(60 deg) = 0.625; 0.5 closer: 0.125
+    assert v.value == pytest.approx(0.625 - 0.5, abs=1e-9)
+    assert v.t_start == pytest.approx(10.0) and v.t_end == pytest.approx(12.0)
+    assert rep.min_enclosure_margin_m == pytest.approx(0.125, abs=1e-9)
+    assert v.position[:2] == pytest.approx(tuple(shifted[window][0]), abs=0.3)
+
+
+def test_catches_a_geofence_breach():
+    sc, team, des = _paper()
+    low_ceiling = Bounds(lower=(-5.0, -5.0, 0.0), upper=(50.0, 5.0, 1.4))
+    rep = verify(team, sc.scene, des, bounds=low_ceiling)
+    geo = rep.violations_of("geofence")
+    # every drone flies 0.1 m above the ceiling for the whole mission: one interval each
+    assert [v.agents for v in geo] == [("q1",), ("q2",), ("q3",)]
+    assert all(v.t_start == 0.0 and v.t_end == pytest.approx(des.t[-1]) for v in geo)
+    assert rep.min_geofence_margin_m == pytest.approx(-0.1, abs=1e-12)
+    same = verify(team, sc.scene, des, bounds=((-5.0, -5.0, 0.0), (50.0, 5.0, 1.4)))
+    assert same.to_dict() == rep.to_dict()
+
+
+def test_catches_a_plan_faster_than_the_drones():
+    team = Team(v_max=0.3)
+    sc, _, des = _paper(team)
+    rep = verify(team, sc.scene, des)
+    speed = np.hypot(des.motion.velocities[..., 0], des.motion.velocities[..., 1])
+    assert rep.max_speed_mps == pytest.approx(speed.max(), abs=1e-12)
+    assert rep.violations_of("speed") and not rep.ok
+
+
+def test_interior_agents_are_checked_with_the_affine_jacobian():
+    team = Team(interior=((0.1, 0.0),), d_sep=0.5)
+    sc, _, des = _paper(team)
+    rep = verify(team, sc.scene, des)
+    v = des.formation.values
+    direct = strain_eigenvalues(affine_jacobian(team, v[:, 0], v[:, 1], v[:, 2], v[:, 3]))[1]
+    assert rep.min_lambda2_affine == pytest.approx(direct.min(), abs=1e-9)
+    assert rep.where["lambda2_affine"].agents == ("q1", "q2", "q3")
+
+
+def test_tracking_tolerance_turns_error_into_violations():
+    sc, team, des = _paper()
+    tr = track(des, team, "px4")
+    rep = verify(team, sc.scene, des, tr, tracking_tolerance_m=0.02)
+    trk = rep.violations_of("tracking", trajectory="tracked")
+    assert trk and all(v.value > 0.02 for v in trk)
+    assert max(v.value for v in trk) == pytest.approx(rep.max_tracking_error_m)
+
+
+def test_obstacles_far_away_give_the_clearance_without_violations():
+    sc, team, des = _paper()
+    wall = Box(center=(5.0, 4.0, 1.5), size=(20.0, 0.2, 3.0))   # 4 m to the left of the route
+    rep = verify(team, Scene(name="wall", obstacles=(wall,)), des)
+    assert rep.ok
+    ymax = des.positions[..., 1].max()
+    assert rep.min_clearance_m == pytest.approx(3.9 - ymax - team.r_drone, abs=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# bad input
+# ----------------------------------------------------------------------------------------------
+def test_coarse_samples_are_resampled_or_rejected():
+    sc, team, des = _paper()
+    coarse = desired_trajectory(team, sc.baseline, sc.route, dt=0.05)
+    rep = verify(team, sc.scene, coarse)
+    assert rep.checked["max_spacing_s"] <= 0.02 + 1e-12
+    with pytest.raises(ConfigError, match=r"desired.t: samples are up to 0.050 s apart"):
+        verify(team, sc.scene, replace(coarse, plan=None))
+    tr = track(coarse, team, "px4")
+    with pytest.raises(ConfigError, match="tracked.t: tracked samples must be at most 0.02"):
+        verify(team, sc.scene, des, tr)
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"bounds": "room"}, "verify.bounds: expected a Bounds"),
+    ({"bounds": ((0, 0, 0), (1, 1))}, r"verify.bounds: need lower \(3,\) < upper \(3,\)"),
+    ({"tolerance": -1.0}, "verify.tolerance: must be >= 0"),
+])
+def test_bad_arguments_are_rejected(kw, match):
+    sc, team, des = _paper()
+    with pytest.raises(ConfigError, match=match):
+        verify(team, sc.scene, des, **kw)
+
+
+def test_positions_must_match_the_team():
+    sc, _, des = _paper()
+    bigger = Team(interior=((0.1, 0.0),))
+    with pytest.raises(ConfigError, match=r"desired.positions: expected positions of shape"):
+        verify(bigger, sc.scene, des)
+
+
+def test_violation_to_dict_is_json():
+    v = Violation("clearance", "desired", 1.0, ("q1",), (0.0, 1.0, 1.5), -0.01, 0.1, "m",
+                  0.5, 1.5)
+    assert json.loads(json.dumps(v.to_dict()))["agents"] == ["q1"]
