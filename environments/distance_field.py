@@ -209,10 +209,39 @@ class DistanceField2D:
         resolution
             Grid spacing, m.
         """
+        import shapely
+
         if region is None:
             region = scene.default_region()
-        return cls.from_footprint(scene.footprint(z), z, region, resolution,
-                                  footprint_tolerance=scene.footprint_tolerance)
+        res = float(resolution)
+        grids = [o for o in scene.obstacles if getattr(o, "grid", None) is not None
+                 and not o.section(float(z)).is_empty]
+        lattice = _lattice(grids, res)
+        if lattice is None:
+            return cls.from_footprint(scene.footprint(z), z, region, resolution,
+                                      footprint_tolerance=scene.footprint_tolerance)
+        # Occupancy grids on one lattice: exact distances by an EDT of cell corners (see
+        # _occupancy_sdf); the other obstacles by shapely; the union by the minimum.
+        ox, oy = lattice
+        x0, y0, x1, y1 = (float(v) for v in region)
+        if not all(map(math.isfinite, (x0, y0, x1, y1))) or x1 <= x0 or y1 <= y0:
+            raise SceneError(f"region must be finite with xmin < xmax and ymin < ymax, got "
+                             f"{region!r}", field="distance_field.region")
+        ax0 = math.floor((x0 - ox) / res + 1e-9)
+        ay0 = math.floor((y0 - oy) / res + 1e-9)
+        ax1 = max(ax0 + 3, math.ceil((x1 - ox) / res - 1e-9))
+        ay1 = max(ay0 + 3, math.ceil((y1 - oy) / res - 1e-9))
+        xs = ox + res * np.arange(ax0, ax1 + 1)
+        ys = oy + res * np.arange(ay0, ay1 + 1)
+        values = np.minimum.reduce([_occupancy_sdf(g, (ox, oy), ax0, ay0, ax1, ay1, res)
+                                    for g in grids])
+        others = [o.section(float(z)) for o in scene.obstacles if o not in grids]
+        others = [g for g in others if not g.is_empty]
+        if others:
+            X, Y = np.meshgrid(xs, ys, indexing="ij")
+            values = np.minimum(values, signed_distance_2d(shapely.union_all(others), X, Y))
+        return cls(xs, ys, values, z=z,
+                   error_bound=res / math.sqrt(2.0) + scene.footprint_tolerance)
 
     # -- properties ----------------------------------------------------------------------------
     @property
@@ -304,3 +333,63 @@ class DistanceField2D:
         p = np.atleast_2d(np.asarray(xy, dtype=float))
         fn = self.casadi(method)
         return np.asarray(fn.map(p.shape[0])(p.T)).ravel()
+
+
+def _lattice(grids: list, res: float) -> tuple[float, float] | None:
+    """Common lattice origin of occupancy grids whose cells ``res`` divides, else None."""
+    if not grids:
+        return None
+    first = grids[0].grid.info
+    ox, oy, yaw = first.origin
+    for g in grids:
+        info = g.grid.info
+        k = info.resolution / res
+        if abs(info.origin[2]) > 1e-12 or abs(k - round(k)) > 1e-9 or round(k) < 1:
+            return None
+        for a, b in ((info.origin[0], ox), (info.origin[1], oy)):
+            off = (a - b) / res
+            if abs(off - round(off)) > 1e-9:
+                return None
+    return ox, oy
+
+
+def _occupancy_sdf(obstacle: Any, lattice_origin: tuple[float, float], ax0: int, ay0: int,
+                   ax1: int, ay1: int, res: float) -> np.ndarray:
+    """Exact signed distance to a grid's occupied cells at nodes ``[ax0..ax1] x [ay0..ay1]``.
+
+    Node ``(a, b)`` sits at ``lattice_origin + res (a, b)``. Every occupied cell is a square whose
+    corners are lattice nodes, and the point of such a square nearest to a node is a node too
+    (clamping keeps lattice coordinates), so the distance from a node to the occupied space is
+    the distance to the nearest node that is a corner of an occupied cell: an exact Euclidean
+    distance transform of the corner mask (scipy). Inside, the same with free cells. Outside
+    the map counts as free.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    grid = obstacle.grid
+    k = int(round(grid.info.resolution / res))
+    ox, oy = obstacle.origin[0], obstacle.origin[1]
+    occ = grid.occupied(obstacle.unknown)[::-1, :].T  # (W, H): x index first, y up
+    if k > 1:
+        occ = np.repeat(np.repeat(occ, k, axis=0), k, axis=1)
+    W, H = occ.shape
+    # This grid's own lattice offset relative to the field's.
+    gx = int(round((ox - lattice_origin[0]) / res))
+    gy = int(round((oy - lattice_origin[1]) / res))
+    # Work on the nodes of the union of the field's range and the map's, plus one ring.
+    bx0, by0 = min(ax0, gx) - 1, min(ay0, gy) - 1
+    bx1, by1 = max(ax1, gx + W) + 1, max(ay1, gy + H) + 1
+    cells = np.zeros((bx1 - bx0, by1 - by0), dtype=bool)  # cell (p, q) spans nodes p..p+1
+    cells[gx - bx0:gx - bx0 + W, gy - by0:gy - by0 + H] = occ
+    pad = np.pad(cells, 1, constant_values=False)
+    # Node (a, b) touches cells (a-1..a, b-1..b); in pad those are [a..a+1, b..b+1].
+    occ_corner = pad[:-1, :-1] | pad[1:, :-1] | pad[:-1, 1:] | pad[1:, 1:]
+    free_pad = np.pad(~cells, 1, constant_values=True)
+    free_corner = (free_pad[:-1, :-1] | free_pad[1:, :-1] | free_pad[:-1, 1:]
+                   | free_pad[1:, 1:])
+    sl = (slice(ax0 - bx0, ax1 - bx0 + 1), slice(ay0 - by0, ay1 - by0 + 1))
+    if not occ_corner.any():
+        return np.full((ax1 - ax0 + 1, ay1 - ay0 + 1), FAR)
+    d_out = distance_transform_edt(~occ_corner) * res
+    d_in = distance_transform_edt(~free_corner) * res
+    return (d_out - d_in)[sl]

@@ -255,6 +255,10 @@ class OccupancyGrid:
     origin: tuple[float, float, float]
     height: float
     file: str | None = None
+    unknown: str = "occupied"
+    """How unknown cells of ``grid`` were counted: ``occupied`` or ``free``."""
+    grid: Any = field(default=None, repr=False, compare=False)
+    """The classified :class:`environments.occupancy.OccupancyMap`, when loaded from a file."""
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     kind = "occupancy_grid"

@@ -7,14 +7,23 @@ Every route implements :class:`DogTrajectory`: ``sample(t)`` returns a :class:`D
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from planner.errors import ConfigError
+from planner.errors import ConfigError, SceneError
 
-__all__ = ["DogState", "DogTrajectory", "StraightRoute"]
+__all__ = ["DogState", "DogTrajectory", "StraightRoute", "WaypointRoute", "CsvRoute",
+           "PlannedRoute", "plan_route", "team_min_width", "DEFAULT_CORNER_RADIUS",
+           "DOG_HEIGHT"]
+
+#: Default radius of the arcs that round a waypoint route's corners, m.
+DEFAULT_CORNER_RADIUS = 0.5
+#: Height of the dog's body above the ground, m: its footprint is the obstacles' cross-section
+#: there.
+DOG_HEIGHT = 0.3
 
 
 @dataclass(frozen=True)
@@ -103,3 +112,557 @@ class StraightRoute:
         return DogState(t=t, position=pos, velocity=vel, acceleration=np.zeros_like(pos),
                         heading=np.full(t.size, self.heading), heading_rate=zeros,
                         heading_accel=zeros.copy())
+
+
+# ----------------------------------------------------------------------------------------------
+# waypoints with rounded corners
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class WaypointRoute:
+    """Straight segments through waypoints, corners rounded by circular arcs, constant speed.
+
+    Each corner is replaced by the arc of radius ``corner_radius`` tangent to both segments (the
+    radius shrinks where the segments are too short to hold it), so the heading ``theta0`` is
+    continuous and the speed constant; the heading rate is ``speed / radius`` on an arc and 0 on
+    a segment (it steps at the arc's ends, so ``theta0''`` is 0 almost everywhere).
+
+    Parameters
+    ----------
+    waypoints
+        Shape ``(K, 2)``, m, ``K >= 2``; consecutive points distinct.
+    speed
+        m/s, > 0.
+    corner_radius
+        m, >= 0 (0: sharp corners, the heading then jumps).
+    t_start
+        The dog stands at the first waypoint until this time, s.
+    """
+
+    waypoints: np.ndarray
+    speed: float = 0.3
+    corner_radius: float = DEFAULT_CORNER_RADIUS
+    t_start: float = 0.0
+    _pieces: tuple = ()
+
+    def __post_init__(self) -> None:
+        wp = np.asarray(self.waypoints, dtype=float)
+        if wp.ndim != 2 or wp.shape[1] != 2 or wp.shape[0] < 2:
+            raise ConfigError(f"expected waypoints of shape (K, 2) with K >= 2, got {wp.shape}",
+                              field="route.waypoints")
+        if not np.all(np.isfinite(wp)):
+            raise ConfigError("waypoints must be finite", field="route.waypoints")
+        for name in ("speed", "corner_radius", "t_start"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not math.isfinite(float(v)):
+                raise ConfigError(f"expected a finite number, got {v!r}", field=f"route.{name}")
+        if self.speed <= 0.0:
+            raise ConfigError(f"must be > 0 m/s, got {self.speed!r}", field="route.speed")
+        if self.corner_radius < 0.0:
+            raise ConfigError(f"must be >= 0 m, got {self.corner_radius!r}",
+                              field="route.corner_radius")
+        seg = np.diff(wp, axis=0)
+        length = np.hypot(seg[:, 0], seg[:, 1])
+        keep = np.concatenate([[True], length > 1e-9])
+        wp = wp[keep]  # repeated points carry no direction
+        if wp.shape[0] < 2:
+            raise ConfigError("waypoints are all the same point", field="route.waypoints")
+        wp.setflags(write=False)
+        object.__setattr__(self, "waypoints", wp)
+        object.__setattr__(self, "_pieces", self._build(wp, float(self.corner_radius)))
+
+    @staticmethod
+    def _build(wp: np.ndarray, radius: float) -> tuple:
+        """Pieces ``(s0, length, kind, data)``: lines ``(p0, u)``, arcs ``(c, R, a0, sign)``."""
+        seg = np.diff(wp, axis=0)
+        L = np.hypot(seg[:, 0], seg[:, 1])
+        u = seg / L[:, None]
+        n = len(wp)
+        trim = np.zeros(n)  # tangent length taken off at each waypoint
+        turns = np.zeros(n)
+        radii = np.zeros(n)
+        for k in range(1, n - 1):
+            cross = u[k - 1, 0] * u[k, 1] - u[k - 1, 1] * u[k, 0]
+            phi = math.atan2(cross, float(u[k - 1] @ u[k]))
+            if abs(phi) > math.pi - 1e-6:
+                raise ConfigError(f"the route turns back on itself at waypoint {k} "
+                                  f"({wp[k].tolist()})", field=f"route.waypoints[{k}]")
+            turns[k] = phi
+            if abs(phi) < 1e-9 or radius == 0.0:
+                continue
+            t = math.tan(abs(phi) / 2.0)
+            # Arcs may use at most half of each neighbouring segment (the whole of an end one).
+            room = min(L[k - 1] * (1.0 if k == 1 else 0.5), L[k] * (1.0 if k == n - 2 else 0.5))
+            r = min(radius, room / t)
+            radii[k] = r
+            trim[k] = r * t
+        pieces = []
+        s = 0.0
+        heading = math.atan2(u[0, 1], u[0, 0])
+        for k in range(n - 1):
+            a = wp[k] + u[k] * trim[k]
+            b = wp[k + 1] - u[k] * trim[k + 1]
+            ll = float(np.hypot(*(b - a)))
+            pieces.append((s, ll, "line", (a, u[k].copy(), heading)))
+            s += ll
+            if k + 1 < n - 1:
+                phi = turns[k + 1]
+                r = radii[k + 1]
+                if r > 0.0:
+                    sign = 1.0 if phi > 0 else -1.0
+                    normal = sign * np.array([-u[k, 1], u[k, 0]])
+                    c = b + r * normal
+                    pieces.append((s, r * abs(phi), "arc", (c, r, heading, sign)))
+                    s += r * abs(phi)
+                heading += phi
+        return tuple(pieces)
+
+    @property
+    def length(self) -> float:
+        """Path length, m."""
+        s0, ll, _, _ = self._pieces[-1]
+        return s0 + ll
+
+    @property
+    def duration(self) -> float:
+        return self.t_start + self.length / self.speed
+
+    def sample(self, t: np.ndarray) -> DogState:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        s = np.clip((t - self.t_start) * self.speed, 0.0, self.length)
+        moving = (t > self.t_start) & (t < self.duration)
+        starts = np.array([p[0] for p in self._pieces])
+        idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self._pieces) - 1)
+        pos = np.zeros((t.size, 2))
+        head = np.zeros(t.size)
+        rate = np.zeros(t.size)
+        for k, (s0, _, kind, data) in enumerate(self._pieces):
+            m = idx == k
+            if not m.any():
+                continue
+            ds = s[m] - s0
+            if kind == "line":
+                a, u, h = data
+                pos[m] = a[None, :] + ds[:, None] * u[None, :]
+                head[m] = h
+            else:
+                c, r, h0, sign = data
+                h = h0 + sign * ds / r
+                # The centre sits on the left (sign > 0) or right of the direction of travel.
+                pos[m] = c[None, :] + r * np.column_stack([sign * np.sin(h), -sign * np.cos(h)])
+                head[m] = h
+                rate[m] = sign * self.speed / r
+        rate = np.where(moving, rate, 0.0)
+        dirs = np.column_stack([np.cos(head), np.sin(head)])
+        vel = np.where(moving[:, None], self.speed * dirs, 0.0)
+        left = np.column_stack([-dirs[:, 1], dirs[:, 0]])
+        acc = np.where(moving[:, None], (self.speed * rate)[:, None] * left, 0.0)
+        return DogState(t=t, position=pos, velocity=vel, acceleration=acc, heading=head,
+                        heading_rate=rate, heading_accel=np.zeros(t.size))
+
+
+# ----------------------------------------------------------------------------------------------
+# recorded trajectories
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class CsvRoute:
+    """A recorded trajectory (``t, x, y[, yaw]``) interpolated by C2 cubic splines.
+
+    Without a yaw column the heading is the direction of travel (held where the dog stands).
+
+    Parameters
+    ----------
+    t
+        Times, s, shape ``(T,)``, strictly increasing, ``T >= 2``.
+    xy
+        Positions, m, shape ``(T, 2)``.
+    yaw
+        Headings, rad, shape ``(T,)`` (unwrapped here), or None.
+    """
+
+    t: np.ndarray
+    xy: np.ndarray
+    yaw: np.ndarray | None = None
+    source: str | None = None
+    _splines: tuple = ()
+
+    def __post_init__(self) -> None:
+        from scipy.interpolate import CubicSpline
+
+        t = np.asarray(self.t, dtype=float).ravel()
+        xy = np.asarray(self.xy, dtype=float)
+        f = self.source
+        if t.size < 2 or xy.shape != (t.size, 2):
+            raise SceneError(f"need at least 2 rows of t, x, y; got {t.size}", file=f,
+                             field="trajectory")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(xy))):
+            bad = int(np.nonzero(~(np.isfinite(t) & np.all(np.isfinite(xy), axis=1)))[0][0])
+            raise SceneError(f"row {bad + 1} has a NaN or infinite value", file=f,
+                             field="trajectory")
+        if np.any(np.diff(t) <= 0.0):
+            bad = int(np.nonzero(np.diff(t) <= 0.0)[0][0])
+            raise SceneError(f"times must increase strictly; row {bad + 2} has t = "
+                             f"{t[bad + 1]} after {t[bad]}", file=f, field="trajectory.t")
+        pos = CubicSpline(t, xy, axis=0, bc_type="natural" if t.size > 2 else "not-a-knot")
+        if self.yaw is not None:
+            yaw = np.unwrap(np.asarray(self.yaw, dtype=float).ravel())
+            if yaw.shape != t.shape or not np.all(np.isfinite(yaw)):
+                raise SceneError("yaw must be finite, one per row", file=f,
+                                 field="trajectory.yaw")
+        else:
+            # Direction of travel on a fine grid, held over standstill, then splined.
+            tt = np.linspace(t[0], t[-1], max(200, 20 * t.size))
+            v = pos(tt, 1)
+            speed = np.hypot(v[:, 0], v[:, 1])
+            ang = np.arctan2(v[:, 1], v[:, 0])
+            ok = speed > 1e-3
+            if not ok.any():
+                ang = np.zeros_like(tt)
+            else:
+                first = int(np.argmax(ok))
+                ang[:first] = ang[first]
+                for i in range(first + 1, ang.size):
+                    if not ok[i]:
+                        ang[i] = ang[i - 1]
+            yaw = np.unwrap(ang)
+            t_yaw = tt
+            head = CubicSpline(t_yaw, yaw)
+            object.__setattr__(self, "_splines", (pos, head))
+            object.__setattr__(self, "t", t)
+            object.__setattr__(self, "xy", xy)
+            return
+        head = CubicSpline(t, yaw)
+        object.__setattr__(self, "_splines", (pos, head))
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "xy", xy)
+        object.__setattr__(self, "yaw", yaw)
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike) -> CsvRoute:
+        """Read ``t,x,y[,yaw]`` (header row required; comma separated; times start anywhere).
+
+        Raises
+        ------
+        SceneError
+            Naming the file, and the row or column, for every malformed input.
+        """
+        import csv
+
+        file = os.fspath(path)
+        try:
+            with open(file, newline="") as fh:
+                rows = list(csv.reader(fh))
+        except FileNotFoundError:
+            raise SceneError("trajectory file not found", file=file) from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SceneError(f"cannot read the file ({exc.__class__.__name__})",
+                             file=file) from None
+        rows = [r for r in rows if r and any(c.strip() for c in r)]
+        if not rows:
+            raise SceneError("the file is empty", file=file)
+        header = [c.strip().lower() for c in rows[0]]
+        allowed = ("t", "x", "y", "yaw")
+        for c in header:
+            if c not in allowed:
+                import difflib
+
+                close = difflib.get_close_matches(c, allowed, n=1)
+                hint = f"; did you mean '{close[0]}'?" if close else ""
+                raise SceneError(f"unknown column '{c}', expected t,x,y[,yaw]{hint}", file=file,
+                                 field="header")
+        for c in ("t", "x", "y"):
+            if c not in header:
+                raise SceneError(f"missing column '{c}' (expected t,x,y[,yaw])", file=file,
+                                 field="header")
+        data = []
+        for k, r in enumerate(rows[1:], start=2):
+            if len(r) != len(header):
+                raise SceneError(f"row {k} has {len(r)} values, expected {len(header)}",
+                                 file=file, field=f"row {k}")
+            try:
+                data.append([float(v) for v in r])
+            except ValueError:
+                raise SceneError(f"row {k} has a value that is not a number: {r}", file=file,
+                                 field=f"row {k}") from None
+        arr = np.asarray(data, dtype=float).reshape(-1, len(header))
+        col = {c: arr[:, header.index(c)] for c in header}
+        return cls(t=col["t"], xy=np.column_stack([col["x"], col["y"]]), yaw=col.get("yaw"),
+                   source=file)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    def sample(self, t: np.ndarray) -> DogState:
+        pos, head = self._splines
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        tc = np.clip(t, self.t[0], self.t[-1])
+        inside = (t >= self.t[0]) & (t <= self.t[-1])
+        m = inside[:, None]
+        return DogState(t=t, position=pos(tc), velocity=np.where(m, pos(tc, 1), 0.0),
+                        acceleration=np.where(m, pos(tc, 2), 0.0), heading=head(tc),
+                        heading_rate=np.where(inside, head(tc, 1), 0.0),
+                        heading_accel=np.where(inside, head(tc, 2), 0.0))
+
+
+# ----------------------------------------------------------------------------------------------
+# planned routes
+# ----------------------------------------------------------------------------------------------
+def team_min_width(team: Any) -> float:
+    """A simple estimate of the narrowest gap the team can pass with the dog centred, m.
+
+    Agents 2 and 3 side by side at ``d_sep`` with agent 1 ahead on the centre line:
+    ``d_sep + 2 (r_drone + clearance)`` (1.458 m under the defaults, DESIGN.md section 2).
+    :mod:`planner.limits` computes the exact figure by a global search.
+    """
+    return float(team.d_sep) + 2.0 * float(team.min_obstacle_distance)
+
+
+@dataclass(frozen=True, eq=False)
+class PlannedRoute:
+    """A route planned on the map, with what the planner found on the way.
+
+    Attributes
+    ----------
+    route
+        The smoothed :class:`WaypointRoute` the dog walks.
+    waypoints
+        The shortened grid path, shape ``(K, 2)``, m.
+    narrowest_width
+        Smallest estimated passage width along the route at the team's altitude, m (twice the
+        distance to the nearest obstacle; ``inf`` in open space).
+    narrowest_location
+        ``(x, y)`` where it occurs, m.
+    min_width
+        The width the team needs, m.
+    dog_clearance
+        Smallest distance from the dog's path to an obstacle at the dog's height, m.
+    """
+
+    route: WaypointRoute
+    waypoints: np.ndarray
+    narrowest_width: float
+    narrowest_location: tuple[float, float]
+    min_width: float
+    dog_clearance: float
+
+    @property
+    def passable(self) -> bool:
+        """True when the team fits everywhere along the route (by the width estimate)."""
+        return self.narrowest_width >= self.min_width
+
+    @property
+    def duration(self) -> float:
+        return self.route.duration
+
+    @property
+    def length(self) -> float:
+        return self.route.length
+
+    def sample(self, t: np.ndarray) -> DogState:
+        return self.route.sample(t)
+
+
+def _grid_graph(cost: np.ndarray, free: np.ndarray, res: float) -> Any:
+    """8-connected sparse graph of the free cells, edge weight = length x mean cost."""
+    from scipy.sparse import coo_matrix
+
+    nx, ny = cost.shape
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    rows, cols, w = [], [], []
+    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+        xa = slice(max(0, -dx), nx - max(0, dx))
+        ya = slice(max(0, -dy), ny - max(0, dy))
+        xb = slice(xa.start + dx, xa.stop + dx)
+        yb = slice(ya.start + dy, ya.stop + dy)
+        ok = free[xa, ya] & free[xb, yb]
+        if dx and dy:
+            # No corner cutting between two occupied cells.
+            ok &= free[xb, ya] & free[xa, yb]
+        a = idx[xa, ya][ok]
+        b = idx[xb, yb][ok]
+        length = res * math.hypot(dx, dy)
+        ww = length * 0.5 * (cost[xa, ya][ok] + cost[xb, yb][ok])
+        rows += [a, b]
+        cols += [b, a]
+        w += [ww, ww]
+    n = nx * ny
+    return coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n, n)).tocsr()
+
+
+def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: float = 0.3,
+               corner_radius: float = DEFAULT_CORNER_RADIUS, min_width: float | None = None,
+               resolution: float | None = None,
+               region: tuple[float, float, float, float] | None = None,
+               narrow_penalty: float = 50.0, width_preference: float = 2.0,
+               require_passable: bool = True) -> PlannedRoute:
+    """Plan the dog's route from ``start`` to ``goal`` on the scene's map.
+
+    1. A grid over ``region`` (default: the scene's flight volume) at ``resolution``; a cell is
+       free for the dog when the obstacles' cross-section at :data:`DOG_HEIGHT` is at least
+       ``r_dog`` plus one cell away (the free space inflated by the dog's footprint).
+    2. Dijkstra (scipy) on the 8-connected free cells. A cell costs ``1`` plus
+       ``width_preference`` times how far the local passage at the team's altitude ``z_d``
+       (twice the distance to the nearest obstacle) falls short of the reference shape's width,
+       plus ``narrow_penalty`` where it is narrower than ``min_width``: wide corridors are
+       preferred and gaps the team cannot pass are used only when there is no other way.
+    3. The path is shortened (a shortcut is taken when it stays free for the dog and costs no
+       more), then its corners are rounded (:class:`WaypointRoute`); the corner radius is halved
+       until the rounded route keeps the dog's clearance.
+
+    Parameters
+    ----------
+    scene
+        A :class:`environments.scene.Scene`.
+    start, goal
+        ``(x, y)``, m.
+    team
+        :class:`planner.formation.Team` (default team if None).
+    speed
+        Dog speed, m/s.
+    corner_radius
+        Largest corner radius, m.
+    min_width
+        Passage width the team needs, m; default :func:`team_min_width`.
+    resolution
+        Grid cell, m; None: the cell of the scene's occupancy grid (its fields are then exact
+        and fast, see :mod:`environments.distance_field`), else 0.1.
+    region
+        ``(xmin, ymin, xmax, ymax)``, m.
+    narrow_penalty, width_preference
+        Cost weights (per metre of path), see above.
+    require_passable
+        Raise :class:`planner.errors.InfeasibleError` when the best route passes a gap narrower
+        than ``min_width``; otherwise return it with ``passable == False``.
+
+    Raises
+    ------
+    SceneError
+        ``start`` or ``goal`` outside the region or too close to an obstacle for the dog.
+    InfeasibleError
+        No route exists for the dog, or (``require_passable``) only through gaps too narrow for
+        the team; the reason names the place and both widths.
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    from environments.distance_field import FAR
+    from planner.errors import InfeasibleError
+    from planner.formation import Team, reference_shape_width
+
+    team = team if team is not None else Team()
+    need = team_min_width(team) if min_width is None else float(min_width)
+    ref_width = reference_shape_width(team, team.reference_design()[:4])
+    start = np.asarray(start, dtype=float).ravel()
+    goal = np.asarray(goal, dtype=float).ravel()
+    for name, p in (("start", start), ("goal", goal)):
+        if p.shape != (2,) or not np.all(np.isfinite(p)):
+            raise SceneError(f"expected finite [x, y], got {p.tolist()}", field=name)
+    if region is None:
+        region = scene.default_region(margin=1.0)
+    x0, y0, x1, y1 = map(float, region)
+    for name, p in (("start", start), ("goal", goal)):
+        if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
+            raise SceneError(f"{p.tolist()} is outside the map [{x0:.2f}, {x1:.2f}] x "
+                             f"[{y0:.2f}, {y1:.2f}] m", field=name)
+    if resolution is None:
+        cells = [o.grid.info.resolution for o in scene.obstacles
+                 if getattr(o, "grid", None) is not None]
+        resolution = min(cells) if cells else 0.1
+    res = float(resolution)
+    dog_field = scene.distance_field(DOG_HEIGHT, (x0, y0, x1, y1), res)
+    dog_fp = scene.footprint(DOG_HEIGHT)
+    team_fp = scene.footprint(team.z_d)
+    same = team_fp is dog_fp or team_fp.equals_exact(dog_fp, 0.0)
+    team_field = dog_field if same else scene.distance_field(team.z_d, (x0, y0, x1, y1), res)
+    xs, ys = dog_field.xs, dog_field.ys
+    x0, y0 = float(xs[0]), float(ys[0])
+    sd_dog = dog_field.values
+    sd_team = team_field.values
+    margin = team.r_dog + res  # one cell of slack for the grid's discretisation
+    free = sd_dog >= margin
+    width = np.where(sd_team >= FAR, np.inf, 2.0 * sd_team)
+    short = np.clip((ref_width - width) / ref_width, 0.0, 1.0)
+    cost = 1.0 + width_preference * short + narrow_penalty * (width < need)
+
+    def cell(p: np.ndarray) -> tuple[int, int]:
+        return (int(np.clip(round((p[0] - x0) / res), 0, xs.size - 1)),
+                int(np.clip(round((p[1] - y0) / res), 0, ys.size - 1)))
+
+    def dog_clear(p: np.ndarray) -> np.ndarray:
+        # Conservative: the interpolated field minus its stated error.
+        return dog_field(p) - dog_field.error_bound
+
+    for name, p in (("start", start), ("goal", goal)):
+        d = float(dog_clear(p[None, :])[0])
+        if d < team.r_dog:
+            raise SceneError(f"{p.tolist()} is {d:.2f} m from an obstacle; the dog needs "
+                             f"{team.r_dog:.2f} m", field=name)
+    cs, cg = cell(start), cell(goal)
+    # The start and goal cells may sit in the inflation margin: let the dog leave them.
+    free[cs] = free[cg] = True
+    graph = _grid_graph(cost, free, res)
+    n_y = ys.size
+    dist, pred = dijkstra(graph, indices=cs[0] * n_y + cs[1], return_predecessors=True)
+    goal_id = cg[0] * n_y + cg[1]
+    if not np.isfinite(dist[goal_id]):
+        raise InfeasibleError(f"no route for the dog (footprint radius {team.r_dog:.2f} m) "
+                              f"from {start.tolist()} to {goal.tolist()}",
+                              location=tuple(goal.tolist()))
+    ids = [goal_id]
+    while ids[-1] != cs[0] * n_y + cs[1]:
+        ids.append(int(pred[ids[-1]]))
+    ids = ids[::-1]
+    path = np.column_stack([xs[np.array(ids) // n_y], ys[np.array(ids) % n_y]])
+    path[0], path[-1] = start, goal
+    step_cost = np.concatenate([[0.0], np.cumsum(
+        np.hypot(*np.diff(path, axis=0).T) * 0.5 * (cost.ravel()[ids[:-1]]
+                                                    + cost.ravel()[ids[1:]]))])
+
+    def seg_samples(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        n = max(2, int(math.ceil(np.hypot(*(b - a)) / (0.5 * res))) + 1)
+        s = np.linspace(0.0, 1.0, n)[:, None]
+        return a[None, :] + s * (b - a)[None, :]
+
+    def seg_cost(pts: np.ndarray) -> float:
+        i = np.clip(np.rint((pts[:, 0] - x0) / res).astype(int), 0, xs.size - 1)
+        j = np.clip(np.rint((pts[:, 1] - y0) / res).astype(int), 0, ys.size - 1)
+        c = cost[i, j]
+        return float(np.sum(np.hypot(*np.diff(pts, axis=0).T) * 0.5 * (c[:-1] + c[1:])))
+
+    # Shortcuts: from each kept point walk forward while the straight line stays clear for the
+    # dog and costs no more than the grid path it replaces (plus a cell, for the sampling).
+    def shortcut_ok(a: int, b: int) -> bool:
+        pts = seg_samples(path[a], path[b])
+        return bool(np.all(dog_clear(pts) >= team.r_dog)) and \
+            seg_cost(pts) <= 1.01 * (step_cost[b] - step_cost[a]) + res
+
+    keep = [0]
+    i = 0
+    while i < len(path) - 1:
+        j = i + 1
+        while j + 1 < len(path) and shortcut_ok(i, j + 1):
+            j += 1
+        keep.append(j)
+        i = j
+    wp = path[keep]
+    radius = float(corner_radius)
+    for _ in range(6):
+        route = WaypointRoute(wp, speed=speed, corner_radius=radius)
+        tt = np.linspace(0.0, route.duration, max(2, int(route.length / (0.25 * res)) + 1))
+        pts = route.sample(tt).position
+        clear = dog_clear(pts)
+        if np.all(clear >= team.r_dog) or radius < 1e-3:
+            break
+        radius *= 0.5
+    along = team_field(pts)
+    k = int(np.argmin(along))
+    narrow = float("inf") if along[k] >= FAR else 2.0 * float(along[k])
+    planned = PlannedRoute(route=route, waypoints=wp, narrowest_width=narrow,
+                           narrowest_location=(float(pts[k, 0]), float(pts[k, 1])),
+                           min_width=need, dog_clearance=float(np.min(clear)))
+    if require_passable and not planned.passable:
+        x, y = planned.narrowest_location
+        raise InfeasibleError(f"every route from {start.tolist()} to {goal.tolist()} passes a "
+                              f"gap about {narrow:.2f} m wide at ({x:.2f}, {y:.2f}); this team "
+                              f"needs at least {need:.2f} m", location=(x, y))
+    return planned

@@ -159,3 +159,464 @@ def _finite_number(value: Any, *, file: str | None, field: str) -> float:
     if not math.isfinite(float(value)):
         raise SceneError(f"expected a finite number, got {value!r}", file=file, field=field)
     return float(value)
+
+
+# ----------------------------------------------------------------------------------------------
+# loading
+# ----------------------------------------------------------------------------------------------
+MESH_SUFFIXES = (".stl", ".obj", ".ply", ".glb", ".gltf", ".off")
+_TOP_KEYS = ("name", "bounds", "obstacles", "quadruped", "team")
+_OBSTACLE_KEYS = {
+    "box": ("type", "center", "size", "yaw"),
+    "cylinder": ("type", "center", "radius", "height"),
+    "prism": ("type", "polygon", "z"),
+    "mesh": ("type", "file", "scale", "translation", "yaw"),
+    "occupancy_grid": ("type", "file", "height", "unknown"),
+}
+_REQUIRED = {
+    "box": ("center", "size"),
+    "cylinder": ("center", "radius", "height"),
+    "prism": ("polygon", "z"),
+    "mesh": ("file",),
+    "occupancy_grid": ("file",),
+}
+_QUADRUPED_KEYS = ("waypoints", "trajectory", "start", "goal", "speed", "corner_radius")
+#: Wall height of a bare ROS map, m.
+DEFAULT_WALL_HEIGHT = 2.5
+
+
+def _did_you_mean(word: str, options: Any) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(str(word), list(options), n=1)
+    return f"; did you mean '{close[0]}'?" if close else ""
+
+
+def _check_keys(data: dict, allowed: Any, *, file: str | None, prefix: str, what: str) -> None:
+    for key in data:
+        if key not in allowed:
+            raise SceneError(f"unknown {what} '{key}'{_did_you_mean(key, allowed)}", file=file,
+                             field=f"{prefix}{key}")
+
+
+def _vector(value: Any, n: int, *, file: str | None, field: str) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise SceneError(f"expected a list of {n} numbers, got {value!r}", file=file,
+                         field=field)
+    return tuple(_finite_number(v, file=file, field=field) for v in value)
+
+
+def _points2(value: Any, *, file: str | None, field: str, at_least: int) -> np.ndarray:
+    if not isinstance(value, (list, tuple)) or len(value) < at_least:
+        raise SceneError(f"expected a list of at least {at_least} [x, y] points, got "
+                         f"{value!r}", file=file, field=field)
+    return np.array([_vector(p, 2, file=file, field=f"{field}[{k}]")
+                     for k, p in enumerate(value)])
+
+
+def _resolve(base_dir: Any, name: Any, *, file: str | None, field: str) -> Any:
+    from pathlib import Path
+
+    if not isinstance(name, str) or not name.strip():
+        raise SceneError(f"expected a file name, got {name!r}", file=file, field=field)
+    p = Path(name)
+    if not p.is_absolute():
+        p = Path(base_dir) / p
+    if not p.is_file():
+        raise SceneError(f"file '{name}' not found", file=file, field=field)
+    return p
+
+
+def load_mesh_file(path: Any, *, scale: Any = 1.0, translation: Any = (0.0, 0.0, 0.0),
+                   yaw: float = 0.0, file: str | None = None, field: str = "file") -> Mesh:
+    """Load a mesh with trimesh (STL, OBJ, PLY, GLB, ...) and place it in G.
+
+    ``scale`` (a number or 3 numbers) is applied first, then ``yaw`` about z, then
+    ``translation`` (m).
+    """
+    import trimesh
+
+    name = str(path)
+    try:
+        mesh = trimesh.load(str(path), force="mesh")
+    except Exception as exc:  # trimesh raises many types for bad files
+        raise SceneError(f"cannot read mesh '{name}' ({exc.__class__.__name__}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else 'bad file'})",
+                         file=file, field=field) from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise SceneError(f"mesh '{name}' has no triangles (empty or truncated file)",
+                         file=file, field=field)
+    s = np.asarray(scale, dtype=float) * np.ones(3)
+    T = np.eye(4)
+    c, sn = math.cos(yaw), math.sin(yaw)
+    T[:3, :3] = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag(s)
+    T[:3, 3] = np.asarray(translation, dtype=float)
+    mesh = mesh.copy()
+    mesh.apply_transform(T)
+    try:
+        return Mesh(mesh, file=name)
+    except SceneError as exc:
+        raise SceneError(f"mesh '{name}': {exc.problem}", file=file, field=field) from None
+
+
+def load_occupancy_obstacle(path: Any, *, height: float = DEFAULT_WALL_HEIGHT,
+                            unknown: str = "occupied", data: dict | None = None,
+                            file: str | None = None, field: str = "file") -> OccupancyGrid:
+    """Read a ROS map and turn it into merged boxes of the given wall height (m)."""
+    from environments.occupancy import read_map
+
+    grid = read_map(path, data)  # its errors name the map file itself
+    return OccupancyGrid(rectangles=grid.rectangles(unknown), origin=grid.info.origin,
+                         height=float(height), file=str(path), unknown=unknown, grid=grid)
+
+
+def _obstacle(item: Any, k: int, *, file: str | None, base_dir: Any) -> Obstacle:
+    where = f"obstacles[{k}]"
+    if not isinstance(item, dict):
+        raise SceneError(f"expected a mapping with a 'type', got {item!r}", file=file,
+                         field=where)
+    if "type" not in item:
+        raise SceneError(f"missing 'type' (one of {', '.join(_OBSTACLE_KEYS)})", file=file,
+                         field=f"{where}.type")
+    kind = item["type"]
+    if kind not in _OBSTACLE_KEYS:
+        raise SceneError(f"unknown obstacle type {kind!r}, expected one of "
+                         f"{', '.join(_OBSTACLE_KEYS)}{_did_you_mean(kind, _OBSTACLE_KEYS)}",
+                         file=file, field=f"{where}.type")
+    _check_keys(item, _OBSTACLE_KEYS[kind], file=file, prefix=f"{where}.",
+                what=f"{kind} field")
+    for req in _REQUIRED[kind]:
+        if req not in item:
+            raise SceneError(f"missing required field of a {kind}", file=file,
+                             field=f"{where}.{req}")
+    f = f"{where}."
+    try:
+        if kind == "box":
+            size = _vector(item["size"], 3, file=file, field=f + "size")
+            if min(size) <= 0.0:
+                raise SceneError(f"sizes must be > 0 m, got {list(size)}", file=file,
+                                 field=f + "size")
+            return Box(center=_vector(item["center"], 3, file=file, field=f + "center"),
+                       size=size, yaw=_finite_number(item.get("yaw", 0.0), file=file,
+                                                     field=f + "yaw"))
+        if kind == "cylinder":
+            for key in ("radius", "height"):
+                v = _finite_number(item[key], file=file, field=f + key)
+                if v <= 0.0:
+                    raise SceneError(f"must be > 0 m, got {v!r}", file=file, field=f + key)
+            return Cylinder(center=_vector(item["center"], 3, file=file, field=f + "center"),
+                            radius=float(item["radius"]), height=float(item["height"]))
+        if kind == "prism":
+            poly = _points2(item["polygon"], file=file, field=f + "polygon", at_least=3)
+            z = _vector(item["z"], 2, file=file, field=f + "z")
+            return Prism(polygon=tuple(map(tuple, poly)), z=z)
+        if kind == "mesh":
+            path = _resolve(base_dir, item["file"], file=file, field=f + "file")
+            scale = item.get("scale", 1.0)
+            if isinstance(scale, (list, tuple)):
+                scale = _vector(scale, 3, file=file, field=f + "scale")
+            else:
+                scale = _finite_number(scale, file=file, field=f + "scale")
+            if np.any(np.asarray(scale) <= 0.0):
+                raise SceneError(f"must be > 0, got {scale!r}", file=file, field=f + "scale")
+            tr = _vector(item.get("translation", [0.0, 0.0, 0.0]), 3, file=file,
+                         field=f + "translation")
+            yaw = _finite_number(item.get("yaw", 0.0), file=file, field=f + "yaw")
+            return load_mesh_file(path, scale=scale, translation=tr, yaw=yaw, file=file,
+                                  field=f + "file")
+        path = _resolve(base_dir, item["file"], file=file, field=f + "file")
+        height = _finite_number(item.get("height", DEFAULT_WALL_HEIGHT), file=file,
+                                field=f + "height")
+        if height <= 0.0:
+            raise SceneError(f"must be > 0 m, got {height!r}", file=file, field=f + "height")
+        unknown = item.get("unknown", "occupied")
+        if unknown not in ("occupied", "free"):
+            raise SceneError(f"expected 'occupied' or 'free', got {unknown!r}"
+                             f"{_did_you_mean(unknown, ('occupied', 'free'))}", file=file,
+                             field=f + "unknown")
+        return load_occupancy_obstacle(path, height=height, unknown=unknown)
+    except SceneError as exc:
+        if exc.file is not None and exc.file != file:
+            raise  # a problem inside a referenced file names that file
+        fld = exc.field if exc.field and exc.field.startswith(where) else \
+            f"{where}.{exc.field}" if exc.field else where
+        raise SceneError(exc.problem, file=file, field=fld) from None
+
+
+def _bounds(data: Any, *, file: str | None) -> Bounds:
+    if not isinstance(data, dict):
+        raise SceneError(f"expected {{min: [x, y, z], max: [x, y, z]}}, got {data!r}",
+                         file=file, field="bounds")
+    _check_keys(data, ("min", "max"), file=file, prefix="bounds.", what="bounds field")
+    for key in ("min", "max"):
+        if key not in data:
+            raise SceneError("missing required field", file=file, field=f"bounds.{key}")
+    lo = _vector(data["min"], 3, file=file, field="bounds.min")
+    hi = _vector(data["max"], 3, file=file, field="bounds.max")
+    try:
+        return Bounds(np.array(lo), np.array(hi))
+    except SceneError as exc:
+        raise SceneError(exc.problem, file=file, field=exc.field) from None
+
+
+def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_dir: Any,
+                field: str = "quadruped") -> Any:
+    from environments import routes
+
+    _check_keys(spec, _QUADRUPED_KEYS, file=file, prefix=f"{field}.", what="quadruped field")
+    has_wp = spec.get("waypoints") is not None
+    has_traj = spec.get("trajectory") is not None
+    has_sg = spec.get("start") is not None or spec.get("goal") is not None
+    if has_wp + has_traj + has_sg != 1:
+        raise SceneError("give exactly one of: waypoints, trajectory, or start and goal"
+                         + (" (got several)" if has_wp + has_traj + has_sg > 1 else ""),
+                         file=file, field=field)
+    speed = spec.get("speed", 0.3)
+    speed = _finite_number(speed, file=file, field=f"{field}.speed")
+    if speed <= 0.0:
+        raise SceneError(f"must be > 0 m/s, got {speed!r}", file=file, field=f"{field}.speed")
+    corner = _finite_number(spec.get("corner_radius", routes.DEFAULT_CORNER_RADIUS), file=file,
+                            field=f"{field}.corner_radius")
+    if corner < 0.0:
+        raise SceneError(f"must be >= 0 m, got {corner!r}", file=file,
+                         field=f"{field}.corner_radius")
+    try:
+        if has_wp:
+            wp = _points2(spec["waypoints"], file=file, field=f"{field}.waypoints", at_least=2)
+            return routes.WaypointRoute(wp, speed=speed, corner_radius=corner)
+        if has_traj:
+            if "speed" in spec:
+                raise SceneError("speed does not apply to a trajectory file (its times do)",
+                                 file=file, field=f"{field}.speed")
+            path = _resolve(base_dir, spec["trajectory"], file=file,
+                            field=f"{field}.trajectory")
+            return routes.CsvRoute.from_file(path)
+        for key in ("start", "goal"):
+            if spec.get(key) is None:
+                raise SceneError(f"start and goal go together; {key} is missing", file=file,
+                                 field=f"{field}.{key}")
+        start = _vector(spec["start"], 2, file=file, field=f"{field}.start")
+        goal = _vector(spec["goal"], 2, file=file, field=f"{field}.goal")
+        return routes.plan_route(scene, start, goal, team, speed=speed, corner_radius=corner)
+    except SceneError as exc:
+        if exc.file is None:
+            fld = exc.field if exc.field and exc.field.startswith(field) else \
+                f"{field}.{exc.field}" if exc.field else field
+            raise SceneError(exc.problem, file=file, field=fld) from None
+        raise
+    except Exception as exc:
+        from planner.errors import ConfigError
+
+        if isinstance(exc, ConfigError):
+            raise SceneError(exc.problem, file=file, field=exc.field or field) from None
+        raise
+
+
+def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
+                    route_overrides: dict | None = None, team: dict | None = None) -> Any:
+    """Build a Scenario from the contents of a scene file (DESIGN.md section 4).
+
+    Parameters
+    ----------
+    data
+        The parsed YAML mapping.
+    source
+        Name used in messages (the file name).
+    base_dir
+        Folder that relative file names are resolved against.
+    route_overrides
+        ``quadruped`` fields that replace the file's route (from the command line).
+    team
+        Team overrides applied on top of the file's ``team``.
+
+    Raises
+    ------
+    SceneError
+        For every malformed input, naming ``source`` and the field.
+    """
+    from environments.registry import Scenario
+    from planner.errors import ConfigError
+    from planner.formation import Team
+
+    file = source
+    if not isinstance(data, dict):
+        raise SceneError(f"expected a mapping of scene fields, got {type(data).__name__}",
+                         file=file)
+    _check_keys(data, _TOP_KEYS, file=file, prefix="", what="scene field")
+    name = data.get("name", None)
+    if name is None:
+        from pathlib import Path
+
+        name = Path(str(source)).stem
+    if not isinstance(name, str):
+        raise SceneError(f"expected text, got {name!r}", file=file, field="name")
+    bounds = _bounds(data["bounds"], file=file) if data.get("bounds") is not None else None
+    items = data.get("obstacles", []) or []
+    if not isinstance(items, list):
+        raise SceneError(f"expected a list of obstacles, got {type(items).__name__}",
+                         file=file, field="obstacles")
+    obstacles = tuple(_obstacle(it, k, file=file, base_dir=base_dir)
+                      for k, it in enumerate(items))
+    try:
+        team_obj = Team.from_mapping(data.get("team"), file=file)
+        if team:
+            team_obj = Team.from_mapping(team, file=file, field="team", base=team_obj)
+    except ConfigError as exc:
+        raise SceneError(exc.problem, file=exc.file or file, field=exc.field) from None
+    scene = Scene(name=name, source=str(source), obstacles=obstacles, bounds=bounds)
+    spec = data.get("quadruped")
+    if route_overrides:
+        spec = dict(route_overrides)
+    if spec is None:
+        raise SceneError("missing the dog's route: give quadruped.waypoints, "
+                         "quadruped.trajectory or quadruped.start and quadruped.goal",
+                         file=file, field="quadruped")
+    if not isinstance(spec, dict):
+        raise SceneError(f"expected a mapping, got {spec!r}", file=file, field="quadruped")
+    route = _route_from(spec, scene, team_obj, file=file, base_dir=base_dir)
+    return Scenario(name=name, scene=scene, route=route, team=team_obj,
+                    description=f"scene file {source}", metadata={"source": str(source)})
+
+
+def _read_yaml(path: Any) -> Any:
+    import yaml
+
+    file = str(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise SceneError("file not found", file=file) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(f"cannot read the file ({exc.__class__.__name__})", file=file) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "syntax error"
+        raise SceneError(f"invalid YAML{where}: {problem}", file=file) from None
+    if data is None:
+        raise SceneError("the file is empty", file=file)
+    return data
+
+
+def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = None,
+         speed: float | None = None, team: dict | None = None) -> Any:
+    """Load a planning task from any input kind.
+
+    Parameters
+    ----------
+    source
+        A registered scenario name (``narrow-gap-v0``), a scene YAML, a bare ROS map YAML, or a
+        bare mesh file (STL, OBJ, PLY, GLB, ...).
+    start, goal
+        ``(x, y)``, m: plan the dog's route between them (required with a bare map or mesh,
+        unless ``waypoints`` are given; override the scene file's route).
+    waypoints
+        ``(K, 2)``, m: the dog's route (overrides the scene file's route).
+    speed
+        Dog speed, m/s.
+    team
+        Team parameter overrides (names as in DESIGN.md section 2).
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    SceneError
+        One line naming the file, the field and the problem.
+    """
+    from pathlib import Path
+
+    from environments.registry import builtin_registry
+    from planner.errors import ConfigError
+    from planner.formation import Team
+
+    overrides: dict[str, Any] = {}
+    if waypoints is not None:
+        overrides["waypoints"] = [list(map(float, p)) for p in np.asarray(waypoints, float)]
+    if start is not None or goal is not None:
+        overrides["start"] = None if start is None else [float(v) for v in start]
+        overrides["goal"] = None if goal is None else [float(v) for v in goal]
+    if speed is not None:
+        overrides["speed"] = speed
+    text = str(source)
+    reg = builtin_registry()
+    if text in reg:
+        if overrides:
+            raise SceneError("start, goal, waypoints and speed apply to scene files, maps and "
+                             "meshes, not to a registered scenario (use its parameters)",
+                             field="scenario")
+        kwargs = {}
+        if team:
+            try:
+                kwargs["team"] = Team.from_mapping(team)
+            except ConfigError as exc:
+                raise SceneError(exc.problem, field=exc.field) from None
+        return reg.make(text, **kwargs)
+    path = Path(text)
+    if not path.exists():
+        hint = _did_you_mean(text, reg.names()) if "/" not in text and "." not in text else ""
+        raise SceneError(f"no such file or registered scenario{hint}", file=text)
+    if path.is_dir():
+        raise SceneError("is a folder, expected a scene file, map YAML or mesh", file=text)
+    suffix = path.suffix.lower()
+    if suffix in MESH_SUFFIXES:
+        mesh = load_mesh_file(path, file=text)
+        data = {"name": path.stem, "obstacles": []}
+        return _bare(data, [mesh], text, path, overrides, team)
+    if suffix not in (".yaml", ".yml"):
+        raise SceneError(f"unsupported file type '{suffix}', expected a scene or map YAML "
+                         f"(.yaml) or a mesh ({', '.join(MESH_SUFFIXES)})", file=text)
+    data = _read_yaml(path)
+    if isinstance(data, dict) and "image" in data and "obstacles" not in data:
+        obs = load_occupancy_obstacle(path, data=data)
+        return _bare({"name": path.stem}, [obs], text, path, overrides, team)
+    return scene_from_dict(data, source=text, base_dir=path.parent,
+                           route_overrides=overrides or None, team=team)
+
+
+def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
+          team: dict | None) -> Any:
+    """A scenario from a bare map or mesh: bounds from its extent, route from the overrides."""
+    from environments.registry import Scenario
+    from planner.errors import ConfigError
+    from planner.formation import Team
+
+    if not overrides or ("waypoints" not in overrides and "start" not in overrides):
+        raise SceneError("a bare map or mesh needs the dog's route: give start and goal "
+                         "(--start X,Y --goal X,Y) or waypoints", file=text, field="quadruped")
+    try:
+        team_obj = Team.from_mapping(team) if team else Team()
+    except ConfigError as exc:
+        raise SceneError(exc.problem, field=exc.field) from None
+    scene = Scene(name=data["name"], source=text, obstacles=tuple(obstacles))
+    lo, hi = scene.world.bounds() if not scene.world.is_empty else (np.zeros(3), np.ones(3))
+    lo, hi = lo[:2].copy(), hi[:2].copy()
+    grid = getattr(obstacles[0], "grid", None)
+    if grid is not None:
+        # A map is the whole world: its extent is the flight volume.
+        corners = grid.to_global(np.array([[0, 0], [1, 0], [0, 1], [1, 1]])
+                                 * np.array(grid.extent()[2:]))
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
+    else:
+        # A mesh says nothing about the free space around it: take in the route's points and
+        # room for the team around them.
+        pts = [np.asarray(overrides[k], float).reshape(-1, 2)
+               for k in ("waypoints", "start", "goal") if overrides.get(k) is not None]
+        if pts:
+            reach = team_obj.l1_0 + team_obj.min_obstacle_distance + 1.0
+            allp = np.vstack(pts)
+            lo = np.minimum(lo, allp.min(axis=0) - reach)
+            hi = np.maximum(hi, allp.max(axis=0) + reach)
+    top = max(float(scene.world.bounds()[1][2]) if not scene.world.is_empty else 0.0,
+              team_obj.z_d + team_obj.min_obstacle_distance + 0.5)
+    bounds = Bounds(np.array([lo[0], lo[1], 0.0]), np.array([hi[0], hi[1], top]))
+    scene = Scene(name=data["name"], source=text, obstacles=tuple(obstacles), bounds=bounds)
+    route = _route_from(overrides, scene, team_obj, file=text, base_dir=path.parent,
+                        field="quadruped")
+    return Scenario(name=data["name"], scene=scene, route=route, team=team_obj,
+                    description=f"bare {'map' if path.suffix in ('.yaml', '.yml') else 'mesh'}"
+                                f" {text}", metadata={"source": text})
