@@ -131,7 +131,9 @@ def passage_stretches(profile: WidthProfile, team: Team) -> list[tuple[float, fl
         j = k
         while j + 1 < n and blocked[j + 1]:
             j += 1
-        out.append((float(profile.s[k]), float(profile.s[j])))
+        # the stretch may begin and end up to one sample spacing outside the blocked samples
+        step = float(profile.s[1] - profile.s[0]) if len(profile.s) > 1 else 0.0
+        out.append((float(profile.s[k]) - step, float(profile.s[j]) + step))
         k = j + 1
     return out
 

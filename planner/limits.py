@@ -45,6 +45,7 @@ __all__ = [
     "Passage",
     "shape_constraint_margins",
     "shape_is_admissible",
+    "admissible_margin",
     "shape_width",
     "narrowest_passable_width",
     "fixed_theta_width",
@@ -286,26 +287,71 @@ def _program(team: Team) -> _ShapeProgram:
     return _shape_program(team)
 
 
-def _grid_margins(team: Team, designs: np.ndarray) -> np.ndarray:
+@functools.lru_cache(maxsize=64)
+def _margin_constants(team: Team) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """``J`` of Theorem 1, the inverse reference edge matrix of ``Q_A`` and the interior
+    agents' barycentric weights (``None`` without interior agents)."""
+    from planner.formation import barycentric_weights, jacobian_J
+
+    if not team.interior:
+        return jacobian_J(team), None, None
+    s0 = team.reference_positions()
+    E0inv = np.linalg.inv(np.column_stack([s0[1] - s0[0], s0[2] - s0[0]]))
+    return jacobian_J(team), E0inv, barycentric_weights(team, np.asarray(team.interior))
+
+
+def _min_singular(q11: np.ndarray, q12: np.ndarray, q21: np.ndarray,
+                  q22: np.ndarray) -> np.ndarray:
+    """Smallest singular value of 2x2 matrices, negated when ``det <= 0``."""
+    tr = q11 * q11 + q12 * q12 + q21 * q21 + q22 * q22
+    det = q11 * q22 - q12 * q21
+    sv = np.sqrt(np.maximum(0.5 * (tr - np.sqrt(np.maximum(tr * tr - 4.0 * det * det, 0.0))),
+                            0.0))
+    return np.where(det > 0.0, sv, -sv)
+
+
+def admissible_margin(team: Team, designs: np.ndarray) -> np.ndarray:
     """Smallest constraint margin of many shapes at once (negative: violated), shape ``(K,)``.
 
-    The vectorised counterpart of :func:`shape_constraint_margins`, used to pick starts.
+    The vectorised counterpart of :func:`shape_constraint_margins` (its smallest value, in
+    mixed units: m for lengths, dimensionless for lambda2, rad for the theta order), for
+    ``designs`` of shape ``(K, 4)`` or ``(K, 5)``. Written element by element in closed form
+    because it runs inside sampling loops; the tests check it against
+    :func:`shape_constraint_margins`.
     """
-    l2, l3, th2, th3 = (designs[:, k] for k in range(4))
-    cols = [np.minimum(l2, l3) - team.l_min, team.l0 - np.maximum(l2, l3), th3 - th2]
-    Qs = [np.asarray(jacobian(team, l2, l3, th2, th3))]
-    if team.interior:
-        Qs.append(np.asarray(affine_jacobian(team, l2, l3, th2, th3)))
-    for Q in Qs:
-        sv = np.linalg.svd(Q, compute_uv=False)[:, -1]
-        cols.append(np.where(np.linalg.det(Q) > 0.0, sv, -sv) - team.lambda_min)
-    s = local_positions(team, designs)
+    d = np.atleast_2d(np.asarray(designs, dtype=float))
+    l2, l3, th2, th3 = d[:, 0], d[:, 1], d[:, 2], d[:, 3]
+    J, E0inv, w = _margin_constants(team)
+    x2, y2 = l2 * np.cos(th2), l2 * np.sin(th2)
+    x3, y3 = l3 * np.cos(th3), l3 * np.sin(th3)
+    x1 = team.l1_0
+    out = np.minimum(np.minimum(l2, l3) - team.l_min, team.l0 - np.maximum(l2, l3))
+    out = np.minimum(out, th3 - th2)
+    lam = _min_singular(J[0, 0] * x2 + J[0, 1] * x3, J[1, 0] * x2 + J[1, 1] * x3,
+                        J[2, 2] * y2 + J[2, 3] * y3, J[3, 2] * y2 + J[3, 3] * y3)
+    out = np.minimum(out, lam - team.lambda_min)
+    # Edges 1-2, 2-3, 3-1 of the counter-clockwise triangle: signed distance of the dog (the
+    # origin). Coinciding agents give 0/0 here; fmin skips that NaN because the separation
+    # test below already fails such a shape (d_sep > 0).
     with np.errstate(invalid="ignore", divide="ignore"):
-        em = np.min(np.stack(edge_margins(*(s[:, k].T for k in range(3))), -1), -1)
-    cols.append(np.nan_to_num(em, nan=-1.0) - team.r_dog)
-    i, j = np.triu_indices(s.shape[1], k=1)
-    cols.append(np.min(np.linalg.norm(s[:, i] - s[:, j], axis=-1), -1) - team.d_sep)
-    return np.min(np.stack(cols, -1), -1)
+        for ax, ay, bx, by in ((x1, 0.0, x2, y2), (x2, y2, x3, y3), (x3, y3, x1, 0.0)):
+            m = (ax * by - ay * bx) / np.hypot(bx - ax, by - ay)
+            out = np.fmin(out, m - team.r_dog)
+    xs, ys = [np.full_like(x2, x1), x2, x3], [np.zeros_like(y2), y2, y3]
+    if w is not None:
+        ex = (x2 - x1, x3 - x1)
+        ey = (y2, y3)
+        qa = [ex[0] * E0inv[0, c] + ex[1] * E0inv[1, c] for c in range(2)] + \
+             [ey[0] * E0inv[0, c] + ey[1] * E0inv[1, c] for c in range(2)]
+        out = np.minimum(out, _min_singular(qa[0], qa[1], qa[2], qa[3]) - team.lambda_min)
+        for wk in w:
+            xs.append(wk[0] * xs[0] + wk[1] * x2 + wk[2] * x3)
+            ys.append(wk[0] * ys[0] + wk[1] * y2 + wk[2] * y3)
+    n = len(xs)
+    for a in range(n):
+        for b in range(a + 1, n):
+            out = np.minimum(out, np.hypot(xs[a] - xs[b], ys[a] - ys[b]) - team.d_sep)
+    return out
 
 
 def _starts(team: Team, fixed_theta: bool, offset: float, left_right: tuple | None = None,
@@ -325,7 +371,7 @@ def _starts(team: Team, fixed_theta: bool, offset: float, left_right: tuple | No
         g3 = g2
     grid = np.stack(np.meshgrid(ls, ls, g2, g3, indexing="ij"), -1).reshape(-1, 4)
     grid = grid[grid[:, 3] > grid[:, 2]]
-    ok = _grid_margins(team, grid) >= 0.0
+    ok = admissible_margin(team, grid) >= 0.0
     s = local_positions(team, grid)
     y = s[..., 1]
     m = team.min_obstacle_distance
@@ -559,8 +605,8 @@ def _bounds_polygon(scene: Any) -> Any:
     b = getattr(scene, "bounds", None)
     if b is None:
         return None
-    lo = getattr(b, "min", None) if not isinstance(b, dict) else b.get("min")
-    hi = getattr(b, "max", None) if not isinstance(b, dict) else b.get("max")
+    lo = getattr(b, "lower", None)
+    hi = getattr(b, "upper", None)
     if lo is None or hi is None:
         return None
     return box(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
