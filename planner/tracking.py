@@ -498,7 +498,12 @@ class OSQPTracker:
     of ``v_max`` (and ``|v_z| <= v_max_z``), softened by one slack per drone and stage with
     an L1 penalty so the problem stays feasible after a gust. All drones are stacked in one
     sparse QP (block diagonal), solved by ``osqp.OSQP`` set up once with
-    ``warm_starting=True, polishing=False`` and updated with ``update(q=, l=, u=)``.
+    ``warm_starting=True, polishing=False``. The unknowns are the deviations from the
+    reference (state minus reference state, input minus reference acceleration), so the cost
+    never changes and each solve only moves the bounds (``update(l=, u=)``): the measured
+    state, the reference's own defect against the model, and the limits shifted by the
+    reference. Warm-started from the previous solution, a solve typically converges in one
+    or a few iterations.
 
     When a solve does not return a usable solution, the command falls back to the PX4
     cascade for that period (counted in :attr:`stats`).
@@ -522,7 +527,10 @@ class OSQPTracker:
     lag_s
         Actuator lag in the prediction model, s (match the plant's).
     eps
-        OSQP's ``eps_abs`` and ``eps_rel``.
+        OSQP's ``eps_abs`` and ``eps_rel`` (on the deviations from the reference: m, m/s).
+    max_iter, check_termination
+        OSQP's iteration limit and how often it checks convergence (warm-started solves
+        converge in a few iterations, so check often).
     """
 
     name = "mpc"
@@ -532,7 +540,7 @@ class OSQPTracker:
                  period_s: float = 0.02, weight_position: float = 100.0,
                  weight_velocity: float = 10.0, weight_accel: float = 1.0,
                  terminal_weight: float = 5.0, slack_weight: float = 1000.0, lag_s: float = 0.0,
-                 eps: float = 1e-4, max_iter: int = 4000) -> None:
+                 eps: float = 1e-4, max_iter: int = 4000, check_termination: int = 1) -> None:
         self.v_max = _number("mpc.v_max", v_max, positive=True)
         self.a_max = _number("mpc.a_max", a_max, positive=True)
         self.v_max_z = _number("mpc.v_max_z", self.v_max if v_max_z is None else v_max_z,
@@ -557,6 +565,12 @@ class OSQPTracker:
                 or max_iter < 1:
             raise ConfigError(f"must be an integer >= 1, got {max_iter!r}", field="mpc.max_iter")
         self.max_iter = int(max_iter)
+        if isinstance(check_termination, bool) or not isinstance(check_termination,
+                                                                 (int, np.integer)) \
+                or check_termination < 1:
+            raise ConfigError(f"must be an integer >= 1, got {check_termination!r}",
+                              field="mpc.check_termination")
+        self.check_termination = int(check_termination)
         self._fallback = PX4Cascade(v_max=self.v_max, a_max=self.a_max, v_max_z=self.v_max_z,
                                     a_max_z=self.a_max_z)
         self._n: int | None = None
@@ -622,7 +636,6 @@ class OSQPTracker:
         Gu[4, 2] = 1.0
         Ain_u = sp.hstack([sp.csc_matrix((5 * H, nX)), sp.kron(sp.eye(H), Gu),
                            sp.csc_matrix((5 * H, nS))])
-        ub_u = np.tile(np.r_[np.full(4, self.a_max * _OCT_APOTHEM), self.a_max_z], H)
         # velocity octagon and z box at stages 1..H, softened: |g v| <= vmax + s
         Gv = np.zeros((5, nx))
         Gv[:4, 3:5] = _OCTAGON
@@ -632,37 +645,33 @@ class OSQPTracker:
         Sv = sp.kron(sp.eye(H), ones5)
         A_vup = sp.hstack([Vk, sp.csc_matrix((5 * H, nU)), -Sv])   # g v - s <= vmax
         A_vlo = sp.hstack([Vk, sp.csc_matrix((5 * H, nU)), Sv])    # g v + s >= -vmax
-        vlim = np.tile(np.r_[np.full(4, self.v_max * _OCT_APOTHEM), self.v_max_z], H)
         A_s = sp.hstack([sp.csc_matrix((nS, nX + nU)), sp.eye(nS)])
         A1 = sp.vstack([Aeq, Ain_u, A_vup, A_vlo, A_s]).tocsc()
-        inf = np.inf
-        l1 = np.concatenate([np.zeros(nX), -ub_u, np.full(5 * H, -inf), -vlim, np.zeros(nS)])
-        u1 = np.concatenate([np.zeros(nX), ub_u, vlim, np.full(5 * H, inf), np.full(nS, inf)])
-        # stack the team
         P = sp.kron(sp.eye(n), P1, format="csc")
         A = sp.kron(sp.eye(n), A1, format="csc")
-        self._l0, self._u0 = np.tile(l1, n), np.tile(u1, n)
-        self._q = np.zeros(n * nz)
-        self._q_slack = self.slack_weight
+        # The decision variables are the deviations from the reference (x - x_ref, u - a_ref):
+        # the cost is then constant (q only carries the slack penalty), the solution is near
+        # zero and changes little between solves, and only the bounds move with the reference.
+        q1 = np.concatenate([np.zeros(nX + nU), np.full(nS, self.slack_weight)])
+        self._q = np.tile(q1, n)
+        self._Ad, self._Bd = Ad, Bd
+        self._Gu, self._Gv = Gu, Gv[:, 3:6]
+        self._ub_u = np.r_[np.full(4, self.a_max * _OCT_APOTHEM), self.a_max_z]      # (5,)
+        self._vlim = np.r_[np.full(4, self.v_max * _OCT_APOTHEM), self.v_max_z]      # (5,)
+        self._lo = np.zeros((n, A1.shape[0]))
+        self._up = np.zeros((n, A1.shape[0]))
+        # row blocks: dynamics (nX), input (5H), g v - s <= . (5H), g v + s >= . (5H), s >= 0
+        self._lo[:, nX + 5 * H:nX + 10 * H] = -np.inf
+        self._up[:, nX + 10 * H:nX + 15 * H] = np.inf
+        self._up[:, nX + 15 * H:] = np.inf
         self._dims = dict(nx=nx, nX=nX, nU=nU, nS=nS, nz=nz, m1=A1.shape[0], H=H)
         prob = osqp.OSQP()
-        prob.setup(P, self._q, A, self._l0, self._u0, warm_starting=True, polishing=False,
-                   eps_abs=self.eps, eps_rel=self.eps, max_iter=self.max_iter, verbose=False,
-                   check_termination=5)
+        prob.setup(P, self._q, A, self._lo.ravel(), self._up.ravel(), warm_starting=True,
+                   polishing=False, eps_abs=self.eps, eps_rel=self.eps, max_iter=self.max_iter,
+                   verbose=False, check_termination=self.check_termination)
         self._prob = prob
         self._n = n
-        self._warm = False
-        d = self._dims
-        # index arrays (per drone offsets) for fast updates
-        off_z = np.arange(n)[:, None] * nz
-        off_c = np.arange(n)[:, None] * d["m1"]
-        self._idx_x0 = (off_c + np.arange(nx)[None, :]).ravel()            # x0 rows
-        self._idx_qx = (off_z + np.arange(nX)[None, :])                    # (n, nX)
-        self._idx_qu = (off_z + nX + np.arange(nU)[None, :])               # (n, nU)
-        self._idx_qs = (off_z + nX + nU + np.arange(nS)[None, :]).ravel()
-        self._idx_u0 = (off_z + nX + np.arange(3)[None, :])                # (n, 3)
-        self._qxw = qdiag
-        self._q[self._idx_qs] = self._q_slack
+        self._idx_u0 = np.arange(n)[:, None] * nz + nX + np.arange(3)[None, :]       # (n, 3)
 
     # -- control ------------------------------------------------------------------------------
     def command(self, t: float, state: DroneState, reference: ReferenceWindow) -> np.ndarray:
@@ -670,35 +679,37 @@ class OSQPTracker:
         if self._n != n:
             self._setup(n)
         d = self._dims
-        H, nx = d["H"], d["nx"]
+        H, nx, nX = d["H"], d["nx"], d["nX"]
         t0 = time.perf_counter()
         # reference at the stage times (nearest window sample)
         tw = reference.t
         dtw = (tw[-1] - tw[0]) / max(tw.size - 1, 1) if tw.size > 1 else self.step_s
         idx = np.minimum(np.rint(np.arange(H + 1) * self.step_s / max(dtw, 1e-12)).astype(int),
                          tw.size - 1)
-        pr = reference.positions[idx]      # (H+1, n, 3)
-        vr = reference.velocities[idx]
-        ar = reference.accelerations[idx]
-        xr = np.zeros((H + 1, n, nx))
-        xr[..., 0:3] = pr
-        xr[..., 3:6] = vr
-        if nx == 9:
-            xr[..., 6:9] = ar
-        # q = -W x_ref for states, -R a_ref for inputs
-        qx = -(xr.transpose(1, 0, 2).reshape(n, -1) * self._qxw[None, :])
-        qu = -self.weight_accel * ar[:H].transpose(1, 0, 2).reshape(n, -1)
-        self._q[self._idx_qx] = qx
-        self._q[self._idx_qu] = qu
-        x0 = np.zeros((n, nx))
-        x0[:, 0:3] = state.positions
-        x0[:, 3:6] = state.velocities
-        if nx == 9:
-            x0[:, 6:9] = state.accelerations
-        lo, up = self._l0, self._u0
-        lo[self._idx_x0] = -x0.ravel()
-        up[self._idx_x0] = -x0.ravel()
-        self._prob.update(q=self._q, l=lo, u=up)
+        pr = reference.positions[idx].transpose(1, 0, 2)      # (n, H+1, 3)
+        vr = reference.velocities[idx].transpose(1, 0, 2)
+        ar = reference.accelerations[idx].transpose(1, 0, 2)
+        xr = np.concatenate([pr, vr] + ([ar] if nx == 9 else []), axis=2)   # (n, H+1, nx)
+        ur = ar[:, :H]                                                    # (n, H, 3)
+        x0 = np.concatenate([state.positions, state.velocities]
+                            + ([state.accelerations] if nx == 9 else []), axis=1)
+        # dynamics rows in deviations: -dx_k + A dx_{k-1} + B du_{k-1} = x_ref,k - A x_ref,k-1
+        # - B u_ref,k-1 (zero for a reference that obeys the model); row 0: -dx_0 = x_ref,0 - x0
+        rhs = np.empty((n, H + 1, nx))
+        rhs[:, 0] = xr[:, 0] - x0
+        rhs[:, 1:] = xr[:, 1:] - xr[:, :-1] @ self._Ad.T - ur @ self._Bd.T
+        lo, up = self._lo, self._up
+        lo[:, :nX] = rhs.reshape(n, -1)
+        up[:, :nX] = lo[:, :nX]
+        gu = (ur @ self._Gu.T).reshape(n, -1)                             # (n, 5H)
+        ub = np.tile(self._ub_u, H)
+        lo[:, nX:nX + 5 * H] = -ub - gu
+        up[:, nX:nX + 5 * H] = ub - gu
+        gv = (vr[:, 1:] @ self._Gv.T).reshape(n, -1)                      # (n, 5H)
+        vl = np.tile(self._vlim, H)
+        up[:, nX + 5 * H:nX + 10 * H] = vl - gv
+        lo[:, nX + 10 * H:nX + 15 * H] = -vl - gv
+        self._prob.update(l=lo.ravel(), u=up.ravel())
         res = self._prob.solve(raise_error=False)
         status = str(res.info.status)
         self.stats["solves"] += 1
@@ -708,9 +719,9 @@ class OSQPTracker:
         usable = x is not None and np.all(np.isfinite(x)) and status in (
             "solved", "solved inaccurate", "maximum iterations reached")
         if usable:
-            u = np.asarray(x)[self._idx_u0]
+            u = np.asarray(x)[self._idx_u0] + ur[:, 0]
             # the octagon is an inner bound; clip anyway against round-off of the solver
-            u = _saturate_xy(u, self.a_max)
+            u = _saturate_xy(u, self.a_max).copy()
             u[:, 2] = _clamp(u[:, 2], -self.a_max_z, self.a_max_z)
             self._fallback._t_last = float(t)
         else:
