@@ -9,16 +9,23 @@ room so the team starts and ends in its reference shape (half-width about 1.08 m
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
-from environments.obstacles import Box
+import numpy as np
+
+from environments.obstacles import Box, Cylinder, Prism
 from environments.registry import Scenario
-from environments.routes import StraightRoute
+from environments.routes import StraightRoute, WaypointRoute
 from environments.scene import Bounds, Scene
 from planner.errors import ConfigError
 from planner.formation import Team
 
-__all__ = ["narrow_gap"]
+__all__ = ["narrow_gap", "slalom", "corridor_turn", "pillar_forest", "doorway", "doorway_mesh",
+           "SCENES_DIR", "CEILING"]
+
+#: Folder of the bundled scene files, maps and meshes.
+SCENES_DIR = Path(__file__).resolve().parent / "scenes"
 
 #: Height of generated walls and of the flight volume, m.
 CEILING = 3.0
@@ -125,4 +132,256 @@ def narrow_gap(width: float = 1.6, offset: float = 0.0, gap_length: float = 1.0,
     return Scenario(name=name, scene=scene, route=route, team=team,
                     description=f"Wall with a {width:.2f} m gap at x = {gap_x:.1f} m; dog "
                                 f"{offset:+.2f} m off its centre line",
+                    metadata=meta)
+
+
+def _lead(team: Team) -> float:
+    """Room ahead of / behind the dog for the team in its reference shape, m."""
+    return team.l1_0 + team.min_obstacle_distance + 1.0
+
+
+def slalom(n_baffles: int = 3, spacing: float = 4.0, corridor_width: float = 5.0,
+           passage: float = 2.2, thickness: float = 0.3, speed: float = 0.3,
+           corner_radius: float = 1.0, *, team: Team | dict | None = None) -> Scenario:
+    """A corridor with baffles from alternate walls; the dog weaves through the openings.
+
+    The corridor runs along +x between walls at ``y = +-corridor_width / 2``. Baffle ``k`` (at
+    ``x = 4 + k spacing``, thickness ``thickness``) grows from the left wall for even ``k`` and
+    from the right for odd ``k`` and leaves an opening of ``passage`` metres on the other side.
+    The dog's waypoints are the openings' centres, rounded with ``corner_radius``.
+
+    Returns
+    -------
+    Scenario
+        ``metadata``: the parameters, ``baffle_x`` (centres), ``opening_centre_y``.
+    """
+    if isinstance(n_baffles, bool) or not isinstance(n_baffles, int) or n_baffles < 1:
+        raise ConfigError(f"must be an integer >= 1, got {n_baffles!r}",
+                          field="slalom.n_baffles")
+    spacing = _positive("slalom.spacing", spacing)
+    cw = _positive("slalom.corridor_width", corridor_width)
+    passage = _positive("slalom.passage", passage)
+    thickness = _positive("slalom.thickness", thickness)
+    speed = _positive("slalom.speed", speed)
+    corner_radius = _positive("slalom.corner_radius", corner_radius, allow_zero=True)
+    team = _team(team)
+    if passage >= cw:
+        raise ConfigError(f"passage ({passage} m) must be narrower than the corridor "
+                          f"({cw} m)", field="slalom.passage")
+    if spacing <= thickness:
+        raise ConfigError(f"spacing ({spacing} m) must exceed the baffle thickness",
+                          field="slalom.spacing")
+    xs = [4.0 + k * spacing for k in range(n_baffles)]
+    x_end = xs[-1] + 4.0
+    lead = _lead(team)
+    x_lo, x_hi = -lead, x_end + lead
+    obstacles: list[Any] = [
+        Box(center=(0.5 * (x_lo + x_hi), 0.5 * cw + 0.15, 0.5 * CEILING),
+            size=(x_hi - x_lo, 0.3, CEILING)),
+        Box(center=(0.5 * (x_lo + x_hi), -0.5 * cw - 0.15, 0.5 * CEILING),
+            size=(x_hi - x_lo, 0.3, CEILING)),
+    ]
+    centres = []
+    waypoints = [(0.0, 0.0)]
+    for k, x in enumerate(xs):
+        side = 1.0 if k % 2 == 0 else -1.0
+        length = cw - passage
+        obstacles.append(Box(center=(x, side * (0.5 * cw - 0.5 * length), 0.5 * CEILING),
+                             size=(thickness, length, CEILING)))
+        cy = -side * (0.5 * cw - 0.5 * passage)
+        centres.append(cy)
+        waypoints.append((x, cy))
+    waypoints.append((x_end, 0.0))
+    bounds = Bounds(lower=(x_lo, -0.5 * cw, 0.0), upper=(x_hi, 0.5 * cw, CEILING))
+    name = "slalom-v0"
+    scene = Scene(name=name, source=name, obstacles=tuple(obstacles), bounds=bounds)
+    route = WaypointRoute(np.asarray(waypoints), speed=speed, corner_radius=corner_radius)
+    meta = {"n_baffles": n_baffles, "spacing": spacing, "corridor_width": cw,
+            "passage": passage, "thickness": thickness, "speed": speed,
+            "corner_radius": corner_radius, "baffle_x": xs, "opening_centre_y": centres}
+    return Scenario(name=name, scene=scene, route=route, team=team,
+                    description=f"Corridor {cw:.1f} m wide with {n_baffles} baffles leaving "
+                                f"{passage:.2f} m openings on alternate sides", metadata=meta)
+
+
+def corridor_turn(width: float = 2.0, leg: float = 8.0, entry: float = 3.0,
+                  wall: float = 0.3, speed: float = 0.3, *,
+                  team: Team | dict | None = None) -> Scenario:
+    """An L-shaped corridor: along +x, a left turn, then along +y.
+
+    The dog walks from ``(0, 0)`` to the corner ``(leg, 0)`` and on to ``(leg, leg)`` on the
+    corridor's centre line (corner rounded with radius ``width / 2``). The corridor (walls from
+    ``x = entry`` and up to ``y = leg - entry``) is narrower than the reference formation, so the
+    team must contract, and it must rotate with the dog through the bend. The inner corner is a
+    box, the outer wall an L-shaped prism.
+
+    Returns
+    -------
+    Scenario
+        ``metadata``: the parameters and ``corner`` ``(leg, 0)``.
+    """
+    width = _positive("corridor_turn.width", width)
+    leg = _positive("corridor_turn.leg", leg)
+    entry = _positive("corridor_turn.entry", entry)
+    wall = _positive("corridor_turn.wall", wall)
+    speed = _positive("corridor_turn.speed", speed)
+    team = _team(team)
+    hw = 0.5 * width
+    if leg - entry <= hw or entry >= leg - hw:
+        raise ConfigError(f"leg ({leg} m) must exceed entry ({entry} m) plus half the width",
+                          field="corridor_turn.leg")
+    inner = Box(center=(0.5 * (entry + leg - hw), 0.5 * (hw + leg - entry), 0.5 * CEILING),
+                size=(leg - hw - entry, leg - entry - hw, CEILING))
+    outer = Prism(polygon=((entry, -hw - wall), (leg + hw + wall, -hw - wall),
+                           (leg + hw + wall, leg - entry), (leg + hw, leg - entry),
+                           (leg + hw, -hw), (entry, -hw)), z=(0.0, CEILING))
+    lead = _lead(team)
+    side = team.l0 + team.min_obstacle_distance + 1.0
+    bounds = Bounds(lower=(-lead, -side, 0.0), upper=(leg + side, leg + lead, CEILING))
+    name = "corridor-turn-v0"
+    scene = Scene(name=name, source=name, obstacles=(inner, outer), bounds=bounds)
+    route = WaypointRoute(np.array([[0.0, 0.0], [leg, 0.0], [leg, leg]]), speed=speed,
+                          corner_radius=hw)
+    meta = {"width": width, "leg": leg, "entry": entry, "wall": wall, "speed": speed,
+            "corner": (leg, 0.0)}
+    return Scenario(name=name, scene=scene, route=route, team=team,
+                    description=f"L-shaped corridor {width:.2f} m wide with a 90-degree left "
+                                "turn", metadata=meta)
+
+
+def pillar_forest(seed: int = 0, n_pillars: int = 14, length: float = 10.0,
+                  half_width: float = 3.5, radius: float = 0.2, channel: float = 1.7,
+                  min_gap: float = 1.0, speed: float = 0.3, *,
+                  team: Team | dict | None = None) -> Scenario:
+    """Random vertical pillars around a straight walk, seeded and always passable.
+
+    Pillars of ``radius`` are drawn uniformly in ``x in [3, 3 + length]``,
+    ``|y| <= half_width``, rejecting any whose surface comes closer than ``channel / 2`` to the
+    dog's line ``y = 0`` or closer than ``min_gap`` to another pillar; so a straight channel of
+    width ``channel`` stays free (passable when it exceeds the team's narrowest width, 1.46 m
+    under the defaults) while the pillars crowd the reference formation.
+
+    Returns
+    -------
+    Scenario
+        ``metadata``: the parameters and ``pillars`` (list of ``(x, y)``).
+    """
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ConfigError(f"expected an integer seed, got {seed!r}", field="pillar_forest.seed")
+    if isinstance(n_pillars, bool) or not isinstance(n_pillars, int) or n_pillars < 0:
+        raise ConfigError(f"must be an integer >= 0, got {n_pillars!r}",
+                          field="pillar_forest.n_pillars")
+    length = _positive("pillar_forest.length", length)
+    half_width = _positive("pillar_forest.half_width", half_width)
+    radius = _positive("pillar_forest.radius", radius)
+    channel = _positive("pillar_forest.channel", channel)
+    min_gap = _positive("pillar_forest.min_gap", min_gap, allow_zero=True)
+    speed = _positive("pillar_forest.speed", speed)
+    team = _team(team)
+    if 0.5 * channel + radius >= half_width:
+        raise ConfigError(f"channel {channel} m leaves no room for pillars within |y| <= "
+                          f"{half_width} m", field="pillar_forest.channel")
+    rng = np.random.default_rng(seed)
+    pillars: list[tuple[float, float]] = []
+    for _ in range(200 * max(1, n_pillars)):
+        if len(pillars) == n_pillars:
+            break
+        x = rng.uniform(3.0, 3.0 + length)
+        y = rng.uniform(-half_width + radius, half_width - radius)
+        if abs(y) - radius < 0.5 * channel:
+            continue
+        if any(math.hypot(x - px, y - py) - 2 * radius < min_gap for px, py in pillars):
+            continue
+        pillars.append((float(x), float(y)))
+    if len(pillars) < n_pillars:
+        raise ConfigError(f"could place only {len(pillars)} of {n_pillars} pillars with these "
+                          "spacings", field="pillar_forest.n_pillars")
+    x_end = 6.0 + length
+    lead = _lead(team)
+    obstacles = tuple(Cylinder(center=(x, y, 0.5 * CEILING), radius=radius, height=CEILING)
+                      for x, y in pillars)
+    bounds = Bounds(lower=(-lead, -half_width - 0.5, 0.0),
+                    upper=(x_end + lead, half_width + 0.5, CEILING))
+    name = "pillar-forest-v0"
+    scene = Scene(name=name, source=name, obstacles=obstacles, bounds=bounds)
+    route = StraightRoute(start=(0.0, 0.0), heading=0.0, speed=speed, length=x_end)
+    meta = {"seed": seed, "n_pillars": n_pillars, "length": length, "half_width": half_width,
+            "radius": radius, "channel": channel, "min_gap": min_gap, "speed": speed,
+            "pillars": pillars}
+    return Scenario(name=name, scene=scene, route=route, team=team,
+                    description=f"{n_pillars} seeded pillars (seed {seed}) around a straight "
+                                f"walk; free channel {channel:.2f} m", metadata=meta)
+
+
+def doorway_mesh(span: float = 8.0, thickness: float = 0.2, height: float = CEILING,
+                 door_width: float = 2.0, door_height: float = 2.3, x: float = 6.0) -> Any:
+    """A closed wall mesh across y with a door at ``y = 0`` (trimesh), in G.
+
+    The wall's face profile in the (y, z) plane is one simple polygon going round the door
+    opening; it is triangulated (shapely) and extruded by ``thickness`` along x, centred at
+    ``x``. The bundled ``environments/scenes/doorway.stl`` is this mesh with the defaults.
+    """
+    import shapely
+    import trimesh
+
+    h = 0.5 * span
+    d = 0.5 * door_width
+    profile = shapely.Polygon([(-h, 0.0), (-d, 0.0), (-d, door_height), (d, door_height),
+                               (d, 0.0), (h, 0.0), (h, height), (-h, height)])
+    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(profile))
+    corners = np.concatenate([shapely.get_coordinates(t)[:3] for t in tris])
+    verts, inverse = np.unique(corners, axis=0, return_inverse=True)
+    faces = inverse.reshape(-1, 3)
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    cw = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+          - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) < 0.0
+    faces[cw] = faces[cw][:, ::-1]
+    mesh = trimesh.creation.extrude_triangulation(verts, faces, thickness)
+    # (u, v, w) = (y, z, x): a cyclic permutation of the axes, so orientation is kept.
+    v = np.asarray(mesh.vertices)
+    placed = np.column_stack([v[:, 2] + x - 0.5 * thickness, v[:, 0], v[:, 1]])
+    return trimesh.Trimesh(vertices=placed, faces=np.asarray(mesh.faces), process=True)
+
+
+def doorway(route_length: float = 12.0, speed: float = 0.3, offset: float = 0.0, *,
+            mesh_file: str | Path | None = None, team: Team | dict | None = None) -> Scenario:
+    """A wall mesh with a door (the bundled STL, loaded through the mesh path); the dog walks
+    straight through it along +x.
+
+    The wall (8 m across y, 0.2 m thick at ``x = 6``, 3 m high) has a door 2.0 m wide and 2.3 m
+    high centred on ``y = 0``. The door's lintel is above the team (``z_d + r_drone +
+    clearance = 1.85 m`` under the defaults) but the reference formation is 2.87 m wide.
+
+    Parameters
+    ----------
+    route_length
+        m, the door is half-way.
+    speed
+        Dog speed, m/s.
+    offset
+        The dog's line ``y = offset`` relative to the door's centre, m.
+    mesh_file
+        Another wall mesh to use (default ``environments/scenes/doorway.stl``).
+    """
+    from environments.scene import load_mesh_file
+
+    route_length = _positive("doorway.route_length", route_length)
+    speed = _positive("doorway.speed", speed)
+    offset = _finite("doorway.offset", offset)
+    team = _team(team)
+    path = Path(mesh_file) if mesh_file is not None else SCENES_DIR / "doorway.stl"
+    mesh = load_mesh_file(path, translation=(route_length / 2.0 - 6.0, 0.0, 0.0),
+                          file=str(path))
+    lo, hi = mesh.mesh.bounds
+    lead = _lead(team)
+    bounds = Bounds(lower=(-lead, float(lo[1]), 0.0),
+                    upper=(route_length + lead, float(hi[1]), CEILING))
+    name = "doorway-v0"
+    scene = Scene(name=name, source=str(path.name), obstacles=(mesh,), bounds=bounds)
+    route = StraightRoute(start=(0.0, offset), heading=0.0, speed=speed, length=route_length)
+    meta = {"route_length": route_length, "speed": speed, "offset": offset,
+            "door_width": 2.0, "door_height": 2.3, "door_x": route_length / 2.0,
+            "mesh": path.name}
+    return Scenario(name=name, scene=scene, route=route, team=team,
+                    description="Wall mesh (STL) with a 2.0 m door; the dog walks through",
                     metadata=meta)

@@ -656,7 +656,7 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
         radius *= 0.5
     along = team_field(pts)
     k = int(np.argmin(along))
-    narrow = float("inf") if along[k] >= FAR else 2.0 * float(along[k])
+    narrow = float("inf") if along[k] >= 0.5 * FAR else 2.0 * float(along[k])
     planned = PlannedRoute(route=route, waypoints=wp, narrowest_width=narrow,
                            narrowest_location=(float(pts[k, 0]), float(pts[k, 1])),
                            min_width=need, dog_clearance=float(np.min(clear)))

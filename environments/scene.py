@@ -459,10 +459,9 @@ def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
                       for k, it in enumerate(items))
     try:
         team_obj = Team.from_mapping(data.get("team"), file=file)
-        if team:
-            team_obj = Team.from_mapping(team, file=file, field="team", base=team_obj)
     except ConfigError as exc:
         raise SceneError(exc.problem, file=exc.file or file, field=exc.field) from None
+    team_obj = _team_override(team, team_obj)
     scene = Scene(name=name, source=str(source), obstacles=obstacles, bounds=bounds)
     spec = data.get("quadruped")
     if route_overrides:
@@ -517,7 +516,8 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     speed
         Dog speed, m/s.
     team
-        Team parameter overrides (names as in DESIGN.md section 2).
+        A :class:`planner.formation.Team`, or a mapping of overrides (names as in DESIGN.md
+        section 2) applied on top of the scene's team.
 
     Returns
     -------
@@ -531,8 +531,6 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     from pathlib import Path
 
     from environments.registry import builtin_registry
-    from planner.errors import ConfigError
-    from planner.formation import Team
 
     overrides: dict[str, Any] = {}
     if waypoints is not None:
@@ -551,10 +549,7 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
                              field="scenario")
         kwargs = {}
         if team:
-            try:
-                kwargs["team"] = Team.from_mapping(team)
-            except ConfigError as exc:
-                raise SceneError(exc.problem, field=exc.field) from None
+            kwargs["team"] = _team_override(team, reg.make(text).team)
         return reg.make(text, **kwargs)
     path = Path(text)
     if not path.exists():
@@ -578,20 +573,28 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
                            route_overrides=overrides or None, team=team)
 
 
+def _team_override(team: Any, base: Any) -> Any:
+    """``base`` with the overrides ``team`` (a Team replaces it, a mapping is merged)."""
+    from planner.formation import Team
+
+    if team is None:
+        return base
+    if isinstance(team, Team):
+        return team
+    # ConfigError (an InputError) names the team field; let it through unchanged.
+    return Team.from_mapping(team, field="team", base=base)
+
+
 def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
           team: dict | None) -> Any:
     """A scenario from a bare map or mesh: bounds from its extent, route from the overrides."""
     from environments.registry import Scenario
-    from planner.errors import ConfigError
     from planner.formation import Team
 
     if not overrides or ("waypoints" not in overrides and "start" not in overrides):
         raise SceneError("a bare map or mesh needs the dog's route: give start and goal "
                          "(--start X,Y --goal X,Y) or waypoints", file=text, field="quadruped")
-    try:
-        team_obj = Team.from_mapping(team) if team else Team()
-    except ConfigError as exc:
-        raise SceneError(exc.problem, field=exc.field) from None
+    team_obj = _team_override(team, Team())
     scene = Scene(name=data["name"], source=text, obstacles=tuple(obstacles))
     lo, hi = scene.world.bounds() if not scene.world.is_empty else (np.zeros(3), np.ones(3))
     lo, hi = lo[:2].copy(), hi[:2].copy()
