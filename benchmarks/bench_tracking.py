@@ -36,7 +36,7 @@ _INTERIOR_WEIGHTS = ((0.6, 0.2, 0.2), (0.2, 0.6, 0.2), (0.2, 0.2, 0.6), (1 / 3, 
 
 
 def team_of(n: int) -> Team:
-    """The default team (3 drones) or 10 drones with 7 interior agents (``d_sep = 0.3 m``)."""
+    """The default team (3 drones) or 10 drones with 7 interior agents (``d_sep = 0.2 m``)."""
     if n == 3:
         return Team()
     if n != 10:
@@ -44,7 +44,7 @@ def team_of(n: int) -> Team:
     s0 = Team().reference_positions()[:3]
     interior = tuple(tuple(float(c) for c in np.asarray(w) @ s0) for w in _INTERIOR_WEIGHTS)
     # interior agents sit closer than the default d_sep of the 3-drone team
-    return Team(interior=interior, d_sep=0.3)
+    return Team(interior=interior, d_sep=0.2)
 
 
 def _stats(x: np.ndarray) -> dict[str, float]:

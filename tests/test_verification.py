@@ -265,3 +265,51 @@ def test_violation_to_dict_is_json():
     v = Violation("clearance", "desired", 1.0, ("q1",), (0.0, 1.0, 1.5), -0.01, 0.1, "m",
                   0.5, 1.5)
     assert json.loads(json.dumps(v.to_dict()))["agents"] == ["q1"]
+
+
+# ----------------------------------------------------------------------------------------------
+# the report against the files a user gets
+# ----------------------------------------------------------------------------------------------
+def _read_tidy(path):
+    """A tidy trajectory CSV -> times (T,), drone positions (T, N, 3), dog xy (T, 2), yaw (T,)."""
+    import csv
+
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    agents = sorted({r["agent"] for r in rows if r["agent"] != "dog"}, key=lambda a: int(a[1:]))
+    by = {}
+    for r in rows:
+        by.setdefault(r["agent"], []).append([float(r[k]) for k in ("t", "x", "y", "z", "yaw")])
+    dog = np.array(by["dog"])
+    P = np.stack([np.array(by[a])[:, 1:4] for a in agents], 1)
+    return dog[:, 0], P, dog[:, 1:3], dog[:, 4]
+
+
+@pytest.mark.parametrize("tracker", ["px4", "mpc"])
+def test_report_figures_match_those_from_the_csv_files(tmp_path, tracker):
+    from planner import pipeline
+
+    out = tmp_path / "run"
+    pipeline.run("paper-mixed-v0", out, tracker=tracker, plots=False)
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "ok" and report["violations"] == []
+    sc = make("paper-mixed-v0")
+    team = sc.team
+    t_d, P_d, dog_d, yaw_d = _read_tidy(out / "trajectory.csv")
+    t_t, P_t, dog_t, yaw_t = _read_tidy(out / "tracked.csv")
+    assert np.max(np.diff(t_t)) <= 0.02 + 1e-6
+    lam = min(strain_eigenvalues(jacobian_from_positions(team, P, d, h))[1].min()
+              for P, d, h in ((P_d, dog_d, yaw_d), (P_t, dog_t, yaw_t)))
+    enc = min(enclosure_margin(P_d, dog_d).min(), enclosure_margin(P_t, dog_t).min())
+    sep = min(pairwise_separations(P_d)[0].min(), pairwise_separations(P_t)[0].min())
+    # the files carry 6 decimals; the report's separation is swept between samples (<= samples)
+    assert report["min_lambda2"] == pytest.approx(lam, abs=1e-5)
+    assert report["min_enclosure_margin_m"] == pytest.approx(enc, abs=1e-5)
+    assert sep - 1e-3 <= report["min_separation_m"] <= sep + 1e-5
+    np.testing.assert_allclose(t_d, t_t, atol=1e-6)
+    err = np.linalg.norm(P_t - P_d, axis=-1).max()
+    assert report["max_tracking_error_m"] == pytest.approx(err, abs=1e-5)
+    if sc.scene is not None and not sc.scene.world.is_empty:
+        at_samples = min(sc.scene.world.distance(P.reshape(-1, 3), team.r_drone).distance.min()
+                         for P in (P_d, P_t))
+        assert at_samples - 1e-3 <= report["min_clearance_m"] <= at_samples + 1e-5
