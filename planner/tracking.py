@@ -992,6 +992,21 @@ def _make_controller(controller: Any, team: Team) -> Any:
     return controller
 
 
+def _resamplers(desired: Any) -> tuple[Any, Any]:
+    """``(dog_at, formation_at)`` of a desired trajectory, also for look-alikes without them
+    (anything with ``t``, ``dog`` and ``formation``): then interpolated from the samples."""
+    from planner.smoothing import DesiredTrajectory
+
+    if all(callable(getattr(desired, name, None)) for name in ("dog_at", "formation_at")):
+        return desired.dog_at, desired.formation_at
+    try:
+        proxy = DesiredTrajectory(t=np.asarray(desired.t, float), dog=desired.dog,
+                                  formation=desired.formation, motion=desired.motion)
+    except AttributeError as exc:
+        raise ConfigError(f"not a desired trajectory ({exc})", field="desired") from None
+    return proxy.dog_at, proxy.formation_at
+
+
 def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Disturbances | None
           = None, dt: float = 0.01, seed: int = 0, *, model: Any = None) -> TrackedTrajectory:
     """Fly ``desired`` with simulated drones and return what they did.
@@ -1060,13 +1075,14 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
     t_ext = t_out[0] + h * np.arange(n_fine + n_pre)
 
     # the dog as flown and the reference around it
+    dog_at, formation_at = _resamplers(desired)
     if dist.dog is not None:
         dog_rng = (np.random.default_rng(dist.dog.seed) if dist.dog.seed is not None
                    else rng)
-        dog = deviate_dog(desired.dog_at, t_ext, dist.dog, dog_rng)
+        dog = deviate_dog(dog_at, t_ext, dist.dog, dog_rng)
     else:
-        dog = desired.dog_at(t_ext)
-    ref = team_motion(team, desired.formation_at(t_ext), dog)
+        dog = dog_at(t_ext)
+    ref = team_motion(team, formation_at(t_ext), dog)
     ref_p, ref_v, ref_a = ref.positions, ref.velocities, ref.accelerations
     wind = dist.wind(rng, t_fine, n)
     noise_p = (rng.normal(0.0, dist.position_noise_m, size=(n_fine, n, 3))

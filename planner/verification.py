@@ -174,6 +174,10 @@ class Report:
         Every failing check, consecutive samples merged into intervals.
     checked
         What was checked: trajectories, sample counts, largest spacing (s), limits used.
+    warnings
+        Findings that are not violations, e.g. a desired velocity that jumps between samples
+        faster than ``a_max`` allows (a reference the drones cannot follow exactly, typically
+        a route that starts or stops without a speed ramp).
     """
 
     ok: bool
@@ -189,6 +193,7 @@ class Report:
     where: dict[str, Extremum] = field(default_factory=dict)
     violations: tuple[Violation, ...] = ()
     checked: dict[str, Any] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
 
     def violations_of(self, kind: str | Sequence[str] | None = None,
                       trajectory: str | None = None) -> list[Violation]:
@@ -214,6 +219,7 @@ class Report:
             "violations": [v.to_dict() for v in self.violations],
             "where": {k: e.to_dict() for k, e in self.where.items()},
             "checked": self.checked,
+            "warnings": list(self.warnings),
         }
 
 
@@ -518,6 +524,9 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
                   np.asarray(desired.motion.velocities), np.asarray(desired.motion.accelerations),
                   tol)
 
+    warnings = _velocity_steps(team, col.names, trajs[0][1],
+                               np.asarray(desired.motion.velocities))
+
     max_err = None
     if tracked is not None:
         ref = getattr(tracked, "reference_positions", None)
@@ -554,7 +563,25 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
                   min_lambda2_affine=b.get("lambda2_affine"),
                   min_geofence_margin_m=b.get("geofence"), max_speed_mps=b["speed"],
                   max_accel_mps2=b["acceleration"], where=dict(col.where),
-                  violations=tuple(violations), checked=checked)
+                  violations=tuple(violations), checked=checked, warnings=tuple(warnings))
+
+
+def _velocity_steps(team: Team, names: tuple[str, ...], t: np.ndarray,
+                    V: np.ndarray) -> list[str]:
+    """Where the desired horizontal velocity changes faster between samples than ``a_max``.
+
+    The analytic accelerations can miss such steps (a route that starts walking at full speed
+    has zero acceleration everywhere and a velocity jump at its start).
+    """
+    dv = np.linalg.norm(np.diff(V[..., :2], axis=0), axis=-1) / np.diff(t)[:, None]  # (T-1, N)
+    bad = dv > team.a_max * (1.0 + 1e-6)
+    out = []
+    for a, b in _runs(bad.any(axis=1)):
+        k, i = np.unravel_index(int(np.argmax(dv[a:b + 1])), dv[a:b + 1].shape)
+        out.append(f"desired velocity of {names[i]} jumps at t = {t[a + k]:.2f} s "
+                   f"({dv[a + k, i]:.2f} m/s^2 between samples > a_max {team.a_max:.2f}): "
+                   "not exactly trackable")
+    return out
 
 
 def verify_desired(team: Team, scene: Any, desired: Any, *, bounds: Any = None,

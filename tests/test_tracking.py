@@ -364,3 +364,33 @@ def test_dog_deviation_rejects_bad_fields(kw, match):
 def test_mpc_rejects_bad_settings(kw, match):
     with pytest.raises(ConfigError, match=match):
         OSQPTracker(**kw)
+
+
+def test_mpc_with_the_plants_lag_in_its_model_tracks_better():
+    team = Team()
+    des = _feasible_desired(team)
+    plant = dict(model=DoubleIntegrator.for_team(team, lag_s=0.1))
+    err = {}
+    for lag in (0.0, 0.1):
+        tr = track(des, team, OSQPTracker.for_team(team, lag_s=lag), **plant)
+        err[lag] = np.linalg.norm(tr.positions - des.motion.positions, axis=-1).max()
+    assert err[0.1] < 0.02
+    assert err[0.1] < err[0.0]
+
+
+def test_track_accepts_a_desired_look_alike():
+    team = Team()
+    des = _feasible_desired(team)
+
+    @dataclass(frozen=True)
+    class Bare:   # what a user might rebuild from trajectory.csv: samples only
+        t: np.ndarray
+        dog: object
+        formation: object
+        motion: object
+
+    bare = Bare(des.t, des.dog, des.formation, des.motion)
+    a, b = track(bare, team, "px4"), track(des, team, "px4")
+    np.testing.assert_allclose(a.positions, b.positions, atol=1e-4)
+    with pytest.raises(ConfigError, match="desired: not a desired trajectory"):
+        track(type("X", (), {"t": des.t, "motion": des.motion})(), team, "px4")

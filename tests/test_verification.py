@@ -313,3 +313,16 @@ def test_report_figures_match_those_from_the_csv_files(tmp_path, tracker):
         at_samples = min(sc.scene.world.distance(P.reshape(-1, 3), team.r_drone).distance.min()
                          for P in (P_d, P_t))
         assert at_samples - 1e-3 <= report["min_clearance_m"] <= at_samples + 1e-5
+
+
+def test_warns_about_desired_velocity_steps_but_does_not_fail():
+    # StraightRoute walks off at full speed: the desired velocity jumps at start and stop
+    sc, team, des = _paper()
+    rep = verify(team, sc.scene, des)
+    assert rep.ok and len(rep.warnings) == 2
+    assert "t = 0.00 s" in rep.warnings[0] and "15.00 m/s^2" in rep.warnings[0]
+    assert rep.to_dict()["warnings"] == list(rep.warnings)
+    t = np.arange(0.0, 2.0 + 1e-9, 0.02)
+    smooth = _synthetic(t, _rigid(team, t, 0.1 * t**2), dog_xy=np.column_stack(
+        [0.1 * t**2, np.zeros(t.size)]))
+    assert verify(team, None, smooth).warnings == ()
