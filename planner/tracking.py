@@ -506,7 +506,9 @@ class OSQPTracker:
     or a few iterations.
 
     When a solve does not return a usable solution, the command falls back to the PX4
-    cascade for that period (counted in :attr:`stats`).
+    cascade for that period (counted in :attr:`stats`). Per solve it records the wall time of
+    the whole step (``solve_times_s``: updates, solve, extraction), OSQP's own solve time
+    (``osqp_times_s``) and the iterations (``iterations``).
 
     Parameters
     ----------
@@ -589,6 +591,7 @@ class OSQPTracker:
     def reset(self) -> None:
         self._fallback.reset()
         self.solve_times_s: list[float] = []
+        self.osqp_times_s: list[float] = []
         self.iterations: list[int] = []
         self.stats: dict[str, Any] = {"solves": 0, "fallbacks": 0, "statuses": {}}
         # keep the set-up problem (structure only depends on N); warm starts restart
@@ -715,6 +718,7 @@ class OSQPTracker:
         self.stats["solves"] += 1
         self.stats["statuses"][status] = self.stats["statuses"].get(status, 0) + 1
         self.iterations.append(int(res.info.iter))
+        self.osqp_times_s.append(float(res.info.solve_time))
         x = res.x
         usable = x is not None and np.all(np.isfinite(x)) and status in (
             "solved", "solved inaccurate", "maximum iterations reached")
@@ -1145,6 +1149,10 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
     if iters:
         stats["iterations_median"] = float(np.median(iters))
         stats["iterations_max"] = int(np.max(iters))
+    osqp_times = getattr(ctrl, "osqp_times_s", None)
+    if osqp_times:
+        stats["osqp_solve_time_median_s"] = float(np.median(osqp_times))
+        stats["osqp_solve_time_p99_s"] = float(np.percentile(osqp_times, 99))
     return TrackedTrajectory(t=t_out, positions=Po, velocities=Vo, accelerations=Ao,
                              dog_position=dpos, dog_heading=dhead,
                              controller=str(getattr(ctrl, "name", type(ctrl).__name__)),

@@ -82,7 +82,11 @@ def test_paper_run_is_ok_and_the_figures_are_the_minima_of_the_samples():
     assert sep - 1e-3 <= rep.min_separation_m <= sep + 1e-12
     err = np.linalg.norm(tr.positions - des.positions, axis=-1).max()
     assert rep.max_tracking_error_m == pytest.approx(err, abs=1e-12)
-    assert rep.min_clearance_m is None                    # free space
+    if sc.scene is not None and not sc.scene.world.is_empty:
+        at_samples = min(sc.scene.world.distance(p.reshape(-1, 3), team.r_drone).distance.min()
+                         for p in (des.positions, tr.positions))
+        assert at_samples - 1e-3 <= rep.min_clearance_m <= at_samples + 1e-12
+    assert verify(team, None, des, tr).min_clearance_m is None     # free space
     d = rep.to_dict()
     for key in ("min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
                 "max_tracking_error_m", "violations", "where"):
