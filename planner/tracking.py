@@ -594,9 +594,9 @@ class OSQPTracker:
         self.osqp_times_s: list[float] = []
         self.iterations: list[int] = []
         self.stats: dict[str, Any] = {"solves": 0, "fallbacks": 0, "statuses": {}}
-        # keep the set-up problem (structure only depends on N); warm starts restart
-        if self._n is not None:
-            self._warm = False
+        # set the problem up afresh at the next command: OSQP's adapted step size and warm
+        # start would otherwise carry over, and a run would depend on the previous one
+        self._n = None
 
     # -- problem structure --------------------------------------------------------------------
     def _discrete_model(self) -> tuple[np.ndarray, np.ndarray]:

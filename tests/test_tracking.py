@@ -394,3 +394,12 @@ def test_track_accepts_a_desired_look_alike():
     np.testing.assert_allclose(a.positions, b.positions, atol=1e-4)
     with pytest.raises(ConfigError, match="desired: not a desired trajectory"):
         track(type("X", (), {"t": des.t, "motion": des.motion})(), team, "px4")
+
+
+def test_a_reused_mpc_gives_the_same_flight():
+    team = Team()
+    des = _feasible_desired(team)
+    ctrl = OSQPTracker.for_team(team)
+    a, b = track(des, team, ctrl), track(des, team, ctrl)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    assert a.stats["solves"] == b.stats["solves"] == a.step_times_s.size
