@@ -320,13 +320,15 @@ def test_report_figures_match_those_from_the_csv_files(tmp_path, tracker):
 
 
 def test_warns_about_desired_velocity_steps_but_does_not_fail():
-    # StraightRoute walks off at full speed: the desired velocity jumps at start and stop
-    sc, team, des = _paper()
-    rep = verify(team, sc.scene, des)
-    assert rep.ok and len(rep.warnings) == 2
-    assert "t = 0.00 s" in rep.warnings[0] and "15.00 m/s^2" in rep.warnings[0]
+    # the dog walks off at full speed at t = 1 s: the desired velocity jumps there
+    team = Team()
+    t = np.arange(0.0, 3.0 + 1e-9, 0.02)
+    x = 0.3 * np.maximum(t - 1.0, 0.0)
+    step = _synthetic(t, _rigid(team, t, x), dog_xy=np.column_stack([x, np.zeros(t.size)]))
+    rep = verify(team, None, step)
+    assert rep.ok and len(rep.warnings) == 1
+    assert "jumps at t = 0.98 s" in rep.warnings[0] and "7.50 m/s^2" in rep.warnings[0]
     assert rep.to_dict()["warnings"] == list(rep.warnings)
-    t = np.arange(0.0, 2.0 + 1e-9, 0.02)
     smooth = _synthetic(t, _rigid(team, t, 0.1 * t**2), dog_xy=np.column_stack(
         [0.1 * t**2, np.zeros(t.size)]))
     assert verify(team, None, smooth).warnings == ()
