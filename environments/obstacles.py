@@ -220,18 +220,19 @@ class Mesh:
         lo, hi = self.mesh.bounds
         if not lo[2] <= z <= hi[2]:
             return shapely.Polygon()
-        path = self.mesh.section(plane_origin=[0.0, 0.0, z], plane_normal=[0.0, 0.0, 1.0])
-        if path is None:
+        from trimesh.intersections import mesh_plane
+
+        # The plane cuts the closed surface in closed loops of segments; shapely's build_area
+        # turns the linework into polygons (holes by even-odd nesting).
+        segments = mesh_plane(self.mesh, plane_normal=[0.0, 0.0, 1.0],
+                              plane_origin=[0.0, 0.0, z])
+        if len(segments) == 0:
             return shapely.Polygon()
-        planar, to_3d = path.to_2D()
-        polys = planar.polygons_full
-        if not polys:
-            return shapely.Polygon()
-        # to_2D picks its own planar frame; map back to G's xy with its transform.
-        m = np.asarray(to_3d)
-        out = [shapely.affinity.affine_transform(p, [m[0, 0], m[0, 1], m[1, 0], m[1, 1],
-                                                     m[0, 3], m[1, 3]]) for p in polys]
-        return shapely.union_all(out)
+        # Endpoints computed from neighbouring faces differ by round-off: snap them to 1 nm.
+        xy = np.round(np.asarray(segments)[:, :, :2] * 1e9) / 1e9
+        lines = shapely.line_merge(shapely.union_all(shapely.linestrings(xy)))
+        area = shapely.build_area(lines)
+        return area if area.area > 0.0 else shapely.Polygon()
 
 
 @dataclass(frozen=True, eq=False)

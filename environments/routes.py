@@ -296,11 +296,11 @@ class CsvRoute:
                              field="trajectory")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(xy))):
             bad = int(np.nonzero(~(np.isfinite(t) & np.all(np.isfinite(xy), axis=1)))[0][0])
-            raise SceneError(f"row {bad + 1} has a NaN or infinite value", file=f,
+            raise SceneError(f"data row {bad + 1} has a NaN or infinite value", file=f,
                              field="trajectory")
         if np.any(np.diff(t) <= 0.0):
             bad = int(np.nonzero(np.diff(t) <= 0.0)[0][0])
-            raise SceneError(f"times must increase strictly; row {bad + 2} has t = "
+            raise SceneError(f"times must increase strictly; data row {bad + 2} has t = "
                              f"{t[bad + 1]} after {t[bad]}", file=f, field="trajectory.t")
         pos = CubicSpline(t, xy, axis=0, bc_type="natural" if t.size > 2 else "not-a-knot")
         if self.yaw is not None:
@@ -645,6 +645,15 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
         keep.append(j)
         i = j
     wp = path[keep]
+    # Grid snapping leaves short kinks (notably next to start and goal): drop a waypoint when
+    # it is within a metre of a neighbour and the line past it is clear for the dog.
+    k = 1
+    while k < len(wp) - 1:
+        near = min(np.hypot(*(wp[k] - wp[k - 1])), np.hypot(*(wp[k + 1] - wp[k])))
+        if near < 1.0 and np.all(dog_clear(seg_samples(wp[k - 1], wp[k + 1])) >= team.r_dog):
+            wp = np.delete(wp, k, axis=0)
+        else:
+            k += 1
     radius = float(corner_radius)
     for _ in range(6):
         route = WaypointRoute(wp, speed=speed, corner_radius=radius)

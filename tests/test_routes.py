@@ -1,0 +1,173 @@
+"""Dog routes: rounded waypoints, CSV trajectories and routes planned on maps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from environments.generators import SCENES_DIR, narrow_gap
+from environments.obstacles import Box
+from environments.routes import (
+    DOG_HEIGHT,
+    CsvRoute,
+    DogTrajectory,
+    WaypointRoute,
+    plan_route,
+    team_min_width,
+)
+from environments.scene import Scene, load
+from planner.errors import ConfigError, InfeasibleError, SceneError
+from planner.formation import Team
+
+
+def test_rounded_corner_has_the_analytic_length_and_constant_speed():
+    R = 0.5
+    r = WaypointRoute(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]]), speed=0.5,
+                      corner_radius=R)
+    assert r.length == pytest.approx(4.0 + 3.0 - 2 * R + R * math.pi / 2, abs=1e-12)
+    assert isinstance(r, DogTrajectory)
+    t = np.linspace(0.01, r.duration - 0.01, 4001)
+    s = r.sample(t)
+    np.testing.assert_allclose(np.linalg.norm(s.velocity, axis=1), 0.5, atol=1e-12)
+    assert s.heading[-1] == pytest.approx(math.pi / 2, abs=1e-12)
+    # Continuous heading: no step larger than the turn rate allows between samples.
+    dt = t[1] - t[0]
+    assert np.abs(np.diff(s.heading)).max() <= 0.5 / R * dt * (1 + 1e-9)
+    # On the arc: rate = v / R and the acceleration is centripetal, v^2 / R.
+    on_arc = np.abs(s.heading_rate) > 0
+    np.testing.assert_allclose(s.heading_rate[on_arc], 0.5 / R, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(s.acceleration[on_arc], axis=1), 0.25 / R,
+                               atol=1e-12)
+    # The arc's midpoint lies on the circle of radius R about (4 - R, R), R (sqrt 2 - 1) from
+    # the corner.
+    mid = r.sample(np.array([(4.0 - R + R * math.pi / 4) / 0.5])).position[0]
+    assert np.hypot(*(mid - [4.0 - R, R])) == pytest.approx(R, abs=1e-12)
+    assert np.hypot(*(mid - [4.0, 0.0])) == pytest.approx(R * (math.sqrt(2) - 1), abs=1e-12)
+
+
+def test_waypoint_derivatives_match_finite_differences():
+    r = WaypointRoute(np.array([[0, 0], [3, 1], [5, -1], [8, 0.0]]), speed=0.4,
+                      corner_radius=0.8, t_start=1.0)
+    t = np.linspace(1.5, r.duration - 0.5, 3000)
+    h = 1e-5
+    s, sp, sm = r.sample(t), r.sample(t + h), r.sample(t - h)
+    np.testing.assert_allclose((sp.position - sm.position) / (2 * h), s.velocity, atol=1e-6)
+    smooth = np.abs(sp.heading_rate - sm.heading_rate) < 1e-9  # away from arc ends
+    np.testing.assert_allclose(((sp.velocity - sm.velocity) / (2 * h))[smooth],
+                               s.acceleration[smooth], atol=1e-5)
+    np.testing.assert_allclose(((sp.heading - sm.heading) / (2 * h))[smooth],
+                               s.heading_rate[smooth], atol=1e-6)
+    st = r.sample(np.array([0.0, 0.5, r.duration + 3.0]))
+    np.testing.assert_allclose(st.position[0], [0, 0])
+    np.testing.assert_allclose(st.velocity[:2], 0.0)
+    np.testing.assert_allclose(st.position[2], [8, 0], atol=1e-12)
+
+
+def test_short_segments_shrink_the_corner_radius():
+    r = WaypointRoute(np.array([[0, 0], [1, 0], [1, 0.4], [2, 0.4]]), corner_radius=2.0)
+    s = r.sample(np.linspace(0, r.duration, 2000))
+    assert np.abs(np.diff(s.heading)).max() < 0.05
+    assert r.length < 1 + 0.4 + 1
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(waypoints=np.zeros((1, 2))), "K >= 2"),
+    (dict(waypoints=np.zeros((3, 2))), "all the same point"),
+    (dict(waypoints=np.array([[0, 0], [1, np.nan]])), "finite"),
+    (dict(waypoints=np.array([[0, 0], [1, 0]]), speed=0.0), "must be > 0 m/s"),
+    (dict(waypoints=np.array([[0, 0], [1, 0]]), corner_radius=-1.0), "must be >= 0"),
+    (dict(waypoints=np.array([[0, 0], [1, 0], [0, 0]])), "turns back on itself"),
+])
+def test_bad_waypoint_routes(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        WaypointRoute(**kwargs)
+
+
+def test_csv_route_with_and_without_yaw(tmp_path):
+    p = tmp_path / "dog.csv"
+    p.write_text("t,x,y\n" + "\n".join(f"{t},{0.3 * t},1.0" for t in range(0, 11)) + "\n")
+    r = CsvRoute.from_file(p)
+    s = r.sample(np.linspace(0, 10, 101))
+    np.testing.assert_allclose(s.position[:, 0], 0.3 * s.t, atol=1e-12)
+    np.testing.assert_allclose(s.velocity[:, 0], 0.3, atol=1e-12)
+    np.testing.assert_allclose(s.heading, 0.0, atol=1e-9)
+    q = tmp_path / "yaw.csv"
+    q.write_text("t,x,y,yaw\n0,0,0,3.0\n1,0,0,-3.0\n2,0,0,-2.9\n")
+    s = CsvRoute.from_file(q).sample(np.array([0.0, 1.0, 2.0]))
+    # The yaw column is unwrapped: -3.0 follows 3.0 as 2 pi - 3.0.
+    np.testing.assert_allclose(s.heading, [3.0, 2 * math.pi - 3.0, 2 * math.pi - 2.9],
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("text, match", [
+    ("", "the file is empty"),
+    ("t,x,z\n0,0,0\n", "unknown column 'z'"),
+    ("t,x\n0,0\n", "missing column 'y'"),
+    ("t,x,y\n0,0,0\n1,0\n", "row 3 has 2 values"),
+    ("t,x,y\n0,0,0\n1,a,0\n", "row 3 has a value that is not a number"),
+    ("t,x,y\n0,0,0\n0,1,0\n", "times must increase strictly; data row 2"),
+    ("t,x,y\n0,0,0\n1,nan,0\n", "data row 2 has a NaN"),
+    ("t,x,y\n0,0,0\n", "at least 2 rows"),
+])
+def test_bad_csv(tmp_path, text, match):
+    p = tmp_path / "dog.csv"
+    p.write_text(text)
+    with pytest.raises(SceneError, match=match):
+        CsvRoute.from_file(p)
+    with pytest.raises(SceneError, match="not found"):
+        CsvRoute.from_file(tmp_path / "none.csv")
+
+
+def test_planned_route_through_depot_is_clear_for_the_dog_and_smooth():
+    sc = load(SCENES_DIR / "depot.yaml")
+    route = sc.route
+    assert route.passable and route.narrowest_width >= team_min_width(sc.team)
+    t = np.linspace(0.0, route.duration, int(route.length / 0.02))
+    s = route.sample(t)
+    pts = np.column_stack([s.position, np.full(t.size, DOG_HEIGHT)])
+    clear = sc.scene.world.path_clearance(pts, sc.team.r_dog)
+    assert clear.min() >= 0.0
+    dt = t[1] - t[0]
+    assert np.abs(np.diff(s.heading)).max() <= np.abs(s.heading_rate).max() * dt + 1e-9
+    assert np.abs(s.heading_rate).max() <= 0.3 / 0.2  # no corner tighter than 0.2 m
+    np.testing.assert_allclose(s.position[0], [2.0, 7.5])
+    np.testing.assert_allclose(s.position[-1], [28.5, 9.0], atol=1e-9)
+
+
+def test_planner_prefers_the_wide_corridor():
+    # Two ways through a wall: a 1.2 m slot on the straight line (too narrow for the team)
+    # or a 3 m corridor at y in [3.6, 6.6] (a detour).
+    obstacles = (Box((5.0, 2.1, 1.5), (2.0, 3.0, 3.0)),     # y in [0.6, 3.6]
+                 Box((5.0, -2.7, 1.5), (2.0, 4.2, 3.0)),    # y in [-4.8, -0.6]
+                 Box((5.0, 7.3, 1.5), (2.0, 1.4, 3.0)))     # y in [6.6, 8.0]
+    from environments.scene import Bounds
+
+    scene = Scene("two-ways", obstacles=obstacles,
+                  bounds=Bounds((-1.0, -5.0, 0.0), (11.0, 8.0, 3.0)))
+    pr = plan_route(scene, (0.0, 0.0), (10.0, 0.0), Team(), resolution=0.1)
+    assert pr.passable and pr.narrowest_width > 2.0
+    y = pr.sample(np.linspace(0, pr.duration, 500)).position[:, 1]
+    assert y.max() > 3.6  # went through the wide corridor
+    # Without the preference the straight slot is shorter and is taken (and reported).
+    direct = plan_route(scene, (0.0, 0.0), (10.0, 0.0), Team(), resolution=0.1,
+                        narrow_penalty=0.0, width_preference=0.0, require_passable=False)
+    assert not direct.passable and direct.length < pr.length
+
+
+def test_planner_reports_gaps_too_narrow_and_blocked_routes():
+    sc = narrow_gap(width=1.2)
+    with pytest.raises(InfeasibleError, match=r"gap about 1.2\d m wide at \([56].\d\d, "
+                                              r"-?0.\d\d\); this team needs at least 1.46 m"):
+        plan_route(sc.scene, (0.0, 0.0), (12.0, 0.0), sc.team)
+    pr = plan_route(sc.scene, (0.0, 0.0), (12.0, 0.0), sc.team, require_passable=False)
+    assert not pr.passable and pr.narrowest_location[0] == pytest.approx(6.0, abs=0.6)
+    closed = Scene("closed", obstacles=(Box((5.0, 0.0, 1.5), (0.4, 20.0, 3.0)),),
+                   bounds=narrow_gap().scene.bounds)
+    with pytest.raises(InfeasibleError, match="no route for the dog"):
+        plan_route(closed, (0.0, 0.0), (10.0, 0.0))
+    with pytest.raises(SceneError, match="start: .* from an obstacle; the dog needs"):
+        plan_route(closed, (5.0, 0.0), (10.0, 0.0))
+    with pytest.raises(SceneError, match="goal: .* is outside the map"):
+        plan_route(closed, (0.0, 0.0), (100.0, 0.0))
