@@ -436,6 +436,7 @@ class CollisionWorld:
             self._manager.setup()
         self._request = fcl.DistanceRequest(enable_nearest_points=True,
                                             enable_signed_distance=False)
+        self._hollow = any(isinstance(sol, (MeshSolid, PrismSolid)) for sol in self.solids)
         self._point_geom = fcl.Sphere(0.0)
         self._point = fcl.CollisionObject(self._point_geom, fcl.Transform())
         if self.solids:
@@ -575,20 +576,23 @@ class CollisionWorld:
         K = len(A)
         if self.is_empty:
             return np.full(K, np.inf)
-        ends = self.distance(np.vstack([A, B]), radius).distance
-        out = np.minimum(ends[:K], ends[K:])
-        for k in range(K):
-            seg = B[k] - A[k]
-            length = float(np.linalg.norm(seg))
-            if length < 1e-9 or out[k] <= 0.0:
-                if out[k] <= 0.0 and length >= 1e-9:
-                    out[k] = min(out[k], self._sampled(A[k], B[k], length, radius))
-                continue
-            d = self._capsule_distance(A[k], B[k], seg / length, length, radius)
-            if d > 0.0:
-                out[k] = min(out[k], d)
-            else:
-                out[k] = min(0.0, self._sampled(A[k], B[k], length, radius))
+        out = np.empty(K)
+        seg = B - A
+        length = np.linalg.norm(seg, axis=1)
+        still = length < 1e-9
+        if still.any():
+            out[still] = self.distance(A[still], radius).distance
+        # Capsules against hollow (BVH) solids miss a segment wholly inside them: check the
+        # ends' inside-ness first. Primitives are solid in FCL, so they need no such check.
+        inside = np.zeros(K, dtype=bool)
+        if self._hollow:
+            depth, _, _ = self._interior(np.vstack([A, B]))
+            inside = (depth[:K] >= 0.0) | (depth[K:] >= 0.0)
+        for k in np.nonzero(~still)[0]:
+            d = 0.0 if inside[k] else self._capsule_distance(A[k], B[k], seg[k] / length[k],
+                                                             float(length[k]), radius)
+            out[k] = d if d > 0.0 else min(0.0, self._sampled(A[k], B[k], float(length[k]),
+                                                               radius))
         return out
 
     def _capsule_distance(self, a: np.ndarray, b: np.ndarray, u: np.ndarray, length: float,
