@@ -5,8 +5,9 @@ samples, on the motion between them (linear between samples):
 
 - clearance of each drone's sphere (``r_drone``) to the obstacles ``>= team.clearance``: a
   capsule swept between consecutive samples, checked with FCL through the scene's
-  ``CollisionWorld`` (only segments that could come within reach are swept, by the bound
-  ``swept >= min(ends) - length / 2``);
+  ``CollisionWorld``. Only what can matter is computed exactly: point distances on a coarse
+  pass bound the rest (a distance changes by at most the path travelled), and a segment is
+  swept only when ``min(ends) - length / 2`` is below the limit or the smallest distance;
 - pairwise separation of drone centres ``>= d_sep``: the exact closest approach of two
   linearly moving points between samples;
 - ``lambda2`` of the Jacobian ``Q`` rebuilt from the positions of agents 2 and 3 relative to
@@ -307,25 +308,83 @@ class _Collector:
 # ----------------------------------------------------------------------------------------------
 # the checks of one trajectory
 # ----------------------------------------------------------------------------------------------
+#: Spacing of the first, coarse pass of point distances in the clearance check, s.
+COARSE_PASS_S = 0.2
+
+
+def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
+                       dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Swept clearance of every segment, exact wherever it can matter.
+
+    Point distances are computed exactly at every ``COARSE_PASS_S`` and bounded in between
+    (a distance changes by at most the path length travelled); samples, and then segments,
+    are evaluated exactly (FCL point distances, swept capsules) only where their lower bound
+    is below ``reach = max(limit, smallest exact distance)``. Everything else provably stays
+    above both the limit and the minimum, so the minimum and every violation are exact.
+
+    Returns
+    -------
+    swept
+        ``(T-1, N)``: swept clearance where it can matter, a lower bound above ``reach``
+        elsewhere, m.
+    ends
+        ``(T-1, N)``: index ``0``/``1`` of the segment end nearer to an obstacle.
+    obstacle
+        ``(T, N)``: nearest obstacle at exactly evaluated samples, -1 elsewhere.
+    """
+    T, N, _ = P.shape
+    d = np.full((T, N), np.inf)
+    obst = np.full((T, N), -1, dtype=int)
+    exact = np.zeros((T, N), bool)
+
+    def evaluate(mask: np.ndarray) -> None:
+        kk, ii = np.nonzero(mask & ~exact)
+        if kk.size:
+            res = world.distance(P[kk, ii], radius)
+            d[kk, ii] = res.distance
+            obst[kk, ii] = res.obstacle
+            exact[kk, ii] = True
+
+    step = np.linalg.norm(np.diff(P, axis=0), axis=-1)                   # (T-1, N)
+    arc = np.vstack([np.zeros((1, N)), np.cumsum(step, axis=0)])          # (T, N)
+    stride = max(1, int(round(COARSE_PASS_S / max(dt, 1e-9))))
+    coarse = np.zeros(T, bool)
+    coarse[::stride] = True
+    coarse[-1] = True
+    evaluate(np.broadcast_to(coarse[:, None], (T, N)))
+    ci = np.nonzero(coarse)[0]
+    k = np.arange(T)
+    left = ci[np.searchsorted(ci, k, side="right") - 1]
+    right = ci[np.minimum(np.searchsorted(ci, k, side="left"), ci.size - 1)]
+    lower = np.maximum(d[left] - (arc - arc[left]), d[right] - (arc[right] - arc))
+    lower = np.where(exact, d, lower)
+
+    def reach() -> float:
+        return max(limit, float(np.min(d[exact])))
+
+    evaluate(lower < reach())
+    lower = np.where(exact, d, lower)
+    seg_lower = np.minimum(lower[:-1], lower[1:]) - 0.5 * step
+    cand = seg_lower <= reach()
+    both = np.zeros((T, N), bool)
+    both[:-1] |= cand
+    both[1:] |= cand
+    evaluate(both)
+    lower = np.where(exact, d, lower)
+    swept = np.minimum(lower[:-1], lower[1:]) - 0.5 * step
+    if np.any(cand):
+        kk, ii = np.nonzero(cand)
+        swept[kk, ii] = world.swept_distance(P[kk, ii], P[kk + 1, ii], radius)
+    ends = np.where(lower[:-1] <= lower[1:], 0, 1)
+    return swept, ends, obst
+
+
 def _check_clearance(col: _Collector, team: Team, world: Any, traj: str, t: np.ndarray,
                      P: np.ndarray, tol: float) -> None:
     T, N, _ = P.shape
     limit = team.clearance
-    res = world.distance(P.reshape(-1, 3), team.r_drone)
-    d = np.asarray(res.distance, float).reshape(T, N)
-    obstacle = np.asarray(res.obstacle).reshape(T, N)
-    length = np.linalg.norm(P[1:] - P[:-1], axis=-1)                    # (T-1, N)
-    ends = np.minimum(d[:-1], d[1:])
-    lower = ends - 0.5 * length
-    # a segment can hold a violation or the overall minimum only if its lower bound is below
-    # the limit or below the smallest distance seen at any sample
-    reach = max(limit - tol, float(np.min(d)))
-    cand = lower < reach
-    swept = ends.copy()
-    if np.any(cand):
-        kk, ii = np.nonzero(cand)
-        swept[kk, ii] = world.swept_distance(P[kk, ii], P[kk + 1, ii], team.r_drone)
-    near_end = np.where(d[:-1] <= d[1:], 0, 1)                           # (T-1, N)
+    dt = float(np.median(np.diff(t))) if T > 1 else MAX_SPACING_S
+    swept, near_end, obstacle = _clearance_profile(world, P, team.r_drone, limit - tol, dt)
     for i in range(N):
         k_end = np.arange(T - 1) + near_end[:, i]
         where_t = t[k_end]

@@ -332,3 +332,26 @@ def test_warns_about_desired_velocity_steps_but_does_not_fail():
     smooth = _synthetic(t, _rigid(team, t, 0.1 * t**2), dog_xy=np.column_stack(
         [0.1 * t**2, np.zeros(t.size)]))
     assert verify(team, None, smooth).warnings == ()
+
+
+def test_fast_clearance_profile_agrees_with_sweeping_every_segment():
+    from environments.generators import narrow_gap
+    from planner.schedule import paper_mixed_schedule
+    from planner.verification import _clearance_profile
+
+    sc = narrow_gap(width=1.8)
+    team = sc.team
+    des = desired_trajectory(team, paper_mixed_schedule(team, t_end=sc.route.duration),
+                             sc.route)
+    window = (des.t >= 14.0) & (des.t <= 24.0)          # through the gap
+    P = des.positions[window]
+    world = sc.scene.world
+    limit = team.clearance
+    fast, _, _ = _clearance_profile(world, P, team.r_drone, limit, 0.02)
+    brute = np.stack([world.path_clearance(P[:, i], team.r_drone) for i in range(3)], -1)
+    assert brute.min() < limit                           # the window holds violations
+    assert fast.min() == pytest.approx(brute.min(), abs=1e-12)
+    np.testing.assert_array_equal(fast < limit, brute < limit)
+    relevant = brute <= max(limit, brute.min())
+    np.testing.assert_allclose(fast[relevant], brute[relevant], atol=1e-12)
+    assert np.all(fast <= brute + 1e-12)                 # elsewhere a lower bound
