@@ -1,0 +1,12 @@
+"""Scenes, maps, meshes, the FCL collision world, the distance field, dog routes and scenarios.
+
+Modules (imported on use, so ``import environments`` stays light)::
+
+    from environments.scene import load            # any input kind -> Scenario
+    from environments.registry import make, names  # named, versioned scenarios
+    from environments.checker import check_scene
+
+    scenario = load("narrow-gap-v0")               # or a scene YAML, a ROS map YAML, a mesh
+    world = scenario.scene.world                   # CollisionWorld (python-fcl)
+    field = scenario.scene.distance_field(1.5)     # DistanceField2D at the flight altitude
+"""

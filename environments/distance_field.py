@@ -259,6 +259,32 @@ class DistanceField2D:
         """``(nx, ny)``."""
         return self.values.shape
 
+    def crop(self, region: tuple[float, float, float, float], margin: float = 0.0
+             ) -> DistanceField2D:
+        """The sub-field covering ``region`` grown by ``margin`` (m), on the same nodes.
+
+        A smaller grid makes the CasADi B-spline much cheaper to build (its build time grows
+        with the node count: about 1.6 s for 200 x 200 here); the values and error bound are
+        unchanged, and outside the crop the conservative continuation applies.
+        """
+        try:
+            x0, y0, x1, y1 = (float(v) for v in region)
+        except (TypeError, ValueError):
+            raise SceneError(f"region must be (xmin, ymin, xmax, ymax), got {region!r}",
+                             field="distance_field.region") from None
+        m = float(margin)
+        if not all(map(math.isfinite, (x0, y0, x1, y1, m))) or x1 <= x0 or y1 <= y0 or m < 0:
+            raise SceneError(f"region must be finite with xmin < xmax and ymin < ymax, and "
+                             f"margin >= 0, got {region!r}, {margin!r}",
+                             field="distance_field.region")
+        i0 = int(np.clip(np.searchsorted(self.xs, x0 - m, side="right") - 1, 0, self.xs.size - 4))
+        j0 = int(np.clip(np.searchsorted(self.ys, y0 - m, side="right") - 1, 0, self.ys.size - 4))
+        i1 = int(np.clip(np.searchsorted(self.xs, x1 + m, side="left"), i0 + 3, self.xs.size - 1))
+        j1 = int(np.clip(np.searchsorted(self.ys, y1 + m, side="left"), j0 + 3, self.ys.size - 1))
+        return DistanceField2D(self.xs[i0:i1 + 1], self.ys[j0:j1 + 1],
+                               self.values[i0:i1 + 1, j0:j1 + 1], z=self.z,
+                               error_bound=self.error_bound)
+
     # -- evaluation ----------------------------------------------------------------------------
     def __call__(self, xy: np.ndarray) -> np.ndarray:
         """Bilinear interpolation (the same numbers as ``casadi("linear")``).

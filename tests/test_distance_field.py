@@ -105,3 +105,15 @@ def test_bad_arguments_raise():
         DistanceField2D.from_footprint(shapely.Polygon(), 1.5, (0, 0, 1, 1), 0.0)
     with pytest.raises(SceneError, match="region must be finite"):
         DistanceField2D.from_footprint(shapely.Polygon(), 1.5, (0, 0, -1, 1), 0.1)
+
+
+def test_crop_keeps_values_and_covers_the_region():
+    f = analytic_field()
+    c = f.crop((-0.5, -0.5, 0.7, 0.3), margin=0.1)
+    x0, y0, x1, y1 = c.region
+    assert x0 <= -0.6 and y0 <= -0.6 and x1 >= 0.8 and y1 >= 0.4
+    assert c.shape[0] < f.shape[0] and c.error_bound == f.error_bound
+    p = np.array([[0.0, 0.0], [0.6, -0.4]])
+    np.testing.assert_allclose(c(p), f(p), atol=1e-12)
+    with pytest.raises(SceneError, match="region must be finite"):
+        f.crop((1.0, 0.0, 0.0, 1.0))
