@@ -542,7 +542,7 @@ class OSQPTracker:
                  period_s: float = 0.02, weight_position: float = 100.0,
                  weight_velocity: float = 10.0, weight_accel: float = 1.0,
                  terminal_weight: float = 5.0, slack_weight: float = 1000.0, lag_s: float = 0.0,
-                 eps: float = 1e-4, max_iter: int = 4000, check_termination: int = 1) -> None:
+                 eps: float = 1e-3, max_iter: int = 4000, check_termination: int = 1) -> None:
         self.v_max = _number("mpc.v_max", v_max, positive=True)
         self.a_max = _number("mpc.a_max", a_max, positive=True)
         self.v_max_z = _number("mpc.v_max_z", self.v_max if v_max_z is None else v_max_z,
