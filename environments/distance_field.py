@@ -194,7 +194,7 @@ class DistanceField2D:
     @classmethod
     def from_scene(cls, scene: Any, z: float,
                    region: tuple[float, float, float, float] | None = None,
-                   resolution: float = 0.05) -> DistanceField2D:
+                   resolution: float = 0.05, band: float = 0.0) -> DistanceField2D:
         """Field of a scene's obstacles at altitude ``z``.
 
         Parameters
@@ -208,17 +208,21 @@ class DistanceField2D:
             extent plus 2 m when it has none.
         resolution
             Grid spacing, m.
+        band
+            Project everything within ``band`` metres above or below ``z`` (see
+            :meth:`environments.scene.Scene.footprint`).
         """
         import shapely
 
         if region is None:
             region = scene.default_region()
         res = float(resolution)
+        band = float(band)
         grids = [o for o in scene.obstacles if getattr(o, "grid", None) is not None
-                 and not o.section(float(z)).is_empty]
+                 and -band <= float(z) <= o.height + band]
         lattice = _lattice(grids, res)
         if lattice is None:
-            return cls.from_footprint(scene.footprint(z), z, region, resolution,
+            return cls.from_footprint(scene.footprint(z, band), z, region, resolution,
                                       footprint_tolerance=scene.footprint_tolerance)
         # Occupancy grids on one lattice: exact distances by an EDT of cell corners (see
         # _occupancy_sdf); the other obstacles by shapely; the union by the minimum.
@@ -235,7 +239,8 @@ class DistanceField2D:
         ys = oy + res * np.arange(ay0, ay1 + 1)
         values = np.minimum.reduce([_occupancy_sdf(g, (ox, oy), ax0, ay0, ax1, ay1, res)
                                     for g in grids])
-        others = [o.section(float(z)) for o in scene.obstacles if o not in grids]
+        others = [o.section(float(z), band) for o in scene.obstacles
+                  if not any(o is g for g in grids)]
         others = [g for g in others if not g.is_empty]
         if others:
             X, Y = np.meshgrid(xs, ys, indexing="ij")

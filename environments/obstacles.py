@@ -67,11 +67,11 @@ class Box:
     def solids(self) -> list[Solid]:
         return [BoxSolid(self.center, self.size, self.yaw)]
 
-    def section(self, z: float) -> Any:
+    def section(self, z: float, band: float = 0.0) -> Any:
         import shapely
         from shapely import affinity
 
-        if abs(z - self.center[2]) > 0.5 * self.size[2]:
+        if abs(z - self.center[2]) > 0.5 * self.size[2] + band:
             return shapely.Polygon()
         hx, hy = 0.5 * self.size[0], 0.5 * self.size[1]
         poly = shapely.box(-hx, -hy, hx, hy)
@@ -117,10 +117,10 @@ class Cylinder:
     def solids(self) -> list[Solid]:
         return [CylinderSolid(self.center, self.radius, self.height)]
 
-    def section(self, z: float) -> Any:
+    def section(self, z: float, band: float = 0.0) -> Any:
         import shapely
 
-        if abs(z - self.center[2]) > 0.5 * self.height:
+        if abs(z - self.center[2]) > 0.5 * self.height + band:
             return shapely.Polygon()
         # Circumscribed polygon: the cross-section never comes out smaller than the circle.
         r = self.radius / math.cos(math.pi / (4 * CIRCLE_SEGMENTS))
@@ -178,10 +178,10 @@ class Prism:
     def solids(self) -> list[Solid]:
         return [PrismSolid(self.shape(), self.z[0], self.z[1])]
 
-    def section(self, z: float) -> Any:
+    def section(self, z: float, band: float = 0.0) -> Any:
         import shapely
 
-        if not self.z[0] <= z <= self.z[1]:
+        if not self.z[0] - band <= z <= self.z[1] + band:
             return shapely.Polygon()
         return self.shape()
 
@@ -214,13 +214,44 @@ class Mesh:
     def solids(self) -> list[Solid]:
         return [MeshSolid(self.mesh)]
 
-    def section(self, z: float) -> Any:
+    def section(self, z: float, band: float = 0.0) -> Any:
         import shapely
+
+        lo, hi = self.mesh.bounds
+        if not lo[2] - band <= z <= hi[2] + band:
+            return shapely.Polygon()
+        if band > 0.0:
+            return self._slab(z, band)
+        return self._plane(z)
+
+    def _slab(self, z: float, band: float) -> Any:
+        """Projection of the solid's part in ``[z - band, z + band]`` onto the xy plane.
+
+        That projection is the projection of the part's boundary: the surface clipped to the
+        slab plus the two cross-sections at its ends.
+        """
+        import shapely
+        from trimesh.intersections import slice_mesh_plane
+
+        sub = slice_mesh_plane(self.mesh, [0.0, 0.0, 1.0], [0.0, 0.0, z - band], cap=False)
+        if len(sub.faces):
+            sub = slice_mesh_plane(sub, [0.0, 0.0, -1.0], [0.0, 0.0, z + band], cap=False)
+        parts = [self._plane(z - band), self._plane(z + band)]
+        if len(sub.faces):
+            tri = np.asarray(sub.vertices)[np.asarray(sub.faces)][:, :, :2]
+            area = 0.5 * np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+                                - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0]))
+            parts.extend(shapely.polygons(tri[area > 1e-12]))
+        parts = [p for p in parts if not p.is_empty]
+        return shapely.union_all(parts) if parts else shapely.Polygon()
+
+    def _plane(self, z: float) -> Any:
+        import shapely
+        from trimesh.intersections import mesh_plane
 
         lo, hi = self.mesh.bounds
         if not lo[2] <= z <= hi[2]:
             return shapely.Polygon()
-        from trimesh.intersections import mesh_plane
 
         # The plane cuts the closed surface in closed loops of segments; shapely's build_area
         # turns the linework into polygons (holes by even-odd nesting).
@@ -275,11 +306,11 @@ class OccupancyGrid:
                                 (x1 - x0, y1 - y0, self.height), yaw))
         return out
 
-    def section(self, z: float) -> Any:
+    def section(self, z: float, band: float = 0.0) -> Any:
         import shapely
         from shapely import affinity
 
-        if not 0.0 <= z <= self.height:
+        if not -band <= z <= self.height + band:
             return shapely.Polygon()
         if "union" not in self._cache:
             r = np.asarray(self.rectangles, float)

@@ -499,13 +499,14 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     """Plan the dog's route from ``start`` to ``goal`` on the scene's map.
 
     1. A grid over ``region`` (default: the scene's flight volume) at ``resolution``; a cell is
-       free for the dog when the obstacles' cross-section at :data:`DOG_HEIGHT` is at least
+       free for the dog when everything below ``2 DOG_HEIGHT`` (projected) is at least
        ``r_dog`` plus one cell away (the free space inflated by the dog's footprint).
     2. Dijkstra (scipy) on the 8-connected free cells. A cell costs ``1`` plus
-       ``width_preference`` times how far the local passage at the team's altitude ``z_d``
-       (twice the distance to the nearest obstacle) falls short of the reference shape's width,
-       plus ``narrow_penalty`` where it is narrower than ``min_width``: wide corridors are
-       preferred and gaps the team cannot pass are used only when there is no other way.
+       ``width_preference`` times how far the local passage at the team's altitude (twice the
+       distance to the nearest obstacle within ``r_drone`` of ``z_d``) falls short of the
+       reference shape's width, plus ``narrow_penalty`` where it is narrower than
+       ``min_width``: wide corridors are preferred and gaps the team cannot pass are used
+       only when there is no other way.
     3. The path is shortened (a shortcut is taken when it stays free for the dog and costs no
        more), then its corners are rounded (:class:`WaypointRoute`); the corner radius is halved
        until the rounded route keeps the dog's clearance.
@@ -569,11 +570,13 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
                  if getattr(o, "grid", None) is not None]
         resolution = min(cells) if cells else 0.1
     res = float(resolution)
-    dog_field = scene.distance_field(DOG_HEIGHT, (x0, y0, x1, y1), res)
-    dog_fp = scene.footprint(DOG_HEIGHT)
-    team_fp = scene.footprint(team.z_d)
+    # The dog's body spans the ground to twice DOG_HEIGHT; the team's spheres r_drone about z_d.
+    dog_fp = scene.footprint(DOG_HEIGHT, DOG_HEIGHT)
+    team_fp = scene.footprint(team.z_d, team.r_drone)
+    dog_field = scene.distance_field(DOG_HEIGHT, (x0, y0, x1, y1), res, band=DOG_HEIGHT)
     same = team_fp is dog_fp or team_fp.equals_exact(dog_fp, 0.0)
-    team_field = dog_field if same else scene.distance_field(team.z_d, (x0, y0, x1, y1), res)
+    team_field = dog_field if same else scene.distance_field(team.z_d, (x0, y0, x1, y1), res,
+                                                             band=team.r_drone)
     xs, ys = dog_field.xs, dog_field.ys
     x0, y0 = float(xs[0]), float(ys[0])
     sd_dog = dog_field.values

@@ -104,13 +104,21 @@ class Scene:
         """How far :meth:`footprint` may reach beyond the true cross-sections, m."""
         return max((float(o.footprint_tolerance) for o in self.obstacles), default=0.0)
 
-    def footprint(self, z: float) -> Any:
-        """Union of the obstacles' cross-sections at altitude ``z`` (a shapely geometry, m)."""
+    def footprint(self, z: float, band: float = 0.0) -> Any:
+        """Obstacles' cross-section at altitude ``z`` (a shapely geometry, m), cached.
+
+        With ``band > 0`` (m), the projection onto the plane of everything between
+        ``z - band`` and ``z + band``: a sphere of radius ``band`` at altitude ``z`` is then
+        at least as far from the obstacles as its centre is from this footprint.
+        """
         import shapely
 
-        key = ("footprint", float(z))
+        band = float(band)
+        if not math.isfinite(band) or band < 0.0:
+            raise SceneError(f"band must be finite and >= 0 m, got {band!r}", field="band")
+        key = ("footprint", float(z), band)
         if key not in self._fields:
-            parts = [o.section(float(z)) for o in self.obstacles]
+            parts = [o.section(float(z), band) for o in self.obstacles]
             parts = [p for p in parts if not p.is_empty]
             self._fields[key] = shapely.union_all(parts) if parts else shapely.Polygon()
         return self._fields[key]
@@ -128,7 +136,7 @@ class Scene:
                 float(hi[1]) + margin)
 
     def distance_field(self, z: float, region: tuple[float, float, float, float] | None = None,
-                       resolution: float = 0.05) -> Any:
+                       resolution: float = 0.05, band: float = 0.0) -> Any:
         """The :class:`environments.distance_field.DistanceField2D` at altitude ``z`` (cached).
 
         Parameters
@@ -139,13 +147,18 @@ class Scene:
             ``(xmin, ymin, xmax, ymax)``, m; None: :meth:`default_region`.
         resolution
             Grid spacing, m.
+        band
+            Half-height of the slab projected into the field, m (see :meth:`footprint`);
+            ``band = r_drone`` makes the field a lower bound of the 3-D clearance of drone
+            spheres at altitude ``z``.
         """
         from environments.distance_field import DistanceField2D
 
         key = ("field", float(z), None if region is None else tuple(map(float, region)),
-               float(resolution))
+               float(resolution), float(band))
         if key not in self._fields:
-            self._fields[key] = DistanceField2D.from_scene(self, z, region, resolution)
+            self._fields[key] = DistanceField2D.from_scene(self, z, region, resolution,
+                                                           band=band)
         return self._fields[key]
 
     def clearance(self, points: np.ndarray, radius: float = 0.0) -> np.ndarray:
@@ -465,7 +478,14 @@ def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
     scene = Scene(name=name, source=str(source), obstacles=obstacles, bounds=bounds)
     spec = data.get("quadruped")
     if route_overrides:
-        spec = dict(route_overrides)
+        # A route given on the command line replaces the file's route; a speed alone (or a
+        # corner radius) only changes how the file's route is walked.
+        base = dict(spec) if isinstance(spec, dict) else {}
+        if any(k in route_overrides for k in ("waypoints", "trajectory", "start", "goal")):
+            for k in ("waypoints", "trajectory", "start", "goal"):
+                base.pop(k, None)
+        base.update(route_overrides)
+        spec = base
     if spec is None:
         raise SceneError("missing the dog's route: give quadruped.waypoints, "
                          "quadruped.trajectory or quadruped.start and quadruped.goal",

@@ -73,7 +73,10 @@ def test_mesh_matches_trimesh_proximity_signed():
     # trimesh's signed_distance is positive inside: flip it to our convention.
     exact = -trimesh.proximity.signed_distance(mesh, p)
     assert np.any(exact < 0)
-    np.testing.assert_allclose(w.distance(p).distance, exact, atol=1e-4)
+    res = w.distance(p)
+    np.testing.assert_allclose(res.distance, exact, atol=1e-4)
+    near, _, _ = trimesh.proximity.closest_point(mesh, p)
+    np.testing.assert_allclose(res.witness, near, atol=1e-4)
 
 
 def test_prism_is_solid_with_exact_depth():

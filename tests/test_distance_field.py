@@ -117,3 +117,25 @@ def test_crop_keeps_values_and_covers_the_region():
     np.testing.assert_allclose(c(p), f(p), atol=1e-12)
     with pytest.raises(SceneError, match="region must be finite"):
         f.crop((1.0, 0.0, 0.0, 1.0))
+
+
+def test_band_projects_a_slab_and_bounds_the_3d_distance():
+    from environments.generators import doorway
+    from environments.obstacles import Box
+    from environments.scene import Scene
+
+    # A crate whose top is 0.2 m below the flight altitude and a doorway lintel 0.8 m above.
+    door = doorway().scene.obstacles[0]
+    scene = Scene("s", obstacles=(Box((3.0, 0.0, 0.65), (1.0, 1.0, 1.3)), door))
+    z, band = 1.5, 0.25
+    plane = scene.distance_field(z, region=(0, -4, 9, 4), resolution=0.05)
+    slab = scene.distance_field(z, region=(0, -4, 9, 4), resolution=0.05, band=band)
+    assert plane(np.array([[3.0, 0.0]]))[0] > 1.0  # the plane misses the crate
+    assert slab(np.array([[3.0, 0.0]]))[0] < 0.0   # the slab sees it
+    rng = np.random.default_rng(4)
+    p = rng.uniform([0.5, -3.5], [8.5, 3.5], (3000, 2))
+    d3 = scene.world.distance(np.column_stack([p, np.full(len(p), z)])).distance
+    # The centre's 3-D clearance is at least the slab field (less its error), up to the band.
+    assert np.all(d3 >= np.minimum(slab(p) - slab.error_bound, band) - 1e-9)
+    with pytest.raises(SceneError, match="band must be finite and >= 0"):
+        scene.footprint(z, -0.1)

@@ -125,6 +125,14 @@ def test_trajectory_and_start_goal_routes(tmp_path):
     assert sc.name == "s"
     sc2 = load(p, waypoints=[[0, 0], [5, 0]], speed=0.5)
     assert isinstance(sc2.route, WaypointRoute) and sc2.route.duration == pytest.approx(10.0)
+    with pytest.raises(SceneError, match="speed does not apply to a trajectory"):
+        load(p, speed=0.5)
+    # A speed alone changes how the file's waypoints are walked.
+    q = write(tmp_path, "w.yaml", """\
+        quadruped: {waypoints: [[0, 0], [6, 0]], speed: 0.3}
+        """)
+    assert load(q).route.duration == pytest.approx(20.0)
+    assert load(q, speed=0.6).route.duration == pytest.approx(10.0)
 
 
 def test_bundled_scene_files_load():
