@@ -77,7 +77,7 @@ def _as_knot_array(name: str, value: Any, k: int) -> np.ndarray:
     return arr
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SmoothedPlan:
     """Quintic (C2) segments through knots of the design variables; a ``FormationPlan``.
 
@@ -250,7 +250,7 @@ class SmoothedPlan:
         return FormationSample(t=t, values=val, rates=rates, accels=accs)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class DesiredTrajectory:
     """The densely sampled desired motion of the dog, the formation and every drone.
 

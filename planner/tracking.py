@@ -88,7 +88,7 @@ def _clamp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # state, reference, protocols
 # ----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class DroneState:
     """State of the whole team at one instant.
 
@@ -109,7 +109,7 @@ class DroneState:
         return int(self.positions.shape[0])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ReferenceWindow:
     """The reference from now over a preview window, sampled at the simulation step.
 
@@ -932,7 +932,7 @@ class Disturbances:
 # ----------------------------------------------------------------------------------------------
 # the result and the simulation loop
 # ----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TrackedTrajectory:
     """The simulated flight, at the desired trajectory's sample times.
 
@@ -1059,6 +1059,9 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
     n = int(desired.motion.positions.shape[1])
     if t_out.size < 2:
         raise ConfigError("the desired trajectory needs at least 2 samples", field="desired.t")
+    if n != team.n_agents:
+        raise ConfigError(f"the desired trajectory has {n} drones, the team {team.n_agents}",
+                          field="desired.motion")
 
     # integration grid: subdivide each desired interval so outputs land on grid points
     gaps = np.diff(t_out)

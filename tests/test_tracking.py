@@ -328,10 +328,11 @@ def test_user_controller_and_model_plug_in():
     ({"controller": object()}, "is not a Controller"),
     ({"dt": 0.0}, r"track.dt: must be > 0"),
     ({"disturbances": "windy"}, "track.disturbances: expected Disturbances"),
+    ({"team": Team(interior=((0.1, 0.0),))}, "desired.motion: the desired trajectory has 3"),
 ])
 def test_track_rejects_bad_arguments(kw, match):
-    team = Team()
-    des = _feasible_desired(team)
+    team = kw.pop("team", Team())
+    des = _feasible_desired(Team())
     with pytest.raises(ConfigError, match=match):
         track(des, team, **kw)
 
