@@ -356,7 +356,10 @@ class PX4Cascade:
     vertically. Finally the acceleration is shortened where needed so that the velocity one
     period ahead stays within the limits (the integrator and feed-forward could otherwise push
     it past ``v_max``). Not modelled: thrust/tilt mapping, the attitude and rate loops (the
-    model's lag stands in for them), PX4's jerk-limited setpoint generator.
+    model's lag stands in for them), PX4's jerk-limited setpoint generator. PX4 itself applies
+    ``MPC_ACC_HOR`` in that generator and limits the controller's output by tilt
+    (``MPC_TILTMAX_AIR``); here the output is saturated at ``a_max`` directly, which is the
+    role DESIGN.md gives ``MPC_ACC_HOR``.
 
     Parameters
     ----------
