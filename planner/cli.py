@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 import traceback
@@ -171,22 +172,39 @@ def _fmt(value: Any, unit: str = "", digits: int = 3) -> str:
     return f"{value:.{digits}f}{unit}"
 
 
+def _where(report: dict[str, Any], key: str) -> str:
+    where = (report.get("verification") or {}).get("where", {}).get(key)
+    if not where:
+        return ""
+    agents = ", ".join(where.get("agents", []))
+    pos = where.get("position") or [math.nan, math.nan]
+    return (f" at t = {where['t']:.2f} s ({where.get('trajectory', '')} {agents}, "
+            f"x = {pos[0]:.2f}, y = {pos[1]:.2f} m)")
+
+
 def _summary(outcome: Any) -> str:
     r = outcome.report
+    team = r["team"]
     clearance = r.get("min_clearance_m")
+    no_obstacles = clearance is None and r.get("min_separation_m") is not None
     lines = [
         f"status: {outcome.status}" + (f" -- {r['reason']}" if r.get("reason") else ""),
-        "  narrowest clearance: "
-        + ("no obstacles" if clearance is None and r.get("min_separation_m") is not None
-           else _fmt(clearance, " m")),
+        "  narrowest clearance: " + ("no obstacles" if no_obstacles else
+                                     _fmt(clearance, " m") + f" (needs {team['clearance']:g} m)"
+                                     + _where(r, "clearance")),
         f"  smallest separation: {_fmt(r.get('min_separation_m'), ' m')}"
-        f" (d_sep {_fmt(r['team'].get('d_sep'), ' m')})",
+        f" (needs {_fmt(team.get('d_sep'), ' m')})",
         f"  smallest lambda2:    {_fmt(r.get('min_lambda2'))}"
-        f" (lambda_min {_fmt(r['team'].get('lambda_min'))})",
-        f"  enclosure margin:    {_fmt(r.get('min_enclosure_margin_m'), ' m')}",
-        f"  tracking error:      {_fmt(r.get('max_tracking_error_m'), ' m')} (largest)",
+        f" (needs {_fmt(team.get('lambda_min'))})" + _where(r, "lambda2"),
+        f"  enclosure margin:    {_fmt(r.get('min_enclosure_margin_m'), ' m')}"
+        f" (needs {_fmt(team.get('r_dog'), ' m')})",
+        "  tracking error:      " + (f"{_fmt(r['max_tracking_error_m'], ' m')} largest, "
+                                     f"{r.get('tracker')} tracker"
+                                     if r.get("max_tracking_error_m") is not None
+                                     else "not flown"),
         f"  solve time:          {_fmt(r.get('solve_time_s'), ' s', 2)} ({r.get('planner')})",
-        f"  files:               {outcome.out_dir}/",
+        f"  files:               {outcome.out_dir}{os.sep}"
+        + ("" if outcome.status == "ok" else " (report.json; unverified motion in unverified/)"),
     ]
     return "\n".join(lines)
 

@@ -225,7 +225,12 @@ def load(source: Any = None, *, start: Sequence[float] | None = None,
         raise SceneError(f"no registered scenario named '{name}' (registered: "
                          f"{', '.join(registry.names())}); loading scene files needs "
                          "environments.scene, which this build does not have", file=name)
-    override = resolve_team(team) if isinstance(team, (str, os.PathLike)) else team
+    override: Any = team
+    if isinstance(team, (str, os.PathLike)):
+        # Check the file against the defaults here, so its errors name it; then hand over the
+        # mapping, which the scene merges onto its own team.
+        override = _read_team_file(Path(team))
+        Team.from_mapping(override, file=os.fspath(team), field="team")
     return scene_mod.load(name, start=start, goal=goal, waypoints=waypoints, speed=speed,
                           team=override)
 

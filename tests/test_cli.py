@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import cli
+from planner import cli, pipeline
 from planner.outputs import FORMATION_COLUMNS, TRAJECTORY_COLUMNS
 
 REPO = Path(__file__).resolve().parent.parent
@@ -79,11 +79,14 @@ def test_report_agrees_with_the_csvs(mixed_run):
     _, out = mixed_run
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "ok" and report["planner"] == "quintic"
-    assert report["violations"] == [] and report["min_clearance_m"] is None  # free space
+    assert report["violations"] == []
     assert report["team"]["lambda_min"] == 0.35 and report["team"]["d_sep"] == pytest.approx(
         0.758, abs=1e-3)
 
-    sep, lam2, error = [], [], None
+    sep, lam2, clearance, error = [], [], [], None
+    scenario = pipeline.load("paper-mixed-v0")
+    half_gap = 0.5 * scenario.metadata["gap_width"]
+    x0, x1 = scenario.metadata["passage_x"]
     desired_pos = None
     for name in ("trajectory.csv", "tracked.csv"):
         t, _, v = _read_tidy(out / name)
@@ -95,6 +98,11 @@ def test_report_agrees_with_the_csvs(mixed_run):
         d[:, np.arange(3), np.arange(3)] = np.inf
         sep.append(d.min())
         lam2.append(_lambda2_from_positions(pos, dog, heading).min())
+        # The virtual passage: two tall walls over x in [x0, x1] outside |y| < half_gap; at the
+        # flight altitude a drone's distance to them is a 2-D point-to-rectangle distance.
+        dx = np.maximum.reduce([x0 - pos[..., 0], pos[..., 0] - x1, np.zeros(pos.shape[:2])])
+        dy = np.maximum(half_gap - np.abs(pos[..., 1]), 0.0)
+        clearance.append((np.hypot(dx, dy) - scenario.team.r_drone).min())
         if desired_pos is None:
             desired_pos = pos
         else:
@@ -104,6 +112,10 @@ def test_report_agrees_with_the_csvs(mixed_run):
     assert report["min_separation_m"] == pytest.approx(min(sep), abs=2e-3)
     assert report["min_separation_m"] <= min(sep) + 1e-5
     assert report["min_lambda2"] == pytest.approx(min(lam2), abs=1e-4)
+    # The verifier sweeps capsules between samples (FCL): at most the sampled minimum.
+    assert report["min_clearance_m"] == pytest.approx(min(clearance), abs=2e-3)
+    assert report["min_clearance_m"] <= min(clearance) + 1e-5
+    assert report["min_clearance_m"] >= report["team"]["clearance"]
     assert report["max_tracking_error_m"] == pytest.approx(error, abs=1e-4)
     # formation.csv's lambda2 is the planned one: the paper's 0.390 at (l2, l3) = (0.5, 0.7).
     with open(out / "formation.csv", newline="") as fh:

@@ -23,7 +23,7 @@ def test_load_defaults_to_the_paper_mixed_run():
     scenario = pipeline.load()
     assert scenario.name == pipeline.DEFAULT_SCENARIO == "paper-mixed-v0"
     assert scenario.team == Team()
-    assert scenario.scene is None
+    assert scenario.baseline is not None  # the paper's Table II schedule
 
 
 def test_team_override_reaches_the_scenario_and_its_baseline():

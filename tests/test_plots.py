@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,7 +91,8 @@ def test_clearance_series_against_a_known_block(mixed):
     t_used, clearance = plots.clearance_series(stand_in, t, pos)
     np.testing.assert_allclose(t_used, t)
     np.testing.assert_allclose(clearance, np.array([1.0, 0.2, -0.3]) - 0.25, atol=1e-12)
-    assert plots.clearance_series(scenario, t, pos) is None  # free space
+    free = dataclasses.replace(scenario, scene=None)
+    assert plots.clearance_series(free, t, pos) is None
 
 
 def test_top_view_draws_obstacles_and_snapshots(mixed):
