@@ -12,6 +12,7 @@ collision (``start_in_collision: True``).
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 import numpy as np
@@ -39,8 +40,17 @@ def check_scene(scenario: Any) -> list[str]:
     Parameters
     ----------
     scenario
-        An :class:`environments.registry.Scenario`.
+        An :class:`environments.registry.Scenario`, or what :func:`environments.scene.load`
+        takes (a registered name or a file); a load failure is then reported as a problem.
     """
+    if isinstance(scenario, (str, os.PathLike)):
+        from environments.scene import load
+        from planner.errors import InputError, PlannerError
+
+        try:
+            scenario = load(scenario)
+        except (InputError, PlannerError) as exc:
+            return [f"{os.fspath(scenario)}: does not load: {exc}"]
     problems: list[str] = []
     name = getattr(scenario, "name", "?")
     route = getattr(scenario, "route", None)

@@ -343,14 +343,17 @@ def doorway_mesh(span: float = 8.0, thickness: float = 0.2, height: float = CEIL
     return trimesh.Trimesh(vertices=placed, faces=np.asarray(mesh.faces), process=True)
 
 
-def doorway(route_length: float = 12.0, speed: float = 0.3, offset: float = 0.0, *,
+def doorway(route_length: float = 12.0, speed: float = 0.3, offset: float = 0.0,
+            door_width: float = 2.0, door_height: float = 2.3, *,
             mesh_file: str | Path | None = None, team: Team | dict | None = None) -> Scenario:
-    """A wall mesh with a door (the bundled STL, loaded through the mesh path); the dog walks
-    straight through it along +x.
+    """A wall mesh with a door; the dog walks straight through it along +x.
 
-    The wall (8 m across y, 0.2 m thick at ``x = 6``, 3 m high) has a door 2.0 m wide and 2.3 m
-    high centred on ``y = 0``. The door's lintel is above the team (``z_d + r_drone +
-    clearance = 1.85 m`` under the defaults) but the reference formation is 2.87 m wide.
+    The wall (8 m across y, 0.2 m thick, 3 m high, half-way along the route) has a door of
+    ``door_width`` x ``door_height`` centred on ``y = 0``. With the default door (2.0 m x 2.3 m)
+    the wall is the bundled ``environments/scenes/doorway.stl``, read through the mesh loader
+    like a user's file; other sizes are built in memory by :func:`doorway_mesh`. The lintel is
+    above the team (``z_d + r_drone + clearance = 1.85 m`` under the defaults) but the reference
+    formation (2.87 m wide) is not narrower than the door.
 
     Parameters
     ----------
@@ -360,28 +363,47 @@ def doorway(route_length: float = 12.0, speed: float = 0.3, offset: float = 0.0,
         Dog speed, m/s.
     offset
         The dog's line ``y = offset`` relative to the door's centre, m.
+    door_width, door_height
+        m.
     mesh_file
-        Another wall mesh to use (default ``environments/scenes/doorway.stl``).
+        Another wall mesh to read instead (its own door; the door sizes are then not used).
     """
+    from environments.obstacles import Mesh
     from environments.scene import load_mesh_file
 
     route_length = _positive("doorway.route_length", route_length)
     speed = _positive("doorway.speed", speed)
     offset = _finite("doorway.offset", offset)
+    door_width = _positive("doorway.door_width", door_width)
+    door_height = _positive("doorway.door_height", door_height)
     team = _team(team)
-    path = Path(mesh_file) if mesh_file is not None else SCENES_DIR / "doorway.stl"
-    mesh = load_mesh_file(path, translation=(route_length / 2.0 - 6.0, 0.0, 0.0),
-                          file=str(path))
+    if door_width >= 8.0 or door_height >= CEILING:
+        raise ConfigError(f"the door ({door_width} x {door_height} m) must be smaller than the "
+                          f"wall (8 x {CEILING} m)", field="doorway.door_width")
+    if abs(offset) >= 0.5 * door_width:
+        raise ConfigError(f"|offset| = {abs(offset)} m puts the dog's line outside the door",
+                          field="doorway.offset")
+    shift = (route_length / 2.0 - 6.0, 0.0, 0.0)
+    bundled = mesh_file is None and door_width == 2.0 and door_height == 2.3
+    if mesh_file is not None or bundled:
+        path = Path(mesh_file) if mesh_file is not None else SCENES_DIR / "doorway.stl"
+        mesh = load_mesh_file(path, translation=shift, file=str(path))
+        source = path.name
+    else:
+        wall = doorway_mesh(door_width=door_width, door_height=door_height)
+        wall.apply_translation(shift)
+        mesh = Mesh(wall)
+        source = "doorway_mesh()"
     lo, hi = mesh.mesh.bounds
     lead = _lead(team)
     bounds = Bounds(lower=(-lead, float(lo[1]), 0.0),
                     upper=(route_length + lead, float(hi[1]), CEILING))
     name = "doorway-v0"
-    scene = Scene(name=name, source=str(path.name), obstacles=(mesh,), bounds=bounds)
+    scene = Scene(name=name, source=source, obstacles=(mesh,), bounds=bounds)
     route = StraightRoute(start=(0.0, offset), heading=0.0, speed=speed, length=route_length)
     meta = {"route_length": route_length, "speed": speed, "offset": offset,
-            "door_width": 2.0, "door_height": 2.3, "door_x": route_length / 2.0,
-            "mesh": path.name}
+            "door_width": door_width, "door_height": door_height,
+            "door_x": route_length / 2.0, "mesh": source}
     return Scenario(name=name, scene=scene, route=route, team=team,
-                    description="Wall mesh (STL) with a 2.0 m door; the dog walks through",
-                    metadata=meta)
+                    description=f"Wall mesh with a {door_width:.2f} m door; the dog walks "
+                                "through", metadata=meta)

@@ -44,6 +44,18 @@ def test_check_scene_passes_for_every_registered_scenario(name):
     assert check_scene(sc) == []
 
 
+@pytest.mark.parametrize("file", ["narrow_gap.yaml", "warehouse.yaml"])
+def test_check_scene_passes_for_the_bundled_scene_files(file):
+    assert check_scene(SCENES_DIR / file) == []
+
+
+def test_check_scene_reports_what_does_not_load(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("obstacles: [{type: sphere}]\nquadruped: {waypoints: [[0, 0], [1, 0]]}\n")
+    (problem,) = check_scene(bad)
+    assert "does not load" in problem and "unknown obstacle type 'sphere'" in problem
+
+
 def test_check_scene_reports_route_collisions_and_start_formation():
     sc = narrow_gap(width=1.6, offset=0.0)
     blocked = Scenario(name="blocked", scene=sc.scene,
@@ -130,6 +142,8 @@ def test_generators_take_keyword_parameters_and_validate():
     (pillar_forest, dict(n_pillars=500), "could place only"),
     (pillar_forest, dict(seed=1.5), "integer seed"),
     (doorway, dict(speed=0.0), r"doorway\.speed"),
+    (doorway, dict(door_width=9.0), "smaller than the wall"),
+    (doorway, dict(offset=1.2), "outside the door"),
 ])
 def test_bad_generator_parameters(factory, kwargs, match):
     with pytest.raises(ConfigError, match=match):
@@ -150,3 +164,8 @@ def test_bundled_doorway_mesh_is_the_generated_one():
     assert w.distance(np.array([[6.0, 0.0, 1.5]])).distance[0] == pytest.approx(0.8, abs=1e-6)
     assert w.distance(np.array([[6.0, 0.0, 1.0]])).distance[0] == pytest.approx(1.0, abs=1e-6)
     assert w.distance(np.array([[6.0, 2.0, 1.5]])).distance[0] < 0  # inside the wall
+    # Other door sizes are built in memory; same geometry rules.
+    narrow = doorway(door_width=1.6)
+    assert narrow.scene.world.distance(np.array([[6.0, 0.0, 1.0]])).distance[0] == \
+        pytest.approx(0.8, abs=1e-6)
+    assert check_scene(narrow) == []
