@@ -41,6 +41,7 @@ the CSV rows should stamp them with its own clock, as PX4's offboard examples do
 from __future__ import annotations
 
 import json
+import logging
 import math
 import shutil
 from collections.abc import Sequence
@@ -83,6 +84,10 @@ __all__ = [
     "write_px4_bag",
     "export_px4",
 ]
+
+_LOG = logging.getLogger(__name__)
+#: Above this kinematic residual (m) the samples hold a step the setpoints will pass on to PX4.
+RESIDUAL_WARNING_M = 1e-3
 
 TRAJECTORY_SETPOINT_TYPE = "px4_msgs/msg/TrajectorySetpoint"
 OFFBOARD_CONTROL_MODE_TYPE = "px4_msgs/msg/OffboardControlMode"
@@ -469,6 +474,10 @@ def export_px4(desired: Any, out_dir: str | Path, *,
     traj = as_export_trajectory(desired)
     limits = limit_summary(traj, team)
     residual = traj.kinematic_residual()
+    if residual.max() > RESIDUAL_WARNING_M:
+        _LOG.warning("PX4 export: the plan's samples are not one smooth motion (position and "
+                     "velocity disagree by up to %.3g m over a sample step, e.g. a velocity "
+                     "step); PX4 receives that step as it is", residual.max())
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [write_px4_csv(sp, out_dir / f"{sp.agent}_trajectory_setpoint.csv")
