@@ -5,9 +5,11 @@ Run from the repository root::
     python -m benchmarks.bench_tracking --out bench-out [--repeats 3] [--quick]
 
 Writes ``OUT/bench_tracking.json``: per team size and controller the wall time of
-:func:`planner.tracking.track` and of :func:`planner.verification.verify` (desired and tracked,
-with the narrow-gap scene's obstacles), the per-call controller times (median, p99; for the
-OSQP tracker these are the OSQP step times), the tracking error and the verdict. Asserts
+:func:`planner.tracking.track`, of :func:`planner.verification.verify` (desired and tracked,
+with the narrow-gap scene's obstacles) and of ``verify_desired`` (what the optimiser's
+verify-and-tighten loop pays), the per-call controller times (median, p99; for the OSQP
+tracker these are whole MPC steps, and OSQP's own solve times are in ``controller_stats``),
+the tracking error and the verdict. Asserts
 nothing: timings depend on the machine (report its core count and load with the figures).
 """
 
@@ -28,7 +30,7 @@ from planner.formation import Team
 from planner.schedule import paper_mixed_schedule
 from planner.smoothing import desired_trajectory
 from planner.tracking import track
-from planner.verification import verify
+from planner.verification import verify, verify_desired
 
 #: Barycentric weights (agents 1, 2, 3) of the seven interior agents of the 10-drone team.
 _INTERIOR_WEIGHTS = ((0.6, 0.2, 0.2), (0.2, 0.6, 0.2), (0.2, 0.2, 0.6), (1 / 3, 1 / 3, 1 / 3),
@@ -65,6 +67,11 @@ def run(repeats: int = 1, quick: bool = False) -> dict[str, Any]:
                                      duration=0.125 * sc.route.duration,
                                      hold=0.25 * sc.route.duration)
         des = desired_trajectory(team, sched, sc.route, dt=0.02)
+        t_vd = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            verify_desired(team, sc.scene, des)
+            t_vd.append(time.perf_counter() - t0)
         for controller in ("px4", "mpc"):
             t_track, t_verify = [], []
             tr = rep = None
@@ -80,6 +87,7 @@ def run(repeats: int = 1, quick: bool = False) -> dict[str, Any]:
                 "drones": n, "controller": controller, "mission_s": float(des.t[-1]),
                 "sim_steps": int(round(des.t[-1] / tr.dt)), "dt_s": tr.dt,
                 "track_s": float(min(t_track)), "verify_s": float(min(t_verify)),
+                "verify_desired_s": float(min(t_vd)),
                 "track_s_all": t_track, "verify_s_all": t_verify,
                 "controller_step": _stats(tr.step_times_s),
                 "max_tracking_error_m": rep.max_tracking_error_m, "verified_ok": rep.ok,

@@ -223,3 +223,25 @@ def test_desired_trajectory_rejects_bad_times(kw, match):
     team = Team()
     with pytest.raises(ConfigError, match=match):
         desired_trajectory(team, paper_mixed_schedule(team), StraightRoute(), **kw)
+
+
+def test_property_exact_at_knots_and_continuous_for_random_knots():
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=40, deadline=None)
+    @given(st.integers(2, 9), st.integers(0, 10_000),
+           st.sampled_from(["spline", "pchip", "zero"]))
+    def check(k, seed, method):
+        rng = np.random.default_rng(seed)
+        t = np.cumsum(rng.uniform(0.05, 3.0, k))
+        v = rng.normal(size=(k, 5))
+        plan = SmoothedPlan.from_knots(t, v, method=method)
+        np.testing.assert_allclose(plan.sample(t).values, v, atol=1e-10)
+        if k > 2:
+            eps = 1e-8 * np.min(np.diff(t))
+            left, right = plan.sample(t[1:-1] - eps), plan.sample(t[1:-1] + eps)
+            scale = 1.0 + np.abs(plan.accels).max() + np.abs(plan.rates).max()
+            np.testing.assert_allclose(left.rates, right.rates, atol=1e-4 * scale)
+
+    check()
