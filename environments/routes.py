@@ -560,6 +560,11 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
             raise SceneError(f"expected finite [x, y], got {p.tolist()}", field=name)
     if region is None:
         region = scene.default_region(margin=1.0)
+        if scene.bounds is None:
+            # Unbounded scenes: take in start and goal with room to walk round them.
+            pts = np.vstack([start, goal])
+            region = (min(region[0], pts[:, 0].min() - 2.0), min(region[1], pts[:, 1].min() - 2.0),
+                      max(region[2], pts[:, 0].max() + 2.0), max(region[3], pts[:, 1].max() + 2.0))
     x0, y0, x1, y1 = map(float, region)
     for name, p in (("start", start), ("goal", goal)):
         if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):

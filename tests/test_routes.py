@@ -171,3 +171,13 @@ def test_planner_reports_gaps_too_narrow_and_blocked_routes():
         plan_route(closed, (5.0, 0.0), (10.0, 0.0))
     with pytest.raises(SceneError, match="goal: .* is outside the map"):
         plan_route(closed, (0.0, 0.0), (100.0, 0.0))
+
+
+def test_unbounded_scene_plans_round_an_obstacle():
+    scene = Scene("open", obstacles=(Box((3.0, 0.0, 1.0), (1.0, 1.0, 2.0)),))
+    pr = plan_route(scene, (0.0, 0.0), (8.0, 0.0))
+    s = pr.sample(np.linspace(0.0, pr.duration, 2000))
+    pts = np.column_stack([s.position, np.full(len(s.t), DOG_HEIGHT)])
+    assert scene.world.path_clearance(pts, 0.25).min() >= 0.0
+    # The team's reference shape (2.87 m wide) fits beside the box on the chosen side.
+    assert pr.passable and pr.narrowest_width >= 2.0
