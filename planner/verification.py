@@ -356,7 +356,9 @@ def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
     k = np.arange(T)
     left = ci[np.searchsorted(ci, k, side="right") - 1]
     right = ci[np.minimum(np.searchsorted(ci, k, side="left"), ci.size - 1)]
-    lower = np.maximum(d[left] - (arc - arc[left]), d[right] - (arc[right] - arc))
+    # 1-Lipschitz bound of the distance along the path, less a millimetre of slack against
+    # FCL's own tolerance (more exact queries near the threshold, never a missed one)
+    lower = np.maximum(d[left] - (arc - arc[left]), d[right] - (arc[right] - arc)) - 1e-3
     lower = np.where(exact, d, lower)
 
     def reach() -> float:
