@@ -369,3 +369,25 @@ def test_hermite_resample_matches_scipy_bpoly() -> None:
     at = hermite_resample(t, t, x, dx, ddx)
     for a, b in zip(at, (x, dx, ddx), strict=True):
         np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_lead_in_and_hold(desired: SimpleNamespace, tmp_path) -> None:
+    base = px4_setpoints(desired, rate_hz=20.0)[1]
+    sp = px4_setpoints(desired, rate_hz=20.0, lead_in_s=2.0, hold_after_s=1.0,
+                       include_jerk=True)[1]
+    assert sp.t.size == base.t.size + 40 + 20
+    np.testing.assert_allclose(sp.t[:41], np.linspace(-2.0, 0.0, 41), atol=1e-9)
+    np.testing.assert_allclose(sp.t[-21:], np.linspace(35.0, 36.0, 21), atol=1e-9)
+    np.testing.assert_array_equal(sp.timestamp, np.rint((sp.t + 2.0) * 1e6).astype(np.int64))
+    # holding: the first and last positions and yaws, nothing moving
+    np.testing.assert_array_equal(sp.position[:40], np.repeat(base.position[:1], 40, 0))
+    np.testing.assert_array_equal(sp.position[-20:], np.repeat(base.position[-1:], 20, 0))
+    for name in ("velocity", "acceleration", "jerk"):
+        assert np.all(getattr(sp, name)[:40] == 0.0) and np.all(getattr(sp, name)[-20:] == 0.0)
+    assert np.all(sp.yaw[:40] == base.yaw[0]) and np.all(sp.yawspeed[:40] == 0.0)
+    np.testing.assert_array_equal(sp.position[40:-20], base.position)
+    paths = export_px4(desired, tmp_path, rate_hz=20.0, lead_in_s=2.0, bag=False)
+    doc = json.loads(paths[-1].read_text())
+    assert doc["plan_start_timestamp_us"] == 2_000_000 and doc["lead_in_s"] == 2.0
+    with pytest.raises(ConfigError, match=r"px4.lead_in_s: expected a finite number of seconds"):
+        px4_setpoints(desired, lead_in_s=-1.0)

@@ -261,6 +261,14 @@ def _positive(value: Any, field: str) -> float:
     return float(value)
 
 
+def _nonneg(value: Any, field: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+            or not math.isfinite(float(value)) or float(value) < 0.0:
+        raise ConfigError(f"expected a finite number of seconds >= 0, got {value!r}",
+                          field=field)
+    return float(value)
+
+
 def _integer(value: Any, field: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
         raise ConfigError(f"expected an integer >= 0, got {value!r}", field=field)
@@ -271,7 +279,8 @@ def px4_setpoints(desired: Any, *, yaw: str | Sequence[float] | np.ndarray = "he
                   rate_hz: float = 50.0,
                   origin: LocalOrigin | Sequence[float] | Sequence[Any] | None = None,
                   include_jerk: bool = False, namespaces: Sequence[str] | None = None,
-                  timestamp_offset_us: int = 0) -> list[Px4Setpoints]:
+                  timestamp_offset_us: int = 0, lead_in_s: float = 0.0,
+                  hold_after_s: float = 0.0) -> list[Px4Setpoints]:
     """Compute every drone's ``TrajectorySetpoint`` values without writing anything.
 
     Parameters
@@ -293,7 +302,13 @@ def px4_setpoints(desired: Any, *, yaw: str | Sequence[float] | np.ndarray = "he
     namespaces
         ROS 2 namespaces, one per drone; default ``px4_<i>`` (see the module docstring).
     timestamp_offset_us
-        Added to the plan time in the ``timestamp`` field, microseconds.
+        Added to the time since the first setpoint in the ``timestamp`` field, microseconds.
+    lead_in_s, hold_after_s
+        Seconds of setpoints holding the first (last) position with zero velocity,
+        acceleration and yaw rate before (after) the plan, at ``rate_hz``. PX4 only enters
+        offboard mode once setpoints have been streaming for a while, and leaves it (failsafe)
+        when they stop; holds give a replay that margin. Their plan times ``t`` run before 0
+        and after the end. If the plan starts or ends moving, the hold meets it with a step.
 
     Returns
     -------
@@ -318,22 +333,37 @@ def px4_setpoints(desired: Any, *, yaw: str | Sequence[float] | np.ndarray = "he
         # Jerk is not part of the C2 interpolant: interpolate it linearly between samples.
         jerk_r = np.stack([np.stack([np.interp(t, traj.t, jerk_g[:, i, k]) for k in range(3)],
                                     -1) for i in range(n)], 1)
-    stamps = offset + np.rint((t - traj.t[0]) * 1e6).astype(np.int64)
+    else:
+        jerk_r = np.full(res.positions.shape, np.nan)
+    arrays = [res.positions, res.velocities, res.accelerations, jerk_r, yaw_r, yaw_rate_r]
+    n_lead = int(math.ceil(_nonneg(lead_in_s, "px4.lead_in_s") * rate_hz - 1e-9))
+    n_hold = int(math.ceil(_nonneg(hold_after_s, "px4.hold_after_s") * rate_hz - 1e-9))
+    step = 1.0 / rate_hz
+    if n_lead or n_hold:
+        lead_t = t[0] - step * np.arange(n_lead, 0, -1)
+        hold_t = t[-1] + step * np.arange(1, n_hold + 1)
+        still = [False, True, True, jerk_g is not None, False, True]  # zeroed while holding
+        held = []
+        for arr, zero in zip(arrays, still, strict=True):
+            first = np.zeros_like(arr[0]) if zero else arr[0]
+            last = np.zeros_like(arr[-1]) if zero else arr[-1]
+            held.append(np.concatenate([np.repeat(first[None], n_lead, 0), arr,
+                                        np.repeat(last[None], n_hold, 0)]))
+        arrays = held
+        t = np.concatenate([lead_t, t, hold_t])
+    pos, vel, acc, jerk_all, yaw_all, yaw_rate_all = arrays
+    stamps = offset + np.rint((t - t[0]) * 1e6).astype(np.int64)
     out = []
     for i, name in enumerate(traj.agent_names):
         o = origins[i]
-        jerk = (enu_to_ned_vector(world_to_origin(jerk_r[:, i], o, is_position=False))
-                if jerk_g is not None else np.full((t.size, 3), np.nan))
         out.append(Px4Setpoints(
             agent=name, topic=topics[i], t=t.copy(), timestamp=stamps.copy(),
-            position=enu_to_ned_position(res.positions[:, i], o),
-            velocity=enu_to_ned_vector(world_to_origin(res.velocities[:, i], o,
-                                                       is_position=False)),
-            acceleration=enu_to_ned_vector(world_to_origin(res.accelerations[:, i], o,
-                                                           is_position=False)),
-            jerk=jerk,
-            yaw=enu_to_ned_yaw(yaw_r[:, i], o),
-            yawspeed=enu_to_ned_yawspeed(yaw_rate_r[:, i]),
+            position=enu_to_ned_position(pos[:, i], o),
+            velocity=enu_to_ned_vector(world_to_origin(vel[:, i], o, is_position=False)),
+            acceleration=enu_to_ned_vector(world_to_origin(acc[:, i], o, is_position=False)),
+            jerk=enu_to_ned_vector(world_to_origin(jerk_all[:, i], o, is_position=False)),
+            yaw=enu_to_ned_yaw(yaw_all[:, i], o),
+            yawspeed=enu_to_ned_yawspeed(yaw_rate_all[:, i]),
             origin=o,
         ))
     return out
@@ -443,7 +473,8 @@ def export_px4(desired: Any, out_dir: str | Path, *,
                include_jerk: bool = False, namespaces: Sequence[str] | None = None,
                storage: str = "sqlite3", offboard_mode: bool = True,
                timestamp_offset_us: int = 0, start_time_ns: int = 0,
-               px4_release: str = "1.16", team: Any | None = None) -> list[Path]:
+               px4_release: str = "1.16", lead_in_s: float = 0.0, hold_after_s: float = 0.0,
+               team: Any | None = None) -> list[Path]:
     """Write PX4 offboard setpoints for every drone: CSVs, a ROS 2 bag and a manifest.
 
     See the module docstring for the files, the frame and the topic names, and
@@ -470,7 +501,8 @@ def export_px4(desired: Any, out_dir: str | Path, *,
                           f"{', '.join(_STORAGES)}", field="px4.storage")
     setpoints = px4_setpoints(desired, yaw=yaw, rate_hz=rate_hz, origin=origin,
                               include_jerk=include_jerk, namespaces=namespaces,
-                              timestamp_offset_us=timestamp_offset_us)
+                              timestamp_offset_us=timestamp_offset_us, lead_in_s=lead_in_s,
+                              hold_after_s=hold_after_s)
     traj = as_export_trajectory(desired)
     limits = limit_summary(traj, team)
     residual = traj.kinematic_residual()
@@ -494,6 +526,9 @@ def export_px4(desired: Any, out_dir: str | Path, *,
         "rate_hz": float(rate_hz),
         "n_setpoints": int(setpoints[0].t.size),
         "duration_s": float(setpoints[0].t[-1] - setpoints[0].t[0]),
+        "plan_start_timestamp_us": int(setpoints[0].timestamp[np.argmin(np.abs(
+            setpoints[0].t - traj.t[0]))]),
+        "lead_in_s": float(lead_in_s), "hold_after_s": float(hold_after_s),
         "yaw": yaw if isinstance(yaw, str) else "array",
         "jerk": "finite differences" if include_jerk else "NaN (not set)",
         "timestamp_offset_us": int(timestamp_offset_us),
