@@ -32,7 +32,9 @@ examples:
       plan the built-in default scenario (the paper's mixed virtual-hardware run)
   plan-from-map paper-mixed-v0 --planner quintic --out mixed --animate
   plan-from-map my_scene.yaml --tracker mpc --export px4,crazyswarm --out flight
-  plan-from-map map.yaml --start 1.0,2.0 --goal 12.5,4.0 --team team.yaml --out depot
+  plan-from-map environments/scenes/maps/depot.yaml --start 2,7.5 --goal 12,8 --out depot
+      a bare ROS map_server map: the dog's route is planned from start to goal (metres)
+  plan-from-map scene.yaml --waypoints "-2,0;3,0.5;8,0" --team team.yaml --out run1
   plan-from-map --list
 
 outputs (in --out DIR): trajectory.csv (desired), tracked.csv (simulated), formation.csv,
@@ -100,6 +102,32 @@ def parse_points(text: str, option: str = "--waypoints") -> list[tuple[float, fl
     if len(points) < 2:
         raise InputError(f"expected at least two points X,Y;X,Y, got '{text}'", field=option)
     return points
+
+
+#: Options whose values are coordinates and may start with a minus sign.
+_COORDINATE_OPTIONS = ("--start", "--goal", "--waypoints")
+
+
+def _attach_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--start -2.2,0.0`` -> ``--start=-2.2,0.0``.
+
+    argparse reads a value that starts with ``-`` (and is not a plain number) as an option, so
+    coordinates west or south of the origin would otherwise need the ``=`` form.
+    """
+    out: list[str] = []
+    args = list(argv)
+    k = 0
+    while k < len(args):
+        arg = args[k]
+        if (arg in _COORDINATE_OPTIONS and k + 1 < len(args)
+                and len(args[k + 1]) > 1 and args[k + 1][0] == "-"
+                and (args[k + 1][1].isdigit() or args[k + 1][1] == ".")):
+            out.append(f"{arg}={args[k + 1]}")
+            k += 2
+            continue
+        out.append(arg)
+        k += 1
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -204,7 +232,9 @@ def _summary(outcome: Any) -> str:
                                      else "not flown"),
         f"  solve time:          {_fmt(r.get('solve_time_s'), ' s', 2)} ({r.get('planner')})",
         f"  files:               {outcome.out_dir}{os.sep}"
-        + ("" if outcome.status == "ok" else " (report.json; unverified motion in unverified/)"),
+        + ("" if outcome.status == "ok" else
+           " (report.json; unverified motion in unverified/)"
+           if any(f.startswith("unverified") for f in outcome.files) else " (report.json)"),
     ]
     return "\n".join(lines)
 
@@ -213,7 +243,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run ``plan-from-map`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(_attach_negative_values(sys.argv[1:] if argv is None
+                                                          else argv))
     except SystemExit as exc:  # --help, --version and argparse errors
         return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
     out, err = sys.stdout, sys.stderr

@@ -633,38 +633,49 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         finally:
             timings[stage] = time.perf_counter() - t
 
-    scenario = timed("load", lambda: load(source, start=start, goal=goal, waypoints=waypoints,
-                                          speed=speed, team=team))
-    team_ = scenario.team
-    say(f"scenario {scenario.name}: {team_.n_agents} drones, {scenario.duration:.1f} s, "
-        f"{'free space' if scenario.scene is None else 'with obstacles'}")
-    say(f"planning with {planner}")
-
     result: PlanResult | None = None
     desired = tracked = vreport = None
     reason = ""
     try:
-        result = timed("plan", lambda: plan(scenario, planner, progress=say,
-                                            **dict(planner_options or {})))
+        scenario = timed("load", lambda: load(source, start=start, goal=goal,
+                                              waypoints=waypoints, speed=speed, team=team))
     except InfeasibleError as exc:
-        status, reason = "infeasible", exc.reason
+        # The dog's route itself is blocked (a planned start->goal route through gaps the team
+        # cannot pass): no safe plan exists, and report.json says where.
+        scenario, status, reason = None, "infeasible", exc.reason
+        team_ = resolve_team(team) or Team()
+        name = os.fspath(source) if source is not None else DEFAULT_SCENARIO
+        say(f"no safe route: {reason}")
     else:
-        status, reason = result.status, result.reason
-        if result.plan is not None:
-            desired = timed("desired", lambda: desired_trajectory(scenario, result))
-        if result.status == "ok" and desired is not None:
-            say(f"plan found in {result.solve_time_s:.2f} s; tracking with the {tracker} "
-                "controller")
-            tracked = timed("track", lambda: track(desired, team_, tracker, seed=seed))
-            say("verifying desired and tracked motion")
-            vreport = timed("verify", lambda: verify(team_, scenario.scene, desired, tracked))
-            if vreport.ok:
-                status, reason = "ok", ""
-            else:
-                status = "infeasible"
-                reason = _violations_reason(vreport, f"the {tracker}-tracked {planner} plan")
-        elif desired is not None:
-            vreport = timed("verify", lambda: verify(team_, scenario.scene, desired))
+        team_ = scenario.team
+        name = scenario.name
+        say(f"scenario {scenario.name}: {team_.n_agents} drones, {scenario.duration:.1f} s, "
+            f"{'free space' if scenario.scene is None else 'with obstacles'}")
+        say(f"planning with {planner}")
+        try:
+            result = timed("plan", lambda: plan(scenario, planner, progress=say,
+                                                **dict(planner_options or {})))
+        except InfeasibleError as exc:
+            status, reason = "infeasible", exc.reason
+        else:
+            status, reason = result.status, result.reason
+            if result.plan is not None:
+                desired = timed("desired", lambda: desired_trajectory(scenario, result))
+            if result.status == "ok" and desired is not None:
+                say(f"plan found in {result.solve_time_s:.2f} s; tracking with the {tracker} "
+                    "controller")
+                tracked = timed("track", lambda: track(desired, team_, tracker, seed=seed))
+                say("verifying desired and tracked motion")
+                vreport = timed("verify", lambda: verify(team_, scenario.scene, desired,
+                                                         tracked))
+                if vreport.ok:
+                    status, reason = "ok", ""
+                else:
+                    status = "infeasible"
+                    reason = _violations_reason(vreport,
+                                                f"the {tracker}-tracked {planner} plan")
+            elif desired is not None:
+                vreport = timed("verify", lambda: verify(team_, scenario.scene, desired))
 
     report: dict[str, Any] = {
         "status": status,
@@ -673,7 +684,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         **(_metrics(vreport) if vreport is not None else _empty_metrics()),
         "solve_time_s": None if result is None else float(result.solve_time_s),
         "reason": reason,
-        "scenario": scenario.name,
+        "scenario": name,
         "tracker": tracker if tracked is not None else None,
         "seed": seed,
         "duration_s": float(desired.t[-1] - desired.t[0]) if desired is not None else None,

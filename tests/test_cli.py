@@ -219,3 +219,49 @@ def test_python_dash_m_runs_the_command():
     assert run.returncode == 2
     assert run.stderr.count("\n") == 1 and "missing.yaml" in run.stderr
     assert not (REPO / "unused").exists()
+
+
+MAPS = REPO / "environments" / "scenes" / "maps"
+
+
+def test_bare_ros_map_with_start_and_goal(tmp_path):
+    """The depot SLAM map, extruded; the report's FCL clearance against shapely on the CSV."""
+    import shapely
+
+    out = tmp_path / "depot"
+    code = cli.main([str(MAPS / "depot.yaml"), "--start", "2,7.5", "--goal", "12,8",
+                     "--planner", "quintic", "--out", str(out), "--no-plots", "--quiet"])
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "ok" and report["scenario"] == "depot"
+    scenario = pipeline.load(MAPS / "depot.yaml", start=(2, 7.5), goal=(12, 8))
+    footprint = scenario.scene.footprint(1.5)
+    t, agents, v = _read_tidy(out / "tracked.csv")
+    pos = v[:, 1:, :2].reshape(-1, 2)
+    sampled = float(shapely.distance(footprint, shapely.points(pos)).min()) - 0.25
+    # Swept between samples by the verifier: never above the sampled value, and the drones
+    # move under 0.02 m between samples.
+    assert report["min_clearance_m"] <= sampled + 1e-6
+    assert sampled - report["min_clearance_m"] < 0.02
+    assert report["min_clearance_m"] >= 0.1
+
+
+def test_blocked_route_on_a_bare_map_exits_3(tmp_path, capsys):
+    """Negative coordinates parse without '='; a route through a 0.6 m gap is refused."""
+    out = tmp_path / "sandbox"
+    code = cli.main([str(MAPS / "tb3_sandbox.yaml"), "--start", "-2.2,0.0", "--goal",
+                     "2.0,-0.55", "--planner", "quintic", "--out", str(out), "--no-plots"])
+    assert code == 3
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "infeasible"
+    assert "gap" in report["reason"] and "1.46 m" in report["reason"]
+    assert sorted(p.name for p in out.iterdir()) == ["report.json"]
+    assert "status: infeasible" in capsys.readouterr().out
+
+
+def test_negative_coordinates_are_values_not_options():
+    assert cli._attach_negative_values(["--start", "-1,2", "--goal", "-.5,-3", "--seed", "1"]) \
+        == ["--start=-1,2", "--goal=-.5,-3", "--seed", "1"]
+    assert cli._attach_negative_values(["--waypoints", "-1,0;2,0", "--quiet"]) == [
+        "--waypoints=-1,0;2,0", "--quiet"]
+    assert cli.parse_points("-1,0; 2,-0.5") == [(-1.0, 0.0), (2.0, -0.5)]
