@@ -226,7 +226,8 @@ class DistanceField2D:
                                       footprint_tolerance=scene.footprint_tolerance)
         # Occupancy grids on one lattice: exact distances by an EDT of cell corners (see
         # _occupancy_sdf); the other obstacles by shapely; the union by the minimum.
-        ox, oy = lattice
+        ox, oy, step = lattice
+        m = int(round(res / step))  # field nodes are every m-th node of the fine lattice
         x0, y0, x1, y1 = (float(v) for v in region)
         if not all(map(math.isfinite, (x0, y0, x1, y1))) or x1 <= x0 or y1 <= y0:
             raise SceneError(f"region must be finite with xmin < xmax and ymin < ymax, got "
@@ -237,8 +238,9 @@ class DistanceField2D:
         ay1 = max(ay0 + 3, math.ceil((y1 - oy) / res - 1e-9))
         xs = ox + res * np.arange(ax0, ax1 + 1)
         ys = oy + res * np.arange(ay0, ay1 + 1)
-        values = np.minimum.reduce([_occupancy_sdf(g, (ox, oy), ax0, ay0, ax1, ay1, res)
-                                    for g in grids])
+        values = np.minimum.reduce([
+            _occupancy_sdf(g, (ox, oy), m * ax0, m * ay0, m * ax1, m * ay1, step)[::m, ::m]
+            for g in grids])
         others = [o.section(float(z), band) for o in scene.obstacles
                   if not any(o is g for g in grids)]
         others = [g for g in others if not g.is_empty]
@@ -366,22 +368,31 @@ class DistanceField2D:
         return np.asarray(fn.map(p.shape[0])(p.T)).ravel()
 
 
-def _lattice(grids: list, res: float) -> tuple[float, float] | None:
-    """Common lattice origin of occupancy grids whose cells ``res`` divides, else None."""
+def _lattice(grids: list, res: float) -> tuple[float, float, float] | None:
+    """``(x, y, step)`` of a lattice holding every grid's cell corners and the field's nodes.
+
+    The grids must share one cell size ``h`` and one lattice (yaw 0, origins a whole number of
+    steps apart), and ``res`` must divide ``h`` or be a whole multiple of it; ``step`` is then
+    the smaller of the two. Otherwise None (the shapely path is used).
+    """
     if not grids:
         return None
     first = grids[0].grid.info
-    ox, oy, yaw = first.origin
+    h = first.resolution
+    ox, oy, _ = first.origin
+    ratio = h / res if h >= res else res / h
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        return None
+    step = min(h, res)
     for g in grids:
         info = g.grid.info
-        k = info.resolution / res
-        if abs(info.origin[2]) > 1e-12 or abs(k - round(k)) > 1e-9 or round(k) < 1:
+        if abs(info.origin[2]) > 1e-12 or abs(info.resolution - h) > 1e-12:
             return None
         for a, b in ((info.origin[0], ox), (info.origin[1], oy)):
-            off = (a - b) / res
+            off = (a - b) / h
             if abs(off - round(off)) > 1e-9:
                 return None
-    return ox, oy
+    return ox, oy, step
 
 
 def _occupancy_sdf(obstacle: Any, lattice_origin: tuple[float, float], ax0: int, ay0: int,

@@ -99,9 +99,10 @@ def test_edt_field_is_exact_at_nodes_and_matches_shapely(tmp_path):
     obs = load_occupancy_obstacle(SCENES_DIR / "maps" / "tb3_sandbox.yaml", height=1.0)
     scene = Scene("tb3", obstacles=(obs,))
     region = (-3.5, -3.0, 3.5, 3.0)
-    fast = scene.distance_field(0.5, region, 0.05)  # aligned with the map: EDT path
-    slow = DistanceField2D.from_footprint(scene.footprint(0.5), 0.5, fast.region, 0.05)
-    np.testing.assert_allclose(fast.values, slow.values, atol=1e-9)
+    for res in (0.05, 0.1, 0.15):  # the map's cell, and whole multiples of it: EDT path
+        fast = scene.distance_field(0.5, region, res)
+        slow = DistanceField2D.from_footprint(scene.footprint(0.5), 0.5, fast.region, res)
+        np.testing.assert_allclose(fast.values, slow.values, atol=1e-9)
     half = scene.distance_field(0.5, region, 0.025)  # a refinement of the map's lattice
     p = np.random.default_rng(1).uniform([-3.4, -2.9], [3.4, 2.9], (2000, 2))
     exact = scene.world.distance(np.column_stack([p, np.full(len(p), 0.5)])).distance
