@@ -259,3 +259,30 @@ def test_export_all_bad_options(desired: SimpleNamespace, tmp_path) -> None:
     with pytest.raises(InputError, match=r"desired: a desired trajectory needs"):
         export_all(SimpleNamespace(t=desired.t), tmp_path, "local")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_lab_frame_flight_stacks(desired: SimpleNamespace, tmp_path) -> None:
+    """The deformation flown in the lab by Crazyswarm and PX4: their files are the lab CSVs."""
+    from planner.export.crazyswarm import read_crazyswarm_csv
+    from planner.export.px4 import read_px4_csv
+
+    o = LocalOrigin(position=(0.5, 0.0, 0.0), yaw=0.5 * math.pi)
+    res = export_local(desired, tmp_path, lab_origin=o,
+                       flight_stacks={"crazyswarm": {}, "px4": {"rate_hz": 20.0, "bag": False}})
+    assert set(res.flight_stacks) == {"px4", "crazyswarm"}
+    assert all(p in res.paths for files in res.flight_stacks.values() for p in files)
+    sp = res.setpoints
+    for i in range(3):
+        cs = read_crazyswarm_csv(tmp_path / "crazyswarm" / f"q{i + 1}.csv")
+        got = cs.evaluate(sp.t)
+        assert np.max(np.linalg.norm(got[:, :3] - sp.positions[:, i], axis=1)) <= 1e-3
+        np.testing.assert_allclose(got[:, 3], 0.5 * math.pi, atol=1e-3)
+        px4 = read_px4_csv(tmp_path / "px4" / f"q{i + 1}_trajectory_setpoint.csv")
+        p = sp.positions[:, i]
+        np.testing.assert_allclose(px4["position"], np.column_stack([p[:, 1], p[:, 0], -p[:, 2]]),
+                                   atol=1e-5)
+        np.testing.assert_allclose(px4["yaw"], 0.0, atol=1e-6)  # lab north in NED
+    with pytest.raises(ConfigError, match=r"local.flight_stacks: unknown flight stack 'ardupilot'"):
+        export_local(desired, tmp_path, flight_stacks=["ardupilot"])
+    with pytest.raises(ConfigError, match=r"local.flight_stacks.px4.rate: unknown option 'rate'"):
+        export_local(desired, tmp_path, flight_stacks={"px4": {"rate": 3}})

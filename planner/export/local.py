@@ -27,9 +27,10 @@ Files written into ``out_dir``:
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,7 +44,9 @@ from planner.export._input import (
     hermite_resample,
     yaw_profile,
 )
+from planner.export.crazyswarm import export_crazyswarm
 from planner.export.frames import LocalOrigin, wrap_angle
+from planner.export.px4 import export_px4
 
 __all__ = [
     "LabVolume",
@@ -282,6 +285,22 @@ class LocalSetpoints:
     agents: tuple[str, ...]
     lab_origin: LocalOrigin
 
+    def as_trajectory(self) -> ExportTrajectory:
+        """These setpoints as a trajectory for the PX4 and Crazyswarm exporters.
+
+        The lab is the world frame and the dog stands still at ``lab_origin`` facing
+        ``lab_origin.yaw``, so exporting the result flies the deformation in the lab.
+        """
+        T = self.t.size
+        still = np.zeros((T, 2))
+        return ExportTrajectory(
+            t=self.t, positions=self.positions, velocities=self.velocities,
+            accelerations=self.accelerations,
+            dog_position=np.tile(np.asarray(self.lab_origin.position[:2]), (T, 1)),
+            dog_velocity=still, dog_acceleration=still.copy(),
+            heading=np.full(T, self.lab_origin.yaw), heading_rate=np.zeros(T),
+            heading_accel=np.zeros(T))
+
 
 @dataclass(frozen=True)
 class LocalExportResult:
@@ -301,6 +320,11 @@ class LocalExportResult:
         ``dog_world.csv``.
     check_json
         ``lab_check.json``.
+    flight_stacks
+        Files of the lab-frame flight-stack exports by name (``px4``, ``crazyswarm``), each
+        under ``out_dir/<name>/``; empty unless asked for.
+    paths
+        Everything written, in the order above.
     """
 
     setpoints: LocalSetpoints
@@ -309,11 +333,13 @@ class LocalExportResult:
     combined: Path
     dog_world: Path
     check_json: Path
+    flight_stacks: dict[str, tuple[Path, ...]] = field(default_factory=dict)
     paths: tuple[Path, ...] = field(init=False)
 
     def __post_init__(self) -> None:
+        stacks = tuple(p for files in self.flight_stacks.values() for p in files)
         object.__setattr__(self, "paths", (*self.files, self.combined, self.dog_world,
-                                           self.check_json))
+                                           self.check_json, *stacks))
 
     def to_dict(self) -> dict[str, Any]:
         """A short JSON summary (for ``report.json``): the check's verdict and the files."""
@@ -454,6 +480,7 @@ def export_local(desired: Any, out_dir: str | Path, *, lab_volume: LabVolume | N
                  lab_origin: LocalOrigin | Sequence[float] | None = None,
                  yaw: str | Sequence[float] | np.ndarray = "heading",
                  rate_hz: float | None = None, check_rate_hz: float = 200.0,
+                 flight_stacks: Sequence[str] | Mapping[str, Mapping[str, Any]] = (),
                  team: Any | None = None) -> LocalExportResult:
     """Write the mixed virtual-hardware setpoints and their lab-volume check.
 
@@ -461,6 +488,11 @@ def export_local(desired: Any, out_dir: str | Path, *, lab_volume: LabVolume | N
     :func:`check_lab_volume` for the parameters. ``lab_volume`` defaults to
     :class:`LabVolume` ``()`` (5 m x 5 m x 2 m, centred, 0.25 m margin), with the margin set
     to ``team.r_drone`` when a ``team`` (:class:`planner.formation.Team`) is given.
+
+    ``flight_stacks`` (``"px4"``, ``"crazyswarm"``, or a mapping of those names to their
+    exporters' keyword options) also writes the lab setpoints for that flight stack, in the
+    lab frame (:meth:`LocalSetpoints.as_trajectory`, drone yaws as in the lab CSVs), under
+    ``out_dir/px4/`` and ``out_dir/crazyswarm/``.
 
     Returns
     -------
@@ -479,6 +511,7 @@ def export_local(desired: Any, out_dir: str | Path, *, lab_volume: LabVolume | N
         volume = LabVolume(margin=float(team.r_drone))
     else:
         volume = LabVolume()
+    stacks = _flight_stacks(flight_stacks)
     sp = local_setpoints(desired, lab_origin=lab_origin, yaw=yaw, rate_hz=rate_hz)
     check = check_lab_volume(sp, volume, check_rate_hz=check_rate_hz)
     traj = as_export_trajectory(desired)
@@ -508,5 +541,41 @@ def export_local(desired: Any, out_dir: str | Path, *, lab_volume: LabVolume | N
                     "+ lab_origin z",
            "lab_origin_m": list(o.position), "lab_origin_yaw_rad": o.yaw, **check.to_dict()}
     check_json.write_text(json.dumps(doc, indent=2) + "\n")
+    lab = sp.as_trajectory()
+    written: dict[str, tuple[Path, ...]] = {}
+    for name, kwargs in stacks.items():
+        options = {"yaw": sp.yaw, "team": team, **kwargs}
+        fn = export_px4 if name == "px4" else export_crazyswarm
+        written[name] = tuple(fn(lab, out_dir / name, **options))
     return LocalExportResult(setpoints=sp, check=check, files=tuple(files), combined=combined,
-                             dog_world=dog_world, check_json=check_json)
+                             dog_world=dog_world, check_json=check_json,
+                             flight_stacks=written)
+
+
+def _flight_stacks(value: Any) -> dict[str, dict[str, Any]]:
+    """Check ``flight_stacks``: names or a mapping of names to keyword options."""
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    if isinstance(value, Mapping):
+        items = list(value.items())
+    elif isinstance(value, Sequence):
+        items = [(v, {}) for v in value]
+    else:
+        raise ConfigError(f"expected flight-stack names (px4, crazyswarm), got {value!r}",
+                          field="local.flight_stacks")
+    out: dict[str, dict[str, Any]] = {}
+    for name, kwargs in items:
+        if name not in ("px4", "crazyswarm"):
+            raise ConfigError(f"unknown flight stack {name!r}; expected px4 or crazyswarm",
+                              field="local.flight_stacks")
+        if not isinstance(kwargs, Mapping):
+            raise ConfigError(f"expected a mapping of keyword options, got {kwargs!r}",
+                              field=f"local.flight_stacks.{name}")
+        fn = export_px4 if name == "px4" else export_crazyswarm
+        allowed = set(inspect.signature(fn).parameters) - {"desired", "out_dir", "team"}
+        for key in kwargs:
+            if key not in allowed:
+                raise ConfigError(f"unknown option '{key}' for the {name} export",
+                                  field=f"local.flight_stacks.{name}.{key}")
+        out[name] = dict(kwargs)
+    return out
