@@ -210,6 +210,22 @@ def _where(report: dict[str, Any], key: str) -> str:
             f"x = {pos[0]:.2f}, y = {pos[1]:.2f} m)")
 
 
+def _export_lines(report: dict[str, Any]) -> list[str]:
+    exports = report.get("exports")
+    if not exports:
+        return []
+    if "skipped" in exports:
+        return [f"  exports:             skipped ({exports['skipped']})"]
+    lines = [f"  exports:             {', '.join(exports)} under export/"]
+    lab = (exports.get("local") or {}).get("lab_check")
+    if lab:
+        verdict = ("every setpoint inside the lab volume" if lab.get("inside") else
+                   f"{lab.get('n_outside')} of {lab.get('n_setpoints')} setpoints leave the "
+                   f"lab volume (by up to {lab.get('max_excess_m', 0.0):.2f} m)")
+        lines.append(f"  lab check:           {verdict}")
+    return lines
+
+
 def _summary(outcome: Any) -> str:
     r = outcome.report
     team = r["team"]
@@ -231,6 +247,7 @@ def _summary(outcome: Any) -> str:
                                      if r.get("max_tracking_error_m") is not None
                                      else "not flown"),
         f"  solve time:          {_fmt(r.get('solve_time_s'), ' s', 2)} ({r.get('planner')})",
+        *_export_lines(r),
         f"  files:               {outcome.out_dir}{os.sep}"
         + ("" if outcome.status == "ok" else
            " (report.json; unverified motion in unverified/)"

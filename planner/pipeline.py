@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -561,13 +562,26 @@ def _write_motion_files(folder: Path, team: Team, desired: Any, tracked: Any) ->
 
 
 def _run_exports(names: Sequence[str], desired: Any, out: Path, team: Team,
-                 say: Progress) -> dict[str, list[str]]:
+                 say: Progress) -> dict[str, Any]:
     from planner.export import export_all
 
     say(f"exporting {', '.join(names)} under export/")
     written = export_all(desired, out / "export", names, team=team, option_name="--export")
-    return {fmt: sorted(os.path.relpath(p, out) for p in paths)
-            for fmt, paths in written.items()}
+    summary: dict[str, Any] = {}
+    for fmt, paths in written.items():
+        entry: dict[str, Any] = {"files": sorted(os.path.relpath(p, out) for p in paths)}
+        check = next((Path(p) for p in paths if Path(p).name == "lab_check.json"), None)
+        if check is not None:
+            # Which lab setpoints leave the volume is the point of the mixed-reality export:
+            # carry the verdict into report.json and the summary.
+            data = json.loads(check.read_text(encoding="utf-8"))
+            entry["lab_check"] = {k: data.get(k) for k in ("inside", "n_setpoints",
+                                                           "n_outside", "max_excess_m")}
+            if not data.get("inside", True):
+                say(f"warning: {data.get('n_outside')} lab setpoints leave the lab volume "
+                    "(see export/local/lab_check.json)")
+        summary[fmt] = entry
+    return summary
 
 
 def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,

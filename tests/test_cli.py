@@ -46,7 +46,8 @@ def _lambda2_from_positions(pos: np.ndarray, dog: np.ndarray, heading: np.ndarra
 @pytest.fixture(scope="module")
 def mixed_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cli") / "mixed"
-    code = cli.main(["paper-mixed-v0", "--planner", "quintic", "--out", str(out), "--quiet"])
+    code = cli.main(["paper-mixed-v0", "--planner", "quintic", "--out", str(out), "--quiet",
+                     "--export", "px4,crazyswarm,local"])
     return code, out
 
 
@@ -59,6 +60,18 @@ def test_mixed_run_exits_0_and_writes_every_file(mixed_run):
                  "safety.png"):
         assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     assert [p.name for p in out.parent.iterdir()] == ["mixed"]  # no staging folder left
+
+
+def test_mixed_run_exports_for_the_flight_stacks(mixed_run):
+    _, out = mixed_run
+    exports = json.loads((out / "report.json").read_text())["exports"]
+    assert sorted(exports) == ["crazyswarm", "local", "px4"]
+    for entry in exports.values():
+        assert entry["files"] and all((out / f).exists() for f in entry["files"])
+        assert all(f.startswith("export/") for f in entry["files"])
+    # The paper's lab is 5 m x 5 m x 2 m; the mixed run's local setpoints fit in it.
+    assert exports["local"]["lab_check"]["inside"] is True
+    assert exports["local"]["lab_check"]["n_outside"] == 0
 
 
 def test_mixed_run_csv_layout(mixed_run):
