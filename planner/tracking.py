@@ -14,6 +14,7 @@ Units: SI throughout, positions in the global frame G (ENU, z up).
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections import deque
@@ -43,6 +44,7 @@ __all__ = [
     "TrackedTrajectory",
     "track",
     "deviate_dog",
+    "check_plugins",
 ]
 
 
@@ -999,6 +1001,72 @@ def _make_controller(controller: Any, team: Team) -> Any:
     return controller
 
 
+def _accepts_disturbance(model: Any) -> bool:
+    """Whether ``model.step`` takes a third (disturbance) argument."""
+    try:
+        sig = inspect.signature(model.step)
+    except (TypeError, ValueError, AttributeError):
+        return True
+    params = list(sig.parameters.values())
+    if any(p.kind is p.VAR_POSITIONAL for p in params):
+        return True
+    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    return len(positional) >= 3
+
+
+def check_plugins(*, model: Any = None, controller: Any = None, n_agents: int = 3,
+                  dt: float = 0.01) -> None:
+    """Check a user's :class:`DroneModel` and/or :class:`Controller` before a long run.
+
+    Like Gymnasium's environment checker: the model is reset to a hover of ``n_agents``
+    drones and stepped; the controller is reset and asked for a command towards a reference
+    1 m away. Shapes must be ``(N, 3)`` and every number finite.
+
+    Raises
+    ------
+    ConfigError
+        Naming the plug-in and what is wrong.
+    """
+    p0 = np.column_stack([np.arange(n_agents, dtype=float), np.zeros(n_agents),
+                          np.full(n_agents, 1.5)])
+    hover = DroneState(p0, np.zeros_like(p0), np.zeros_like(p0))
+
+    def ok(arr: Any, what: str, field_name: str) -> None:
+        a = np.asarray(arr, dtype=float) if arr is not None else None
+        if a is None or a.shape != (n_agents, 3):
+            shape = None if a is None else a.shape
+            raise ConfigError(f"{what} has shape {shape}, expected ({n_agents}, 3)",
+                              field=field_name)
+        if not np.all(np.isfinite(a)):
+            raise ConfigError(f"{what} is not finite", field=field_name)
+
+    if model is not None:
+        name = type(model).__name__
+        for attr in ("reset", "step"):
+            if not callable(getattr(model, attr, None)):
+                raise ConfigError(f"{name} has no {attr}() (a DroneModel needs reset(state), "
+                                  "step(command, dt[, disturbance]) and state)", field="model")
+        model.reset(hover)
+        cmd = np.zeros((n_agents, 3))
+        s = model.step(cmd, dt, np.zeros_like(cmd)) if _accepts_disturbance(model) \
+            else model.step(cmd, dt)
+        for label, st in (("step()", s), ("state", model.state)):
+            for f in ("positions", "velocities", "accelerations"):
+                ok(getattr(st, f, None), f"{name}.{label}.{f}", "model")
+    if controller is not None:
+        ctrl = _make_controller(controller, Team())
+        name = type(ctrl).__name__
+        ctrl.reset()
+        ref_p = (p0 + np.array([1.0, 0.0, 0.0]))[None]
+        window = ReferenceWindow(np.array([0.0]), ref_p, np.zeros_like(ref_p),
+                                 np.zeros_like(ref_p))
+        u = ctrl.command(0.0, hover, window)
+        ok(u, f"{name}.command()", "tracker")
+        if not np.all(np.asarray(u, float)[:, 0] > 0.0):
+            raise ConfigError(f"{name}.command() does not accelerate towards a reference 1 m "
+                              "ahead in +x", field="tracker")
+
+
 def _resamplers(desired: Any) -> tuple[Any, Any]:
     """``(dog_at, formation_at)`` of a desired trajectory, also for look-alikes without them
     (anything with ``t``, ``dog`` and ``formation``): then interpolated from the samples."""
@@ -1101,6 +1169,11 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
                if dist.velocity_noise_mps > 0.0 else None)
 
     mdl = model if model is not None else DoubleIntegrator.for_team(team)
+    takes_wind = _accepts_disturbance(mdl)
+    calm = not np.any(wind)
+    if not takes_wind and not calm:
+        raise ConfigError(f"{type(mdl).__name__}.step(command, dt) takes no disturbance, but "
+                          "the disturbances include wind", field="track.model")
     start = DroneState(ref_p[0].copy(), ref_v[0].copy(), ref_a[0].copy())
     mdl.reset(start)
     ctrl.reset()
@@ -1133,7 +1206,7 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
             applied = queue.popleft()
         else:
             applied = cmd
-        state = mdl.step(applied, h, wind[k])
+        state = mdl.step(applied, h, wind[k]) if takes_wind else mdl.step(applied, h)
         P[k + 1], V[k + 1], A[k + 1] = state.positions, state.velocities, state.accelerations
     if not (np.all(np.isfinite(P)) and np.all(np.isfinite(V))):
         raise SolverError("the simulated flight diverged (non-finite drone state)")

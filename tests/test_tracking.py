@@ -404,3 +404,63 @@ def test_a_reused_mpc_gives_the_same_flight():
     a, b = track(des, team, ctrl), track(des, team, ctrl)
     np.testing.assert_array_equal(a.positions, b.positions)
     assert a.stats["solves"] == b.stats["solves"] == a.step_times_s.size
+
+
+class _NoWindModel:
+    """A user's model whose step takes no disturbance: an ideal point mass."""
+
+    def reset(self, state):
+        self._s = DroneState(np.array(state.positions, float), np.array(state.velocities, float),
+                             np.array(state.accelerations, float))
+
+    @property
+    def state(self):
+        return self._s
+
+    def step(self, command, dt):
+        s = self._s
+        self._s = DroneState(s.positions + s.velocities * dt + 0.5 * command * dt * dt,
+                             s.velocities + command * dt, np.array(command, float))
+        return self._s
+
+
+def test_check_plugins_accepts_good_ones():
+    from planner.tracking import check_plugins
+
+    check_plugins(model=DoubleIntegrator(lag_s=0.05), controller="px4")
+    check_plugins(model=_NoWindModel(), controller=OSQPTracker(), n_agents=4)
+    check_plugins(controller=_UserPD())
+
+
+class _Bad:
+    def __init__(self, out):
+        self.out = out
+
+    def reset(self):
+        pass
+
+    def command(self, t, state, reference):
+        return self.out
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"model": object()}, "model: object has no reset()"),
+    ({"controller": _Bad(np.zeros((2, 3)))}, r"tracker: _Bad.command\(\) has shape \(2, 3\)"),
+    ({"controller": _Bad(np.full((3, 3), np.nan))}, r"_Bad.command\(\) is not finite"),
+    ({"controller": _Bad(np.zeros((3, 3)))}, "does not accelerate towards"),
+])
+def test_check_plugins_names_what_is_wrong(kw, match):
+    from planner.tracking import check_plugins
+
+    with pytest.raises(ConfigError, match=match):
+        check_plugins(**kw)
+
+
+def test_a_model_without_disturbance_input_flies_calm_air_only():
+    team = Team()
+    des = _feasible_desired(team)
+    calm = track(des, team, "px4", model=_NoWindModel())
+    ref = track(des, team, "px4", model=DoubleIntegrator())
+    np.testing.assert_allclose(calm.positions, ref.positions, atol=1e-9)
+    with pytest.raises(ConfigError, match="track.model: _NoWindModel.step"):
+        track(des, team, "px4", Dist(wind_mps2=(0.1, 0.0, 0.0)), model=_NoWindModel())
