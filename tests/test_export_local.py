@@ -286,3 +286,19 @@ def test_lab_frame_flight_stacks(desired: SimpleNamespace, tmp_path) -> None:
         export_local(desired, tmp_path, flight_stacks=["ardupilot"])
     with pytest.raises(ConfigError, match=r"local.flight_stacks.px4.rate: unknown option 'rate'"):
         export_local(desired, tmp_path, flight_stacks={"px4": {"rate": 3}})
+
+
+def test_interior_agent_in_L() -> None:
+    team = Team(interior=((0.3, 0.2),))
+    t = np.linspace(0.0, 35.0, 141)
+    desired = make_desired(t, team)
+    sp = local_setpoints(desired)
+    assert sp.agents == ("q1", "q2", "q3", "q4")
+    f = desired.formation
+    x, y, vx, vy, ax, ay = local_kinematics_elements(
+        team, [f.values[:, j] for j in range(4)], [f.rates[:, j] for j in range(4)],
+        [f.accels[:, j] for j in range(4)])[3]
+    np.testing.assert_allclose(sp.positions[:, 3, :2], np.column_stack([x, y]), atol=1e-9)
+    np.testing.assert_allclose(sp.velocities[:, 3, :2], np.column_stack([vx, vy]), atol=1e-9)
+    np.testing.assert_allclose(sp.accelerations[:, 3, :2], np.column_stack([ax, ay]), atol=1e-9)
+    np.testing.assert_allclose(sp.positions[0, 3, :2], [0.3, 0.2], atol=1e-12)
