@@ -287,7 +287,11 @@ def test_mcap_bag_and_older_release(desired: SimpleNamespace, tmp_path) -> None:
     store = px4_typestore("1.15")
     with Reader(path) as reader:
         assert [c.topic for c in reader.connections] == [sp.topic for sp in sps]
-        _, _, raw = next(reader.messages())
+        first = list(reader.messages())[:3]
+        # receive-time order with the drones interleaved, as a live recording
+        assert [c.topic for c, _, _ in first] == [sp.topic for sp in sps]
+        assert {ts for _, ts, _ in first} == {0}
+        _, _, raw = first[0]
         msg = store.deserialize_cdr(raw, TRAJECTORY_SETPOINT_TYPE)
         np.testing.assert_array_equal(msg.position, sps[0].position[0].astype(np.float32))
     assert "MESSAGE_VERSION" not in trajectory_setpoint_msg("1.15")

@@ -438,6 +438,7 @@ def write_px4_bag(setpoints: Sequence[Px4Setpoints], path: str | Path, *,
     sp_cls = store.types[TRAJECTORY_SETPOINT_TYPE]
     mode_cls = store.types[OFFBOARD_CONTROL_MODE_TYPE]
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    records: list[tuple[int, int, Any, bytes]] = []  # (receive time, order, connection, data)
     with Writer(path, version=9, storage_plugin=plugin) as writer:
         for sp in setpoints:
             conn = writer.add_connection(sp.topic, TRAJECTORY_SETPOINT_TYPE, typestore=store)
@@ -456,13 +457,19 @@ def write_px4_bag(setpoints: Sequence[Px4Setpoints], path: str | Path, *,
                              velocity=row[3:6].copy(), acceleration=row[6:9].copy(),
                              jerk=row[9:12].copy(), yaw=float(row[12]),
                              yawspeed=float(row[13]))
-                writer.write(conn, log_ns, store.serialize_cdr(msg, TRAJECTORY_SETPOINT_TYPE))
                 if mode_conn is not None:
+                    # the mode heartbeat goes first, as an offboard node publishes it
                     mode = mode_cls(timestamp=stamp, position=True, velocity=True,
                                     acceleration=True, attitude=False, body_rate=False,
                                     thrust_and_torque=False, direct_actuator=False)
-                    writer.write(mode_conn, log_ns,
-                                 store.serialize_cdr(mode, OFFBOARD_CONTROL_MODE_TYPE))
+                    records.append((log_ns, len(records), mode_conn,
+                                    store.serialize_cdr(mode, OFFBOARD_CONTROL_MODE_TYPE)))
+                records.append((log_ns, len(records), conn,
+                                store.serialize_cdr(msg, TRAJECTORY_SETPOINT_TYPE)))
+        # written in receive-time order, all drones interleaved, as a recording would be
+        records.sort(key=lambda r: (r[0], r[1]))
+        for log_ns, _, conn, data in records:
+            writer.write(conn, log_ns, data)
     return path
 
 
