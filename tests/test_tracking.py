@@ -249,7 +249,9 @@ def test_paper_mixed_tracked_team_keeps_lambda2_and_encloses_the_dog():
     sc = make("paper-mixed-v0")
     team = sc.team
     des = desired_trajectory(team, sc.baseline, sc.route)
-    for controller, dist in (("px4", None), ("px4", Dist.lab(seed=3)), ("mpc", None)):
+    # the paper's setting: indoor motion capture (noise, latency), no wind
+    mocap = Dist(position_noise_m=0.0005, velocity_noise_mps=0.01, delay_steps=2, seed=0)
+    for controller, dist in (("px4", None), ("px4", mocap), ("mpc", None)):
         tr = track(des, team, controller, dist)
         Q = jacobian_from_positions(team, tr.positions, tr.dog_position, tr.dog_heading)
         assert strain_eigenvalues(Q)[1].min() >= team.lambda_min
