@@ -106,6 +106,16 @@ def test_reevaluated_csv_matches_the_exact_motion_within_1mm(desired, exported) 
         assert np.max(np.abs(got[:, 3] - exact.dog.heading)) <= 1e-3
         vel = tr.evaluate(t, nu=1)[:, :3]
         assert np.max(np.abs(vel - exact.motion.velocities[:, i])) < 5e-3
+        # the Crazyflie evaluates in float32: Horner's rule in float32 stays within 1 mm too
+        b = tr.breaks
+        k = np.clip(np.searchsorted(b, t, side="right") - 1, 0, tr.n_pieces - 1)
+        tau = (t - b[k]).astype(np.float32)
+        c = tr.coefficients[k, :3].astype(np.float32)  # (M, 3, 8)
+        f32 = np.zeros((t.size, 3), np.float32)
+        for j in range(7, -1, -1):
+            f32 = f32 * tau[:, None] + c[:, :, j]
+        assert f32.dtype == np.float32
+        assert np.max(np.linalg.norm(f32 - exact.motion.positions[:, i], axis=1)) <= 1e-3
 
 
 def test_pieces_join_continuously(exported) -> None:
