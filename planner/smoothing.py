@@ -26,6 +26,8 @@ __all__ = [
     "DesiredTrajectory",
     "desired_trajectory",
     "quintic_hermite_coefficients",
+    "sample_times",
+    "MAX_SAMPLE_SPACING_S",
 ]
 
 _NVAR = len(DESIGN_VARIABLES)

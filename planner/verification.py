@@ -40,11 +40,12 @@ from planner.formation import (
     jacobian_from_positions,
     strain_eigenvalues,
 )
+from planner.smoothing import MAX_SAMPLE_SPACING_S, desired_trajectory
 
 __all__ = ["Violation", "Extremum", "Report", "verify", "verify_desired", "MAX_SPACING_S"]
 
-#: Largest allowed spacing of the samples checked, s.
-MAX_SPACING_S = 0.02
+#: Largest allowed spacing of the samples checked, s (the same as the smoother's default).
+MAX_SPACING_S = MAX_SAMPLE_SPACING_S
 #: Default slack on every limit, in the limit's units: absorbs round-off for shapes planned
 #: exactly at a limit (a plan at ``lambda2 = 0.35`` passes ``lambda2 >= 0.35``).
 DEFAULT_TOLERANCE = 1e-6
@@ -502,8 +503,6 @@ def _dense_desired(team: Team, desired: Any) -> Any:
                           f"verification needs at most {MAX_SPACING_S} s (or a desired "
                           "trajectory that knows its plan and route to resample)",
                           field="desired.t")
-    from planner.smoothing import desired_trajectory
-
     return desired_trajectory(team, plan, route, dt=MAX_SPACING_S, t_end=float(t[-1]))
 
 
