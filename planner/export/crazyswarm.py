@@ -13,12 +13,13 @@ The fit. Each piece is the 7th-order Hermite polynomial that matches position, v
 acceleration and jerk of the plan at both ends, so the pieces join with continuous position,
 velocity, acceleration and jerk. The plan carries no jerk; it is the finite difference of its
 accelerations. Break points are placed adaptively among the plan's samples: each piece is made as
-long as it can be while the float32-rounded polynomial stays within ``tolerance_m`` of every
-sample and of the quintic Hermite interpolant of the samples at every mid-sample (and yaw within
-``yaw_tolerance_rad``). When a drone needs more than ``max_pieces`` pieces the mission is split
-into parts at common times for all drones (``q1_part1.csv``, ``q1_part2.csv``, ...; part ``k+1``
-starts exactly where part ``k`` ends, in position and its first three derivatives), and the
-split is logged and listed in ``crazyswarm_export.json``.
+long as it can be while its float32 coefficients, evaluated in float32 as the firmware does,
+stay within ``tolerance_m`` of every sample and of the quintic Hermite interpolant of the
+samples at every mid-sample (and yaw within ``yaw_tolerance_rad``). When a drone needs more
+than ``max_pieces`` pieces the mission is split into parts at common times for all drones
+(``q1_part1.csv``, ``q1_part2.csv``, ...; part ``k+1`` starts exactly where part ``k`` ends, in
+position and its first three derivatives), and the split is logged and listed in
+``crazyswarm_export.json``.
 """
 
 from __future__ import annotations
@@ -97,6 +98,16 @@ def _polyval(coeffs: np.ndarray, tau: np.ndarray, nu: int = 0) -> np.ndarray:
     for k in range(c.shape[1] - 1, -1, -1):  # Horner, as the firmware does
         out = out * tau[:, None] + c[None, :, k]
     return out
+
+
+def _polyval_float32(coeffs: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Horner's rule in float32 arithmetic, shape ``(M, C)``: the firmware's evaluation."""
+    c = np.asarray(coeffs, np.float32)
+    x = np.asarray(tau, np.float32)[:, None]
+    out = np.zeros((x.size, c.shape[0]), np.float32)
+    for k in range(c.shape[1] - 1, -1, -1):
+        out = out * x + c[None, :, k]
+    return out.astype(float)
 
 
 @dataclass(frozen=True)
@@ -194,10 +205,13 @@ class _DroneData:
         return hermite7(h, self.d[a], self.d[b]).astype(np.float32).astype(float)
 
     def errors(self, a: int, b: int, coeffs: np.ndarray) -> tuple[float, float]:
-        """Largest position (m) and yaw (rad) error of a piece at samples and mid-samples."""
+        """Largest position (m) and yaw (rad) error of a piece at samples and mid-samples.
+
+        The polynomial is evaluated in float32, as the Crazyflie evaluates it.
+        """
         tau = np.concatenate([self.t[a:b + 1], self.mid_t[a:b]]) - self.t[a]
         ref = np.concatenate([self.d[a:b + 1, 0], self.mid[a:b]])
-        diff = _polyval(coeffs, tau) - ref
+        diff = _polyval_float32(coeffs, tau) - ref
         return float(np.max(np.linalg.norm(diff[:, :3], axis=1))), float(np.max(
             np.abs(diff[:, 3])))
 
