@@ -241,8 +241,22 @@ def clearance_series(scenario: Any, t: np.ndarray, positions: np.ndarray,
     return t_used, dist.reshape(p.shape[0], p.shape[1]).min(axis=1) - r
 
 
-def plot_safety(scenario: Any, desired: Any, tracked: Any = None) -> Figure:
-    """Clearance, separation and enclosure margin against time, each against its limit."""
+def _violations(report: Any, kinds: Sequence[str]) -> list[dict[str, Any]]:
+    if not isinstance(report, dict):
+        return []
+    return [v for v in report.get("violations", []) or []
+            if isinstance(v, dict) and v.get("kind") in kinds]
+
+
+def plot_safety(scenario: Any, desired: Any, tracked: Any = None,
+                report: dict[str, Any] | None = None) -> Figure:
+    """Clearance, separation and enclosure margin against time, each against its limit.
+
+    Parameters
+    ----------
+    report
+        The ``report.json`` content; its violations of each kind are shaded on their panel.
+    """
     team = scenario.team
     fig = _figure((9, 8))
     axes = fig.subplots(3, 1, sharex=True)
@@ -269,6 +283,11 @@ def plot_safety(scenario: Any, desired: Any, tracked: Any = None) -> Figure:
                      transform=axes[0].transAxes, color="0.4")
     axes[1].axhline(team.d_sep, color="r", ls=":", lw=1.3, label=f"d_sep = {team.d_sep:.3f} m")
     axes[2].axhline(team.r_dog, color="r", ls=":", lw=1.3, label=f"r_dog = {team.r_dog:g} m")
+    for ax, kinds in zip(axes, (("clearance",), ("separation",), ("enclosure",)),
+                         strict=True):
+        for k, v in enumerate(_violations(report, kinds)):
+            ax.axvspan(v["t_start"], max(v["t_end"], v["t_start"] + 0.05), color="r",
+                       alpha=0.15, lw=0, label="violation (verifier)" if k == 0 else None)
     axes[0].set_ylabel("clearance [m]")
     axes[1].set_ylabel("min separation [m]")
     axes[2].set_ylabel("enclosure margin [m]")
@@ -396,13 +415,17 @@ def top_view_size(scenario: Any, desired: Any, tracked: Any = None,
 
 
 def plot_top_view(scenario: Any, desired: Any, tracked: Any = None,
-                  times: Sequence[float] | None = None) -> Figure:
+                  times: Sequence[float] | None = None,
+                  report: dict[str, Any] | None = None) -> Figure:
     """Top view: obstacles, the dog's route, the team's paths, formation snapshots.
 
     Parameters
     ----------
     times
         Snapshot times, s; default :func:`snapshot_times`.
+    report
+        The ``report.json`` content: the place of the narrowest clearance is marked, and
+        every violation's worst place.
     """
     team = scenario.team
     colors = agent_colors(team.n_agents)
@@ -424,6 +447,17 @@ def plot_top_view(scenario: Any, desired: Any, tracked: Any = None,
         j = _index_at(desired.t, float(when))
         draw_formation(ax, team, desired.motion.positions[j], desired.dog.position[j], colors,
                        label=(k == 0), text=f"t = {desired.t[j]:.1f} s")
+    where = ((report or {}).get("verification") or {}).get("where", {}) if isinstance(
+        report, dict) else {}
+    if where.get("clearance"):
+        x, y = where["clearance"]["position"][:2]
+        ax.plot(x, y, marker="x", color="tab:red", ms=9, mew=2, ls="none", zorder=7,
+                label=f"narrowest clearance {where['clearance']['value']:.3f} m")
+    bad = _violations(report, ("clearance", "separation", "enclosure", "lambda2", "geofence"))
+    if bad:
+        xy = np.array([v["position"][:2] for v in bad])
+        ax.plot(xy[:, 0], xy[:, 1], marker="o", mfc="none", mec="red", ms=12, mew=1.5,
+                ls="none", zorder=7, label="violation (worst place)")
     ax.set_title(f"Top view of {scenario.name}: route, paths and formation snapshots")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     return fig
@@ -443,7 +477,8 @@ def write_figures(folder: str | os.PathLike, scenario: Any, desired: Any, tracke
     desired, tracked
         The desired motion and the tracked motion (or ``None``).
     report
-        Unused for now beyond the titles; kept so figures can show the verdict.
+        The ``report.json`` content (or ``None``): an unverified plan is titled so, and the
+        verifier's violations and narrowest place are marked.
 
     Returns
     -------
@@ -456,8 +491,8 @@ def write_figures(folder: str | os.PathLike, scenario: Any, desired: Any, tracke
         "positions.png": lambda: plot_positions(team, desired, tracked),
         "jacobian.png": lambda: plot_jacobian(team, desired),
         "eigenvalues.png": lambda: plot_eigenvalues(team, desired, tracked),
-        "top_view.png": lambda: plot_top_view(scenario, desired, tracked),
-        "safety.png": lambda: plot_safety(scenario, desired, tracked),
+        "top_view.png": lambda: plot_top_view(scenario, desired, tracked, report=report),
+        "safety.png": lambda: plot_safety(scenario, desired, tracked, report=report),
     }
     written = []
     for name, make in figures.items():

@@ -278,3 +278,39 @@ def test_negative_coordinates_are_values_not_options():
     assert cli._attach_negative_values(["--waypoints", "-1,0;2,0", "--quiet"]) == [
         "--waypoints=-1,0;2,0", "--quiet"]
     assert cli.parse_points("-1,0; 2,-0.5") == [(-1.0, 0.0), (2.0, -0.5)]
+
+
+_GAP_SCENE = """\
+name: too-narrow
+bounds: {{min: [-2.6, -4.0, 0.0], max: [14.6, 4.0, 3.0]}}
+obstacles:
+  - {{type: box, center: [6.0, {lo}, 1.5], size: [1.0, {size}, 3.0]}}
+  - {{type: box, center: [6.0, {hi}, 1.5], size: [1.0, 4.2, 3.0]}}
+quadruped:
+  waypoints: [[0.0, 0.0], [12.0, 0.0]]
+  speed: 0.3
+"""
+
+
+def test_gap_below_the_team_limit_exits_3_naming_the_gap(tmp_path):
+    """A 1.30 m gap (walls 4.2 m long centred 2.75 m off the line) against the 1.46 m bound."""
+    pytest.importorskip("planner.nlp")
+    scene = tmp_path / "gap.yaml"
+    scene.write_text(_GAP_SCENE.format(lo=-2.75, hi=2.75, size=4.2))
+    out = tmp_path / "plan"
+    assert cli.main([str(scene), "--planner", "nlp", "--out", str(out), "--quiet"]) == 3
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "infeasible" and report["planner"] == "nlp"
+    assert "x = 6.00 m" in report["reason"] and "1.30 m wide" in report["reason"]
+    assert "1.46 m" in report["reason"]
+    assert sorted(p.name for p in out.iterdir()) == ["report.json"]
+
+
+def test_bad_scene_field_exits_2_naming_file_and_field(tmp_path, capsys):
+    scene = tmp_path / "gap.yaml"
+    scene.write_text(_GAP_SCENE.format(lo=-2.75, hi=2.75, size="-4.2"))
+    out = tmp_path / "plan"
+    assert cli.main([str(scene), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "gap.yaml: obstacles[0].size" in err and len(err.splitlines()) == 1
+    assert not out.exists()
