@@ -466,3 +466,27 @@ def test_a_model_without_disturbance_input_flies_calm_air_only():
     np.testing.assert_allclose(calm.positions, ref.positions, atol=1e-9)
     with pytest.raises(ConfigError, match="track.model: _NoWindModel.step"):
         track(des, team, "px4", Dist(wind_mps2=(0.1, 0.0, 0.0)), model=_NoWindModel())
+
+
+def test_px4_small_step_matches_the_linear_closed_loop():
+    # Below the limits the cascade is linear: with e = Kp (r - p) - v the acceleration solves
+    # a = Kv e + I - Kd a, and I' = Ki e. Compare with the exact solution of that system.
+    import scipy.linalg
+
+    g = PX4Gains()
+    kp, kv, ki, kd = g.mpc_xy_p, g.mpc_xy_vel_p_acc, g.mpc_xy_vel_i_acc, g.mpc_xy_vel_d_acc
+    A = np.array([[0.0, 1.0, 0.0],
+                  [-kv * kp / (1 + kd), -kv / (1 + kd), 1.0 / (1 + kd)],
+                  [-ki * kp, -ki, 0.0]])
+    r, dt, steps = 0.1, 0.01, 1000
+    b = np.array([0.0, kv * kp / (1 + kd), ki * kp]) * r
+    E = scipy.linalg.expm(np.block([[A, b[:, None]], [np.zeros((1, 4))]]) * dt)
+    x, linear = np.zeros(3), []
+    for _ in range(steps):
+        x = E[:3, :3] @ x + E[:3, 3]
+        linear.append(x[0])
+    P, V, _ = _fly_step(PX4Cascade(), [r, 0.0, 0.0], seconds=steps * dt)
+    assert np.max(np.abs(V[:, 0])) < 0.5                 # never near a limit
+    np.testing.assert_allclose(P[:, 0], linear, atol=1e-3 * r * 10)
+    # PX4's default gains overshoot a small step by about 11 %
+    assert P[:, 0].max() / r - 1.0 == pytest.approx(max(linear) / r - 1.0, abs=0.01)
