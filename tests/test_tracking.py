@@ -487,6 +487,6 @@ def test_px4_small_step_matches_the_linear_closed_loop():
         linear.append(x[0])
     P, V, _ = _fly_step(PX4Cascade(), [r, 0.0, 0.0], seconds=steps * dt)
     assert np.max(np.abs(V[:, 0])) < 0.5                 # never near a limit
-    np.testing.assert_allclose(P[:, 0], linear, atol=1e-3 * r * 10)
+    np.testing.assert_allclose(P[:, 0], linear, atol=0.01 * r)   # 1 % of the step
     # PX4's default gains overshoot a small step by about 11 %
     assert P[:, 0].max() / r - 1.0 == pytest.approx(max(linear) / r - 1.0, abs=0.01)
