@@ -108,7 +108,7 @@ def run(repeats: int = 5, queries: int = 2000) -> dict[str, Any]:
     from planner.formation import Team
 
     t = time.perf_counter()
-    route = plan_route(scene, (2.0, 7.5), (28.5, 9.0), Team())
+    route = plan_route(scene, (2.0, 7.5), (27.5, 9.0), Team())
     route_s = time.perf_counter() - t
     return {
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),

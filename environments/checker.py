@@ -4,9 +4,10 @@
 is sound). It checks that the dog's route is collision-free for the dog (a sphere of ``r_dog``
 at :data:`environments.routes.DOG_HEIGHT`, swept between samples at most
 :data:`ROUTE_STEP` metres apart, with FCL), that the route stays in the flight volume, and that
-the team's reference formation at the start is clear of obstacles (by ``r_drone +
-clearance``) and inside the flight volume, unless the scenario's metadata says it starts in
-collision (``start_in_collision: True``).
+the team's reference formation at the start and at the end of the route is clear of
+obstacles (by ``r_drone + clearance``) and inside the flight volume, unless the scenario's
+metadata says it starts (``start_in_collision: True``) or ends (``end_in_collision: True``)
+in collision.
 """
 
 from __future__ import annotations
@@ -102,19 +103,24 @@ def check_scene(scenario: Any) -> list[str]:
             k = int(np.argmax(out))
             problems.append(f"{name}: the dog's route leaves the flight volume at "
                             f"({dog.position[k, 0]:.2f}, {dog.position[k, 1]:.2f})")
-    motion = _reference_motion(scenario, np.array([0.0]))
-    p0 = motion.positions[0]  # (N, 3)
-    acknowledged = bool(scenario.metadata.get("start_in_collision", False))
-    if not world.is_empty and not acknowledged:
-        d = world.distance(p0, team.r_drone).distance
-        bad = np.nonzero(d < team.clearance)[0]
-        for i in bad:
-            problems.append(f"{name}: in the reference formation at t = 0, drone q{i + 1} at "
-                            f"({p0[i, 0]:.2f}, {p0[i, 1]:.2f}, {p0[i, 2]:.2f}) is {d[i]:.3f} m "
-                            f"from an obstacle (needs clearance {team.clearance} m)")
-    if scene.bounds is not None and not acknowledged:
-        inside = scene.bounds.margin(p0) >= team.r_drone
-        for i in np.nonzero(~inside)[0]:
-            problems.append(f"{name}: in the reference formation at t = 0, drone q{i + 1} is "
-                            "outside the flight volume (or within r_drone of its boundary)")
+    acknowledged = {"start": bool(scenario.metadata.get("start_in_collision", False)),
+                    "end": bool(scenario.metadata.get("end_in_collision", False))}
+    motion = _reference_motion(scenario, np.array([0.0, duration]))
+    for k, (when, t_at) in enumerate((("start", 0.0), ("end", duration))):
+        if acknowledged[when]:
+            continue
+        p0 = motion.positions[k]  # (N, 3)
+        if not world.is_empty:
+            d = world.distance(p0, team.r_drone).distance
+            for i in np.nonzero(d < team.clearance)[0]:
+                problems.append(f"{name}: in the reference formation at the {when} "
+                                f"(t = {t_at:.1f} s), drone q{i + 1} at ({p0[i, 0]:.2f}, "
+                                f"{p0[i, 1]:.2f}, {p0[i, 2]:.2f}) is {d[i]:.3f} m from an "
+                                f"obstacle (needs clearance {team.clearance} m)")
+        if scene.bounds is not None:
+            inside = scene.bounds.margin(p0) >= team.r_drone
+            for i in np.nonzero(~inside)[0]:
+                problems.append(f"{name}: in the reference formation at the {when} "
+                                f"(t = {t_at:.1f} s), drone q{i + 1} is outside the flight "
+                                "volume (or within r_drone of its boundary)")
     return problems

@@ -16,8 +16,8 @@ import numpy as np
 from planner.errors import ConfigError, SceneError
 
 __all__ = ["DogState", "DogTrajectory", "StraightRoute", "WaypointRoute", "CsvRoute",
-           "PlannedRoute", "plan_route", "team_min_width", "DEFAULT_CORNER_RADIUS",
-           "DOG_HEIGHT"]
+           "PlannedRoute", "plan_route", "team_min_width", "team_turn_radius",
+           "DEFAULT_CORNER_RADIUS", "DOG_HEIGHT"]
 
 #: Default radius of the arcs that round a waypoint route's corners, m.
 DEFAULT_CORNER_RADIUS = 0.5
@@ -407,6 +407,22 @@ class CsvRoute:
 # ----------------------------------------------------------------------------------------------
 # planned routes
 # ----------------------------------------------------------------------------------------------
+def team_turn_radius(team: Any, speed: float, margin: float = 1.2) -> float:
+    """Smallest corner radius at which the team keeps to its speed limit, m.
+
+    While the dog turns at ``w = speed / R`` a drone at distance ``reach`` from it moves at up to
+    ``speed + w reach`` in G; keeping that below ``v_max`` needs
+    ``R >= speed reach / (v_max - speed)`` (``reach = max(l1_0, l0)``), times ``margin``.
+    At least :data:`DEFAULT_CORNER_RADIUS`; infinite when the dog alone is as fast as the
+    drones may fly.
+    """
+    reach = max(float(team.l1_0), float(team.l0))
+    spare = float(team.v_max) - float(speed)
+    if spare <= 0.0:
+        return math.inf
+    return max(DEFAULT_CORNER_RADIUS, margin * float(speed) * reach / spare)
+
+
 def team_min_width(team: Any) -> float:
     """A simple estimate of the narrowest gap the team can pass with the dog centred, m.
 
@@ -436,6 +452,9 @@ class PlannedRoute:
         The width the team needs, m.
     dog_clearance
         Smallest distance from the dog's path to an obstacle at the dog's height, m.
+    max_heading_rate
+        Largest ``|theta0'|`` of the route, rad/s (corners tighter than
+        :func:`team_turn_radius` push the drones past ``v_max``).
     """
 
     route: WaypointRoute
@@ -444,6 +463,7 @@ class PlannedRoute:
     narrowest_location: tuple[float, float]
     min_width: float
     dog_clearance: float
+    max_heading_rate: float = 0.0
 
     @property
     def passable(self) -> bool:
@@ -491,7 +511,7 @@ def _grid_graph(cost: np.ndarray, free: np.ndarray, res: float) -> Any:
 
 
 def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: float = 0.3,
-               corner_radius: float = DEFAULT_CORNER_RADIUS, min_width: float | None = None,
+               corner_radius: float | None = None, min_width: float | None = None,
                resolution: float | None = None,
                region: tuple[float, float, float, float] | None = None,
                narrow_penalty: float = 50.0, width_preference: float = 2.0,
@@ -522,7 +542,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     speed
         Dog speed, m/s.
     corner_radius
-        Largest corner radius, m.
+        Largest corner radius, m; None: :func:`team_turn_radius` (corners the team can fly
+        round within ``v_max``).
     min_width
         Passage width the team needs, m; default :func:`team_min_width`.
     resolution
@@ -662,7 +683,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
             wp = np.delete(wp, k, axis=0)
         else:
             k += 1
-    radius = float(corner_radius)
+    radius = team_turn_radius(team, speed) if corner_radius is None else float(corner_radius)
+    radius = min(radius, 1e3)
     for _ in range(6):
         route = WaypointRoute(wp, speed=speed, corner_radius=radius)
         tt = np.linspace(0.0, route.duration, max(2, int(route.length / (0.25 * res)) + 1))
@@ -674,9 +696,11 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     along = team_field(pts)
     k = int(np.argmin(along))
     narrow = float("inf") if along[k] >= 0.5 * FAR else 2.0 * float(along[k])
+    rate = float(np.max(np.abs(route.sample(tt).heading_rate)))
     planned = PlannedRoute(route=route, waypoints=wp, narrowest_width=narrow,
                            narrowest_location=(float(pts[k, 0]), float(pts[k, 1])),
-                           min_width=need, dog_clearance=float(np.min(clear)))
+                           min_width=need, dog_clearance=float(np.min(clear)),
+                           max_heading_rate=rate)
     if require_passable and not planned.passable:
         x, y = planned.narrowest_location
         raise InfeasibleError(f"every route from {start.tolist()} to {goal.tolist()} passes a "

@@ -388,8 +388,15 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
     speed = _finite_number(speed, file=file, field=f"{field}.speed")
     if speed <= 0.0:
         raise SceneError(f"must be > 0 m/s, got {speed!r}", file=file, field=f"{field}.speed")
-    corner = _finite_number(spec.get("corner_radius", routes.DEFAULT_CORNER_RADIUS), file=file,
-                            field=f"{field}.corner_radius")
+    corner = spec.get("corner_radius")
+    if corner is None:
+        # Corners the team can fly round within its speed limit.
+        corner = routes.team_turn_radius(team, speed)
+        if not math.isfinite(corner):
+            raise SceneError(f"the dog's speed {speed} m/s leaves the drones (v_max "
+                             f"{team.v_max} m/s) no margin to follow it", file=file,
+                             field=f"{field}.speed")
+    corner = _finite_number(corner, file=file, field=f"{field}.corner_radius")
     if corner < 0.0:
         raise SceneError(f"must be >= 0 m, got {corner!r}", file=file,
                          field=f"{field}.corner_radius")

@@ -16,6 +16,7 @@ from environments.routes import (
     WaypointRoute,
     plan_route,
     team_min_width,
+    team_turn_radius,
 )
 from environments.scene import Scene, load
 from planner.errors import ConfigError, InfeasibleError, SceneError
@@ -133,7 +134,7 @@ def test_planned_route_through_depot_is_clear_for_the_dog_and_smooth():
     assert np.abs(np.diff(s.heading)).max() <= np.abs(s.heading_rate).max() * dt + 1e-9
     assert np.abs(s.heading_rate).max() <= 0.3 / 0.2  # no corner tighter than 0.2 m
     np.testing.assert_allclose(s.position[0], [2.0, 7.5])
-    np.testing.assert_allclose(s.position[-1], [28.5, 9.0], atol=1e-9)
+    np.testing.assert_allclose(s.position[-1], [27.5, 9.0], atol=1e-9)
 
 
 def test_planner_prefers_the_wide_corridor():
@@ -181,3 +182,14 @@ def test_unbounded_scene_plans_round_an_obstacle():
     assert scene.world.path_clearance(pts, 0.25).min() >= 0.0
     # The team's reference shape (2.87 m wide) fits beside the box on the chosen side.
     assert pr.passable and pr.narrowest_width >= 2.0
+
+
+def test_turn_radius_keeps_the_team_within_its_speed_limit():
+    team = Team()
+    R = team_turn_radius(team, 0.3)
+    assert R == pytest.approx(1.2 * 0.3 * 1.25 / 0.7)
+    assert team_turn_radius(team, 1.0) == math.inf
+    sc = load(SCENES_DIR / "tb3_sandbox.yaml")
+    # The planned corners are no tighter: the drones' speed stays below v_max on them.
+    assert sc.route.max_heading_rate <= 0.3 / R + 1e-9
+    assert 0.3 + sc.route.max_heading_rate * 1.25 < team.v_max

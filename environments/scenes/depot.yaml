@@ -6,5 +6,5 @@ obstacles:
   - {type: occupancy_grid, file: maps/depot.yaml, height: 2.5, unknown: occupied}
 quadruped:
   start: [2.0, 7.5]
-  goal: [28.5, 9.0]
+  goal: [27.5, 9.0]
   speed: 0.3
