@@ -18,6 +18,7 @@ of the dog's line): a passage is a stretch of the route where the reference shap
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -66,6 +67,10 @@ class BaselineSettings:
     wall_margin_m
         Kept free between a drone's clearance sphere and the walls when the fixed-theta shape is
         sized, m (room for tracking error; the paper's method tuned by a careful user).
+    shape_margin_m
+        Kept inside the shape constraints when the fixed-theta shape is chosen, m (>= 0):
+        ``r_dog`` and ``d_sep`` grow by it and ``lambda_min`` by ``shape_margin_m / l0``, so
+        tracking error does not push the flown shape over a bound.
     blend_safety
         Factor on the shortest blend the drones' limits allow (>= 1).
     """
@@ -73,10 +78,12 @@ class BaselineSettings:
     spacing_m: float = 0.05
     along_margin_m: float = 0.2
     wall_margin_m: float = 0.03
+    shape_margin_m: float = 0.02
     blend_safety: float = 1.25
 
     def __post_init__(self) -> None:
-        for name in ("spacing_m", "along_margin_m", "wall_margin_m", "blend_safety"):
+        for name in ("spacing_m", "along_margin_m", "wall_margin_m", "shape_margin_m",
+                     "blend_safety"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ConfigError(f"expected a finite number, got {v!r}",
@@ -84,7 +91,7 @@ class BaselineSettings:
         if self.spacing_m <= 0.0:
             raise ConfigError(f"must be > 0 m, got {self.spacing_m!r}",
                               field="baseline.spacing_m")
-        for name in ("along_margin_m", "wall_margin_m"):
+        for name in ("along_margin_m", "wall_margin_m", "shape_margin_m"):
             if getattr(self, name) < 0.0:
                 raise ConfigError(f"must be >= 0 m, got {getattr(self, name)!r}",
                                   field=f"baseline.{name}")
@@ -315,22 +322,26 @@ def best_fixed_theta_schedule(scenario: Any, settings: BaselineSettings | None =
                               profile: WidthProfile | None = None) -> PhaseSchedule:
     """The paper's method at its best: thetas fixed, the largest fitting ``l2, l3``, short blends.
 
-    For each passage the held shape is the admissible one with the thetas at their reference
-    values and the largest ``l2 + l3`` whose drones stay ``r_drone + clearance +
-    wall_margin_m`` from the walls on each side of the dog's line (so an off-centre dog gets an
-    asymmetric shape). When no such shape exists the narrowest fixed-theta shape is held (it
-    will not pass verification; the schedule is still returned). Blends last as long as
+    For each passage the held shape is the admissible one (with ``shape_margin_m`` inside
+    every shape constraint) with the thetas at their reference values and the largest
+    ``l2 + l3`` whose drones stay ``r_drone + clearance + wall_margin_m`` from the walls on
+    each side of the dog's line (so an off-centre dog gets an asymmetric shape). When no
+    such shape exists the narrowest fixed-theta shape is held (it will not pass
+    verification; the schedule is still returned). Blends last as long as
     :func:`minimum_blend_duration` requires with ``blend_safety``.
     """
     settings = settings or BaselineSettings()
     team = scenario.team
     wm = settings.wall_margin_m
+    sm = settings.shape_margin_m
+    tight = dataclasses.replace(team, r_dog=team.r_dog + sm, d_sep=team.d_sep + sm,
+                                lambda_min=team.lambda_min + sm / team.l0) if sm else team
 
     def shape_for(left: float, right: float) -> np.ndarray:
-        d = widest_fitting_design(team, left - wm, right - wm, fixed_theta=True)
+        d = widest_fitting_design(tight, left - wm, right - wm, fixed_theta=True)
         if d is None:
             # nothing fits: the fixed-theta shape that needs the least width at this offset
-            d = fixed_theta_width(team, offset=0.5 * (right - left)).design
+            d = fixed_theta_width(tight, offset=0.5 * (right - left)).design
         return d
 
     windows = hold_windows(scenario, shape_for, settings, profile)

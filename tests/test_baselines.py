@@ -123,8 +123,13 @@ def test_fixed_theta_blends_respect_drone_limits():
 
 def test_fixed_theta_falls_back_to_the_narrowest_shape_when_nothing_fits():
     sc = _scenario((6.0, 0.4, 1.4, 0.0))
-    target = best_fixed_theta_schedule(sc).phases[0].targets
+    exact = BaselineSettings(shape_margin_m=0.0)
+    target = best_fixed_theta_schedule(sc, exact).phases[0].targets
+    # enclosure-bound: l = 2 r_dog
     assert (target["l2"], target["l3"]) == pytest.approx((0.5, 0.5), abs=1e-5)
+    # with a shape margin the enclosure bound moves to l = 2 (r_dog + margin)
+    target = best_fixed_theta_schedule(sc, BaselineSettings(shape_margin_m=0.02)).phases[0].targets
+    assert (target["l2"], target["l3"]) == pytest.approx((0.54, 0.54), abs=1e-5)
 
 
 def test_minimum_blend_duration_radial_move_is_analytic():
@@ -143,6 +148,7 @@ def test_minimum_blend_duration_radial_move_is_analytic():
 @pytest.mark.parametrize("kwargs, match", [
     ({"spacing_m": 0.0}, "baseline.spacing_m"),
     ({"wall_margin_m": -0.1}, "baseline.wall_margin_m"),
+    ({"shape_margin_m": -0.1}, "baseline.shape_margin_m"),
     ({"blend_safety": 0.5}, "baseline.blend_safety"),
     ({"along_margin_m": float("nan")}, "finite"),
 ])

@@ -1,0 +1,668 @@
+"""The benchmark suite: every planner on every case, verified on the tracked trajectory.
+
+One *job* is one planner on one case: build the scenario from the registry, plan (repeated
+``repeats`` times for the solve time), sample the desired trajectory, fly it with the
+simulated tracker, and verify desired and tracked motion densely (FCL clearance, separation,
+lambda2, enclosure, geofence, limits). A job succeeds only when that verification passes:
+
+* ``ok``: verified on the desired and the tracked trajectory;
+* ``unsafe``: the planner reported success, the suite's verification found a violation;
+* ``rejected``: a baseline schedule (which claims nothing) failed verification;
+* ``infeasible`` / ``failed``: the planner returned no plan, or said its plan failed;
+* ``timeout``: the job ran out of its wall-time budget;
+* ``error``: the job raised (a bug; the message is kept);
+* ``unavailable``: the planner is not part of this build; neither a success nor a failure.
+
+Jobs are independent, so they run in parallel: on local processes by default
+(:class:`concurrent.futures.ProcessPoolExecutor`; each job in a child process that is killed at
+its timeout), or on a Dask cluster given its scheduler address (jobs then run in the worker
+processes without a hard timeout; the planners' own budgets apply).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import dataclasses
+import importlib.util
+import json
+import math
+import multiprocessing as mp
+import os
+import statistics
+import sys
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.families import FAMILY_NAMES, SCALING_FAMILIES, Family, build_families
+from planner.errors import ConfigError
+
+__all__ = [
+    "PLANNER_KEYS",
+    "SuiteConfig",
+    "planner_availability",
+    "make_jobs",
+    "run_job",
+    "run_job_guarded",
+    "execute",
+    "aggregate",
+    "write_results",
+    "summary_table",
+    "run_suite",
+]
+
+#: Planner keys in ``results.json``, in report order.
+PLANNER_KEYS: tuple[str, ...] = ("paper", "fixed-theta", "nlp", "mpc", "ompl")
+
+#: The fixed-theta baseline "tuned by hand": ``(wall_margin_m, shape_margin_m)`` tried in
+#: order, the first whose flight verifies is kept (the trials' time is ``tuning_time_s``).
+FIXED_THETA_TUNING: tuple[tuple[float, float], ...] = ((0.01, 0.0), (0.03, 0.02), (0.06, 0.05))
+
+#: Per-run fields written to the CSV files, in column order.
+RUN_FIELDS: tuple[str, ...] = (
+    "family", "case_id", "planner", "scenario", "width_m", "offset_m", "x_value", "status",
+    "success", "planner_claimed_success", "verified_desired", "verified_tracked",
+    "min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
+    "max_tracking_error_m", "deformation_effort", "solve_time_s", "track_time_s",
+    "verify_time_s", "wall_time_s", "planner_reported_solve_s", "tuning_time_s",
+    "n_violations", "reason",
+)
+
+
+@dataclass(frozen=True)
+class SuiteConfig:
+    """What to run and how.
+
+    Attributes
+    ----------
+    quick
+        CI-sized sweeps (see :mod:`benchmarks.families`).
+    out
+        Output folder (created), for ``results.json``, CSVs, PNGs and per-job logs.
+    workers
+        Local worker processes (>= 1); ignored with ``dask``.
+    dask
+        Address of an existing Dask scheduler (``tcp://host:port``), or ``None``.
+    planners
+        Planner keys to run (subset of :data:`PLANNER_KEYS`).
+    families
+        Family names to run (default all).
+    max_cases
+        Keep only the first ``max_cases`` cases of each family (``None``: all).
+    repeats
+        Plans per job for the solve-time median (>= 1; the first plan is the one flown).
+    ompl_budget_s
+        Time budget of one OMPL query, s.
+    job_timeout_s
+        Wall time one job may take before it is killed and counted as ``timeout``, s
+        (local processes only).
+    tracker
+        ``px4`` or ``mpc`` (the simulated drones' controller).
+    seed
+        Seed of the tracker's disturbances and of OMPL.
+    """
+
+    quick: bool = False
+    out: str = "bench-out"
+    workers: int = 2
+    dask: str | None = None
+    planners: tuple[str, ...] = PLANNER_KEYS
+    families: tuple[str, ...] | None = None
+    max_cases: int | None = None
+    repeats: int = 1
+    ompl_budget_s: float = 5.0
+    job_timeout_s: float = 300.0
+    tracker: str = "px4"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        def integer(name: str, lo: int) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ConfigError(f"expected an integer >= {lo}, got {v!r}", field=f"--{name}")
+
+        integer("workers", 1)
+        integer("repeats", 1)
+        integer("seed", 0)
+        if self.max_cases is not None:
+            integer("max_cases", 1)
+        for name in ("ompl_budget_s", "job_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v <= 0.0:
+                raise ConfigError(f"expected a positive number of seconds, got {v!r}",
+                                  field=f"--{name.replace('_', '-')}")
+        object.__setattr__(self, "planners", tuple(self.planners))
+        if any(p not in PLANNER_KEYS for p in self.planners):
+            bad = next(p for p in self.planners if p not in PLANNER_KEYS)
+            raise ConfigError(f"unknown planner '{bad}', expected some of "
+                              f"{', '.join(PLANNER_KEYS)}", field="--planners")
+        # report order, whatever order they were asked in
+        object.__setattr__(self, "planners", tuple(p for p in PLANNER_KEYS
+                                                   if p in self.planners))
+        for p in self.planners:
+            if p not in PLANNER_KEYS:
+                raise ConfigError(f"unknown planner '{p}', expected some of "
+                                  f"{', '.join(PLANNER_KEYS)}", field="--planners")
+        if not self.planners:
+            raise ConfigError("no planner selected", field="--planners")
+        if self.families is not None:
+            object.__setattr__(self, "families", tuple(self.families))
+            known = FAMILY_NAMES + SCALING_FAMILIES
+            for f in self.families:
+                if f not in known:
+                    raise ConfigError(f"unknown family '{f}', expected some of "
+                                      f"{', '.join(known)}", field="--families")
+        if self.tracker not in ("px4", "mpc"):
+            raise ConfigError(f"unknown tracker '{self.tracker}', expected px4 or mpc",
+                              field="--tracker")
+        if self.dask is not None and not isinstance(self.dask, str):
+            raise ConfigError(f"expected a scheduler address, got {self.dask!r}",
+                              field="--dask")
+
+
+# ----------------------------------------------------------------------------------------------
+# availability
+# ----------------------------------------------------------------------------------------------
+def _module_exists(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def planner_availability(name: str) -> str | None:
+    """``None`` when planner ``name`` can run in this build, else why not (one line)."""
+    if name in ("paper", "fixed-theta"):
+        return None
+    if name == "nlp":
+        missing = [m for m in ("planner.nlp", "planner.problem") if not _module_exists(m)]
+        return f"{', '.join(missing)} not in this build" if missing else None
+    if name == "mpc":
+        return None if _module_exists("planner.mpc") else "planner.mpc not in this build"
+    if name == "ompl":
+        return None if _module_exists("ompl") else "the 'ompl' package is not installed"
+    raise ConfigError(f"unknown planner '{name}'", field="planner")
+
+
+# ----------------------------------------------------------------------------------------------
+# one job
+# ----------------------------------------------------------------------------------------------
+def make_jobs(families: Sequence[Family], config: SuiteConfig) -> list[dict[str, Any]]:
+    """One job dict per (case, planner); picklable, independent of each other."""
+    jobs = []
+    for fam in families:
+        cases = fam.cases if config.max_cases is None else fam.cases[: config.max_cases]
+        for case in cases:
+            for planner in config.planners:
+                jobs.append({
+                    "id": f"{fam.name}/{case.case_id}/{planner}",
+                    "family": fam.name, "case_id": case.case_id, "scenario": case.scenario,
+                    "params": dict(case.params), "width_m": case.width_m,
+                    "offset_m": case.offset_m, "x_value": case.x_value, "planner": planner,
+                    "repeats": config.repeats, "ompl_budget_s": config.ompl_budget_s,
+                    "tracker": config.tracker, "seed": config.seed,
+                })
+    return jobs
+
+
+def _finite_or_none(v: Any) -> float | None:
+    if v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _measured_width(scenario: Any) -> float | None:
+    """Narrowest free width across the route, m (``None`` in free space)."""
+    from planner.limits import route_width_profile
+
+    if scenario.scene is None:
+        return None
+    prof = route_width_profile(scenario.scene, scenario.route, scenario.team)
+    return float(np.min(prof.width))
+
+
+def _plan_once(planner: str, scenario: Any, job: dict[str, Any]) -> Any:
+    from planner.results import PlanResult
+
+    t0 = time.perf_counter()
+    if planner in ("paper", "fixed-theta"):
+        from planner.baselines import (
+            BaselineSettings,
+            best_fixed_theta_schedule,
+            paper_schedule_for,
+        )
+
+        if planner == "paper":
+            schedule = paper_schedule_for(scenario)
+        else:
+            wall, shape = job.get("tuning") or FIXED_THETA_TUNING[0]
+            schedule = best_fixed_theta_schedule(
+                scenario, BaselineSettings(wall_margin_m=wall, shape_margin_m=shape))
+        # A schedule claims nothing: its success is the suite's verification.
+        return PlanResult(success=False, status="ok", planner=planner, plan=schedule,
+                          solve_time_s=time.perf_counter() - t0)
+    if planner == "ompl":
+        from planner import sampling
+
+        settings = sampling.OMPLSettings(time_budget_s=float(job["ompl_budget_s"]),
+                                         seed=int(job["seed"]))
+        return sampling.plan(scenario, settings)
+    from planner import pipeline
+
+    result = pipeline.plan(scenario, planner)
+    if not result.solve_time_s:
+        result = dataclasses.replace(result, solve_time_s=time.perf_counter() - t0)
+    return result
+
+
+def _effort(desired: Any) -> float:
+    """Integral of the squared rates of ``(l2, l3, theta2, theta3)`` over the mission,
+    (m^2 + rad^2) / s."""
+    t = np.asarray(desired.t, float)
+    r = np.asarray(desired.formation.rates, float)[:, :4]
+    y = np.sum(r * r, axis=1)
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def _base_record(job: dict[str, Any]) -> dict[str, Any]:
+    rec = {k: job.get(k) for k in ("family", "case_id", "planner", "scenario", "width_m",
+                                   "offset_m", "x_value")}
+    rec.update({"status": None, "success": False, "planner_claimed_success": None,
+                "verified_desired": None, "verified_tracked": None, "reason": "",
+                "solve_time_s": None, "solve_times_s": [], "planner_reported_solve_s": None,
+                "tuning_time_s": None, "track_time_s": None,
+                "verify_time_s": None, "wall_time_s": None, "n_violations": None,
+                "violations": []})
+    for k in ("min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
+              "max_tracking_error_m", "deformation_effort"):
+        rec[k] = None
+    return rec
+
+
+def _fly(scenario: Any, result: Any, job: dict[str, Any], rec: dict[str, Any],
+         baseline: bool) -> None:
+    """Sample, track and verify one plan; fill the verdict and metrics into ``rec``."""
+    from planner import pipeline
+
+    desired = pipeline.desired_trajectory(scenario, result)
+    t0 = time.perf_counter()
+    tracked = pipeline.track(desired, scenario.team, job["tracker"], seed=int(job["seed"]))
+    t1 = time.perf_counter()
+    report = pipeline.verify(scenario.team, scenario.scene, desired, tracked)
+    t2 = time.perf_counter()
+    viol = list(report.violations)
+    rec.update(
+        track_time_s=t1 - t0, verify_time_s=t2 - t1,
+        verified_desired=not any(v.trajectory == "desired" for v in viol),
+        verified_tracked=not any(v.trajectory == "tracked" for v in viol),
+        min_clearance_m=_finite_or_none(report.min_clearance_m),
+        min_separation_m=_finite_or_none(report.min_separation_m),
+        min_lambda2=_finite_or_none(report.min_lambda2),
+        min_enclosure_margin_m=_finite_or_none(report.min_enclosure_margin_m),
+        max_tracking_error_m=_finite_or_none(report.max_tracking_error_m),
+        deformation_effort=_effort(desired), n_violations=len(viol),
+        violations=[v.message for v in viol[:5]],
+    )
+    ok = bool(report.ok) and not viol
+    rec["success"] = ok
+    if ok:
+        rec["status"] = "ok"
+        rec["reason"] = ""
+    else:
+        rec["status"] = "rejected" if baseline else "unsafe"
+        rec["reason"] = "; ".join(v.message for v in viol[:2]) or "verification failed"
+
+
+def run_job(job: dict[str, Any]) -> dict[str, Any]:
+    """Run one planner on one case and verify the flown result; never raises.
+
+    Returns
+    -------
+    A JSON-serialisable record with the fields of :data:`RUN_FIELDS` plus ``solve_times_s``
+    and the first violations (``violations``).
+    """
+    wall0 = time.perf_counter()
+    rec = _base_record(job)
+    planner = job["planner"]
+    why = planner_availability(planner)
+    if why is not None:
+        rec.update(status="unavailable", reason=why, wall_time_s=0.0)
+        return rec
+    try:
+        from environments.registry import builtin_registry
+
+        scenario = builtin_registry().make(job["scenario"], **job["params"])
+        if rec["width_m"] is None:
+            rec["width_m"] = _measured_width(scenario)
+            if rec["x_value"] is None:
+                rec["x_value"] = rec["width_m"]
+        baseline = planner in ("paper", "fixed-theta")
+        rungs = FIXED_THETA_TUNING if planner == "fixed-theta" else (None,)
+        tuning_s = 0.0
+        for k, rung in enumerate(rungs):
+            job_k = dict(job, tuning=rung)
+            results, walls = [], []
+            for _ in range(int(job["repeats"])):
+                # Solve time is the wall time of the whole planning call (problem
+                # construction, solve, the planner's own checks): what a user waits for, the
+                # same for every planner. The planner's own figure is kept beside it.
+                t_plan = time.perf_counter()
+                results.append(_plan_once(planner, scenario, job_k))
+                walls.append(time.perf_counter() - t_plan)
+            result = results[0]
+            rec["solve_times_s"] = walls
+            rec["solve_time_s"] = float(statistics.median(walls))
+            rec["planner_reported_solve_s"] = float(statistics.median(
+                [float(r.solve_time_s) for r in results]))
+            rec["planner_claimed_success"] = None if baseline else bool(result.success)
+            if result.plan is None or (not baseline and not result.success):
+                rec["status"] = result.status if result.status in ("infeasible", "failed") \
+                    else "failed"
+                rec["reason"] = (result.reason
+                                 or f"the {planner} planner returned no verified plan")
+                rec["wall_time_s"] = time.perf_counter() - wall0
+                return rec
+            t_fly = time.perf_counter()
+            _fly(scenario, result, job, rec, baseline)
+            if rung is not None:
+                rec["tuning"] = {"wall_margin_m": rung[0], "shape_margin_m": rung[1],
+                                 "trials": k + 1}
+            if rec["success"] or k == len(rungs) - 1:
+                break
+            # A failed trial is part of tuning the baseline by hand: it costs a flight.
+            tuning_s += walls[0] + (time.perf_counter() - t_fly)
+        rec["tuning_time_s"] = tuning_s
+    except Exception as exc:  # noqa: BLE001 - a job's crash is a result, recorded with its cause
+        rec["status"] = "error"
+        rec["success"] = False
+        rec["reason"] = f"{type(exc).__name__}: {exc}".replace("\n", " ")[:500]
+        rec["traceback"] = traceback.format_exc(limit=8)
+    rec["wall_time_s"] = time.perf_counter() - wall0
+    return rec
+
+
+def _child(job: dict[str, Any], conn: Any, log_path: str | None) -> None:
+    if log_path:
+        # Solvers print to the C-level stdout/stderr; keep that in the job's log.
+        fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+    rec = run_job(job)
+    conn.send(rec)
+    conn.close()
+    sys.stdout.flush()
+    # Skip interpreter teardown: some bindings report spurious leaks at exit.
+    os._exit(0)
+
+
+def run_job_guarded(job: dict[str, Any], timeout_s: float = 300.0,
+                    log_dir: str | None = None) -> dict[str, Any]:
+    """:func:`run_job` in a child process that is killed after ``timeout_s`` seconds."""
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    log_path = None
+    if log_dir:
+        log_path = os.path.join(log_dir, job["id"].replace("/", "__") + ".log")
+    proc = ctx.Process(target=_child, args=(job, send, log_path))
+    t0 = time.perf_counter()
+    proc.start()
+    send.close()
+    rec = None
+    if recv.poll(timeout_s):
+        try:
+            rec = recv.recv()
+        except EOFError:
+            rec = None
+    proc.join(timeout=5.0)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+    if rec is None:
+        rec = _base_record(job)
+        elapsed = time.perf_counter() - t0
+        if elapsed >= timeout_s:
+            # The solve time of a stopped job is unknown; its budget is a lower bound.
+            rec.update(status="timeout", reason=f"the job took more than {timeout_s:.0f} s "
+                       "and was stopped", solve_time_s=float(timeout_s), wall_time_s=elapsed)
+        else:
+            rec.update(status="error", reason=f"the job's process died (exit code "
+                       f"{proc.exitcode})", wall_time_s=elapsed)
+    return rec
+
+
+def _expected_cost(job: dict[str, Any]) -> float:
+    return {"nlp": 4.0, "mpc": 3.0, "ompl": 2.0}.get(job["planner"], 1.0)
+
+
+def execute(jobs: Sequence[dict[str, Any]], config: SuiteConfig,
+            progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
+    """Run the jobs in parallel (local processes or Dask) and return their records."""
+    say = progress or (lambda _msg: None)
+    # The costly planners first, so the last jobs to finish are short ones.
+    order = sorted(range(len(jobs)), key=lambda k: -_expected_cost(jobs[k]))
+    ordered = [jobs[k] for k in order]
+    out: list[dict[str, Any]] = []
+    log_dir = os.path.join(config.out, "logs")
+    os.makedirs(log_dir, exist_ok=True)
+
+    def done(rec: dict[str, Any]) -> None:
+        out.append(rec)
+        say(f"[{len(out)}/{len(jobs)}] {rec['family']} {rec['case_id']} {rec['planner']}: "
+            f"{rec['status']}" + (f" ({rec['reason'][:90]})" if rec["status"] not in
+                                   ("ok",) and rec["reason"] else ""))
+
+    if config.dask:
+        from distributed import Client, as_completed
+
+        with Client(config.dask, timeout="30s") as client:
+            futures = client.map(run_job, ordered, pure=False,
+                                 key=[f"bench-{j['id']}-{k}" for k, j in enumerate(ordered)])
+            for fut in as_completed(futures):
+                done(fut.result())
+    elif config.workers == 1:
+        for job in ordered:
+            done(run_job_guarded(job, config.job_timeout_s, log_dir))
+    else:
+        with cf.ProcessPoolExecutor(max_workers=config.workers,
+                                    mp_context=mp.get_context("fork")) as pool:
+            futs = [pool.submit(run_job_guarded, job, config.job_timeout_s, log_dir)
+                    for job in ordered]
+            for fut in cf.as_completed(futs):
+                done(fut.result())
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# aggregation
+# ----------------------------------------------------------------------------------------------
+def family_limits(families: Sequence[Family]) -> dict[str, dict[str, float | None]]:
+    """Physical limit and the two baseline shape widths of each family, m."""
+    from planner.baselines import PAPER_SHAPE
+    from planner.formation import Team
+    from planner.limits import fixed_theta_width, narrowest_passable_width, shape_width
+
+    team = Team()
+    out = {}
+    for fam in families:
+        off = fam.limit_offset_m
+        if off is None:
+            out[fam.name] = {"limit_m": None, "fixed_theta_m": None, "paper_shape_m": None}
+            continue
+        paper = [PAPER_SHAPE[0], PAPER_SHAPE[1], team.theta2_0, team.theta3_0]
+        out[fam.name] = {"limit_m": narrowest_passable_width(team, off).width_m,
+                         "fixed_theta_m": fixed_theta_width(team, off).width_m,
+                         "paper_shape_m": shape_width(team, paper, off)}
+    return out
+
+
+def _planner_summary(runs: list[dict[str, Any]], limit: float | None) -> dict[str, Any]:
+    counted = [r for r in runs if r["status"] != "unavailable"]
+    summary: dict[str, Any] = {"available": bool(counted) or not runs,
+                               "n_runs": len(counted),
+                               "n_success": sum(1 for r in counted if r["success"]),
+                               "n_unsafe": sum(1 for r in counted if r["status"] == "unsafe"),
+                               "n_timeout": sum(1 for r in counted if r["status"] == "timeout"),
+                               "n_error": sum(1 for r in counted if r["status"] == "error")}
+    if runs and not counted:
+        summary["unavailable_reason"] = runs[0]["reason"]
+    summary["success_rate"] = (summary["n_success"] / len(counted)) if counted else None
+    widths = [r["width_m"] for r in counted if r["success"] and r["width_m"] is not None]
+    summary["narrowest_passed_m"] = min(widths) if widths else None
+    # The narrowest width above which every case was passed (no lucky isolated successes).
+    contiguous = None
+    for r in sorted((r for r in counted if r["width_m"] is not None),
+                    key=lambda r: -r["width_m"]):
+        if not r["success"]:
+            break
+        contiguous = r["width_m"]
+    summary["narrowest_contiguous_m"] = contiguous
+    np_ = summary["narrowest_passed_m"]
+    summary["ratio_to_limit"] = (np_ / limit) if (np_ is not None and limit) else None
+    times = [r["solve_time_s"] for r in counted if r["solve_time_s"] is not None]
+    summary["median_solve_s"] = float(statistics.median(times)) if times else None
+    ok_times = [r["solve_time_s"] for r in counted
+                if r["success"] and r["solve_time_s"] is not None]
+    summary["median_solve_s_success"] = float(statistics.median(ok_times)) if ok_times else None
+    summary["runs"] = sorted(runs, key=lambda r: (-(r["x_value"] or 0.0), r["case_id"]))
+    return summary
+
+
+def aggregate(families: Sequence[Family], runs: Sequence[dict[str, Any]],
+              config: SuiteConfig, *, elapsed_s: float | None = None) -> dict[str, Any]:
+    """The ``results.json`` document."""
+    limits = family_limits(families)
+    out: dict[str, Any] = {"families": {}}
+    for fam in families:
+        entry: dict[str, Any] = {"description": fam.description, "x_label": fam.x_label,
+                                 **limits[fam.name], "planners": {}}
+        for p in config.planners:
+            mine = [r for r in runs if r["family"] == fam.name and r["planner"] == p]
+            entry["planners"][p] = _planner_summary(mine, limits[fam.name]["limit_m"])
+        out["families"][fam.name] = entry
+    out["config"] = {k: v for k, v in dataclasses.asdict(config).items()}
+    out["machine"] = {"cpu_count": os.cpu_count(), "python": sys.version.split()[0]}
+    out["elapsed_s"] = elapsed_s
+    return out
+
+
+def write_results(results: dict[str, Any], out: str | os.PathLike) -> list[Path]:
+    """``results.json`` and one CSV per family in ``out``; returns the paths written."""
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    path = folder / "results.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(results, indent=1, default=_json_default), encoding="utf-8")
+    tmp.replace(path)
+    paths.append(path)
+    for name, fam in results["families"].items():
+        p = folder / f"{name}.csv"
+        with p.open("w", newline="", encoding="utf-8") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(RUN_FIELDS), extrasaction="ignore")
+            w.writeheader()
+            for planner in fam["planners"].values():
+                for r in planner["runs"]:
+                    w.writerow({k: r.get(k) for k in RUN_FIELDS})
+        paths.append(p)
+    return paths
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if dataclasses.is_dataclass(o):
+        return {f.name: getattr(o, f.name) for f in dataclasses.fields(o)}
+    return str(o)
+
+
+def _cell(s: dict[str, Any]) -> str:
+    if not s["available"]:
+        return "n/a"
+    if s["n_runs"] == 0:
+        return "-"
+    np_ = s["narrowest_passed_m"]
+    rate = f"{100.0 * s['success_rate']:.0f}%"
+    if np_ is None:
+        return f"none {rate}"
+    ratio = f" ({s['ratio_to_limit']:.2f})" if s["ratio_to_limit"] is not None else ""
+    return f"{np_:.2f}{ratio} {rate}"
+
+
+def summary_table(results: dict[str, Any]) -> str:
+    """Plain-text tables: narrowest passed (ratio to limit) and success rate; solve times."""
+    fams = results["families"]
+    planners = list(next(iter(fams.values()))["planners"]) if fams else []
+    head = ["family", "limit m"] + planners
+    rows = []
+    for name, f in fams.items():
+        lim = f"{f['limit_m']:.3f}" if f.get("limit_m") else "-"
+        rows.append([name, lim] + [_cell(f["planners"][p]) for p in planners])
+    trows = []
+    for name, f in fams.items():
+        cells = []
+        for p in planners:
+            s = f["planners"][p]
+            m = s["median_solve_s"]
+            cells.append("n/a" if not s["available"] else ("-" if m is None else f"{m:.2f}"))
+        trows.append([name] + cells)
+    unsafe = [(name, p, f["planners"][p]["n_unsafe"]) for name, f in fams.items()
+              for p in planners if f["planners"][p]["n_unsafe"]]
+
+    def fmt(header: list[str], body: list[list[str]]) -> str:
+        w = [max(len(str(r[k])) for r in [header] + body) for k in range(len(header))]
+        line = "  ".join(h.ljust(w[k]) for k, h in enumerate(header))
+        sep = "  ".join("-" * w[k] for k in range(len(header)))
+        return "\n".join([line, sep] + ["  ".join(str(c).ljust(w[k]) for k, c in enumerate(r))
+                                        for r in body])
+
+    text = ["Narrowest width passed, m (ratio to the physical limit), and success rate; "
+            "success = verified on the tracked trajectory",
+            fmt(head, rows), "", "Median solve time, s", fmt(["family"] + planners, trows)]
+    if unsafe:
+        text += ["", "Plans the planner called safe that failed the suite's verification: "
+                 + ", ".join(f"{p} on {n} x{k}" for n, p, k in unsafe)]
+    return "\n".join(text)
+
+
+def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None,
+              *, plots: bool = True) -> dict[str, Any]:
+    """Build the families, run every job, write ``results.json``, CSVs and plots."""
+    from planner.formation import Team
+    from planner.limits import narrowest_passable_width
+
+    say = progress or (lambda _msg: None)
+    t0 = time.perf_counter()
+    team = Team()
+    limits = {o: narrowest_passable_width(team, o).width_m for o in (0.0, 0.1, 0.2, 0.3)}
+    families = build_families(config.quick, limits, config.families)
+    jobs = make_jobs(families, config)
+    for p in config.planners:
+        why = planner_availability(p)
+        if why:
+            say(f"planner '{p}' is unavailable ({why}); recorded as such")
+    say(f"{len(jobs)} jobs over {len(families)} families"
+        + (f" on Dask at {config.dask}" if config.dask else f" on {config.workers} processes"))
+    runs = execute(jobs, config, say)
+    results = aggregate(families, runs, config, elapsed_s=time.perf_counter() - t0)
+    write_results(results, config.out)
+    if plots:
+        from benchmarks.plots import write_plots
+
+        write_plots(results, config.out)
+    results["elapsed_s"] = time.perf_counter() - t0
+    write_results(results, config.out)
+    return results
