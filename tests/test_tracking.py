@@ -490,3 +490,25 @@ def test_px4_small_step_matches_the_linear_closed_loop():
     np.testing.assert_allclose(P[:, 0], linear, atol=0.01 * r)   # 1 % of the step
     # PX4's default gains overshoot a small step by about 11 %
     assert P[:, 0].max() / r - 1.0 == pytest.approx(max(linear) / r - 1.0, abs=0.01)
+
+
+def test_mpc_without_active_limits_is_the_finite_horizon_lqr():
+    # Cross-check the QP against the backward Riccati recursion of the same cost
+    ctrl = OSQPTracker(eps=1e-8, max_iter=20000)
+    h, H = ctrl.step_s, ctrl.horizon_steps
+    A = np.array([[1.0, h], [0.0, 1.0]])
+    B = np.array([[0.5 * h * h], [h]])
+    Q = np.diag([ctrl.weight_position, ctrl.weight_velocity])
+    R = np.array([[ctrl.weight_accel]])
+    P = ctrl.terminal_weight * Q
+    for _ in range(H - 1):
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ (A - B @ K)
+    K0 = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    x0 = np.array([[0.05, -0.03, 0.02], [0.02, 0.01, -0.01]])       # (p, v) per axis
+    state = DroneState(x0[0][None], x0[1][None], np.zeros((1, 3)))
+    zeros = np.zeros((1, 1, 3))
+    u = ctrl.command(0.0, state, ReferenceWindow(np.array([0.0]), zeros, zeros, zeros))
+    expected = -(K0 @ x0).ravel()
+    np.testing.assert_allclose(u[0], expected, atol=1e-5)
+    assert np.all(np.abs(u) < 0.5 * ctrl.a_max)                       # limits inactive
