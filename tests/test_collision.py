@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import shapely
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from environments.collision import (
     BoxSolid,
@@ -149,3 +151,35 @@ def test_bad_solids_raise():
         MeshSolid(trimesh.Trimesh(vertices=[[0, 0, 0], [1, 0, 0], [0, 1, 0]], faces=[[0, 1, 2]]))
     with pytest.raises(SceneError, match="zmin < zmax"):
         PrismSolid(shapely.box(0, 0, 1, 1), 1.0, 0.5)
+
+
+def test_swept_distance_matches_dense_point_samples():
+    """Cross-check of the capsule test against exact distances sampled every 0.2 mm."""
+    world = CollisionWorld([BoxSolid((1.0, 0.0, 1.5), (2.0, 1.0, 3.0), 0.3),
+                            CylinderSolid((5.0, 0.5, 1.0), 0.5, 2.0)])
+    rng = np.random.default_rng(5)
+    p0 = rng.uniform([-1.0, -2.0, 0.0], [7.0, 2.5, 3.0], (60, 3))
+    p1 = p0 + rng.normal(size=(60, 3)) * 0.6
+    r = 0.2
+    swept = world.swept_distance(p0, p1, r)
+    for k in range(60):
+        s = np.linspace(0.0, 1.0, int(np.linalg.norm(p1[k] - p0[k]) / 2e-4) + 2)[:, None]
+        pts = p0[k] + s * (p1[k] - p0[k])
+        dense = np.min(np.minimum(box_sdf(pts, (1.0, 0.0, 1.5), (2.0, 1.0, 3.0), 0.3),
+                                  cyl_sdf(pts, (5.0, 0.5, 1.0), 0.5, 2.0))) - r
+        if dense > 0:
+            # GJK on the capsule: measured error below 2e-5 m; sampling adds at most 1e-4 m.
+            assert swept[k] == pytest.approx(dense, abs=1e-4)
+        else:
+            assert swept[k] <= 0.0 and swept[k] == pytest.approx(min(dense, 0.0), abs=5e-3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(cx=st.floats(-3, 3), cy=st.floats(-3, 3), yaw=st.floats(-math.pi, math.pi),
+       sx=st.floats(0.05, 3), sy=st.floats(0.05, 3), sz=st.floats(0.05, 3),
+       px=st.floats(-5, 5), py=st.floats(-5, 5), pz=st.floats(-3, 5), r=st.floats(0, 0.5))
+def test_yawed_boxes_match_analytic_distance(cx, cy, yaw, sx, sy, sz, px, py, pz, r):
+    w = CollisionWorld([BoxSolid((cx, cy, 1.0), (sx, sy, sz), yaw)])
+    p = np.array([[px, py, pz]])
+    exact = box_sdf(p, (cx, cy, 1.0), (sx, sy, sz), yaw) - r
+    assert w.distance(p, r).distance[0] == pytest.approx(exact[0], abs=1e-6)
