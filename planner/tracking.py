@@ -10,6 +10,18 @@ anything with ``reset()`` and ``command(t, state, reference)`` is a :class:`Cont
 (optionally with ``horizon_s``, the preview it needs, and ``period_s``, how often it runs).
 
 Units: SI throughout, positions in the global frame G (ENU, z up).
+
+Example::
+
+    from environments.registry import make
+    from planner.smoothing import desired_trajectory
+    from planner.tracking import Disturbances, track
+    from planner.verification import verify
+
+    sc = make("paper-mixed-v0")
+    desired = desired_trajectory(sc.team, sc.baseline, sc.route)
+    tracked = track(desired, sc.team, "mpc", Disturbances.lab(seed=1))
+    report = verify(sc.team, sc.scene, desired, tracked)
 """
 
 from __future__ import annotations

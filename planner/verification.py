@@ -70,7 +70,8 @@ class Violation:
     trajectory
         ``desired`` or ``tracked``.
     t
-        Time of the worst value, s.
+        Time of the worst value, s (for the swept clearance: the end of the segment nearer to
+        the obstacle; for separation: the exact time of closest approach).
     agents
         Agents involved (``("q2",)``, ``("q1", "q3")``, ``("q2", "q3")`` for ``lambda2``...).
     position
