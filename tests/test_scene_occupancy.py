@@ -153,3 +153,15 @@ def test_truncated_or_bogus_image(tmp_path):
     (tmp_path / "bad.yaml").write_text(textwrap.dedent("image: [\n"))
     with pytest.raises(SceneError, match="invalid YAML"):
         read_map(tmp_path / "bad.yaml")
+
+
+def test_bspline_field_of_a_real_map_stays_within_its_error_bound():
+    from environments.distance_field import signed_distance_2d
+
+    obs = load_occupancy_obstacle(SCENES_DIR / "maps" / "depot.yaml")
+    scene = Scene("depot", obstacles=(obs,))
+    f = scene.distance_field(1.5, region=(13.0, 1.5, 22.0, 8.0), resolution=0.1)
+    p = np.random.default_rng(0).uniform([13.2, 1.7], [21.8, 7.8], (5000, 2))
+    exact = signed_distance_2d(scene.footprint(1.5), p[:, 0], p[:, 1])  # exact, shapely
+    assert np.abs(f(p) - exact).max() <= f.error_bound
+    assert np.abs(f.evaluate(p, "bspline") - exact).max() <= f.error_bound
