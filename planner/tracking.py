@@ -413,6 +413,24 @@ class PX4Cascade:
         self.reset()
 
     @classmethod
+    def from_params(cls, params: Mapping[str, Any], **kwargs: Any) -> PX4Cascade:
+        """From PX4 parameters: the gains plus ``MPC_XY_VEL_MAX`` and ``MPC_ACC_HOR``.
+
+        Example: ``PX4Cascade.from_params({"MPC_XY_P": 1.2, "MPC_XY_VEL_MAX": 1.5})``;
+        parameters not given keep their defaults, unknown ones are rejected.
+        """
+        gains, limits = {}, {}
+        for key, value in params.items():
+            name = str(key).upper()
+            if name == "MPC_XY_VEL_MAX":
+                limits["v_max"] = value
+            elif name == "MPC_ACC_HOR":
+                limits["a_max"] = value
+            else:
+                gains[key] = value
+        return cls(PX4Gains.from_params(gains), **{**limits, **kwargs})
+
+    @classmethod
     def for_team(cls, team: Team, gains: PX4Gains | None = None, **kwargs: Any) -> PX4Cascade:
         """With the team's ``v_max`` (``MPC_XY_VEL_MAX``) and ``a_max`` (``MPC_ACC_HOR``)."""
         return cls(gains, v_max=team.v_max, a_max=team.a_max, **kwargs)

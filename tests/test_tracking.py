@@ -146,6 +146,10 @@ def test_px4_defaults_are_px4s():
         "MPC_Z_VEL_D_ACC": 0.0}
     g = PX4Gains.from_params({"MPC_XY_P": 1.2, "mpc_z_p": 0.8})
     assert (g.mpc_xy_p, g.mpc_z_p, g.mpc_xy_vel_p_acc) == (1.2, 0.8, 1.8)
+    c = PX4Cascade.from_params({"MPC_XY_P": 1.2, "MPC_XY_VEL_MAX": 1.5, "MPC_ACC_HOR": 3.0})
+    assert (c.gains.mpc_xy_p, c.v_max, c.a_max) == (1.2, 1.5, 3.0)
+    with pytest.raises(ConfigError, match="unknown PX4 gain 'MPC_TILTMAX_AIR'"):
+        PX4Cascade.from_params({"MPC_TILTMAX_AIR": 45.0})
 
 
 @pytest.mark.parametrize(("call", "match"), [
