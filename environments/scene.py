@@ -558,6 +558,7 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     from pathlib import Path
 
     from environments.registry import builtin_registry
+    from planner.formation import Team
 
     overrides: dict[str, Any] = {}
     if waypoints is not None:
@@ -574,10 +575,8 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
             raise SceneError("start, goal, waypoints and speed apply to scene files, maps and "
                              "meshes, not to a registered scenario (use its parameters)",
                              field="scenario")
-        kwargs = {}
-        if team:
-            kwargs["team"] = _team_override(team, reg.make(text).team)
-        return reg.make(text, **kwargs)
+        # Registered scenarios are built on the default team (their factories take a team).
+        return reg.make(text, team=_team_override(team, Team())) if team else reg.make(text)
     path = Path(text)
     if not path.exists():
         hint = _did_you_mean(text, reg.names()) if "/" not in text and "." not in text else ""
