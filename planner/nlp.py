@@ -1,0 +1,1187 @@
+"""Transcription of a :class:`planner.problem.PlanningProblem` into a CasADi NLP, and its solve.
+
+Three objects, as in rockit: the *problem* (:mod:`planner.problem`) says what is wanted; a
+:class:`Transcription` turns one problem *structure* (team, knot count, points per interval,
+distance field, limits, weights, solver options) into a CasADi ``nlpsol`` built once and reused;
+the :class:`NLPPlanner` fills the parameters of a concrete problem (the dog's route sampled at the
+constraint points, the reference shape, the clearance each point needs, the flight volume),
+solves, verifies the smoothed plan densely and returns a :class:`planner.results.PlanResult`.
+
+The transcription. Decision variables are the design variables, their rates and accelerations at
+``K`` knots. Between knots the formation follows the quintic Hermite segment fixed by those six
+end conditions, which is exactly what :class:`planner.smoothing.SmoothedPlan` flies, so every
+constraint imposed at a point inside a segment is imposed on the trajectory that is verified.
+At every point (knots and ``subsamples - 1`` points inside each interval) the NLP imposes the
+bounds on ``l_i``, ``theta3 - theta2 >= theta_gap_min``, the lambda_min polynomials and
+``det Q > 0`` (and the same for ``Q_A`` with interior agents), the enclosure of the dog with
+margin ``r_dog``, separation of the pairs that ``Q`` does not protect, obstacle clearance of every
+drone through the distance field's CasADi interpolant, every drone's horizontal speed and
+acceleration in G (with the dog's own motion and turning), and the flight volume. Points inside
+the intervals bound how far a drone moves between checked points (at most ``v_max h /
+subsamples``), which keeps knots from jumping through thin walls.
+
+The loop. A plan is a success only when :func:`planner.verification.verify_desired` passes on the
+plan sampled every ``verify_dt`` (swept FCL clearance, separation, lambda2, enclosure, limits).
+Where it fails, the clearance (or speed) demanded near the failure is raised and the NLP is solved
+again from the previous solution, without rebuilding it. Before any solve, the narrow places on
+the route are compared with the team's narrowest passable width (:mod:`planner.limits`), so a
+passage the team cannot pass is refused at once, with its place and width.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from planner.errors import ConfigError
+from planner.formation import (
+    Team,
+    affine_jacobian,
+    edge_margins,
+    jacobian_elements,
+    lambda_polynomials,
+    local_kinematics_elements,
+)
+from planner.problem import PlanningProblem
+from planner.results import PlanResult
+
+__all__ = [
+    "NLPOptions",
+    "Transcription",
+    "NLPPlanner",
+    "solve",
+    "hermite_basis",
+    "hermite_jerk_basis",
+    "initial_guess",
+    "dog_parameters",
+]
+
+#: Return statuses of the CasADi solvers that mean "converged".
+_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "SOLVE_SUCCEEDED", "success")
+#: Dog data per constraint point: position (2), cos/sin heading (2), velocity and acceleration
+#: in the dog's frame L (2 + 2), heading rate and its derivative (2).
+_N_DOG = 10
+#: Per-point tunables after the dog data: speed limit (m/s), acceleration limit (m/s^2), extra
+#: enclosure/separation margin (m). Then three numbers per drone for the obstacle model.
+_N_TUNE = 3
+#: Penalty on the clearance slacks, 1/m (per metre of shortfall summed over points): far above
+#: any deformation cost, so slack is only used where no feasible shape exists yet.
+_SLACK_WEIGHT = 1.0e3
+#: Stand-in for "no flight volume": far beyond any indoor scene, m.
+_FAR = 1.0e4
+
+
+@dataclass(frozen=True)
+class NLPOptions:
+    """How the NLP is solved and checked.
+
+    Attributes
+    ----------
+    solver
+        ``ipopt`` (interior point, MUMPS) or ``sqpmethod`` (SQP with the ``osqp`` QP solver).
+    hessian
+        ``exact`` or ``limited-memory`` (L-BFGS; IPOPT only).
+    max_iter
+        Iteration limit per solve.
+    tol
+        Solver tolerance (IPOPT ``tol``; constraint violation accepted at ``10 tol``).
+    max_refinements
+        How many times the NLP is tightened and re-solved where the dense check fails.
+    verify_dt
+        Sampling step of the dense verification, s, in (0, 0.02].
+    verify
+        Check the plan densely before calling it a success. Switching this off is for
+        benchmarks of the bare solve only: an unverified result is never ``success``.
+    precheck
+        Compare the route's passages with the team's narrowest passable width before solving.
+    print_level
+        IPOPT's print level (0 silent).
+    """
+
+    solver: str = "ipopt"
+    hessian: str = "exact"
+    max_iter: int = 500
+    tol: float = 1e-6
+    max_refinements: int = 4
+    verify_dt: float = 0.02
+    verify: bool = True
+    precheck: bool = True
+    print_level: int = 0
+
+    def __post_init__(self) -> None:
+        if self.solver not in ("ipopt", "sqpmethod"):
+            raise ConfigError(f"unknown solver '{self.solver}', expected ipopt or sqpmethod",
+                              field="nlp.solver")
+        if self.hessian not in ("exact", "limited-memory"):
+            raise ConfigError(f"unknown hessian '{self.hessian}', expected exact or "
+                              "limited-memory", field="nlp.hessian")
+        for name in ("max_iter", "max_refinements", "print_level"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ConfigError(f"expected a non-negative integer, got {v!r}",
+                                  field=f"nlp.{name}")
+        if self.max_iter < 1:
+            raise ConfigError(f"must be >= 1, got {self.max_iter!r}", field="nlp.max_iter")
+        for name in ("tol", "verify_dt"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                    or v <= 0.0:
+                raise ConfigError(f"must be a positive number, got {v!r}", field=f"nlp.{name}")
+        if self.verify_dt > 0.02:
+            raise ConfigError(f"must be <= 0.02 s (dense verification), got {self.verify_dt!r}",
+                              field="nlp.verify_dt")
+
+
+# ----------------------------------------------------------------------------------------------
+# the quintic Hermite segment
+# ----------------------------------------------------------------------------------------------
+def hermite_basis(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quintic Hermite basis on ``[0, 1]`` and its first two derivatives in ``tau``.
+
+    A segment of length ``h`` with values ``p``, rates ``v`` and accelerations ``a`` at its two
+    ends is ``x(tau) = B[:, 0] p0 + B[:, 1] h v0 + B[:, 2] h^2 a0 + B[:, 3] p1 + B[:, 4] h v1 +
+    B[:, 5] h^2 a1``; its rate is ``dB/dtau / h`` applied the same way and its acceleration
+    ``d2B/dtau2 / h^2``.
+
+    Parameters
+    ----------
+    tau
+        Shape ``(n,)``.
+
+    Returns
+    -------
+    B, dB, ddB
+        Each shape ``(n, 6)``.
+    """
+    tau = np.atleast_1d(np.asarray(tau, dtype=float))
+    coef = np.array([
+        [1.0, 0.0, 0.0, -10.0, 15.0, -6.0],
+        [0.0, 1.0, 0.0, -6.0, 8.0, -3.0],
+        [0.0, 0.0, 0.5, -1.5, 1.5, -0.5],
+        [0.0, 0.0, 0.0, 10.0, -15.0, 6.0],
+        [0.0, 0.0, 0.0, -4.0, 7.0, -3.0],
+        [0.0, 0.0, 0.0, 0.5, -1.0, 0.5],
+    ])
+    powers = np.arange(6)
+    T = tau[:, None] ** powers[None, :]
+    dT = np.where(powers[None, :] >= 1, powers[None, :] * tau[:, None] ** np.maximum(powers - 1, 0),
+                  0.0)
+    ddT = np.where(powers[None, :] >= 2,
+                   powers * (powers - 1) * tau[:, None] ** np.maximum(powers - 2, 0), 0.0)
+    return T @ coef.T, dT @ coef.T, ddT @ coef.T
+
+
+def hermite_jerk_basis(tau: np.ndarray) -> np.ndarray:
+    """Third derivative in ``tau`` of :func:`hermite_basis`, shape ``(n, 6)``.
+
+    The jerk of a segment is this applied to ``(p0, h v0, h^2 a0, p1, h v1, h^2 a1)``,
+    divided by ``h^3``.
+    """
+    tau = np.atleast_1d(np.asarray(tau, dtype=float))
+    # d3/dtau3 of the basis rows (coefficients of tau^3, tau^4, tau^5 only contribute)
+    c3 = np.array([-10.0, -6.0, -1.5, 10.0, -4.0, 0.5])
+    c4 = np.array([15.0, 8.0, 1.5, -15.0, 7.0, -1.0])
+    c5 = np.array([-6.0, -3.0, -0.5, 6.0, -3.0, 0.5])
+    return (6.0 * c3[None, :] + 24.0 * c4[None, :] * tau[:, None]
+            + 60.0 * c5[None, :] * tau[:, None] ** 2)
+
+
+# ----------------------------------------------------------------------------------------------
+# parameters from the route
+# ----------------------------------------------------------------------------------------------
+def dog_parameters(dog: Any) -> np.ndarray:
+    """The dog's data as the NLP takes it at each point.
+
+    Parameters
+    ----------
+    dog
+        A :class:`environments.routes.DogState` at the constraint points (``T`` samples).
+
+    Returns
+    -------
+    Shape ``(T, 10)``: ``x, y`` (m, G), ``cos theta0, sin theta0``, velocity in L (m/s),
+    acceleration in L (m/s^2), ``theta0'`` (rad/s), ``theta0''`` (rad/s^2).
+    """
+    c, s = np.cos(dog.heading), np.sin(dog.heading)
+    v, a = np.asarray(dog.velocity, float), np.asarray(dog.acceleration, float)
+    vl = np.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], -1)
+    al = np.stack([c * a[:, 0] + s * a[:, 1], -s * a[:, 0] + c * a[:, 1]], -1)
+    return np.column_stack([dog.position, c, s, vl, al, dog.heading_rate, dog.heading_accel])
+
+
+def _geofence(scene: Any) -> np.ndarray:
+    """``(xmin, ymin, zmin, xmax, ymax, zmax)`` of the flight volume, m (far away if none)."""
+    b = getattr(scene, "bounds", None) if scene is not None else None
+    if b is None:
+        return np.array([-_FAR, -_FAR, -_FAR, _FAR, _FAR, _FAR])
+    lo, hi = b.lower, b.upper
+    return np.r_[np.asarray(lo, float).reshape(3), np.asarray(hi, float).reshape(3)]
+
+
+# ----------------------------------------------------------------------------------------------
+# the transcription of one structure
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Structure:
+    """Everything the CasADi graph depends on; two problems with equal structure share it."""
+
+    team: Team
+    n_knots: int
+    subsamples: int
+    n_design: int
+    limits: Any
+    weights: Any
+    options: NLPOptions
+    warm: bool
+    fence: bool
+
+
+class Transcription:
+    """The NLP of one problem structure, built once and solved many times.
+
+    Decision vector ``x``: first, for each of the ``K`` knots, ``n_d`` design variables, their
+    ``n_d`` rates and ``n_d`` accelerations (``n_d`` is 4, or 5 with a free altitude); then the
+    same ``3 n_d`` numbers at every point inside an interval, tied to the knots by the quintic
+    Hermite segment through linear equality constraints (lifting them keeps every nonlinear
+    constraint a function of one point's numbers, so derivatives stay small and cheap).
+
+    Parameters ``p``: the knot spacing ``h`` (s), the reference design (5), the flight volume
+    (6), then per constraint point the dog's data (:func:`dog_parameters`), three tunables (speed
+    limit, m/s; acceleration limit, m/s^2; extra enclosure and separation margin, m) and, per
+    drone, the local model of its obstacle clearance ``c0 + cx x + cy y >= 0`` (m, 1, 1):
+    the signed distance field linearised at the previous iterate, less the required distance.
+    The model is refreshed between solves (sequential convex programming): a distance to a
+    convex obstacle lies above its tangent plane, so the model is conservative where one
+    obstacle is near, and the plan is verified densely against the real geometry anyway.
+
+    Nothing scene-specific is in the graph, so one build serves every scene and route with the
+    same knot count.
+
+    Parameters
+    ----------
+    team, n_knots, subsamples, n_design, limits, weights
+        The structure (see :class:`planner.problem.PlanningProblem`).
+    options
+        Solver options.
+    warm
+        Tune IPOPT for warm starts from a previous primal-dual solution (MPC).
+    fence
+        Whether the graph has the flight volume's walls in x and y (a scene without bounds
+        needs none, and they would only cost time).
+    """
+
+    def __init__(self, team: Team, n_knots: int, subsamples: int, n_design: int, limits: Any,
+                 weights: Any, options: NLPOptions, warm: bool = False,
+                 fence: bool = True) -> None:
+        t_build = time.perf_counter()
+        self.team = team
+        self.fence = bool(fence)
+        self.n_knots = K = int(n_knots)
+        self.subsamples = ns = int(subsamples)
+        self.n_design = nd = int(n_design)
+        self.n_points = P = (K - 1) * ns + 1
+        self.options = options
+        self.limits = limits
+        self.weights = weights
+        self.warm = warm
+        N = team.n_agents
+        self.n_point_par = npp = _N_DOG + _N_TUNE + 3 * N
+        S = P - K
+        m = 3 * nd
+
+        # Slack of each drone's clearance at each point (elastic constraint, L1 penalty): a
+        # start inside an obstacle or a stale obstacle model never makes the NLP infeasible,
+        # and a plan only counts once every slack is zero (see NLPPlanner.scp).
+        x = ca.SX.sym("x", m * (K + S) + P * N)
+        slack = ca.reshape(x[m * (K + S):], N, P)
+        n_par = 1 + 5 + 6 + P * npp
+        p = ca.SX.sym("p", n_par)
+        h = p[0]
+        ref = p[1:6]
+        geo = p[6:12]
+        pts = ca.reshape(p[12:], npp, P)
+        knots = ca.reshape(x[:m * K], m, K)
+        subs = ca.reshape(x[m * K:m * (K + S)], m, S) if S else None
+
+        # which point is which: knot k or sub-point s inside interval k at tau
+        self.point_knot = np.full(P, -1)
+        self.point_sub = np.full(P, -1)
+        self.point_knot[::ns] = np.arange(K)
+        inner = np.setdiff1d(np.arange(P), np.arange(0, P, ns))
+        self.point_sub[inner] = np.arange(S)
+        seg = inner // ns
+        tau = (inner % ns) / ns
+        B, dB, ddB = hermite_basis(tau) if S else (None, None, None)
+
+        q_s, r_s, a_s = ca.SX.sym("q", nd), ca.SX.sym("r", nd), ca.SX.sym("a", nd)
+        pp_s, geo_s, ref_s = ca.SX.sym("pp", npp), ca.SX.sym("geo", 6), ca.SX.sym("ref", 5)
+        sl_s = ca.SX.sym("slack", N)
+        g_expr, self.g_names = self._point_constraints(q_s, r_s, a_s, pp_s, geo_s, sl_s)
+        point_g = ca.Function("point_g", [q_s, r_s, a_s, pp_s, geo_s, sl_s], [g_expr])
+        # The flight volume's walls are imposed at the knots only (its margin is the drone's
+        # radius and the dense check covers the rest); they cost a third of all constraints.
+        fence_on = self.fence
+        self.fence = False
+        g_inner, self.g_names_inner = self._point_constraints(q_s, r_s, a_s, pp_s, geo_s, sl_s)
+        self.fence = fence_on
+        inner_g = ca.Function("inner_g", [q_s, r_s, a_s, pp_s, geo_s, sl_s], [g_inner])
+        stage = ca.Function("stage", [q_s, r_s, a_s, ref_s],
+                            [self._stage_cost(q_s, r_s, a_s, ref_s)])
+
+        eqs: list[ca.SX] = []
+        for j in range(S):
+            k = int(seg[j])
+            c0, c1 = knots[:, k], knots[:, k + 1]
+            q0, r0, a0 = c0[:nd], c0[nd:2 * nd], c0[2 * nd:]
+            q1, r1, a1 = c1[:nd], c1[nd:2 * nd], c1[2 * nd:]
+            qv = (B[j, 0] * q0 + B[j, 1] * h * r0 + B[j, 2] * h * h * a0
+                  + B[j, 3] * q1 + B[j, 4] * h * r1 + B[j, 5] * h * h * a1)
+            rv = (dB[j, 0] * q0 / h + dB[j, 1] * r0 + dB[j, 2] * h * a0
+                  + dB[j, 3] * q1 / h + dB[j, 4] * r1 + dB[j, 5] * h * a1)
+            av = (ddB[j, 0] * q0 / (h * h) + ddB[j, 1] * r0 / h + ddB[j, 2] * a0
+                  + ddB[j, 3] * q1 / (h * h) + ddB[j, 4] * r1 / h + ddB[j, 5] * a1)
+            eqs.append(subs[:, j] - ca.vertcat(qv, rv, av))
+        g_pts: list[ca.SX] = []
+        J = 0.0
+        for i in range(P):
+            col = knots[:, self.point_knot[i]] if self.point_knot[i] >= 0 \
+                else subs[:, self.point_sub[i]]
+            qi, ri, ai = col[:nd], col[nd:2 * nd], col[2 * nd:]
+            fn = point_g if self.point_knot[i] >= 0 else inner_g
+            g_pts.append(fn(qi, ri, ai, pts[:, i], geo, slack[:, i]))
+            wgt = 0.5 if i in (0, P - 1) else 1.0
+            J = J + wgt * (h / ns) * stage(qi, ri, ai, ref)
+        # integral of the squared jerk over every segment (the jerk of a quintic is a
+        # quadratic in tau, so 3-point Gauss quadrature is exact): no wiggles between points
+        gauss = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
+        gw = np.array([5.0, 8.0, 5.0]) / 18.0
+        d3 = hermite_jerk_basis(gauss)
+        q0, r0, a0 = knots[:nd, :-1], knots[nd:2 * nd, :-1], knots[2 * nd:, :-1]
+        q1, r1, a1 = knots[:nd, 1:], knots[nd:2 * nd, 1:], knots[2 * nd:, 1:]
+        for j in range(3):
+            jerk = (d3[j, 0] * q0 / h**3 + d3[j, 1] * r0 / h**2 + d3[j, 2] * a0 / h
+                    + d3[j, 3] * q1 / h**3 + d3[j, 4] * r1 / h**2 + d3[j, 5] * a1 / h)
+            J = J + weights.jerk * gw[j] * h * ca.sumsqr(jerk)
+        J = J + _SLACK_WEIGHT * ca.sum1(ca.vec(slack))
+        self.n_slack = P * N
+        g = ca.vertcat(*(eqs + g_pts))
+        self.n_eq = m * S
+        self.n_g = int(g.shape[0])
+        self.n_x = int(x.shape[0])
+        self.n_p = n_par
+        self.lbg = np.r_[np.zeros(self.n_eq), np.zeros(self.n_g - self.n_eq)]
+        self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.n_g - self.n_eq, np.inf)]
+
+        opts: dict[str, Any] = {"print_time": False}
+        if options.solver == "ipopt":
+            ip = {"print_level": int(options.print_level), "sb": "yes", "tol": options.tol,
+                  "acceptable_tol": 10.0 * options.tol, "constr_viol_tol": 1e-6,
+                  "max_iter": int(options.max_iter), "linear_solver": "mumps",
+                  "mu_strategy": "adaptive"}
+            if options.hessian == "limited-memory":
+                ip["hessian_approximation"] = "limited-memory"
+            if warm:
+                ip.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                           "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-4,
+                           "warm_start_slack_bound_push": 1e-6})
+            opts["ipopt"] = ip
+        else:
+            opts.update({"qpsol": "osqp", "max_iter": int(options.max_iter),
+                         "print_header": False, "print_iteration": False,
+                         "print_status": False, "error_on_fail": False,
+                         "qpsol_options": {"error_on_fail": False,
+                                           "osqp": {"verbose": False, "eps_abs": 1e-6,
+                                                    "eps_rel": 1e-6, "max_iter": 4000,
+                                                    "polishing": True}}})
+            if options.hessian == "limited-memory":
+                opts["hessian_approximation"] = "limited-memory"
+        self.solver = ca.nlpsol("formation_nlp", options.solver,
+                                {"x": x, "p": p, "f": J, "g": g}, opts)
+        self.lbx, self.ubx = self._variable_bounds()
+        self.build_time_s = time.perf_counter() - t_build
+
+    # -- graph pieces --------------------------------------------------------------------------
+    def _point_constraints(self, q: ca.SX, r: ca.SX, a: ca.SX, dog: ca.SX, geo: ca.SX,
+                           slack: ca.SX) -> tuple[ca.SX, list[str]]:
+        """Every constraint at one point in the form ``g >= 0``, scaled to order one."""
+        team, lim = self.team, self.limits
+        nd = self.n_design
+        l2, l3, th2, th3 = q[0], q[1], q[2], q[3]
+        dx, dy, c, s = dog[0], dog[1], dog[2], dog[3]
+        vdx, vdy, adx, ady, om, dom = dog[4], dog[5], dog[6], dog[7], dog[8], dog[9]
+        vmax, amax, mshape = dog[10], dog[11], dog[12]
+        z = q[4] if nd == 5 else team.z_d
+        g: list[Any] = []
+        names: list[str] = []
+
+        def add(expr: Any, name: str) -> None:
+            g.append(expr)
+            names.append(name)
+
+        # bounds on l2, l3 (and z_d) are variable bounds at every point, not constraints
+        add(th3 - th2 - lim.theta_gap_min, "theta_order")
+        lam = team.lambda_min
+        jacs = [jacobian_elements(team, l2, l3, th2, th3)]
+        if team.interior:
+            QA = affine_jacobian(team, l2, l3, th2, th3)
+            jacs.append((QA[0, 0], QA[0, 1], QA[1, 0], QA[1, 1]))
+        for k, qq in enumerate(jacs):
+            g1, g2, g3 = lambda_polynomials(qq[0], qq[1], qq[2], qq[3], lam)
+            tag = "" if k == 0 else "_affine"
+            add(g1 / lam**2, "lambda_trace" + tag)
+            add(g2 / lam**4, "lambda_det" + tag)
+            add(g3 - lim.det_min, "det_q" + tag)
+        kin = local_kinematics_elements(team, [l2, l3, th2, th3], [r[0], r[1], r[2], r[3]],
+                                        [a[0], a[1], a[2], a[3]])
+        p_loc = [(k[0], k[1]) for k in kin]
+        for e, m in enumerate(edge_margins(p_loc[0], p_loc[1], p_loc[2])):
+            add(m - team.r_dog - mshape, f"enclosure_{e}")
+        n = len(kin)
+        for i in range(n):
+            for j in range(i + 1, n):
+                if (i, j) == (1, 2):
+                    continue  # Q maps agents 2 and 3: lambda_min keeps them d_sep apart
+                d2 = (p_loc[i][0] - p_loc[j][0]) ** 2 + (p_loc[i][1] - p_loc[j][1]) ** 2
+                add(d2 / team.d_sep**2 - ((team.d_sep + mshape) / team.d_sep) ** 2,
+                    f"separation_{i + 1}{j + 1}")
+        rad = team.r_drone
+        for i, (x, y, vx, vy, ax, ay) in enumerate(kin):
+            gx = dx + c * x - s * y
+            gy = dy + s * x + c * y
+            c0, cx, cy = dog[_N_DOG + _N_TUNE + 3 * i:_N_DOG + _N_TUNE + 3 * i + 3].nz
+            add(c0 + cx * gx + cy * gy + slack[i], f"clearance_q{i + 1}")
+            # velocity and acceleration in L of the drone's motion in G (norms are invariant)
+            vlx = vdx + vx - om * y
+            vly = vdy + vy + om * x
+            alx = adx + ax - 2.0 * om * vy - dom * y - om * om * x
+            aly = ady + ay + 2.0 * om * vx + dom * x - om * om * y
+            add(1.0 - (vlx * vlx + vly * vly) / (vmax * vmax), f"speed_q{i + 1}")
+            add(1.0 - (alx * alx + aly * aly) / (amax * amax), f"accel_q{i + 1}")
+            if self.fence:
+                add(gx - geo[0] - rad, f"fence_xmin_q{i + 1}")
+                add(geo[3] - rad - gx, f"fence_xmax_q{i + 1}")
+                add(gy - geo[1] - rad, f"fence_ymin_q{i + 1}")
+                add(geo[4] - rad - gy, f"fence_ymax_q{i + 1}")
+        if nd == 5:
+            # with a fixed altitude the planner checks it against the volume before solving
+            add(z - geo[2] - rad, "fence_zmin")
+            add(geo[5] - rad - z, "fence_zmax")
+            add(1.0 - (r[4] / lim.vz_max) ** 2, "speed_z")
+            add(1.0 - (a[4] / team.a_max) ** 2, "accel_z")
+        return ca.vertcat(*g), names
+
+    def _stage_cost(self, q: ca.SX, r: ca.SX, a: ca.SX, ref: ca.SX) -> ca.SX:
+        """Integrand of the cost (per second): deformation, rotation, rates, accelerations."""
+        wt = self.weights
+        dl = (q[0] - ref[0]) ** 2 + (q[1] - ref[1]) ** 2
+        spread = ((q[3] - q[2]) - (ref[3] - ref[2])) ** 2
+        rot = (0.5 * (q[2] + q[3]) - 0.5 * (ref[2] + ref[3])) ** 2
+        J = wt.length * dl + wt.spread * spread + wt.rotation * rot
+        if self.n_design == 5:
+            J = J + wt.altitude * (q[4] - ref[4]) ** 2
+        return J + wt.rate * ca.sumsqr(r) + wt.accel * ca.sumsqr(a)
+
+    def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        team, nd = self.team, self.n_design
+        lo_q = [team.l_min, team.l_min, 0.0, 0.0]
+        hi_q = [team.l0, team.l0, 2.0 * math.pi, 2.0 * math.pi]
+        if nd == 5:
+            lo_q.append(self.limits.z_min)
+            hi_q.append(self.limits.z_max)
+        # Rates and accelerations are bounded only to keep the solver away from absurd steps;
+        # the physical limits are the drones' speed and acceleration constraints.
+        lo = np.r_[lo_q, np.full(nd, -5.0), np.full(nd, -20.0)]
+        hi = np.r_[hi_q, np.full(nd, 5.0), np.full(nd, 20.0)]
+        n_pts = self.n_points
+        n_sl = self.n_slack
+        return (np.r_[np.tile(lo, n_pts), np.zeros(n_sl)],
+                np.r_[np.tile(hi, n_pts), np.full(n_sl, np.inf)])
+
+    # -- packing -------------------------------------------------------------------------------
+    def parameters(self, h: float, reference: np.ndarray, dog: np.ndarray, speed: np.ndarray,
+                   accel: np.ndarray, shape_margin: np.ndarray, clearance_model: np.ndarray,
+                   geofence: np.ndarray) -> np.ndarray:
+        """The parameter vector, shape ``(n_p,)``.
+
+        Parameters
+        ----------
+        h
+            Knot spacing, s.
+        reference
+            Reference design, shape ``(5,)``.
+        dog
+            :func:`dog_parameters` at the points, shape ``(P, 10)``.
+        speed, accel, shape_margin
+            Per point, shape ``(P,)``: speed limit (m/s), acceleration limit (m/s^2), extra
+            enclosure and separation margin (m).
+        clearance_model
+            Per point and drone ``(c0, cx, cy)`` of ``c0 + cx x + cy y >= 0``, shape
+            ``(P, N, 3)`` (m, 1, 1).
+        geofence
+            ``(xmin, ymin, zmin, xmax, ymax, zmax)``, m.
+        """
+        P = self.n_points
+        cm = np.asarray(clearance_model, float).reshape(P, -1)
+        per_point = np.column_stack([dog, speed, accel, shape_margin, cm])
+        if per_point.shape != (P, self.n_point_par):
+            raise ConfigError(f"expected per-point data of shape ({P}, {self.n_point_par}), "
+                              f"got {per_point.shape}", field="nlp.parameters")
+        return np.r_[h, np.asarray(reference, float).reshape(5), np.asarray(geofence, float),
+                     per_point.ravel()]
+
+    def pack(self, values: np.ndarray, rates: np.ndarray, accels: np.ndarray,
+             h: float) -> np.ndarray:
+        """Decision vector from knot arrays of shape ``(K, 5)`` each (points inside the
+        intervals filled in from the Hermite segments with spacing ``h``, s)."""
+        nd = self.n_design
+        kn = np.hstack([values[:, :nd], rates[:, :nd], accels[:, :nd]])
+        q, r, a = _hermite_points(values[:, :nd], rates[:, :nd], accels[:, :nd], h,
+                                  self.subsamples)
+        inner = self.point_sub >= 0
+        sub = np.hstack([q[inner], r[inner], a[inner]])
+        return np.r_[kn.ravel(), sub.ravel(), np.zeros(self.n_slack)]
+
+    def unpack(self, x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Knot values, rates and accelerations, each shape ``(K, 5)``; ``z_d`` fills column 4
+        when the altitude is fixed."""
+        nd, K = self.n_design, self.n_knots
+        X = np.asarray(x, float)[:3 * nd * K].reshape(K, 3 * nd)
+        out = []
+        for part in range(3):
+            arr = np.zeros((K, 5))
+            arr[:, :nd] = X[:, part * nd:(part + 1) * nd]
+            if nd == 4 and part == 0:
+                arr[:, 4] = z_d
+            out.append(arr)
+        return out[0], out[1], out[2]
+
+    def point_values(self, x: np.ndarray, z_d: float) -> tuple[np.ndarray, np.ndarray,
+                                                                 np.ndarray]:
+        """Design variables, rates and accelerations at every constraint point, each shape
+        ``(P, 5)``."""
+        nd, K, P = self.n_design, self.n_knots, self.n_points
+        x = np.asarray(x, float)
+        kn = x[:3 * nd * K].reshape(K, 3 * nd)
+        sub = x[3 * nd * K:3 * nd * P].reshape(P - K, 3 * nd)
+        allp = np.zeros((P, 3 * nd))
+        allp[self.point_knot >= 0] = kn[self.point_knot[self.point_knot >= 0]]
+        allp[self.point_sub >= 0] = sub[self.point_sub[self.point_sub >= 0]]
+        out = []
+        for part in range(3):
+            arr = np.zeros((P, 5))
+            arr[:, :nd] = allp[:, part * nd:(part + 1) * nd]
+            if nd == 4 and part == 0:
+                arr[:, 4] = z_d
+            out.append(arr)
+        return out[0], out[1], out[2]
+
+    def slacks(self, x: np.ndarray) -> np.ndarray:
+        """Clearance slacks, m, shape ``(P, N)`` (zero in a plan that meets the model)."""
+        return np.asarray(x, float)[3 * self.n_design * self.n_points:].reshape(
+            self.n_points, self.team.n_agents)
+
+    def point_constraints(self, g: np.ndarray) -> list[dict[str, float]]:
+        """The point-wise part of a constraint vector, one ``{name: value}`` per point (``>=
+        0`` holds; knots also carry the flight volume's walls)."""
+        g = np.asarray(g, float)[self.n_eq:]
+        out, k = [], 0
+        for i in range(self.n_points):
+            names = self.g_names if self.point_knot[i] >= 0 else self.g_names_inner
+            out.append(dict(zip(names, g[k:k + len(names)], strict=True)))
+            k += len(names)
+        return out
+
+    def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+            lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None) -> dict[str, Any]:
+        """One call of the solver; returns the solution, multipliers and statistics."""
+        args: dict[str, Any] = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": self.lbg,
+                                "ubg": self.ubg}
+        if lam_x0 is not None:
+            args["lam_x0"] = lam_x0
+        if lam_g0 is not None:
+            args["lam_g0"] = lam_g0
+        t = time.perf_counter()
+        sol = self.solver(**args)
+        wall = time.perf_counter() - t
+        st = self.solver.stats()
+        status = str(st.get("return_status", ""))
+        g = np.asarray(sol["g"]).ravel()
+        viol = float(max(0.0, np.max(self.lbg - g), np.max(g - self.ubg))) if g.size else 0.0
+        return {"x": np.asarray(sol["x"]).ravel(), "lam_x": np.asarray(sol["lam_x"]).ravel(),
+                "lam_g": np.asarray(sol["lam_g"]).ravel(), "f": float(sol["f"]), "g": g,
+                "status": status, "success": bool(st.get("success", False)) or
+                status in _CONVERGED, "iterations": int(st.get("iter_count", 0)),
+                "time_s": wall, "max_violation": viol}
+
+
+def _hermite_points(values: np.ndarray, rates: np.ndarray, accels: np.ndarray, h: float,
+                    ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Values, rates and accelerations at all ``(K - 1) ns + 1`` points of quintic Hermite
+    segments through knot data of shape ``(K, n)``; each output ``(P, n)``."""
+    K = values.shape[0]
+    P = (K - 1) * ns + 1
+    seg = np.minimum(np.arange(P) // ns, K - 2)
+    tau = np.arange(P) / ns - seg
+    B, dB, ddB = hermite_basis(tau)
+    data = [values[seg], h * rates[seg], h * h * accels[seg], values[seg + 1],
+            h * rates[seg + 1], h * h * accels[seg + 1]]
+    q = sum(B[:, c, None] * data[c] for c in range(6))
+    r = sum(dB[:, c, None] * data[c] for c in range(6)) / h
+    a = sum(ddB[:, c, None] * data[c] for c in range(6)) / (h * h)
+    return q, r, a
+
+
+# ----------------------------------------------------------------------------------------------
+# the initial guess
+# ----------------------------------------------------------------------------------------------
+def _blend_window(t: np.ndarray, t_a: float, t_b: float, ramp: float) -> np.ndarray:
+    """0 outside ``[t_a - ramp, t_b + ramp]``, 1 on ``[t_a, t_b]``, quintic ramps between."""
+    up = np.clip((t - (t_a - ramp)) / ramp, 0.0, 1.0)
+    down = np.clip(((t_b + ramp) - t) / ramp, 0.0, 1.0)
+    x = np.minimum(up, down)
+    return 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
+
+
+def initial_guess(problem: PlanningProblem, passages: list[Any] | None = None,
+                  model: ClearanceModel | None = None, *,
+                  mode: str = "fit") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A route-following start for the NLP: the reference shape, deformed where it collides.
+
+    The reference shape is tried at densely sampled times along the route against the
+    distance field; every stretch where it does not clear is a *blocked* stretch. Over each
+    one the team takes, with ``mode = "fit"``, the admissible shape closest to the reference
+    that fits between the sides of the narrowest passage in the stretch
+    (:func:`planner.limits.widest_fitting_design`), or, with ``mode = "narrowest"`` (or when
+    no such shape clears the field), the narrowest shape for the dog's offset there
+    (:func:`planner.limits.narrowest_passable_width`). The shape is held over the stretch
+    widened by half a second and blended in and out over two seconds. The design variables
+    live in the dog's frame, so the guess follows the route by construction.
+
+    Parameters
+    ----------
+    passages
+        :func:`planner.limits.route_passages` of the route (their sides choose the shape).
+    model
+        The clearance model of the scene's distance field; ``None`` in free space.
+
+    Returns
+    -------
+    values, rates, accels
+        At the knots, each shape ``(K, 5)``.
+    """
+    from planner.limits import narrowest_passable_width, widest_fitting_design
+
+    if mode not in ("fit", "narrowest"):
+        raise ConfigError(f"unknown mode '{mode}', expected fit or narrowest",
+                          field="initial_guess.mode")
+    team = problem.team
+    t = problem.t_knots
+    init = np.array(problem.initial, dtype=float)
+    base = team.reference_design()
+    base[4] = init[4]
+    values = np.tile(base, (t.size, 1))
+    if model is not None and model.field is not None:
+        ts = np.arange(problem.t0, problem.tf + 1e-9, 0.05)
+        dog = dog_parameters(problem.route.sample(ts))
+        need = team.min_obstacle_distance + model.error_bound + problem.limits.clearance_margin
+
+        def clears(design: np.ndarray, mask: np.ndarray) -> np.ndarray:
+            d, _ = model.evaluate(drone_xy(team, np.tile(design, (int(mask.sum()), 1)),
+                                           dog[mask]))
+            return np.min(d, axis=1) >= need
+
+        blocked = ~clears(base, np.ones(ts.size, bool))
+        idx = np.flatnonzero(blocked)
+        runs = np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1) if idx.size else []
+        for run in runs:
+            t_a, t_b = float(ts[run[0]]) - 0.5, float(ts[run[-1]]) + 0.5
+            inside = [p for p in passages or [] if t_a - 1.0 <= p.t <= t_b + 1.0]
+            design = None
+            hold = (ts >= t_a) & (ts <= t_b)
+            if mode == "fit" and inside:
+                p = min(inside, key=lambda q: q.width_m)
+                fit = widest_fitting_design(team, p.left_m, p.right_m, fixed_theta=False)
+                if fit is not None:
+                    cand = np.r_[fit[:4], base[4]]
+                    if np.all(clears(cand, hold)):
+                        design = cand
+            if design is None:
+                p = min(inside, key=lambda q: q.width_m) if inside else None
+                offset = 0.0 if p is None else 0.5 * (p.left_m - p.right_m)
+                design = np.r_[np.asarray(narrowest_passable_width(team, offset).design,
+                                          float)[:4], base[4]]
+            wgt = _blend_window(t, t_a, t_b, 2.0)
+            cand = (1.0 - wgt[:, None]) * base + wgt[:, None] * design
+            # overlapping stretches: keep the more deformed shape
+            more = np.sum(np.abs(cand[:, :4] - base[:4]), axis=1) > \
+                np.sum(np.abs(values[:, :4] - base[:4]), axis=1)
+            values[more] = cand[more]
+    # start at the problem's initial shape, blending into the guess over the first seconds
+    w0 = np.clip(1.0 - (t - t[0]) / 2.0, 0.0, 1.0)
+    w0 = 6.0 * w0**5 - 15.0 * w0**4 + 10.0 * w0**3
+    values = w0[:, None] * init[None, :] + (1.0 - w0[:, None]) * values
+    h = t[1] - t[0]
+    rates = np.gradient(values, h, axis=0)
+    accels = np.gradient(rates, h, axis=0)
+    rates[[0, -1]] = 0.0
+    accels[[0, -1]] = 0.0
+    return values, rates, accels
+
+
+# ----------------------------------------------------------------------------------------------
+# the obstacle model
+# ----------------------------------------------------------------------------------------------
+class ClearanceModel:
+    """Values and gradients of a distance field, for the NLP's local obstacle model.
+
+    Holds the field's node values and their central-difference gradients; evaluates all three
+    bilinearly, so the model's gradient varies smoothly where the field bends.
+
+    Parameters
+    ----------
+    field_
+        A :class:`environments.distance_field.DistanceField2D` (``xs``, ``ys``, ``values``,
+        ``error_bound``), or ``None`` for free space.
+    """
+
+    def __init__(self, field_: Any) -> None:
+        self.field = field_
+        if field_ is None:
+            return
+        from scipy.interpolate import RegularGridInterpolator
+
+        xs, ys, v = np.asarray(field_.xs), np.asarray(field_.ys), np.asarray(field_.values)
+        gx, gy = np.gradient(v, xs, ys, edge_order=2)
+        stack = np.stack([v, gx, gy], axis=-1)
+        self._interp = RegularGridInterpolator((xs, ys), stack, method="linear",
+                                               bounds_error=False, fill_value=None)
+        self.error_bound = float(getattr(field_, "error_bound", 0.0))
+
+    def evaluate(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (m) and gradient at points ``xy`` of shape ``(..., 2)``.
+
+        Returns shapes ``(...)`` and ``(..., 2)``; in free space a large distance and a zero
+        gradient.
+        """
+        xy = np.asarray(xy, float)
+        if self.field is None:
+            return np.full(xy.shape[:-1], 1.0e3), np.zeros(xy.shape)
+        out = self._interp(xy.reshape(-1, 2)).reshape(*xy.shape[:-1], 3)
+        return out[..., 0], out[..., 1:]
+
+    def linearise(self, xy: np.ndarray, required: np.ndarray) -> np.ndarray:
+        """``(c0, cx, cy)`` of ``d(x0) + grad . (x - x0) - required >= 0`` at each point.
+
+        Parameters
+        ----------
+        xy
+            Drone positions, shape ``(P, N, 2)``, m.
+        required
+            Least distance of a drone centre from an obstacle as the field measures it, per
+            point, shape ``(P,)``, m.
+
+        Returns
+        -------
+        Shape ``(P, N, 3)``.
+        """
+        d, g = self.evaluate(xy)
+        norm = np.linalg.norm(g, axis=-1, keepdims=True)
+        # The true field is 1-Lipschitz; interpolated gradients inside cells can be shorter
+        # than 1 near ridges. Keep the direction, cap the length at 1.
+        g = np.where(norm > 1.0, g / np.maximum(norm, 1e-12), g)
+        c0 = d - np.sum(g * xy, axis=-1) - np.asarray(required, float)[:, None]
+        return np.concatenate([c0[..., None], g], axis=-1)
+
+
+def drone_xy(team: Team, values: np.ndarray, dog: np.ndarray) -> np.ndarray:
+    """Global ``(x, y)`` of every drone at the points, shape ``(P, N, 2)``.
+
+    Parameters
+    ----------
+    values
+        Design variables at the points, shape ``(P, 5)``.
+    dog
+        :func:`dog_parameters` at the same points, shape ``(P, 10)``.
+    """
+    from planner.formation import local_positions
+
+    s = local_positions(team, values[:, :4])
+    c, sn = dog[:, 2:3], dog[:, 3:4]
+    gx = dog[:, 0:1] + c * s[..., 0] - sn * s[..., 1]
+    gy = dog[:, 1:2] + sn * s[..., 0] + c * s[..., 1]
+    return np.stack([gx, gy], axis=-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# the planner
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class _Attempt:
+    name: str
+    status: str
+    iterations: int
+    time_s: float
+    objective: float
+    max_violation: float
+    model_error_m: float = 0.0
+    verified: bool | None = None
+    violations: int | None = None
+
+
+@dataclass
+class _Work:
+    """Everything one solve of one problem needs besides the decision vector."""
+
+    problem: PlanningProblem
+    tr: Transcription
+    model: ClearanceModel
+    h: float
+    dog: np.ndarray
+    geofence: np.ndarray
+    required: np.ndarray
+    speed: np.ndarray
+    accel: np.ndarray
+    shape_margin: np.ndarray
+    lbx: np.ndarray
+    ubx: np.ndarray
+
+    def params(self, x: np.ndarray, scale: float = 1.0) -> np.ndarray:
+        """Parameters with the obstacle model linearised at the drones' positions under ``x``.
+
+        ``scale`` multiplies the required clearance (the homotopy's relaxation).
+        """
+        values = self.tr.point_values(x, self.problem.team.z_d)[0]
+        xy = drone_xy(self.problem.team, values, self.dog)
+        cm = self.model.linearise(xy, self.required * scale)
+        return self.tr.parameters(self.h, self.problem.team.reference_design(), self.dog,
+                                  self.speed, self.accel, self.shape_margin, cm, self.geofence)
+
+    def clearance_shortfall(self, x: np.ndarray) -> float:
+        """Largest amount, m, by which the field (not the model) misses the requirement."""
+        if self.model.field is None:
+            return 0.0
+        values = self.tr.point_values(x, self.problem.team.z_d)[0]
+        d, _ = self.model.evaluate(drone_xy(self.problem.team, values, self.dog))
+        return float(max(0.0, np.max(self.required[:, None] - d)))
+
+
+@dataclass
+class NLPPlanner:
+    """Plans the formation by solving the transcribed NLP and verifying the result.
+
+    Transcriptions are cached on the instance per problem structure (team, knot count, points
+    per interval, design count, limits, weights, options); nothing scene-specific is in them,
+    so every scene and route with the same knot count reuses one build.
+
+    Attributes
+    ----------
+    options
+        How to solve and check.
+    max_cached
+        Transcriptions kept (the oldest dropped first).
+    scp_iterations
+        Most re-linearisations of the obstacle model per solve.
+    scp_tol
+        Converged when the field misses the requirement by at most this and the drones moved
+        less than ten times this since the last linearisation, m.
+    """
+
+    options: NLPOptions = field(default_factory=NLPOptions)
+    max_cached: int = 8
+    scp_iterations: int = 8
+    scp_tol: float = 0.002
+    _cache: dict[_Structure, Transcription] = field(default_factory=dict, repr=False)
+
+    # -- pieces that MPC reuses ------------------------------------------------------------------
+    def distance_field(self, problem: PlanningProblem, region: tuple[float, ...] | None = None
+                       ) -> Any:
+        """The scene's distance field at the team's altitude over the route's reach, or None."""
+        if problem.scene is None:
+            return None
+        if region is None:
+            region = route_region(problem)
+        return problem.scene.distance_field(problem.team.z_d, region=region,
+                                            resolution=problem.field_resolution)
+
+    def transcription(self, problem: PlanningProblem, *, warm: bool = False) -> Transcription:
+        """The (cached) transcription of ``problem``'s structure."""
+        key = _Structure(team=problem.team, n_knots=problem.n_knots,
+                         subsamples=problem.subsamples, n_design=problem.n_design,
+                         limits=problem.limits, weights=problem.weights, options=self.options,
+                         warm=warm, fence=_geofence(problem.scene)[0] > -_FAR)
+        hit = self._cache.pop(key, None)
+        if hit is None:
+            hit = Transcription(problem.team, problem.n_knots, problem.subsamples,
+                                problem.n_design, problem.limits, problem.weights, self.options,
+                                warm, key.fence)
+        self._cache[key] = hit
+        while len(self._cache) > self.max_cached:
+            self._cache.pop(next(iter(self._cache)))
+        return hit
+
+    def work(self, problem: PlanningProblem, tr: Transcription, model: ClearanceModel,
+             dog: Any | None = None) -> _Work:
+        """Default per-point data of ``problem`` for transcription ``tr``."""
+        team, lim = problem.team, problem.limits
+        tp = problem.t_points
+        if dog is None:
+            dog = problem.route.sample(tp)
+        err = 0.0 if model.field is None else model.error_bound
+        P = tp.size
+        lbx, ubx = tr.lbx.copy(), tr.ubx.copy()
+        return _Work(problem=problem, tr=tr, model=model,
+                     h=float(problem.t_knots[1] - problem.t_knots[0]),
+                     dog=dog_parameters(dog), geofence=_geofence(problem.scene),
+                     required=np.full(P, team.min_obstacle_distance + err
+                                      + lim.clearance_margin),
+                     speed=np.full(P, team.v_max * lim.speed_fraction),
+                     accel=np.full(P, team.a_max * lim.speed_fraction),
+                     shape_margin=np.full(P, lim.margin), lbx=lbx, ubx=ubx)
+
+    def scp(self, wk: _Work, x0: np.ndarray, attempts: list[_Attempt], name: str, *,
+            scale: float = 1.0, warm: dict[str, Any] | None = None,
+            iterations: int | None = None) -> dict[str, Any]:
+        """Solve with the obstacle model re-linearised until it agrees with the field.
+
+        Returns the last solver result (``success`` False if a solve failed or the model did
+        not converge within ``iterations``).
+        """
+        x = x0
+        res: dict[str, Any] = {}
+        n = self.scp_iterations if iterations is None else iterations
+        for it in range(max(1, n)):
+            xy_before = self._xy(wk, x)
+            res = wk.tr.run(x, wk.params(x, scale), wk.lbx, wk.ubx,
+                            None if warm is None else warm.get("lam_x"),
+                            None if warm is None else warm.get("lam_g"))
+            short = wk.clearance_shortfall(res["x"]) if scale >= 1.0 else 0.0
+            moved = float(np.max(np.linalg.norm(self._xy(wk, res["x"]) - xy_before, axis=-1)))
+            attempts.append(_Attempt(f"{name}-{it + 1}", res["status"], res["iterations"],
+                                     res["time_s"], res["f"], res["max_violation"], short))
+            if not res["success"]:
+                return res
+            x = res["x"]
+            warm = res
+            if short <= self.scp_tol and moved <= 10.0 * self.scp_tol:
+                res["converged"] = True
+                return res
+        res["converged"] = wk.clearance_shortfall(x) <= self.scp_tol
+        res["success"] = bool(res["success"] and res["converged"])
+        return res
+
+    @staticmethod
+    def _xy(wk: _Work, x: np.ndarray) -> np.ndarray:
+        values = wk.tr.point_values(x, wk.problem.team.z_d)[0]
+        return drone_xy(wk.problem.team, values, wk.dog)
+
+    # -- solve -----------------------------------------------------------------------------------
+    def solve(self, problem: PlanningProblem) -> PlanResult:
+        """Plan, verify, refine; see the module docstring.
+
+        Returns
+        -------
+        PlanResult
+            ``success`` only for a densely verified plan; ``infeasible`` with a located reason
+            when a passage is narrower than the team can pass or no verified plan was found;
+            ``failed`` when the solver broke down in free space.
+        """
+        t_all = time.perf_counter()
+        team = problem.team
+        stats: dict[str, Any] = {"solver": self.options.solver, "hessian": self.options.hessian}
+        passages: list[Any] = []
+        if problem.scene is not None:
+            from planner.limits import route_passages
+
+            t_pre = time.perf_counter()
+            passages = [p for p in route_passages(problem.scene, problem.route, team)
+                        if problem.t0 - 5.0 <= p.t <= problem.tf + 5.0]
+            stats["precheck_time_s"] = time.perf_counter() - t_pre
+            stats["passages"] = [{"t": p.t, "x": p.x, "y": p.y, "width_m": p.width_m,
+                                  "required_m": p.required_m, "passable": p.passable}
+                                 for p in passages]
+            blocked = [p for p in passages if not p.passable]
+            if self.options.precheck and blocked:
+                worst = min(blocked, key=lambda p: p.width_m - p.required_m)
+                stats["total_time_s"] = time.perf_counter() - t_all
+                return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
+                                  t_knots=problem.t_knots, knots=np.zeros((0, 5)),
+                                  solve_time_s=0.0, iterations=0, reason=worst.reason,
+                                  stats=stats)
+        t_b = time.perf_counter()
+        field_ = self.distance_field(problem)
+        model = ClearanceModel(field_)
+        stats["field_time_s"] = time.perf_counter() - t_b
+        t_b = time.perf_counter()
+        tr = self.transcription(problem)
+        stats["build_time_s"] = time.perf_counter() - t_b
+        stats["n_variables"], stats["n_constraints"] = tr.n_x, tr.n_g
+        wk = self.work(problem, tr, model)
+        init = np.asarray(problem.initial, float)
+        nd, K = tr.n_design, tr.n_knots
+        m = 3 * nd
+        # start at the given shape at rest; end at rest (the plan holds after tf)
+        wk.lbx[:m] = wk.ubx[:m] = np.r_[init[:nd], np.zeros(2 * nd)]
+        wk.lbx[m * (K - 1) + nd:m * K] = wk.ubx[m * (K - 1) + nd:m * K] = 0.0
+        attempts: list[_Attempt] = []
+
+        sol = None
+        for mode in ("fit", "narrowest"):
+            x0 = tr.pack(*initial_guess(problem, passages, model, mode=mode), wk.h)
+            r = self.scp(wk, x0, attempts, f"guess-{mode}")
+            if r["success"]:
+                sol = r
+                break
+            # homotopy on the clearance: solve relaxed, then tighten back to the requirement
+            x_h = x0
+            ok = True
+            for frac in (0.5, 0.8, 1.0):
+                r = self.scp(wk, x_h, attempts, f"homotopy-{mode}-{frac:.1f}", scale=frac)
+                ok = r["success"]
+                if not ok:
+                    break
+                x_h = r["x"]
+            if ok:
+                sol = r
+                break
+
+        def finish(**kw: Any) -> PlanResult:
+            stats["attempts"] = [a.__dict__ for a in attempts]
+            stats["total_time_s"] = time.perf_counter() - t_all
+            return PlanResult(planner="nlp", t_knots=problem.t_knots,
+                              solve_time_s=float(sum(a.time_s for a in attempts)),
+                              iterations=int(sum(a.iterations for a in attempts)), stats=stats,
+                              **kw)
+
+        if sol is None:
+            last = attempts[-1]
+            return finish(success=False, status="infeasible" if passages else "failed",
+                          plan=None, knots=np.zeros((0, 5)),
+                          reason=f"the NLP found no plan that meets every constraint "
+                                 f"(last solver status {last.status} after {len(attempts)} "
+                                 "solves)")
+
+        values, rates, accels = tr.unpack(sol["x"], team.z_d)
+        plan, report = None, None
+        verified = False
+        for refinement in range(self.options.max_refinements + 1):
+            plan = _smoothed(problem.t_knots, values, rates, accels)
+            if not self.options.verify:
+                break
+            t_v = time.perf_counter()
+            report = _verify(problem, plan, self.options.verify_dt)
+            stats["verify_time_s"] = stats.get("verify_time_s", 0.0) + time.perf_counter() - t_v
+            attempts[-1].verified = bool(report.ok)
+            attempts[-1].violations = len(report.violations)
+            if report.ok:
+                verified = True
+                break
+            if refinement == self.options.max_refinements:
+                break
+            if not _tighten(problem, report, wk):
+                break
+            r = self.scp(wk, sol["x"], attempts, f"refine-{refinement + 1}", warm=sol)
+            if not r["success"]:
+                break
+            sol = r
+            values, rates, accels = tr.unpack(sol["x"], team.z_d)
+
+        stats["return_status"] = sol["status"]
+        stats["objective"] = sol["f"]
+        if report is not None:
+            stats["verification"] = _report_summary(report)
+        if verified:
+            return finish(success=True, status="ok", plan=plan, knots=values)
+        if not self.options.verify:
+            return finish(success=False, status="failed", plan=plan, knots=values,
+                          reason="verification was switched off; the plan is unverified")
+        return finish(success=False, status="infeasible", plan=None, knots=values,
+                      reason="no plan passed the dense verification: "
+                             + _first_violation(report))
+
+
+def solve(problem: PlanningProblem, options: NLPOptions | None = None,
+          planner: NLPPlanner | None = None) -> PlanResult:
+    """Plan ``problem`` with the NLP (a fresh :class:`NLPPlanner` unless one is given)."""
+    if planner is None:
+        planner = NLPPlanner(options or NLPOptions())
+    elif options is not None and options != planner.options:
+        raise ConfigError("give either options or a planner, not a planner with other options",
+                          field="nlp.options")
+    return planner.solve(problem)
+
+
+# ----------------------------------------------------------------------------------------------
+# helpers
+# ----------------------------------------------------------------------------------------------
+def route_region(problem: PlanningProblem, pad: float | None = None) -> tuple[float, ...]:
+    """Region the distance field must cover: the route's box grown by the team's reach, m."""
+    t = np.linspace(problem.t0, problem.tf, max(50, int(problem.horizon / 0.1)))
+    pos = problem.route.sample(t).position
+    team = problem.team
+    if pad is None:
+        pad = max(team.l1_0, team.l0) + team.min_obstacle_distance + 1.0
+    return (float(pos[:, 0].min() - pad), float(pos[:, 1].min() - pad),
+            float(pos[:, 0].max() + pad), float(pos[:, 1].max() + pad))
+
+
+def _smoothed(t_knots: np.ndarray, values: np.ndarray, rates: np.ndarray,
+              accels: np.ndarray) -> Any:
+    from planner.smoothing import SmoothedPlan
+
+    return SmoothedPlan.from_knots(t_knots, values, rates=rates, accels=accels)
+
+
+def _verify(problem: PlanningProblem, plan: Any, dt: float) -> Any:
+    from planner.smoothing import desired_trajectory
+    from planner.verification import verify_desired
+
+    desired = desired_trajectory(problem.team, plan, problem.route, dt=dt)
+    return verify_desired(problem.team, problem.scene, desired)
+
+
+def _tighten(problem: PlanningProblem, report: Any, wk: _Work) -> bool:
+    """Raise the demands near each violation (in place); True when something changed.
+
+    Each violation's interval ``[t_start, t_end]``, widened by one knot spacing, gets more
+    clearance, a lower speed or acceleration limit, or a larger shape margin, as its kind says.
+    """
+    tp = problem.t_points
+    h = problem.knot_spacing
+    team = problem.team
+    steps = {"clearance": (wk.required, 0.03), "geofence": (wk.required, 0.0),
+             "speed": (wk.speed, -0.03 * team.v_max),
+             "acceleration": (wk.accel, -0.05 * team.a_max),
+             "enclosure": (wk.shape_margin, 0.01), "separation": (wk.shape_margin, 0.01),
+             "lambda2": (wk.shape_margin, 0.01), "lambda2_affine": (wk.shape_margin, 0.01)}
+    changed = False
+    for v in report.violations:
+        arr, step = steps.get(str(v.kind), (None, 0.0))
+        if arr is None or step == 0.0:
+            continue
+        deficit = abs(float(v.limit) - float(v.value)) if v.kind == "clearance" else 0.0
+        near = (tp >= float(v.t_start) - h) & (tp <= float(v.t_end) + h)
+        arr[near] += step + math.copysign(deficit, step)
+        changed = changed or bool(near.any())
+    return changed
+
+
+def _report_summary(report: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {"ok": bool(report.ok), "violations": len(report.violations)}
+    for name in ("min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
+                 "max_speed_mps", "max_accel_mps2"):
+        if hasattr(report, name):
+            val = getattr(report, name)
+            out[name] = None if val is None else float(val)
+    return out
+
+
+def _first_violation(report: Any) -> str:
+    if report is None or not report.violations:
+        return "unknown"
+    v = report.violations[0]
+    return str(getattr(v, "message", None) or v)
