@@ -31,7 +31,7 @@ examples:
   plan-from-map --out plan-out
       plan the built-in default scenario (the paper's mixed virtual-hardware run)
   plan-from-map paper-mixed-v0 --planner quintic --out mixed --animate
-  plan-from-map my_scene.yaml --tracker mpc --export px4,crazyswarm --out flight
+  plan-from-map scene.yaml --tracker mpc --disturbances lab --seed 3 --export px4,local
   plan-from-map environments/scenes/maps/depot.yaml --start 2,7.5 --goal 12,8 --out depot
       a bare ROS map_server map: the dog's route is planned from start to goal (metres)
   plan-from-map scene.yaml --waypoints "-2,0;3,0.5;8,0" --team team.yaml --out run1
@@ -168,8 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", metavar="LIST", default=None,
                    help=f"flight-stack files for a verified plan, any of "
                         f"{','.join(pipeline.EXPORTS)} (written under DIR/export/<name>/)")
+    p.add_argument("--disturbances", choices=pipeline.DISTURBANCES,
+                   default=pipeline.DEFAULT_DISTURBANCES,
+                   help="what the simulated flight meets: none (nominal) or lab (motion-capture "
+                        "noise, 20 ms latency, light gusts) (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0,
-                   help="seed of the simulated disturbances (default: 0)")
+                   help="seed of the random disturbances (default: 0)")
     talk = p.add_mutually_exclusive_group()
     talk.add_argument("--quiet", "-q", action="store_true",
                       help="print nothing but errors")
@@ -294,7 +298,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         outcome = pipeline.run(
             args.scene, args.out, planner=args.planner, tracker=args.tracker, start=start,
             goal=goal, waypoints=waypoints, speed=args.speed, team=args.team,
-            plots=args.plots, animate=args.animate, export=args.export, seed=args.seed,
+            plots=args.plots, animate=args.animate, export=args.export,
+            disturbances=args.disturbances, seed=args.seed,
             progress=progress)
     except InputError as exc:
         err.write(f"{_PROG}: error: {exc}\n")

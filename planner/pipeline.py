@@ -53,6 +53,9 @@ __all__ = [
     "PLANNERS",
     "TRACKERS",
     "EXPORTS",
+    "DISTURBANCES",
+    "DEFAULT_DISTURBANCES",
+    "disturbances_for",
     "DESIRED_DT_S",
     "TRACK_DT_S",
     "RunOutcome",
@@ -76,6 +79,10 @@ DEFAULT_TRACKER = "px4"
 PLANNERS: tuple[str, ...] = ("nlp", "mpc", "quintic")
 #: Tracker names accepted by :func:`track`.
 TRACKERS: tuple[str, ...] = ("px4", "mpc")
+#: Named disturbance models for the simulated flight (``planner.tracking.Disturbances``).
+DISTURBANCES: tuple[str, ...] = ("none", "lab")
+#: Disturbances used when none are named: the nominal flight, deterministic.
+DEFAULT_DISTURBANCES = "none"
 #: Flight-stack export names accepted by :func:`run`.
 EXPORTS: tuple[str, ...] = ("px4", "crazyswarm", "local")
 #: Sample spacing of the desired trajectory, s (the contract allows at most 0.05 s).
@@ -393,6 +400,29 @@ def desired_trajectory(scenario: Any, result: PlanResult, dt: float = DESIRED_DT
 # ----------------------------------------------------------------------------------------------
 # track and verify
 # ----------------------------------------------------------------------------------------------
+def disturbances_for(name: Any) -> Any:
+    """A disturbance model by name: ``none`` -> ``None``, ``lab`` -> ``Disturbances.lab()``.
+
+    A ``planner.tracking.Disturbances`` instance (or ``None``) is returned as it is.
+
+    Raises
+    ------
+    ConfigError
+        An unknown name.
+    """
+    if name is None or not isinstance(name, str):
+        return name
+    if name not in DISTURBANCES:
+        raise ConfigError(f"unknown disturbances '{name}', expected one of "
+                          f"{', '.join(DISTURBANCES)}", field="--disturbances")
+    if name == "none":
+        return None
+    from planner.tracking import Disturbances
+
+    # Vicon-like measurement noise, 20 ms command latency, light gusts and turbulence.
+    return Disturbances.lab()
+
+
 def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
           disturbances: Any = None, dt: float = TRACK_DT_S, seed: int = 0) -> Any:
     """Fly the desired motion with simulated double-integrator drones.
@@ -406,7 +436,8 @@ def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
     controller
         ``px4`` (PX4-style position/velocity cascade) or ``mpc`` (OSQP tracking MPC).
     disturbances
-        Optional disturbance model of ``planner.tracking`` (wind, noise).
+        ``None``, a name of :data:`DISTURBANCES` or a ``planner.tracking.Disturbances``
+        (wind, gusts, measurement noise, latency, the dog's deviation).
     dt
         Control period, s.
     seed
@@ -429,8 +460,8 @@ def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
                           f"{', '.join(TRACKERS)}", field="--tracker")
     from planner.tracking import track as _track
 
-    return _track(desired, team, controller=controller, disturbances=disturbances, dt=dt,
-                  seed=seed)
+    return _track(desired, team, controller=controller,
+                  disturbances=disturbances_for(disturbances), dt=dt, seed=seed)
 
 
 def verify(team: Team, scene: Any, desired: Any, tracked: Any = None) -> Any:
@@ -589,7 +620,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         start: Sequence[float] | None = None, goal: Sequence[float] | None = None,
         waypoints: Sequence[Sequence[float]] | None = None, speed: float | None = None,
         team: Team | Mapping[str, Any] | str | os.PathLike | None = None, plots: bool = True,
-        animate: bool = False, export: str | Sequence[str] | None = None, seed: int = 0,
+        animate: bool = False, export: str | Sequence[str] | None = None,
+        disturbances: Any = DEFAULT_DISTURBANCES, seed: int = 0,
         progress: Progress | None = None, planner_options: Mapping[str, Any] | None = None,
         ) -> RunOutcome:
     """Load, plan, track, verify, and write the plan folder of DESIGN.md section 4.
@@ -608,8 +640,11 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     export
         Any of ``px4``, ``crazyswarm``, ``local`` (a list or a comma-separated string),
         written under ``out_dir/export/<name>/`` for a verified plan only.
+    disturbances
+        What the simulated flight meets: ``none`` (nominal), ``lab`` (noise, latency, gusts)
+        or a ``planner.tracking.Disturbances``.
     seed
-        Seed of the tracker's random disturbances.
+        Seed of the random disturbances.
     progress
         Called with one-line messages as the stages run.
     planner_options
@@ -637,6 +672,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         raise ConfigError(f"unknown tracker '{tracker}', expected one of "
                           f"{', '.join(TRACKERS)}", field="--tracker")
     exports = _parse_exports(export)
+    disturb = disturbances_for(disturbances)
     out = outputs.check_output_dir(out_dir)
     timings: dict[str, float] = {}
 
@@ -678,7 +714,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
             if result.status == "ok" and desired is not None:
                 say(f"plan found in {result.solve_time_s:.2f} s; tracking with the {tracker} "
                     "controller")
-                tracked = timed("track", lambda: track(desired, team_, tracker, seed=seed))
+                tracked = timed("track", lambda: track(desired, team_, tracker,
+                                                       disturbances=disturb, seed=seed))
                 say("verifying desired and tracked motion")
                 vreport = timed("verify", lambda: verify(team_, scenario.scene, desired,
                                                          tracked))
@@ -700,6 +737,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         "reason": reason,
         "scenario": name,
         "tracker": tracker if tracked is not None else None,
+        "disturbances": (disturbances if isinstance(disturbances, str) or disturbances is None
+                         else dataclasses.asdict(disturbances)),
         "seed": seed,
         "duration_s": float(desired.t[-1] - desired.t[0]) if desired is not None else None,
     }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -164,3 +165,51 @@ def test_run_rejects_bad_options_before_writing(tmp_path):
     with pytest.raises(ConfigError, match=r"--tracker: unknown tracker"):
         pipeline.run("paper-mixed-v0", out, tracker="pid")
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_ok_needs_the_tracked_flight_to_pass_too(tmp_path):
+    """Drones limited to 0.05 m/s^2 cannot catch up with a dog that starts at 0.3 m/s.
+
+    The desired motion stays within the limit (its largest acceleration is 0.043 m/s^2), so the
+    plan itself verifies; the tracked flight lags by most of a metre and breaks the enclosure.
+    """
+    out = tmp_path / "plan"
+    outcome = pipeline.run("paper-mixed-v0", out, planner="quintic", plots=False,
+                           team={"a_max": 0.05})
+    assert (outcome.status, outcome.exit_code) == ("infeasible", 3)
+    report = outcome.report
+    assert report["plan"]["status"] == "ok"
+    assert report["violations"] and {v["trajectory"] for v in report["violations"]} == {
+        "tracked"}
+    assert report["max_tracking_error_m"] > 0.5
+    assert report["reason"].startswith("the px4-tracked quintic plan is not safe: tracked ")
+    assert (out / "unverified" / "tracked.csv").is_file() and not (out / "tracked.csv").exists()
+
+
+def test_disturbances_by_name():
+    assert pipeline.disturbances_for("none") is None
+    lab = pipeline.disturbances_for("lab")
+    assert lab.delay_steps == 2 and lab.position_noise_m > 0.0
+    assert pipeline.disturbances_for(lab) is lab
+    with pytest.raises(ConfigError, match=r"--disturbances: unknown disturbances 'storm'"):
+        pipeline.disturbances_for("storm")
+
+
+def test_import_planner_is_light():
+    """The public names resolve lazily: importing the package loads no heavy library."""
+    import subprocess
+    import sys
+
+    code = ("import sys, planner; heavy = [m for m in ('casadi', 'matplotlib', 'fcl', "
+            "'trimesh', 'osqp') if m in sys.modules]; print(heavy); "
+            "print(planner.run.__module__, planner.export_px4.__module__)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, cwd=Path(__file__).resolve().parent.parent)
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    assert lines[0] == "[]"
+    assert lines[1] == "planner.pipeline planner.export.px4"
+    with pytest.raises(AttributeError, match="module 'planner' has no attribute 'nope'"):
+        import planner
+
+        planner.nope  # noqa: B018
