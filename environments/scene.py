@@ -273,9 +273,13 @@ def load_mesh_file(path: Any, *, scale: Any = 1.0, translation: Any = (0.0, 0.0,
 
 
 def load_occupancy_obstacle(path: Any, *, height: float = DEFAULT_WALL_HEIGHT,
-                            unknown: str = "occupied", data: dict | None = None,
-                            file: str | None = None, field: str = "file") -> OccupancyGrid:
-    """Read a ROS map and turn it into merged boxes of the given wall height (m)."""
+                            unknown: str = "occupied", data: dict | None = None
+                            ) -> OccupancyGrid:
+    """Read a ROS map (``data``: its YAML already parsed) and extrude it to ``height`` (m).
+
+    Unknown cells count as ``unknown`` says (``occupied`` or ``free``). Errors name the map
+    file and its field.
+    """
     from environments.occupancy import read_map
 
     grid = read_map(path, data)  # its errors name the map file itself
@@ -375,6 +379,7 @@ def _bounds(data: Any, *, file: str | None) -> Bounds:
 def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_dir: Any,
                 field: str = "quadruped") -> Any:
     from environments import routes
+    from planner.errors import ConfigError
 
     _check_keys(spec, _QUADRUPED_KEYS, file=file, prefix=f"{field}.", what="quadruped field")
     has_wp = spec.get("waypoints") is not None
@@ -424,12 +429,9 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
                 f"{field}.{exc.field}" if exc.field else field
             raise SceneError(exc.problem, file=file, field=fld) from None
         raise
-    except Exception as exc:
-        from planner.errors import ConfigError
-
-        if isinstance(exc, ConfigError):
-            raise SceneError(exc.problem, file=file, field=exc.field or field) from None
-        raise
+    except ConfigError as exc:  # raised by the route classes, which know no file
+        fld = exc.field.replace("route.", f"{field}.", 1) if exc.field else field
+        raise SceneError(exc.problem, file=file, field=fld) from None
 
 
 def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",

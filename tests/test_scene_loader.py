@@ -219,7 +219,8 @@ BAD_FILES = [
     ("team: {r_drone: -1}\nquadruped: {waypoints: [[0, 0], [1, 0]]}\n", r"team\.r_drone: must "
                                                                        "be > 0"),
     ("name: [1]\nquadruped: {waypoints: [[0, 0], [1, 0]]}\n", "name: expected text"),
-    ("quadruped: {waypoints: [[0, 0], [1, 0], [0, 0]]}\n", "turns back on itself"),
+    ("quadruped: {waypoints: [[0, 0], [1, 0], [0, 0]]}\n",
+     r"quadruped\.waypoints\[1\]: the route turns back on itself"),
 ]
 
 
