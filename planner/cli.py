@@ -21,7 +21,7 @@ from typing import IO, Any, NoReturn
 
 from planner.errors import InputError, PlannerError
 
-__all__ = ["main", "build_parser", "parse_point", "parse_points", "version"]
+__all__ = ["main", "build_parser", "parse_point", "parse_points", "parse_options", "version"]
 
 EXIT_OK, EXIT_ERROR, EXIT_INPUT, EXIT_INFEASIBLE = 0, 1, 2, 3
 _PROG = "plan-from-map"
@@ -130,6 +130,32 @@ def _attach_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
+def parse_options(items: Sequence[str], option: str = "--planner-option") -> dict[str, Any]:
+    """``["knot_spacing=1.0", "solver=ipopt"]`` -> ``{"knot_spacing": 1.0, "solver": "ipopt"}``.
+
+    Values are read as YAML scalars (numbers, booleans, text).
+
+    Raises
+    ------
+    InputError
+        Naming the option, for an item without ``=`` or with an empty key.
+    """
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = str(item).partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise InputError(f"expected KEY=VALUE, got '{item}'", field=option)
+        try:
+            out[key] = yaml.safe_load(value) if value.strip() else None
+        except yaml.YAMLError:
+            raise InputError(f"cannot read the value of '{key}': '{value}'",
+                             field=option) from None
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``plan-from-map`` (defaults from :mod:`planner.pipeline`)."""
     from planner import pipeline
@@ -148,6 +174,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--planner", choices=pipeline.PLANNERS, default=pipeline.DEFAULT_PLANNER,
                    help="nlp: CasADi optimisation over the route; mpc: receding horizon; "
                         "quintic: the paper's phase schedule (default: %(default)s)")
+    p.add_argument("--planner-option", "-O", action="append", default=[], metavar="KEY=VALUE",
+                   dest="planner_options",
+                   help="an option of the optimiser, repeatable, e.g. -O knot_spacing=1.0 "
+                        "-O max_iter=200 (fields of planner.problem.PlanningProblem and "
+                        "planner.nlp.NLPOptions)")
     p.add_argument("--tracker", choices=pipeline.TRACKERS, default=pipeline.DEFAULT_TRACKER,
                    help="simulated flight controller: px4 cascade or OSQP mpc "
                         "(default: %(default)s)")
@@ -295,11 +326,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
             raise InputError(f"must be a positive speed in m/s, got {args.speed}",
                              field="--speed")
+        options = parse_options(args.planner_options)
         outcome = pipeline.run(
             args.scene, args.out, planner=args.planner, tracker=args.tracker, start=start,
             goal=goal, waypoints=waypoints, speed=args.speed, team=args.team,
             plots=args.plots, animate=args.animate, export=args.export,
-            disturbances=args.disturbances, seed=args.seed,
+            disturbances=args.disturbances, seed=args.seed, planner_options=options,
             progress=progress)
     except InputError as exc:
         err.write(f"{_PROG}: error: {exc}\n")

@@ -323,6 +323,10 @@ def plan(scenario: Any, planner: str = DEFAULT_PLANNER, *, progress: Progress | 
     return _plan_mpc(module, scenario, say, options)
 
 
+#: Problem fields that come from the scenario, never from planner options.
+_FROM_SCENARIO = ("route", "scene", "team")
+
+
 def _split_options(options: Mapping[str, Any], *targets: type) -> list[dict[str, Any]]:
     """Share keyword options out to the dataclasses that take them; reject the rest."""
     out: list[dict[str, Any]] = [{} for _ in targets]
@@ -333,7 +337,7 @@ def _split_options(options: Mapping[str, Any], *targets: type) -> list[dict[str,
                 break
         else:
             known = sorted({f.name for cls in targets for f in dataclasses.fields(cls)
-                            if f.init and not f.name.startswith("_")})
+                            if f.init and not f.name.startswith("_")} - set(_FROM_SCENARIO))
             raise ConfigError(f"unknown planner option '{key}'; known: {', '.join(known)}",
                               field="planner options")
     return out
@@ -343,7 +347,7 @@ def _plan_nlp(nlp: Any, scenario: Any, say: Progress, options: Mapping[str, Any]
     from planner.problem import PlanningProblem
 
     problem_kw, solver_kw = _split_options(options, PlanningProblem, nlp.NLPOptions)
-    for key in ("route", "scene"):
+    for key in _FROM_SCENARIO:
         if key in problem_kw:
             raise ConfigError(f"'{key}' comes from the scenario, not from an option",
                               field="planner options")

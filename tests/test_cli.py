@@ -314,3 +314,31 @@ def test_bad_scene_field_exits_2_naming_file_and_field(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "gap.yaml: obstacles[0].size" in err and len(err.splitlines()) == 1
     assert not out.exists()
+
+
+def test_nlp_planner_end_to_end(tmp_path):
+    """The optimiser through the command, with coarse knots (-O) to keep the test short."""
+    pytest.importorskip("planner.nlp")
+    out = tmp_path / "nlp"
+    code = cli.main(["paper-mixed-v0", "--planner", "nlp", "-O", "knot_spacing=2.5",
+                     "--out", str(out), "--no-plots", "--quiet"])
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "ok" and report["planner"] == "nlp"
+    assert report["plan"]["knots"] == 15  # 35 s / 2.5 s + 1
+    assert report["min_lambda2"] >= report["team"]["lambda_min"]
+    assert report["min_clearance_m"] >= report["team"]["clearance"]
+    t, _, _ = _read_tidy(out / "trajectory.csv")
+    assert float(np.max(np.diff(t))) <= 0.05
+
+
+def test_planner_options_are_checked(tmp_path, capsys):
+    out = tmp_path / "plan"
+    assert cli.main(["-O", "knot_spacing", "--out", str(out)]) == 2
+    assert "--planner-option: expected KEY=VALUE, got 'knot_spacing'" in capsys.readouterr().err
+    assert cli.main(["--planner", "quintic", "-O", "knot_spacing=1", "--out", str(out),
+                     "--quiet"]) == 2
+    assert "the quintic planner takes no options" in capsys.readouterr().err
+    assert cli.parse_options(["knot_spacing=1.5", "solver=ipopt", "verify=false"]) == {
+        "knot_spacing": 1.5, "solver": "ipopt", "verify": False}
+    assert not out.exists()
