@@ -49,6 +49,18 @@ def team_of(n: int) -> Team:
     return Team(interior=interior, d_sep=0.2)
 
 
+def _schedule_around_gap(team: Team, sc: Any) -> Any:
+    """The paper's contract-hold-expand, holding while any drone is inside the wall."""
+    speed = float(sc.metadata["speed"])
+    x0, x1 = sc.metadata["wall_x"]
+    reach = max(team.l0, team.l1_0) + team.min_obstacle_distance   # drones ahead of/behind
+    t_in = max((x0 - reach) / speed, 0.5)
+    t_out = (x1 + reach) / speed
+    contract = min(5.0, t_in)
+    return paper_mixed_schedule(team, t_end=sc.route.duration, start=t_in - contract,
+                                duration=contract, hold=t_out - t_in)
+
+
 def _stats(x: np.ndarray) -> dict[str, float]:
     x = np.asarray(x, float)
     return {"median_ms": float(np.median(x) * 1e3), "p99_ms": float(np.percentile(x, 99) * 1e3),
@@ -62,10 +74,7 @@ def run(repeats: int = 1, quick: bool = False) -> dict[str, Any]:
     for n in (3, 10):
         team = team_of(n)
         sc = narrow_gap(width=2.0, route_length=route_length, team=team)
-        sched = paper_mixed_schedule(team, t_end=sc.route.duration,
-                                     start=0.25 * sc.route.duration,
-                                     duration=0.125 * sc.route.duration,
-                                     hold=0.25 * sc.route.duration)
+        sched = _schedule_around_gap(team, sc)
         des = desired_trajectory(team, sched, sc.route, dt=0.02)
         t_vd = []
         for _ in range(repeats):
