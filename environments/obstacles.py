@@ -283,7 +283,7 @@ class OccupancyGrid:
         The map YAML, for messages.
     """
 
-    rectangles: np.ndarray
+    rectangles: np.ndarray = field(repr=False)
     origin: tuple[float, float, float]
     height: float
     file: str | None = None
