@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -179,20 +180,21 @@ def _finite_number(value: Any, *, file: str | None, field: str) -> float:
 # ----------------------------------------------------------------------------------------------
 MESH_SUFFIXES = (".stl", ".obj", ".ply", ".glb", ".gltf", ".off")
 _TOP_KEYS = ("name", "bounds", "obstacles", "quadruped", "team")
-_OBSTACLE_KEYS = {
+# Read-only tables: no module-level mutable state.
+_OBSTACLE_KEYS = MappingProxyType({
     "box": ("type", "center", "size", "yaw"),
     "cylinder": ("type", "center", "radius", "height"),
     "prism": ("type", "polygon", "z"),
     "mesh": ("type", "file", "scale", "translation", "yaw"),
     "occupancy_grid": ("type", "file", "height", "unknown"),
-}
-_REQUIRED = {
+})
+_REQUIRED = MappingProxyType({
     "box": ("center", "size"),
     "cylinder": ("center", "radius", "height"),
     "prism": ("polygon", "z"),
     "mesh": ("file",),
     "occupancy_grid": ("file",),
-}
+})
 _QUADRUPED_KEYS = ("waypoints", "trajectory", "start", "goal", "speed", "corner_radius")
 #: Wall height of a bare ROS map, m.
 DEFAULT_WALL_HEIGHT = 2.5
