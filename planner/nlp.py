@@ -931,14 +931,16 @@ class NLPPlanner:
         tp = problem.t_points
         if dog is None:
             dog = problem.route.sample(tp)
-        err = 0.0 if model.field is None else model.error_bound
+        # The field's stated error bound (resolution / sqrt 2) is a worst case for curved
+        # boundaries; along flat walls bilinear interpolation is exact. The NLP therefore
+        # demands only a small margin and the dense FCL check decides; where it finds a
+        # shortfall the requirement is raised there by that much (see _tighten).
         P = tp.size
         lbx, ubx = tr.lbx.copy(), tr.ubx.copy()
         return _Work(problem=problem, tr=tr, model=model,
                      h=float(problem.t_knots[1] - problem.t_knots[0]),
                      dog=dog_parameters(dog), geofence=_geofence(problem.scene),
-                     required=np.full(P, team.min_obstacle_distance + err
-                                      + lim.clearance_margin),
+                     required=np.full(P, team.min_obstacle_distance + lim.clearance_margin),
                      speed=np.full(P, team.v_max * lim.speed_fraction),
                      accel=np.full(P, team.a_max * lim.speed_fraction),
                      shape_margin=np.full(P, lim.margin), lbx=lbx, ubx=ubx)
@@ -970,6 +972,8 @@ class NLPPlanner:
             if short <= self.scp_tol and moved <= 10.0 * self.scp_tol:
                 res["converged"] = True
                 return res
+            if it >= 2 and short > self.scp_tol and moved <= 10.0 * self.scp_tol:
+                break  # stalled with a shortfall: the model agrees, the shape cannot fit
         res["converged"] = wk.clearance_shortfall(x) <= self.scp_tol
         res["success"] = bool(res["success"] and res["converged"])
         return res

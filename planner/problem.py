@@ -82,10 +82,11 @@ class Limits:
     """Least ``theta3 - theta2``, rad (agents 2 and 3 never swap sides)."""
     det_min: float = 0.02
     """Least ``det Q`` (no reflection, kept away from singular), dimensionless."""
-    clearance_margin: float = 0.02
-    """Extra obstacle clearance the NLP demands on top of ``r_drone + clearance`` and the
-    distance field's error bound, m (the plan is also verified between the points)."""
-    margin: float = 0.01
+    clearance_margin: float = 0.005
+    """Extra obstacle clearance the NLP demands on top of ``r_drone + clearance``, m (the
+    plan is then verified against the exact geometry with FCL, and the demand is raised
+    wherever that check finds a shortfall)."""
+    margin: float = 0.005
     """Extra margin on the enclosure and separation constraints, m."""
     speed_fraction: float = 0.97
     """The NLP bounds the speed by ``speed_fraction * v_max`` and the acceleration by
