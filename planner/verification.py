@@ -574,6 +574,12 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
         if P.ndim != 3 or P.shape[1:] != (n, 3) or P.shape[0] != t.size:
             raise ConfigError(f"expected positions of shape ({t.size}, {n}, 3), got {P.shape}",
                               field=f"{label}.positions")
+        # NaN compares false with every limit: it would pass every check silently
+        for what, arr in (("positions", P), ("dog position", dog), ("dog heading", heading)):
+            if not np.all(np.isfinite(arr)):
+                k = int(np.nonzero(~np.isfinite(np.asarray(arr).reshape(t.size, -1)).any(1))[0][0])
+                raise ConfigError(f"non-finite {what} at t = {t[k]:.2f} s: nothing to verify",
+                                  field=f"{label}.{what.replace(' ', '_')}")
         if world is not None:
             _check_clearance(col, team, world, label, t, P, tol)
         _check_separation(col, team, label, t, P, tol)

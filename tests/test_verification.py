@@ -258,6 +258,15 @@ def test_bad_arguments_are_rejected(kw, match):
         verify(team, sc.scene, des, **kw)
 
 
+def test_non_finite_positions_are_not_called_safe():
+    sc, team, des = _paper()
+    P = des.positions.copy()
+    P[100, 1, 0] = np.nan
+    bad = replace(des, motion=replace(des.motion, positions=P))
+    with pytest.raises(ConfigError, match=r"desired.positions: non-finite positions at t = 2.00"):
+        verify(team, sc.scene, bad)
+
+
 def test_positions_must_match_the_team():
     sc, _, des = _paper()
     bigger = Team(interior=((0.1, 0.0),))
