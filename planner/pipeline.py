@@ -358,8 +358,14 @@ def _plan_nlp(nlp: Any, scenario: Any, say: Progress, options: Mapping[str, Any]
 
 
 def _plan_mpc(mpc: Any, scenario: Any, say: Progress, options: Mapping[str, Any]) -> PlanResult:
+    # planner/mpc.py is the optimiser's; its entry point is expected to be
+    # plan(scenario, **options) -> PlanResult, like the other planners.
+    entry = getattr(mpc, "plan", None)
+    if not callable(entry):
+        raise PlannerError("planner/mpc.py has no plan(scenario, ...) entry point; use "
+                           "--planner nlp or quintic")
     say("receding-horizon MPC along the route")
-    return mpc.plan(scenario, **options)
+    return entry(scenario, **options)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -756,6 +762,12 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
                 "writing the unverified trajectories under unverified/")
             folder = tmp if status == "ok" else tmp / "unverified"
             timed("write", lambda: _write_motion_files(folder, team_, desired, tracked))
+        if plots and desired is None and scenario is not None:
+            say("drawing the scene")
+            plots_mod = importlib.import_module("planner.plots")
+            figs = timed("plots", lambda: plots_mod.write_scene_figure(tmp / "plots",
+                                                                       scenario, report))
+            report["figures"] = [p.name for p in figs]
         if plots and desired is not None:
             say("drawing figures")
             plots_mod = importlib.import_module("planner.plots")

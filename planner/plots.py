@@ -58,6 +58,8 @@ __all__ = [
     "draw_formation",
     "plot_safety",
     "write_figures",
+    "plot_scene",
+    "write_scene_figure",
     "draw_footprint",
 ]
 
@@ -363,35 +365,97 @@ def draw_formation(ax: Any, team: Team, positions: np.ndarray, dog: np.ndarray,
     return artists
 
 
+def _extent_of(points: np.ndarray, pad: float) -> tuple[float, float, float, float]:
+    x0, y0 = points.min(axis=0) - pad
+    x1, y1 = points.max(axis=0) + pad
+    return float(x0), float(x1), float(y0), float(y1)
+
+
 def _extent(scenario: Any, desired: Any, tracked: Any) -> tuple[float, float, float, float]:
     pts = [desired.motion.positions[..., :2].reshape(-1, 2), desired.dog.position]
     if tracked is not None:
         pts.append(np.asarray(tracked.positions)[..., :2].reshape(-1, 2))
-    allp = np.concatenate(pts)
-    pad = scenario.team.r_drone + 0.75
-    x0, y0 = allp.min(axis=0) - pad
-    x1, y1 = allp.max(axis=0) + pad
-    return float(x0), float(x1), float(y0), float(y1)
+    return _extent_of(np.concatenate(pts), scenario.team.r_drone + 0.75)
 
 
-def setup_top_view(ax: Any, scenario: Any, desired: Any, tracked: Any = None) -> None:
-    """Axes, obstacles (cut at the flight altitude) and the flight volume of a top view."""
-    z = float(np.median(desired.motion.positions[:, :, 2]))
+def _setup_axes(ax: Any, scenario: Any, z: float,
+                extent: tuple[float, float, float, float]) -> None:
     draw_footprint(ax, _footprint(scenario.scene, z))
     bounds = getattr(scenario.scene, "bounds", None) if scenario.scene is not None else None
-    x0, x1, y0, y1 = _extent(scenario, desired, tracked)
     if bounds is not None:
         lo, hi = _bounds_xy(bounds)
         if lo is not None:
             ax.add_patch(Polygon([(lo[0], lo[1]), (hi[0], lo[1]), (hi[0], hi[1]),
                                   (lo[0], hi[1])], closed=True, fill=False, ls="--",
                                  edgecolor="0.4", lw=0.8, label="flight volume"))
+    x0, x1, y0, y1 = extent
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.grid(True, alpha=0.25)
+
+
+def setup_top_view(ax: Any, scenario: Any, desired: Any, tracked: Any = None) -> None:
+    """Axes, obstacles (cut at the flight altitude) and the flight volume of a top view."""
+    z = float(np.median(desired.motion.positions[:, :, 2]))
+    _setup_axes(ax, scenario, z, _extent(scenario, desired, tracked))
+
+
+def plot_scene(scenario: Any, report: dict[str, Any] | None = None) -> Figure:
+    """Top view of the task alone, for a run that produced no trajectory.
+
+    Obstacles at the team's altitude, the dog's route, the team's reference triangle at the
+    start, and the passages the planner measured (``report["plan"]["stats"]["passages"]``)
+    with their widths, the impassable ones in red.
+    """
+    team = scenario.team
+    t = np.linspace(0.0, float(scenario.route.duration), 400)
+    dog = scenario.route.sample(t)
+    extent = _extent_of(dog.position, team.l1_0 + team.r_drone + 0.5)
+    x0, x1, y0, y1 = extent
+    aspect = (y1 - y0) / max(x1 - x0, 1e-6)
+    width = 12.0 if aspect < 1.0 else 9.0
+    fig = _figure((width, float(np.clip((width - 2.5) * aspect + 1.2, 3.0, 10.0))))
+    ax = fig.subplots()
+    _setup_axes(ax, scenario, team.z_d, extent)
+    ax.plot(dog.position[:, 0], dog.position[:, 1], "-", color=_DOG_COLOR, lw=1.6,
+            label="dog route", zorder=2)
+    c, s = np.cos(dog.heading[0]), np.sin(dog.heading[0])
+    ref = team.reference_positions()
+    start = dog.position[0] + ref @ np.array([[c, s], [-s, c]])
+    draw_formation(ax, team, start, dog.position[0], agent_colors(team.n_agents), label=True,
+                   text="reference shape at t = 0")
+    passages = (((report or {}).get("plan") or {}).get("stats") or {}).get("passages") or []
+    labelled: set[str] = set()
+    for p in passages:
+        ok = bool(p.get("passable", True))
+        label = "passable passage" if ok else "impassable passage"
+        ax.plot(p["x"], p["y"], marker="o" if ok else "X", ms=9, ls="none", zorder=7,
+                color="tab:green" if ok else "tab:red",
+                label=None if label in labelled else label)
+        labelled.add(label)
+        ax.annotate(f"{p['width_m']:.2f} m (needs {p['required_m']:.2f})", (p["x"], p["y"]),
+                    xytext=(6, 6), textcoords="offset points", fontsize=8,
+                    color="tab:green" if ok else "tab:red", zorder=8)
+    status = (report or {}).get("status", "")
+    ax.set_title(f"{scenario.name}: no trajectory ({status})" if status else scenario.name)
+    reason = (report or {}).get("reason")
+    if reason:
+        fig.suptitle(reason, fontsize=9, color="tab:red", wrap=True)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return fig
+
+
+def write_scene_figure(folder: str | os.PathLike, scenario: Any,
+                       report: dict[str, Any] | None = None) -> list[Path]:
+    """Draw :func:`plot_scene` to ``folder/top_view.png``; returns the file written."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "top_view.png"
+    plot_scene(scenario, report).savefig(path, dpi=_DPI)
+    return [path]
 
 
 def _bounds_xy(bounds: Any) -> tuple[Any, Any]:

@@ -303,7 +303,10 @@ def test_gap_below_the_team_limit_exits_3_naming_the_gap(tmp_path):
     assert report["status"] == "infeasible" and report["planner"] == "nlp"
     assert "x = 6.00 m" in report["reason"] and "1.30 m wide" in report["reason"]
     assert "1.46 m" in report["reason"]
-    assert sorted(p.name for p in out.iterdir()) == ["report.json"]
+    # No trajectory at all: the report, and a top view of the scene with the blocking gap.
+    assert sorted(p.name for p in out.iterdir()) == ["plots", "report.json"]
+    assert report["figures"] == ["top_view.png"]
+    assert (out / "plots" / "top_view.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_bad_scene_field_exits_2_naming_file_and_field(tmp_path, capsys):

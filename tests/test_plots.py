@@ -145,3 +145,20 @@ def test_animation_rejects_bad_settings(tmp_path, mixed):
         write_animation(tmp_path, scenario, desired, fps=0.0)
     with pytest.raises(ConfigError, match="max_frames must be >= 2"):
         write_animation(tmp_path, scenario, desired, max_frames=1)
+
+
+def test_scene_figure_marks_the_impassable_passage(mixed):
+    scenario, _ = mixed
+    report = {"status": "infeasible", "reason": "the gap at x = 5.70 m is too narrow",
+              "plan": {"stats": {"passages": [
+                  {"x": 5.7, "y": 0.0, "width_m": 1.3, "required_m": 1.46, "passable": False},
+                  {"x": 8.0, "y": 0.0, "width_m": 2.2, "required_m": 1.46, "passable": True}]}}}
+    fig = plots.plot_scene(scenario, report)
+    ax = fig.axes[0]
+    labels = _labels(ax)
+    assert "impassable passage" in labels and "passable passage" in labels
+    assert "obstacles" in labels and "dog route" in labels
+    bad = [ln for ln in ax.get_lines() if ln.get_label() == "impassable passage"][0]
+    assert (bad.get_xdata()[0], bad.get_ydata()[0]) == (5.7, 0.0)
+    assert "1.30 m (needs 1.46)" in [t.get_text() for t in ax.texts]
+    assert ax.get_title() == "paper-mixed-v0: no trajectory (infeasible)"
