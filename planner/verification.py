@@ -577,7 +577,8 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
         # NaN compares false with every limit: it would pass every check silently
         for what, arr in (("positions", P), ("dog position", dog), ("dog heading", heading)):
             if not np.all(np.isfinite(arr)):
-                k = int(np.nonzero(~np.isfinite(np.asarray(arr).reshape(t.size, -1)).any(1))[0][0])
+                rows = ~np.isfinite(np.asarray(arr).reshape(t.size, -1))
+                k = int(np.nonzero(rows.any(axis=1))[0][0])
                 raise ConfigError(f"non-finite {what} at t = {t[k]:.2f} s: nothing to verify",
                                   field=f"{label}.{what.replace(' ', '_')}")
         if world is not None:
