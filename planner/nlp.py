@@ -67,8 +67,9 @@ _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "SOLVE_SUCCEEDED"
 #: in the dog's frame L (2 + 2), heading rate and its derivative (2).
 _N_DOG = 10
 #: Per-point tunables after the dog data: speed limit (m/s), acceleration limit (m/s^2), extra
-#: enclosure/separation margin (m). Then three numbers per drone for the obstacle model.
-_N_TUNE = 3
+#: enclosure/separation margin (m), extra lambda_min margin (1). Then three numbers per drone
+#: for the obstacle model.
+_N_TUNE = 4
 #: Penalty on the clearance slacks, 1/m (per metre of shortfall summed over points): far above
 #: any deformation cost, so slack is only used where no feasible shape exists yet.
 _SLACK_WEIGHT = 1.0e3
@@ -414,7 +415,7 @@ class Transcription:
         l2, l3, th2, th3 = q[0], q[1], q[2], q[3]
         dx, dy, c, s = dog[0], dog[1], dog[2], dog[3]
         vdx, vdy, adx, ady, om, dom = dog[4], dog[5], dog[6], dog[7], dog[8], dog[9]
-        vmax, amax, mshape = dog[10], dog[11], dog[12]
+        vmax, amax, mshape, mlam = dog[10], dog[11], dog[12], dog[13]
         z = q[4] if nd == 5 else team.z_d
         g: list[Any] = []
         names: list[str] = []
@@ -425,7 +426,7 @@ class Transcription:
 
         # bounds on l2, l3 (and z_d) are variable bounds at every point, not constraints
         add(th3 - th2 - lim.theta_gap_min, "theta_order")
-        lam = team.lambda_min
+        lam = team.lambda_min + mlam
         jacs = [jacobian_elements(team, l2, l3, th2, th3)]
         if team.interior:
             QA = affine_jacobian(team, l2, l3, th2, th3)
@@ -504,8 +505,8 @@ class Transcription:
 
     # -- packing -------------------------------------------------------------------------------
     def parameters(self, h: float, reference: np.ndarray, dog: np.ndarray, speed: np.ndarray,
-                   accel: np.ndarray, shape_margin: np.ndarray, clearance_model: np.ndarray,
-                   geofence: np.ndarray) -> np.ndarray:
+                   accel: np.ndarray, shape_margin: np.ndarray, lambda_margin: np.ndarray,
+                   clearance_model: np.ndarray, geofence: np.ndarray) -> np.ndarray:
         """The parameter vector, shape ``(n_p,)``.
 
         Parameters
@@ -516,9 +517,9 @@ class Transcription:
             Reference design, shape ``(5,)``.
         dog
             :func:`dog_parameters` at the points, shape ``(P, 10)``.
-        speed, accel, shape_margin
+        speed, accel, shape_margin, lambda_margin
             Per point, shape ``(P,)``: speed limit (m/s), acceleration limit (m/s^2), extra
-            enclosure and separation margin (m).
+            enclosure and separation margin (m), extra margin on lambda_min (1).
         clearance_model
             Per point and drone ``(c0, cx, cy)`` of ``c0 + cx x + cy y >= 0``, shape
             ``(P, N, 3)`` (m, 1, 1).
@@ -527,7 +528,7 @@ class Transcription:
         """
         P = self.n_points
         cm = np.asarray(clearance_model, float).reshape(P, -1)
-        per_point = np.column_stack([dog, speed, accel, shape_margin, cm])
+        per_point = np.column_stack([dog, speed, accel, shape_margin, lambda_margin, cm])
         if per_point.shape != (P, self.n_point_par):
             raise ConfigError(f"expected per-point data of shape ({P}, {self.n_point_par}), "
                               f"got {per_point.shape}", field="nlp.parameters")
@@ -847,6 +848,7 @@ class _Work:
     speed: np.ndarray
     accel: np.ndarray
     shape_margin: np.ndarray
+    lambda_margin: np.ndarray
     lbx: np.ndarray
     ubx: np.ndarray
 
@@ -859,7 +861,8 @@ class _Work:
         xy = drone_xy(self.problem.team, values, self.dog)
         cm = self.model.linearise(xy, self.required * scale)
         return self.tr.parameters(self.h, self.problem.team.reference_design(), self.dog,
-                                  self.speed, self.accel, self.shape_margin, cm, self.geofence)
+                                  self.speed, self.accel, self.shape_margin, self.lambda_margin,
+                                  cm, self.geofence)
 
     def clearance_shortfall(self, x: np.ndarray) -> float:
         """Largest amount, m, by which the field (not the model) misses the requirement."""
@@ -943,7 +946,8 @@ class NLPPlanner:
                      required=np.full(P, team.min_obstacle_distance + lim.clearance_margin),
                      speed=np.full(P, team.v_max * lim.speed_fraction),
                      accel=np.full(P, team.a_max * lim.speed_fraction),
-                     shape_margin=np.full(P, lim.margin), lbx=lbx, ubx=ubx)
+                     shape_margin=np.full(P, lim.margin),
+                     lambda_margin=np.full(P, lim.lambda_margin), lbx=lbx, ubx=ubx)
 
     def scp(self, wk: _Work, x0: np.ndarray, attempts: list[_Attempt], name: str, *,
             scale: float = 1.0, warm: dict[str, Any] | None = None,
@@ -1161,7 +1165,7 @@ def _tighten(problem: PlanningProblem, report: Any, wk: _Work) -> bool:
              "speed": (wk.speed, -0.03 * team.v_max),
              "acceleration": (wk.accel, -0.05 * team.a_max),
              "enclosure": (wk.shape_margin, 0.01), "separation": (wk.shape_margin, 0.01),
-             "lambda2": (wk.shape_margin, 0.01), "lambda2_affine": (wk.shape_margin, 0.01)}
+             "lambda2": (wk.lambda_margin, 0.005), "lambda2_affine": (wk.lambda_margin, 0.005)}
     changed = False
     for v in report.violations:
         arr, step = steps.get(str(v.kind), (None, 0.0))

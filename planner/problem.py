@@ -88,6 +88,8 @@ class Limits:
     wherever that check finds a shortfall)."""
     margin: float = 0.005
     """Extra margin on the enclosure and separation constraints, m."""
+    lambda_margin: float = 0.002
+    """Extra margin on ``lambda_min`` at the NLP's points (dimensionless)."""
     speed_fraction: float = 0.97
     """The NLP bounds the speed by ``speed_fraction * v_max`` and the acceleration by
     ``speed_fraction * a_max`` at its points, so the dense check between them holds;
