@@ -307,23 +307,23 @@ def plot_safety(scenario: Any, desired: Any, tracked: Any = None,
 # top view
 # ----------------------------------------------------------------------------------------------
 def snapshot_times(scenario: Any, desired: Any, count: int = 6) -> np.ndarray:
-    """Times for formation snapshots: evenly spaced, plus the most deformed moment.
+    """Times for formation snapshots: evenly spaced, one moved to the most deformed moment.
+
+    The interior time nearest to the smallest ``lambda2`` is replaced by it, so the snapshot
+    of the tightest shape is shown without crowding its neighbours.
 
     Returns
     -------
-    Sorted times, s, shape ``(K,)`` with ``K <= count + 1``.
+    Sorted times, s, shape ``(count,)`` (fewer for very short trajectories).
     """
     t = desired.t
-    even = np.linspace(t[0], t[-1], count)
+    times = np.linspace(t[0], t[-1], max(count, 2))
     _, pd = _q_and_polar(scenario.team, desired)
-    chosen = np.concatenate([even, [t[int(np.argmin(pd.lambda2))]]])
-    chosen = np.unique(np.round(chosen, 6))
-    spacing = (t[-1] - t[0]) / (3.0 * count) if t[-1] > t[0] else 0.0
-    keep = [chosen[0]]
-    for x in chosen[1:]:
-        if x - keep[-1] >= spacing:
-            keep.append(x)
-    return np.asarray(keep)
+    tightest = float(t[int(np.argmin(pd.lambda2))])
+    if times.size > 2:
+        k = 1 + int(np.argmin(np.abs(times[1:-1] - tightest)))
+        times[k] = tightest
+    return np.unique(times)
 
 
 def _index_at(t: np.ndarray, when: float) -> int:

@@ -75,7 +75,7 @@ def test_jacobian_figure_matches_the_paper_q_at_the_hold(mixed):
 def test_snapshot_times_include_the_most_deformed_moment(mixed):
     scenario, desired = mixed
     times = plots.snapshot_times(scenario, desired, count=4)
-    assert times[0] == 0.0 and times[-1] == pytest.approx(35.0)
+    assert times.size == 4 and times[0] == 0.0 and times[-1] == pytest.approx(35.0)
     assert np.all(np.diff(times) > 0)
     # lambda2 is smallest while the contracted shape is held (15-25 s).
     assert np.any((times >= 15.0) & (times <= 25.0))
