@@ -353,6 +353,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_ERROR
     if not args.quiet:
         out.write(_summary(outcome) + "\n")
+        if args.verbose:
+            stages = ", ".join(f"{k} {v:.2f} s" for k, v in outcome.timings_s.items())
+            out.write(f"  stage times:         {stages}\n")
     return outcome.exit_code
 
 

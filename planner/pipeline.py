@@ -39,7 +39,14 @@ from typing import Any
 
 import numpy as np
 
-from planner.errors import ConfigError, InfeasibleError, InputError, PlannerError, SceneError
+from planner.errors import (
+    ConfigError,
+    InfeasibleError,
+    InputError,
+    PlannerError,
+    SceneError,
+    SolverError,
+)
 from planner.formation import (
     AgentMotion,
     Team,
@@ -724,17 +731,27 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
             if result.status == "ok" and desired is not None:
                 say(f"plan found in {result.solve_time_s:.2f} s; tracking with the {tracker} "
                     "controller")
-                tracked = timed("track", lambda: track(desired, team_, tracker,
-                                                       disturbances=disturb, seed=seed))
-                say("verifying desired and tracked motion")
-                vreport = timed("verify", lambda: verify(team_, scenario.scene, desired,
-                                                         tracked))
-                if vreport.ok:
-                    status, reason = "ok", ""
+                try:
+                    tracked = timed("track", lambda: track(desired, team_, tracker,
+                                                           disturbances=disturb, seed=seed))
+                except SolverError as exc:
+                    # The simulation diverged: a finding about this plan and tracker, reported
+                    # like a solver breakdown rather than lost in a traceback.
+                    tracked = None
+                    status, reason = "failed", f"the {tracker} tracker diverged: {exc}"
+                    say(reason)
+                if tracked is None:
+                    vreport = timed("verify", lambda: verify(team_, scenario.scene, desired))
                 else:
-                    status = "infeasible"
-                    reason = _violations_reason(vreport,
-                                                f"the {tracker}-tracked {planner} plan")
+                    say("verifying desired and tracked motion")
+                    vreport = timed("verify", lambda: verify(team_, scenario.scene, desired,
+                                                             tracked))
+                    if vreport.ok:
+                        status, reason = "ok", ""
+                    else:
+                        status = "infeasible"
+                        reason = _violations_reason(vreport,
+                                                    f"the {tracker}-tracked {planner} plan")
             elif desired is not None:
                 vreport = timed("verify", lambda: verify(team_, scenario.scene, desired))
 

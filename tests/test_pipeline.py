@@ -213,3 +213,21 @@ def test_import_planner_is_light():
         import planner
 
         planner.nope  # noqa: B018
+
+
+def test_a_diverged_simulation_is_reported_as_failed(tmp_path, monkeypatch):
+    import planner.tracking
+    from planner.errors import SolverError
+
+    def diverge(*args, **kwargs):
+        raise SolverError("non-finite state at t = 3.20 s")
+
+    monkeypatch.setattr(planner.tracking, "track", diverge)
+    out = tmp_path / "plan"
+    outcome = pipeline.run("paper-mixed-v0", out, planner="quintic", plots=False)
+    assert (outcome.status, outcome.exit_code) == ("failed", 1)
+    report = json.loads((out / "report.json").read_text())
+    assert report["reason"] == "the px4 tracker diverged: non-finite state at t = 3.20 s"
+    assert report["max_tracking_error_m"] is None and report["tracker"] is None
+    assert (out / "unverified" / "trajectory.csv").is_file()
+    assert not (out / "trajectory.csv").exists()
