@@ -10,6 +10,9 @@ Figures (file names under ``plots/``):
 ``positions.png``
     x, y, z of every drone and the dog against time, desired dashed, tracked solid (the
     paper's Figs. 3-5 and 9-10).
+``local_positions.png``
+    The same in the dog's frame L (``c1`` along its heading), where the deformation shows
+    without the walk (the paper's Figs. 9-10 of the mixed run).
 ``jacobian.png``
     The elements of ``Q(t)`` (the paper's Fig. 6).
 ``eigenvalues.png``
@@ -50,6 +53,7 @@ __all__ = [
     "snapshot_times",
     "clearance_series",
     "plot_positions",
+    "plot_local_positions",
     "plot_jacobian",
     "plot_eigenvalues",
     "plot_top_view",
@@ -114,6 +118,36 @@ def plot_positions(team: Team, desired: Any, tracked: Any = None) -> Figure:
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("time t [s]")
     axes[0].set_title("Positions in G: desired (dashed) and tracked (solid)")
+    axes[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+    return fig
+
+
+def _to_local(pos: np.ndarray, dog: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """``R(theta0)^T (p_i - d)``: positions in the dog's frame L, shape ``(T, N, 2)``."""
+    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    rel = pos[..., :2] - dog[:, None, :]
+    return np.stack([c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]], -1)
+
+
+def plot_local_positions(team: Team, desired: Any, tracked: Any = None) -> Figure:
+    """Positions in the dog's frame L against time (the paper's Figs. 9-10 of the mixed run)."""
+    fig = _figure((9, 6))
+    axes = fig.subplots(2, 1, sharex=True)
+    colors = agent_colors(team.n_agents)
+    local = _to_local(desired.motion.positions, desired.dog.position, desired.dog.heading)
+    tr = _tracked_parts(tracked)
+    tr_local = None if tr is None else _to_local(tr[1], tr[2], tr[3])
+    for k, (ax, axis) in enumerate(zip(axes, ("c1", "c2"), strict=True)):
+        for i, name in enumerate(team.agent_names):
+            ax.plot(desired.t, local[:, i, k], "--", color=colors[i], lw=1.2,
+                    label=f"{name} desired")
+            if tr_local is not None:
+                ax.plot(tr[0], tr_local[:, i, k], "-", color=colors[i], lw=1.0, alpha=0.85,
+                        label=f"{name} tracked")
+        ax.set_ylabel(f"local {axis} position [m]")
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time t [s]")
+    axes[0].set_title("Positions in the dog's frame L: desired (dashed) and tracked (solid)")
     axes[0].legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     return fig
 
@@ -553,6 +587,7 @@ def write_figures(folder: str | os.PathLike, scenario: Any, desired: Any, tracke
     team = scenario.team
     figures = {
         "positions.png": lambda: plot_positions(team, desired, tracked),
+        "local_positions.png": lambda: plot_local_positions(team, desired, tracked),
         "jacobian.png": lambda: plot_jacobian(team, desired),
         "eigenvalues.png": lambda: plot_eigenvalues(team, desired, tracked),
         "top_view.png": lambda: plot_top_view(scenario, desired, tracked, report=report),

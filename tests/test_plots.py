@@ -115,8 +115,9 @@ def test_top_view_draws_obstacles_and_snapshots(mixed):
 def test_write_figures_writes_pngs(tmp_path, mixed):
     scenario, desired = mixed
     written = plots.write_figures(tmp_path / "plots", scenario, desired)
-    assert [p.name for p in written] == ["positions.png", "jacobian.png", "eigenvalues.png",
-                                         "top_view.png", "safety.png"]
+    assert [p.name for p in written] == ["positions.png", "local_positions.png",
+                                         "jacobian.png", "eigenvalues.png", "top_view.png",
+                                         "safety.png"]
     for path in written:
         with Image.open(path) as im:
             assert im.format == "PNG" and im.size[0] > 600 and im.size[1] > 300
@@ -162,3 +163,16 @@ def test_scene_figure_marks_the_impassable_passage(mixed):
     assert (bad.get_xdata()[0], bad.get_ydata()[0]) == (5.7, 0.0)
     assert "1.30 m (needs 1.46)" in [t.get_text() for t in ax.texts]
     assert ax.get_title() == "paper-mixed-v0: no trajectory (infeasible)"
+
+
+def test_local_positions_are_the_papers_s_i(mixed):
+    scenario, desired = mixed
+    fig = plots.plot_local_positions(scenario.team, desired)
+    k = int(np.searchsorted(desired.t, 20.0))
+    c1 = {ln.get_label(): ln.get_ydata()[k] for ln in fig.axes[0].get_lines()}
+    c2 = {ln.get_label(): ln.get_ydata()[k] for ln in fig.axes[1].get_lines()}
+    # s_1 = (l1_0, 0); s_2 = l2 (cos theta2, sin theta2) with l2 = 0.5, theta2 = 2 pi / 3.
+    assert (c1["q1 desired"], c2["q1 desired"]) == pytest.approx((1.25, 0.0), abs=1e-9)
+    assert (c1["q2 desired"], c2["q2 desired"]) == pytest.approx((-0.25, 0.5 * 3 ** 0.5 / 2),
+                                                                 abs=1e-9)
+    assert fig.axes[1].get_ylabel() == "local c2 position [m]"
