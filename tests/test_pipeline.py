@@ -231,3 +231,11 @@ def test_a_diverged_simulation_is_reported_as_failed(tmp_path, monkeypatch):
     assert report["max_tracking_error_m"] is None and report["tracker"] is None
     assert (out / "unverified" / "trajectory.csv").is_file()
     assert not (out / "trajectory.csv").exists()
+
+
+def test_every_public_name_resolves():
+    import planner
+
+    for name in planner.__all__:
+        assert getattr(planner, name) is not None, name
+    assert planner.run is pipeline.run and planner.DEFAULT_PLANNER == pipeline.DEFAULT_PLANNER
