@@ -489,8 +489,11 @@ class Transcription:
 
     def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         team, nd = self.team, self.n_design
-        lo_q = [team.l_min, team.l_min, 0.0, 0.0]
-        hi_q = [team.l0, team.l0, 2.0 * math.pi, 2.0 * math.pi]
+        # the quintic between points can overshoot a bound it touches at a point by a few
+        # micrometres: keep the points a little inside
+        e = self.limits.length_margin
+        lo_q = [team.l_min + e, team.l_min + e, 0.0, 0.0]
+        hi_q = [team.l0 - e, team.l0 - e, 2.0 * math.pi, 2.0 * math.pi]
         if nd == 5:
             lo_q.append(self.limits.z_min)
             hi_q.append(self.limits.z_max)

@@ -88,6 +88,8 @@ class Limits:
     wherever that check finds a shortfall)."""
     margin: float = 0.005
     """Extra margin on the enclosure and separation constraints, m."""
+    length_margin: float = 0.001
+    """The NLP keeps ``l2, l3`` this far inside ``[l_min, l0]`` at its points, m."""
     lambda_margin: float = 0.002
     """Extra margin on ``lambda_min`` at the NLP's points (dimensionless)."""
     speed_fraction: float = 0.97

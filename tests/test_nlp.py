@@ -1,0 +1,275 @@
+"""The NLP planner: the Hermite transcription, validation, and plans through narrow gaps.
+
+Solves are the slow part; one planner (and so one build per knot count) is shared by the module
+and the narrow-gap route is shortened to 8 m (27 s) so each solve stays a few seconds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from environments.generators import narrow_gap
+from environments.routes import StraightRoute
+from planner.errors import ConfigError
+from planner.formation import (
+    Team,
+    enclosure_margin,
+    jacobian,
+    pairwise_separations,
+    strain_eigenvalues,
+    team_motion,
+)
+from planner.limits import fixed_theta_width, narrowest_passable_width
+from planner.nlp import (
+    ClearanceModel,
+    NLPOptions,
+    NLPPlanner,
+    hermite_basis,
+    hermite_jerk_basis,
+    initial_guess,
+    solve,
+)
+from planner.problem import CostWeights, Limits, PlanningProblem
+from planner.smoothing import SmoothedPlan
+
+ROUTE_M = 8.0
+
+
+@pytest.fixture(scope="module")
+def planner() -> NLPPlanner:
+    return NLPPlanner(NLPOptions())
+
+
+def gap_problem(width: float, offset: float = 0.0) -> tuple[PlanningProblem, dict]:
+    sc = narrow_gap(width=width, offset=offset, route_length=ROUTE_M)
+    return PlanningProblem.from_scenario(sc), sc.metadata
+
+
+def box_distance(xy: np.ndarray, meta: dict) -> np.ndarray:
+    """Exact distance, m, from points (..., 2) to the two walls of a narrow gap (walls span
+    the whole height and reach past the flight volume), independent of FCL and the field."""
+    x0, x1 = meta["wall_x"]
+    lo, hi = meta["gap_y"]
+    x, y = xy[..., 0], xy[..., 1]
+    dx = np.maximum(np.maximum(x0 - x, x - x1), 0.0)
+    d_lower = np.hypot(dx, np.maximum(y - lo, 0.0))  # wall below y = lo
+    d_upper = np.hypot(dx, np.maximum(hi - y, 0.0))  # wall above y = hi
+    return np.minimum(d_lower, d_upper)
+
+
+# ----------------------------------------------------------------------------------------------
+# the quintic Hermite segment
+# ----------------------------------------------------------------------------------------------
+def test_hermite_basis_end_conditions() -> None:
+    B, dB, ddB = hermite_basis(np.array([0.0, 1.0]))
+    np.testing.assert_allclose(B, [[1, 0, 0, 0, 0, 0], [0, 0, 0, 1, 0, 0]], atol=1e-14)
+    np.testing.assert_allclose(dB, [[0, 1, 0, 0, 0, 0], [0, 0, 0, 0, 1, 0]], atol=1e-14)
+    np.testing.assert_allclose(ddB, [[0, 0, 1, 0, 0, 0], [0, 0, 0, 0, 0, 1]], atol=1e-14)
+
+
+def test_hermite_basis_matches_smoothed_plan() -> None:
+    rng = np.random.default_rng(3)
+    t = np.array([0.0, 0.5, 1.0])
+    v, r, a = rng.normal(size=(3, 5)), rng.normal(size=(3, 5)), rng.normal(size=(3, 5))
+    plan = SmoothedPlan.from_knots(t, v, rates=r, accels=a)
+    tau = np.linspace(0.0, 1.0, 7)
+    B, dB, ddB = hermite_basis(tau)
+    h = 0.5
+    data = np.stack([v[1], h * r[1], h * h * a[1], v[2], h * r[2], h * h * a[2]])
+    s = plan.sample(0.5 + h * tau)
+    np.testing.assert_allclose(B @ data, s.values, atol=1e-12)
+    np.testing.assert_allclose(dB @ data / h, s.rates, atol=1e-11)
+    np.testing.assert_allclose(ddB @ data / h**2, s.accels, atol=1e-10)
+
+
+def test_hermite_jerk_basis_is_derivative_of_acceleration_basis() -> None:
+    tau = np.linspace(0.05, 0.95, 5)
+    eps = 1e-6
+    fd = (hermite_basis(tau + eps)[2] - hermite_basis(tau - eps)[2]) / (2 * eps)
+    np.testing.assert_allclose(hermite_jerk_basis(tau), fd, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# validation
+# ----------------------------------------------------------------------------------------------
+ROUTE = StraightRoute(length=3.0)
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"tf": 0.0}, "need tf > t0"),
+    ({"knot_spacing": 0.0}, "problem.knot_spacing: must be > 0"),
+    ({"knot_spacing": 6.0}, "must be <= 5 s"),
+    ({"subsamples": 0}, "problem.subsamples: must be in"),
+    ({"subsamples": 2.5}, "expected an integer"),
+    ({"initial": [1.0, 1.0, 2.0]}, "expected 5 finite values"),
+    ({"initial": [2.0, 1.0, 2.0, 4.0, 1.5]}, "l2 and l3 must be in"),
+    ({"initial": [1.0, 1.0, 4.0, 2.0, 1.5]}, "need theta2 < theta3"),
+    ({"field_resolution": 1.0}, "must be <= 0.5 m"),
+    ({"team": "team"}, "expected a Team"),
+    ({"limits": {}}, "expected Limits"),
+    ({"weights": 1.0}, "expected CostWeights"),
+    ({"free_altitude": True, "initial": [1.25, 1.25, 2.0, 4.0, 5.0]}, "outside \\[z_min"),
+])
+def test_problem_rejects_bad_fields(kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        PlanningProblem(route=ROUTE, **kwargs)
+
+
+def test_problem_rejects_non_route() -> None:
+    with pytest.raises(ConfigError, match="problem.route: expected a dog route"):
+        PlanningProblem(route=object())
+
+
+@pytest.mark.parametrize(("cls", "kwargs", "match"), [
+    (CostWeights, {"length": -1.0}, "weights.length: must be >= 0"),
+    (CostWeights, {"rate": "x"}, "expected a number"),
+    (Limits, {"speed_fraction": 1.5}, "limits.speed_fraction: must be in"),
+    (Limits, {"theta_gap_min": 0.0}, "limits.theta_gap_min: must be > 0"),
+    (Limits, {"z_min": 2.0, "z_max": 1.0}, "need z_max > z_min"),
+    (Limits, {"margin": float("nan")}, "finite"),
+    (NLPOptions, {"solver": "snopt"}, "unknown solver 'snopt'"),
+    (NLPOptions, {"hessian": "bfgs"}, "unknown hessian"),
+    (NLPOptions, {"max_iter": 0}, "nlp.max_iter: must be >= 1"),
+    (NLPOptions, {"max_refinements": -1}, "non-negative integer"),
+    (NLPOptions, {"verify_dt": 0.05}, "must be <= 0.02 s"),
+    (NLPOptions, {"tol": 0.0}, "nlp.tol: must be a positive number"),
+])
+def test_settings_reject_bad_values(cls: type, kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        cls(**kwargs)
+
+
+def test_grid_and_guess_shapes() -> None:
+    pb = PlanningProblem(route=ROUTE, knot_spacing=0.4, subsamples=3)
+    assert pb.n_knots == 26  # 10 s / 0.4 s + 1
+    assert pb.t_points.size == 25 * 3 + 1
+    assert pb.t_knots[1] - pb.t_knots[0] == pytest.approx(0.4)
+    v, r, a = initial_guess(pb)
+    assert v.shape == r.shape == a.shape == (26, 5)
+    np.testing.assert_allclose(v, np.tile(pb.team.reference_design(), (26, 1)))
+    with pytest.raises(ConfigError, match="initial_guess.mode: unknown mode"):
+        initial_guess(pb, mode="best")
+
+
+def test_solve_rejects_planner_with_other_options(planner: NLPPlanner) -> None:
+    with pytest.raises(ConfigError, match="nlp.options"):
+        solve(PlanningProblem(route=ROUTE), NLPOptions(tol=1e-4), planner)
+
+
+def test_clearance_model_is_tangent_to_the_field() -> None:
+    pb, meta = gap_problem(1.6)
+    field = pb.scene.distance_field(pb.team.z_d, region=(3.0, -3.0, 9.0, 3.0), resolution=0.05)
+    model = ClearanceModel(field)
+    xy = np.array([[[4.0, 0.0], [6.0, 1.2]]])
+    lin = model.linearise(xy, np.zeros(1))
+    d, _ = model.evaluate(xy)
+    # the model equals the field at the linearisation point and the exact distance there
+    np.testing.assert_allclose(lin[..., 0] + np.sum(lin[..., 1:] * xy, -1), d, atol=1e-9)
+    np.testing.assert_allclose(d, box_distance(xy, meta), atol=0.01)
+
+
+# ----------------------------------------------------------------------------------------------
+# plans
+# ----------------------------------------------------------------------------------------------
+def test_free_space_keeps_the_reference_shape(planner: NLPPlanner) -> None:
+    pb = PlanningProblem(route=StraightRoute(length=3.0))
+    res = planner.solve(pb)
+    assert res.success and res.status == "ok" and res.planner == "nlp"
+    ref = pb.team.reference_design()
+    # The optimum sits on the bound l = l0 where the cost is flat, so the interior-point
+    # method stops a few millimetres inside it (its barrier against a vanishing cost
+    # gradient); the plan starts exactly at l0 and the jerk penalty spreads the step.
+    dev = np.abs(res.knots - ref)
+    assert dev.max() < 0.02
+    assert np.median(dev[:, :2]) < 0.005
+    assert dev[:, 2:4].max() < 1e-6  # no rotation at all
+    assert res.knots.shape == (pb.n_knots, 5) and res.t_knots.shape == (pb.n_knots,)
+
+
+def test_below_the_limit_is_refused_with_a_located_reason(planner: NLPPlanner) -> None:
+    limit = narrowest_passable_width(Team()).width_m
+    pb, _ = gap_problem(round(limit - 0.06, 2))
+    res = planner.solve(pb)
+    assert not res.success and res.status == "infeasible" and res.plan is None
+    assert "x = 4.00 m" in res.reason and "1.40 m wide" in res.reason
+    assert f"needs at least {limit:.2f} m" in res.reason
+    assert res.iterations == 0  # refused before any solve
+
+
+def independent_check(pb: PlanningProblem, plan, meta: dict) -> dict[str, float]:
+    """Every constraint recomputed from the plan with NumPy and exact wall geometry."""
+    team = pb.team
+    t = np.arange(0.0, pb.tf + 1e-9, 0.01)
+    f = plan.sample(t)
+    dog = pb.route.sample(t)
+    motion = team_motion(team, f, dog)
+    P = motion.positions
+    Q = jacobian(team, *(f.values[:, j] for j in range(4)))
+    lam1, lam2 = strain_eigenvalues(Q)
+    speed = np.hypot(motion.velocities[..., 0], motion.velocities[..., 1])
+    acc = np.hypot(motion.accelerations[..., 0], motion.accelerations[..., 1])
+    sep, _ = pairwise_separations(P)
+    return {
+        "l_min": float(f.values[:, :2].min() - team.l_min),
+        "l_max": float(team.l0 - f.values[:, :2].max()),
+        "theta_order": float(np.min(f.values[:, 3] - f.values[:, 2])),
+        "det": float(np.linalg.det(Q).min()),
+        "lambda2": float(lam2.min() - team.lambda_min),
+        "enclosure": float(enclosure_margin(P, dog.position).min() - team.r_dog),
+        "separation": float(sep.min() - team.d_sep),
+        "speed": float(team.v_max - speed.max()),
+        "accel": float(team.a_max - acc.max()),
+        "clearance": float(box_distance(P[..., :2], meta).min() - team.min_obstacle_distance),
+    }
+
+
+@pytest.mark.parametrize("width", [3.0, 1.8])
+def test_centred_gaps_pass_verified(planner: NLPPlanner, width: float) -> None:
+    pb, meta = gap_problem(width)
+    res = planner.solve(pb)
+    assert res.success and res.status == "ok", res.reason
+    assert res.stats["verification"]["ok"]
+    margins = independent_check(pb, res.plan, meta)
+    assert min(margins.values()) >= -1e-6, margins
+
+
+def test_gap_at_1_02_times_the_limit_passes_and_holds_every_constraint(
+        planner: NLPPlanner) -> None:
+    limit = narrowest_passable_width(Team()).width_m
+    width = 1.02 * limit
+    pb, meta = gap_problem(width)
+    res = planner.solve(pb)
+    assert res.success, res.reason
+    margins = independent_check(pb, res.plan, meta)
+    assert min(margins.values()) >= -1e-6, margins
+    # the team really deforms: it is narrower than the reference shape needs
+    assert res.knots[:, 0].min() < 0.8 * pb.team.l0
+    assert margins["clearance"] < 0.03  # it uses the gap, it is not far from the walls
+
+
+def test_off_centre_dog_passes_a_gap_fixed_thetas_cannot(planner: NLPPlanner) -> None:
+    team = Team()
+    offset = 0.15
+    width = 1.70
+    # the premise, from the global shape search: no fixed-theta shape fits, some shape does
+    assert fixed_theta_width(team, offset).width_m > width + 0.05
+    assert narrowest_passable_width(team, offset).width_m < width
+    pb, meta = gap_problem(width, offset)
+    res = planner.solve(pb)
+    assert res.success, res.reason
+    margins = independent_check(pb, res.plan, meta)
+    assert min(margins.values()) >= -1e-6, margins
+    th = res.knots[:, 2:4]
+    ref = np.array([team.theta2_0, team.theta3_0])
+    assert np.max(np.abs(th - ref)) > 0.1  # the thetas moved, which fixed shapes cannot
+
+
+def test_unverified_result_is_never_success() -> None:
+    pb = PlanningProblem(route=StraightRoute(length=2.0))
+    res = NLPPlanner(NLPOptions(verify=False)).solve(pb)
+    assert not res.success and res.status == "failed"
+    assert "unverified" in res.reason
+    assert res.plan is not None and math.isfinite(res.solve_time_s)
