@@ -117,31 +117,109 @@ class StraightRoute:
 # ----------------------------------------------------------------------------------------------
 # waypoints with rounded corners
 # ----------------------------------------------------------------------------------------------
+# Gauss-Legendre nodes and weights on [0, 1] (5 points: exact to degree 9) for the positions
+# along smooth corners; read-only.
+_GL_X, _GL_W = (lambda x, w: ((x + 1.0) / 2.0, w / 2.0))(*np.polynomial.legendre.leggauss(5))
+_GL_X.setflags(write=False)
+_GL_W.setflags(write=False)
+
+
+class _SmoothTurn:
+    """A turn by ``phi`` over length ``L`` with curvature ``kmax sin^2(pi s / L)``.
+
+    The curvature rises from 0 and falls back to 0 smoothly, so the heading rate and its
+    derivative are continuous (C2 heading) and meet the straight segments without a step;
+    ``kmax = 2 |phi| / L`` makes the total turn ``phi``. Positions are the integral of the
+    heading, evaluated from a table of nodes plus a 5-point Gauss-Legendre rule on the last
+    piece (error far below a micrometre).
+    """
+
+    NODES = 64
+
+    def __init__(self, start: np.ndarray, h0: float, phi: float, length: float) -> None:
+        self.start = np.asarray(start, float)
+        self.h0 = float(h0)
+        self.sign = 1.0 if phi > 0 else -1.0
+        self.L = float(length)
+        self.kmax = 2.0 * abs(phi) / self.L
+        self.s_nodes = np.linspace(0.0, self.L, self.NODES + 1)
+        steps = self._integral(self.s_nodes[:-1], self.s_nodes[1:])
+        self.xy_nodes = np.vstack([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
+
+    @staticmethod
+    def unit_tangent_length(phi: float) -> float:
+        """Distance from the turn's ends to the corner for ``L = 1`` (it scales with L)."""
+        turn = _SmoothTurn(np.zeros(2), 0.0, abs(phi), 1.0)
+        x, y = turn.local(np.array([1.0]))[0]
+        return float(x - y * math.cos(abs(phi)) / math.sin(abs(phi)))
+
+    def heading(self, s: np.ndarray) -> np.ndarray:
+        w = 2.0 * math.pi / self.L
+        return self.h0 + self.sign * self.kmax * (0.5 * s - np.sin(w * s) / (2.0 * w))
+
+    def curvature(self, s: np.ndarray) -> np.ndarray:
+        return self.sign * self.kmax * np.sin(math.pi * s / self.L) ** 2
+
+    def curvature_rate(self, s: np.ndarray) -> np.ndarray:
+        return self.sign * self.kmax * (math.pi / self.L) * np.sin(2.0 * math.pi * s / self.L)
+
+    def _integral(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``int_a^b (cos, sin)(heading - h0) ds`` in the turn's own frame, ``(K, 2)``."""
+        u = a[:, None] + (b - a)[:, None] * _GL_X[None, :]
+        th = self.heading(u) - self.h0
+        w = (b - a)[:, None] * _GL_W[None, :]
+        return np.column_stack([np.sum(w * np.cos(th), axis=1), np.sum(w * np.sin(th), axis=1)])
+
+    def local(self, s: np.ndarray) -> np.ndarray:
+        """Position relative to the start in the frame of the incoming heading, ``(K, 2)``."""
+        s = np.asarray(s, float)
+        k = np.clip(np.searchsorted(self.s_nodes, s, side="right") - 1, 0, self.NODES - 1)
+        return self.xy_nodes[k] + self._integral(self.s_nodes[k], s)
+
+    def position(self, s: np.ndarray) -> np.ndarray:
+        loc = self.local(s)
+        c, sn = math.cos(self.h0), math.sin(self.h0)
+        return self.start[None, :] + np.column_stack([c * loc[:, 0] - sn * loc[:, 1],
+                                                      sn * loc[:, 0] + c * loc[:, 1]])
+
+
 @dataclass(frozen=True, eq=False)
 class WaypointRoute:
-    """Straight segments through waypoints, corners rounded by circular arcs, constant speed.
+    """Straight segments through waypoints with rounded corners, walked at constant speed.
 
-    Each corner is replaced by the arc of radius ``corner_radius`` tangent to both segments (the
-    radius shrinks where the segments are too short to hold it), so the heading ``theta0`` is
-    continuous and the speed constant; the heading rate is ``speed / radius`` on an arc and 0 on
-    a segment (it steps at the arc's ends, so ``theta0''`` is 0 almost everywhere).
+    Corners (``corner_shape``):
+
+    - ``"smooth"`` (default): the curvature rises and falls as ``sin^2`` over the turn, peaking
+      at no more than ``1 / corner_radius``, with its rate along the path at most
+      ``1 / corner_radius^2``; heading, heading rate and heading acceleration are all
+      continuous (``|theta0'| <= speed / R``, ``|theta0''| <= (speed / R)^2``), so the drones'
+      desired velocities and accelerations (which carry ``theta0' x s``) have no steps either.
+      A right-angle turn is twice as long as the circular arc of the same radius.
+    - ``"arc"``: the circular arc of radius ``corner_radius`` tangent to both segments; the
+      heading is continuous but its rate steps from 0 to ``speed / radius`` at the arc's ends.
+
+    Where the segments are too short for a corner of ``corner_radius``, the corner is
+    tightened so that it uses at most half of each segment (all of the first and last).
 
     Parameters
     ----------
     waypoints
-        Shape ``(K, 2)``, m, ``K >= 2``; consecutive points distinct.
+        Shape ``(K, 2)``, m, ``K >= 2``; repeated points are dropped.
     speed
         m/s, > 0.
     corner_radius
-        m, >= 0 (0: sharp corners, the heading then jumps).
+        Smallest radius of curvature, m, >= 0 (0: sharp corners, the heading then jumps).
     t_start
         The dog stands at the first waypoint until this time, s.
+    corner_shape
+        ``"smooth"`` or ``"arc"``.
     """
 
     waypoints: np.ndarray
     speed: float = 0.3
     corner_radius: float = DEFAULT_CORNER_RADIUS
     t_start: float = 0.0
+    corner_shape: str = "smooth"
     _pieces: tuple = ()
 
     def __post_init__(self) -> None:
@@ -160,6 +238,9 @@ class WaypointRoute:
         if self.corner_radius < 0.0:
             raise ConfigError(f"must be >= 0 m, got {self.corner_radius!r}",
                               field="route.corner_radius")
+        if self.corner_shape not in ("smooth", "arc"):
+            raise ConfigError(f"expected 'smooth' or 'arc', got {self.corner_shape!r}",
+                              field="route.corner_shape")
         seg = np.diff(wp, axis=0)
         length = np.hypot(seg[:, 0], seg[:, 1])
         keep = np.concatenate([[True], length > 1e-9])
@@ -168,18 +249,20 @@ class WaypointRoute:
             raise ConfigError("waypoints are all the same point", field="route.waypoints")
         wp.setflags(write=False)
         object.__setattr__(self, "waypoints", wp)
-        object.__setattr__(self, "_pieces", self._build(wp, float(self.corner_radius)))
+        object.__setattr__(self, "_pieces", self._build(wp, float(self.corner_radius),
+                                                        self.corner_shape))
 
     @staticmethod
-    def _build(wp: np.ndarray, radius: float) -> tuple:
-        """Pieces ``(s0, length, kind, data)``: lines ``(p0, u)``, arcs ``(c, R, a0, sign)``."""
+    def _build(wp: np.ndarray, radius: float, shape: str) -> tuple:
+        """Pieces ``(s0, length, kind, data)``: lines ``(p0, u, heading)``, arcs
+        ``(c, R, heading0, sign)`` and smooth turns (a :class:`_SmoothTurn`)."""
         seg = np.diff(wp, axis=0)
         L = np.hypot(seg[:, 0], seg[:, 1])
         u = seg / L[:, None]
         n = len(wp)
-        trim = np.zeros(n)  # tangent length taken off at each waypoint
+        trim = np.zeros(n)  # tangent length taken off the segments at each waypoint
         turns = np.zeros(n)
-        radii = np.zeros(n)
+        size = np.zeros(n)  # arc radius, or smooth turn length
         for k in range(1, n - 1):
             cross = u[k - 1, 0] * u[k, 1] - u[k - 1, 1] * u[k, 0]
             phi = math.atan2(cross, float(u[k - 1] @ u[k]))
@@ -189,12 +272,20 @@ class WaypointRoute:
             turns[k] = phi
             if abs(phi) < 1e-9 or radius == 0.0:
                 continue
-            t = math.tan(abs(phi) / 2.0)
-            # Arcs may use at most half of each neighbouring segment (the whole of an end one).
+            # Corners may use at most half of each neighbouring segment (all of an end one).
             room = min(L[k - 1] * (1.0 if k == 1 else 0.5), L[k] * (1.0 if k == n - 2 else 0.5))
-            r = min(radius, room / t)
-            radii[k] = r
-            trim[k] = r * t
+            if shape == "arc":
+                t = math.tan(abs(phi) / 2.0)
+                size[k] = min(radius, room / t)
+                trim[k] = size[k] * t
+            else:
+                t = _SmoothTurn.unit_tangent_length(phi)
+                # Length for peak curvature 1 / R (2 phi R) and for a peak curvature rate of
+                # 1 / R^2 (R sqrt(2 pi phi)), which governs small turns: the heading's
+                # acceleration then stays below (speed / R)^2 however small the turn.
+                need = radius * max(2.0 * abs(phi), math.sqrt(2.0 * math.pi * abs(phi)))
+                size[k] = min(need, room / t)
+                trim[k] = size[k] * t
         pieces = []
         s = 0.0
         heading = math.atan2(u[0, 1], u[0, 0])
@@ -206,13 +297,16 @@ class WaypointRoute:
             s += ll
             if k + 1 < n - 1:
                 phi = turns[k + 1]
-                r = radii[k + 1]
-                if r > 0.0:
+                if size[k + 1] > 0.0 and shape == "arc":
+                    r = size[k + 1]
                     sign = 1.0 if phi > 0 else -1.0
-                    normal = sign * np.array([-u[k, 1], u[k, 0]])
-                    c = b + r * normal
+                    c = b + r * sign * np.array([-u[k, 1], u[k, 0]])
                     pieces.append((s, r * abs(phi), "arc", (c, r, heading, sign)))
                     s += r * abs(phi)
+                elif size[k + 1] > 0.0:
+                    turn = _SmoothTurn(b, heading, phi, size[k + 1])
+                    pieces.append((s, turn.L, "smooth", turn))
+                    s += turn.L
                 heading += phi
         return tuple(pieces)
 
@@ -234,7 +328,8 @@ class WaypointRoute:
         idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self._pieces) - 1)
         pos = np.zeros((t.size, 2))
         head = np.zeros(t.size)
-        rate = np.zeros(t.size)
+        kappa = np.zeros(t.size)       # curvature, 1/m
+        dkappa = np.zeros(t.size)      # its derivative along the path, 1/m^2
         for k, (s0, _, kind, data) in enumerate(self._pieces):
             m = idx == k
             if not m.any():
@@ -244,20 +339,26 @@ class WaypointRoute:
                 a, u, h = data
                 pos[m] = a[None, :] + ds[:, None] * u[None, :]
                 head[m] = h
-            else:
+            elif kind == "arc":
                 c, r, h0, sign = data
                 h = h0 + sign * ds / r
                 # The centre sits on the left (sign > 0) or right of the direction of travel.
                 pos[m] = c[None, :] + r * np.column_stack([sign * np.sin(h), -sign * np.cos(h)])
                 head[m] = h
-                rate[m] = sign * self.speed / r
-        rate = np.where(moving, rate, 0.0)
+                kappa[m] = sign / r
+            else:
+                pos[m] = data.position(ds)
+                head[m] = data.heading(ds)
+                kappa[m] = data.curvature(ds)
+                dkappa[m] = data.curvature_rate(ds)
+        v = self.speed
+        rate = np.where(moving, v * kappa, 0.0)
         dirs = np.column_stack([np.cos(head), np.sin(head)])
-        vel = np.where(moving[:, None], self.speed * dirs, 0.0)
+        vel = np.where(moving[:, None], v * dirs, 0.0)
         left = np.column_stack([-dirs[:, 1], dirs[:, 0]])
-        acc = np.where(moving[:, None], (self.speed * rate)[:, None] * left, 0.0)
+        acc = np.where(moving[:, None], (v * rate)[:, None] * left, 0.0)
         return DogState(t=t, position=pos, velocity=vel, acceleration=acc, heading=head,
-                        heading_rate=rate, heading_accel=np.zeros(t.size))
+                        heading_rate=rate, heading_accel=np.where(moving, v * v * dkappa, 0.0))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -515,7 +616,7 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
                resolution: float | None = None,
                region: tuple[float, float, float, float] | None = None,
                narrow_penalty: float = 50.0, width_preference: float = 2.0,
-               require_passable: bool = True) -> PlannedRoute:
+               require_passable: bool = True, corner_shape: str = "smooth") -> PlannedRoute:
     """Plan the dog's route from ``start`` to ``goal`` on the scene's map.
 
     1. A grid over ``region`` (default: the scene's flight volume) at ``resolution``; a cell is
@@ -553,6 +654,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
         ``(xmin, ymin, xmax, ymax)``, m.
     narrow_penalty, width_preference
         Cost weights (per metre of path), see above.
+    corner_shape
+        ``"smooth"`` or ``"arc"`` corners (see :class:`WaypointRoute`).
     require_passable
         Raise :class:`planner.errors.InfeasibleError` when the best route passes a gap narrower
         than ``min_width``; otherwise return it with ``passable == False``.
@@ -686,7 +789,7 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     radius = team_turn_radius(team, speed) if corner_radius is None else float(corner_radius)
     radius = min(radius, 1e3)
     for _ in range(6):
-        route = WaypointRoute(wp, speed=speed, corner_radius=radius)
+        route = WaypointRoute(wp, speed=speed, corner_radius=radius, corner_shape=corner_shape)
         tt = np.linspace(0.0, route.duration, max(2, int(route.length / (0.25 * res)) + 1))
         pts = route.sample(tt).position
         clear = dog_clear(pts)

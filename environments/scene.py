@@ -195,7 +195,8 @@ _REQUIRED = MappingProxyType({
     "mesh": ("file",),
     "occupancy_grid": ("file",),
 })
-_QUADRUPED_KEYS = ("waypoints", "trajectory", "start", "goal", "speed", "corner_radius")
+_QUADRUPED_KEYS = ("waypoints", "trajectory", "start", "goal", "speed", "corner_radius",
+                   "corner_shape")
 #: Wall height of a bare ROS map, m.
 DEFAULT_WALL_HEIGHT = 2.5
 
@@ -407,10 +408,16 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
     if corner < 0.0:
         raise SceneError(f"must be >= 0 m, got {corner!r}", file=file,
                          field=f"{field}.corner_radius")
+    shape = spec.get("corner_shape", "smooth")
+    if shape not in ("smooth", "arc"):
+        raise SceneError(f"expected 'smooth' or 'arc', got {shape!r}"
+                         f"{_did_you_mean(shape, ('smooth', 'arc'))}", file=file,
+                         field=f"{field}.corner_shape")
     try:
         if has_wp:
             wp = _points2(spec["waypoints"], file=file, field=f"{field}.waypoints", at_least=2)
-            return routes.WaypointRoute(wp, speed=speed, corner_radius=corner)
+            return routes.WaypointRoute(wp, speed=speed, corner_radius=corner,
+                                        corner_shape=shape)
         if has_traj:
             if "speed" in spec:
                 raise SceneError("speed does not apply to a trajectory file (its times do)",
@@ -424,7 +431,8 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
                                  field=f"{field}.{key}")
         start = _vector(spec["start"], 2, file=file, field=f"{field}.start")
         goal = _vector(spec["goal"], 2, file=file, field=f"{field}.goal")
-        return routes.plan_route(scene, start, goal, team, speed=speed, corner_radius=corner)
+        return routes.plan_route(scene, start, goal, team, speed=speed, corner_radius=corner,
+                                 corner_shape=shape)
     except SceneError as exc:
         if exc.file is None:
             fld = exc.field if exc.field and exc.field.startswith(field) else \

@@ -26,7 +26,7 @@ from planner.formation import Team
 def test_rounded_corner_has_the_analytic_length_and_constant_speed():
     R = 0.5
     r = WaypointRoute(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]]), speed=0.5,
-                      corner_radius=R)
+                      corner_radius=R, corner_shape="arc")
     assert r.length == pytest.approx(4.0 + 3.0 - 2 * R + R * math.pi / 2, abs=1e-12)
     assert isinstance(r, DogTrajectory)
     t = np.linspace(0.01, r.duration - 0.01, 4001)
@@ -48,9 +48,46 @@ def test_rounded_corner_has_the_analytic_length_and_constant_speed():
     assert np.hypot(*(mid - [4.0, 0.0])) == pytest.approx(R * (math.sqrt(2) - 1), abs=1e-12)
 
 
+def test_smooth_corners_have_continuous_heading_rate_and_consistent_derivatives():
+    R, v = 0.5, 0.5
+    r = WaypointRoute(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [7.0, 5.0]]), speed=v,
+                      corner_radius=R)
+    t = np.linspace(1e-3, r.duration - 1e-3, 200_001)
+    dt = t[1] - t[0]
+    s = r.sample(t)
+    # Peak curvature 1 / R (at the right angle), total turn exact, ends on the last waypoint.
+    assert np.abs(s.heading_rate).max() == pytest.approx(v / R, rel=1e-6)
+    assert np.abs(s.heading_accel).max() <= (v / R) ** 2 * (1 + 1e-9)
+    assert s.heading[-1] == pytest.approx(math.atan2(2.0, 3.0), abs=1e-12)
+    np.testing.assert_allclose(r.sample(np.array([r.duration])).position[0], [7.0, 5.0],
+                               atol=1e-9)
+    # No steps: the heading rate changes by at most its bounded derivative times dt.
+    assert np.abs(np.diff(s.heading_rate)).max() <= np.abs(s.heading_accel).max() * dt * 1.01
+    assert np.abs(s.heading_rate[0]) < 1e-12 and np.abs(s.heading_rate[-1]) < 1e-12
+    # Integrated positions, analytic velocity, rate and acceleration agree (trapezoid rule).
+    mid = lambda a: 0.5 * (a[1:] + a[:-1])  # noqa: E731
+    np.testing.assert_allclose(np.diff(s.position, axis=0) / dt, mid(s.velocity), atol=1e-7)
+    np.testing.assert_allclose(np.diff(s.heading) / dt, mid(s.heading_rate), atol=1e-7)
+    # (the heading's third derivative steps at the turns' ends: O(dt) there, 7e-5 rad/s^2)
+    np.testing.assert_allclose(np.diff(s.heading_rate) / dt, mid(s.heading_accel), atol=1e-4)
+    np.testing.assert_allclose(np.diff(s.velocity, axis=0) / dt, mid(s.acceleration),
+                               atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(s.velocity, axis=1), v, atol=1e-12)
+
+
+def test_small_smooth_turns_keep_the_heading_acceleration_bounded():
+    v, R = 0.3, 0.64
+    for phi in (0.01, 0.1, 0.5, 1.0):
+        wp = np.array([[0.0, 0.0], [5.0, 0.0], [5.0 + 5.0 * math.cos(phi), 5.0 * math.sin(phi)]])
+        s = WaypointRoute(wp, speed=v, corner_radius=R).sample(np.linspace(0, 33, 20001))
+        assert np.abs(s.heading_accel).max() <= (v / R) ** 2 * (1 + 1e-9)
+        assert np.abs(s.heading_rate).max() <= v / R * (1 + 1e-9)
+        assert s.heading[-1] == pytest.approx(phi, abs=1e-12)
+
+
 def test_waypoint_derivatives_match_finite_differences():
     r = WaypointRoute(np.array([[0, 0], [3, 1], [5, -1], [8, 0.0]]), speed=0.4,
-                      corner_radius=0.8, t_start=1.0)
+                      corner_radius=0.8, t_start=1.0, corner_shape="arc")
     t = np.linspace(1.5, r.duration - 0.5, 3000)
     h = 1e-5
     s, sp, sm = r.sample(t), r.sample(t + h), r.sample(t - h)
@@ -80,6 +117,7 @@ def test_short_segments_shrink_the_corner_radius():
     (dict(waypoints=np.array([[0, 0], [1, 0]]), speed=0.0), "must be > 0 m/s"),
     (dict(waypoints=np.array([[0, 0], [1, 0]]), corner_radius=-1.0), "must be >= 0"),
     (dict(waypoints=np.array([[0, 0], [1, 0], [0, 0]])), "turns back on itself"),
+    (dict(waypoints=np.array([[0, 0], [1, 0]]), corner_shape="round"), "'smooth' or 'arc'"),
 ])
 def test_bad_waypoint_routes(kwargs, match):
     with pytest.raises(ConfigError, match=match):
@@ -190,6 +228,7 @@ def test_turn_radius_keeps_the_team_within_its_speed_limit():
     assert R == pytest.approx(1.2 * 0.3 * 1.25 / 0.7)
     assert team_turn_radius(team, 1.0) == math.inf
     sc = load(SCENES_DIR / "tb3_sandbox.yaml")
-    # The planned corners are no tighter: the drones' speed stays below v_max on them.
-    assert sc.route.max_heading_rate <= 0.3 / R + 1e-9
+    # The planned corners are about that wide (the first is tightened a little to fit its
+    # short segment), and the drones' speed stays below v_max on them.
+    assert sc.route.max_heading_rate <= 1.1 * 0.3 / R
     assert 0.3 + sc.route.max_heading_rate * 1.25 < team.v_max

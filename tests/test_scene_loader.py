@@ -204,6 +204,7 @@ BAD_FILES = [
     ("quadruped: {waypoints: [[0, 0], [1, 0]], speed: 0}\n", r"quadruped\.speed: must be > 0"),
     ("quadruped: {waypoints: [[0, 0], [1, 0]], speed: -1}\n", "must be > 0 m/s"),
     ("quadruped: {waypoints: [[0, 0], [1, 0]], sped: 1}\n", "did you mean 'speed'"),
+    ("quadruped: {waypoints: [[0, 0], [1, 0]], corner_shape: arcs}\n", "did you mean 'arc'"),
     ("quadruped: {waypoints: [[0, 0]]}\n", "at least 2"),
     ("quadruped: {waypoints: [[0, 0], [1, .nan]]}\n", "finite"),
     ("quadruped: {start: [0, 0]}\n", r"quadruped\.goal: start and goal go together"),
