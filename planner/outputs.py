@@ -367,10 +367,10 @@ class StagedOutput:
         self._tmp: Path | None = None
 
     def __enter__(self) -> Path:
-        parent = self.out_dir.resolve().parent
-        parent.mkdir(parents=True, exist_ok=True)
+        final = self.out_dir.resolve()  # "." and "run/.." have no usable name of their own
+        final.parent.mkdir(parents=True, exist_ok=True)
         # mkdir (not mkdtemp) so the folder gets the user's umask, not mode 0700.
-        self._tmp = parent / f".{self.out_dir.name}.partial-{uuid.uuid4().hex[:12]}"
+        self._tmp = final.parent / f".{final.name}.partial-{uuid.uuid4().hex[:12]}"
         self._tmp.mkdir()
         return self._tmp
 

@@ -263,3 +263,13 @@ def test_staged_output_respects_the_umask(tmp_path):
     mask = os.umask(0)
     os.umask(mask)
     assert (out.stat().st_mode & 0o777) == (0o777 & ~mask)
+
+
+def test_staged_output_into_a_relative_dot_path(tmp_path, monkeypatch):
+    target = tmp_path / "run"
+    target.mkdir()
+    monkeypatch.chdir(target)
+    with StagedOutput("sub/..") as tmp:  # names the folder "run" only once resolved
+        assert tmp.parent == tmp_path and tmp.name.startswith(".run.partial-")
+        (tmp / "report.json").write_text("{}")
+    assert (tmp_path / "run" / "report.json").is_file()
