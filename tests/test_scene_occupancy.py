@@ -165,3 +165,18 @@ def test_bspline_field_of_a_real_map_stays_within_its_error_bound():
     exact = signed_distance_2d(scene.footprint(1.5), p[:, 0], p[:, 1])  # exact, shapely
     assert np.abs(f(p) - exact).max() <= f.error_bound
     assert np.abs(f.evaluate(p, "bspline") - exact).max() <= f.error_bound
+
+
+def test_fcl_broadphase_on_a_real_map_matches_shapely_exactly():
+    """1,115 merged boxes: the broad-phase's nearest box is the true nearest (to 1e-9 m)."""
+    from environments.distance_field import signed_distance_2d
+
+    obs = load_occupancy_obstacle(SCENES_DIR / "maps" / "depot.yaml")
+    scene = Scene("depot", obstacles=(obs,))
+    p = np.random.default_rng(7).uniform([0.0, 0.0], [30.2, 15.35], (1500, 2))
+    exact = signed_distance_2d(scene.footprint(1.5), p[:, 0], p[:, 1])
+    d = scene.world.distance(np.column_stack([p, np.full(len(p), 1.5)])).distance
+    outside = exact > 0
+    assert outside.sum() > 1000
+    np.testing.assert_allclose(d[outside], exact[outside], atol=1e-9)
+    assert np.all(d[~outside] <= 0.0)
