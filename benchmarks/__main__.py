@@ -14,8 +14,10 @@ import sys
 from planner.errors import InputError
 
 #: Defaults that differ between quick (CI-sized) and full runs.
-QUICK_DEFAULTS = {"ompl_budget_s": 2.0, "job_timeout_s": 60.0, "repeats": 1}
-FULL_DEFAULTS = {"ompl_budget_s": 5.0, "job_timeout_s": 300.0, "repeats": 3}
+QUICK_DEFAULTS = {"ompl_budget_s": 2.0, "job_timeout_s": 40.0, "repeats": 1,
+                  "tuning_trials": 2}
+FULL_DEFAULTS = {"ompl_budget_s": 5.0, "job_timeout_s": 300.0, "repeats": 3,
+                 "tuning_trials": 3}
 
 
 def _csv(text: str | None) -> tuple[str, ...] | None:
@@ -41,12 +43,16 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--families", default=None, help="comma-separated family names")
     ap.add_argument("--max-cases", type=int, default=None,
                     help="keep only the first N cases of each family")
+    ap.add_argument("--thin", type=int, default=1,
+                    help="keep every K-th case of each family (first and last always)")
     ap.add_argument("--repeats", type=int, default=None,
                     help="plans per job for the solve-time median (quick 1, full 3)")
     ap.add_argument("--ompl-budget", type=float, default=None,
                     help="seconds per OMPL query (quick 2, full 5)")
     ap.add_argument("--job-timeout", type=float, default=None,
-                    help="seconds before a job is stopped (quick 60, full 300)")
+                    help="seconds before a job is stopped (quick 40, full 300)")
+    ap.add_argument("--tuning-trials", type=int, default=None,
+                    help="margins the fixed-theta baseline may try (quick 2, full 3)")
     ap.add_argument("--tracker", default="px4", choices=("px4", "mpc"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
@@ -62,10 +68,12 @@ def main(argv: list[str] | None = None) -> int:
         config = SuiteConfig(
             quick=args.quick, out=args.out, workers=args.workers, dask=args.dask,
             planners=_csv(args.planners) or PLANNER_KEYS, families=_csv(args.families),
-            max_cases=args.max_cases,
+            max_cases=args.max_cases, thin=args.thin,
             repeats=d["repeats"] if args.repeats is None else args.repeats,
             ompl_budget_s=d["ompl_budget_s"] if args.ompl_budget is None else args.ompl_budget,
             job_timeout_s=d["job_timeout_s"] if args.job_timeout is None else args.job_timeout,
+            tuning_trials=(d["tuning_trials"] if args.tuning_trials is None
+                           else args.tuning_trials),
             tracker=args.tracker, seed=args.seed)
     except InputError as exc:
         print(f"python -m benchmarks: {exc}", file=sys.stderr)

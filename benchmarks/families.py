@@ -29,6 +29,7 @@ __all__ = [
     "Family",
     "FAMILY_NAMES",
     "SCALING_FAMILIES",
+    "QUICK_FAMILIES",
     "centred_widths",
     "build_families",
     "scaling_team",
@@ -48,6 +49,9 @@ FAMILY_NAMES: tuple[str, ...] = (
 )
 #: Families that measure solve time against problem size rather than width.
 SCALING_FAMILIES: tuple[str, ...] = ("scaling-drones", "scaling-route")
+#: The families quick mode runs unless told otherwise.
+QUICK_FAMILIES: tuple[str, ...] = ("narrow-gap-centred", "narrow-gap-offset-0.2",
+                                   "corridor-turn", "tb3-sandbox", "scaling-drones")
 
 
 @dataclass(frozen=True)
@@ -120,7 +124,8 @@ def centred_widths(limit_m: float, quick: bool) -> list[float]:
     limit. Quick mode: a handful of widths that still straddle each bound.
     """
     if quick:
-        return [3.0, 2.0, 1.7, 1.5, round(limit_m - 0.02, 3)]
+        # passed by all / failed by the paper's shape / failed by all (below the limit)
+        return [2.0, 1.6, round(limit_m - 0.02, 3)]
     fine_top = round(math.ceil((limit_m + 0.16) / 0.02) * 0.02, 4)
     widths = _grid(3.0, 2.0, 0.1) + _grid(1.96, fine_top + 0.04, 0.04)
     widths += _grid(fine_top, limit_m - 0.06, 0.02)
@@ -153,8 +158,8 @@ def scaling_team(n_drones: int) -> Team:
 def _gap_family(name: str, offset: float, limit_m: float, quick: bool,
                 gap_length: float) -> Family:
     if quick and offset:
-        # two widths: comfortably above this offset's limit, and just below it
-        widths = [round(limit_m + 0.25, 3), round(limit_m - 0.02, 3)]
+        # one width, 0.1 m above this offset's limit
+        widths = [round(limit_m + 0.1, 3)]
     else:
         widths = centred_widths(limit_m, quick)
     # the gap must hold the dog's line (|offset| < width / 2)
@@ -180,7 +185,8 @@ def build_families(quick: bool, limits: dict[float, float],
     limits
         Physical limit by offset, m (``{0.0: 1.458, 0.1: ...}``), for placing fine steps.
     only
-        Family names to keep (default all of :data:`FAMILY_NAMES` and the scaling families).
+        Family names to keep (default: all of :data:`FAMILY_NAMES` and the scaling families;
+        in quick mode :data:`QUICK_FAMILIES`).
 
     Raises
     ------
@@ -193,7 +199,9 @@ def build_families(quick: bool, limits: dict[float, float],
             if n not in known:
                 raise ConfigError(f"unknown family '{n}', expected some of {', '.join(known)}",
                                   field="--families")
-    want = set(only) if only else set(known)
+    # Quick mode (CI-sized, a few minutes on two cores) keeps one family of each kind.
+    default = QUICK_FAMILIES if quick else known
+    want = set(only) if only else set(default)
     gap_length = 1.0
     out: list[Family] = []
     for name, off in (("narrow-gap-centred", 0.0), ("narrow-gap-offset-0.1", 0.1),
@@ -201,7 +209,7 @@ def build_families(quick: bool, limits: dict[float, float],
         if name in want:
             out.append(_gap_family(name, off, limits[off], quick, gap_length))
     if "corridor-turn" in want:
-        widths = [2.0, 1.6] if quick else [2.6, 2.2, 2.0, 1.9, 1.8, 1.7, 1.6, 1.54, 1.5]
+        widths = [2.0] if quick else [2.6, 2.2, 2.0, 1.9, 1.8, 1.7, 1.6, 1.54, 1.5]
         out.append(Family(
             name="corridor-turn", description="L-shaped corridor with a 90-degree turn",
             cases=tuple(Case("corridor-turn", f"w={w:.3f}", "corridor-turn-v0", {"width": w},

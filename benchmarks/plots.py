@@ -22,7 +22,8 @@ __all__ = ["write_plots", "main"]
 
 _COLOURS = {"paper": "tab:gray", "fixed-theta": "tab:orange", "nlp": "tab:blue",
             "mpc": "tab:green", "ompl": "tab:purple"}
-_MARKERS = {"ok": "o", "unsafe": "X", "rejected": "x", "infeasible": "s", "failed": "s",
+#: Marker by run status; all filled kinds, drawn hollow when the run did not succeed.
+_MARKERS = {"ok": "o", "unsafe": "X", "rejected": "o", "infeasible": "s", "failed": "s",
             "timeout": "v", "error": "D"}
 
 
@@ -70,7 +71,8 @@ def _success_plot(name: str, fam: dict[str, Any], folder: Path) -> Path | None:
     ax.set_yticks(range(len(planners)), planners)
     ax.set_ylim(-0.7, len(planners) - 0.3)
     ax.set_xlabel(fam.get("x_label", "passage width (m)"))
-    ax.set_title(f"{name}: verified success (filled) against width")
+    ax.set_title(f"{name}: verified success (filled) against width; X unsafe, "
+                 "square no plan, v timeout")
     ax.invert_xaxis()
     ax.grid(axis="x", alpha=0.3)
     ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(1.0, 1.0))

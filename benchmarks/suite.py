@@ -60,9 +60,11 @@ __all__ = [
 #: Planner keys in ``results.json``, in report order.
 PLANNER_KEYS: tuple[str, ...] = ("paper", "fixed-theta", "nlp", "mpc", "ompl")
 
-#: The fixed-theta baseline "tuned by hand": ``(wall_margin_m, shape_margin_m)`` tried in
-#: order, the first whose flight verifies is kept (the trials' time is ``tuning_time_s``).
-FIXED_THETA_TUNING: tuple[tuple[float, float], ...] = ((0.01, 0.0), (0.03, 0.02), (0.06, 0.05))
+#: The fixed-theta baseline "tuned by hand": ``(wall_margin_m, shape_margin_m,
+#: blend_safety)`` tried in order (tighter and faster first), the first whose flight verifies
+#: is kept; the failed trials' time is ``tuning_time_s``.
+FIXED_THETA_TUNING: tuple[tuple[float, float, float], ...] = (
+    (0.01, 0.0, 1.25), (0.03, 0.02, 1.6), (0.06, 0.05, 2.5))
 
 #: Per-run fields written to the CSV files, in column order.
 RUN_FIELDS: tuple[str, ...] = (
@@ -95,6 +97,9 @@ class SuiteConfig:
         Family names to run (default all).
     max_cases
         Keep only the first ``max_cases`` cases of each family (``None``: all).
+    thin
+        Keep every ``thin``-th case of each family (always its first and last), to run a
+        coarser sweep (>= 1).
     repeats
         Plans per job for the solve-time median (>= 1; the first plan is the one flown).
     ompl_budget_s
@@ -102,6 +107,9 @@ class SuiteConfig:
     job_timeout_s
         Wall time one job may take before it is killed and counted as ``timeout``, s
         (local processes only).
+    tuning_trials
+        How many of the :data:`FIXED_THETA_TUNING` margins the fixed-theta baseline may try
+        (1 to 3).
     tracker
         ``px4`` or ``mpc`` (the simulated drones' controller).
     seed
@@ -115,9 +123,11 @@ class SuiteConfig:
     planners: tuple[str, ...] = PLANNER_KEYS
     families: tuple[str, ...] | None = None
     max_cases: int | None = None
+    thin: int = 1
     repeats: int = 1
     ompl_budget_s: float = 5.0
     job_timeout_s: float = 300.0
+    tuning_trials: int = 3
     tracker: str = "px4"
     seed: int = 0
 
@@ -130,6 +140,11 @@ class SuiteConfig:
         integer("workers", 1)
         integer("repeats", 1)
         integer("seed", 0)
+        integer("thin", 1)
+        integer("tuning_trials", 1)
+        if self.tuning_trials > len(FIXED_THETA_TUNING):
+            raise ConfigError(f"at most {len(FIXED_THETA_TUNING)}, got {self.tuning_trials}",
+                              field="--tuning-trials")
         if self.max_cases is not None:
             integer("max_cases", 1)
         for name in ("ompl_budget_s", "job_timeout_s"):
@@ -198,7 +213,12 @@ def make_jobs(families: Sequence[Family], config: SuiteConfig) -> list[dict[str,
     """One job dict per (case, planner); picklable, independent of each other."""
     jobs = []
     for fam in families:
-        cases = fam.cases if config.max_cases is None else fam.cases[: config.max_cases]
+        cases = fam.cases
+        if config.thin > 1:
+            keep = set(range(0, len(cases), config.thin)) | {len(cases) - 1}
+            cases = tuple(c for k, c in enumerate(cases) if k in keep)
+        if config.max_cases is not None:
+            cases = cases[: config.max_cases]
         for case in cases:
             for planner in config.planners:
                 jobs.append({
@@ -208,6 +228,7 @@ def make_jobs(families: Sequence[Family], config: SuiteConfig) -> list[dict[str,
                     "offset_m": case.offset_m, "x_value": case.x_value, "planner": planner,
                     "repeats": config.repeats, "ompl_budget_s": config.ompl_budget_s,
                     "tracker": config.tracker, "seed": config.seed,
+                    "tuning_trials": config.tuning_trials,
                 })
     return jobs
 
@@ -246,9 +267,10 @@ def _plan_once(planner: str, scenario: Any, job: dict[str, Any]) -> Any:
         if planner == "paper":
             schedule = paper_schedule_for(scenario)
         else:
-            wall, shape = job.get("tuning") or FIXED_THETA_TUNING[0]
+            wall, shape, slow = job.get("tuning") or FIXED_THETA_TUNING[0]
             schedule = best_fixed_theta_schedule(
-                scenario, BaselineSettings(wall_margin_m=wall, shape_margin_m=shape))
+                scenario, BaselineSettings(wall_margin_m=wall, shape_margin_m=shape,
+                                           blend_safety=slow))
         # A schedule claims nothing: its success is the suite's verification.
         return PlanResult(success=False, status="ok", planner=planner, plan=schedule,
                           solve_time_s=time.perf_counter() - t0)
@@ -348,7 +370,8 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
             if rec["x_value"] is None:
                 rec["x_value"] = rec["width_m"]
         baseline = planner in ("paper", "fixed-theta")
-        rungs = FIXED_THETA_TUNING if planner == "fixed-theta" else (None,)
+        rungs = (FIXED_THETA_TUNING[: int(job.get("tuning_trials", 3))]
+                 if planner == "fixed-theta" else (None,))
         tuning_s = 0.0
         for k, rung in enumerate(rungs):
             job_k = dict(job, tuning=rung)
@@ -377,7 +400,7 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
             _fly(scenario, result, job, rec, baseline)
             if rung is not None:
                 rec["tuning"] = {"wall_margin_m": rung[0], "shape_margin_m": rung[1],
-                                 "trials": k + 1}
+                                 "blend_safety": rung[2], "trials": k + 1}
             if rec["success"] or k == len(rungs) - 1:
                 break
             # A failed trial is part of tuning the baseline by hand: it costs a flight.
