@@ -177,8 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--planner-option", "-O", action="append", default=[], metavar="KEY=VALUE",
                    dest="planner_options",
                    help="an option of the optimiser, repeatable, e.g. -O knot_spacing=1.0 "
-                        "-O max_iter=200 (fields of planner.problem.PlanningProblem and "
-                        "planner.nlp.NLPOptions)")
+                        "-O max_iter=200 -O limits.margin=0.03 (fields of "
+                        "planner.problem.PlanningProblem, its Limits and CostWeights as "
+                        "limits.* and weights.*, and planner.nlp.NLPOptions)")
     p.add_argument("--tracker", choices=pipeline.TRACKERS, default=pipeline.DEFAULT_TRACKER,
                    help="simulated flight controller: px4 cascade or OSQP mpc "
                         "(default: %(default)s)")

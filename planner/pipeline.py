@@ -350,9 +350,44 @@ def _split_options(options: Mapping[str, Any], *targets: type) -> list[dict[str,
     return out
 
 
+def _nested_options(options: Mapping[str, Any], owner: type) -> dict[str, Any]:
+    """Fold dotted keys (``limits.margin=0.05``) into dataclass-valued fields of ``owner``.
+
+    ``limits.margin`` becomes ``limits=Limits(margin=0.05)`` (other fields at their defaults);
+    keys without a dot pass through.
+    """
+    flat = {k: v for k, v in options.items() if "." not in k}
+    groups: dict[str, dict[str, Any]] = {}
+    for key, value in options.items():
+        if "." in key:
+            head, _, tail = key.partition(".")
+            groups.setdefault(head, {})[tail] = value
+    fields_ = {f.name: f for f in dataclasses.fields(owner)}
+    for head, values in groups.items():
+        f = fields_.get(head)
+        factory = None if f is None else f.default_factory
+        if f is None or factory is dataclasses.MISSING or not dataclasses.is_dataclass(
+                factory):
+            raise ConfigError(f"unknown planner option group '{head}' (in "
+                              f"{', '.join(f'{head}.{k}' for k in values)})",
+                              field="planner options")
+        if head in flat:
+            raise ConfigError(f"give '{head}' or '{head}.*' options, not both",
+                              field="planner options")
+        names = {g.name for g in dataclasses.fields(factory)}
+        for k in values:
+            if k not in names:
+                raise ConfigError(f"unknown planner option '{head}.{k}'; known: "
+                                  f"{', '.join(f'{head}.{n}' for n in sorted(names))}",
+                                  field="planner options")
+        flat[head] = factory(**values)
+    return flat
+
+
 def _plan_nlp(nlp: Any, scenario: Any, say: Progress, options: Mapping[str, Any]) -> PlanResult:
     from planner.problem import PlanningProblem
 
+    options = _nested_options(options, PlanningProblem)
     problem_kw, solver_kw = _split_options(options, PlanningProblem, nlp.NLPOptions)
     for key in _FROM_SCENARIO:
         if key in problem_kw:

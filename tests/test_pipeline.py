@@ -239,3 +239,19 @@ def test_every_public_name_resolves():
     for name in planner.__all__:
         assert getattr(planner, name) is not None, name
     assert planner.run is pipeline.run and planner.DEFAULT_PLANNER == pipeline.DEFAULT_PLANNER
+
+
+def test_dotted_planner_options_build_the_nested_settings(mixed):
+    pytest.importorskip("planner.nlp")
+    from planner.problem import Limits, PlanningProblem
+
+    folded = pipeline._nested_options({"limits.margin": 0.03, "knot_spacing": 1.0},
+                                      PlanningProblem)
+    assert folded == {"knot_spacing": 1.0, "limits": Limits(margin=0.03)}
+    with pytest.raises(ConfigError, match=r"unknown planner option 'limits.marjin'; known: "
+                                          r"limits.clearance_margin"):
+        pipeline.plan(mixed, "nlp", **{"limits.marjin": 1.0})
+    with pytest.raises(ConfigError, match=r"unknown planner option group 'limit'"):
+        pipeline.plan(mixed, "nlp", **{"limit.margin": 1.0})
+    with pytest.raises(ConfigError, match=r"give 'limits' or 'limits.\*' options, not both"):
+        pipeline.plan(mixed, "nlp", limits=Limits(), **{"limits.margin": 1.0})
