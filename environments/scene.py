@@ -269,6 +269,9 @@ def load_mesh_file(path: Any, *, scale: Any = 1.0, translation: Any = (0.0, 0.0,
     T[:3, 3] = np.asarray(translation, dtype=float)
     mesh = mesh.copy()
     mesh.apply_transform(T)
+    if not mesh.is_watertight:
+        # Exported meshes often repeat vertices along seams; merged, the surface may close.
+        mesh.merge_vertices()
     try:
         return Mesh(mesh, file=name)
     except SceneError as exc:

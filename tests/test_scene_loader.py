@@ -257,11 +257,12 @@ def test_truncated_and_open_meshes(tmp_path):
     (tmp_path / "cut.stl").write_bytes(good.read_bytes()[:200])
     with pytest.raises(SceneError, match="no triangles|cannot read mesh|not watertight"):
         load(tmp_path / "cut.stl", start=(0, 0), goal=(1, 0))
-    open_mesh = trimesh.creation.box()
-    open_mesh.update_faces(np.arange(len(open_mesh.faces)) != 0)
-    open_mesh.export(tmp_path / "open.ply")
+    # A box with one triangle missing has a hole: refused, naming the problem.
+    holed = trimesh.creation.box()
+    holed.update_faces(np.arange(len(holed.faces)) != 0)
+    holed.export(tmp_path / "open.ply")
     with pytest.raises(SceneError, match="not watertight"):
-        load(tmp_path / "open.ply", start=(0, 0), goal=(3, 0))
+        load(tmp_path / "open.ply", start=(-3, 0), goal=(3, 0))
 
 
 @pytest.mark.parametrize("text", [t for t, _ in BAD_FILES[:4]] + [
