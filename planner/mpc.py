@@ -1,0 +1,585 @@
+"""Receding-horizon form of the NLP, and its closed-loop simulation with a dog that deviates.
+
+:class:`MPCController` holds one :class:`planner.nlp.Transcription` of a short horizon (4-6 s),
+built once. Every control period it takes the dog's *measured* state, predicts the dog's path
+over the horizon (the planned route, shifted by the measured lateral offset and run at the
+measured speed), fixes the first knot at the formation's current state (value, rate and
+acceleration, so the commanded formation stays C2), re-linearises the obstacle model at the
+previous solution shifted in time, and solves warm-started from it. When a solve fails, leaves
+slack in the obstacle model, or takes longer than the control period allows, the team keeps
+flying the previous solution (which was feasible for the previous prediction) and the step is
+counted as a fallback.
+
+:func:`simulate` runs the loop against a dog that walks off its planned route
+(:class:`DeviatedRoute`) and verifies the formation actually flown around the actual dog
+densely (:func:`planner.verification.verify_desired`); :func:`closed_loop_trials` runs N seeded
+simulations and counts the runs that hold every constraint.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from environments.routes import DogState
+from planner.errors import ConfigError
+from planner.formation import FormationSample
+from planner.nlp import (
+    ClearanceModel,
+    NLPOptions,
+    NLPPlanner,
+    initial_guess,
+    route_region,
+)
+from planner.problem import PlanningProblem
+
+__all__ = [
+    "MPCSettings",
+    "MPCStep",
+    "MPCController",
+    "DeviatedRoute",
+    "ExecutedPlan",
+    "ClosedLoopResult",
+    "simulate",
+    "closed_loop_trials",
+    "TrialSummary",
+]
+
+
+def _positive(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(float(value)) or float(value) <= 0.0:
+        raise ConfigError(f"must be a positive number, got {value!r}", field=name)
+    return float(value)
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """How the receding-horizon controller runs.
+
+    Attributes
+    ----------
+    horizon_s
+        Length of the predicted horizon, s, in [1, 20].
+    knot_spacing
+        Knot spacing of the horizon's NLP, s.
+    subsamples
+        Constraint points per knot interval.
+    period_s
+        Control period: the NLP is re-solved every this many seconds, s.
+    max_solve_s
+        A solve that takes longer is treated as late: its result is dropped and the previous
+        solution flown on, s (wall time; ``inf`` never drops).
+    max_iter
+        IPOPT iteration limit per step.
+    """
+
+    horizon_s: float = 5.0
+    knot_spacing: float = 0.5
+    subsamples: int = 2
+    period_s: float = 0.2
+    max_solve_s: float = 0.2
+    max_iter: int = 60
+
+    def __post_init__(self) -> None:
+        for name in ("horizon_s", "knot_spacing", "period_s", "max_solve_s"):
+            object.__setattr__(self, name, _positive(f"mpc.{name}", getattr(self, name)))
+        if not 1.0 <= self.horizon_s <= 20.0:
+            raise ConfigError(f"must be in [1, 20] s, got {self.horizon_s!r}",
+                              field="mpc.horizon_s")
+        if self.knot_spacing > 0.5 * self.horizon_s:
+            raise ConfigError(f"need at least 2 intervals in the horizon, got knot_spacing "
+                              f"{self.knot_spacing} s for horizon {self.horizon_s} s",
+                              field="mpc.knot_spacing")
+        if self.period_s > self.horizon_s / 2.0:
+            raise ConfigError(f"must be at most half the horizon, got {self.period_s!r} s",
+                              field="mpc.period_s")
+        for name in ("subsamples", "max_iter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ConfigError(f"expected a positive integer, got {v!r}", field=f"mpc.{name}")
+
+
+@dataclass(frozen=True)
+class MPCStep:
+    """What one control step did.
+
+    Attributes
+    ----------
+    t
+        Time of the step, s.
+    solve_time_s
+        Wall time of the solve (including re-linearising and packing), s.
+    iterations
+        IPOPT iterations.
+    status
+        Solver status.
+    accepted
+        False when the team flew on the previous solution (failed, slack left, or late).
+    """
+
+    t: float
+    solve_time_s: float
+    iterations: int
+    status: str
+    accepted: bool
+
+
+class _Segment:
+    """One accepted solution: knot data at absolute times, evaluated as quintic Hermite
+    segments (held at its last knot after the horizon)."""
+
+    def __init__(self, t_knots: np.ndarray, values: np.ndarray, rates: np.ndarray,
+                 accels: np.ndarray) -> None:
+        from planner.smoothing import SmoothedPlan
+
+        self.t0 = float(t_knots[0])
+        self.tf = float(t_knots[-1])
+        self.plan = SmoothedPlan.from_knots(t_knots, values, rates=rates, accels=accels)
+
+    def sample(self, t: np.ndarray) -> FormationSample:
+        return self.plan.sample(np.asarray(t, float))
+
+
+class ExecutedPlan:
+    """The formation actually commanded over a run: each accepted MPC solution from its own
+    start time until the next accepted one (a :class:`planner.results.FormationPlan`)."""
+
+    def __init__(self) -> None:
+        self._starts: list[float] = []
+        self._segments: list[_Segment] = []
+
+    def append(self, t_from: float, segment: _Segment) -> None:
+        """Fly ``segment`` from ``t_from`` on, s."""
+        self._starts.append(float(t_from))
+        self._segments.append(segment)
+
+    @property
+    def t0(self) -> float:
+        return self._starts[0] if self._starts else 0.0
+
+    @property
+    def tf(self) -> float:
+        return self._segments[-1].tf if self._segments else 0.0
+
+    def sample(self, t: Any) -> FormationSample:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        idx = np.clip(np.searchsorted(np.asarray(self._starts), t, side="right") - 1, 0,
+                      len(self._starts) - 1)
+        vals = np.zeros((t.size, 5))
+        rates = np.zeros_like(vals)
+        accs = np.zeros_like(vals)
+        for k in np.unique(idx):
+            sel = idx == k
+            s = self._segments[k].sample(t[sel])
+            vals[sel], rates[sel], accs[sel] = s.values, s.rates, s.accels
+        return FormationSample(t=t, values=vals, rates=rates, accels=accs)
+
+
+class MPCController:
+    """Receding-horizon formation planner on one horizon NLP built once.
+
+    Parameters
+    ----------
+    problem
+        The mission: scene, nominal route, team, limits, weights (its ``knot_spacing`` and
+        ``subsamples`` are replaced by the settings'). The distance field is built once over
+        the nominal route's reach plus ``deviation_pad`` metres.
+    settings
+        Horizon, period and limits of the loop.
+    options
+        Solver options (``max_iter`` is taken from the settings).
+    deviation_pad
+        How far the dog may stray from its nominal route and still be inside the field, m.
+    """
+
+    def __init__(self, problem: PlanningProblem, settings: MPCSettings | None = None,
+                 options: NLPOptions | None = None, deviation_pad: float = 1.0) -> None:
+        self.settings = st = settings or MPCSettings()
+        opts = replace(options or NLPOptions(), max_iter=st.max_iter, max_refinements=0)
+        self.mission = problem
+        self.team = problem.team
+        self._planner = NLPPlanner(opts, scp_iterations=1)
+        self.horizon = replace(problem, t0=0.0, tf=st.horizon_s, knot_spacing=st.knot_spacing,
+                               subsamples=st.subsamples)
+        t_b = time.perf_counter()
+        self.tr = self._planner.transcription(self.horizon, warm=False)
+        region = route_region(problem)
+        region = (region[0] - deviation_pad, region[1] - deviation_pad,
+                  region[2] + deviation_pad, region[3] + deviation_pad)
+        self.model = ClearanceModel(self._planner.distance_field(problem, region))
+        self.build_time_s = time.perf_counter() - t_b
+        self.h = float(self.horizon.t_knots[1] - self.horizon.t_knots[0])
+        self._tau_knots = self.horizon.t_knots - self.horizon.t0
+        self._tau_points = self.horizon.t_points - self.horizon.t0
+        self._route_t = np.linspace(0.0, float(problem.route.duration),
+                                    max(200, int(problem.route.duration / 0.05) + 1))
+        self._route_s = problem.route.sample(self._route_t)
+        self._s_guess = 0.0
+        self._current: _Segment | None = None
+        self._last: dict[str, Any] | None = None
+        self.steps: list[MPCStep] = []
+
+    # -- prediction ------------------------------------------------------------------------------
+    def predict(self, t: float, measured: DogState) -> DogState:
+        """The dog's predicted states at the horizon's constraint points from time ``t``.
+
+        The measured position is projected on the nominal route (near the last projection);
+        the prediction runs along the route from there at the measured speed, keeping the
+        measured lateral offset.
+
+        Parameters
+        ----------
+        measured
+            The dog's state at ``t`` (one sample: arrays of length 1).
+        """
+        pos = np.asarray(measured.position, float).reshape(-1, 2)[0]
+        vel = np.asarray(measured.velocity, float).reshape(-1, 2)[0]
+        rs = self._route_s
+        near = np.abs(self._route_t - self._s_guess) <= 5.0
+        cand = np.flatnonzero(near)
+        k = cand[int(np.argmin(np.linalg.norm(rs.position[cand] - pos, axis=1)))]
+        s_now = float(self._route_t[k])
+        self._s_guess = s_now
+        th = float(rs.heading[k])
+        normal = np.array([-math.sin(th), math.cos(th)])
+        lateral = float(normal @ (pos - rs.position[k]))
+        v_route = float(np.linalg.norm(rs.velocity[k]))
+        speed = float(np.linalg.norm(vel))
+        ratio = 1.0 if v_route < 1e-6 else float(np.clip(speed / v_route, 0.3, 2.0))
+        if speed < 1e-6 and v_route < 1e-6:
+            ratio = 1.0
+        s = s_now + ratio * self._tau_points
+        nom = self.mission.route.sample(s)
+        n = np.stack([-np.sin(nom.heading), np.cos(nom.heading)], -1)
+        dn = -nom.heading_rate[:, None] * np.stack([np.cos(nom.heading), np.sin(nom.heading)], -1)
+        position = nom.position + lateral * n
+        velocity = ratio * (nom.velocity + lateral * dn)
+        return DogState(t=t + self._tau_points, position=position, velocity=velocity,
+                        acceleration=ratio**2 * nom.acceleration, heading=nom.heading,
+                        heading_rate=ratio * nom.heading_rate,
+                        heading_accel=ratio**2 * nom.heading_accel)
+
+    # -- control -----------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the previous solution (the next step starts cold)."""
+        self._s_guess = 0.0
+        self._current = None
+        self._last = None
+        self.steps = []
+
+    def _work(self, t: float, dog: DogState) -> Any:
+        return self._planner.work(self.horizon, self.tr, self.model, dog=dog)
+
+    def step(self, t: float, measured: DogState, state: FormationSample | None = None
+             ) -> MPCStep:
+        """Re-plan from time ``t`` with the dog's measured state.
+
+        Parameters
+        ----------
+        t
+            Current time, s.
+        measured
+            The dog's measured state at ``t`` (arrays of one sample).
+        state
+            The formation's state at ``t`` (values, rates, accelerations of one sample);
+            default: the currently flown solution at ``t`` (or the mission's initial shape at
+            rest on the first step).
+
+        Returns
+        -------
+        MPCStep
+            What happened; :attr:`current` is the plan to fly from ``t`` on.
+        """
+        t_start = time.perf_counter()
+        tr, team = self.tr, self.team
+        nd, m = tr.n_design, 3 * tr.n_design
+        dog = self.predict(t, measured)
+        wk = self._work(t, dog)
+        if state is None:
+            if self._current is None:
+                v0 = np.asarray(self.mission.initial, float)
+                r0 = np.zeros(5)
+                a0 = np.zeros(5)
+            else:
+                s = self._current.sample(np.array([t]))
+                v0, r0, a0 = s.values[0], s.rates[0], s.accels[0]
+        else:
+            v0, r0, a0 = (np.asarray(state.values, float).reshape(-1, 5)[0],
+                          np.asarray(state.rates, float).reshape(-1, 5)[0],
+                          np.asarray(state.accels, float).reshape(-1, 5)[0])
+        wk.lbx[:m] = wk.ubx[:m] = np.r_[v0[:nd], r0[:nd], a0[:nd]]
+        cold = self._current is None
+        if cold:
+            pb = replace(self.horizon, initial=v0)
+            x0 = tr.pack(*_shift_guess(initial_guess(pb, None, None), v0, r0, a0), self.h)
+            warm = None
+        else:
+            s = self._current.sample(t + self._tau_knots)
+            x0 = tr.pack(s.values, s.rates, s.accels, self.h)
+            x0[:m] = wk.lbx[:m]
+            warm = self._last
+        attempts: list[Any] = []
+        if cold:
+            res = self._planner.scp(wk, x0, attempts, "mpc-cold", iterations=8)
+        else:
+            # one linearisation per period (real-time iteration); scp accepts only when the
+            # field agrees with the model within its tolerance
+            res = self._planner.scp(wk, x0, attempts, "mpc", warm=warm, iterations=1)
+        wall = time.perf_counter() - t_start
+        late = wall > self.settings.max_solve_s and not cold
+        slack = float(np.max(tr.slacks(res["x"]))) if res.get("x") is not None else np.inf
+        accepted = bool(res["success"]) and not late and slack <= 1e-6
+        if accepted:
+            values, rates, accels = tr.unpack(res["x"], team.z_d)
+            self._current = _Segment(t + self._tau_knots, values, rates, accels)
+            self._last = res
+        elif self._current is None:
+            # nothing to fall back on yet: hold the initial shape (the caller sees the failure)
+            K = tr.n_knots
+            self._current = _Segment(t + self._tau_knots, np.tile(v0, (K, 1)), np.zeros((K, 5)),
+                                     np.zeros((K, 5)))
+        rec = MPCStep(t=float(t), solve_time_s=wall,
+                      iterations=int(sum(a.iterations for a in attempts)),
+                      status=str(res.get("status", "")), accepted=accepted)
+        self.steps.append(rec)
+        return rec
+
+    @property
+    def current(self) -> _Segment | None:
+        """The solution being flown (sample it at any t inside the horizon)."""
+        return self._current
+
+
+def _shift_guess(guess: tuple[np.ndarray, np.ndarray, np.ndarray], v0: np.ndarray,
+                 r0: np.ndarray, a0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    values, rates, accels = (g.copy() for g in guess)
+    values[0], rates[0], accels[0] = v0, r0, a0
+    return values, rates, accels
+
+
+# ----------------------------------------------------------------------------------------------
+# a dog that does not follow its route
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DeviatedRoute:
+    """The nominal route walked at a different speed with a smooth lateral offset.
+
+    The dog is at ``r(sigma) + e(sigma) n(sigma)`` at time ``t`` with ``sigma = speed_factor
+    t`` (the nominal route's own time), ``n`` the left normal of the route and ``e(sigma) =
+    lateral_m * ramp(sigma) * sin(2 pi sigma / period_s + phase)``, ``ramp`` rising smoothly
+    from 0 over the first ``ramp_s`` seconds (the dog starts on its route). Derivatives are
+    taken by central differences (this is the simulated "true" dog).
+
+    Attributes
+    ----------
+    nominal
+        The planned route.
+    lateral_m
+        Amplitude of the lateral offset, m, ``|lateral_m| <= 1``.
+    speed_factor
+        Actual speed over planned speed, in [0.5, 1.5].
+    period_s
+        Period of the lateral wave in the route's time, s, > 0.
+    phase
+        Phase of the wave, rad.
+    ramp_s
+        Time over which the offset grows from zero, s, > 0.
+    """
+
+    nominal: Any
+    lateral_m: float = 0.0
+    speed_factor: float = 1.0
+    period_s: float = 30.0
+    phase: float = 0.0
+    ramp_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        if abs(float(self.lateral_m)) > 1.0:
+            raise ConfigError(f"must be at most 1 m, got {self.lateral_m!r}",
+                              field="deviation.lateral_m")
+        if not 0.5 <= float(self.speed_factor) <= 1.5:
+            raise ConfigError(f"must be in [0.5, 1.5], got {self.speed_factor!r}",
+                              field="deviation.speed_factor")
+        _positive("deviation.period_s", self.period_s)
+        _positive("deviation.ramp_s", self.ramp_s)
+
+    @classmethod
+    def random(cls, nominal: Any, seed: int, *, lateral_max: float = 0.3,
+               speed_off: float = 0.3) -> DeviatedRoute:
+        """A seeded deviation: amplitude up to ``lateral_max`` (m), speed off by up to
+        ``speed_off`` (fraction), random period (12-40 s) and phase."""
+        rng = np.random.default_rng(seed)
+        return cls(nominal=nominal, lateral_m=float(rng.uniform(-lateral_max, lateral_max)),
+                   speed_factor=float(1.0 + rng.uniform(-speed_off, speed_off)),
+                   period_s=float(rng.uniform(12.0, 40.0)),
+                   phase=float(rng.uniform(0.0, 2.0 * math.pi)))
+
+    @property
+    def duration(self) -> float:
+        return float(self.nominal.duration) / float(self.speed_factor)
+
+    def _offset(self, sigma: np.ndarray) -> np.ndarray:
+        x = np.clip(sigma / self.ramp_s, 0.0, 1.0)
+        ramp = 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
+        return self.lateral_m * ramp * np.sin(2.0 * math.pi * sigma / self.period_s + self.phase)
+
+    def _position(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        sigma = np.clip(self.speed_factor * t, 0.0, float(self.nominal.duration))
+        nom = self.nominal.sample(sigma)
+        n = np.stack([-np.sin(nom.heading), np.cos(nom.heading)], -1)
+        return nom.position + self._offset(sigma)[:, None] * n, nom.heading
+
+    def sample(self, t: Any) -> DogState:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        eps = 1e-3
+        p, heading = self._position(t)
+        pp, hp = self._position(t + eps)
+        pm, hm = self._position(t - eps)
+        vel = (pp - pm) / (2 * eps)
+        acc = (pp - 2 * p + pm) / eps**2
+        return DogState(t=t, position=p, velocity=vel, acceleration=acc, heading=heading,
+                        heading_rate=(hp - hm) / (2 * eps),
+                        heading_accel=(hp - 2 * heading + hm) / eps**2)
+
+
+# ----------------------------------------------------------------------------------------------
+# closed loop
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """One closed-loop run.
+
+    Attributes
+    ----------
+    ok
+        True when the formation flown around the actual dog passed the dense verification.
+    report
+        The :class:`planner.verification.Report` of that check.
+    plan
+        The executed formation plan (:class:`ExecutedPlan`).
+    route
+        The actual dog's route.
+    solve_times_s
+        Wall time of every control step, s, shape ``(S,)``.
+    iterations
+        IPOPT iterations of every step, shape ``(S,)``.
+    fallbacks
+        Steps whose solution was not accepted (the previous one flown on).
+    build_time_s
+        Building the controller (NLP and distance field), s.
+    """
+
+    ok: bool
+    report: Any
+    plan: ExecutedPlan
+    route: Any
+    solve_times_s: np.ndarray
+    iterations: np.ndarray
+    fallbacks: int
+    build_time_s: float
+
+
+def simulate(problem: PlanningProblem, route: Any | None = None,
+             settings: MPCSettings | None = None, controller: MPCController | None = None,
+             verify_dt: float = 0.02) -> ClosedLoopResult:
+    """Run the MPC in closed loop against the dog's actual ``route`` and verify the result.
+
+    The dog is measured exactly every control period (its state at that time); the formation
+    flown between steps is the accepted solution of the last step.
+
+    Parameters
+    ----------
+    problem
+        The mission (its ``route`` is the nominal, planned route).
+    route
+        What the dog actually does (default: the nominal route).
+    controller
+        Reuse a built controller for the same mission (it is reset); else one is built.
+    """
+    from planner.smoothing import desired_trajectory
+    from planner.verification import verify_desired
+
+    actual = problem.route if route is None else route
+    if controller is None:
+        controller = MPCController(problem, settings)
+    else:
+        controller.reset()
+    st = controller.settings
+    executed = ExecutedPlan()
+    t_end = float(actual.duration)
+    t = 0.0
+    while t < t_end + 1e-9:
+        measured = actual.sample(np.array([t]))
+        controller.step(t, measured)
+        executed.append(t, controller.current)
+        t += st.period_s
+    desired = desired_trajectory(problem.team, executed, actual, dt=verify_dt, t_end=t_end)
+    report = verify_desired(problem.team, problem.scene, desired)
+    steps = controller.steps
+    return ClosedLoopResult(ok=bool(report.ok), report=report, plan=executed, route=actual,
+                            solve_times_s=np.array([s.solve_time_s for s in steps]),
+                            iterations=np.array([s.iterations for s in steps]),
+                            fallbacks=int(sum(not s.accepted for s in steps)),
+                            build_time_s=controller.build_time_s)
+
+
+@dataclass(frozen=True)
+class TrialSummary:
+    """N seeded closed-loop runs.
+
+    Attributes
+    ----------
+    n_runs, n_ok
+        Runs, and runs that held every constraint.
+    seeds
+        The seeds, shape ``(n_runs,)``.
+    ok
+        Per run, shape ``(n_runs,)``.
+    deviations
+        Per run ``(lateral_m, speed_factor)``, shape ``(n_runs, 2)``.
+    solve_times_s
+        Every control step of every run, s, shape ``(S,)``.
+    fallbacks
+        Fallback steps per run, shape ``(n_runs,)``.
+    first_violation
+        Per run, the first violation's message ("" when ok).
+    """
+
+    n_runs: int
+    n_ok: int
+    seeds: np.ndarray
+    ok: np.ndarray
+    deviations: np.ndarray
+    solve_times_s: np.ndarray
+    fallbacks: np.ndarray
+    first_violation: tuple[str, ...] = field(default_factory=tuple)
+
+
+def closed_loop_trials(problem: PlanningProblem, n_runs: int, *, seed: int = 0,
+                       lateral_max: float = 0.3, speed_off: float = 0.3,
+                       settings: MPCSettings | None = None) -> TrialSummary:
+    """Run ``n_runs`` seeded closed-loop simulations (seeds ``seed .. seed + n_runs - 1``)
+    with random deviations of the dog and count the runs that hold every constraint."""
+    if isinstance(n_runs, bool) or not isinstance(n_runs, (int, np.integer)) or n_runs < 1:
+        raise ConfigError(f"expected a positive integer, got {n_runs!r}", field="trials.n_runs")
+    controller = MPCController(problem, settings)
+    oks, devs, times, fb, first = [], [], [], [], []
+    seeds = np.arange(seed, seed + n_runs)
+    for s in seeds:
+        route = DeviatedRoute.random(problem.route, int(s), lateral_max=lateral_max,
+                                     speed_off=speed_off)
+        res = simulate(problem, route, controller=controller)
+        oks.append(res.ok)
+        devs.append((route.lateral_m, route.speed_factor))
+        times.append(res.solve_times_s)
+        fb.append(res.fallbacks)
+        first.append("" if res.ok else str(res.report.violations[0].message))
+    ok = np.array(oks, bool)
+    return TrialSummary(n_runs=int(n_runs), n_ok=int(ok.sum()), seeds=seeds, ok=ok,
+                        deviations=np.array(devs), solve_times_s=np.concatenate(times),
+                        fallbacks=np.array(fb), first_violation=tuple(first))
