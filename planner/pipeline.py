@@ -400,14 +400,46 @@ def _plan_nlp(nlp: Any, scenario: Any, say: Progress, options: Mapping[str, Any]
 
 
 def _plan_mpc(mpc: Any, scenario: Any, say: Progress, options: Mapping[str, Any]) -> PlanResult:
-    # planner/mpc.py is the optimiser's; its entry point is expected to be
-    # plan(scenario, **options) -> PlanResult, like the other planners.
+    """The receding-horizon planner run in closed loop along the route, as a PlanResult.
+
+    The executed formation (each accepted solution flown until the next) is the plan; it was
+    verified densely by ``planner.mpc.simulate`` around the dog as it walked.
+    """
     entry = getattr(mpc, "plan", None)
-    if not callable(entry):
-        raise PlannerError("planner/mpc.py has no plan(scenario, ...) entry point; use "
-                           "--planner nlp or quintic")
-    say("receding-horizon MPC along the route")
-    return entry(scenario, **options)
+    if callable(entry):
+        say("receding-horizon MPC along the route")
+        return entry(scenario, **options)
+    if not (callable(getattr(mpc, "simulate", None)) and hasattr(mpc, "MPCSettings")):
+        raise PlannerError("planner/mpc.py has neither plan(scenario, ...) nor simulate(...); "
+                           "use --planner nlp or quintic")
+    from planner.problem import PlanningProblem
+
+    options = _nested_options(options, PlanningProblem)
+    problem_kw, settings_kw = _split_options(options, PlanningProblem, mpc.MPCSettings)
+    for key in _FROM_SCENARIO:
+        if key in problem_kw:
+            raise ConfigError(f"'{key}' comes from the scenario, not from an option",
+                              field="planner options")
+    problem = PlanningProblem.from_scenario(scenario, **problem_kw)
+    settings = mpc.MPCSettings(**settings_kw)
+    say(f"receding-horizon MPC: {settings.horizon_s:g} s horizon re-solved every "
+        f"{settings.period_s:g} s over [{problem.t0:.1f}, {problem.tf:.1f}] s")
+    start = time.perf_counter()
+    run = mpc.simulate(problem, settings=settings)
+    elapsed = time.perf_counter() - start
+    steps = np.asarray(run.solve_times_s, float)
+    stats = {"steps": int(steps.size), "fallbacks": int(run.fallbacks),
+             "build_time_s": float(run.build_time_s),
+             "median_step_s": float(np.median(steps)) if steps.size else None,
+             "max_step_s": float(np.max(steps)) if steps.size else None,
+             "wall_time_s": elapsed}
+    ok = bool(run.ok)
+    return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="mpc",
+                      plan=run.plan,
+                      solve_time_s=float(steps.sum()) + float(run.build_time_s),
+                      iterations=int(np.sum(run.iterations)),
+                      reason="" if ok else _violations_reason(run.report, "the MPC's formation"),
+                      stats=stats)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -345,3 +345,23 @@ def test_planner_options_are_checked(tmp_path, capsys):
     assert cli.parse_options(["knot_spacing=1.5", "solver=ipopt", "verify=false"]) == {
         "knot_spacing": 1.5, "solver": "ipopt", "verify": False}
     assert not out.exists()
+
+
+def test_mpc_planner_end_to_end(tmp_path):
+    """The receding-horizon planner in closed loop, re-solved every 1 s to keep it short.
+
+    ``max_solve_s`` is raised so that a loaded test machine cannot turn late solves into
+    fallbacks (the result would depend on the machine); the clearance margin absorbs the
+    tracker's few millimetres of lag.
+    """
+    pytest.importorskip("planner.mpc")
+    out = tmp_path / "mpc"
+    code = cli.main(["paper-mixed-v0", "--planner", "mpc", "-O", "period_s=1.0",
+                     "-O", "max_solve_s=60", "-O", "limits.clearance_margin=0.03",
+                     "--out", str(out), "--no-plots", "--quiet"])
+    report = json.loads((out / "report.json").read_text())
+    assert code == 0, report["reason"]
+    assert report["status"] == "ok" and report["planner"] == "mpc"
+    stats = report["plan"]["stats"]
+    assert stats["steps"] == 36 and stats["fallbacks"] == 0  # t = 0, 1, ..., 35 s
+    assert report["min_clearance_m"] >= report["team"]["clearance"]
