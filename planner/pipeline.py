@@ -278,13 +278,17 @@ def plan(scenario: Any, planner: str = DEFAULT_PLANNER, *, progress: Progress | 
     scenario
         An :class:`environments.registry.Scenario` (see :func:`load`).
     planner
-        ``nlp`` (CasADi/IPOPT over the whole route), ``mpc`` (receding horizon) or ``quintic``
-        (the paper's phase schedule: the scenario's own, or placed around its gaps by
-        ``planner.baselines``).
+        ``nlp`` (CasADi/IPOPT over the whole route, ``planner.nlp.solve``), ``mpc`` (the
+        receding-horizon form run in closed loop along the route, ``planner.mpc.simulate``)
+        or ``quintic`` (the paper's phase schedule: the scenario's own, or placed around its
+        gaps by ``planner.baselines.paper_schedule_for``).
     progress
         Called with one-line messages while it works.
     **options
-        Passed to the optimiser (see ``planner.nlp``); the quintic planner takes none.
+        Fields of ``planner.problem.PlanningProblem`` (``knot_spacing``, ...), of its
+        ``Limits``/``CostWeights`` as dotted keys (``**{"limits.margin": 0.03}``), and of
+        ``planner.nlp.NLPOptions`` (nlp) or ``planner.mpc.MPCSettings`` (mpc); unknown keys
+        are refused. The quintic planner takes none.
 
     Returns
     -------
