@@ -37,6 +37,8 @@ from planner.nlp import (
 )
 from planner.problem import PlanningProblem
 
+_CONVERGED_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
 __all__ = [
     "MPCSettings",
     "MPCStep",
@@ -76,6 +78,15 @@ class MPCSettings:
         solution flown on, s (wall time; ``inf`` never drops).
     max_iter
         IPOPT iteration limit per step.
+    lateral_lookahead_s
+        The dog's measured sideways rate is extrapolated over this much of the horizon, s.
+    accept_tol
+        A step's solution is flown only if the distance field (not the linear model) misses
+        the required clearance by at most this, m; else one more linearisation is solved
+        within the time budget, then the previous solution is kept.
+    clearance_margin
+        Extra obstacle clearance the horizon NLP demands, m (absorbs prediction error between
+        steps; replaces the mission's ``limits.clearance_margin``).
     """
 
     horizon_s: float = 5.0
@@ -84,9 +95,13 @@ class MPCSettings:
     period_s: float = 0.2
     max_solve_s: float = 0.2
     max_iter: int = 60
+    lateral_lookahead_s: float = 1.0
+    accept_tol: float = 0.01
+    clearance_margin: float = 0.03
 
     def __post_init__(self) -> None:
-        for name in ("horizon_s", "knot_spacing", "period_s", "max_solve_s"):
+        for name in ("horizon_s", "knot_spacing", "period_s", "max_solve_s",
+                     "lateral_lookahead_s", "accept_tol", "clearance_margin"):
             object.__setattr__(self, name, _positive(f"mpc.{name}", getattr(self, name)))
         if not 1.0 <= self.horizon_s <= 20.0:
             raise ConfigError(f"must be in [1, 20] s, got {self.horizon_s!r}",
@@ -120,6 +135,9 @@ class MPCStep:
         Solver status.
     accepted
         False when the team flew on the previous solution (failed, slack left, or late).
+    rejected_because
+        ``""`` when accepted, else ``solver`` | ``model`` (the distance field misses the
+        required clearance by more than ``accept_tol`` at the solution) | ``late``.
     """
 
     t: float
@@ -127,6 +145,7 @@ class MPCStep:
     iterations: int
     status: str
     accepted: bool
+    rejected_because: str = ""
 
 
 class _Segment:
@@ -203,9 +222,11 @@ class MPCController:
         opts = replace(options or NLPOptions(), max_iter=st.max_iter, max_refinements=0)
         self.mission = problem
         self.team = problem.team
-        self._planner = NLPPlanner(opts, scp_iterations=1)
+        self._planner = NLPPlanner(opts, scp_iterations=1, scp_tol=st.accept_tol)
         self.horizon = replace(problem, t0=0.0, tf=st.horizon_s, knot_spacing=st.knot_spacing,
-                               subsamples=st.subsamples)
+                               subsamples=st.subsamples,
+                               limits=replace(problem.limits,
+                                              clearance_margin=st.clearance_margin))
         t_b = time.perf_counter()
         self.tr = self._planner.transcription(self.horizon, warm=False)
         region = route_region(problem)
@@ -248,17 +269,22 @@ class MPCController:
         th = float(rs.heading[k])
         normal = np.array([-math.sin(th), math.cos(th)])
         lateral = float(normal @ (pos - rs.position[k]))
+        lateral_rate = float(normal @ vel)
+        tangent = np.array([math.cos(th), math.sin(th)])
         v_route = float(np.linalg.norm(rs.velocity[k]))
-        speed = float(np.linalg.norm(vel))
-        ratio = 1.0 if v_route < 1e-6 else float(np.clip(speed / v_route, 0.3, 2.0))
-        if speed < 1e-6 and v_route < 1e-6:
-            ratio = 1.0
+        along = float(tangent @ vel)
+        ratio = 1.0 if v_route < 1e-6 else float(np.clip(along / v_route, 0.3, 2.0))
         s = s_now + ratio * self._tau_points
         nom = self.mission.route.sample(s)
         n = np.stack([-np.sin(nom.heading), np.cos(nom.heading)], -1)
         dn = -nom.heading_rate[:, None] * np.stack([np.cos(nom.heading), np.sin(nom.heading)], -1)
-        position = nom.position + lateral * n
-        velocity = ratio * (nom.velocity + lateral * dn)
+        # the lateral offset is extrapolated at its measured rate over the first second of the
+        # horizon and then held (a walking dog does not drift sideways for long)
+        tau = np.minimum(self._tau_points, self.settings.lateral_lookahead_s)
+        e = lateral + lateral_rate * tau
+        de = np.where(self._tau_points < self.settings.lateral_lookahead_s, lateral_rate, 0.0)
+        position = nom.position + e[:, None] * n
+        velocity = ratio * (nom.velocity + e[:, None] * dn) + de[:, None] * n
         return DogState(t=t + self._tau_points, position=position, velocity=velocity,
                         acceleration=ratio**2 * nom.acceleration, heading=nom.heading,
                         heading_rate=ratio * nom.heading_rate,
@@ -330,10 +356,19 @@ class MPCController:
             # one linearisation per period (real-time iteration); scp accepts only when the
             # field agrees with the model within its tolerance
             res = self._planner.scp(wk, x0, attempts, "mpc", warm=warm, iterations=1)
+            if not res["success"] and res.get("x") is not None and \
+                    time.perf_counter() - t_start < 0.5 * self.settings.max_solve_s:
+                res = self._planner.scp(wk, res["x"], attempts, "mpc-again", warm=res,
+                                        iterations=1)
         wall = time.perf_counter() - t_start
         late = wall > self.settings.max_solve_s and not cold
-        slack = float(np.max(tr.slacks(res["x"]))) if res.get("x") is not None else np.inf
-        accepted = bool(res["success"]) and not late and slack <= 1e-6
+        # Slack left in the obstacle model shows up in the field check scp already made (the
+        # shortfall against the requirement, margin included), so it needs no test of its own.
+        accepted = bool(res["success"]) and not late
+        why = ""
+        if not accepted:
+            why = ("late" if late else "model" if res.get("status") in _CONVERGED_STATUS
+                   else "solver")
         if accepted:
             values, rates, accels = tr.unpack(res["x"], team.z_d)
             self._current = _Segment(t + self._tau_knots, values, rates, accels)
@@ -345,7 +380,8 @@ class MPCController:
                                      np.zeros((K, 5)))
         rec = MPCStep(t=float(t), solve_time_s=wall,
                       iterations=int(sum(a.iterations for a in attempts)),
-                      status=str(res.get("status", "")), accepted=accepted)
+                      status=str(res.get("status", "")), accepted=accepted,
+                      rejected_because=why)
         self.steps.append(rec)
         return rec
 
@@ -373,7 +409,7 @@ class DeviatedRoute:
     t`` (the nominal route's own time), ``n`` the left normal of the route and ``e(sigma) =
     lateral_m * ramp(sigma) * sin(2 pi sigma / period_s + phase)``, ``ramp`` rising smoothly
     from 0 over the first ``ramp_s`` seconds (the dog starts on its route). Derivatives are
-    taken by central differences (this is the simulated "true" dog).
+    of the offset are taken by central differences (this is the simulated "true" dog).
 
     Attributes
     ----------
@@ -428,23 +464,32 @@ class DeviatedRoute:
         ramp = 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
         return self.lateral_m * ramp * np.sin(2.0 * math.pi * sigma / self.period_s + self.phase)
 
-    def _position(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        sigma = np.clip(self.speed_factor * t, 0.0, float(self.nominal.duration))
+    def _offset_xy(self, sigma: np.ndarray) -> np.ndarray:
         nom = self.nominal.sample(sigma)
         n = np.stack([-np.sin(nom.heading), np.cos(nom.heading)], -1)
-        return nom.position + self._offset(sigma)[:, None] * n, nom.heading
+        return self._offset(sigma)[:, None] * n
 
     def sample(self, t: Any) -> DogState:
         t = np.atleast_1d(np.asarray(t, dtype=float))
+        f = float(self.speed_factor)
+        T = float(self.nominal.duration)
+        sigma = np.clip(f * t, 0.0, T)
+        nom = self.nominal.sample(sigma)
+        moving = (f * t > 0.0) & (f * t < T)
+        # the nominal part is analytic (a route may start and stop without a ramp); only the
+        # smooth lateral offset is differentiated numerically, in the route's own time
         eps = 1e-3
-        p, heading = self._position(t)
-        pp, hp = self._position(t + eps)
-        pm, hm = self._position(t - eps)
-        vel = (pp - pm) / (2 * eps)
-        acc = (pp - 2 * p + pm) / eps**2
-        return DogState(t=t, position=p, velocity=vel, acceleration=acc, heading=heading,
-                        heading_rate=(hp - hm) / (2 * eps),
-                        heading_accel=(hp - 2 * heading + hm) / eps**2)
+        off = self._offset_xy(sigma)
+        d_off = (self._offset_xy(np.clip(sigma + eps, 0.0, T))
+                 - self._offset_xy(np.clip(sigma - eps, 0.0, T))) / (2 * eps)
+        dd_off = (self._offset_xy(np.clip(sigma + eps, 0.0, T)) - 2 * off
+                  + self._offset_xy(np.clip(sigma - eps, 0.0, T))) / eps**2
+        m = moving[:, None]
+        return DogState(t=t, position=nom.position + off,
+                        velocity=f * nom.velocity + np.where(m, f * d_off, 0.0),
+                        acceleration=f * f * nom.acceleration + np.where(m, f * f * dd_off, 0.0),
+                        heading=nom.heading, heading_rate=f * nom.heading_rate,
+                        heading_accel=f * f * nom.heading_accel)
 
 
 # ----------------------------------------------------------------------------------------------
