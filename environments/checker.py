@@ -1,7 +1,8 @@
 """Sanity checks of a scenario, run over every registered one (like Gymnasium's env checker).
 
 :func:`check_scene` returns the problems it finds as one-line strings (empty when the scenario
-is sound). It checks that the dog's route is collision-free for the dog (a sphere of ``r_dog``
+is sound). It checks that the dog's route is continuous and turns gently enough for the team
+to follow within ``v_max``, that it is collision-free for the dog (a sphere of ``r_dog``
 at :data:`environments.routes.DOG_HEIGHT`, swept between samples at most
 :data:`ROUTE_STEP` metres apart, with FCL), that the route stays in the flight volume, and that
 the team's reference formation at the start and at the end of the route is clear of
@@ -81,6 +82,20 @@ def check_scene(scenario: Any) -> list[str]:
         k = int(np.argmax(jump))
         problems.append(f"{name}: the dog's heading jumps by {jump[k]:.2f} rad at t = "
                         f"{t[k]:.2f} s")
+    # A drone at distance reach from the dog moves at up to |d'| + |theta0'| reach in G.
+    reach = max(float(team.l1_0), float(team.l0))
+    rate = np.abs(dog.heading_rate)
+    inner = getattr(route, "route", route)  # a PlannedRoute wraps its WaypointRoute
+    if hasattr(inner, "max_curvature") and hasattr(inner, "speed"):
+        rate_max = float(inner.speed) * float(inner.max_curvature)
+    else:
+        rate_max = float(rate.max())
+    speed = np.linalg.norm(dog.velocity, axis=1)
+    if float(speed.max()) + rate_max * reach > team.v_max:
+        k = int(np.argmax(rate))
+        problems.append(f"{name}: the dog turns at up to {rate_max:.2f} rad/s (near "
+                        f"({dog.position[k, 0]:.2f}, {dog.position[k, 1]:.2f})): a drone "
+                        f"{reach:.2f} m away would need more than v_max = {team.v_max} m/s")
     if np.any(step > 2.0 * ROUTE_STEP):
         problems.append(f"{name}: the dog's position jumps by {step.max():.2f} m between "
                         "samples")

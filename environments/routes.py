@@ -317,6 +317,22 @@ class WaypointRoute:
         return s0 + ll
 
     @property
+    def max_curvature(self) -> float:
+        """Largest curvature of the rounded route, 1/m (``inf`` with sharp corners).
+
+        Corners squeezed by short segments are tighter than ``corner_radius``; times the speed
+        this is the largest heading rate.
+        """
+        out = 0.0
+        for _, _, kind, data in self._pieces:
+            if kind == "arc":
+                out = max(out, 1.0 / data[1])
+            elif kind == "smooth":
+                out = max(out, data.kmax)
+        sharp = self.corner_radius == 0.0 and len(self.waypoints) > 2
+        return math.inf if sharp else out
+
+    @property
     def duration(self) -> float:
         return self.t_start + self.length / self.speed
 

@@ -169,3 +169,15 @@ def test_bundled_doorway_mesh_is_the_generated_one():
     assert narrow.scene.world.distance(np.array([[6.0, 0.0, 1.0]])).distance[0] == \
         pytest.approx(0.8, abs=1e-6)
     assert check_scene(narrow) == []
+
+
+def test_check_scene_reports_corners_too_tight_for_the_team():
+    from environments.routes import WaypointRoute
+
+    sc = narrow_gap()
+    tight = Scenario(name="tight", scene=None, team=sc.team,
+                     route=WaypointRoute(np.array([[0, 0], [5, 0], [5, 5]]), speed=0.3,
+                                         corner_radius=0.2))
+    (problem,) = check_scene(tight)
+    # 0.3 m/s on a 0.2 m corner: 1.5 rad/s, and 0.3 + 1.5 * 1.25 > 1.0 m/s.
+    assert "turns at up to 1.50 rad/s" in problem and "v_max = 1.0 m/s" in problem

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from environments.generators import SCENES_DIR, narrow_gap
 from environments.obstacles import Box
@@ -118,6 +120,7 @@ def test_short_segments_shrink_the_corner_radius():
     (dict(waypoints=np.array([[0, 0], [1, 0]]), corner_radius=-1.0), "must be >= 0"),
     (dict(waypoints=np.array([[0, 0], [1, 0], [0, 0]])), "turns back on itself"),
     (dict(waypoints=np.array([[0, 0], [1, 0]]), corner_shape="round"), "'smooth' or 'arc'"),
+    (dict(waypoints=np.array([[0, 0], [1, 0]]), speed=float("inf")), "finite"),
 ])
 def test_bad_waypoint_routes(kwargs, match):
     with pytest.raises(ConfigError, match=match):
@@ -232,3 +235,31 @@ def test_turn_radius_keeps_the_team_within_its_speed_limit():
     # short segment), and the drones' speed stays below v_max on them.
     assert sc.route.max_heading_rate <= 1.1 * 0.3 / R
     assert 0.3 + sc.route.max_heading_rate * 1.25 < team.v_max
+
+
+@settings(max_examples=25, deadline=None)
+@given(pts=st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10)), min_size=2, max_size=6),
+       radius=st.floats(0.05, 2.0), shape=st.sampled_from(["smooth", "arc"]))
+def test_random_waypoint_routes_are_continuous_at_constant_speed(pts, radius, shape):
+    wp = np.asarray(pts, float)
+    # Segments of at least 0.2 m and turns of at most 150 degrees (sharper corners are
+    # squeezed into millimetres: see max_curvature).
+    seg = np.diff(wp, axis=0)
+    assume(np.all(np.linalg.norm(seg, axis=1) >= 0.2))
+    cosang = np.sum(seg[1:] * seg[:-1], axis=1) / np.prod(
+        [np.linalg.norm(seg[1:], axis=1), np.linalg.norm(seg[:-1], axis=1)], axis=0)
+    assume(np.all(cosang >= math.cos(math.radians(150.0))))
+    try:
+        r = WaypointRoute(wp, speed=0.5, corner_radius=radius, corner_shape=shape)
+    except ConfigError:
+        return  # repeated points only, or a reversal: refused by design (tested above)
+    t = np.linspace(0.0, r.duration, 4001)
+    s = r.sample(t)
+    dt = t[1] - t[0]
+    step = np.linalg.norm(np.diff(s.position, axis=0), axis=1)
+    assert step.max() <= 0.5 * dt * (1 + 1e-6) + 1e-9      # no jumps in position
+    jump = np.abs(np.diff(s.heading))
+    assert jump.max() <= 0.5 * r.max_curvature * dt * (1 + 1e-9) + 1e-12
+    np.testing.assert_allclose(s.position[-1], r.waypoints[-1], atol=1e-7)
+    np.testing.assert_allclose(np.linalg.norm(s.velocity[1:-1], axis=1), 0.5, atol=1e-12)
+    assert np.abs(s.heading_rate).max() <= 0.5 * r.max_curvature * (1 + 1e-9)
