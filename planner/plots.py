@@ -348,10 +348,15 @@ def snapshot_times(scenario: Any, desired: Any, count: int = 6) -> np.ndarray:
 
     Returns
     -------
-    Sorted times, s, shape ``(count,)`` (fewer for very short trajectories).
+    Sorted times, s, shape ``(K,)`` with ``2 <= K <= count``: fewer when the dog walks less
+    than ``1.5 l0`` between evenly spaced snapshots.
     """
     t = desired.t
-    times = np.linspace(t[0], t[-1], max(count, 2))
+    # Snapshots about 1.5 l0 apart along the dog's path at most, so they do not pile up on a
+    # short walk (the paper's hardware run moves the dog 1 m).
+    walked = float(np.sum(np.linalg.norm(np.diff(desired.dog.position, axis=0), axis=1)))
+    count = int(np.clip(walked / (1.5 * scenario.team.l0), 1, max(count, 2) - 1)) + 1
+    times = np.linspace(t[0], t[-1], count)
     _, pd = _q_and_polar(scenario.team, desired)
     tightest = float(t[int(np.argmin(pd.lambda2))])
     if times.size > 2:
@@ -488,7 +493,7 @@ def write_scene_figure(folder: str | os.PathLike, scenario: Any,
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "top_view.png"
-    plot_scene(scenario, report).savefig(path, dpi=_DPI)
+    plot_scene(scenario, report).savefig(path, dpi=_DPI, bbox_inches="tight")
     return [path]
 
 
@@ -599,6 +604,7 @@ def write_figures(folder: str | os.PathLike, scenario: Any, desired: Any, tracke
         if report is not None and isinstance(report, dict) and report.get("status") != "ok":
             fig.suptitle(f"NOT VERIFIED (status {report.get('status')})", color="r",
                          fontsize=10)
-        fig.savefig(folder / name, dpi=_DPI)
+        # "tight" keeps legends placed beside equal-aspect axes inside the image.
+        fig.savefig(folder / name, dpi=_DPI, bbox_inches="tight")
         written.append(folder / name)
     return written
