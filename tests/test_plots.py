@@ -176,3 +176,9 @@ def test_local_positions_are_the_papers_s_i(mixed):
     assert (c1["q2 desired"], c2["q2 desired"]) == pytest.approx((-0.25, 0.5 * 3 ** 0.5 / 2),
                                                                  abs=1e-9)
     assert fig.axes[1].get_ylabel() == "local c2 position [m]"
+
+
+def test_short_walks_get_few_snapshots():
+    scenario = pipeline.load("paper-hardware-v0")  # the dog walks 1 m in 35 s
+    desired = pipeline.desired_trajectory(scenario, pipeline.plan(scenario, "quintic"))
+    np.testing.assert_allclose(plots.snapshot_times(scenario, desired), [0.0, 35.0])
