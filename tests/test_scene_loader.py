@@ -265,12 +265,15 @@ def test_truncated_and_open_meshes(tmp_path):
         load(tmp_path / "open.ply", start=(-3, 0), goal=(3, 0))
 
 
-@pytest.mark.parametrize("text", [t for t, _ in BAD_FILES[:4]] + [
-    "obstacles:\n  - {type: box, center: [0, 0, 1], size: [1, -1, 2]}\n"
-    "quadruped: {waypoints: [[0, 0], [1, 0]]}\n"])
+@pytest.mark.parametrize("text", [t for t, _ in BAD_FILES] + [
+    f"obstacles:\n  - {o}\nquadruped: {{waypoints: [[0, 0], [1, 0]]}}\n"
+    for o, _ in BAD_OBSTACLES])
 def test_command_exits_2_with_one_line(tmp_path, capsys, text):
+    """Every bad scene file above, through plan-from-map: exit 2, one line, nothing written."""
     from planner.cli import main
 
+    doorway_mesh().export(tmp_path / "door.stl")
+    small_map(tmp_path)
     p = tmp_path / "bad.yaml"
     p.write_text(text)
     out = tmp_path / "out"
@@ -279,3 +282,21 @@ def test_command_exits_2_with_one_line(tmp_path, capsys, text):
     assert code == 2
     assert len(err.splitlines()) == 1 and str(p) in err and "Traceback" not in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("args", [
+    ["nothing.yaml"], ["wall.stl"], ["map.yaml"], ["cut.stl", "--start", "0,0", "--goal", "1,0"],
+    ["map.yaml", "--start", "0.5,1", "--goal", "50,1"],
+    ["map.yaml", "--start", "1.9,1", "--goal", "3.5,1"]])
+def test_command_exits_2_for_bad_maps_meshes_and_routes(tmp_path, capsys, monkeypatch, args):
+    from planner.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    small_map(tmp_path)
+    doorway_mesh().export(tmp_path / "wall.stl")
+    (tmp_path / "cut.stl").write_bytes((tmp_path / "wall.stl").read_bytes()[:200])
+    code = main(args + ["--out", "out", "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert args[0] in err
+    assert not (tmp_path / "out").exists()
