@@ -36,21 +36,14 @@ def _vec(name: str, value: Any, n: int) -> tuple[float, ...]:
 
 @dataclass(frozen=True)
 class Box:
-    """A box standing on its own axes, rotated by ``yaw`` about z.
-
-    Attributes
-    ----------
-    center
-        Centre ``(x, y, z)``, m.
-    size
-        Edge lengths ``(sx, sy, sz)``, m, each > 0.
-    yaw
-        Rotation about z, rad.
-    """
+    """A box standing on its own axes, rotated by ``yaw`` about z (scene type ``box``)."""
 
     center: tuple[float, float, float]
+    """Centre ``(x, y, z)`` in G, m."""
     size: tuple[float, float, float]
+    """Edge lengths ``(sx, sy, sz)`` along the box's own axes, m, each > 0."""
     yaw: float = 0.0
+    """Rotation about the vertical axis through the centre, rad."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", _vec("center", self.center, 3))
@@ -81,21 +74,14 @@ class Box:
 
 @dataclass(frozen=True)
 class Cylinder:
-    """A vertical cylinder.
-
-    Attributes
-    ----------
-    center
-        Centre ``(x, y, z)`` half-way up, m.
-    radius
-        m, > 0.
-    height
-        m, > 0.
-    """
+    """A vertical cylinder (scene type ``cylinder``)."""
 
     center: tuple[float, float, float]
+    """Centre ``(x, y, z)`` half-way up, in G, m."""
     radius: float
+    """Radius, m, > 0."""
     height: float
+    """Height, m, > 0."""
 
     kind = "cylinder"
 
@@ -131,18 +117,12 @@ class Cylinder:
 
 @dataclass(frozen=True)
 class Prism:
-    """A polygon extruded from ``z[0]`` to ``z[1]``.
-
-    Attributes
-    ----------
-    polygon
-        Vertices ``((x, y), ...)``, m, at least 3, a simple polygon (either orientation).
-    z
-        ``(zmin, zmax)``, m, ``zmax > zmin``.
-    """
+    """A polygon extruded vertically (scene type ``prism``)."""
 
     polygon: tuple[tuple[float, float], ...]
+    """Vertices ``((x, y), ...)`` in G, m: at least 3, a simple polygon, either orientation."""
     z: tuple[float, float]
+    """``(zmin, zmax)``, m, ``zmax > zmin``."""
 
     kind = "prism"
     footprint_tolerance = 0.0

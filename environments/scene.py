@@ -26,16 +26,12 @@ __all__ = ["Bounds", "Scene", "Box", "Cylinder", "Prism", "Mesh", "OccupancyGrid
 
 @dataclass(frozen=True)
 class Bounds:
-    """An axis-aligned flight volume (geofence).
-
-    Attributes
-    ----------
-    lower, upper
-        Corners ``(x, y, z)``, m, shape ``(3,)``, ``lower < upper`` componentwise.
-    """
+    """An axis-aligned flight volume (geofence), the scene file's ``bounds``."""
 
     lower: np.ndarray
+    """Lower corner ``(x, y, z)`` in G, m, shape ``(3,)``."""
     upper: np.ndarray
+    """Upper corner ``(x, y, z)`` in G, m, shape ``(3,)``; ``upper > lower`` in every axis."""
 
     def __post_init__(self) -> None:
         lo = np.asarray(self.lower, dtype=float).ravel()
