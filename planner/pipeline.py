@@ -703,6 +703,57 @@ def _run_exports(names: Sequence[str], desired: Any, out: Path, team: Team,
     return summary
 
 
+@dataclass
+class _Flight:
+    """What planning, flying and checking produced (a working record of :func:`run`)."""
+
+    status: str
+    reason: str = ""
+    result: PlanResult | None = None
+    desired: Any = None
+    tracked: Any = None
+    report: Any = None
+
+
+def _plan_fly_verify(scenario: Any, planner: str, tracker: str, disturbances: Any, seed: int,
+                     options: dict[str, Any], say: Progress,
+                     timed: Callable[[str, Callable[[], Any]], Any]) -> _Flight:
+    """Plan; sample the plan; fly it; verify desired and tracked. Each failure is a status."""
+    team = scenario.team
+    say(f"planning with {planner}")
+    try:
+        result = timed("plan", lambda: plan(scenario, planner, progress=say, **options))
+    except InfeasibleError as exc:
+        return _Flight("infeasible", exc.reason)
+    flight = _Flight(result.status, result.reason, result)
+    if result.plan is None:
+        return flight
+    flight.desired = desired = timed("desired", lambda: desired_trajectory(scenario, result))
+    if result.status != "ok":
+        # Checked anyway, so the report says how far from safe the rejected plan is.
+        flight.report = timed("verify", lambda: verify(team, scenario.scene, desired))
+        return flight
+    say(f"plan found in {result.solve_time_s:.2f} s; tracking with the {tracker} controller")
+    try:
+        flight.tracked = tracked = timed("track", lambda: track(
+            desired, team, tracker, disturbances=disturbances, seed=seed))
+    except SolverError as exc:
+        # The simulation diverged: a finding about this plan and tracker, reported like a
+        # solver breakdown rather than lost in a traceback.
+        flight.status, flight.reason = "failed", f"the {tracker} tracker diverged: {exc}"
+        say(flight.reason)
+        flight.report = timed("verify", lambda: verify(team, scenario.scene, desired))
+        return flight
+    say("verifying desired and tracked motion")
+    flight.report = timed("verify", lambda: verify(team, scenario.scene, desired, tracked))
+    if flight.report.ok:
+        flight.status, flight.reason = "ok", ""
+    else:
+        flight.status = "infeasible"
+        flight.reason = _violations_reason(flight.report, f"the {tracker}-tracked {planner} plan")
+    return flight
+
+
 def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         planner: str = DEFAULT_PLANNER, tracker: str = DEFAULT_TRACKER,
         start: Sequence[float] | None = None, goal: Sequence[float] | None = None,
@@ -771,68 +822,32 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         finally:
             timings[stage] = time.perf_counter() - t
 
-    result: PlanResult | None = None
-    desired = tracked = vreport = None
-    reason = ""
     try:
         scenario = timed("load", lambda: load(source, start=start, goal=goal,
                                               waypoints=waypoints, speed=speed, team=team))
     except InfeasibleError as exc:
         # The dog's route itself is blocked (a planned start->goal route through gaps the team
         # cannot pass): no safe plan exists, and report.json says where.
-        scenario, status, reason = None, "infeasible", exc.reason
+        scenario, flight = None, _Flight("infeasible", exc.reason)
         team_ = resolve_team(team) or Team()
         name = os.fspath(source) if source is not None else DEFAULT_SCENARIO
-        say(f"no safe route: {reason}")
+        say(f"no safe route: {exc.reason}")
     else:
-        team_ = scenario.team
-        name = scenario.name
+        team_, name = scenario.team, scenario.name
         say(f"scenario {scenario.name}: {team_.n_agents} drones, {scenario.duration:.1f} s, "
             f"{'free space' if scenario.scene is None else 'with obstacles'}")
-        say(f"planning with {planner}")
-        try:
-            result = timed("plan", lambda: plan(scenario, planner, progress=say,
-                                                **dict(planner_options or {})))
-        except InfeasibleError as exc:
-            status, reason = "infeasible", exc.reason
-        else:
-            status, reason = result.status, result.reason
-            if result.plan is not None:
-                desired = timed("desired", lambda: desired_trajectory(scenario, result))
-            if result.status == "ok" and desired is not None:
-                say(f"plan found in {result.solve_time_s:.2f} s; tracking with the {tracker} "
-                    "controller")
-                try:
-                    tracked = timed("track", lambda: track(desired, team_, tracker,
-                                                           disturbances=disturb, seed=seed))
-                except SolverError as exc:
-                    # The simulation diverged: a finding about this plan and tracker, reported
-                    # like a solver breakdown rather than lost in a traceback.
-                    tracked = None
-                    status, reason = "failed", f"the {tracker} tracker diverged: {exc}"
-                    say(reason)
-                if tracked is None:
-                    vreport = timed("verify", lambda: verify(team_, scenario.scene, desired))
-                else:
-                    say("verifying desired and tracked motion")
-                    vreport = timed("verify", lambda: verify(team_, scenario.scene, desired,
-                                                             tracked))
-                    if vreport.ok:
-                        status, reason = "ok", ""
-                    else:
-                        status = "infeasible"
-                        reason = _violations_reason(vreport,
-                                                    f"the {tracker}-tracked {planner} plan")
-            elif desired is not None:
-                vreport = timed("verify", lambda: verify(team_, scenario.scene, desired))
+        flight = _plan_fly_verify(scenario, planner, tracker, disturb, seed,
+                                  dict(planner_options or {}), say, timed)
+    status, result, desired, tracked = flight.status, flight.result, flight.desired, \
+        flight.tracked
 
     report: dict[str, Any] = {
         "status": status,
         "planner": planner,
         "team": team_.to_dict(),
-        **(_metrics(vreport) if vreport is not None else _empty_metrics()),
+        **(_metrics(flight.report) if flight.report is not None else _empty_metrics()),
         "solve_time_s": None if result is None else float(result.solve_time_s),
-        "reason": reason,
+        "reason": flight.reason,
         "scenario": name,
         "tracker": tracker if tracked is not None else None,
         "disturbances": (disturbances if isinstance(disturbances, str) or disturbances is None
