@@ -181,3 +181,16 @@ def test_check_scene_reports_corners_too_tight_for_the_team():
     (problem,) = check_scene(tight)
     # 0.3 m/s on a 0.2 m corner: 1.5 rad/s, and 0.3 + 1.5 * 1.25 > 1.0 m/s.
     assert "turns at up to 1.50 rad/s" in problem and "v_max = 1.0 m/s" in problem
+
+
+def test_python_m_environments_checks_everything(capsys, tmp_path):
+    from environments.__main__ import main
+
+    assert main([]) == 0
+    out = capsys.readouterr().out
+    assert "FAIL" not in out and "environments/scenes/warehouse.yaml" in out
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("obstacles: []\n")
+    assert main(["narrow-gap-v0", str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "ok   narrow-gap-v0" in out and "FAIL" in out and "missing the dog's route" in out
