@@ -365,3 +365,26 @@ def test_mpc_planner_end_to_end(tmp_path):
     stats = report["plan"]["stats"]
     assert stats["steps"] == 36 and stats["fallbacks"] == 0  # t = 0, 1, ..., 35 s
     assert report["min_clearance_m"] >= report["team"]["clearance"]
+
+
+def test_animate_adds_the_movie_to_the_plots(tmp_path, monkeypatch):
+    """The --animate wiring (rendering itself is tested in test_plots.py)."""
+    import planner.animation
+    import planner.plots
+
+    calls = []
+
+    def fake_movie(folder, scenario, desired, tracked=None, **kwargs):
+        calls.append((scenario.name, tracked is not None))
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        path = Path(folder) / "top_view.gif"
+        path.write_bytes(b"GIF89a")
+        return [path]
+
+    monkeypatch.setattr(planner.animation, "write_animation", fake_movie)
+    monkeypatch.setattr(planner.plots, "write_figures", lambda folder, *a, **k: [])
+    out = tmp_path / "plan"
+    assert cli.main(["--planner", "quintic", "--animate", "--out", str(out), "--quiet"]) == 0
+    assert calls == [("paper-mixed-v0", True)]
+    assert json.loads((out / "report.json").read_text())["figures"] == ["top_view.gif"]
+    assert (out / "plots" / "top_view.gif").is_file()

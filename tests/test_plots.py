@@ -182,3 +182,13 @@ def test_short_walks_get_few_snapshots():
     scenario = pipeline.load("paper-hardware-v0")  # the dog walks 1 m in 35 s
     desired = pipeline.desired_trajectory(scenario, pipeline.plan(scenario, "quintic"))
     np.testing.assert_allclose(plots.snapshot_times(scenario, desired), [0.0, 35.0])
+
+
+def test_mp4_without_ffmpeg_is_refused(tmp_path, mixed, monkeypatch):
+    import planner.animation
+
+    monkeypatch.setattr(planner.animation.shutil, "which", lambda name: None)
+    scenario, desired = mixed
+    with pytest.raises(ConfigError, match="animation.mp4: an MP4 needs ffmpeg on the PATH"):
+        write_animation(tmp_path, scenario, desired, mp4=True)
+    assert list(tmp_path.iterdir()) == []
