@@ -180,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "-O max_iter=200 -O limits.margin=0.03 (fields of "
                         "planner.problem.PlanningProblem, its Limits and CostWeights as "
                         "limits.* and weights.*, and planner.nlp.NLPOptions)")
+    p.add_argument("--replans", type=int, default=2, metavar="N",
+                   help="nlp/mpc: when the tracked flight falls short of a limit the plan met, "
+                        "plan again with margins grown by the shortfall, at most N times "
+                        "(default: %(default)s)")
     p.add_argument("--tracker", choices=pipeline.TRACKERS, default=pipeline.DEFAULT_TRACKER,
                    help="simulated flight controller: px4 cascade or OSQP mpc "
                         "(default: %(default)s)")
@@ -268,7 +272,9 @@ def _summary(outcome: Any) -> str:
     clearance = r.get("min_clearance_m")
     no_obstacles = clearance is None and r.get("min_separation_m") is not None
     lines = [
-        f"status: {outcome.status}" + (f" -- {r['reason']}" if r.get("reason") else ""),
+        f"status: {outcome.status}" + (f" -- {r['reason']}" if r.get("reason") else "")
+        + (f" (after {len(r['replans'])} re-plan(s) with larger margins)"
+           if r.get("replans") else ""),
         "  narrowest clearance: " + ("no obstacles" if no_obstacles else
                                      _fmt(clearance, " m") + f" (needs {team['clearance']:g} m)"
                                      + _where(r, "clearance")),
@@ -333,6 +339,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             goal=goal, waypoints=waypoints, speed=args.speed, team=args.team,
             plots=args.plots, animate=args.animate, export=args.export,
             disturbances=args.disturbances, seed=args.seed, planner_options=options,
+            max_replans=args.replans,
             progress=progress)
     except InputError as exc:
         err.write(f"{_PROG}: error: {exc}\n")

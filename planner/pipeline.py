@@ -754,6 +754,41 @@ def _plan_fly_verify(scenario: Any, planner: str, tracker: str, disturbances: An
     return flight
 
 
+#: How much a re-plan adds beyond the tracked flight's shortfall, per Limits field
+#: (m for the distances, dimensionless for lambda).
+_REPLAN_SLACK = {"clearance_margin": 0.01, "margin": 0.01, "lambda_margin": 0.005}
+#: Which Limits field absorbs a tracked shortfall of each kind.
+_REPLAN_FIELD = {"clearance": "clearance_margin", "separation": "margin",
+                 "enclosure": "margin", "lambda2": "lambda_margin",
+                 "lambda2_affine": "lambda_margin"}
+
+
+def _default_limits() -> Any:
+    from planner.problem import Limits
+
+    return Limits()
+
+
+def _widened_limits(limits: Any, report: Any) -> tuple[Any, dict[str, float]] | None:
+    """Limits with margins grown by the tracked flight's shortfalls, or None if not fixable.
+
+    Only a plan whose desired motion passed and whose tracked flight fell short on kinds the
+    optimiser's margins cover (clearance, separation, enclosure, lambda2) is re-planned: the
+    tracker's deviation is then absorbed by demanding that much more of the plan.
+    """
+    violations = list(getattr(report, "violations", ()) or ())
+    if not violations or any(v.trajectory != "tracked" or v.kind not in _REPLAN_FIELD
+                             for v in violations):
+        return None
+    shortfall: dict[str, float] = {}
+    for v in violations:
+        name = _REPLAN_FIELD[v.kind]
+        shortfall[name] = max(shortfall.get(name, 0.0), float(v.limit) - float(v.value))
+    grown = {name: float(getattr(limits, name)) + deficit + _REPLAN_SLACK[name]
+             for name, deficit in shortfall.items()}
+    return dataclasses.replace(limits, **grown), grown
+
+
 def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         planner: str = DEFAULT_PLANNER, tracker: str = DEFAULT_TRACKER,
         start: Sequence[float] | None = None, goal: Sequence[float] | None = None,
@@ -762,7 +797,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         animate: bool = False, export: str | Sequence[str] | None = None,
         disturbances: Any = DEFAULT_DISTURBANCES, seed: int = 0,
         progress: Progress | None = None, planner_options: Mapping[str, Any] | None = None,
-        ) -> RunOutcome:
+        max_replans: int = 2) -> RunOutcome:
     """Load, plan, track, verify, and write the plan folder of DESIGN.md section 4.
 
     Parameters
@@ -787,7 +822,13 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     progress
         Called with one-line messages as the stages run.
     planner_options
-        Passed to the optimiser.
+        Passed to the optimiser (see :func:`plan`).
+    max_replans
+        For ``nlp`` and ``mpc``: when the plan verifies but the tracked flight falls short on
+        clearance, separation, enclosure or lambda2, plan again with the optimiser's margins
+        (``planner.problem.Limits``) grown by the shortfall plus a little, at most this many
+        times. Each attempt is listed in ``report.json``'s ``replans``; ``solve_time_s`` sums
+        them.
 
     Returns
     -------
@@ -812,6 +853,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
                           f"{', '.join(TRACKERS)}", field="--tracker")
     exports = _parse_exports(export)
     disturb = disturbances_for(disturbances)
+    if isinstance(max_replans, bool) or not isinstance(max_replans, int) or max_replans < 0:
+        raise ConfigError(f"must be an integer >= 0, got {max_replans!r}", field="--replans")
     out = outputs.check_output_dir(out_dir)
     timings: dict[str, float] = {}
 
@@ -820,8 +863,11 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         try:
             return fn()
         finally:
-            timings[stage] = time.perf_counter() - t
+            # Summed: a re-plan runs the stages again.
+            timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t
 
+    replans: list[dict[str, Any]] = []
+    solve_time: float | None = None
     try:
         scenario = timed("load", lambda: load(source, start=start, goal=goal,
                                               waypoints=waypoints, speed=speed, team=team))
@@ -836,8 +882,26 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         team_, name = scenario.team, scenario.name
         say(f"scenario {scenario.name}: {team_.n_agents} drones, {scenario.duration:.1f} s, "
             f"{'free space' if scenario.scene is None else 'with obstacles'}")
-        flight = _plan_fly_verify(scenario, planner, tracker, disturb, seed,
-                                  dict(planner_options or {}), say, timed)
+        options = dict(planner_options or {})
+        flight = _plan_fly_verify(scenario, planner, tracker, disturb, seed, options, say,
+                                  timed)
+        solve_time = 0.0 if flight.result is None else float(flight.result.solve_time_s)
+        while (planner in ("nlp", "mpc") and flight.status == "infeasible"
+               and len(replans) < max_replans):
+            from planner.problem import PlanningProblem
+
+            options = _nested_options(options, PlanningProblem)
+            widened = _widened_limits(options.get("limits") or _default_limits(),
+                                      flight.report)
+            if widened is None:
+                break
+            options["limits"], grown = widened
+            replans.append({"reason": flight.reason, "limits": grown})
+            say("the tracked flight fell short; re-planning with larger margins ("
+                + ", ".join(f"{k} {v:.3f}" for k, v in grown.items()) + ")")
+            flight = _plan_fly_verify(scenario, planner, tracker, disturb, seed, options,
+                                      say, timed)
+            solve_time += 0.0 if flight.result is None else float(flight.result.solve_time_s)
     status, result, desired, tracked = flight.status, flight.result, flight.desired, \
         flight.tracked
 
@@ -846,7 +910,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         "planner": planner,
         "team": team_.to_dict(),
         **(_metrics(flight.report) if flight.report is not None else _empty_metrics()),
-        "solve_time_s": None if result is None else float(result.solve_time_s),
+        "solve_time_s": solve_time,
         "reason": flight.reason,
         "scenario": name,
         "tracker": tracker if tracked is not None else None,
@@ -858,6 +922,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     if result is not None:
         report["plan"] = {"status": result.status, "iterations": int(result.iterations),
                           "knots": int(len(result.t_knots)), "stats": result.stats}
+    if replans:
+        report["replans"] = replans
 
     with outputs.StagedOutput(out) as tmp:
         if desired is not None:

@@ -255,3 +255,61 @@ def test_dotted_planner_options_build_the_nested_settings(mixed):
         pipeline.plan(mixed, "nlp", **{"limit.margin": 1.0})
     with pytest.raises(ConfigError, match=r"give 'limits' or 'limits.\*' options, not both"):
         pipeline.plan(mixed, "nlp", limits=Limits(), **{"limits.margin": 1.0})
+
+
+def _violation(kind, value, limit, trajectory="tracked"):
+    from planner.verification import Violation
+
+    return Violation(kind=kind, trajectory=trajectory, t=1.0, agents=("q1",),
+                     position=(0.0, 0.0, 1.5), value=value, limit=limit, message=kind,
+                     t_start=1.0, t_end=1.0)
+
+
+def test_margins_grow_by_the_tracked_shortfall():
+    pytest.importorskip("planner.problem")
+    from types import SimpleNamespace
+
+    from planner.problem import Limits
+
+    base = Limits()
+    report = SimpleNamespace(violations=(_violation("enclosure", 0.246, 0.25),
+                                         _violation("separation", 0.750, 0.758),
+                                         _violation("clearance", 0.084, 0.10)))
+    limits, grown = pipeline._widened_limits(base, report)
+    # margin: the larger of the enclosure (4 mm) and separation (8 mm) shortfalls + 1 cm.
+    assert grown["margin"] == pytest.approx(base.margin + 0.008 + 0.01)
+    assert grown["clearance_margin"] == pytest.approx(base.clearance_margin + 0.016 + 0.01)
+    assert limits.lambda_margin == base.lambda_margin and limits.margin == grown["margin"]
+    # A failing desired motion, or a kind margins do not cover, is not re-planned.
+    assert pipeline._widened_limits(base, SimpleNamespace(violations=(
+        _violation("clearance", 0.05, 0.1, trajectory="desired"),))) is None
+    assert pipeline._widened_limits(base, SimpleNamespace(violations=(
+        _violation("geofence", -0.01, 0.0),))) is None
+
+
+def test_run_replans_until_the_tracked_flight_passes(tmp_path, monkeypatch):
+    """The loop of run(): a tracked shortfall, one re-plan with the grown limits, then ok."""
+    pytest.importorskip("planner.problem")
+    from types import SimpleNamespace
+
+    from planner.problem import Limits
+
+    seen = []
+    real = pipeline._plan_fly_verify
+
+    def fake(scenario, planner, tracker, disturbances, seed, options, say, timed):
+        seen.append(options.get("limits"))
+        flight = real(scenario, "quintic", tracker, disturbances, seed, {}, say, timed)
+        if len(seen) == 1:  # the first flight "falls short" by 5 mm on the enclosure
+            flight.status, flight.reason = "infeasible", "tracked enclosure short"
+            flight.report = SimpleNamespace(violations=(_violation("enclosure", 0.245, 0.25),))
+        return flight
+
+    monkeypatch.setattr(pipeline, "_plan_fly_verify", fake)
+    outcome = pipeline.run("paper-mixed-v0", tmp_path / "plan", planner="nlp", plots=False)
+    assert outcome.status == "ok" and len(seen) == 2
+    assert seen[0] is None and seen[1].margin == pytest.approx(Limits().margin + 0.015)
+    assert outcome.report["replans"] == [{"reason": "tracked enclosure short",
+                                          "limits": {"margin": pytest.approx(0.02)}}]
+    with pytest.raises(ConfigError, match=r"--replans: must be an integer >= 0, got -1"):
+        pipeline.run("paper-mixed-v0", tmp_path / "other", max_replans=-1)
