@@ -19,10 +19,12 @@ See :mod:`planner.pipeline` for the entry points and :mod:`planner.cli` for the 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Any
 
 # Public name -> module that defines it. Resolved on first attribute access (PEP 562).
-_EXPORTS: dict[str, str] = {
+_EXPORTS: Mapping[str, str] = MappingProxyType({
     "load": "planner.pipeline",
     "plan": "planner.pipeline",
     "desired_trajectory": "planner.pipeline",
@@ -53,7 +55,7 @@ _EXPORTS: dict[str, str] = {
     "ConfigError": "planner.errors",
     "InfeasibleError": "planner.errors",
     "SolverError": "planner.errors",
-}
+})
 
 __all__ = sorted(_EXPORTS)
 

@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -756,11 +757,12 @@ def _plan_fly_verify(scenario: Any, planner: str, tracker: str, disturbances: An
 
 #: How much a re-plan adds beyond the tracked flight's shortfall, per Limits field
 #: (m for the distances, dimensionless for lambda).
-_REPLAN_SLACK = {"clearance_margin": 0.01, "margin": 0.01, "lambda_margin": 0.005}
+_REPLAN_SLACK = MappingProxyType({"clearance_margin": 0.01, "margin": 0.01,
+                                  "lambda_margin": 0.005})
 #: Which Limits field absorbs a tracked shortfall of each kind.
-_REPLAN_FIELD = {"clearance": "clearance_margin", "separation": "margin",
-                 "enclosure": "margin", "lambda2": "lambda_margin",
-                 "lambda2_affine": "lambda_margin"}
+_REPLAN_FIELD = MappingProxyType({"clearance": "clearance_margin", "separation": "margin",
+                                  "enclosure": "margin", "lambda2": "lambda_margin",
+                                  "lambda2_affine": "lambda_margin"})
 
 
 def _default_limits() -> Any:
