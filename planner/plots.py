@@ -13,6 +13,9 @@ Figures (file names under ``plots/``):
 ``local_positions.png``
     The same in the dog's frame L (``c1`` along its heading), where the deformation shows
     without the walk (the paper's Figs. 9-10 of the mixed run).
+``design.png``
+    The planned design variables ``l2, l3`` against ``l_min`` and ``l0``, and ``theta2,
+    theta3`` against their reference values (the NLP moves all four).
 ``jacobian.png``
     The elements of ``Q(t)`` (the paper's Fig. 6).
 ``eigenvalues.png``
@@ -54,6 +57,7 @@ __all__ = [
     "clearance_series",
     "plot_positions",
     "plot_local_positions",
+    "plot_design_variables",
     "plot_jacobian",
     "plot_eigenvalues",
     "plot_top_view",
@@ -156,6 +160,31 @@ def _q_and_polar(team: Team, desired: Any) -> tuple[np.ndarray, Any]:
     v = desired.formation.values
     Q = np.asarray(jacobian(team, v[:, 0], v[:, 1], v[:, 2], v[:, 3])).reshape(-1, 2, 2)
     return Q, polar_decomposition(Q)
+
+
+def plot_design_variables(team: Team, desired: Any) -> Figure:
+    """The planned ``l2, l3`` (against ``l_min`` and ``l0``) and ``theta2, theta3`` over time."""
+    fig = _figure((8, 5.5))
+    ax_l, ax_th = fig.subplots(2, 1, sharex=True)
+    v = desired.formation.values
+    ax_l.plot(desired.t, v[:, 0], "-", lw=1.6, color="tab:orange", label="$l_2$")
+    ax_l.plot(desired.t, v[:, 1], "-", lw=1.6, color="tab:green", label="$l_3$")
+    ax_l.axhline(team.l0, color="0.3", ls="--", lw=1.0, label=f"$l_0$ = {team.l0:g} m")
+    ax_l.axhline(team.l_min, color="r", ls=":", lw=1.2, label=f"$l_{{min}}$ = {team.l_min:g} m")
+    ax_l.set_ylabel("length [m]")
+    ax_th.plot(desired.t, np.degrees(v[:, 2]), "-", lw=1.6, color="tab:orange",
+               label=r"$\theta_2$")
+    ax_th.plot(desired.t, np.degrees(v[:, 3]), "-", lw=1.6, color="tab:green",
+               label=r"$\theta_3$")
+    for ref in (team.theta2_0, team.theta3_0):
+        ax_th.axhline(np.degrees(ref), color="0.3", ls="--", lw=1.0)
+    ax_th.set_ylabel("angle in L [deg]")
+    ax_th.set_xlabel("time t [s]")
+    ax_l.set_title(r"Design variables: $l_2, l_3$ and $\theta_2, \theta_3$ (dashed: reference)")
+    for ax in (ax_l, ax_th):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    return fig
 
 
 def plot_jacobian(team: Team, desired: Any) -> Figure:
@@ -593,6 +622,7 @@ def write_figures(folder: str | os.PathLike, scenario: Any, desired: Any, tracke
     figures = {
         "positions.png": lambda: plot_positions(team, desired, tracked),
         "local_positions.png": lambda: plot_local_positions(team, desired, tracked),
+        "design.png": lambda: plot_design_variables(team, desired),
         "jacobian.png": lambda: plot_jacobian(team, desired),
         "eigenvalues.png": lambda: plot_eigenvalues(team, desired, tracked),
         "top_view.png": lambda: plot_top_view(scenario, desired, tracked, report=report),

@@ -56,8 +56,8 @@ def test_mixed_run_exits_0_and_writes_every_file(mixed_run):
     assert code == 0
     for name in ("trajectory.csv", "tracked.csv", "formation.csv", "report.json"):
         assert (out / name).is_file(), name
-    for name in ("positions.png", "local_positions.png", "jacobian.png", "eigenvalues.png",
-                 "top_view.png", "safety.png"):
+    for name in ("positions.png", "local_positions.png", "design.png", "jacobian.png",
+                 "eigenvalues.png", "top_view.png", "safety.png"):
         assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     assert [p.name for p in out.parent.iterdir()] == ["mixed"]  # no staging folder left
 

@@ -115,7 +115,7 @@ def test_top_view_draws_obstacles_and_snapshots(mixed):
 def test_write_figures_writes_pngs(tmp_path, mixed):
     scenario, desired = mixed
     written = plots.write_figures(tmp_path / "plots", scenario, desired)
-    assert [p.name for p in written] == ["positions.png", "local_positions.png",
+    assert [p.name for p in written] == ["positions.png", "local_positions.png", "design.png",
                                          "jacobian.png", "eigenvalues.png", "top_view.png",
                                          "safety.png"]
     for path in written:
@@ -192,3 +192,16 @@ def test_mp4_without_ffmpeg_is_refused(tmp_path, mixed, monkeypatch):
     with pytest.raises(ConfigError, match="animation.mp4: an MP4 needs ffmpeg on the PATH"):
         write_animation(tmp_path, scenario, desired, mp4=True)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_design_figure_shows_the_papers_schedule(mixed):
+    scenario, desired = mixed
+    fig = plots.plot_design_variables(scenario.team, desired)
+    ax_l, ax_th = fig.axes
+    lines = {ln.get_label(): ln.get_ydata() for ln in ax_l.get_lines()}
+    assert float(np.min(lines["$l_2$"])) == pytest.approx(0.5, abs=1e-12)
+    assert float(np.min(lines["$l_3$"])) == pytest.approx(0.7, abs=1e-12)
+    angles = {ln.get_label(): ln.get_ydata() for ln in ax_th.get_lines()}
+    np.testing.assert_allclose(angles[r"$\theta_2$"], 120.0)  # held by the paper's schedule
+    np.testing.assert_allclose(angles[r"$\theta_3$"], 240.0)
+    assert (ax_l.get_ylabel(), ax_th.get_ylabel()) == ("length [m]", "angle in L [deg]")
