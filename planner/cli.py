@@ -206,8 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{','.join(pipeline.EXPORTS)} (written under DIR/export/<name>/)")
     p.add_argument("--disturbances", choices=pipeline.DISTURBANCES,
                    default=pipeline.DEFAULT_DISTURBANCES,
-                   help="what the simulated flight meets: none (nominal) or lab (motion-capture "
-                        "noise, 20 ms latency, light gusts) (default: %(default)s)")
+                   help="what the simulated flight meets: none (nominal), lab (motion-capture "
+                        "noise, 20 ms latency, light gusts), dog (the dog strays from its route "
+                        "by about 0.1 m and 5 %% in speed; the drones follow it) or lab+dog "
+                        "(default: %(default)s)")
     p.add_argument("--seed", type=int, default=0,
                    help="seed of the random disturbances (default: 0)")
     talk = p.add_mutually_exclusive_group()

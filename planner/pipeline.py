@@ -88,7 +88,7 @@ PLANNERS: tuple[str, ...] = ("nlp", "mpc", "quintic")
 #: Tracker names accepted by :func:`track`.
 TRACKERS: tuple[str, ...] = ("px4", "mpc")
 #: Named disturbance models for the simulated flight (``planner.tracking.Disturbances``).
-DISTURBANCES: tuple[str, ...] = ("none", "lab")
+DISTURBANCES: tuple[str, ...] = ("none", "lab", "dog", "lab+dog")
 #: Disturbances used when none are named: the nominal flight, deterministic.
 DEFAULT_DISTURBANCES = "none"
 #: Flight-stack export names accepted by :func:`run`.
@@ -490,9 +490,13 @@ def desired_trajectory(scenario: Any, result: PlanResult, dt: float = DESIRED_DT
 # track and verify
 # ----------------------------------------------------------------------------------------------
 def disturbances_for(name: Any) -> Any:
-    """A disturbance model by name: ``none`` -> ``None``, ``lab`` -> ``Disturbances.lab()``.
+    """A disturbance model by name.
 
-    A ``planner.tracking.Disturbances`` instance (or ``None``) is returned as it is.
+    ``none`` -> ``None`` (nominal flight); ``lab`` -> ``Disturbances.lab()`` (motion-capture
+    noise, 20 ms latency, light gusts); ``dog`` -> the dog deviates from its route
+    (``DogDeviation()``: 0.10 m sideways, 5 % speed, both seeded) and the drones follow it as
+    measured; ``lab+dog`` -> both. A ``planner.tracking.Disturbances`` instance (or ``None``)
+    is returned as it is.
 
     Raises
     ------
@@ -506,10 +510,10 @@ def disturbances_for(name: Any) -> Any:
                           f"{', '.join(DISTURBANCES)}", field="--disturbances")
     if name == "none":
         return None
-    from planner.tracking import Disturbances
+    from planner.tracking import Disturbances, DogDeviation
 
-    # Vicon-like measurement noise, 20 ms command latency, light gusts and turbulence.
-    return Disturbances.lab()
+    base = Disturbances.lab() if name.startswith("lab") else Disturbances()
+    return dataclasses.replace(base, dog=DogDeviation()) if name.endswith("dog") else base
 
 
 def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,

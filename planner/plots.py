@@ -394,6 +394,11 @@ def snapshot_times(scenario: Any, desired: Any, count: int = 6) -> np.ndarray:
     return np.unique(times)
 
 
+def _at(t: np.ndarray, t_ref: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` (shape ``(T_ref, k)``) interpolated to times ``t``, shape ``(T, k)``."""
+    return np.stack([np.interp(t, t_ref, values[:, j]) for j in range(values.shape[1])], -1)
+
+
 def _index_at(t: np.ndarray, when: float) -> int:
     return int(np.clip(np.searchsorted(t, when), 0, t.size - 1))
 
@@ -567,6 +572,10 @@ def plot_top_view(scenario: Any, desired: Any, tracked: Any = None,
     ax.plot(desired.dog.position[:, 0], desired.dog.position[:, 1], "-", color=_DOG_COLOR,
             lw=1.6, label="dog route", zorder=2)
     tr = _tracked_parts(tracked)
+    if tr is not None and not np.allclose(_at(tr[0], desired.t, desired.dog.position), tr[2],
+                                          atol=1e-6):
+        ax.plot(tr[2][:, 0], tr[2][:, 1], "-", color="0.45", lw=1.2, zorder=2,
+                label="dog as walked")
     for i, name in enumerate(team.agent_names):
         p = desired.motion.positions[:, i]
         ax.plot(p[:, 0], p[:, 1], "--", color=colors[i], lw=1.0, zorder=2,

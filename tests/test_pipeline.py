@@ -190,7 +190,11 @@ def test_disturbances_by_name():
     assert pipeline.disturbances_for("none") is None
     lab = pipeline.disturbances_for("lab")
     assert lab.delay_steps == 2 and lab.position_noise_m > 0.0
-    assert pipeline.disturbances_for(lab) is lab
+    assert pipeline.disturbances_for(lab) is lab and lab.dog is None
+    dog = pipeline.disturbances_for("dog")
+    assert dog.dog is not None and dog.delay_steps == 0 and dog.position_noise_m == 0.0
+    both = pipeline.disturbances_for("lab+dog")
+    assert both.dog == dog.dog and both.delay_steps == 2
     with pytest.raises(ConfigError, match=r"--disturbances: unknown disturbances 'storm'"):
         pipeline.disturbances_for("storm")
 
