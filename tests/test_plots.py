@@ -205,3 +205,19 @@ def test_design_figure_shows_the_papers_schedule(mixed):
     np.testing.assert_allclose(angles[r"$\theta_2$"], 120.0)  # held by the paper's schedule
     np.testing.assert_allclose(angles[r"$\theta_3$"], 240.0)
     assert (ax_l.get_ylabel(), ax_th.get_ylabel()) == ("length [m]", "angle in L [deg]")
+
+
+def test_top_view_draws_the_dog_as_walked_only_when_it_strayed(mixed):
+    from types import SimpleNamespace
+
+    scenario, desired = mixed
+
+    def flown(offset):
+        dog = desired.dog.position + np.array([0.0, offset])
+        return SimpleNamespace(t=desired.t, positions=desired.motion.positions,
+                               dog_position=dog, dog_heading=desired.dog.heading)
+
+    labels = _labels(plots.plot_top_view(scenario, desired, flown(0.0)).axes[0])
+    assert "dog as walked" not in labels and "q1 tracked" in labels
+    labels = _labels(plots.plot_top_view(scenario, desired, flown(0.1)).axes[0])
+    assert "dog as walked" in labels
