@@ -331,10 +331,20 @@ def plan(scenario: Any, settings: OMPLSettings | None = None, *, verify: bool = 
         return _failed("infeasible", f"OMPL {settings.planner} found no valid path along the "
                        f"route within {settings.time_budget_s:.1f} s "
                        f"({val.n_motions} motions checked)", t_start, stats)
+    def path_states() -> np.ndarray:
+        path = ss.getSolutionPath()
+        return np.array([as_array(path.getState(i)) for i in range(path.getStateCount())])
+
+    states = path_states()
     if settings.simplify_s > 0.0:
         ss.simplifySolution(settings.simplify_s)
-    path = ss.getSolutionPath()
-    states = np.array([as_array(path.getState(i)) for i in range(path.getStateCount())])
+        simplified = path_states()
+        # The simplifier's smoothing steps are not bound to the direction of time; keep its
+        # path only when it still moves forward along the route.
+        if len(simplified) >= 2 and np.all(np.diff(simplified[:, 0]) > 0.0):
+            states = simplified
+        else:
+            stats["simplified_path_rejected"] = True
     stats["path_states"] = int(len(states))
 
     from planner.smoothing import SmoothedPlan
