@@ -294,7 +294,6 @@ quadruped:
 
 def test_gap_below_the_team_limit_exits_3_naming_the_gap(tmp_path):
     """A 1.30 m gap (walls 4.2 m long centred 2.75 m off the line) against the 1.46 m bound."""
-    pytest.importorskip("planner.nlp")
     scene = tmp_path / "gap.yaml"
     scene.write_text(_GAP_SCENE.format(lo=-2.75, hi=2.75, size=4.2))
     out = tmp_path / "plan"
@@ -321,7 +320,6 @@ def test_bad_scene_field_exits_2_naming_file_and_field(tmp_path, capsys):
 
 def test_nlp_planner_end_to_end(tmp_path):
     """The optimiser through the command, with coarse knots (-O) to keep the test short."""
-    pytest.importorskip("planner.nlp")
     out = tmp_path / "nlp"
     code = cli.main(["paper-mixed-v0", "--planner", "nlp", "-O", "knot_spacing=2.5",
                      "--out", str(out), "--no-plots", "--quiet"])
@@ -354,7 +352,6 @@ def test_mpc_planner_end_to_end(tmp_path):
     fallbacks (the result would depend on the machine); the clearance margin absorbs the
     tracker's few millimetres of lag.
     """
-    pytest.importorskip("planner.mpc")
     out = tmp_path / "mpc"
     code = cli.main(["paper-mixed-v0", "--planner", "mpc", "-O", "period_s=1.0",
                      "-O", "max_solve_s=60", "-O", "limits.clearance_margin=0.03",

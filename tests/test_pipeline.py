@@ -101,7 +101,6 @@ def test_plan_rejects_unknown_planners_and_options(mixed):
 
 
 def test_nlp_options_are_checked_before_solving(mixed):
-    pytest.importorskip("planner.nlp")
     with pytest.raises(ConfigError, match=r"unknown planner option 'knot_spasing'; known: "):
         pipeline.plan(mixed, "nlp", knot_spasing=1.0)
     with pytest.raises(ConfigError, match="'route' comes from the scenario"):
@@ -246,7 +245,6 @@ def test_every_public_name_resolves():
 
 
 def test_dotted_planner_options_build_the_nested_settings(mixed):
-    pytest.importorskip("planner.nlp")
     from planner.problem import Limits, PlanningProblem
 
     folded = pipeline._nested_options({"limits.margin": 0.03, "knot_spacing": 1.0},
@@ -270,7 +268,6 @@ def _violation(kind, value, limit, trajectory="tracked"):
 
 
 def test_margins_grow_by_the_tracked_shortfall():
-    pytest.importorskip("planner.problem")
     from types import SimpleNamespace
 
     from planner.problem import Limits
@@ -293,7 +290,6 @@ def test_margins_grow_by_the_tracked_shortfall():
 
 def test_run_replans_until_the_tracked_flight_passes(tmp_path, monkeypatch):
     """The loop of run(): a tracked shortfall, one re-plan with the grown limits, then ok."""
-    pytest.importorskip("planner.problem")
     from types import SimpleNamespace
 
     from planner.problem import Limits
