@@ -54,6 +54,7 @@ __all__ = [
     "aggregate",
     "write_results",
     "summary_table",
+    "markdown_table",
     "run_suite",
 ]
 
@@ -694,6 +695,46 @@ def summary_table(results: dict[str, Any]) -> str:
     return "\n".join(text)
 
 
+def markdown_table(results: dict[str, Any]) -> str:
+    """The headline tables in Markdown: narrowest width passed / limit and success rate per
+    planner and family; median solve times and their ratios to the paper's schedule and OMPL.
+    """
+    fams = results["families"]
+    planners = list(next(iter(fams.values()))["planners"]) if fams else []
+
+    def cell(s: dict[str, Any]) -> str:
+        if not s["available"]:
+            return "n/a"
+        if not s["n_runs"]:
+            return "-"
+        rate = f"{100.0 * s['success_rate']:.0f}%"
+        np_ = s["narrowest_passed_m"]
+        if np_ is None:
+            return f"none, {rate}"
+        ratio = f" ({s['ratio_to_limit']:.2f})" if s["ratio_to_limit"] is not None else ""
+        return f"{np_:.2f}{ratio}, {rate}"
+
+    lines = ["| family | limit (m) | " + " | ".join(planners) + " |",
+             "|---|---|" + "---|" * len(planners)]
+    for name, f in fams.items():
+        lim = f"{f['limit_m']:.3f}" if f.get("limit_m") else "-"
+        lines.append(f"| {name} | {lim} | "
+                     + " | ".join(cell(f["planners"][p]) for p in planners) + " |")
+    pairs = [(a, b) for a in ("nlp", "mpc") for b in ("paper", "ompl")
+             if a in planners and b in planners]
+    lines += ["", "| family | " + " | ".join(f"{p} (s)" for p in planners) + " | "
+              + " | ".join(f"{a}/{b}" for a, b in pairs) + " |",
+              "|---|" + "---|" * (len(planners) + len(pairs))]
+    for name, f in fams.items():
+        med = {p: (f["planners"][p]["median_solve_s"] if f["planners"][p]["available"]
+                   else None) for p in planners}
+        cells = ["-" if med[p] is None else f"{med[p]:.2f}" for p in planners]
+        ratios = ["-" if not (med[a] and med[b]) else f"{med[a] / med[b]:.1f}"
+                  for a, b in pairs]
+        lines.append(f"| {name} | " + " | ".join(cells + ratios) + " |")
+    return "\n".join(lines)
+
+
 def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None,
               *, plots: bool = True) -> dict[str, Any]:
     """Build the families, run every job, write ``results.json``, CSVs and plots."""
@@ -721,4 +762,6 @@ def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None
         write_plots(results, config.out)
     results["elapsed_s"] = time.perf_counter() - t0
     write_results(results, config.out)
+    summary = (summary_table(results) + "\n\n" + markdown_table(results) + "\n")
+    (Path(config.out) / "summary.md").write_text(summary, encoding="utf-8")
     return results
