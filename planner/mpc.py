@@ -52,9 +52,10 @@ __all__ = [
 ]
 
 
-def _positive(name: str, value: Any) -> float:
+def _positive(name: str, value: Any, allow_inf: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not math.isfinite(float(value)) or float(value) <= 0.0:
+            or math.isnan(float(value)) or (math.isinf(float(value)) and not allow_inf) \
+            or float(value) <= 0.0:
         raise ConfigError(f"must be a positive number, got {value!r}", field=name)
     return float(value)
 
@@ -102,7 +103,8 @@ class MPCSettings:
     def __post_init__(self) -> None:
         for name in ("horizon_s", "knot_spacing", "period_s", "max_solve_s",
                      "lateral_lookahead_s", "accept_tol", "clearance_margin"):
-            object.__setattr__(self, name, _positive(f"mpc.{name}", getattr(self, name)))
+            object.__setattr__(self, name, _positive(f"mpc.{name}", getattr(self, name),
+                                                     allow_inf=name == "max_solve_s"))
         if not 1.0 <= self.horizon_s <= 20.0:
             raise ConfigError(f"must be in [1, 20] s, got {self.horizon_s!r}",
                               field="mpc.horizon_s")

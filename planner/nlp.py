@@ -84,7 +84,7 @@ class NLPOptions:
     Attributes
     ----------
     solver
-        ``ipopt`` (interior point, MUMPS) or ``sqpmethod`` (SQP with the ``osqp`` QP solver).
+        ``ipopt`` (interior point, MUMPS) or ``sqpmethod`` (SQP with CasADi's ``qrqp``).
     hessian
         ``exact`` or ``limited-memory`` (L-BFGS; IPOPT only).
     max_iter
@@ -392,13 +392,13 @@ class Transcription:
                            "warm_start_slack_bound_push": 1e-6})
             opts["ipopt"] = ip
         else:
-            opts.update({"qpsol": "osqp", "max_iter": int(options.max_iter),
+            # qrqp (CasADi's own active-set QP solver): osqp's in-place matrix update failed
+            # on this problem's changing Hessian sparsity (osqp_update_P_A)
+            opts.update({"qpsol": "qrqp", "max_iter": int(options.max_iter),
                          "print_header": False, "print_iteration": False,
                          "print_status": False, "error_on_fail": False,
-                         "qpsol_options": {"error_on_fail": False,
-                                           "osqp": {"verbose": False, "eps_abs": 1e-6,
-                                                    "eps_rel": 1e-6, "max_iter": 4000,
-                                                    "polishing": True}}})
+                         "qpsol_options": {"error_on_fail": False, "print_iter": False,
+                                           "print_header": False, "print_info": False}})
             if options.hessian == "limited-memory":
                 opts["hessian_approximation"] = "limited-memory"
         self.solver = ca.nlpsol("formation_nlp", options.solver,

@@ -1,0 +1,168 @@
+"""The receding-horizon controller: settings, the deviated dog, prediction and closed loops.
+
+Closed loops use a 6 m route (20 s, 100 control steps) through a gap at x = 3 m to stay fast.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from environments.generators import narrow_gap
+from environments.routes import StraightRoute
+from planner.errors import ConfigError
+from planner.formation import Team, enclosure_margin, team_motion
+from planner.limits import narrowest_passable_width
+from planner.mpc import (
+    DeviatedRoute,
+    ExecutedPlan,
+    MPCController,
+    MPCSettings,
+    _Segment,
+    closed_loop_trials,
+    simulate,
+)
+from planner.problem import PlanningProblem
+
+ROUTE_M = 6.0
+
+
+def gap_problem(width: float) -> PlanningProblem:
+    return PlanningProblem.from_scenario(narrow_gap(width=width, route_length=ROUTE_M))
+
+
+@pytest.fixture(scope="module")
+def wide_gap() -> tuple[PlanningProblem, MPCController]:
+    # at least 0.3 m wider than the team's limit, and wide enough for the dog 0.3 m off centre
+    width = 2.0
+    assert width >= narrowest_passable_width(Team()).width_m + 0.3
+    assert width >= narrowest_passable_width(Team(), 0.3).width_m
+    pb = gap_problem(width)
+    # no deadline: what the tests check must not depend on how loaded the machine is
+    return pb, MPCController(pb, MPCSettings(max_solve_s=math.inf))
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"horizon_s": 0.5}, "mpc.horizon_s: must be in \\[1, 20\\] s"),
+    ({"horizon_s": -1.0}, "mpc.horizon_s: must be a positive number"),
+    ({"knot_spacing": 3.0}, "need at least 2 intervals"),
+    ({"period_s": 4.0}, "at most half the horizon"),
+    ({"subsamples": 0}, "mpc.subsamples: expected a positive integer"),
+    ({"max_iter": 1.5}, "mpc.max_iter: expected a positive integer"),
+    ({"accept_tol": 0.0}, "mpc.accept_tol: must be a positive number"),
+])
+def test_settings_reject_bad_values(kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        MPCSettings(**kwargs)
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"lateral_m": 1.5}, "deviation.lateral_m: must be at most 1 m"),
+    ({"speed_factor": 2.0}, "deviation.speed_factor: must be in \\[0.5, 1.5\\]"),
+    ({"period_s": 0.0}, "deviation.period_s: must be a positive number"),
+])
+def test_deviation_rejects_bad_values(kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        DeviatedRoute(StraightRoute(), **kwargs)
+
+
+def test_trials_reject_bad_run_count(wide_gap) -> None:
+    pb, _ = wide_gap
+    with pytest.raises(ConfigError, match="trials.n_runs: expected a positive integer"):
+        closed_loop_trials(pb, 0)
+
+
+def test_deviated_route_is_the_nominal_shifted_sideways_and_rescaled_in_time() -> None:
+    nominal = StraightRoute(start=(1.0, 2.0), heading=math.pi / 2, speed=0.3, length=6.0)
+    dev = DeviatedRoute(nominal, lateral_m=0.2, speed_factor=1.2, period_s=10.0, phase=0.3,
+                        ramp_s=1.0)
+    assert dev.duration == pytest.approx(20.0 / 1.2)
+    t = np.array([2.0, 5.0, 9.0])
+    s = dev.sample(t)
+    sigma = 1.2 * t
+    e = 0.2 * np.sin(2 * np.pi * sigma / 10.0 + 0.3)
+    # heading +y: the left normal is -x
+    np.testing.assert_allclose(s.position[:, 0], 1.0 - e, atol=1e-12)
+    np.testing.assert_allclose(s.position[:, 1], 2.0 + 0.3 * sigma, atol=1e-12)
+    de = 0.2 * np.cos(2 * np.pi * sigma / 10.0 + 0.3) * 2 * np.pi / 10.0 * 1.2
+    np.testing.assert_allclose(s.velocity[:, 0], -de, atol=1e-5)
+    np.testing.assert_allclose(s.velocity[:, 1], 0.36, atol=1e-9)
+    dde = -0.2 * np.sin(2 * np.pi * sigma / 10.0 + 0.3) * (2 * np.pi / 10.0 * 1.2) ** 2
+    np.testing.assert_allclose(s.acceleration[:, 0], -dde, atol=1e-4)
+    # no deviation: the nominal route exactly, including its start without a speed ramp
+    same = DeviatedRoute(nominal).sample(np.array([0.0, 3.0]))
+    ref = nominal.sample(np.array([0.0, 3.0]))
+    np.testing.assert_allclose(same.position, ref.position, atol=1e-12)
+    np.testing.assert_allclose(same.velocity, ref.velocity, atol=1e-12)
+    np.testing.assert_allclose(same.acceleration, 0.0, atol=1e-12)
+
+
+def test_random_deviation_is_seeded_and_bounded() -> None:
+    a = DeviatedRoute.random(StraightRoute(), 7)
+    b = DeviatedRoute.random(StraightRoute(), 7)
+    assert a == b
+    devs = [DeviatedRoute.random(StraightRoute(), s) for s in range(50)]
+    assert max(abs(d.lateral_m) for d in devs) <= 0.3
+    assert all(0.7 <= d.speed_factor <= 1.3 for d in devs)
+    assert len({d.lateral_m for d in devs}) == 50
+
+
+def test_prediction_follows_the_route_with_the_measured_offset_and_speed(wide_gap) -> None:
+    pb, ctl = wide_gap
+    ctl.reset()
+    tau = ctl.horizon.t_points
+    # on the route at t = 4 s: the prediction is the route itself
+    meas = pb.route.sample(np.array([4.0]))
+    p = ctl.predict(4.0, meas)
+    ref = pb.route.sample(4.0 + tau)
+    np.testing.assert_allclose(p.position, ref.position, atol=0.03)  # projection grid 5 cm
+    np.testing.assert_allclose(p.velocity, ref.velocity, atol=1e-9)
+    # 0.2 m to the left, walking 20 % fast, not drifting: shifted and stretched
+    dev = DeviatedRoute(pb.route, lateral_m=0.2, speed_factor=1.2, phase=math.pi / 2,
+                        period_s=1e6, ramp_s=1e-3)
+    meas = dev.sample(np.array([5.0]))
+    p = ctl.predict(5.0, meas)
+    np.testing.assert_allclose(p.position[:, 1], 0.2, atol=1e-3)
+    np.testing.assert_allclose(p.position[:, 0], np.minimum(0.36 * (5.0 + tau), ROUTE_M),
+                               atol=0.03)
+    np.testing.assert_allclose(p.velocity[0], [0.36, 0.0], atol=1e-3)
+
+
+def test_executed_plan_flies_each_segment_from_its_start() -> None:
+    tk = np.array([0.0, 1.0, 2.0])
+    a = _Segment(tk, np.tile([1.0, 1.0, 2.0, 4.0, 1.5], (3, 1)), np.zeros((3, 5)),
+                 np.zeros((3, 5)))
+    b = _Segment(tk + 0.5, np.tile([0.8, 0.9, 2.0, 4.0, 1.5], (3, 1)), np.zeros((3, 5)),
+                 np.zeros((3, 5)))
+    ex = ExecutedPlan()
+    ex.append(0.0, a)
+    ex.append(0.5, b)
+    s = ex.sample(np.array([0.2, 0.5, 1.7]))
+    np.testing.assert_allclose(s.values[:, 0], [1.0, 0.8, 0.8])
+    assert ex.t0 == 0.0 and ex.tf == 2.5
+
+
+def test_closed_loop_on_the_planned_route_holds_every_constraint(wide_gap) -> None:
+    pb, ctl = wide_gap
+    res = simulate(pb, controller=ctl)
+    assert res.ok, res.report.violations[:1]
+    assert res.solve_times_s.size == int(round(pb.route.duration / ctl.settings.period_s)) + 1
+    assert res.fallbacks <= res.solve_times_s.size // 10
+    # the formation really was re-planned around the gap: it narrowed there
+    t = np.arange(0.0, pb.route.duration, 0.02)
+    f = res.plan.sample(t)
+    assert f.values[:, 0].min() < 1.1
+    dog = pb.route.sample(t)
+    P = team_motion(pb.team, f, dog).positions
+    assert enclosure_margin(P, dog.position).min() >= pb.team.r_dog - 1e-6
+
+
+def test_seeded_deviating_dog_runs_hold_every_constraint(wide_gap) -> None:
+    pb, _ = wide_gap
+    summary = closed_loop_trials(pb, 2, seed=11, settings=MPCSettings(max_solve_s=math.inf))
+    assert summary.n_runs == 2 and summary.seeds.tolist() == [11, 12]
+    assert summary.n_ok == 2, summary.first_violation
+    assert np.all(np.abs(summary.deviations[:, 0]) <= 0.3)
+    assert summary.solve_times_s.size > 100
