@@ -1,0 +1,124 @@
+"""Micro-benchmark: the MPC in closed loop with a deviating dog on narrow-gap (40 s route).
+
+Run from the repository root::
+
+    python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--quick]
+
+One controller is built (its horizon NLP and distance field), then ``runs`` seeded closed loops
+are flown (:func:`planner.mpc.closed_loop_trials`): the dog walks with a smooth lateral offset of
+up to 0.3 m and a speed off by up to 30 %, the MPC re-plans every control period, and each run's
+flown formation is verified densely around the actual dog. The default width is the team's
+narrowest passable width plus 0.3 m. Because a dog far off the centre line needs a wider gap
+than the centred limit, each run is also classed as *physically passable* or not: the dog's
+offset when it is in the gap is compared with the narrowest width for that offset
+(:func:`planner.limits.narrowest_passable_width`). Writes ``OUT/bench_mpc.json`` (counts, step
+times median / p99 / max, fallbacks) and ``OUT/bench_mpc.csv`` (one row per run). Asserts
+nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from environments.generators import narrow_gap
+from planner.limits import narrowest_passable_width
+from planner.mpc import DeviatedRoute, MPCController, MPCSettings, simulate
+from planner.problem import PlanningProblem
+
+
+def _gap_offset(route: DeviatedRoute, meta: dict[str, Any]) -> float:
+    """Largest |offset| of the dog from the gap's centre line while it is inside the wall, m."""
+    t = np.linspace(0.0, route.duration, 4001)
+    p = route.sample(t).position
+    x0, x1 = meta["wall_x"]
+    inside = (p[:, 0] >= x0) & (p[:, 0] <= x1)
+    return float(np.max(np.abs(p[inside, 1] - meta["gap_centre_y"]))) if inside.any() else 0.0
+
+
+def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict, list[dict]]:
+    scenario = narrow_gap(width=width)
+    problem = PlanningProblem.from_scenario(scenario)
+    team = scenario.team
+    t0 = time.perf_counter()
+    controller = MPCController(problem, settings)
+    build = time.perf_counter() - t0
+    rows, all_steps = [], []
+    for s in range(seed, seed + runs):
+        route = DeviatedRoute.random(problem.route, s)
+        off = _gap_offset(route, scenario.metadata)
+        need = narrowest_passable_width(team, round(off, 3)).width_m
+        t0 = time.perf_counter()
+        res = simulate(problem, route, controller=controller)
+        wall = time.perf_counter() - t0
+        st = res.solve_times_s
+        all_steps.append(st)
+        why: dict[str, int] = {}
+        for step in controller.steps:
+            if not step.accepted:
+                why[step.rejected_because] = why.get(step.rejected_because, 0) + 1
+        rows.append({"seed": s, "lateral_m": route.lateral_m,
+                     "speed_factor": route.speed_factor, "gap_offset_m": off,
+                     "width_needed_m": need, "physically_passable": need <= width,
+                     "ok": res.ok, "steps": int(st.size), "fallbacks": res.fallbacks,
+                     "rejected": json.dumps(why), "step_median_s": float(np.median(st)),
+                     "step_max_s": float(np.max(st)), "wall_s": wall,
+                     "first_violation": "" if res.ok else res.report.violations[0].message})
+    steps = np.concatenate(all_steps)
+    passable = [r for r in rows if r["physically_passable"]]
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    summary = {
+        "scenario": scenario.name, "width_m": width,
+        "limit_width_m": narrowest_passable_width(team).width_m, "runs": runs,
+        "runs_ok": int(sum(r["ok"] for r in rows)),
+        "runs_physically_passable": len(passable),
+        "passable_runs_ok": int(sum(r["ok"] for r in passable)),
+        "step_median_s": float(np.median(steps)), "step_p99_s": float(np.percentile(steps, 99)),
+        "step_max_s": float(np.max(steps)), "steps": int(steps.size),
+        "fallback_steps": int(sum(r["fallbacks"] for r in rows)),
+        "build_time_s": build,
+        "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
+        "machine": {"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
+                    "python": platform.python_version()},
+    }
+    return summary, rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="bench-out", help="output directory")
+    ap.add_argument("--runs", type=int, default=100, help="seeded closed-loop runs")
+    ap.add_argument("--seed", type=int, default=0, help="first seed")
+    ap.add_argument("--width", type=float, default=None,
+                    help="gap width, m (default: the team's limit + 0.3 m)")
+    ap.add_argument("--period", type=float, default=0.2, help="control period, s")
+    ap.add_argument("--quick", action="store_true", help="5 runs")
+    args = ap.parse_args(argv)
+    from planner.formation import Team
+
+    width = args.width if args.width is not None else \
+        round(narrowest_passable_width(Team()).width_m + 0.3, 3)
+    runs = 5 if args.quick else max(1, args.runs)
+    summary, rows = run(width, runs, args.seed, MPCSettings(period_s=args.period))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_mpc.json").write_text(json.dumps(summary, indent=2, default=float))
+    with open(out / "bench_mpc.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    print(json.dumps({k: v for k, v in summary.items() if k not in ("settings", "machine")},
+                     indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
