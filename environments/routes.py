@@ -17,7 +17,7 @@ from planner.errors import ConfigError, SceneError
 
 __all__ = ["DogState", "DogTrajectory", "StraightRoute", "WaypointRoute", "CsvRoute",
            "PlannedRoute", "plan_route", "team_min_width", "team_turn_radius",
-           "DEFAULT_CORNER_RADIUS", "DOG_HEIGHT"]
+           "DEFAULT_CORNER_RADIUS", "DEFAULT_RAMP_S", "DOG_HEIGHT"]
 
 #: Default radius of the arcs that round a waypoint route's corners, m.
 DEFAULT_CORNER_RADIUS = 0.5
@@ -62,9 +62,60 @@ class DogTrajectory(Protocol):
         """The state at times ``t`` (shape ``(T,)``, s); held at the end after ``duration``."""
 
 
+#: Default time the dog takes to reach its walking speed from rest (and to stop), s.
+DEFAULT_RAMP_S = 0.0
+
+
+def _walk_progress(t: np.ndarray, speed: float, length: float, t_start: float,
+                   ramp_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distance walked along a route and its first two time derivatives.
+
+    The speed rises from rest to ``speed`` over ``ramp_s`` with the paper's quintic blend
+    (``v beta(tau)``: speed, acceleration and jerk all continuous, peak acceleration
+    ``1.875 speed / ramp_s``), holds, and falls back to rest over the last ``ramp_s``; a route
+    too short for two full ramps gets shorter ones. A dog that starts at full speed would give
+    the drones a velocity step their tracker cannot follow.
+
+    Returns
+    -------
+    s, s', s''
+        Shape ``(T,)``; m, m/s, m/s^2.
+    """
+    ramp = min(float(ramp_s), length / speed)
+    tau_total = length / speed + ramp  # each ramp costs ramp / 2 of travel time
+    u = t - t_start
+    s = np.zeros_like(u)
+    ds = np.zeros_like(u)
+    dds = np.zeros_like(u)
+    if ramp <= 0.0:
+        s = np.clip(u * speed, 0.0, length)
+        ds = np.where((u > 0.0) & (u < tau_total), speed, 0.0)
+        return s, ds, dds
+    x = np.clip(u / ramp, 0.0, 1.0)
+    y = np.clip((tau_total - u) / ramp, 0.0, 1.0)
+    half = speed * ramp * (x**6 - 3.0 * x**5 + 2.5 * x**4)        # integral of beta
+    half_end = speed * ramp * (y**6 - 3.0 * y**5 + 2.5 * y**4)
+    beta_x = 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
+    beta_y = 6.0 * y**5 - 15.0 * y**4 + 10.0 * y**3
+    dbeta_x = 30.0 * x**4 - 60.0 * x**3 + 30.0 * x**2
+    dbeta_y = 30.0 * y**4 - 60.0 * y**3 + 30.0 * y**2
+    start = u < ramp
+    end = u > tau_total - ramp
+    s = np.where(start, half, np.where(end, length - half_end, 0.5 * speed * ramp
+                                       + speed * (u - ramp)))
+    ds = np.where(start, speed * beta_x, np.where(end, speed * beta_y, speed))
+    dds = np.where(start, speed * dbeta_x / ramp, np.where(end, -speed * dbeta_y / ramp, 0.0))
+    s = np.clip(s, 0.0, length)
+    return s, ds, dds
+
+
+def _ramp_duration(speed: float, length: float, t_start: float, ramp_s: float) -> float:
+    return t_start + length / speed + min(float(ramp_s), length / speed)
+
+
 @dataclass(frozen=True)
 class StraightRoute:
-    """The dog walks a straight line at constant speed (the paper's mixed run).
+    """The dog walks a straight line at a constant speed between a smooth start and stop.
 
     Attributes
     ----------
@@ -77,7 +128,10 @@ class StraightRoute:
     length
         Length walked, m, > 0.
     t_start
-        The dog stands at ``start`` until this time, s (then walks without a speed ramp).
+        The dog stands at ``start`` until this time, s.
+    ramp_s
+        Time to reach ``speed`` from rest and to stop again, s, >= 0 (quintic in speed; 0:
+        the paper's idealised start at full speed).
     """
 
     start: tuple[float, float] = (0.0, 0.0)
@@ -85,9 +139,10 @@ class StraightRoute:
     speed: float = 0.3
     length: float = 10.5
     t_start: float = 0.0
+    ramp_s: float = DEFAULT_RAMP_S
 
     def __post_init__(self) -> None:
-        for name in ("heading", "speed", "length", "t_start"):
+        for name in ("heading", "speed", "length", "t_start", "ramp_s"):
             v = getattr(self, name)
             if not math.isfinite(float(v)):
                 raise ConfigError(f"expected a finite number, got {v!r}", field=f"route.{name}")
@@ -95,21 +150,22 @@ class StraightRoute:
             raise ConfigError(f"must be > 0 m/s, got {self.speed!r}", field="route.speed")
         if self.length <= 0.0:
             raise ConfigError(f"must be > 0 m, got {self.length!r}", field="route.length")
+        if self.ramp_s < 0.0:
+            raise ConfigError(f"must be >= 0 s, got {self.ramp_s!r}", field="route.ramp_s")
         object.__setattr__(self, "start", (float(self.start[0]), float(self.start[1])))
 
     @property
     def duration(self) -> float:
-        return self.t_start + self.length / self.speed
+        return _ramp_duration(self.speed, self.length, self.t_start, self.ramp_s)
 
     def sample(self, t: np.ndarray) -> DogState:
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        walked = np.clip((t - self.t_start) * self.speed, 0.0, self.length)
-        moving = (t > self.t_start) & (t < self.duration)
+        walked, ds, dds = _walk_progress(t, self.speed, self.length, self.t_start, self.ramp_s)
         u = np.array([math.cos(self.heading), math.sin(self.heading)])
         pos = np.asarray(self.start)[None, :] + walked[:, None] * u[None, :]
-        vel = np.where(moving[:, None], self.speed * u[None, :], 0.0)
+        vel = ds[:, None] * u[None, :]
         zeros = np.zeros(t.size)
-        return DogState(t=t, position=pos, velocity=vel, acceleration=np.zeros_like(pos),
+        return DogState(t=t, position=pos, velocity=vel, acceleration=dds[:, None] * u[None, :],
                         heading=np.full(t.size, self.heading), heading_rate=zeros,
                         heading_accel=zeros.copy())
 
@@ -185,7 +241,7 @@ class _SmoothTurn:
 
 @dataclass(frozen=True, eq=False)
 class WaypointRoute:
-    """Straight segments through waypoints with rounded corners, walked at constant speed.
+    """Straight segments through waypoints with rounded corners, at a constant cruise speed.
 
     Corners (``corner_shape``):
 
@@ -213,6 +269,8 @@ class WaypointRoute:
         The dog stands at the first waypoint until this time, s.
     corner_shape
         ``"smooth"`` or ``"arc"``.
+    ramp_s
+        Time to reach ``speed`` from rest and to stop at the last waypoint, s, >= 0.
     """
 
     waypoints: np.ndarray
@@ -220,6 +278,7 @@ class WaypointRoute:
     corner_radius: float = DEFAULT_CORNER_RADIUS
     t_start: float = 0.0
     corner_shape: str = "smooth"
+    ramp_s: float = DEFAULT_RAMP_S
     _pieces: tuple = ()
 
     def __post_init__(self) -> None:
@@ -229,12 +288,14 @@ class WaypointRoute:
                               field="route.waypoints")
         if not np.all(np.isfinite(wp)):
             raise ConfigError("waypoints must be finite", field="route.waypoints")
-        for name in ("speed", "corner_radius", "t_start"):
+        for name in ("speed", "corner_radius", "t_start", "ramp_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not math.isfinite(float(v)):
                 raise ConfigError(f"expected a finite number, got {v!r}", field=f"route.{name}")
         if self.speed <= 0.0:
             raise ConfigError(f"must be > 0 m/s, got {self.speed!r}", field="route.speed")
+        if self.ramp_s < 0.0:
+            raise ConfigError(f"must be >= 0 s, got {self.ramp_s!r}", field="route.ramp_s")
         if self.corner_radius < 0.0:
             raise ConfigError(f"must be >= 0 m, got {self.corner_radius!r}",
                               field="route.corner_radius")
@@ -334,12 +395,11 @@ class WaypointRoute:
 
     @property
     def duration(self) -> float:
-        return self.t_start + self.length / self.speed
+        return _ramp_duration(self.speed, self.length, self.t_start, self.ramp_s)
 
     def sample(self, t: np.ndarray) -> DogState:
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        s = np.clip((t - self.t_start) * self.speed, 0.0, self.length)
-        moving = (t > self.t_start) & (t < self.duration)
+        s, v, dv = _walk_progress(t, self.speed, self.length, self.t_start, self.ramp_s)
         starts = np.array([p[0] for p in self._pieces])
         idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self._pieces) - 1)
         pos = np.zeros((t.size, 2))
@@ -367,14 +427,15 @@ class WaypointRoute:
                 head[m] = data.heading(ds)
                 kappa[m] = data.curvature(ds)
                 dkappa[m] = data.curvature_rate(ds)
-        v = self.speed
-        rate = np.where(moving, v * kappa, 0.0)
+        # Along a path walked at the varying speed v = s': theta0' = v kappa,
+        # theta0'' = v' kappa + v^2 kappa_s, d'' = v' t + v theta0' n.
+        rate = v * kappa
         dirs = np.column_stack([np.cos(head), np.sin(head)])
-        vel = np.where(moving[:, None], v * dirs, 0.0)
+        vel = v[:, None] * dirs
         left = np.column_stack([-dirs[:, 1], dirs[:, 0]])
-        acc = np.where(moving[:, None], (v * rate)[:, None] * left, 0.0)
+        acc = dv[:, None] * dirs + (v * rate)[:, None] * left
         return DogState(t=t, position=pos, velocity=vel, acceleration=acc, heading=head,
-                        heading_rate=rate, heading_accel=np.where(moving, v * v * dkappa, 0.0))
+                        heading_rate=rate, heading_accel=dv * kappa + v * v * dkappa)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from environments.routes import (
     DOG_HEIGHT,
     CsvRoute,
     DogTrajectory,
+    StraightRoute,
     WaypointRoute,
     plan_route,
     team_min_width,
@@ -27,8 +28,9 @@ from planner.formation import Team
 
 def test_rounded_corner_has_the_analytic_length_and_constant_speed():
     R = 0.5
+    # ramp_s=0: the path's geometry at constant speed (the ramp is tested on its own below).
     r = WaypointRoute(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0]]), speed=0.5,
-                      corner_radius=R, corner_shape="arc")
+                      corner_radius=R, corner_shape="arc", ramp_s=0.0)
     assert r.length == pytest.approx(4.0 + 3.0 - 2 * R + R * math.pi / 2, abs=1e-12)
     assert isinstance(r, DogTrajectory)
     t = np.linspace(0.01, r.duration - 0.01, 4001)
@@ -53,7 +55,7 @@ def test_rounded_corner_has_the_analytic_length_and_constant_speed():
 def test_smooth_corners_have_continuous_heading_rate_and_consistent_derivatives():
     R, v = 0.5, 0.5
     r = WaypointRoute(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [7.0, 5.0]]), speed=v,
-                      corner_radius=R)
+                      corner_radius=R, ramp_s=0.0)
     t = np.linspace(1e-3, r.duration - 1e-3, 200_001)
     dt = t[1] - t[0]
     s = r.sample(t)
@@ -250,7 +252,7 @@ def test_random_waypoint_routes_are_continuous_at_constant_speed(pts, radius, sh
         [np.linalg.norm(seg[1:], axis=1), np.linalg.norm(seg[:-1], axis=1)], axis=0)
     assume(np.all(cosang >= math.cos(math.radians(150.0))))
     try:
-        r = WaypointRoute(wp, speed=0.5, corner_radius=radius, corner_shape=shape)
+        r = WaypointRoute(wp, speed=0.5, corner_radius=radius, corner_shape=shape, ramp_s=0.0)
     except ConfigError:
         return  # repeated points only, or a reversal: refused by design (tested above)
     t = np.linspace(0.0, r.duration, 4001)
@@ -263,3 +265,48 @@ def test_random_waypoint_routes_are_continuous_at_constant_speed(pts, radius, sh
     np.testing.assert_allclose(s.position[-1], r.waypoints[-1], atol=1e-7)
     np.testing.assert_allclose(np.linalg.norm(s.velocity[1:-1], axis=1), 0.5, atol=1e-12)
     assert np.abs(s.heading_rate).max() <= 0.5 * r.max_curvature * (1 + 1e-9)
+
+
+# ---------------------------------------------------------------- smooth start and stop
+@pytest.mark.parametrize(
+    "route",
+    [
+        StraightRoute(ramp_s=1.0),
+        StraightRoute(length=0.2, ramp_s=2.0),  # too short for two full ramps
+        WaypointRoute(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]]), corner_radius=1.0,
+                      ramp_s=1.0),
+    ],
+)
+def test_routes_start_and_stop_at_rest_with_consistent_derivatives(route):
+    t = np.linspace(-0.5, route.duration + 0.5, 100001)
+    d = route.sample(t)
+    dt = t[1] - t[0]
+    inner = slice(2, -2)
+    np.testing.assert_allclose(np.gradient(d.position, dt, axis=0)[inner], d.velocity[inner],
+                               atol=1e-6)
+    np.testing.assert_allclose(np.gradient(d.velocity, dt, axis=0)[inner],
+                               d.acceleration[inner], atol=1e-5)
+    np.testing.assert_allclose(np.gradient(d.heading_rate, dt)[inner], d.heading_accel[inner],
+                               atol=1e-5)
+    np.testing.assert_allclose(d.velocity[[0, -1]], 0.0, atol=0)
+    # No velocity step anywhere: consecutive samples differ by O(dt).
+    assert np.abs(np.diff(d.velocity, axis=0)).max() < 50 * dt
+    assert np.hypot(*d.velocity.T).max() <= route.speed + 1e-12
+
+
+def test_straight_route_ramp_timing_is_analytic():
+    r = StraightRoute(speed=0.3, length=10.5, ramp_s=1.0)
+    assert r.duration == pytest.approx(10.5 / 0.3 + 1.0)
+    d = r.sample(np.array([0.5, 1.0, 2.0]))
+    # Half-way through the ramp the speed is v beta(1/2) = v / 2; after it the dog has walked
+    # v ramp / 2 and cruises.
+    np.testing.assert_allclose(d.velocity[:, 0], [0.15, 0.3, 0.3], atol=1e-12)
+    np.testing.assert_allclose(d.position[1:, 0], [0.15, 0.45], atol=1e-12)
+    assert r.sample(np.array([0.5])).acceleration[0, 0] == pytest.approx(0.3 * 1.875, abs=1e-12)
+
+
+def test_ramp_must_not_be_negative():
+    with pytest.raises(ConfigError, match=r"route\.ramp_s: must be >= 0 s"):
+        StraightRoute(ramp_s=-1.0)
+    with pytest.raises(ConfigError, match=r"route\.ramp_s: must be >= 0 s"):
+        WaypointRoute(np.array([[0.0, 0.0], [1.0, 0.0]]), ramp_s=-0.1)
