@@ -5,15 +5,15 @@ Run from the repository root::
     python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--quick]
 
 One controller is built (its horizon NLP and distance field), then ``runs`` seeded closed loops
-are flown (:func:`planner.mpc.closed_loop_trials`): the dog walks with a smooth lateral offset of
-up to 0.3 m and a speed off by up to 30 %, the MPC re-plans every control period, and each run's
-flown formation is verified densely around the actual dog. The default width is the team's
+are flown (as :func:`planner.mpc.closed_loop_trials` does): the dog walks with a smooth lateral
+offset of up to 0.3 m and a speed off by up to 30 %, the MPC re-plans every control period, and
+each run's flown formation is verified densely around the actual dog. The default width is the team's
 narrowest passable width plus 0.3 m. Because a dog far off the centre line needs a wider gap
 than the centred limit, each run is also classed as *physically passable* or not: the dog's
 offset when it is in the gap is compared with the narrowest width for that offset
-(:func:`planner.limits.narrowest_passable_width`). Writes ``OUT/bench_mpc.json`` (counts, step
-times median / p99 / max, fallbacks) and ``OUT/bench_mpc.csv`` (one row per run). Asserts
-nothing.
+(:func:`planner.limits.narrowest_passable_width`). Writes ``OUT/bench_mpc.json`` (counts; step
+times median / p99 / max over the warm-started steps, the cold first step of each run apart;
+fallbacks) and ``OUT/bench_mpc.csv`` (one row per run). Asserts nothing.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     t0 = time.perf_counter()
     controller = MPCController(problem, settings)
     build = time.perf_counter() - t0
-    rows, all_steps = [], []
+    rows, all_steps, cold = [], [], []
     for s in range(seed, seed + runs):
         route = DeviatedRoute.random(problem.route, s)
         off = _gap_offset(route, scenario.metadata)
@@ -60,7 +60,9 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         res = simulate(problem, route, controller=controller)
         wall = time.perf_counter() - t0
         st = res.solve_times_s
-        all_steps.append(st)
+        # the first step of a run is the cold start (several linearisations from a guess)
+        all_steps.append(st[1:])
+        cold.append(float(st[0]))
         why: dict[str, int] = {}
         for step in controller.steps:
             if not step.accepted:
@@ -83,6 +85,8 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         "passable_runs_ok": int(sum(r["ok"] for r in passable)),
         "step_median_s": float(np.median(steps)), "step_p99_s": float(np.percentile(steps, 99)),
         "step_max_s": float(np.max(steps)), "steps": int(steps.size),
+        "late_steps": int(np.sum(steps > settings.max_solve_s)),
+        "cold_start_median_s": float(np.median(cold)), "cold_start_max_s": float(np.max(cold)),
         "fallback_steps": int(sum(r["fallbacks"] for r in rows)),
         "build_time_s": build,
         "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},

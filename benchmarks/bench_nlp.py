@@ -22,6 +22,7 @@ import csv
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -94,6 +95,8 @@ def run(width: float, repeats: int, variants: list[str]) -> tuple[dict[str, Any]
                          "verify_s": st.get("verify_time_s", 0.0), "status": res.status,
                          "success": res.success})
             statuses.append(res.status)
+            print(f"{name} call {k}: {res.status} in {wall:.2f} s ({res.iterations} "
+                  f"iterations)", file=sys.stderr, flush=True)
             if k > 0 or repeats == 1:
                 times.append(wall)
                 solver_times.append(res.solve_time_s)

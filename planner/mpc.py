@@ -32,6 +32,7 @@ from planner.nlp import (
     ClearanceModel,
     NLPOptions,
     NLPPlanner,
+    drone_xy,
     initial_guess,
     route_region,
 )
@@ -88,6 +89,9 @@ class MPCSettings:
     clearance_margin
         Extra obstacle clearance the horizon NLP demands, m (absorbs prediction error between
         steps; replaces the mission's ``limits.clearance_margin``).
+    dual_warm_start
+        Also start IPOPT from the previous step's multipliers (``warm_start_init_point``);
+        otherwise only the primal solution is shifted.
     """
 
     horizon_s: float = 5.0
@@ -98,7 +102,8 @@ class MPCSettings:
     max_iter: int = 60
     lateral_lookahead_s: float = 1.0
     accept_tol: float = 0.01
-    clearance_margin: float = 0.03
+    clearance_margin: float = 0.01
+    dual_warm_start: bool = True
 
     def __post_init__(self) -> None:
         for name in ("horizon_s", "knot_spacing", "period_s", "max_solve_s",
@@ -138,8 +143,10 @@ class MPCStep:
     accepted
         False when the team flew on the previous solution (failed, slack left, or late).
     rejected_because
-        ``""`` when accepted, else ``solver`` | ``model`` (the distance field misses the
-        required clearance by more than ``accept_tol`` at the solution) | ``late``.
+        ``""`` when accepted, else ``solver`` | ``late`` | ``model`` (the distance field
+        misses the required clearance by more than ``accept_tol`` at the solution; the previous
+        plan flown on) | ``model-flown`` (the same, but the new solution misses it by less
+        than the previous plan does under the new prediction, so the new one is flown).
     """
 
     t: float
@@ -230,7 +237,7 @@ class MPCController:
                                limits=replace(problem.limits,
                                               clearance_margin=st.clearance_margin))
         t_b = time.perf_counter()
-        self.tr = self._planner.transcription(self.horizon, warm=False)
+        self.tr = self._planner.transcription(self.horizon)
         region = route_region(problem)
         region = (region[0] - deviation_pad, region[1] - deviation_pad,
                   region[2] + deviation_pad, region[3] + deviation_pad)
@@ -350,7 +357,7 @@ class MPCController:
             s = self._current.sample(t + self._tau_knots)
             x0 = tr.pack(s.values, s.rates, s.accels, self.h)
             x0[:m] = wk.lbx[:m]
-            warm = self._last
+            warm = self._last if self.settings.dual_warm_start else None
         attempts: list[Any] = []
         if cold:
             res = self._planner.scp(wk, x0, attempts, "mpc-cold", iterations=8)
@@ -371,7 +378,18 @@ class MPCController:
         if not accepted:
             why = ("late" if late else "model" if res.get("status") in _CONVERGED_STATUS
                    else "solver")
-        if accepted:
+        if not accepted and why == "model" and self._current is not None:
+            # Neither plan meets the requirement under the new prediction. Fly the one that
+            # misses it by less (the previous plan was made for an older prediction and may
+            # be the worse of the two); the step still counts as a fallback.
+            new_short = wk.clearance_shortfall(res["x"])
+            s = self._current.sample(t + self._tau_points)
+            old_xy = drone_xy(team, s.values, wk.dog)
+            d_old, _ = self.model.evaluate(old_xy)
+            old_short = float(max(0.0, np.max(wk.required[:, None] - d_old)))
+            if new_short < old_short:
+                why = "model-flown"
+        if accepted or why == "model-flown":
             values, rates, accels = tr.unpack(res["x"], team.z_d)
             self._current = _Segment(t + self._tau_knots, values, rates, accels)
             self._last = res

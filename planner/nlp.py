@@ -90,7 +90,8 @@ class NLPOptions:
     max_iter
         Iteration limit per solve.
     tol
-        Solver tolerance (IPOPT ``tol``; constraint violation accepted at ``10 tol``).
+        Optimality tolerance (IPOPT ``tol``; ``acceptable_tol`` is ten times it). Constraint
+        violation is always held to 1e-6 (``constr_viol_tol``).
     max_refinements
         How many times the NLP is tightened and re-solved where the dense check fails.
     verify_dt
@@ -107,7 +108,7 @@ class NLPOptions:
     solver: str = "ipopt"
     hessian: str = "exact"
     max_iter: int = 500
-    tol: float = 1e-6
+    tol: float = 1e-4
     max_refinements: int = 4
     verify_dt: float = 0.02
     verify: bool = True
@@ -238,7 +239,6 @@ class _Structure:
     limits: Any
     weights: Any
     options: NLPOptions
-    warm: bool
     fence: bool
 
 
@@ -269,16 +269,13 @@ class Transcription:
         The structure (see :class:`planner.problem.PlanningProblem`).
     options
         Solver options.
-    warm
-        Tune IPOPT for warm starts from a previous primal-dual solution (MPC).
     fence
         Whether the graph has the flight volume's walls in x and y (a scene without bounds
         needs none, and they would only cost time).
     """
 
     def __init__(self, team: Team, n_knots: int, subsamples: int, n_design: int, limits: Any,
-                 weights: Any, options: NLPOptions, warm: bool = False,
-                 fence: bool = True) -> None:
+                 weights: Any, options: NLPOptions, fence: bool = True) -> None:
         t_build = time.perf_counter()
         self.team = team
         self.fence = bool(fence)
@@ -289,7 +286,6 @@ class Transcription:
         self.options = options
         self.limits = limits
         self.weights = weights
-        self.warm = warm
         N = team.n_agents
         self.n_point_par = npp = _N_DOG + _N_TUNE + 3 * N
         S = P - K
@@ -386,10 +382,6 @@ class Transcription:
                   "mu_strategy": "adaptive"}
             if options.hessian == "limited-memory":
                 ip["hessian_approximation"] = "limited-memory"
-            if warm:
-                ip.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
-                           "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-4,
-                           "warm_start_slack_bound_push": 1e-6})
             opts["ipopt"] = ip
         else:
             # qrqp (CasADi's own active-set QP solver): osqp's in-place matrix update failed
@@ -401,8 +393,10 @@ class Transcription:
                                            "print_header": False, "print_info": False}})
             if options.hessian == "limited-memory":
                 opts["hessian_approximation"] = "limited-memory"
-        self.solver = ca.nlpsol("formation_nlp", options.solver,
-                                {"x": x, "p": p, "f": J, "g": g}, opts)
+        self._nlp = {"x": x, "p": p, "f": J, "g": g}
+        self._opts = opts
+        self._warm_solver: Any = None
+        self.solver = ca.nlpsol("formation_nlp", options.solver, self._nlp, opts)
         self.lbx, self.ubx = self._variable_bounds()
         self.build_time_s = time.perf_counter() - t_build
 
@@ -600,19 +594,36 @@ class Transcription:
             k += len(names)
         return out
 
+    def warm_solver(self) -> Any:
+        """The same NLP with IPOPT set to start from given multipliers (built on first use;
+        the SQP method always uses what it is given)."""
+        if self.options.solver != "ipopt":
+            return self.solver
+        if self._warm_solver is None:
+            opts = dict(self._opts)
+            opts["ipopt"] = dict(opts["ipopt"], warm_start_init_point="yes",
+                                 warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
+                                 warm_start_slack_bound_push=1e-6, mu_init=1e-4)
+            self._warm_solver = ca.nlpsol("formation_nlp_warm", "ipopt", self._nlp, opts)
+        return self._warm_solver
+
     def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
             lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None) -> dict[str, Any]:
-        """One call of the solver; returns the solution, multipliers and statistics."""
+        """One call of the solver; returns the solution, multipliers and statistics.
+
+        With multipliers given, the warm-started variant (:meth:`warm_solver`) is used.
+        """
         args: dict[str, Any] = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": self.lbg,
                                 "ubg": self.ubg}
-        if lam_x0 is not None:
+        solver = self.solver
+        if lam_x0 is not None and lam_g0 is not None:
             args["lam_x0"] = lam_x0
-        if lam_g0 is not None:
             args["lam_g0"] = lam_g0
+            solver = self.warm_solver()
         t = time.perf_counter()
-        sol = self.solver(**args)
+        sol = solver(**args)
         wall = time.perf_counter() - t
-        st = self.solver.stats()
+        st = solver.stats()
         status = str(st.get("return_status", ""))
         g = np.asarray(sol["g"]).ravel()
         viol = float(max(0.0, np.max(self.lbg - g), np.max(g - self.ubg))) if g.size else 0.0
@@ -914,17 +925,17 @@ class NLPPlanner:
         return problem.scene.distance_field(problem.team.z_d, region=region,
                                             resolution=problem.field_resolution)
 
-    def transcription(self, problem: PlanningProblem, *, warm: bool = False) -> Transcription:
+    def transcription(self, problem: PlanningProblem) -> Transcription:
         """The (cached) transcription of ``problem``'s structure."""
         key = _Structure(team=problem.team, n_knots=problem.n_knots,
                          subsamples=problem.subsamples, n_design=problem.n_design,
                          limits=problem.limits, weights=problem.weights, options=self.options,
-                         warm=warm, fence=_geofence(problem.scene)[0] > -_FAR)
+                         fence=_geofence(problem.scene)[0] > -_FAR)
         hit = self._cache.pop(key, None)
         if hit is None:
             hit = Transcription(problem.team, problem.n_knots, problem.subsamples,
                                 problem.n_design, problem.limits, problem.weights, self.options,
-                                warm, key.fence)
+                                key.fence)
         self._cache[key] = hit
         while len(self._cache) > self.max_cached:
             self._cache.pop(next(iter(self._cache)))

@@ -156,7 +156,7 @@ def test_grid_and_guess_shapes() -> None:
 
 def test_solve_rejects_planner_with_other_options(planner: NLPPlanner) -> None:
     with pytest.raises(ConfigError, match="nlp.options"):
-        solve(PlanningProblem(route=ROUTE), NLPOptions(tol=1e-4), planner)
+        solve(PlanningProblem(route=ROUTE), NLPOptions(tol=1e-3), planner)
 
 
 def test_clearance_model_is_tangent_to_the_field() -> None:
@@ -184,8 +184,8 @@ def test_free_space_keeps_the_reference_shape(planner: NLPPlanner) -> None:
     # gradient); the plan starts exactly at l0 and the jerk penalty spreads the step.
     dev = np.abs(res.knots - ref)
     assert dev.max() < 0.02
-    assert np.median(dev[:, :2]) < 0.005
-    assert dev[:, 2:4].max() < 1e-6  # no rotation at all
+    assert np.median(dev[:, :2]) < 0.01
+    assert dev[:, 2:4].max() < 1e-4  # no rotation beyond the solver tolerance
     assert res.knots.shape == (pb.n_knots, 5) and res.t_knots.shape == (pb.n_knots,)
 
 
