@@ -7,8 +7,8 @@ Run from the repository root::
 One controller is built (its horizon NLP and distance field), then ``runs`` seeded closed loops
 are flown (as :func:`planner.mpc.closed_loop_trials` does): the dog walks with a smooth lateral
 offset of up to 0.3 m and a speed off by up to 30 %, the MPC re-plans every control period, and
-each run's flown formation is verified densely around the actual dog. The default width is the team's
-narrowest passable width plus 0.3 m. Because a dog far off the centre line needs a wider gap
+each run's flown formation is verified densely around the actual dog. The default width is the
+team's narrowest passable width plus 0.3 m. Because a dog far off the centre line needs a wider gap
 than the centred limit, each run is also classed as *physically passable* or not: the dog's
 offset when it is in the gap is compared with the narrowest width for that offset
 (:func:`planner.limits.narrowest_passable_width`). Writes ``OUT/bench_mpc.json`` (counts; step
