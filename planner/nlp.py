@@ -2,30 +2,58 @@
 
 Three objects, as in rockit: the *problem* (:mod:`planner.problem`) says what is wanted; a
 :class:`Transcription` turns one problem *structure* (team, knot count, points per interval,
-distance field, limits, weights, solver options) into a CasADi ``nlpsol`` built once and reused;
-the :class:`NLPPlanner` fills the parameters of a concrete problem (the dog's route sampled at the
-constraint points, the reference shape, the clearance each point needs, the flight volume),
-solves, verifies the smoothed plan densely and returns a :class:`planner.results.PlanResult`.
+design count, limits, weights, solver options) into a CasADi ``nlpsol`` built once and reused
+for every scene and route of that structure; the :class:`NLPPlanner` fills the parameters of a
+concrete problem (the dog's route sampled at the constraint points, the reference shape, the
+obstacle model, the flight volume), solves, verifies the smoothed plan densely and returns a
+:class:`planner.results.PlanResult`.
 
 The transcription. Decision variables are the design variables, their rates and accelerations at
 ``K`` knots. Between knots the formation follows the quintic Hermite segment fixed by those six
 end conditions, which is exactly what :class:`planner.smoothing.SmoothedPlan` flies, so every
 constraint imposed at a point inside a segment is imposed on the trajectory that is verified.
-At every point (knots and ``subsamples - 1`` points inside each interval) the NLP imposes the
-bounds on ``l_i``, ``theta3 - theta2 >= theta_gap_min``, the lambda_min polynomials and
-``det Q > 0`` (and the same for ``Q_A`` with interior agents), the enclosure of the dog with
-margin ``r_dog``, separation of the pairs that ``Q`` does not protect, obstacle clearance of every
-drone through the distance field's CasADi interpolant, every drone's horizontal speed and
-acceleration in G (with the dog's own motion and turning), and the flight volume. Points inside
-the intervals bound how far a drone moves between checked points (at most ``v_max h /
-subsamples``), which keeps knots from jumping through thin walls.
+The points inside the intervals are lifted into variables tied to the knots by linear equalities
+(this keeps the derivatives small; without it the Hessian of the graph had millions of
+instructions). At every point (knots and ``subsamples - 1`` points inside each interval) the NLP
+imposes the bounds on ``l_i`` (and ``z_d``), ``theta3 - theta2 >= theta_gap_min``, the
+lambda_min polynomials and ``det Q > 0`` (and the same for ``Q_A`` with interior agents), the
+enclosure of the dog with margin ``r_dog``, separation of the pairs that ``Q`` does not protect,
+obstacle clearance of every drone, and every drone's horizontal speed and acceleration in G
+(with the dog's own motion and turning); the flight volume at the knots. The cost integrates the
+deformation, the rotation of agents 2 and 3 about the dog, the rates, the accelerations and
+(exactly, by Gauss quadrature) the squared jerk of every segment. Points inside the intervals
+bound how far a drone moves between checked points (at most ``v_max h / subsamples``), which
+keeps knots from jumping through thin walls.
+
+Obstacles. The clearance of each drone at each point is a linear model ``d(x0) + grad d(x0) .
+(x - x0) >= required`` of the scene's distance field (:class:`ClearanceModel`), re-linearised
+at the new solution and solved again, warm-started with its multipliers, until the field itself
+agrees (sequential convex programming, :meth:`NLPPlanner.scp`); an L1-penalised slack keeps
+each solve feasible while a start is still inside an obstacle. The distance field's CasADi
+B-spline interpolant was tried first: its second derivatives cost about 150 us per point, which
+made one IPOPT iteration of the 40 s plan take 150-200 ms; the linear model is exact along flat
+walls and conservative near convex obstacles (a distance to a convex set lies above its tangent
+planes).
+
+Solver (measured by ``benchmarks/bench_nlp.py`` on the narrow-gap plan, 2 shared cores): IPOPT
+with MUMPS and the exact Hessian solves it in about 1.2-1.6 s including verification; IPOPT
+with L-BFGS needed 1,462 iterations and 69 s; the SQP method is not competitive here (with
+osqp the QP update failed, ``osqp_update_P_A``; with qrqp the benchmark had not finished its
+calls after six minutes and was stopped). ``fatrop`` needs a stage-wise
+layout that the lifted points and the shared parameters do not have. IPOPT with the exact
+Hessian is the default.
 
 The loop. A plan is a success only when :func:`planner.verification.verify_desired` passes on the
 plan sampled every ``verify_dt`` (swept FCL clearance, separation, lambda2, enclosure, limits).
-Where it fails, the clearance (or speed) demanded near the failure is raised and the NLP is solved
-again from the previous solution, without rebuilding it. Before any solve, the narrow places on
-the route are compared with the team's narrowest passable width (:mod:`planner.limits`), so a
-passage the team cannot pass is refused at once, with its place and width.
+Where it fails, the clearance, speed, acceleration, shape or lambda margin demanded near the
+failure is raised and the NLP is solved again from the previous solution, without rebuilding it.
+Before any solve, the narrow places on the route are compared with the team's narrowest passable
+width (:mod:`planner.limits`), so a passage the team cannot pass is refused at once, with its
+place and width.
+
+Free altitude. With ``free_altitude`` the NLP chooses ``z_d`` within bounds and limits its
+vertical speed and acceleration, but the obstacle model is the field at the team's nominal
+altitude, so it cannot yet plan over a low obstacle (the 3-D FCL verification still decides).
 """
 
 from __future__ import annotations
