@@ -23,6 +23,7 @@ import csv
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -74,6 +75,9 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
                      "rejected": json.dumps(why), "step_median_s": float(np.median(st)),
                      "step_max_s": float(np.max(st)), "wall_s": wall,
                      "first_violation": "" if res.ok else res.report.violations[0].message})
+        print(f"seed {s}: {'ok' if res.ok else 'FAILED'} (gap offset {off:.3f} m needs "
+              f"{need:.3f} m; {res.fallbacks} fallbacks; {wall:.1f} s)", file=sys.stderr,
+              flush=True)
     steps = np.concatenate(all_steps)
     passable = [r for r in rows if r["physically_passable"]]
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
