@@ -71,8 +71,8 @@ def _success_plot(name: str, fam: dict[str, Any], folder: Path) -> Path | None:
     ax.set_yticks(range(len(planners)), planners)
     ax.set_ylim(-0.7, len(planners) - 0.3)
     ax.set_xlabel(fam.get("x_label", "passage width (m)"))
-    ax.set_title(f"{name}: verified success (filled) against width; X unsafe, "
-                 "square no plan, v timeout")
+    ax.set_title(f"{name}: verified success (filled) against width\n"
+                 "hollow: failed (X unsafe, square no plan, v timeout)", fontsize=9)
     ax.invert_xaxis()
     ax.grid(axis="x", alpha=0.3)
     ax.legend(loc="upper left", fontsize=7, bbox_to_anchor=(1.0, 1.0))

@@ -482,7 +482,7 @@ def run_job_guarded(job: dict[str, Any], timeout_s: float = 300.0,
             rec = recv.recv()
         except EOFError:
             rec = None
-    proc.join(timeout=5.0)
+        proc.join(timeout=5.0)
     if proc.is_alive():
         proc.kill()
         proc.join()
