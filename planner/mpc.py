@@ -255,18 +255,23 @@ class MPCController:
         self.steps: list[MPCStep] = []
 
     # -- prediction ------------------------------------------------------------------------------
-    def predict(self, t: float, measured: DogState) -> DogState:
-        """The dog's predicted states at the horizon's constraint points from time ``t``.
+    def predict(self, t: float, measured: DogState, tau: np.ndarray | None = None) -> DogState:
+        """The dog's predicted states from time ``t``.
 
         The measured position is projected on the nominal route (near the last projection);
-        the prediction runs along the route from there at the measured speed, keeping the
-        measured lateral offset.
+        the prediction runs along the route from there at the measured speed, with the
+        measured lateral offset extrapolated at its measured rate for
+        ``settings.lateral_lookahead_s`` and then held.
 
         Parameters
         ----------
         measured
             The dog's state at ``t`` (one sample: arrays of length 1).
+        tau
+            Times after ``t`` to predict, s, shape ``(M,)``; default the horizon's constraint
+            points.
         """
+        tau_all = self._tau_points if tau is None else np.asarray(tau, float)
         pos = np.asarray(measured.position, float).reshape(-1, 2)[0]
         vel = np.asarray(measured.velocity, float).reshape(-1, 2)[0]
         rs = self._route_s
@@ -283,18 +288,18 @@ class MPCController:
         v_route = float(np.linalg.norm(rs.velocity[k]))
         along = float(tangent @ vel)
         ratio = 1.0 if v_route < 1e-6 else float(np.clip(along / v_route, 0.3, 2.0))
-        s = s_now + ratio * self._tau_points
+        s = s_now + ratio * tau_all
         nom = self.mission.route.sample(s)
         n = np.stack([-np.sin(nom.heading), np.cos(nom.heading)], -1)
         dn = -nom.heading_rate[:, None] * np.stack([np.cos(nom.heading), np.sin(nom.heading)], -1)
         # the lateral offset is extrapolated at its measured rate over the first second of the
         # horizon and then held (a walking dog does not drift sideways for long)
-        tau = np.minimum(self._tau_points, self.settings.lateral_lookahead_s)
+        tau = np.minimum(tau_all, self.settings.lateral_lookahead_s)
         e = lateral + lateral_rate * tau
-        de = np.where(self._tau_points < self.settings.lateral_lookahead_s, lateral_rate, 0.0)
+        de = np.where(tau_all < self.settings.lateral_lookahead_s, lateral_rate, 0.0)
         position = nom.position + e[:, None] * n
         velocity = ratio * (nom.velocity + e[:, None] * dn) + de[:, None] * n
-        return DogState(t=t + self._tau_points, position=position, velocity=velocity,
+        return DogState(t=t + tau_all, position=position, velocity=velocity,
                         acceleration=ratio**2 * nom.acceleration, heading=nom.heading,
                         heading_rate=ratio * nom.heading_rate,
                         heading_accel=ratio**2 * nom.heading_accel)
@@ -355,7 +360,10 @@ class MPCController:
             warm = None
         else:
             s = self._current.sample(t + self._tau_knots)
-            x0 = tr.pack(s.values, s.rates, s.accels, self.h)
+            values, rates, accels = _deform_where_blocked(
+                (s.values, s.rates, s.accels), self._passage_guess(t, measured, v0),
+                self.team.reference_design())
+            x0 = tr.pack(values, rates, accels, self.h)
             x0[:m] = wk.lbx[:m]
             warm = self._last if self.settings.dual_warm_start else None
         attempts: list[Any] = []
@@ -405,10 +413,48 @@ class MPCController:
         self.steps.append(rec)
         return rec
 
+    def _passage_guess(self, t: float, measured: DogState, v0: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`planner.nlp.initial_guess` over the horizon along the predicted route: the
+        shape that clears the field wherever the reference shape would not."""
+        route = _PredictedRoute(self, t, measured, self.settings.horizon_s)
+        pb = replace(self.horizon, route=route, initial=v0)
+        return initial_guess(pb, None, self.model, mode="narrowest")
+
     @property
     def current(self) -> _Segment | None:
         """The solution being flown (sample it at any t inside the horizon)."""
         return self._current
+
+
+@dataclass(frozen=True)
+class _PredictedRoute:
+    """The controller's prediction from one measurement as a route over ``[0, duration]``."""
+
+    controller: MPCController
+    t: float
+    measured: DogState
+    duration: float
+
+    def sample(self, tau: Any) -> DogState:
+        return self.controller.predict(self.t, self.measured, np.atleast_1d(tau))
+
+
+def _deform_where_blocked(warm: tuple[np.ndarray, ...], guess: tuple[np.ndarray, ...],
+                          reference: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The shifted solution, except at knots where the field-based guess is more deformed.
+
+    A solution shifted from the previous step only knows the obstacles it was linearised
+    against; when a passage comes into the horizon the linear model of the wall's front face
+    would hold the drones back instead of letting them into the gap. Knots where the guess
+    (the shape that clears the field) departs further from the reference take the guess.
+    """
+    dev_w = np.sum(np.abs(warm[0][:, :4] - reference[:4]), axis=1)
+    dev_g = np.sum(np.abs(guess[0][:, :4] - reference[:4]), axis=1)
+    take = dev_g > dev_w + 0.05
+    take[0] = False
+    out = tuple(np.where(take[:, None], g, w) for w, g in zip(warm, guess, strict=True))
+    return out[0], out[1], out[2]
 
 
 def _shift_guess(guess: tuple[np.ndarray, np.ndarray, np.ndarray], v0: np.ndarray,
@@ -428,8 +474,9 @@ class DeviatedRoute:
     The dog is at ``r(sigma) + e(sigma) n(sigma)`` at time ``t`` with ``sigma = speed_factor
     t`` (the nominal route's own time), ``n`` the left normal of the route and ``e(sigma) =
     lateral_m * ramp(sigma) * sin(2 pi sigma / period_s + phase)``, ``ramp`` rising smoothly
-    from 0 over the first ``ramp_s`` seconds (the dog starts on its route). Derivatives are
-    of the offset are taken by central differences (this is the simulated "true" dog).
+    from 0 over the first ``ramp_s`` seconds and falling back to 0 over the last ones (the dog
+    starts and stops on its route). The nominal part is analytic; derivatives of the offset are
+    taken by central differences (this is the simulated "true" dog).
 
     Attributes
     ----------
@@ -480,7 +527,8 @@ class DeviatedRoute:
         return float(self.nominal.duration) / float(self.speed_factor)
 
     def _offset(self, sigma: np.ndarray) -> np.ndarray:
-        x = np.clip(sigma / self.ramp_s, 0.0, 1.0)
+        T = float(self.nominal.duration)
+        x = np.clip(np.minimum(sigma, T - sigma) / self.ramp_s, 0.0, 1.0)
         ramp = 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
         return self.lateral_m * ramp * np.sin(2.0 * math.pi * sigma / self.period_s + self.phase)
 
@@ -500,10 +548,8 @@ class DeviatedRoute:
         # smooth lateral offset is differentiated numerically, in the route's own time
         eps = 1e-3
         off = self._offset_xy(sigma)
-        d_off = (self._offset_xy(np.clip(sigma + eps, 0.0, T))
-                 - self._offset_xy(np.clip(sigma - eps, 0.0, T))) / (2 * eps)
-        dd_off = (self._offset_xy(np.clip(sigma + eps, 0.0, T)) - 2 * off
-                  + self._offset_xy(np.clip(sigma - eps, 0.0, T))) / eps**2
+        d_off = (self._offset_xy(sigma + eps) - self._offset_xy(sigma - eps)) / (2 * eps)
+        dd_off = (self._offset_xy(sigma + eps) - 2 * off + self._offset_xy(sigma - eps)) / eps**2
         m = moving[:, None]
         return DogState(t=t, position=nom.position + off,
                         velocity=f * nom.velocity + np.where(m, f * d_off, 0.0),
