@@ -693,7 +693,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
                resolution: float | None = None,
                region: tuple[float, float, float, float] | None = None,
                narrow_penalty: float = 50.0, width_preference: float = 2.0,
-               require_passable: bool = True, corner_shape: str = "smooth") -> PlannedRoute:
+               require_passable: bool = True, corner_shape: str = "smooth",
+               ramp_s: float = DEFAULT_RAMP_S) -> PlannedRoute:
     """Plan the dog's route from ``start`` to ``goal`` on the scene's map.
 
     1. A grid over ``region`` (default: the scene's flight volume) at ``resolution``; a cell is
@@ -733,6 +734,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
         Cost weights (per metre of path), see above.
     corner_shape
         ``"smooth"`` or ``"arc"`` corners (see :class:`WaypointRoute`).
+    ramp_s
+        Time for the dog to reach ``speed`` from rest and to stop at the goal, s.
     require_passable
         Raise :class:`planner.errors.InfeasibleError` when the best route passes a gap narrower
         than ``min_width``; otherwise return it with ``passable == False``.
@@ -866,7 +869,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     radius = team_turn_radius(team, speed) if corner_radius is None else float(corner_radius)
     radius = min(radius, 1e3)
     for _ in range(6):
-        route = WaypointRoute(wp, speed=speed, corner_radius=radius, corner_shape=corner_shape)
+        route = WaypointRoute(wp, speed=speed, corner_radius=radius, corner_shape=corner_shape,
+                              ramp_s=ramp_s)
         tt = np.linspace(0.0, route.duration, max(2, int(route.length / (0.25 * res)) + 1))
         pts = route.sample(tt).position
         clear = dog_clear(pts)

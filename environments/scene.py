@@ -192,7 +192,7 @@ _REQUIRED = MappingProxyType({
     "occupancy_grid": ("file",),
 })
 _QUADRUPED_KEYS = ("waypoints", "trajectory", "start", "goal", "speed", "corner_radius",
-                   "corner_shape")
+                   "corner_shape", "ramp")
 #: Wall height of a bare ROS map, m.
 DEFAULT_WALL_HEIGHT = 2.5
 
@@ -412,12 +412,20 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
         raise SceneError(f"expected 'smooth' or 'arc', got {shape!r}"
                          f"{_did_you_mean(shape, ('smooth', 'arc'))}", file=file,
                          field=f"{field}.corner_shape")
+    # Seconds the dog takes to reach its speed from rest and to stop (0: starts at full speed).
+    ramp = _finite_number(spec.get("ramp", routes.DEFAULT_RAMP_S), file=file,
+                          field=f"{field}.ramp")
+    if ramp < 0.0:
+        raise SceneError(f"must be >= 0 s, got {ramp!r}", file=file, field=f"{field}.ramp")
     try:
         if has_wp:
             wp = _points2(spec["waypoints"], file=file, field=f"{field}.waypoints", at_least=2)
             return routes.WaypointRoute(wp, speed=speed, corner_radius=corner,
-                                        corner_shape=shape)
+                                        corner_shape=shape, ramp_s=ramp)
         if has_traj:
+            if "ramp" in spec:
+                raise SceneError("ramp does not apply to a trajectory file (its times do)",
+                                 file=file, field=f"{field}.ramp")
             if "speed" in spec:
                 raise SceneError("speed does not apply to a trajectory file (its times do)",
                                  file=file, field=f"{field}.speed")
@@ -431,7 +439,7 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
         start = _vector(spec["start"], 2, file=file, field=f"{field}.start")
         goal = _vector(spec["goal"], 2, file=file, field=f"{field}.goal")
         return routes.plan_route(scene, start, goal, team, speed=speed, corner_radius=corner,
-                                 corner_shape=shape)
+                                 corner_shape=shape, ramp_s=ramp)
     except SceneError as exc:
         if exc.file is None:
             fld = exc.field if exc.field and exc.field.startswith(field) else \

@@ -205,6 +205,8 @@ BAD_FILES = [
     ("quadruped: {waypoints: [[0, 0], [1, 0]], speed: -1}\n", "must be > 0 m/s"),
     ("quadruped: {waypoints: [[0, 0], [1, 0]], sped: 1}\n", "did you mean 'speed'"),
     ("quadruped: {waypoints: [[0, 0], [1, 0]], corner_shape: arcs}\n", "did you mean 'arc'"),
+    ("quadruped: {waypoints: [[0, 0], [1, 0]], ramp: -1}\n", r"quadruped\.ramp: must be >= 0 s"),
+    ("quadruped: {waypoints: [[0, 0], [1, 0]], ramp: .inf}\n", r"quadruped\.ramp: .*finite"),
     ("quadruped: {waypoints: [[0, 0]]}\n", "at least 2"),
     ("quadruped: {waypoints: [[0, 0], [1, .nan]]}\n", "finite"),
     ("quadruped: {start: [0, 0]}\n", r"quadruped\.goal: start and goal go together"),
@@ -300,3 +302,12 @@ def test_command_exits_2_for_bad_maps_meshes_and_routes(tmp_path, capsys, monkey
     assert code == 2 and len(err.splitlines()) == 1 and "Traceback" not in err
     assert args[0] in err
     assert not (tmp_path / "out").exists()
+
+
+def test_quadruped_ramp_gives_a_smooth_start(tmp_path):
+    p = tmp_path / "ramp.yaml"
+    p.write_text("quadruped: {waypoints: [[0, 0], [6, 0]], speed: 0.3, ramp: 2.0}\n")
+    route = load(p).route
+    assert route.duration == pytest.approx(6.0 / 0.3 + 2.0, abs=1e-9)
+    d = route.sample(np.array([0.0, 1.0, 2.0]))
+    np.testing.assert_allclose(d.velocity[:, 0], [0.0, 0.15, 0.3], atol=1e-12)
