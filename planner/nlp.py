@@ -35,9 +35,10 @@ made one IPOPT iteration of the 40 s plan take 150-200 ms; the linear model is e
 walls and conservative near convex obstacles (a distance to a convex set lies above its tangent
 planes).
 
-Solver (measured by ``benchmarks/bench_nlp.py`` on the narrow-gap plan, 2 shared cores): IPOPT
-with MUMPS and the exact Hessian solves it in about 1.2-1.6 s including verification; IPOPT
-with L-BFGS needed 1,462 iterations and 69 s; the SQP method is not competitive here (with
+Solver (measured by ``benchmarks/bench_nlp.py`` on the 40 s narrow-gap plan, 1.6 m gap, 2
+shared cores): IPOPT with MUMPS and the exact Hessian, 43 iterations over four linearisations,
+about 1.2 s per plan including the passage check and the dense verification (the first call
+also builds the NLP, about 2.5 s); IPOPT with L-BFGS needed 1,462 iterations and 69 s; the SQP method is not competitive here (with
 osqp the QP update failed, ``osqp_update_P_A``; with qrqp the benchmark had not finished its
 calls after six minutes and was stopped). ``fatrop`` needs a stage-wise
 layout that the lifted points and the shared parameters do not have. IPOPT with the exact
