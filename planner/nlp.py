@@ -38,11 +38,11 @@ planes).
 Solver (measured by ``benchmarks/bench_nlp.py`` on the 40 s narrow-gap plan, 1.6 m gap, 2
 shared cores): IPOPT with MUMPS and the exact Hessian, 43 iterations over four linearisations,
 about 1.2 s per plan including the passage check and the dense verification (the first call
-also builds the NLP, about 2.5 s); IPOPT with L-BFGS needed 1,462 iterations and 69 s; the SQP method is not competitive here (with
-osqp the QP update failed, ``osqp_update_P_A``; with qrqp the benchmark had not finished its
-calls after six minutes and was stopped). ``fatrop`` needs a stage-wise
-layout that the lifted points and the shared parameters do not have. IPOPT with the exact
-Hessian is the default.
+also builds the NLP, about 2.5 s); IPOPT with L-BFGS needed 1,462 iterations and 69 s; the SQP
+method is not competitive here (with osqp the QP update failed, ``osqp_update_P_A``; with
+qrqp the benchmark had not finished its calls after six minutes and was stopped). ``fatrop``
+needs a stage-wise layout that the lifted points and the shared parameters do not have. IPOPT
+with the exact Hessian is the default.
 
 The loop. A plan is a success only when :func:`planner.verification.verify_desired` passes on the
 plan sampled every ``verify_dt`` (swept FCL clearance, separation, lambda2, enclosure, limits).
