@@ -73,7 +73,7 @@ RUN_FIELDS: tuple[str, ...] = (
     "success", "planner_claimed_success", "verified_desired", "verified_tracked",
     "min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
     "max_tracking_error_m", "deformation_effort", "solve_time_s", "track_time_s",
-    "verify_time_s", "wall_time_s", "planner_reported_solve_s", "tuning_time_s",
+    "verify_time_s", "wall_time_s", "planner_reported_solve_s", "tuning_time_s", "replans",
     "n_violations", "reason",
 )
 
@@ -254,6 +254,40 @@ def _measured_width(scenario: Any) -> float | None:
     return float(np.min(prof.width))
 
 
+def _replan_nlp(scenario: Any, job: dict[str, Any], rec: dict[str, Any], report: Any,
+                walls: list[float]) -> Any:
+    """What ``plan-from-map`` does when a verified NLP plan's tracked flight falls short.
+
+    It plans again with the optimiser's margins grown by the tracked shortfall (at most
+    :data:`planner.pipeline.DEFAULT_REPLANS` times), exactly as :func:`planner.pipeline.run`;
+    the suite measures the tool a user runs. The solve time then counts every plan made.
+    """
+    from planner import pipeline
+
+    limits = pipeline.default_limits()
+    replans = 0
+    while not rec["success"] and replans < pipeline.DEFAULT_REPLANS:
+        widened = pipeline.widened_limits(limits, report)
+        if widened is None:
+            break
+        limits = widened[0]
+        replans += 1
+        t0 = time.perf_counter()
+        result = pipeline.plan(scenario, "nlp", limits=limits)
+        wall = time.perf_counter() - t0
+        walls[:] = [w + wall for w in walls]
+        rec["solve_times_s"] = list(walls)
+        rec["solve_time_s"] = float(statistics.median(walls))
+        if result.plan is None or not result.success:
+            rec.update(status=result.status if result.status in ("infeasible", "failed")
+                       else "failed", success=False,
+                       reason=result.reason or "no verified plan with the grown margins")
+            break
+        report = _fly(scenario, result, job, rec, False)
+    rec["replans"] = replans
+    return report
+
+
 def _plan_once(planner: str, scenario: Any, job: dict[str, Any]) -> Any:
     from planner.results import PlanResult
 
@@ -335,7 +369,7 @@ def _base_record(job: dict[str, Any]) -> dict[str, Any]:
     rec.update({"status": None, "success": False, "planner_claimed_success": None,
                 "verified_desired": None, "verified_tracked": None, "reason": "",
                 "solve_time_s": None, "solve_times_s": [], "planner_reported_solve_s": None,
-                "tuning_time_s": None, "track_time_s": None,
+                "tuning_time_s": None, "replans": 0, "track_time_s": None,
                 "verify_time_s": None, "wall_time_s": None, "n_violations": None,
                 "violations": []})
     for k in ("min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
@@ -345,8 +379,11 @@ def _base_record(job: dict[str, Any]) -> dict[str, Any]:
 
 
 def _fly(scenario: Any, result: Any, job: dict[str, Any], rec: dict[str, Any],
-         baseline: bool) -> None:
-    """Sample, track and verify one plan; fill the verdict and metrics into ``rec``."""
+         baseline: bool) -> Any:
+    """Sample, track and verify one plan; fill the verdict and metrics into ``rec``.
+
+    Returns the verification report (desired and tracked).
+    """
     from planner import pipeline
 
     desired = pipeline.desired_trajectory(scenario, result)
@@ -376,6 +413,7 @@ def _fly(scenario: Any, result: Any, job: dict[str, Any], rec: dict[str, Any],
     else:
         rec["status"] = "rejected" if baseline else "unsafe"
         rec["reason"] = "; ".join(v.message for v in viol[:2]) or "verification failed"
+    return report
 
 
 def run_job(job: dict[str, Any]) -> dict[str, Any]:
@@ -431,7 +469,9 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
                 rec["wall_time_s"] = time.perf_counter() - wall0
                 return rec
             t_fly = time.perf_counter()
-            _fly(scenario, result, job, rec, baseline)
+            report = _fly(scenario, result, job, rec, baseline)
+            if planner == "nlp":
+                report = _replan_nlp(scenario, job, rec, report, walls)
             if rung is not None:
                 rec["tuning"] = {"wall_margin_m": rung[0], "shape_margin_m": rung[1],
                                  "blend_safety": rung[2], "trials": k + 1}

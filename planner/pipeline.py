@@ -79,8 +79,8 @@ __all__ = [
 
 #: The scenario ``plan-from-map`` runs when given no SCENE.
 DEFAULT_SCENARIO = "paper-mixed-v0"
-#: The planner used when none is named (the lead switches this to ``nlp`` at integration).
-DEFAULT_PLANNER = "quintic"
+#: The planner used when none is named: the CasADi NLP (``quintic`` is the paper's baseline).
+DEFAULT_PLANNER = "nlp"
 #: The tracker used when none is named.
 DEFAULT_TRACKER = "px4"
 #: Planner names accepted by :func:`plan`.
@@ -769,13 +769,18 @@ _REPLAN_FIELD = MappingProxyType({"clearance": "clearance_margin", "separation":
                                   "lambda2_affine": "lambda_margin"})
 
 
-def _default_limits() -> Any:
+#: How often ``run`` (and the benchmark suite) re-plans an nlp/mpc plan whose tracked flight
+#: fell short of a limit the plan met.
+DEFAULT_REPLANS = 2
+
+
+def default_limits() -> Any:
     from planner.problem import Limits
 
     return Limits()
 
 
-def _widened_limits(limits: Any, report: Any) -> tuple[Any, dict[str, float]] | None:
+def widened_limits(limits: Any, report: Any) -> tuple[Any, dict[str, float]] | None:
     """Limits with margins grown by the tracked flight's shortfalls, or None if not fixable.
 
     Only a plan whose desired motion passed and whose tracked flight fell short on kinds the
@@ -803,7 +808,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         animate: bool = False, export: str | Sequence[str] | None = None,
         disturbances: Any = DEFAULT_DISTURBANCES, seed: int = 0,
         progress: Progress | None = None, planner_options: Mapping[str, Any] | None = None,
-        max_replans: int = 2) -> RunOutcome:
+        max_replans: int = DEFAULT_REPLANS) -> RunOutcome:
     """Load, plan, track, verify, and write the plan folder of DESIGN.md section 4.
 
     Parameters
@@ -897,7 +902,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
             from planner.problem import PlanningProblem
 
             options = _nested_options(options, PlanningProblem)
-            widened = _widened_limits(options.get("limits") or _default_limits(),
+            widened = widened_limits(options.get("limits") or default_limits(),
                                       flight.report)
             if widened is None:
                 break

@@ -276,15 +276,15 @@ def test_margins_grow_by_the_tracked_shortfall():
     report = SimpleNamespace(violations=(_violation("enclosure", 0.246, 0.25),
                                          _violation("separation", 0.750, 0.758),
                                          _violation("clearance", 0.084, 0.10)))
-    limits, grown = pipeline._widened_limits(base, report)
+    limits, grown = pipeline.widened_limits(base, report)
     # margin: the larger of the enclosure (4 mm) and separation (8 mm) shortfalls + 1 cm.
     assert grown["margin"] == pytest.approx(base.margin + 0.008 + 0.01)
     assert grown["clearance_margin"] == pytest.approx(base.clearance_margin + 0.016 + 0.01)
     assert limits.lambda_margin == base.lambda_margin and limits.margin == grown["margin"]
     # A failing desired motion, or a kind margins do not cover, is not re-planned.
-    assert pipeline._widened_limits(base, SimpleNamespace(violations=(
+    assert pipeline.widened_limits(base, SimpleNamespace(violations=(
         _violation("clearance", 0.05, 0.1, trajectory="desired"),))) is None
-    assert pipeline._widened_limits(base, SimpleNamespace(violations=(
+    assert pipeline.widened_limits(base, SimpleNamespace(violations=(
         _violation("geofence", -0.01, 0.0),))) is None
 
 
