@@ -35,7 +35,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--quick", action="store_true", help="CI-sized sweeps (a few minutes)")
     ap.add_argument("--out", required=True, help="output folder (created)")
     ap.add_argument("--dask", metavar="ADDRESS", default=None,
-                    help="run on an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+                    help="run on an existing Dask scheduler, e.g. tcp://SCHEDULER-HOST:8786")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="local worker processes (default: min(2, CPUs))")
     ap.add_argument("--planners", default=None,
