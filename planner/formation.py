@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from planner.errors import ConfigError
+from planner.validation import number
 
 __all__ = [
     "Team",
@@ -88,15 +89,6 @@ def _is_symbolic(*values: Any) -> bool:
 # ----------------------------------------------------------------------------------------------
 # the team
 # ----------------------------------------------------------------------------------------------
-def _finite(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ConfigError(f"expected a number, got {value!r}", field=name)
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"expected a finite number, got {value!r}", field=name)
-    return value
-
-
 @dataclass(frozen=True)
 class Team:
     """Geometry and limits of the quadcopter team (DESIGN.md section 2 defaults).
@@ -138,11 +130,11 @@ class Team:
         for f in dataclasses.fields(self):
             if f.name in ("interior", "d_sep"):
                 continue
-            object.__setattr__(self, f.name, _finite(f"team.{f.name}", getattr(self, f.name)))
+            object.__setattr__(self, f.name, number(f"team.{f.name}", getattr(self, f.name)))
         if self.d_sep is None:
             object.__setattr__(self, "d_sep", self.lambda_min * math.sqrt(3.0) * self.l0)
         else:
-            object.__setattr__(self, "d_sep", _finite("team.d_sep", self.d_sep))
+            object.__setattr__(self, "d_sep", number("team.d_sep", self.d_sep))
         positive = ("l0", "l1_0", "z_d", "lambda_min", "l_min", "d_sep", "r_drone", "v_max",
                     "a_max")
         for name in positive:
@@ -170,7 +162,7 @@ class Team:
             fld = f"team.interior[{k}]"
             if not isinstance(p, Sequence) or isinstance(p, str) or len(p) != 2:
                 raise ConfigError(f"expected [x, y], got {p!r}", field=fld)
-            interior.append((_finite(fld, p[0]), _finite(fld, p[1])))
+            interior.append((number(fld, p[0]), number(fld, p[1])))
         object.__setattr__(self, "interior", tuple(interior))
         if interior:
             w = barycentric_weights(self, np.asarray(interior))

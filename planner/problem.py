@@ -19,21 +19,9 @@ import numpy as np
 
 from planner.errors import ConfigError
 from planner.formation import DESIGN_VARIABLES, Team
+from planner.validation import number as _number
 
 __all__ = ["CostWeights", "Limits", "PlanningProblem"]
-
-
-def _number(name: str, value: Any, *, positive: bool = False, nonnegative: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"expected a number, got {value!r}", field=name)
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"expected a finite number, got {value!r}", field=name)
-    if positive and value <= 0.0:
-        raise ConfigError(f"must be > 0, got {value!r}", field=name)
-    if nonnegative and value < 0.0:
-        raise ConfigError(f"must be >= 0, got {value!r}", field=name)
-    return value
 
 
 @dataclass(frozen=True)

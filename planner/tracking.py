@@ -41,6 +41,7 @@ import scipy.sparse as sp
 
 from planner.errors import ConfigError, SolverError
 from planner.formation import Team, team_motion
+from planner.validation import number as _number
 
 __all__ = [
     "DroneState",
@@ -63,22 +64,6 @@ __all__ = [
 # ----------------------------------------------------------------------------------------------
 # validation helpers
 # ----------------------------------------------------------------------------------------------
-def _number(field_name: str, value: Any, *, positive: bool = False, nonneg: bool = False,
-            optional: bool = False) -> float | None:
-    if value is None and optional:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"expected a number, got {value!r}", field=field_name)
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"expected a finite number, got {value!r}", field=field_name)
-    if positive and value <= 0.0:
-        raise ConfigError(f"must be > 0, got {value!r}", field=field_name)
-    if nonneg and value < 0.0:
-        raise ConfigError(f"must be >= 0, got {value!r}", field=field_name)
-    return value
-
-
 def _saturate_xy(vec: np.ndarray, limit: float) -> np.ndarray:
     """Scale the horizontal part of rows of ``vec`` (shape ``(N, 3)``) to norm <= ``limit``.
 
@@ -205,7 +190,7 @@ class DoubleIntegrator:
         self.a_max = _number("model.a_max", a_max, positive=True, optional=True)
         self.v_max_z = _number("model.v_max_z", v_max_z, positive=True, optional=True)
         self.a_max_z = _number("model.a_max_z", a_max_z, positive=True, optional=True)
-        self.lag_s = _number("model.lag_s", lag_s, nonneg=True)
+        self.lag_s = _number("model.lag_s", lag_s, nonnegative=True)
         self._state: DroneState | None = None
         self._actuator: np.ndarray | None = None
 
@@ -313,7 +298,7 @@ class PX4Gains:
         for name in ("mpc_xy_vel_i_acc", "mpc_xy_vel_d_acc", "mpc_z_vel_i_acc",
                      "mpc_z_vel_d_acc"):
             object.__setattr__(self, name, _number(f"px4.{name.upper()}", getattr(self, name),
-                                                   nonneg=True))
+                                                   nonnegative=True))
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> PX4Gains:
@@ -592,11 +577,11 @@ class OSQPTracker:
         self.horizon_steps = int(horizon_steps)
         self.period_s = _number("mpc.period_s", period_s, positive=True)
         self.weight_position = _number("mpc.weight_position", weight_position, positive=True)
-        self.weight_velocity = _number("mpc.weight_velocity", weight_velocity, nonneg=True)
+        self.weight_velocity = _number("mpc.weight_velocity", weight_velocity, nonnegative=True)
         self.weight_accel = _number("mpc.weight_accel", weight_accel, positive=True)
         self.terminal_weight = _number("mpc.terminal_weight", terminal_weight, positive=True)
         self.slack_weight = _number("mpc.slack_weight", slack_weight, positive=True)
-        self.lag_s = _number("mpc.lag_s", lag_s, nonneg=True)
+        self.lag_s = _number("mpc.lag_s", lag_s, nonnegative=True)
         self.eps = _number("mpc.eps", eps, positive=True)
         if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) \
                 or max_iter < 1:
@@ -811,7 +796,7 @@ class DogDeviation:
     def __post_init__(self) -> None:
         for name in ("lateral_std_m", "speed_std", "ramp_s"):
             object.__setattr__(self, name, _number(f"dog_deviation.{name}", getattr(self, name),
-                                                   nonneg=True))
+                                                   nonnegative=True))
         object.__setattr__(self, "period_s", _number("dog_deviation.period_s", self.period_s,
                                                      positive=True))
         bias = _number("dog_deviation.speed_bias", self.speed_bias)
@@ -920,7 +905,7 @@ class Disturbances:
         for name in ("gust_mps2", "gust_rate_hz", "turbulence_mps2", "position_noise_m",
                      "velocity_noise_mps"):
             object.__setattr__(self, name, _number(f"disturbances.{name}", getattr(self, name),
-                                                   nonneg=True))
+                                                   nonnegative=True))
         for name in ("gust_duration_s", "turbulence_period_s"):
             object.__setattr__(self, name, _number(f"disturbances.{name}", getattr(self, name),
                                                    positive=True))
