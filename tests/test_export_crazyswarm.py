@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from circle_route import OMEGA, RADIUS, circle_dog, make_desired  # noqa: F401
 from scipy.interpolate import BPoly
 
-from environments.routes import DogState, StraightRoute
+from environments.routes import StraightRoute
 from planner.errors import ConfigError, InputError
 from planner.export.crazyswarm import (
     CSV_HEADER,
@@ -24,26 +24,6 @@ from planner.export.crazyswarm import (
 from planner.export.frames import LocalOrigin
 from planner.formation import Team, team_motion
 from planner.schedule import paper_mixed_schedule
-
-OMEGA = 0.05  # rad/s
-RADIUS = 4.0  # m
-
-
-def circle_dog(t: np.ndarray) -> DogState:
-    """The dog on a circle of RADIUS at angular rate OMEGA, facing along its path."""
-    c, s = np.cos(OMEGA * t), np.sin(OMEGA * t)
-    return DogState(t=t, position=RADIUS * np.column_stack([c, s]),
-                    velocity=RADIUS * OMEGA * np.column_stack([-s, c]),
-                    acceleration=-RADIUS * OMEGA**2 * np.column_stack([c, s]),
-                    heading=OMEGA * t + 0.5 * math.pi, heading_rate=np.full(t.size, OMEGA),
-                    heading_accel=np.zeros(t.size))
-
-
-def make_desired(t: np.ndarray) -> SimpleNamespace:
-    team = Team()
-    f = paper_mixed_schedule(team).sample(t)
-    dog = circle_dog(t)
-    return SimpleNamespace(t=t, dog=dog, formation=f, motion=team_motion(team, f, dog))
 
 
 @pytest.fixture(scope="module")

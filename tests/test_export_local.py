@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from circle_route import OMEGA, RADIUS, circle_dog, make_desired  # noqa: F401
 from scipy.optimize import brentq
 
 from environments.routes import DogState
@@ -21,28 +22,8 @@ from planner.export.local import (
     export_local,
     local_setpoints,
 )
-from planner.formation import Team, local_kinematics_elements, team_motion
-from planner.schedule import paper_mixed_schedule, quintic_blend
-
-OMEGA = 0.05  # rad/s: the dog walks a circle, so L turns in G
-RADIUS = 4.0  # m
-
-
-def circle_dog(t: np.ndarray) -> DogState:
-    """The dog on a circle of RADIUS at angular rate OMEGA, facing along its path."""
-    c, s = np.cos(OMEGA * t), np.sin(OMEGA * t)
-    return DogState(t=t, position=RADIUS * np.column_stack([c, s]),
-                    velocity=RADIUS * OMEGA * np.column_stack([-s, c]),
-                    acceleration=-RADIUS * OMEGA**2 * np.column_stack([c, s]),
-                    heading=OMEGA * t + 0.5 * math.pi, heading_rate=np.full(t.size, OMEGA),
-                    heading_accel=np.zeros(t.size))
-
-
-def make_desired(t: np.ndarray, team: Team | None = None) -> SimpleNamespace:
-    team = team or Team()
-    f = paper_mixed_schedule(team).sample(t)
-    dog = circle_dog(t)
-    return SimpleNamespace(t=t, dog=dog, formation=f, motion=team_motion(team, f, dog))
+from planner.formation import Team, local_kinematics_elements
+from planner.schedule import quintic_blend
 
 
 @pytest.fixture(scope="module")
