@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from circle_route import OMEGA, RADIUS, circle_dog, make_desired  # noqa: F401
+from circle_route import make_desired
 from scipy.optimize import brentq
 
 from environments.routes import DogState

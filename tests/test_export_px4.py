@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from circle_route import OMEGA, RADIUS, circle_dog, make_desired  # noqa: F401
+from circle_route import OMEGA, make_desired
 from rosbags.rosbag2 import Reader
 
 from planner.errors import ConfigError, InputError
