@@ -41,6 +41,7 @@ __all__ = [
     "BoxSolid",
     "CylinderSolid",
     "PrismSolid",
+    "extrude_polygon",
     "MeshSolid",
     "DistanceResult",
     "CollisionWorld",
@@ -234,6 +235,30 @@ class CylinderSolid:
         return np.asarray(self.center) - ext, np.asarray(self.center) + ext
 
 
+def extrude_polygon(polygon: Any, height: float) -> Any:
+    """A closed mesh of a simple shapely polygon extruded from ``z = 0`` to ``height``.
+
+    Triangulated with shapely's constrained Delaunay triangulation (no trimesh triangulation
+    engine needed), triangles turned counter-clockwise as ``extrude_triangulation`` wants.
+
+    Returns
+    -------
+    trimesh.Trimesh
+    """
+    import shapely
+    import trimesh
+
+    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(polygon))
+    corners = np.concatenate([shapely.get_coordinates(t)[:3] for t in tris])
+    verts, inverse = np.unique(corners, axis=0, return_inverse=True)
+    faces = inverse.reshape(-1, 3)
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    cw = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+          - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) < 0.0
+    faces[cw] = faces[cw][:, ::-1]
+    return trimesh.creation.extrude_triangulation(verts, faces, height)
+
+
 def _bvh_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[Any, fcl.Transform]:
     bvh = fcl.BVHModel()
     bvh.beginModel(len(vertices), len(faces))
@@ -261,7 +286,6 @@ class PrismSolid:
 
     def __post_init__(self) -> None:
         import shapely
-        import trimesh
 
         if not (math.isfinite(self.zmin) and math.isfinite(self.zmax)) or self.zmax <= self.zmin:
             raise SceneError(f"need finite zmin < zmax, got [{self.zmin!r}, {self.zmax!r}]",
@@ -272,17 +296,7 @@ class PrismSolid:
                              field="polygon")
         shapely.prepare(self.polygon)
         # The FCL side is the closed triangulated surface (exact point distances outside).
-        # shapely's constrained Delaunay triangulation avoids needing a trimesh engine.
-        tris = shapely.get_parts(shapely.constrained_delaunay_triangles(self.polygon))
-        corners = np.concatenate([shapely.get_coordinates(t)[:3] for t in tris])
-        verts, inverse = np.unique(corners, axis=0, return_inverse=True)
-        faces = inverse.reshape(-1, 3)
-        # extrude_triangulation wants counter-clockwise triangles.
-        a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-        cw = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
-              - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) < 0.0
-        faces[cw] = faces[cw][:, ::-1]
-        mesh = trimesh.creation.extrude_triangulation(verts, faces, self.zmax - self.zmin)
+        mesh = extrude_polygon(self.polygon, self.zmax - self.zmin)
         mesh.apply_translation([0.0, 0.0, self.zmin])
         object.__setattr__(self, "_mesh", mesh)
 

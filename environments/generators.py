@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from environments.collision import extrude_polygon
 from environments.obstacles import Box, Cylinder, Prism
 from environments.registry import Scenario
 from environments.routes import StraightRoute, WaypointRoute
@@ -328,15 +329,7 @@ def doorway_mesh(span: float = 8.0, thickness: float = 0.2, height: float = CEIL
     d = 0.5 * door_width
     profile = shapely.Polygon([(-h, 0.0), (-d, 0.0), (-d, door_height), (d, door_height),
                                (d, 0.0), (h, 0.0), (h, height), (-h, height)])
-    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(profile))
-    corners = np.concatenate([shapely.get_coordinates(t)[:3] for t in tris])
-    verts, inverse = np.unique(corners, axis=0, return_inverse=True)
-    faces = inverse.reshape(-1, 3)
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    cw = ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
-          - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) < 0.0
-    faces[cw] = faces[cw][:, ::-1]
-    mesh = trimesh.creation.extrude_triangulation(verts, faces, thickness)
+    mesh = extrude_polygon(profile, thickness)
     # (u, v, w) = (y, z, x): a cyclic permutation of the axes, so orientation is kept.
     v = np.asarray(mesh.vertices)
     placed = np.column_stack([v[:, 2] + x - 0.5 * thickness, v[:, 0], v[:, 1]])
