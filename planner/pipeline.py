@@ -389,16 +389,27 @@ def _nested_options(options: Mapping[str, Any], owner: type) -> dict[str, Any]:
     return flat
 
 
-def _plan_nlp(nlp: Any, scenario: Any, say: Progress, options: Mapping[str, Any]) -> PlanResult:
+def _problem_and_settings(scenario: Any, options: Mapping[str, Any],
+                          settings_type: type) -> tuple[Any, dict[str, Any]]:
+    """The planning problem of ``scenario`` and the keywords left for ``settings_type``.
+
+    ``options`` are split between :class:`planner.problem.PlanningProblem` (with its
+    ``limits.*`` and ``weights.*``) and the solver's settings; what the scenario itself fixes
+    (route, team, scene) cannot be overridden.
+    """
     from planner.problem import PlanningProblem
 
     options = _nested_options(options, PlanningProblem)
-    problem_kw, solver_kw = _split_options(options, PlanningProblem, nlp.NLPOptions)
+    problem_kw, settings_kw = _split_options(options, PlanningProblem, settings_type)
     for key in _FROM_SCENARIO:
         if key in problem_kw:
             raise ConfigError(f"'{key}' comes from the scenario, not from an option",
                               field="planner options")
-    problem = PlanningProblem.from_scenario(scenario, **problem_kw)
+    return PlanningProblem.from_scenario(scenario, **problem_kw), settings_kw
+
+
+def _plan_nlp(nlp: Any, scenario: Any, say: Progress, options: Mapping[str, Any]) -> PlanResult:
+    problem, solver_kw = _problem_and_settings(scenario, options, nlp.NLPOptions)
     say(f"NLP over [{problem.t0:.1f}, {problem.tf:.1f}] s with {problem.n_knots} knots, "
         f"constraints at {problem.t_points.size} points; solving and verifying")
     return nlp.solve(problem, nlp.NLPOptions(**solver_kw))
@@ -410,22 +421,7 @@ def _plan_mpc(mpc: Any, scenario: Any, say: Progress, options: Mapping[str, Any]
     The executed formation (each accepted solution flown until the next) is the plan; it was
     verified densely by ``planner.mpc.simulate`` around the dog as it walked.
     """
-    entry = getattr(mpc, "plan", None)
-    if callable(entry):
-        say("receding-horizon MPC along the route")
-        return entry(scenario, **options)
-    if not (callable(getattr(mpc, "simulate", None)) and hasattr(mpc, "MPCSettings")):
-        raise PlannerError("planner/mpc.py has neither plan(scenario, ...) nor simulate(...); "
-                           "use --planner nlp or quintic")
-    from planner.problem import PlanningProblem
-
-    options = _nested_options(options, PlanningProblem)
-    problem_kw, settings_kw = _split_options(options, PlanningProblem, mpc.MPCSettings)
-    for key in _FROM_SCENARIO:
-        if key in problem_kw:
-            raise ConfigError(f"'{key}' comes from the scenario, not from an option",
-                              field="planner options")
-    problem = PlanningProblem.from_scenario(scenario, **problem_kw)
+    problem, settings_kw = _problem_and_settings(scenario, options, mpc.MPCSettings)
     settings = mpc.MPCSettings(**settings_kw)
     say(f"receding-horizon MPC: {settings.horizon_s:g} s horizon re-solved every "
         f"{settings.period_s:g} s over [{problem.t0:.1f}, {problem.tf:.1f}] s")
