@@ -317,41 +317,11 @@ def _plan_once(planner: str, scenario: Any, job: dict[str, Any]) -> Any:
         return sampling.plan(scenario, settings)
     from planner import pipeline
 
-    if planner == "mpc":
-        from planner import mpc
-
-        if not hasattr(mpc, "plan"):
-            return _mpc_closed_loop(mpc, scenario)
+    # nlp and mpc exactly as plan-from-map runs them (the MPC in closed loop along the route).
     result = pipeline.plan(scenario, planner)
     if not result.solve_time_s:
         result = dataclasses.replace(result, solve_time_s=time.perf_counter() - t0)
     return result
-
-
-def _mpc_closed_loop(mpc: Any, scenario: Any) -> Any:
-    """The MPC in closed loop along the scenario's route, as a :class:`PlanResult`.
-
-    The formation it actually commanded (every accepted solution from its own start time) is
-    the plan the suite then flies and verifies; its own verdict is ``success``.
-    """
-    from planner.problem import PlanningProblem
-    from planner.results import PlanResult
-
-    problem = PlanningProblem.from_scenario(scenario)
-    cl = mpc.simulate(problem)
-    steps = np.asarray(cl.solve_times_s, float)
-    reason = ""
-    if not cl.ok:
-        shown = [getattr(v, "message", str(v)) for v in list(cl.report.violations)[:2]]
-        reason = "the closed-loop formation failed its own verification: " + "; ".join(shown)
-    return PlanResult(
-        success=bool(cl.ok), status="ok" if cl.ok else "infeasible", planner="mpc",
-        plan=cl.plan, solve_time_s=float(np.sum(steps)) + float(cl.build_time_s),
-        iterations=int(np.sum(cl.iterations)), reason=reason,
-        stats={"mpc_steps": int(steps.size),
-               "mpc_median_step_s": float(np.median(steps)) if steps.size else None,
-               "mpc_max_step_s": float(np.max(steps)) if steps.size else None,
-               "mpc_fallbacks": int(cl.fallbacks), "mpc_build_s": float(cl.build_time_s)})
 
 
 def _effort(desired: Any) -> float:
