@@ -5,13 +5,15 @@ Run from the repository root::
     python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--quick]
 
 One controller is built (its horizon NLP and distance field), then ``runs`` seeded closed loops
-are flown (as :func:`planner.mpc.closed_loop_trials` does): the dog walks with a smooth lateral
+are flown (as :func:`planner.optimise.mpc.closed_loop_trials` does): the dog walks with a smooth
+lateral
 offset of up to 0.3 m and a speed off by up to 30 %, the MPC re-plans every control period, and
 each run's flown formation is verified densely around the actual dog. The default width is the
 team's narrowest passable width plus 0.3 m. Because a dog far off the centre line needs a wider gap
 than the centred limit, each run is also classed as *physically passable* or not: the dog's
 offset when it is in the gap is compared with the narrowest width for that offset
-(:func:`planner.limits.narrowest_passable_width`). Writes ``OUT/bench_mpc.json`` (counts; step
+(:func:`planner.optimise.limits.narrowest_passable_width`). Writes ``OUT/bench_mpc.json`` (counts;
+step
 times median / p99 / max over the warm-started steps, the cold first step of each run apart;
 fallbacks) and ``OUT/bench_mpc.csv`` (one row per run). Asserts nothing.
 """
@@ -31,9 +33,9 @@ from typing import Any
 import numpy as np
 
 from environments.generators import narrow_gap
-from planner.limits import narrowest_passable_width
-from planner.mpc import DeviatedRoute, MPCController, MPCSettings, simulate
-from planner.problem import PlanningProblem
+from planner.optimise.limits import narrowest_passable_width
+from planner.optimise.mpc import DeviatedRoute, MPCController, MPCSettings, simulate
+from planner.optimise.problem import PlanningProblem
 
 
 def _gap_offset(route: DeviatedRoute, meta: dict[str, Any]) -> float:
@@ -110,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--period", type=float, default=0.2, help="control period, s")
     ap.add_argument("--quick", action="store_true", help="5 runs")
     args = ap.parse_args(argv)
-    from planner.formation import Team
+    from planner.model.formation import Team
 
     width = args.width if args.width is not None else \
         round(narrowest_passable_width(Team()).width_m + 0.3, 3)

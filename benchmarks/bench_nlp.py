@@ -7,9 +7,10 @@ Run from the repository root::
 For each solver variant (IPOPT with the exact Hessian, IPOPT with L-BFGS, SQP with CasADi's
 qrqp), one planner is built and the same plan solved ``repeats`` times: the first call pays the
 build of the NLP (cached on the planner by problem structure), later calls reuse it. Every call
-is the whole :meth:`planner.nlp.NLPPlanner.solve`: the passage check, the sequential
+is the whole :meth:`planner.optimise.nlp.NLPPlanner.solve`: the passage check, the sequential
 re-linearisations of the obstacle model, the dense verification and any re-solve. In the same
-run the paper's quintic schedule for the scene (:func:`planner.baselines.paper_schedule_for`) is
+run the paper's quintic schedule for the scene
+(:func:`planner.optimise.baselines.paper_schedule_for`) is
 built and verified the same way. Writes ``OUT/bench_nlp.json`` and ``OUT/bench_nlp.csv`` (one
 row per call). Asserts nothing: timings depend on the machine; its core count and load are
 recorded with the figures.
@@ -30,9 +31,9 @@ from typing import Any
 import numpy as np
 
 from environments.generators import narrow_gap
-from planner.limits import narrowest_passable_width
-from planner.nlp import NLPOptions, NLPPlanner
-from planner.problem import PlanningProblem
+from planner.optimise.limits import narrowest_passable_width
+from planner.optimise.nlp import NLPOptions, NLPPlanner
+from planner.optimise.problem import PlanningProblem
 
 VARIANTS: dict[str, NLPOptions] = {
     "ipopt-exact": NLPOptions(),
@@ -48,9 +49,9 @@ def _machine() -> dict[str, Any]:
 
 
 def _baseline(scenario: Any) -> dict[str, Any]:
-    from planner.baselines import paper_schedule_for
-    from planner.smoothing import desired_trajectory
-    from planner.verification import verify_desired
+    from planner.model.smoothing import desired_trajectory
+    from planner.optimise.baselines import paper_schedule_for
+    from planner.verification.checks import verify_desired
 
     t0 = time.perf_counter()
     schedule = paper_schedule_for(scenario)

@@ -105,7 +105,7 @@ def run(repeats: int = 5, queries: int = 2000) -> dict[str, Any]:
     window.casadi("bspline")
     bspline_s = time.perf_counter() - t
     from environments.routes import plan_route
-    from planner.formation import Team
+    from planner.model.formation import Team
 
     t = time.perf_counter()
     route = plan_route(scene, (2.0, 7.5), (27.5, 9.0), Team())

@@ -5,7 +5,8 @@ Run from the repository root::
     python -m benchmarks.bench_tracking --out bench-out [--repeats 3] [--quick]
 
 Writes ``OUT/bench_tracking.json``: per team size and controller the wall time of
-:func:`planner.tracking.track`, of :func:`planner.verification.verify` (desired and tracked,
+:func:`planner.simulate.tracking.track`, of :func:`planner.verification.checks.verify` (desired and
+tracked,
 with the narrow-gap scene's obstacles) and of ``verify_desired`` (what the optimiser's
 verify-and-tighten loop pays), the per-call controller times (median, p99; for the OSQP
 tracker these are whole MPC steps, and OSQP's own solve times are in ``controller_stats``),
@@ -26,11 +27,11 @@ from typing import Any
 import numpy as np
 
 from environments.generators import narrow_gap
-from planner.formation import Team
-from planner.schedule import paper_mixed_schedule
-from planner.smoothing import desired_trajectory
-from planner.tracking import track
-from planner.verification import verify, verify_desired
+from planner.model.formation import Team
+from planner.model.schedule import paper_mixed_schedule
+from planner.model.smoothing import desired_trajectory
+from planner.simulate.tracking import track
+from planner.verification.checks import verify, verify_desired
 
 #: Barycentric weights (agents 1, 2, 3) of the seven interior agents of the 10-drone team.
 _INTERIOR_WEIGHTS = ((0.6, 0.2, 0.2), (0.2, 0.6, 0.2), (0.2, 0.2, 0.6), (1 / 3, 1 / 3, 1 / 3),

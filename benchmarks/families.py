@@ -4,10 +4,10 @@ A family is a list of cases, each one registered scenario (``environments.regist
 generator parameters. The family's swept variable is a passage width (the gap of a narrow
 gap, the corridor's width, a slalom opening, the pillar forest's free channel); for the real
 maps the width of a case is the narrowest free width along its route, measured by
-:func:`planner.limits.route_width_profile`.
+:func:`planner.optimise.limits.route_width_profile`.
 
 Every family also has a physical limit: the narrowest straight gap the team can pass with the
-dog at the family's offset from the gap's centre line (:func:`planner.limits.
+dog at the family's offset from the gap's centre line (:func:`planner.optimise.limits.
 narrowest_passable_width`). For bends, baffles, pillars and maps it is the straight-gap bound
 with the dog centred: a lower bound on what any planner can pass there.
 """
@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from planner.errors import ConfigError
-from planner.formation import Team
+from planner.model.formation import Team
 
 __all__ = [
     "Case",

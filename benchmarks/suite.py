@@ -198,10 +198,13 @@ def planner_availability(name: str) -> str | None:
     if name in ("paper", "fixed-theta"):
         return None
     if name == "nlp":
-        missing = [m for m in ("planner.nlp", "planner.problem") if not _module_exists(m)]
+        missing = [m for m in ("planner.optimise.nlp", "planner.optimise.problem")
+                   if not _module_exists(m)]
         return f"{', '.join(missing)} not in this build" if missing else None
     if name == "mpc":
-        return None if _module_exists("planner.mpc") else "planner.mpc not in this build"
+        if _module_exists("planner.optimise.mpc"):
+            return None
+        return "planner.optimise.mpc not in this build"
     if name == "ompl":
         return None if _module_exists("ompl") else "the 'ompl' package is not installed"
     raise ConfigError(f"unknown planner '{name}'", field="planner")
@@ -246,7 +249,7 @@ def _finite_or_none(v: Any) -> float | None:
 
 def _measured_width(scenario: Any) -> float | None:
     """Narrowest free width across the route, m (``None`` in free space)."""
-    from planner.limits import route_width_profile
+    from planner.optimise.limits import route_width_profile
 
     if scenario.scene is None:
         return None
@@ -293,7 +296,7 @@ def _plan_once(planner: str, scenario: Any, job: dict[str, Any]) -> Any:
 
     t0 = time.perf_counter()
     if planner in ("paper", "fixed-theta"):
-        from planner.baselines import (
+        from planner.optimise.baselines import (
             BaselineSettings,
             best_fixed_theta_schedule,
             paper_schedule_for,
@@ -310,7 +313,7 @@ def _plan_once(planner: str, scenario: Any, job: dict[str, Any]) -> Any:
         return PlanResult(success=False, status="ok", planner=planner, plan=schedule,
                           solve_time_s=time.perf_counter() - t0)
     if planner == "ompl":
-        from planner import sampling
+        from planner.optimise import sampling
 
         settings = sampling.OMPLSettings(time_budget_s=float(job["ompl_budget_s"]),
                                          seed=int(job["seed"]))
@@ -556,9 +559,9 @@ def execute(jobs: Sequence[dict[str, Any]], config: SuiteConfig,
 # ----------------------------------------------------------------------------------------------
 def family_limits(families: Sequence[Family]) -> dict[str, dict[str, float | None]]:
     """Physical limit and the two baseline shape widths of each family, m."""
-    from planner.baselines import PAPER_SHAPE
-    from planner.formation import Team
-    from planner.limits import fixed_theta_width, narrowest_passable_width, shape_width
+    from planner.model.formation import Team
+    from planner.optimise.baselines import PAPER_SHAPE
+    from planner.optimise.limits import fixed_theta_width, narrowest_passable_width, shape_width
 
     team = Team()
     out = {}
@@ -748,8 +751,8 @@ def markdown_table(results: dict[str, Any]) -> str:
 def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None,
               *, plots: bool = True) -> dict[str, Any]:
     """Build the families, run every job, write ``results.json``, CSVs and plots."""
-    from planner.formation import Team
-    from planner.limits import narrowest_passable_width
+    from planner.model.formation import Team
+    from planner.optimise.limits import narrowest_passable_width
 
     say = progress or (lambda _msg: None)
     t0 = time.perf_counter()

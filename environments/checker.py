@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from environments.routes import DOG_HEIGHT
-from planner.formation import FormationSample, team_motion
+from planner.model.formation import FormationSample, team_motion
 
 __all__ = ["check_scene", "ROUTE_STEP"]
 

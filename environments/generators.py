@@ -20,7 +20,7 @@ from environments.registry import Scenario
 from environments.routes import StraightRoute, WaypointRoute
 from environments.scene import Bounds, Scene
 from planner.errors import ConfigError
-from planner.formation import Team
+from planner.model.formation import Team
 
 __all__ = ["narrow_gap", "slalom", "corridor_turn", "pillar_forest", "doorway", "doorway_mesh",
            "SCENES_DIR", "CEILING"]

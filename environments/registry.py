@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from planner.errors import InputError
-from planner.formation import Team
+from planner.model.formation import Team
 from planner.results import FormationPlan
 
 __all__ = ["Scenario", "Registry", "builtin_registry", "make", "names"]
@@ -38,7 +38,7 @@ class Scenario:
         Team parameters.
     baseline
         The paper's schedule for this scenario when it has one (a
-        :class:`planner.schedule.PhaseSchedule`), else ``None``.
+        :class:`planner.model.schedule.PhaseSchedule`), else ``None``.
     description
         One line for ``--list`` and the README.
     metadata
@@ -99,7 +99,7 @@ class Registry:
 
 def _paper_hardware(team: Team | None = None) -> Scenario:
     from environments.routes import StraightRoute
-    from planner.schedule import paper_hardware_schedule
+    from planner.model.schedule import paper_hardware_schedule
 
     team = team or Team()
     # Table I: rigid formation for 35 s; the dog walks the lab's 1 m box in the hardware run.
@@ -123,7 +123,7 @@ def _paper_mixed(team: Team | None = None) -> Scenario:
     from environments.obstacles import Box
     from environments.routes import StraightRoute
     from environments.scene import Bounds, Scene
-    from planner.schedule import paper_mixed_schedule
+    from planner.model.schedule import paper_mixed_schedule
 
     team = team or Team()
     route = StraightRoute(start=(0.0, 0.0), heading=0.0, speed=0.3, length=0.3 * 35.0)

@@ -606,7 +606,7 @@ def team_min_width(team: Any) -> float:
 
     Agents 2 and 3 side by side at ``d_sep`` with agent 1 ahead on the centre line:
     ``d_sep + 2 (r_drone + clearance)`` (1.458 m under the defaults, DESIGN.md section 2).
-    :mod:`planner.limits` computes the exact figure by a global search.
+    :mod:`planner.optimise.limits` computes the exact figure by a global search.
     """
     return float(team.d_sep) + 2.0 * float(team.min_obstacle_distance)
 
@@ -717,7 +717,7 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     start, goal
         ``(x, y)``, m.
     team
-        :class:`planner.formation.Team` (default team if None).
+        :class:`planner.model.formation.Team` (default team if None).
     speed
         Dog speed, m/s.
     corner_radius
@@ -752,7 +752,7 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
 
     from environments.distance_field import FAR
     from planner.errors import InfeasibleError
-    from planner.formation import Team, reference_shape_width
+    from planner.model.formation import Team, reference_shape_width
 
     team = team if team is not None else Team()
     need = team_min_width(team) if min_width is None else float(min_width)

@@ -475,7 +475,7 @@ def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
     """
     from environments.registry import Scenario
     from planner.errors import ConfigError
-    from planner.formation import Team
+    from planner.model.formation import Team
 
     file = source
     if not isinstance(data, dict):
@@ -562,7 +562,7 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     speed
         Dog speed, m/s.
     team
-        A :class:`planner.formation.Team`, or a mapping of overrides (names as in DESIGN.md
+        A :class:`planner.model.formation.Team`, or a mapping of overrides (names as in DESIGN.md
         section 2) applied on top of the scene's team.
 
     Returns
@@ -577,7 +577,7 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     from pathlib import Path
 
     from environments.registry import builtin_registry
-    from planner.formation import Team
+    from planner.model.formation import Team
 
     overrides: dict[str, Any] = {}
     if waypoints is not None:
@@ -620,7 +620,7 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
 
 def _team_override(team: Any, base: Any) -> Any:
     """``base`` with the overrides ``team`` (a Team replaces it, a mapping is merged)."""
-    from planner.formation import Team
+    from planner.model.formation import Team
 
     if team is None:
         return base
@@ -634,7 +634,7 @@ def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
           team: dict | None) -> Any:
     """A scenario from a bare map or mesh: bounds from its extent, route from the overrides."""
     from environments.registry import Scenario
-    from planner.formation import Team
+    from planner.model.formation import Team
 
     if not overrides or ("waypoints" not in overrides and "start" not in overrides):
         raise SceneError("a bare map or mesh needs the dog's route: give start and goal "

@@ -178,8 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
                    dest="planner_options",
                    help="an option of the optimiser, repeatable, e.g. -O knot_spacing=1.0 "
                         "-O max_iter=200 -O limits.margin=0.03 (fields of "
-                        "planner.problem.PlanningProblem, its Limits and CostWeights as "
-                        "limits.* and weights.*, and planner.nlp.NLPOptions)")
+                        "planner.optimise.problem.PlanningProblem, its Limits and CostWeights as "
+                        "limits.* and weights.*, and planner.optimise.nlp.NLPOptions)")
     p.add_argument("--replans", type=int, default=pipeline.DEFAULT_REPLANS, metavar="N",
                    help="nlp/mpc: when the tracked flight falls short of a limit the plan met, "
                         "plan again with margins grown by the shortfall, at most N times "

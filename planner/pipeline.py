@@ -14,8 +14,9 @@ or all of it, with the output files of DESIGN.md section 4::
     outcome = pipeline.run("paper-mixed-v0", "plan-out", planner="quintic")
     outcome.status, outcome.exit_code, outcome.report["min_lambda2"]
 
-The stages come from their own modules (``environments.scene``, ``planner.nlp``,
-``planner.smoothing``, ``planner.tracking``, ``planner.verification``, ``planner.export``);
+The stages come from their own modules (``environments.scene``, ``planner.optimise.nlp``,
+``planner.model.smoothing``, ``planner.simulate.tracking``, ``planner.verification.checks``,
+``planner.io.export``);
 this module only wires them together, maps failures to a status, and writes the files.
 
 Status and files. ``ok`` only when the verification of both the desired and the tracked
@@ -48,7 +49,7 @@ from planner.errors import (
     SceneError,
     SolverError,
 )
-from planner.formation import (
+from planner.model.formation import (
     AgentMotion,
     Team,
 )
@@ -87,7 +88,7 @@ DEFAULT_TRACKER = "px4"
 PLANNERS: tuple[str, ...] = ("nlp", "mpc", "quintic")
 #: Tracker names accepted by :func:`track`.
 TRACKERS: tuple[str, ...] = ("px4", "mpc")
-#: Named disturbance models for the simulated flight (``planner.tracking.Disturbances``).
+#: Named disturbance models for the simulated flight (``planner.simulate.tracking.Disturbances``).
 DISTURBANCES: tuple[str, ...] = ("none", "lab", "dog", "lab+dog")
 #: Disturbances used when none are named: the nominal flight, deterministic.
 DEFAULT_DISTURBANCES = "none"
@@ -257,7 +258,7 @@ def load(source: Any = None, *, start: Sequence[float] | None = None,
 def _baseline_schedule(scenario: Any) -> Any:
     if scenario.baseline is not None:
         return scenario.baseline
-    from planner.baselines import paper_schedule_for
+    from planner.optimise.baselines import paper_schedule_for
 
     return paper_schedule_for(scenario)
 
@@ -279,16 +280,17 @@ def plan(scenario: Any, planner: str = DEFAULT_PLANNER, *, progress: Progress | 
     scenario
         An :class:`environments.registry.Scenario` (see :func:`load`).
     planner
-        ``nlp`` (CasADi/IPOPT over the whole route, ``planner.nlp.solve``), ``mpc`` (the
-        receding-horizon form run in closed loop along the route, ``planner.mpc.simulate``)
+        ``nlp`` (CasADi/IPOPT over the whole route, ``planner.optimise.nlp.solve``), ``mpc`` (the
+        receding-horizon form run in closed loop along the route, ``planner.optimise.mpc.simulate``)
         or ``quintic`` (the paper's phase schedule: the scenario's own, or placed around its
-        gaps by ``planner.baselines.paper_schedule_for``).
+        gaps by ``planner.optimise.baselines.paper_schedule_for``).
     progress
         Called with one-line messages while it works.
     **options
-        Fields of ``planner.problem.PlanningProblem`` (``knot_spacing``, ...), of its
+        Fields of ``planner.optimise.problem.PlanningProblem`` (``knot_spacing``, ...), of its
         ``Limits``/``CostWeights`` as dotted keys (``**{"limits.margin": 0.03}``), and of
-        ``planner.nlp.NLPOptions`` (nlp) or ``planner.mpc.MPCSettings`` (mpc); unknown keys
+        ``planner.optimise.nlp.NLPOptions`` (nlp) or ``planner.optimise.mpc.MPCSettings`` (mpc);
+        unknown keys
         are refused. The quintic planner takes none.
 
     Returns
@@ -326,10 +328,10 @@ def plan(scenario: Any, planner: str = DEFAULT_PLANNER, *, progress: Progress | 
                           plan=schedule, t_knots=t_knots, knots=knots, solve_time_s=elapsed,
                           reason="" if ok else _violations_reason(report, "the quintic schedule"),
                           stats={"verified_samples": int(desired.t.size)})
-    module = _optional(f"planner.{planner}")
+    module = _optional(f"planner.optimise.{planner}")
     if module is None:
         raise PlannerError(f"the '{planner}' planner is not available in this build "
-                           f"(planner/{planner}.py is missing); use --planner quintic")
+                           f"(planner/optimise/{planner}.py is missing); use --planner quintic")
     if planner == "nlp":
         return _plan_nlp(module, scenario, say, options)
     return _plan_mpc(module, scenario, say, options)
@@ -393,11 +395,11 @@ def _problem_and_settings(scenario: Any, options: Mapping[str, Any],
                           settings_type: type) -> tuple[Any, dict[str, Any]]:
     """The planning problem of ``scenario`` and the keywords left for ``settings_type``.
 
-    ``options`` are split between :class:`planner.problem.PlanningProblem` (with its
+    ``options`` are split between :class:`planner.optimise.problem.PlanningProblem` (with its
     ``limits.*`` and ``weights.*``) and the solver's settings; what the scenario itself fixes
     (route, team, scene) cannot be overridden.
     """
-    from planner.problem import PlanningProblem
+    from planner.optimise.problem import PlanningProblem
 
     options = _nested_options(options, PlanningProblem)
     problem_kw, settings_kw = _split_options(options, PlanningProblem, settings_type)
@@ -419,7 +421,7 @@ def _plan_mpc(mpc: Any, scenario: Any, say: Progress, options: Mapping[str, Any]
     """The receding-horizon planner run in closed loop along the route, as a PlanResult.
 
     The executed formation (each accepted solution flown until the next) is the plan; it was
-    verified densely by ``planner.mpc.simulate`` around the dog as it walked.
+    verified densely by ``planner.optimise.mpc.simulate`` around the dog as it walked.
     """
     problem, settings_kw = _problem_and_settings(scenario, options, mpc.MPCSettings)
     settings = mpc.MPCSettings(**settings_kw)
@@ -447,7 +449,7 @@ def _plan_mpc(mpc: Any, scenario: Any, say: Progress, options: Mapping[str, Any]
 # desired trajectory
 # ----------------------------------------------------------------------------------------------
 def _sample_desired(scenario: Any, plan_: Any, dt: float) -> Any:
-    from planner.smoothing import desired_trajectory as _desired
+    from planner.model.smoothing import desired_trajectory as _desired
 
     return _desired(scenario.team, plan_, scenario.route, dt=dt)
 
@@ -466,7 +468,7 @@ def desired_trajectory(scenario: Any, result: PlanResult, dt: float = DESIRED_DT
 
     Returns
     -------
-    A ``planner.smoothing.DesiredTrajectory``: ``t`` shape ``(T,)``, ``dog`` (DogState),
+    A ``planner.model.smoothing.DesiredTrajectory``: ``t`` shape ``(T,)``, ``dog`` (DogState),
     ``formation`` (FormationSample, ``(T, 5)``), ``motion`` (AgentMotion, ``(T, N, 3)``).
 
     Raises
@@ -491,7 +493,8 @@ def disturbances_for(name: Any) -> Any:
     ``none`` -> ``None`` (nominal flight); ``lab`` -> ``Disturbances.lab()`` (motion-capture
     noise, 20 ms latency, light gusts); ``dog`` -> the dog deviates from its route
     (``DogDeviation()``: 0.10 m sideways, 5 % speed, both seeded) and the drones follow it as
-    measured; ``lab+dog`` -> both. A ``planner.tracking.Disturbances`` instance (or ``None``)
+    measured; ``lab+dog`` -> both. A ``planner.simulate.tracking.Disturbances`` instance (or
+    ``None``)
     is returned as it is.
 
     Raises
@@ -506,7 +509,7 @@ def disturbances_for(name: Any) -> Any:
                           f"{', '.join(DISTURBANCES)}", field="--disturbances")
     if name == "none":
         return None
-    from planner.tracking import Disturbances, DogDeviation
+    from planner.simulate.tracking import Disturbances, DogDeviation
 
     base = Disturbances.lab() if name.startswith("lab") else Disturbances()
     return dataclasses.replace(base, dog=DogDeviation()) if name.endswith("dog") else base
@@ -525,7 +528,7 @@ def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
     controller
         ``px4`` (PX4-style position/velocity cascade) or ``mpc`` (OSQP tracking MPC).
     disturbances
-        ``None``, a name of :data:`DISTURBANCES` or a ``planner.tracking.Disturbances``
+        ``None``, a name of :data:`DISTURBANCES` or a ``planner.simulate.tracking.Disturbances``
         (wind, gusts, measurement noise, latency, the dog's deviation).
     dt
         Control period, s.
@@ -534,7 +537,7 @@ def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
 
     Returns
     -------
-    A ``planner.tracking.TrackedTrajectory``: ``t`` (T,), ``positions``/``velocities``/
+    A ``planner.simulate.tracking.TrackedTrajectory``: ``t`` (T,), ``positions``/``velocities``/
     ``accelerations`` (T, N, 3), ``dog_position`` (T, 2), ``dog_heading`` (T,).
 
     Raises
@@ -547,7 +550,7 @@ def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
     if controller not in TRACKERS:
         raise ConfigError(f"unknown tracker '{controller}', expected one of "
                           f"{', '.join(TRACKERS)}", field="--tracker")
-    from planner.tracking import track as _track
+    from planner.simulate.tracking import track as _track
 
     return _track(desired, team, controller=controller,
                   disturbances=disturbances_for(disturbances), dt=dt, seed=seed)
@@ -569,11 +572,11 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None) -> Any:
 
     Returns
     -------
-    A ``planner.verification.Report`` (``ok``, ``min_clearance_m``, ``min_separation_m``,
+    A ``planner.verification.checks.Report`` (``ok``, ``min_clearance_m``, ``min_separation_m``,
     ``min_lambda2``, ``min_enclosure_margin_m``, ``max_tracking_error_m``, ``violations``,
     ``to_dict()``).
     """
-    from planner.verification import verify as _verify
+    from planner.verification.checks import verify as _verify
 
     return _verify(team, scene, desired, tracked)
 
@@ -637,7 +640,7 @@ def exit_code_for(status: str) -> int:
 def _parse_exports(export: str | Sequence[str] | None) -> tuple[str, ...]:
     if export is None:
         return ()
-    from planner.export import parse_formats
+    from planner.io.export import parse_formats
 
     return parse_formats(export, option="--export")
 
@@ -660,7 +663,7 @@ def _empty_metrics() -> dict[str, Any]:
 
 
 def _write_motion_files(folder: Path, team: Team, desired: Any, tracked: Any) -> list[Path]:
-    from planner import outputs
+    from planner.io import outputs
 
     folder.mkdir(parents=True, exist_ok=True)
     written = [
@@ -683,7 +686,7 @@ def _write_motion_files(folder: Path, team: Team, desired: Any, tracked: Any) ->
 
 def _run_exports(names: Sequence[str], desired: Any, out: Path, team: Team,
                  say: Progress) -> dict[str, Any]:
-    from planner.export import export_all
+    from planner.io.export import export_all
 
     say(f"exporting {', '.join(names)} under export/")
     written = export_all(desired, out / "export", names, team=team, option_name="--export")
@@ -771,7 +774,7 @@ DEFAULT_REPLANS = 2
 
 
 def default_limits() -> Any:
-    from planner.problem import Limits
+    from planner.optimise.problem import Limits
 
     return Limits()
 
@@ -823,7 +826,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         written under ``out_dir/export/<name>/`` for a verified plan only.
     disturbances
         What the simulated flight meets: ``none`` (nominal), ``lab`` (noise, latency, gusts)
-        or a ``planner.tracking.Disturbances``.
+        or a ``planner.simulate.tracking.Disturbances``.
     seed
         Seed of the random disturbances.
     progress
@@ -833,7 +836,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     max_replans
         For ``nlp`` and ``mpc``: when the plan verifies but the tracked flight falls short on
         clearance, separation, enclosure or lambda2, plan again with the optimiser's margins
-        (``planner.problem.Limits``) grown by the shortfall plus a little, at most this many
+        (``planner.optimise.problem.Limits``) grown by the shortfall plus a little, at most this
+        many
         times. Each attempt is listed in ``report.json``'s ``replans``; ``solve_time_s`` sums
         them.
 
@@ -849,7 +853,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     PlannerError
         A stage is missing or broke: nothing is written.
     """
-    from planner import outputs
+    from planner.io import outputs
 
     say = progress or _quiet
     if planner not in PLANNERS:
@@ -895,7 +899,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         solve_time = 0.0 if flight.result is None else float(flight.result.solve_time_s)
         while (planner in ("nlp", "mpc") and flight.status == "infeasible"
                and len(replans) < max_replans):
-            from planner.problem import PlanningProblem
+            from planner.optimise.problem import PlanningProblem
 
             options = _nested_options(options, PlanningProblem)
             widened = widened_limits(options.get("limits") or default_limits(),
@@ -940,19 +944,19 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
             timed("write", lambda: _write_motion_files(folder, team_, desired, tracked))
         if plots and desired is None and scenario is not None:
             say("drawing the scene")
-            plots_mod = importlib.import_module("planner.plots")
+            plots_mod = importlib.import_module("planner.io.plots")
             figs = timed("plots", lambda: plots_mod.write_scene_figure(tmp / "plots",
                                                                        scenario, report))
             report["figures"] = [p.name for p in figs]
         if plots and desired is not None:
             say("drawing figures")
-            plots_mod = importlib.import_module("planner.plots")
+            plots_mod = importlib.import_module("planner.io.plots")
             figs = timed("plots", lambda: plots_mod.write_figures(
                 tmp / "plots", scenario, desired, tracked, report))
             report["figures"] = [p.name for p in figs]
             if animate:
                 say("rendering the animation")
-                anim = importlib.import_module("planner.animation")
+                anim = importlib.import_module("planner.io.animation")
                 movies = timed("animate", lambda: anim.write_animation(
                     tmp / "plots", scenario, desired, tracked))
                 report["figures"] += [p.name for p in movies]

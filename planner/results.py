@@ -11,7 +11,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from planner.formation import FormationSample
+from planner.model.formation import FormationSample
 
 __all__ = ["FormationPlan", "PlanResult", "PlanStatus"]
 

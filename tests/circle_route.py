@@ -13,8 +13,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from environments.routes import DogState
-from planner.formation import Team, team_motion
-from planner.schedule import paper_mixed_schedule
+from planner.model.formation import Team, team_motion
+from planner.model.schedule import paper_mixed_schedule
 
 OMEGA = 0.05  # rad/s
 RADIUS = 4.0  # m

@@ -11,16 +11,16 @@ from shapely.ops import unary_union
 
 from environments.registry import Scenario
 from environments.routes import StraightRoute
-from planner.baselines import (
+from planner.errors import ConfigError, InfeasibleError
+from planner.model.formation import Team, global_positions, team_motion
+from planner.optimise.baselines import (
     PAPER_BLEND_S,
     BaselineSettings,
     best_fixed_theta_schedule,
     minimum_blend_duration,
     paper_schedule_for,
 )
-from planner.errors import ConfigError, InfeasibleError
-from planner.formation import Team, global_positions, team_motion
-from planner.limits import shape_is_admissible
+from planner.optimise.limits import shape_is_admissible
 
 TH2, TH3 = 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0
 

@@ -12,10 +12,10 @@ from benchmarks import suite
 from benchmarks.__main__ import main as bench_main
 from benchmarks.families import build_families, centred_widths, scaling_team
 from planner.errors import ConfigError
-from planner.formation import Team
-from planner.limits import narrowest_passable_width, shape_is_admissible
+from planner.model.formation import Team
+from planner.model.schedule import paper_hardware_schedule
+from planner.optimise.limits import narrowest_passable_width, shape_is_admissible
 from planner.results import PlanResult
-from planner.schedule import paper_hardware_schedule
 
 LIMIT = narrowest_passable_width(Team()).width_m
 LIMITS = {o: narrowest_passable_width(Team(), o).width_m for o in (0.0, 0.1, 0.2, 0.3)}
@@ -110,8 +110,8 @@ def test_a_claimed_success_that_fails_verification_is_unsafe(monkeypatch):
 
 
 def test_unavailable_planner_is_neither_success_nor_failure(monkeypatch):
-    monkeypatch.setattr(suite, "_module_exists", lambda name: name != "planner.mpc")
-    assert "planner.mpc" in suite.planner_availability("mpc")
+    monkeypatch.setattr(suite, "_module_exists", lambda name: name != "planner.optimise.mpc")
+    assert "planner.optimise.mpc" in suite.planner_availability("mpc")
     rec = suite.run_job(_job("mpc", 3.0))
     assert rec["status"] == "unavailable" and rec["success"] is False
 

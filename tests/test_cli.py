@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 from planner import cli, pipeline
-from planner.outputs import FORMATION_COLUMNS, TRAJECTORY_COLUMNS
+from planner.io.outputs import FORMATION_COLUMNS, TRAJECTORY_COLUMNS
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 def _read_tidy(path: Path) -> tuple[np.ndarray, list[str], np.ndarray]:
-    """Read a tidy CSV with the csv module only (independent of planner.outputs)."""
+    """Read a tidy CSV with the csv module only (independent of planner.io.outputs)."""
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     agents = list(dict.fromkeys(r["agent"] for r in rows))
@@ -194,14 +194,14 @@ def test_foreign_output_folder_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize("exc, code", [(RuntimeError("disk on fire"), 1),
                                        (KeyboardInterrupt(), 130)])
 def test_a_failure_mid_way_leaves_no_output_folder(tmp_path, capsys, monkeypatch, exc, code):
-    import planner.plots
+    import planner.io.plots
 
     def broken(folder, *args, **kwargs):
         Path(folder).mkdir(parents=True, exist_ok=True)
         (Path(folder) / "positions.png").write_bytes(b"half")
         raise exc
 
-    monkeypatch.setattr(planner.plots, "write_figures", broken)
+    monkeypatch.setattr(planner.io.plots, "write_figures", broken)
     out = tmp_path / "plan"
     assert cli.main(["--planner", "quintic", "--out", str(out), "--quiet"]) == code
     err = capsys.readouterr().err
@@ -366,8 +366,8 @@ def test_mpc_planner_end_to_end(tmp_path):
 
 def test_animate_adds_the_movie_to_the_plots(tmp_path, monkeypatch):
     """The --animate wiring (rendering itself is tested in test_plots.py)."""
-    import planner.animation
-    import planner.plots
+    import planner.io.animation
+    import planner.io.plots
 
     calls = []
 
@@ -378,8 +378,8 @@ def test_animate_adds_the_movie_to_the_plots(tmp_path, monkeypatch):
         path.write_bytes(b"GIF89a")
         return [path]
 
-    monkeypatch.setattr(planner.animation, "write_animation", fake_movie)
-    monkeypatch.setattr(planner.plots, "write_figures", lambda folder, *a, **k: [])
+    monkeypatch.setattr(planner.io.animation, "write_animation", fake_movie)
+    monkeypatch.setattr(planner.io.plots, "write_figures", lambda folder, *a, **k: [])
     out = tmp_path / "plan"
     assert cli.main(["--planner", "quintic", "--animate", "--out", str(out), "--quiet"]) == 0
     assert calls == [("paper-mixed-v0", True)]

@@ -13,7 +13,7 @@ from scipy.interpolate import BPoly
 
 from environments.routes import StraightRoute
 from planner.errors import ConfigError, InputError
-from planner.export.crazyswarm import (
+from planner.io.export.crazyswarm import (
     CSV_HEADER,
     MAX_PIECES,
     export_crazyswarm,
@@ -21,9 +21,9 @@ from planner.export.crazyswarm import (
     hermite7,
     read_crazyswarm_csv,
 )
-from planner.export.frames import LocalOrigin
-from planner.formation import Team, team_motion
-from planner.schedule import paper_mixed_schedule
+from planner.io.export.frames import LocalOrigin
+from planner.model.formation import Team, team_motion
+from planner.model.schedule import paper_mixed_schedule
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +126,7 @@ def test_manifest(exported) -> None:
 
 
 def test_split_into_parts_when_pieces_run_out(desired, tmp_path, caplog) -> None:
-    with caplog.at_level(logging.WARNING, logger="planner.export.crazyswarm"):
+    with caplog.at_level(logging.WARNING, logger="planner.io.export.crazyswarm"):
         paths = export_crazyswarm(desired, tmp_path, max_pieces=3)
     assert "split into" in caplog.text
     doc = json.loads((tmp_path / "crazyswarm_export.json").read_text())

@@ -13,17 +13,17 @@ from scipy.optimize import brentq
 
 from environments.routes import DogState
 from planner.errors import ConfigError, InputError
-from planner.export import FORMATS, export_all, parse_formats
-from planner.export.frames import LocalOrigin
-from planner.export.local import (
+from planner.io.export import FORMATS, export_all, parse_formats
+from planner.io.export.frames import LocalOrigin
+from planner.io.export.local import (
     CSV_COLUMNS,
     LabVolume,
     check_lab_volume,
     export_local,
     local_setpoints,
 )
-from planner.formation import Team, local_kinematics_elements
-from planner.schedule import quintic_blend
+from planner.model.formation import Team, local_kinematics_elements
+from planner.model.schedule import quintic_blend
 
 
 @pytest.fixture(scope="module")
@@ -244,8 +244,8 @@ def test_export_all_bad_options(desired: SimpleNamespace, tmp_path) -> None:
 
 def test_lab_frame_flight_stacks(desired: SimpleNamespace, tmp_path) -> None:
     """The deformation flown in the lab by Crazyswarm and PX4: their files are the lab CSVs."""
-    from planner.export.crazyswarm import read_crazyswarm_csv
-    from planner.export.px4 import read_px4_csv
+    from planner.io.export.crazyswarm import read_crazyswarm_csv
+    from planner.io.export.px4 import read_px4_csv
 
     o = LocalOrigin(position=(0.5, 0.0, 0.0), yaw=0.5 * math.pi)
     res = export_local(desired, tmp_path, lab_origin=o,

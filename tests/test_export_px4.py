@@ -12,7 +12,7 @@ from circle_route import OMEGA, make_desired
 from rosbags.rosbag2 import Reader
 
 from planner.errors import ConfigError, InputError
-from planner.export.frames import (
+from planner.io.export.frames import (
     LocalOrigin,
     enu_to_ned_position,
     enu_to_ned_vector,
@@ -21,7 +21,7 @@ from planner.export.frames import (
     ned_to_enu_vector,
     wrap_angle,
 )
-from planner.export.px4 import (
+from planner.io.export.px4 import (
     BAG_DIR,
     CSV_COLUMNS,
     OFFBOARD_CONTROL_MODE_TYPE,
@@ -34,7 +34,7 @@ from planner.export.px4 import (
     trajectory_setpoint_msg,
     write_px4_bag,
 )
-from planner.formation import Team
+from planner.model.formation import Team
 
 
 @pytest.fixture(scope="module")
@@ -338,7 +338,7 @@ def test_bad_trajectory(desired: SimpleNamespace) -> None:
 def test_hermite_resample_matches_scipy_bpoly() -> None:
     from scipy.interpolate import BPoly
 
-    from planner.export._input import hermite_resample
+    from planner.io.export._input import hermite_resample
 
     rng = np.random.default_rng(1)
     t = np.cumsum(rng.uniform(0.02, 0.2, 40))

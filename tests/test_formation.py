@@ -11,7 +11,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from planner.errors import ConfigError
-from planner.formation import (
+from planner.model.formation import (
     Team,
     affine_jacobian,
     barycentric_weights,
@@ -32,7 +32,7 @@ from planner.formation import (
     strain_eigenvalues,
     team_motion,
 )
-from planner.schedule import paper_mixed_schedule
+from planner.model.schedule import paper_mixed_schedule
 
 TH2, TH3 = 2 * math.pi / 3, 4 * math.pi / 3
 
@@ -220,7 +220,7 @@ def test_jacobian_rebuilt_from_global_positions():
 def test_team_motion_derivatives_match_finite_differences():
     """Velocities and accelerations in G, turning dog included, against finite differences."""
     from environments.routes import DogState
-    from planner.schedule import Phase, PhaseSchedule
+    from planner.model.schedule import Phase, PhaseSchedule
 
     team = Team(interior=((0.2, 0.1),))
     sched = PhaseSchedule(team.reference_design(),

@@ -11,7 +11,7 @@ from shapely.ops import unary_union
 
 from environments.routes import StraightRoute
 from planner.errors import ConfigError, InfeasibleError
-from planner.formation import (
+from planner.model.formation import (
     Team,
     edge_margins,
     jacobian,
@@ -19,7 +19,7 @@ from planner.formation import (
     pairwise_separations,
     strain_eigenvalues,
 )
-from planner.limits import (
+from planner.optimise.limits import (
     check_route_passable,
     fixed_theta_width,
     narrowest_passable_width,
@@ -153,7 +153,7 @@ def test_bad_offset(offset, match):
 
 
 def test_bad_team_and_design():
-    with pytest.raises(ConfigError, match="expected a planner.formation.Team"):
+    with pytest.raises(ConfigError, match="expected a planner.model.formation.Team"):
         narrowest_passable_width({"l0": 1.0})
     with pytest.raises(ConfigError, match="4 finite numbers"):
         shape_width(Team(), [0.5, 0.7])

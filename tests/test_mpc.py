@@ -13,9 +13,9 @@ import pytest
 from environments.generators import narrow_gap
 from environments.routes import StraightRoute
 from planner.errors import ConfigError
-from planner.formation import Team, enclosure_margin, team_motion
-from planner.limits import narrowest_passable_width
-from planner.mpc import (
+from planner.model.formation import Team, enclosure_margin, team_motion
+from planner.optimise.limits import narrowest_passable_width
+from planner.optimise.mpc import (
     DeviatedRoute,
     ExecutedPlan,
     MPCController,
@@ -24,7 +24,7 @@ from planner.mpc import (
     closed_loop_trials,
     simulate,
 )
-from planner.problem import PlanningProblem
+from planner.optimise.problem import PlanningProblem
 
 ROUTE_M = 6.0
 

@@ -14,7 +14,7 @@ import pytest
 from environments.generators import narrow_gap
 from environments.routes import StraightRoute
 from planner.errors import ConfigError
-from planner.formation import (
+from planner.model.formation import (
     Team,
     enclosure_margin,
     jacobian,
@@ -22,8 +22,9 @@ from planner.formation import (
     strain_eigenvalues,
     team_motion,
 )
-from planner.limits import fixed_theta_width, narrowest_passable_width
-from planner.nlp import (
+from planner.model.smoothing import SmoothedPlan
+from planner.optimise.limits import fixed_theta_width, narrowest_passable_width
+from planner.optimise.nlp import (
     ClearanceModel,
     NLPOptions,
     NLPPlanner,
@@ -32,8 +33,7 @@ from planner.nlp import (
     initial_guess,
     solve,
 )
-from planner.problem import CostWeights, Limits, PlanningProblem
-from planner.smoothing import SmoothedPlan
+from planner.optimise.problem import CostWeights, Limits, PlanningProblem
 
 ROUTE_M = 8.0
 

@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from planner.errors import InputError
-from planner.formation import AgentMotion, FormationSample, Team, team_motion
-from planner.outputs import (
+from planner.io.outputs import (
     FORMATION_COLUMNS,
     REPORT_FIELDS,
     TRAJECTORY_COLUMNS,
@@ -25,6 +24,7 @@ from planner.outputs import (
     write_report_json,
     write_trajectory_csv,
 )
+from planner.model.formation import AgentMotion, FormationSample, Team, team_motion
 
 
 def _line_motion(T: int = 11, dt: float = 0.02, N: int = 3):

@@ -11,7 +11,7 @@ import pytest
 
 from planner import pipeline
 from planner.errors import ConfigError, InputError, PlannerError
-from planner.formation import Team
+from planner.model.formation import Team
 from planner.results import PlanResult
 
 
@@ -211,7 +211,7 @@ def test_import_planner_is_light():
     assert run.returncode == 0, run.stderr
     lines = run.stdout.splitlines()
     assert lines[0] == "[]"
-    assert lines[1] == "planner.pipeline planner.export.px4"
+    assert lines[1] == "planner.pipeline planner.io.export.px4"
     with pytest.raises(AttributeError, match="module 'planner' has no attribute 'nope'"):
         import planner
 
@@ -219,13 +219,13 @@ def test_import_planner_is_light():
 
 
 def test_a_diverged_simulation_is_reported_as_failed(tmp_path, monkeypatch):
-    import planner.tracking
+    import planner.simulate.tracking
     from planner.errors import SolverError
 
     def diverge(*args, **kwargs):
         raise SolverError("non-finite state at t = 3.20 s")
 
-    monkeypatch.setattr(planner.tracking, "track", diverge)
+    monkeypatch.setattr(planner.simulate.tracking, "track", diverge)
     out = tmp_path / "plan"
     outcome = pipeline.run("paper-mixed-v0", out, planner="quintic", plots=False)
     assert (outcome.status, outcome.exit_code) == ("failed", 1)
@@ -245,7 +245,7 @@ def test_every_public_name_resolves():
 
 
 def test_dotted_planner_options_build_the_nested_settings(mixed):
-    from planner.problem import Limits, PlanningProblem
+    from planner.optimise.problem import Limits, PlanningProblem
 
     folded = pipeline._nested_options({"limits.margin": 0.03, "knot_spacing": 1.0},
                                       PlanningProblem)
@@ -260,7 +260,7 @@ def test_dotted_planner_options_build_the_nested_settings(mixed):
 
 
 def _violation(kind, value, limit, trajectory="tracked"):
-    from planner.verification import Violation
+    from planner.verification.checks import Violation
 
     return Violation(kind=kind, trajectory=trajectory, t=1.0, agents=("q1",),
                      position=(0.0, 0.0, 1.5), value=value, limit=limit, message=kind,
@@ -270,7 +270,7 @@ def _violation(kind, value, limit, trajectory="tracked"):
 def test_margins_grow_by_the_tracked_shortfall():
     from types import SimpleNamespace
 
-    from planner.problem import Limits
+    from planner.optimise.problem import Limits
 
     base = Limits()
     report = SimpleNamespace(violations=(_violation("enclosure", 0.246, 0.25),
@@ -292,7 +292,7 @@ def test_run_replans_until_the_tracked_flight_passes(tmp_path, monkeypatch):
     """The loop of run(): a tracked shortfall, one re-plan with the grown limits, then ok."""
     from types import SimpleNamespace
 
-    from planner.problem import Limits
+    from planner.optimise.problem import Limits
 
     seen = []
     real = pipeline._plan_fly_verify

@@ -10,9 +10,10 @@ import pytest
 import shapely
 from PIL import Image
 
-from planner import pipeline, plots
-from planner.animation import animation_frames, write_animation
+from planner import pipeline
 from planner.errors import ConfigError
+from planner.io import plots
+from planner.io.animation import animation_frames, write_animation
 
 
 @pytest.fixture(scope="module")
@@ -185,9 +186,9 @@ def test_short_walks_get_few_snapshots():
 
 
 def test_mp4_without_ffmpeg_is_refused(tmp_path, mixed, monkeypatch):
-    import planner.animation
+    import planner.io.animation
 
-    monkeypatch.setattr(planner.animation.shutil, "which", lambda name: None)
+    monkeypatch.setattr(planner.io.animation.shutil, "which", lambda name: None)
     scenario, desired = mixed
     with pytest.raises(ConfigError, match="animation.mp4: an MP4 needs ffmpeg on the PATH"):
         write_animation(tmp_path, scenario, desired, mp4=True)

@@ -25,7 +25,7 @@ from environments.registry import (
 )
 from environments.routes import StraightRoute
 from planner.errors import ConfigError, InputError
-from planner.formation import Team, team_motion
+from planner.model.formation import Team, team_motion
 
 EXPECTED = {"narrow-gap-v0", "slalom-v0", "corridor-turn-v0", "pillar-forest-v0", "doorway-v0",
             "depot-v0", "tb3-sandbox-v0", "paper-mixed-v0", "paper-hardware-v0"}
@@ -102,7 +102,7 @@ def test_paper_mixed_passage_keeps_the_schedule_clear():
                 for i in range(team.n_agents))
     assert clear >= team.clearance  # >= r_drone + clearance between centres and walls
     # And the passage matters: the reference shape would not fit through it.
-    from planner.formation import reference_shape_width
+    from planner.model.formation import reference_shape_width
 
     assert reference_shape_width(team, team.reference_design()[:4]) > PAPER_MIXED_GAP
     assert reference_shape_width(team, np.array([0.5, 0.7, team.theta2_0, team.theta3_0])) \

@@ -23,7 +23,7 @@ from environments.routes import (
 )
 from environments.scene import Scene, load
 from planner.errors import ConfigError, InfeasibleError, SceneError
-from planner.formation import Team
+from planner.model.formation import Team
 
 
 def test_rounded_corner_has_the_analytic_length_and_constant_speed():

@@ -10,9 +10,9 @@ import pytest
 from environments.registry import Scenario
 from environments.routes import StraightRoute
 from planner.errors import ConfigError
-from planner.formation import Team, global_positions
-from planner.limits import narrowest_passable_width
-from planner.sampling import FormationValidity, OMPLSettings, plan
+from planner.model.formation import Team, global_positions
+from planner.optimise.limits import narrowest_passable_width
+from planner.optimise.sampling import FormationValidity, OMPLSettings, plan
 
 pytest.importorskip("ompl")
 
@@ -36,7 +36,7 @@ def test_states_valid_agrees_with_direct_fcl_checks():
                          rng.uniform(TH3 - 0.6, TH3 + 0.6, 300)])
     got = val.states_valid(X)
     # independent: positions of every drone, FCL distance and the geofence per point
-    from planner.limits import shape_is_admissible
+    from planner.optimise.limits import shape_is_admissible
 
     t = X[:, 0] / val.v_ref
     dog = sc.route.sample(t)
@@ -84,7 +84,7 @@ def test_plan_through_a_gap_contracts_and_is_verified():
     assert res.success, res.reason
     vals = res.plan.sample(np.array([20.0])).values[0]
     # with the dog in the gap the team is narrower than the gap allows
-    from planner.limits import shape_width
+    from planner.optimise.limits import shape_width
 
     assert shape_width(sc.team, vals[:4]) <= 2.2 + 1e-9
 

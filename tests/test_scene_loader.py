@@ -15,7 +15,7 @@ from environments.obstacles import Box, Cylinder, Mesh, OccupancyGrid, Prism
 from environments.routes import CsvRoute, PlannedRoute, WaypointRoute
 from environments.scene import load, scene_from_dict
 from planner.errors import ConfigError, InfeasibleError, InputError, SceneError
-from planner.formation import Team
+from planner.model.formation import Team
 
 
 def write(tmp_path, name, text):

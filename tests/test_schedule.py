@@ -9,8 +9,8 @@ import pytest
 
 from environments.registry import make, names
 from planner.errors import ConfigError, InputError
-from planner.formation import Team, jacobian, strain_eigenvalues, team_motion
-from planner.schedule import Phase, PhaseSchedule, paper_mixed_schedule, quintic_blend
+from planner.model.formation import Team, jacobian, strain_eigenvalues, team_motion
+from planner.model.schedule import Phase, PhaseSchedule, paper_mixed_schedule, quintic_blend
 
 
 def test_beta_boundary_conditions():

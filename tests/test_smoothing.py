@@ -11,15 +11,15 @@ from scipy.interpolate import BPoly, CubicSpline
 
 from environments.routes import DogState, StraightRoute
 from planner.errors import ConfigError
-from planner.formation import Team, team_motion
-from planner.results import FormationPlan
-from planner.schedule import paper_mixed_schedule
-from planner.smoothing import (
+from planner.model.formation import Team, team_motion
+from planner.model.schedule import paper_mixed_schedule
+from planner.model.smoothing import (
     DesiredTrajectory,
     SmoothedPlan,
     desired_trajectory,
     quintic_hermite_coefficients,
 )
+from planner.results import FormationPlan
 
 
 def _random_knots(seed: int = 0, k: int = 7):

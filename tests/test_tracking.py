@@ -11,10 +11,15 @@ import pytest
 from environments.registry import make
 from environments.routes import DogState
 from planner.errors import ConfigError
-from planner.formation import Team, enclosure_margin, jacobian_from_positions, strain_eigenvalues
-from planner.schedule import paper_mixed_schedule
-from planner.smoothing import desired_trajectory
-from planner.tracking import (
+from planner.model.formation import (
+    Team,
+    enclosure_margin,
+    jacobian_from_positions,
+    strain_eigenvalues,
+)
+from planner.model.schedule import paper_mixed_schedule
+from planner.model.smoothing import desired_trajectory
+from planner.simulate.tracking import (
     Controller,
     DogDeviation,
     DoubleIntegrator,
@@ -26,7 +31,7 @@ from planner.tracking import (
     ReferenceWindow,
     track,
 )
-from planner.tracking import Disturbances as Dist
+from planner.simulate.tracking import Disturbances as Dist
 
 
 @dataclass(frozen=True)
@@ -431,7 +436,7 @@ class _NoWindModel:
 
 
 def test_check_plugins_accepts_good_ones():
-    from planner.tracking import check_plugins
+    from planner.simulate.tracking import check_plugins
 
     check_plugins(model=DoubleIntegrator(lag_s=0.05), controller="px4")
     check_plugins(model=_NoWindModel(), controller=OSQPTracker(), n_agents=4)
@@ -456,7 +461,7 @@ class _Bad:
     ({"controller": _Bad(np.zeros((3, 3)))}, "does not accelerate towards"),
 ])
 def test_check_plugins_names_what_is_wrong(kw, match):
-    from planner.tracking import check_plugins
+    from planner.simulate.tracking import check_plugins
 
     with pytest.raises(ConfigError, match=match):
         check_plugins(**kw)

@@ -13,7 +13,7 @@ from environments.registry import make
 from environments.routes import DogState, StraightRoute
 from environments.scene import Bounds, Box, Scene
 from planner.errors import ConfigError
-from planner.formation import (
+from planner.model.formation import (
     AgentMotion,
     FormationSample,
     Team,
@@ -23,10 +23,10 @@ from planner.formation import (
     pairwise_separations,
     strain_eigenvalues,
 )
-from planner.schedule import paper_hardware_schedule
-from planner.smoothing import DesiredTrajectory, desired_trajectory
-from planner.tracking import track
-from planner.verification import Report, Violation, verify, verify_desired
+from planner.model.schedule import paper_hardware_schedule
+from planner.model.smoothing import DesiredTrajectory, desired_trajectory
+from planner.simulate.tracking import track
+from planner.verification.checks import Report, Violation, verify, verify_desired
 
 
 def _paper(team: Team | None = None):
@@ -345,8 +345,8 @@ def test_warns_about_desired_velocity_steps_but_does_not_fail():
 
 def test_fast_clearance_profile_agrees_with_sweeping_every_segment():
     from environments.generators import narrow_gap
-    from planner.schedule import paper_mixed_schedule
-    from planner.verification import _clearance_profile
+    from planner.model.schedule import paper_mixed_schedule
+    from planner.verification.checks import _clearance_profile
 
     sc = narrow_gap(width=1.8)
     team = sc.team

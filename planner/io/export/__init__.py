@@ -1,17 +1,17 @@
 """Flight-stack exports of a desired trajectory: PX4 offboard, Crazyswarm2, and lab-local setpoints.
 
 Each exporter takes the desired trajectory (any object with ``t``, ``dog`` and ``motion``, e.g.
-:class:`planner.smoothing.DesiredTrajectory`) and a folder:
+:class:`planner.model.smoothing.DesiredTrajectory`) and a folder:
 
 - :func:`export_px4`: ``px4_msgs/msg/TrajectorySetpoint`` setpoints in PX4's NED frame, CSV per
-  drone and a ROS 2 bag (:mod:`planner.export.px4`, frames in :mod:`planner.export.frames`).
+  drone and a ROS 2 bag (:mod:`planner.io.export.px4`, frames in :mod:`planner.io.export.frames`).
 - :func:`export_crazyswarm`: piecewise 7th-order polynomial CSVs for Crazyswarm2's
-  ``uploadTrajectory`` (:mod:`planner.export.crazyswarm`).
+  ``uploadTrajectory`` (:mod:`planner.io.export.crazyswarm`).
 - :func:`export_local`: the paper's mixed virtual-hardware setpoints in the dog's frame, checked
-  against a lab volume (:mod:`planner.export.local`).
+  against a lab volume (:mod:`planner.io.export.local`).
 
 :func:`export_all` runs any subset, each into ``out_dir/<format>/``, and is what
-``plan-from-map --export px4,crazyswarm,local`` calls. See ``planner/export/README.md``.
+``plan-from-map --export px4,crazyswarm,local`` calls. See ``planner/io/export/README.md``.
 """
 
 from __future__ import annotations
@@ -25,11 +25,11 @@ from pathlib import Path
 from typing import Any
 
 from planner.errors import ConfigError, InputError
-from planner.export._input import as_export_trajectory
-from planner.export.crazyswarm import export_crazyswarm, fit_crazyswarm
-from planner.export.frames import LocalOrigin
-from planner.export.local import LabVolume, LocalExportResult, export_local
-from planner.export.px4 import export_px4, px4_setpoints
+from planner.io.export._input import as_export_trajectory
+from planner.io.export.crazyswarm import export_crazyswarm, fit_crazyswarm
+from planner.io.export.frames import LocalOrigin
+from planner.io.export.local import LabVolume, LocalExportResult, export_local
+from planner.io.export.px4 import export_px4, px4_setpoints
 
 __all__ = [
     "FORMATS",
@@ -145,7 +145,7 @@ def export_all(desired: Any, out_dir: str | Path,
         Keyword options per format, e.g. ``{"px4": {"rate_hz": 100.0}, "local":
         {"lab_volume": LabVolume(size=(4, 4, 2))}}``; unknown keys are rejected.
     team
-        The :class:`planner.formation.Team`, passed to every exporter (speed and acceleration
+        The :class:`planner.model.formation.Team`, passed to every exporter (speed and acceleration
         limits in the manifests, the drone radius as the lab margin).
     option_name
         How the caller names the format list in error messages (the CLI's ``--export``).

@@ -1,8 +1,8 @@
 """The one input every exporter reads: a checked copy of the desired trajectory's arrays.
 
 The exporters accept any object with ``t``, ``dog`` and ``motion`` attributes (the
-``DesiredTrajectory`` of :mod:`planner.smoothing`, or one built by hand from
-:func:`planner.formation.team_motion`), check it once here and work on plain arrays.
+``DesiredTrajectory`` of :mod:`planner.model.smoothing`, or one built by hand from
+:func:`planner.model.formation.team_motion`), check it once here and work on plain arrays.
 Resampling between the plan's samples uses quintic Hermite interpolation of position, velocity
 and acceleration, so resampled setpoints are C2 and agree
 with the plan exactly at its own samples.
@@ -28,7 +28,7 @@ class DesiredLike(Protocol):
     """What the exporters need from a desired trajectory.
 
     ``t`` (T,) s; ``dog`` an :class:`environments.routes.DogState` at those times; ``motion``
-    a :class:`planner.formation.AgentMotion` (positions, velocities, accelerations of shape
+    a :class:`planner.model.formation.AgentMotion` (positions, velocities, accelerations of shape
     ``(T, N, 3)`` in G, agents ``q1..qN``).
     """
 

@@ -1,6 +1,7 @@
 """Receding-horizon form of the NLP, and its closed-loop simulation with a dog that deviates.
 
-:class:`MPCController` holds one :class:`planner.nlp.Transcription` of a short horizon (4-6 s),
+:class:`MPCController` holds one :class:`planner.optimise.nlp.Transcription` of a short horizon
+(4-6 s),
 built once. Every control period it takes the dog's *measured* state, predicts the dog's path
 over the horizon (the planned route, shifted by the measured lateral offset and run at the
 measured speed), fixes the first knot at the formation's current state (value, rate and
@@ -12,7 +13,8 @@ counted as a fallback.
 
 :func:`simulate` runs the loop against a dog that walks off its planned route
 (:class:`DeviatedRoute`) and verifies the formation actually flown around the actual dog
-densely (:func:`planner.verification.verify_desired`); :func:`closed_loop_trials` runs N seeded
+densely (:func:`planner.verification.checks.verify_desired`); :func:`closed_loop_trials` runs N
+seeded
 simulations and counts the runs that hold every constraint.
 """
 
@@ -27,8 +29,8 @@ import numpy as np
 
 from environments.routes import DogState
 from planner.errors import ConfigError
-from planner.formation import FormationSample
-from planner.nlp import (
+from planner.model.formation import FormationSample
+from planner.optimise.nlp import (
     ClearanceModel,
     NLPOptions,
     NLPPlanner,
@@ -36,7 +38,7 @@ from planner.nlp import (
     initial_guess,
     route_region,
 )
-from planner.problem import PlanningProblem
+from planner.optimise.problem import PlanningProblem
 
 _CONVERGED_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -163,7 +165,7 @@ class _Segment:
 
     def __init__(self, t_knots: np.ndarray, values: np.ndarray, rates: np.ndarray,
                  accels: np.ndarray) -> None:
-        from planner.smoothing import SmoothedPlan
+        from planner.model.smoothing import SmoothedPlan
 
         self.t0 = float(t_knots[0])
         self.tf = float(t_knots[-1])
@@ -415,7 +417,8 @@ class MPCController:
 
     def _passage_guess(self, t: float, measured: DogState, v0: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:func:`planner.nlp.initial_guess` over the horizon along the predicted route: the
+        """:func:`planner.optimise.nlp.initial_guess` over the horizon along the predicted route:
+        the
         shape that clears the field wherever the reference shape would not."""
         route = _PredictedRoute(self, t, measured, self.settings.horizon_s)
         pb = replace(self.horizon, route=route, initial=v0)
@@ -570,7 +573,7 @@ class ClosedLoopResult:
     ok
         True when the formation flown around the actual dog passed the dense verification.
     report
-        The :class:`planner.verification.Report` of that check.
+        The :class:`planner.verification.checks.Report` of that check.
     plan
         The executed formation plan (:class:`ExecutedPlan`).
     route
@@ -612,8 +615,8 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
     controller
         Reuse a built controller for the same mission (it is reset); else one is built.
     """
-    from planner.smoothing import desired_trajectory
-    from planner.verification import verify_desired
+    from planner.model.smoothing import desired_trajectory
+    from planner.verification.checks import verify_desired
 
     actual = problem.route if route is None else route
     if controller is None:

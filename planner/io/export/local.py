@@ -38,15 +38,15 @@ from typing import Any
 import numpy as np
 
 from planner.errors import ConfigError
-from planner.export._input import (
+from planner.io.export._input import (
     ExportTrajectory,
     as_export_trajectory,
     hermite_resample,
     yaw_profile,
 )
-from planner.export.crazyswarm import export_crazyswarm
-from planner.export.frames import LocalOrigin, wrap_angle
-from planner.export.px4 import export_px4
+from planner.io.export.crazyswarm import export_crazyswarm
+from planner.io.export.frames import LocalOrigin, wrap_angle
+from planner.io.export.px4 import export_px4
 
 __all__ = [
     "LabVolume",
@@ -487,7 +487,7 @@ def export_local(desired: Any, out_dir: str | Path, *, lab_volume: LabVolume | N
     See the module docstring for the files and :func:`local_setpoints` and
     :func:`check_lab_volume` for the parameters. ``lab_volume`` defaults to
     :class:`LabVolume` ``()`` (5 m x 5 m x 2 m, centred, 0.25 m margin), with the margin set
-    to ``team.r_drone`` when a ``team`` (:class:`planner.formation.Team`) is given.
+    to ``team.r_drone`` when a ``team`` (:class:`planner.model.formation.Team`) is given.
 
     ``flight_stacks`` (``"px4"``, ``"crazyswarm"``, or a mapping of those names to their
     exporters' keyword options) also writes the lab setpoints for that flight stack, in the

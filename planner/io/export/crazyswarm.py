@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from planner.errors import ConfigError, InputError
-from planner.export._input import (
+from planner.io.export._input import (
     ExportTrajectory,
     as_export_trajectory,
     hermite_matrix,
@@ -43,7 +43,7 @@ from planner.export._input import (
     limit_summary,
     yaw_profile,
 )
-from planner.export.frames import LocalOrigin, world_to_origin
+from planner.io.export.frames import LocalOrigin, world_to_origin
 
 __all__ = [
     "CSV_HEADER",

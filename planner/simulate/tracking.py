@@ -14,9 +14,9 @@ Units: SI throughout, positions in the global frame G (ENU, z up).
 Example::
 
     from environments.registry import make
-    from planner.smoothing import desired_trajectory
-    from planner.tracking import Disturbances, track
-    from planner.verification import verify
+    from planner.model.smoothing import desired_trajectory
+    from planner.simulate.tracking import Disturbances, track
+    from planner.verification.checks import verify
 
     sc = make("paper-mixed-v0")
     desired = desired_trajectory(sc.team, sc.baseline, sc.route)
@@ -40,7 +40,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from planner.errors import ConfigError, SolverError
-from planner.formation import Team, team_motion
+from planner.model.formation import Team, team_motion
 from planner.validation import number as _number
 
 __all__ = [
@@ -1085,7 +1085,7 @@ def check_plugins(*, model: Any = None, controller: Any = None, n_agents: int = 
 def _resamplers(desired: Any) -> tuple[Any, Any]:
     """``(dog_at, formation_at)`` of a desired trajectory, also for look-alikes without them
     (anything with ``t``, ``dog`` and ``formation``): then interpolated from the samples."""
-    from planner.smoothing import DesiredTrajectory
+    from planner.model.smoothing import DesiredTrajectory
 
     if all(callable(getattr(desired, name, None)) for name in ("dog_at", "formation_at")):
         return desired.dog_at, desired.formation_at
@@ -1104,7 +1104,7 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
     Parameters
     ----------
     desired
-        A :class:`planner.smoothing.DesiredTrajectory`.
+        A :class:`planner.model.smoothing.DesiredTrajectory`.
     team
         The team (limits and geometry).
     controller

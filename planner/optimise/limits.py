@@ -8,7 +8,7 @@ for the affine Jacobian ``Q_A``, enclosure of the dog with margin ``r_dog``, sep
 pair of drones of at least ``d_sep``) we minimise the largest lateral extent. This is a small
 non-convex problem; it is solved by SLSQP from a grid of starts with exact derivatives from
 CasADi, and every candidate is re-checked with the direct (eigenvalue, geometric) tests of
-:mod:`planner.formation` before it is accepted.
+:mod:`planner.model.formation` before it is accepted.
 
 The width is a necessary condition: a planner can still fail (time to deform, tracking, the
 passage's length or bends), but no shape can get through a narrower straight gap.
@@ -28,7 +28,7 @@ from scipy.ndimage import minimum_filter1d
 from scipy.optimize import minimize
 
 from planner.errors import ConfigError, InfeasibleError
-from planner.formation import (
+from planner.model.formation import (
     Team,
     affine_jacobian,
     edge_margins,
@@ -291,7 +291,7 @@ def _program(team: Team) -> _ShapeProgram:
 def _margin_constants(team: Team) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """``J`` of Theorem 1, the inverse reference edge matrix of ``Q_A`` and the interior
     agents' barycentric weights (``None`` without interior agents)."""
-    from planner.formation import barycentric_weights, jacobian_J
+    from planner.model.formation import barycentric_weights, jacobian_J
 
     if not team.interior:
         return jacobian_J(team), None, None
@@ -436,7 +436,7 @@ def _cached(team: Team, offset_mm: int, fixed_theta: bool) -> PassableWidth | No
 
 def _narrowest(team: Team, offset: float, fixed_theta: bool) -> PassableWidth:
     if not isinstance(team, Team):
-        raise ConfigError(f"expected a planner.formation.Team, got {type(team).__name__}",
+        raise ConfigError(f"expected a planner.model.formation.Team, got {type(team).__name__}",
                           field="team")
     o = _offset(offset)
     # Offsets are cached to the millimetre: the width moves by at most 2 mm per mm of offset.

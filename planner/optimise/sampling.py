@@ -6,7 +6,8 @@ progress along its route (``u = v_ref t``: metres of nominal walking times
 ``OMPLSettings.time_weight``) and the other four are the design variables.
 
 * A state is valid when its shape is admissible (bounds, ``theta2 < theta3``, ``lambda2 >=
-  lambda_min``, ``det Q > 0``, enclosure, separation: :func:`planner.limits.admissible_margin`)
+  lambda_min``, ``det Q > 0``, enclosure, separation:
+  :func:`planner.optimise.limits.admissible_margin`)
   and every drone, placed with that shape around the dog at time ``u / v_ref``, keeps
   ``r_drone + clearance + clearance_margin_m`` from the obstacles (FCL, through the scene's
   :class:`environments.collision.CollisionWorld`) and stays inside the flight volume.
@@ -16,7 +17,8 @@ progress along its route (``u = v_ref t``: metres of nominal walking times
   directed motion validator, so bidirectional planners (RRT-Connect) connect trees correctly.
 
 The solution path is shortcut by OMPL's simplifier, turned into knots, joined by quintic
-segments (:class:`planner.smoothing.SmoothedPlan`, PCHIP rates: no overshoot between knots) and
+segments (:class:`planner.model.smoothing.SmoothedPlan`, PCHIP rates: no overshoot between knots)
+and
 verified densely; ``success`` is that verdict, nothing less.
 """
 
@@ -30,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from planner.errors import ConfigError
-from planner.formation import Team, global_positions, local_positions
-from planner.limits import admissible_margin
+from planner.model.formation import Team, global_positions, local_positions
+from planner.optimise.limits import admissible_margin
 from planner.results import PlanResult
 
 __all__ = ["OMPLSettings", "FormationValidity", "plan", "PLANNERS"]
@@ -347,7 +349,7 @@ def plan(scenario: Any, settings: OMPLSettings | None = None, *, verify: bool = 
             stats["simplified_path_rejected"] = True
     stats["path_states"] = int(len(states))
 
-    from planner.smoothing import SmoothedPlan
+    from planner.model.smoothing import SmoothedPlan
 
     t_knots, knots = _knots_from_path(states, val, settings.knot_spacing_s)
     smoothed = SmoothedPlan.from_knots(t_knots, knots, method="pchip")

@@ -16,7 +16,7 @@ from matplotlib.animation import FFMpegWriter, PillowWriter
 from matplotlib.figure import Figure
 
 from planner.errors import ConfigError
-from planner.plots import agent_colors, draw_formation, setup_top_view, top_view_size
+from planner.io.plots import agent_colors, draw_formation, setup_top_view, top_view_size
 
 __all__ = ["animation_frames", "write_animation"]
 

@@ -1,7 +1,7 @@
 """PX4 offboard export: ``px4_msgs/msg/TrajectorySetpoint`` setpoints per drone, CSV and ROS 2 bag.
 
 Every drone gets the fields of PX4's ``TrajectorySetpoint`` message in PX4's local NED frame
-(see :mod:`planner.export.frames` for the conversion from the planner's ENU world frame):
+(see :mod:`planner.io.export.frames` for the conversion from the planner's ENU world frame):
 ``timestamp`` (microseconds), ``position[3]`` (m), ``velocity[3]`` (m/s), ``acceleration[3]``
 (m/s^2), ``jerk[3]`` (m/s^3, NaN unless asked for: PX4 logs it only, and NaN means "not set"),
 ``yaw`` (rad, in ``[-pi, pi)``) and ``yawspeed`` (rad/s). Setpoints are resampled from the plan at
@@ -54,13 +54,13 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from planner.errors import ConfigError, InputError
-from planner.export._input import (
+from planner.io.export._input import (
     as_export_trajectory,
     hermite_resample,
     limit_summary,
     yaw_profile,
 )
-from planner.export.frames import (
+from planner.io.export.frames import (
     LocalOrigin,
     enu_to_ned_position,
     enu_to_ned_vector,
@@ -294,7 +294,7 @@ def px4_setpoints(desired: Any, *, yaw: str | Sequence[float] | np.ndarray = "he
     rate_hz
         Setpoint rate, Hz (PX4 needs more than 2 Hz in offboard; 50 Hz is typical).
     origin
-        PX4's local origin in G: one :class:`~planner.export.frames.LocalOrigin` or
+        PX4's local origin in G: one :class:`~planner.io.export.frames.LocalOrigin` or
         ``(x, y, z)`` for every drone, or a sequence of N of them (each simulated vehicle's
         spawn point). Default: G's origin.
     include_jerk
@@ -486,7 +486,7 @@ def export_px4(desired: Any, out_dir: str | Path, *,
 
     See the module docstring for the files, the frame and the topic names, and
     :func:`px4_setpoints` and :func:`write_px4_bag` for the parameters. With a ``team``
-    (:class:`planner.formation.Team`) the manifest compares the setpoints' largest horizontal
+    (:class:`planner.model.formation.Team`) the manifest compares the setpoints' largest horizontal
     speed and acceleration with its ``v_max`` and ``a_max`` (PX4's ``MPC_XY_VEL_MAX`` and
     ``MPC_ACC_HOR``, beyond which PX4 clips them).
 

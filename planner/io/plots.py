@@ -41,7 +41,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
-from planner.formation import (
+from planner.model.formation import (
     Team,
     enclosure_margin,
     jacobian,
@@ -272,7 +272,7 @@ def clearance_series(scenario: Any, t: np.ndarray, positions: np.ndarray,
 
     Measured in the plane of each drone's altitude with shapely against
     ``scene.footprint(z)`` (the figure's view; the verdict in ``report.json`` comes from the
-    3-D FCL checks of ``planner.verification``). Negative inside an obstacle.
+    3-D FCL checks of ``planner.verification.checks``). Negative inside an obstacle.
 
     Parameters
     ----------

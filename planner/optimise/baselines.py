@@ -1,8 +1,8 @@
 """The paper's quintic schedule placed on a scenario, and the same method tuned at its best.
 
-Both baselines return a :class:`planner.schedule.PhaseSchedule`: contract, hold and expand
+Both baselines return a :class:`planner.model.schedule.PhaseSchedule`: contract, hold and expand
 around every passage on the dog's route. Nothing here decides success: a schedule is only a
-proposal until :mod:`planner.verification` has checked the flown trajectory.
+proposal until :mod:`planner.verification.checks` has checked the flown trajectory.
 
 * :func:`paper_schedule_for`: the paper's Table II exactly, shape ``(l2, l3) = (0.5, 0.7)`` with
   the thetas at their reference values, a 10 s contraction, hold, 10 s expansion, with the hold
@@ -12,7 +12,8 @@ proposal until :mod:`planner.verification` has checked the flown trajectory.
   offset from the passage's centre line), and blends as short as the drones' speed and
   acceleration limits allow.
 
-Passages come from :func:`planner.limits.route_width_profile` (the free distance on each side
+Passages come from :func:`planner.optimise.limits.route_width_profile` (the free distance on each
+side
 of the dog's line): a passage is a stretch of the route where the reference shape does not fit.
 """
 
@@ -26,14 +27,19 @@ from typing import Any
 import numpy as np
 
 from planner.errors import ConfigError, InfeasibleError
-from planner.formation import DESIGN_VARIABLES, Team, local_kinematics_elements, local_positions
-from planner.limits import (
+from planner.model.formation import (
+    DESIGN_VARIABLES,
+    Team,
+    local_kinematics_elements,
+    local_positions,
+)
+from planner.model.schedule import Phase, PhaseSchedule
+from planner.optimise.limits import (
     WidthProfile,
     fixed_theta_width,
     route_width_profile,
     widest_fitting_design,
 )
-from planner.schedule import Phase, PhaseSchedule
 
 __all__ = [
     "PAPER_SHAPE",
@@ -310,7 +316,7 @@ def paper_schedule_for(scenario: Any, settings: BaselineSettings | None = None,
     settings
         How the route is read (spacing, margins).
     profile
-        A precomputed :func:`planner.limits.route_width_profile` of the scenario's route.
+        A precomputed :func:`planner.optimise.limits.route_width_profile` of the scenario's route.
     """
     team = scenario.team
     shape = np.array([PAPER_SHAPE[0], PAPER_SHAPE[1], team.theta2_0, team.theta3_0])

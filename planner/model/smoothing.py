@@ -6,7 +6,7 @@ segment (quintic Hermite interpolation), so each design variable is C2 in time a
 the knots. :func:`desired_trajectory` samples any :class:`planner.results.FormationPlan`
 densely together with the dog's route and turns it into the global desired position,
 velocity and acceleration of every drone (including the terms from the dog's own motion and
-turning, via :func:`planner.formation.team_motion`).
+turning, via :func:`planner.model.formation.team_motion`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,13 @@ import numpy as np
 from scipy.interpolate import CubicSpline, PchipInterpolator
 
 from planner.errors import ConfigError
-from planner.formation import DESIGN_VARIABLES, AgentMotion, FormationSample, Team, team_motion
+from planner.model.formation import (
+    DESIGN_VARIABLES,
+    AgentMotion,
+    FormationSample,
+    Team,
+    team_motion,
+)
 
 __all__ = [
     "SmoothedPlan",
@@ -200,7 +206,7 @@ class SmoothedPlan:
     def from_plan(cls, plan: Any, t_knots: Any) -> SmoothedPlan:
         """Quintic segments through another plan's values, rates and accelerations at knots.
 
-        For the paper's :class:`planner.schedule.PhaseSchedule` with knots at the phase
+        For the paper's :class:`planner.model.schedule.PhaseSchedule` with knots at the phase
         boundaries this reproduces the analytic quintic blend exactly.
         """
         t = np.asarray(t_knots, dtype=float).reshape(-1)
@@ -228,7 +234,7 @@ class SmoothedPlan:
 
         Returns
         -------
-        A :class:`planner.formation.FormationSample` with ``(T, 5)`` arrays; end values held
+        A :class:`planner.model.formation.FormationSample` with ``(T, 5)`` arrays; end values held
         (zero rate and acceleration) outside ``[t0, tf]``.
         """
         t = np.atleast_1d(np.asarray(t, dtype=float)).reshape(-1)

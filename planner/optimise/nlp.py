@@ -1,6 +1,7 @@
-"""Transcription of a :class:`planner.problem.PlanningProblem` into a CasADi NLP, and its solve.
+"""Transcription of a :class:`planner.optimise.problem.PlanningProblem` into a CasADi NLP, and its
+solve.
 
-Three objects, as in rockit: the *problem* (:mod:`planner.problem`) says what is wanted; a
+Three objects, as in rockit: the *problem* (:mod:`planner.optimise.problem`) says what is wanted; a
 :class:`Transcription` turns one problem *structure* (team, knot count, points per interval,
 design count, limits, weights, solver options) into a CasADi ``nlpsol`` built once and reused
 for every scene and route of that structure; the :class:`NLPPlanner` fills the parameters of a
@@ -10,7 +11,7 @@ obstacle model, the flight volume), solves, verifies the smoothed plan densely a
 
 The transcription. Decision variables are the design variables, their rates and accelerations at
 ``K`` knots. Between knots the formation follows the quintic Hermite segment fixed by those six
-end conditions, which is exactly what :class:`planner.smoothing.SmoothedPlan` flies, so every
+end conditions, which is exactly what :class:`planner.model.smoothing.SmoothedPlan` flies, so every
 constraint imposed at a point inside a segment is imposed on the trajectory that is verified.
 The points inside the intervals are lifted into variables tied to the knots by linear equalities
 (this keeps the derivatives small; without it the Hessian of the graph had millions of
@@ -44,12 +45,14 @@ qrqp the benchmark had not finished its calls after six minutes and was stopped)
 needs a stage-wise layout that the lifted points and the shared parameters do not have. IPOPT
 with the exact Hessian is the default.
 
-The loop. A plan is a success only when :func:`planner.verification.verify_desired` passes on the
+The loop. A plan is a success only when :func:`planner.verification.checks.verify_desired` passes
+on the
 plan sampled every ``verify_dt`` (swept FCL clearance, separation, lambda2, enclosure, limits).
 Where it fails, the clearance, speed, acceleration, shape or lambda margin demanded near the
 failure is raised and the NLP is solved again from the previous solution, without rebuilding it.
 Before any solve, the narrow places on the route are compared with the team's narrowest passable
-width (:mod:`planner.limits`), so a passage the team cannot pass is refused at once, with its
+width (:mod:`planner.optimise.limits`), so a passage the team cannot pass is refused at once, with
+its
 place and width.
 
 Free altitude. With ``free_altitude`` the NLP chooses ``z_d`` within bounds and limits its
@@ -68,7 +71,7 @@ import casadi as ca
 import numpy as np
 
 from planner.errors import ConfigError
-from planner.formation import (
+from planner.model.formation import (
     Team,
     affine_jacobian,
     edge_margins,
@@ -76,7 +79,7 @@ from planner.formation import (
     lambda_polynomials,
     local_kinematics_elements,
 )
-from planner.problem import PlanningProblem
+from planner.optimise.problem import PlanningProblem
 from planner.results import PlanResult
 
 __all__ = [
@@ -295,7 +298,7 @@ class Transcription:
     Parameters
     ----------
     team, n_knots, subsamples, n_design, limits, weights
-        The structure (see :class:`planner.problem.PlanningProblem`).
+        The structure (see :class:`planner.optimise.problem.PlanningProblem`).
     options
         Solver options.
     fence
@@ -700,16 +703,17 @@ def initial_guess(problem: PlanningProblem, passages: list[Any] | None = None,
     distance field; every stretch where it does not clear is a *blocked* stretch. Over each
     one the team takes, with ``mode = "fit"``, the admissible shape closest to the reference
     that fits between the sides of the narrowest passage in the stretch
-    (:func:`planner.limits.widest_fitting_design`), or, with ``mode = "narrowest"`` (or when
+    (:func:`planner.optimise.limits.widest_fitting_design`), or, with ``mode = "narrowest"`` (or
+    when
     no such shape clears the field), the narrowest shape for the dog's offset there
-    (:func:`planner.limits.narrowest_passable_width`). The shape is held over the stretch
+    (:func:`planner.optimise.limits.narrowest_passable_width`). The shape is held over the stretch
     widened by half a second and blended in and out over two seconds. The design variables
     live in the dog's frame, so the guess follows the route by construction.
 
     Parameters
     ----------
     passages
-        :func:`planner.limits.route_passages` of the route (their sides choose the shape).
+        :func:`planner.optimise.limits.route_passages` of the route (their sides choose the shape).
     model
         The clearance model of the scene's distance field; ``None`` in free space.
 
@@ -718,7 +722,7 @@ def initial_guess(problem: PlanningProblem, passages: list[Any] | None = None,
     values, rates, accels
         At the knots, each shape ``(K, 5)``.
     """
-    from planner.limits import narrowest_passable_width, widest_fitting_design
+    from planner.optimise.limits import narrowest_passable_width, widest_fitting_design
 
     if mode not in ("fit", "narrowest"):
         raise ConfigError(f"unknown mode '{mode}', expected fit or narrowest",
@@ -852,7 +856,7 @@ def drone_xy(team: Team, values: np.ndarray, dog: np.ndarray) -> np.ndarray:
     dog
         :func:`dog_parameters` at the same points, shape ``(P, 10)``.
     """
-    from planner.formation import local_positions
+    from planner.model.formation import local_positions
 
     s = local_positions(team, values[:, :4])
     c, sn = dog[:, 2:3], dog[:, 3:4]
@@ -1046,7 +1050,7 @@ class NLPPlanner:
         stats: dict[str, Any] = {"solver": self.options.solver, "hessian": self.options.hessian}
         passages: list[Any] = []
         if problem.scene is not None:
-            from planner.limits import route_passages
+            from planner.optimise.limits import route_passages
 
             t_pre = time.perf_counter()
             passages = [p for p in route_passages(problem.scene, problem.route, team)
@@ -1182,14 +1186,14 @@ def route_region(problem: PlanningProblem, pad: float | None = None) -> tuple[fl
 
 def _smoothed(t_knots: np.ndarray, values: np.ndarray, rates: np.ndarray,
               accels: np.ndarray) -> Any:
-    from planner.smoothing import SmoothedPlan
+    from planner.model.smoothing import SmoothedPlan
 
     return SmoothedPlan.from_knots(t_knots, values, rates=rates, accels=accels)
 
 
 def _verify(problem: PlanningProblem, plan: Any, dt: float) -> Any:
-    from planner.smoothing import desired_trajectory
-    from planner.verification import verify_desired
+    from planner.model.smoothing import desired_trajectory
+    from planner.verification.checks import verify_desired
 
     desired = desired_trajectory(problem.team, plan, problem.route, dt=dt)
     return verify_desired(problem.team, problem.scene, desired)

@@ -1,8 +1,8 @@
 """The planning problem, described once and independently of how it is solved.
 
 Following rockit's separation, this module only *describes* what is wanted: the scene, the
-dog's route, the team, the limits, the cost weights and the time grid. :mod:`planner.nlp`
-transcribes a :class:`PlanningProblem` into a CasADi NLP and solves it; :mod:`planner.mpc`
+dog's route, the team, the limits, the cost weights and the time grid. :mod:`planner.optimise.nlp`
+transcribes a :class:`PlanningProblem` into a CasADi NLP and solves it; :mod:`planner.optimise.mpc`
 re-solves the same description over a receding horizon.
 
 Everything here is a frozen dataclass validated on construction; bad values raise
@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from planner.errors import ConfigError
-from planner.formation import DESIGN_VARIABLES, Team
+from planner.model.formation import DESIGN_VARIABLES, Team
 from planner.validation import number as _number
 
 __all__ = ["CostWeights", "Limits", "PlanningProblem"]

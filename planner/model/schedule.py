@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.errors import ConfigError
-from planner.formation import DESIGN_VARIABLES, FormationSample, Team
+from planner.model.formation import DESIGN_VARIABLES, FormationSample, Team
 
 __all__ = [
     "quintic_blend",

@@ -11,9 +11,9 @@ samples, on the motion between them (linear between samples):
 - pairwise separation of drone centres ``>= d_sep``: the exact closest approach of two
   linearly moving points between samples;
 - ``lambda2`` of the Jacobian ``Q`` rebuilt from the positions of agents 2 and 3 relative to
-  the dog (:func:`planner.formation.jacobian_from_positions`) ``>= lambda_min``, and of the
+  the dog (:func:`planner.model.formation.jacobian_from_positions`) ``>= lambda_min``, and of the
   affine Jacobian ``Q_A`` of the boundary triangle when there are interior agents;
-- the dog's enclosure margin (:func:`planner.formation.enclosure_margin`) ``>= r_dog``;
+- the dog's enclosure margin (:func:`planner.model.formation.enclosure_margin`) ``>= r_dog``;
 - the flight volume (geofence) for every drone centre (the box is convex, so samples
   inside imply segments inside);
 - on the desired motion, the horizontal speed and acceleration against ``v_max`` and
@@ -34,13 +34,13 @@ from typing import Any
 import numpy as np
 
 from planner.errors import ConfigError
-from planner.formation import (
+from planner.model.formation import (
     Team,
     enclosure_margin,
     jacobian_from_positions,
     strain_eigenvalues,
 )
-from planner.smoothing import MAX_SAMPLE_SPACING_S, desired_trajectory
+from planner.model.smoothing import MAX_SAMPLE_SPACING_S, desired_trajectory
 
 __all__ = ["Violation", "Extremum", "Report", "verify", "verify_desired", "MAX_SPACING_S"]
 
@@ -529,10 +529,11 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
     scene
         An :class:`environments.scene.Scene` (``world``, ``bounds``) or ``None`` (free space).
     desired
-        A :class:`planner.smoothing.DesiredTrajectory`. Samples more than 0.02 s apart are
+        A :class:`planner.model.smoothing.DesiredTrajectory`. Samples more than 0.02 s apart are
         resampled from its plan and route.
     tracked
-        A :class:`planner.tracking.TrackedTrajectory` or ``None``. Its samples must be at most
+        A :class:`planner.simulate.tracking.TrackedTrajectory` or ``None``. Its samples must be at
+        most
         0.02 s apart. Tracking error is measured against its ``reference_positions`` (the
         plan around the dog as flown) when present, else against the desired positions.
     bounds

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from planner.errors import InputError
-from planner.formation import (
+from planner.model.formation import (
     AgentMotion,
     Team,
     enclosure_margin,
@@ -188,7 +188,7 @@ def formation_table(team: Team, formation: Any, positions: np.ndarray,
     Parameters
     ----------
     formation
-        A :class:`planner.formation.FormationSample`: ``t`` shape ``(T,)``, ``values`` shape
+        A :class:`planner.model.formation.FormationSample`: ``t`` shape ``(T,)``, ``values`` shape
         ``(T, 5)``.
     positions
         Drone positions at the same times, shape ``(T, N, 3)``, m (for the enclosure margin).

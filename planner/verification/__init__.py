@@ -1,0 +1,1 @@
+"""Dense verification of the desired and tracked motion against every safety check."""
