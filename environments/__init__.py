@@ -2,8 +2,10 @@
 
 Modules (imported on use, so ``import environments`` stays light)::
 
-    from environments.scene import load            # any input kind -> Scenario
+    from planner.pipeline import load              # registered name or file -> Scenario
+    from environments.scene import load as load_file  # scene YAML, ROS map YAML, mesh
     from environments.registry import make, names  # named, versioned scenarios
+    from environments.scenario import Scenario     # what all of them return
     from environments.checker import check_scene
 
     scenario = load("narrow-gap-v0")               # or a scene YAML, a ROS map YAML, a mesh

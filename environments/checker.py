@@ -42,12 +42,12 @@ def check_scene(scenario: Any) -> list[str]:
     Parameters
     ----------
     scenario
-        An :class:`environments.registry.Scenario`, or what :func:`environments.scene.load`
+        An :class:`environments.scenario.Scenario`, or what :func:`planner.pipeline.load`
         takes (a registered name or a file); a load failure is then reported as a problem.
     """
     if isinstance(scenario, (str, os.PathLike)):
-        from environments.scene import load
         from planner.errors import InputError, PlannerError
+        from planner.pipeline import load
 
         try:
             scenario = load(scenario)

@@ -1,6 +1,6 @@
 """Parametric scenes: passages the team must deform or rotate to get through.
 
-Every generator returns a :class:`environments.registry.Scenario` (scene, dog route, team,
+Every generator returns a :class:`environments.scenario.Scenario` (scene, dog route, team,
 metadata with the parameters and the derived geometry). The flight volume (``bounds``) leaves
 room so the team starts and ends in its reference shape (half-width about 1.08 m plus
 ``r_drone + clearance``) and agent 1, which leads the dog by ``l1_0``, stays inside.
@@ -16,8 +16,8 @@ import numpy as np
 
 from environments.collision import extrude_polygon
 from environments.obstacles import Box, Cylinder, Prism
-from environments.registry import Scenario
 from environments.routes import StraightRoute, WaypointRoute
+from environments.scenario import Scenario
 from environments.scene import Bounds, Scene
 from planner.errors import ConfigError
 from planner.model.formation import Team
@@ -400,3 +400,102 @@ def doorway(route_length: float = 12.0, speed: float = 0.3, offset: float = 0.0,
     return Scenario(name=name, scene=scene, route=route, team=team,
                     description=f"Wall mesh with a {door_width:.2f} m door; the dog walks "
                                 "through", metadata=meta)
+
+
+def paper_hardware(team: Team | dict | None = None) -> Scenario:
+    """Paper Table I: the rigid team follows the dog for 35 s in free space.
+
+    Parameters
+    ----------
+    team
+        A :class:`Team`, or a mapping of overrides on the DESIGN.md defaults.
+    """
+    from planner.model.schedule import paper_hardware_schedule
+
+    team = _team(team)
+    # Table I: rigid formation for 35 s; the dog walks the lab's 1 m box in the hardware run.
+    route = StraightRoute(start=(-0.5, 0.0), heading=0.0, speed=1.0 / 35.0, length=1.0)
+    return Scenario(name="paper-hardware-v0", scene=None, route=route, team=team,
+                    baseline=paper_hardware_schedule(team),
+                    description="Paper Table I: rigid team (l = 1.25 m) follows the dog 35 s",
+                    metadata={"paper": "Table I"})
+
+
+#: The virtual narrow passage of paper-mixed-v0: walls across y outside ``|y| < GAP / 2``
+#: over ``x in PASSAGE_X``, m. The dog (0.3 m/s from x = 0) holds the phase-2 shape (l2 = 0.5,
+#: l3 = 0.7) for t in [15, 25] s, when agents 2 and 3 are between x = 4.15 and 7.25 m; the walls
+#: start 0.55 m after the first and end 0.65 m before the last, so the schedule's desired motion
+#: keeps more than r_drone + clearance from them (checked in tests/test_registry.py).
+PAPER_MIXED_GAP = 2.2
+PAPER_MIXED_PASSAGE_X = (4.8, 6.6)
+
+
+def paper_mixed(team: Team | dict | None = None) -> Scenario:
+    """Paper Table II: contract, hold through a virtual 2.2 m passage, expand.
+
+    Parameters
+    ----------
+    team
+        A :class:`Team`, or a mapping of overrides on the DESIGN.md defaults.
+    """
+    from planner.model.schedule import paper_mixed_schedule
+
+    team = _team(team)
+    route = StraightRoute(start=(0.0, 0.0), heading=0.0, speed=0.3, length=0.3 * 35.0)
+    x0, x1 = PAPER_MIXED_PASSAGE_X
+    half, span, height = 0.5 * PAPER_MIXED_GAP, 4.0, 3.0
+    # Walls reach 1 m past the flight volume so nothing slips round their ends.
+    walls = tuple(Box(center=(0.5 * (x0 + x1), side * 0.5 * (half + span + 1.0), 0.5 * height),
+                      size=(x1 - x0, span + 1.0 - half, height)) for side in (1.0, -1.0))
+    lead = team.l1_0 + team.min_obstacle_distance + 1.0
+    scene = Scene(name="paper-mixed-v0", source="paper-mixed-v0", obstacles=walls,
+                  bounds=Bounds((-lead, -span, 0.0), (route.length + lead, span, height)))
+    return Scenario(name="paper-mixed-v0", scene=scene, route=route, team=team,
+                    baseline=paper_mixed_schedule(team),
+                    description="Paper Table II: contract 5-15 s to (0.5, 0.7), hold through a "
+                                "virtual 2.2 m passage, expand",
+                    metadata={"paper": "Table II", "gap_width": PAPER_MIXED_GAP,
+                              "passage_x": PAPER_MIXED_PASSAGE_X, "gap_centre_y": 0.0})
+
+
+def _bundled(file: str, name: str, description: str, team: Team | dict | None,
+             start: Any, goal: Any, speed: float | None) -> Scenario:
+    """A scenario stored as a bundled scene file (``environments/scenes``), loaded once."""
+    import dataclasses
+
+    from environments.scene import load
+
+    # A mapping is merged onto the file's own team, as for any scene file.
+    overrides = team.to_dict() if isinstance(team, Team) else team
+    sc = load(SCENES_DIR / file, start=start, goal=goal, speed=speed, team=overrides)
+    return dataclasses.replace(sc, name=name, description=description,
+                               metadata={**sc.metadata, "scene_file": file})
+
+
+def depot(team: Team | dict | None = None, start: Any = None, goal: Any = None,
+          speed: float | None = None) -> Scenario:
+    """The Nav2 depot SLAM map (``environments/scenes/depot.yaml``), route between pillar rows.
+
+    Parameters
+    ----------
+    team
+        A :class:`Team`, or a mapping of overrides on the scene file's team.
+    start, goal
+        ``(x, y)``, m: replan the dog's route between them.
+    speed
+        Dog speed, m/s.
+    """
+    return _bundled("depot.yaml", "depot-v0",
+                    "Real SLAM map (Nav2 depot), route planned between the pillar rows",
+                    team, start, goal, speed)
+
+
+def tb3_sandbox(team: Team | dict | None = None, start: Any = None, goal: Any = None,
+                speed: float | None = None) -> Scenario:
+    """The Nav2 TurtleBot3 sandbox map (``environments/scenes/tb3_sandbox.yaml``).
+
+    Parameters are as for :func:`depot`.
+    """
+    return _bundled("tb3_sandbox.yaml", "tb3-sandbox-v0",
+                    "Real SLAM map (Nav2 TurtleBot3 sandbox), low walls; the dog threads the "
+                    "pillars", team, start, goal, speed)

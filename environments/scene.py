@@ -473,7 +473,7 @@ def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
     SceneError
         For every malformed input, naming ``source`` and the field.
     """
-    from environments.registry import Scenario
+    from environments.scenario import Scenario
     from planner.errors import ConfigError
     from planner.model.formation import Team
 
@@ -552,8 +552,8 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     Parameters
     ----------
     source
-        A registered scenario name (``narrow-gap-v0``), a scene YAML, a bare ROS map YAML, or a
-        bare mesh file (STL, OBJ, PLY, GLB, ...).
+        A scene YAML, a bare ROS map YAML, or a bare mesh file (STL, OBJ, PLY, GLB, ...). A
+        registered scenario name is resolved by :func:`planner.pipeline.load`, not here.
     start, goal
         ``(x, y)``, m: plan the dog's route between them (required with a bare map or mesh,
         unless ``waypoints`` are given; override the scene file's route).
@@ -576,9 +576,6 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     """
     from pathlib import Path
 
-    from environments.registry import builtin_registry
-    from planner.model.formation import Team
-
     overrides: dict[str, Any] = {}
     if waypoints is not None:
         overrides["waypoints"] = [list(map(float, p)) for p in np.asarray(waypoints, float)]
@@ -588,18 +585,9 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     if speed is not None:
         overrides["speed"] = speed
     text = str(source)
-    reg = builtin_registry()
-    if text in reg:
-        if overrides:
-            raise SceneError("start, goal, waypoints and speed apply to scene files, maps and "
-                             "meshes, not to a registered scenario (use its parameters)",
-                             field="scenario")
-        # Registered scenarios are built on the default team (their factories take a team).
-        return reg.make(text, team=_team_override(team, Team())) if team else reg.make(text)
     path = Path(text)
     if not path.exists():
-        hint = _did_you_mean(text, reg.names()) if "/" not in text and "." not in text else ""
-        raise SceneError(f"no such file or registered scenario{hint}", file=text)
+        raise SceneError("no such file", file=text)
     if path.is_dir():
         raise SceneError("is a folder, expected a scene file, map YAML or mesh", file=text)
     suffix = path.suffix.lower()
@@ -633,7 +621,7 @@ def _team_override(team: Any, base: Any) -> Any:
 def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
           team: dict | None) -> Any:
     """A scenario from a bare map or mesh: bounds from its extent, route from the overrides."""
-    from environments.registry import Scenario
+    from environments.scenario import Scenario
     from planner.model.formation import Team
 
     if not overrides or ("waypoints" not in overrides and "start" not in overrides):

@@ -186,12 +186,18 @@ def load(source: Any = None, *, start: Sequence[float] | None = None,
          team: Team | Mapping[str, Any] | str | os.PathLike | None = None) -> Any:
     """Build the planning task from a registered name, a scene YAML, a ROS map or a mesh.
 
+    This is the one place that tells a registered name from a file. The team rule is the same
+    for both: a :class:`Team` replaces the scenario's team; a mapping (or a ``--team`` YAML
+    file) overrides fields of the scenario's *own* team (the scene file's ``team:``, or the
+    defaults for a generated scenario). A registered scenario is built once, with the override
+    handed to its factory, because factories derive their baseline schedule from the team.
+
     Parameters
     ----------
     source
         A registered scenario name (``paper-mixed-v0``), a path to a scene YAML, a bare ROS
         ``map_server`` YAML or a bare mesh file, or an
-        :class:`environments.registry.Scenario` (returned with the team override applied).
+        :class:`environments.scenario.Scenario` (returned with the team override applied).
         ``None``: :data:`DEFAULT_SCENARIO`.
     start, goal
         ``(x, y)`` in m for a bare map or mesh; the dog's route is planned between them.
@@ -204,52 +210,60 @@ def load(source: Any = None, *, start: Sequence[float] | None = None,
 
     Returns
     -------
-    An :class:`environments.registry.Scenario`.
+    An :class:`environments.scenario.Scenario`.
 
     Raises
     ------
     SceneError, ConfigError
         One line naming the file, the field and the problem.
     """
-    from environments.registry import Scenario, builtin_registry
+    import difflib
+
+    from environments.registry import builtin_registry
+    from environments.scenario import Scenario
 
     if source is None:
         source = DEFAULT_SCENARIO
     if isinstance(source, Scenario):
         override = resolve_team(team, base=source.team)
         return source if override is None else dataclasses.replace(source, team=override)
-
-    scene_mod = _optional("environments.scene")
-    registry = builtin_registry()
     name = os.fspath(source) if isinstance(source, os.PathLike) else source
     if not isinstance(name, str):
         raise SceneError(f"expected a scenario name or a file path, got {type(source).__name__}",
                          field="scene")
-    route_given = start is not None or goal is not None or waypoints is not None
+    override: Any = team
+    if isinstance(team, (str, os.PathLike)):
+        # Check the file against the defaults here, so its errors name it; then hand over the
+        # mapping, which the scenario merges onto its own team.
+        override = _read_team_file(Path(team))
+        Team.from_mapping(override, file=os.fspath(team), field="team")
+    registry = builtin_registry()
     if name in registry:
-        if route_given:
-            raise InputError(f"'{name}' is a registered scenario with its own route; "
-                             "--start/--goal/--waypoints apply to bare maps and meshes",
-                             field="--start/--goal/--waypoints")
-        if speed is not None:
-            raise InputError(f"'{name}' is a registered scenario with its own route; --speed "
-                             "applies to scene files and bare maps", field="--speed")
-        # Scenario factories build their baseline schedule from the team, so the override goes
-        # into the factory rather than being swapped in afterwards.
-        override = resolve_team(team, base=registry.make(name).team)
+        _refuse_route_options(name, start, goal, waypoints, speed)
         return registry.make(name) if override is None else registry.make(name, team=override)
+    scene_mod = _optional("environments.scene")
+    if not Path(name).exists():
+        close = difflib.get_close_matches(name, registry.names(), n=1)
+        named = "/" not in name and "." not in name
+        hint = f"; did you mean '{close[0]}'?" if close and named else ""
+        raise SceneError(f"no such file or registered scenario{hint}", file=name)
     if scene_mod is None:
         raise SceneError(f"no registered scenario named '{name}' (registered: "
                          f"{', '.join(registry.names())}); loading scene files needs "
                          "environments.scene, which this build does not have", file=name)
-    override: Any = team
-    if isinstance(team, (str, os.PathLike)):
-        # Check the file against the defaults here, so its errors name it; then hand over the
-        # mapping, which the scene merges onto its own team.
-        override = _read_team_file(Path(team))
-        Team.from_mapping(override, file=os.fspath(team), field="team")
     return scene_mod.load(name, start=start, goal=goal, waypoints=waypoints, speed=speed,
                           team=override)
+
+
+def _refuse_route_options(name: str, start: Any, goal: Any, waypoints: Any, speed: Any) -> None:
+    """A registered scenario has its own route: route options are an input error."""
+    if start is not None or goal is not None or waypoints is not None:
+        raise InputError(f"'{name}' is a registered scenario with its own route; "
+                         "--start/--goal/--waypoints apply to bare maps and meshes",
+                         field="--start/--goal/--waypoints")
+    if speed is not None:
+        raise InputError(f"'{name}' is a registered scenario with its own route; --speed "
+                         "applies to scene files and bare maps", field="--speed")
 
 
 # ----------------------------------------------------------------------------------------------

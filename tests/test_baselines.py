@@ -9,8 +9,8 @@ import pytest
 from shapely.geometry import box
 from shapely.ops import unary_union
 
-from environments.registry import Scenario
 from environments.routes import StraightRoute
+from environments.scenario import Scenario
 from planner.errors import ConfigError, InfeasibleError
 from planner.model.formation import Team, global_positions, team_motion
 from planner.optimise.baselines import (

@@ -7,6 +7,8 @@ import pytest
 
 from environments.checker import check_scene
 from environments.generators import (
+    PAPER_MIXED_GAP,
+    PAPER_MIXED_PASSAGE_X,
     SCENES_DIR,
     corridor_turn,
     doorway,
@@ -15,15 +17,9 @@ from environments.generators import (
     pillar_forest,
     slalom,
 )
-from environments.registry import (
-    PAPER_MIXED_GAP,
-    PAPER_MIXED_PASSAGE_X,
-    Scenario,
-    builtin_registry,
-    make,
-    names,
-)
+from environments.registry import builtin_registry, make, names
 from environments.routes import StraightRoute
+from environments.scenario import Scenario
 from planner.errors import ConfigError, InputError
 from planner.model.formation import Team, team_motion
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from environments.registry import Scenario
 from environments.routes import StraightRoute
+from environments.scenario import Scenario
 from planner.errors import ConfigError
 from planner.model.formation import Team, global_positions
 from planner.optimise.limits import narrowest_passable_width

@@ -15,7 +15,6 @@ from environments.obstacles import Box, Cylinder, Mesh, OccupancyGrid, Prism
 from environments.routes import CsvRoute, PlannedRoute, WaypointRoute
 from environments.scene import load, scene_from_dict
 from planner.errors import ConfigError, InfeasibleError, InputError, SceneError
-from planner.model.formation import Team
 
 
 def write(tmp_path, name, text):
@@ -104,14 +103,10 @@ def test_bare_map_needs_a_route_and_reports_a_gap_too_narrow(tmp_path):
     np.testing.assert_allclose(sc.scene.bounds.upper[:2], [4.0, 2.0])
 
 
-def test_registered_name_and_team_override():
-    sc = load("narrow-gap-v0", team={"l0": 1.2})
-    assert sc.name == "narrow-gap-v0" and sc.team.l0 == 1.2
-    assert load("narrow-gap-v0", team=Team(r_drone=0.2)).team.r_drone == 0.2
-    with pytest.raises(SceneError, match="not to a registered scenario"):
-        load("narrow-gap-v0", start=(0, 0), goal=(1, 1))
-    with pytest.raises(SceneError, match="did you mean 'narrow-gap-v0'"):
-        load("narow-gap-v0")
+def test_scene_load_does_not_resolve_registered_names():
+    # Registered names are planner.pipeline.load's job (tests/test_pipeline.py).
+    with pytest.raises(SceneError, match="narrow-gap-v0: no such file"):
+        load("narrow-gap-v0")
 
 
 def test_trajectory_and_start_goal_routes(tmp_path):
@@ -238,7 +233,7 @@ def test_bad_scene_files(tmp_path, text, match):
 
 
 def test_missing_unreadable_and_wrong_kind_of_file(tmp_path):
-    with pytest.raises(SceneError, match="no such file or registered scenario"):
+    with pytest.raises(SceneError, match="nothing.yaml: no such file"):
         load(tmp_path / "nothing.yaml")
     with pytest.raises(SceneError, match="is a folder"):
         load(tmp_path)
