@@ -14,6 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from planner.errors import ConfigError, SceneError
+from planner.model.quintic import smoothstep_derivatives, smoothstep_integral
 
 __all__ = ["DogState", "DogTrajectory", "StraightRoute", "WaypointRoute", "CsvRoute",
            "PlannedRoute", "plan_route", "team_min_width", "team_turn_radius",
@@ -93,12 +94,10 @@ def _walk_progress(t: np.ndarray, speed: float, length: float, t_start: float,
         return s, ds, dds
     x = np.clip(u / ramp, 0.0, 1.0)
     y = np.clip((tau_total - u) / ramp, 0.0, 1.0)
-    half = speed * ramp * (x**6 - 3.0 * x**5 + 2.5 * x**4)        # integral of beta
-    half_end = speed * ramp * (y**6 - 3.0 * y**5 + 2.5 * y**4)
-    beta_x = 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
-    beta_y = 6.0 * y**5 - 15.0 * y**4 + 10.0 * y**3
-    dbeta_x = 30.0 * x**4 - 60.0 * x**3 + 30.0 * x**2
-    dbeta_y = 30.0 * y**4 - 60.0 * y**3 + 30.0 * y**2
+    half = speed * ramp * smoothstep_integral(x)
+    half_end = speed * ramp * smoothstep_integral(y)
+    beta_x, dbeta_x, _ = smoothstep_derivatives(x)
+    beta_y, dbeta_y, _ = smoothstep_derivatives(y)
     start = u < ramp
     end = u > tau_total - ramp
     s = np.where(start, half, np.where(end, length - half_end, 0.5 * speed * ramp

@@ -23,7 +23,7 @@ from planner.io.export.local import (
     local_setpoints,
 )
 from planner.model.formation import Team, local_kinematics_elements
-from planner.model.schedule import quintic_blend
+from planner.model.quintic import smoothstep
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +102,7 @@ def test_small_lab_lists_what_leaves_it(desired: SimpleNamespace, tmp_path) -> N
     assert len(q2) == 2 and all(iv.walls == ("y_max",) for iv in q2)
     l_edge = 1.0 / math.sin(2.0 * math.pi / 3.0)
     beta = (1.25 - l_edge) / (1.25 - 0.5)
-    tau = brentq(lambda u: quintic_blend(np.array(u))[0] - beta, 0.0, 1.0)
+    tau = brentq(lambda u: smoothstep(u) - beta, 0.0, 1.0)
     t_in, t_out = 5.0 + 10.0 * tau, 35.0 - 10.0 * tau  # contraction [5, 15], expansion [25, 35]
     assert q2[0].t_start == 0.0 and 0.0 <= t_in - q2[0].t_end <= 0.05 + 1e-9
     assert 0.0 <= q2[1].t_start - t_out <= 0.05 + 1e-9 and q2[1].t_end == 35.0

@@ -10,17 +10,18 @@ import pytest
 from environments.registry import make, names
 from planner.errors import ConfigError, InputError
 from planner.model.formation import Team, jacobian, strain_eigenvalues, team_motion
-from planner.model.schedule import Phase, PhaseSchedule, paper_mixed_schedule, quintic_blend
+from planner.model.quintic import smoothstep_derivatives
+from planner.model.schedule import Phase, PhaseSchedule, paper_mixed_schedule
 
 
 def test_beta_boundary_conditions():
-    b, db, ddb = quintic_blend(np.array([0.0, 1.0]))
+    b, db, ddb = smoothstep_derivatives(np.array([0.0, 1.0]))
     np.testing.assert_allclose(b, [0.0, 1.0], atol=0)
     np.testing.assert_allclose(db, [0.0, 0.0], atol=0)
     np.testing.assert_allclose(ddb, [0.0, 0.0], atol=0)
     # Interior: strictly increasing, symmetric about 1/2.
     tau = np.linspace(0.001, 0.999, 999)
-    b, db, _ = quintic_blend(tau)
+    b, db, _ = smoothstep_derivatives(tau)
     assert np.all(np.diff(b) > 0) and np.all(db > 0)
     np.testing.assert_allclose(b + b[::-1], 1.0, atol=1e-12)
 
@@ -28,9 +29,9 @@ def test_beta_boundary_conditions():
 def test_beta_derivatives_match_finite_differences():
     tau = np.linspace(0.01, 0.99, 99)
     h = 1e-6
-    b_p, db_p, _ = quintic_blend(tau + h)
-    b_m, db_m, _ = quintic_blend(tau - h)
-    _, db, ddb = quintic_blend(tau)
+    b_p, db_p, _ = smoothstep_derivatives(tau + h)
+    b_m, db_m, _ = smoothstep_derivatives(tau - h)
+    _, db, ddb = smoothstep_derivatives(tau)
     np.testing.assert_allclose((b_p - b_m) / (2 * h), db, atol=1e-6)
     np.testing.assert_allclose((db_p - db_m) / (2 * h), ddb, atol=1e-5)
 

@@ -12,12 +12,12 @@ from scipy.interpolate import BPoly, CubicSpline
 from environments.routes import DogState, StraightRoute
 from planner.errors import ConfigError
 from planner.model.formation import Team, team_motion
+from planner.model.quintic import quintic_hermite_coefficients
 from planner.model.schedule import paper_mixed_schedule
 from planner.model.smoothing import (
     DesiredTrajectory,
     SmoothedPlan,
     desired_trajectory,
-    quintic_hermite_coefficients,
 )
 from planner.results import FormationPlan
 

@@ -46,6 +46,7 @@ from planner.model.formation import (
     jacobian,
     polar_decomposition,
 )
+from planner.model.smoothing import MAX_SAMPLE_SPACING_S
 
 __all__ = [
     "TRAJECTORY_COLUMNS",
@@ -74,8 +75,6 @@ FORMATION_COLUMNS: tuple[str, ...] = ("t", "l2", "l3", "theta2", "theta3", "z_d"
 REPORT_FIELDS: tuple[str, ...] = ("status", "planner", "team", "min_clearance_m",
                                   "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
                                   "max_tracking_error_m", "solve_time_s", "violations", "reason")
-#: The contract's largest spacing between consecutive samples in the CSV files, s.
-MAX_SAMPLE_SPACING_S = 0.05
 
 # Marker left in every output folder; a folder holding it may be replaced by a new run.
 _MARKER = "report.json"

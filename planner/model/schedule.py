@@ -15,32 +15,14 @@ import numpy as np
 
 from planner.errors import ConfigError
 from planner.model.formation import DESIGN_VARIABLES, FormationSample, Team
+from planner.model.quintic import smoothstep_derivatives
 
 __all__ = [
-    "quintic_blend",
     "Phase",
     "PhaseSchedule",
     "paper_hardware_schedule",
     "paper_mixed_schedule",
 ]
-
-
-def quintic_blend(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The paper's ``beta`` and its first two derivatives with respect to ``tau``.
-
-    ``tau`` is clipped to ``[0, 1]``; outside it ``beta`` is 0 or 1 with zero derivatives.
-
-    Returns
-    -------
-    beta, dbeta/dtau, d2beta/dtau2, each the shape of ``tau``.
-    """
-    tau = np.asarray(tau, dtype=float)
-    inside = (tau > 0.0) & (tau < 1.0)
-    x = np.clip(tau, 0.0, 1.0)
-    beta = 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
-    dbeta = np.where(inside, 30.0 * x**4 - 60.0 * x**3 + 30.0 * x**2, 0.0)
-    ddbeta = np.where(inside, 120.0 * x**3 - 180.0 * x**2 + 60.0 * x, 0.0)
-    return beta, dbeta, ddbeta
 
 
 @dataclass(frozen=True)
@@ -144,7 +126,7 @@ class PhaseSchedule:
             for key, val in ph.targets.items():
                 end[DESIGN_VARIABLES.index(key)] = val
             T = ph.tf - ph.t0
-            beta, db, ddb = quintic_blend((t - ph.t0) / T)
+            beta, db, ddb = smoothstep_derivatives((t - ph.t0) / T)
             after = t >= ph.t0
             delta = end - start
             vals[after] = start + beta[after, None] * delta

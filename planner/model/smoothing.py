@@ -26,51 +26,27 @@ from planner.model.formation import (
     Team,
     team_motion,
 )
+from planner.model.quintic import quintic_hermite_coefficients
 
 __all__ = [
     "SmoothedPlan",
     "DesiredTrajectory",
     "desired_trajectory",
-    "quintic_hermite_coefficients",
     "sample_times",
     "MAX_SAMPLE_SPACING_S",
+    "VERIFY_SAMPLE_SPACING_S",
 ]
 
 _NVAR = len(DESIGN_VARIABLES)
-#: Largest sample spacing the verification accepts (DESIGN.md: swept checks between samples
-#: at most 0.02 s apart).
-MAX_SAMPLE_SPACING_S = 0.02
+#: The user contract: consecutive samples of any trajectory the tool writes are at most this
+#: far apart, s (DESIGN.md section 4).
+MAX_SAMPLE_SPACING_S = 0.05
+#: Verification samples the desired and the tracked motion at least this densely, s (DESIGN.md:
+#: swept checks between samples at most 0.02 s apart); also the default spacing of
+#: :func:`desired_trajectory`.
+VERIFY_SAMPLE_SPACING_S = 0.02
 
 RateMethod = Literal["spline", "pchip", "zero"]
-
-
-def quintic_hermite_coefficients(h: np.ndarray, p0: np.ndarray, v0: np.ndarray, a0: np.ndarray,
-                                 p1: np.ndarray, v1: np.ndarray, a1: np.ndarray) -> np.ndarray:
-    """Coefficients of the quintic that matches value, rate and acceleration at both ends.
-
-    The segment is parametrised by ``s = (t - t_start) / h`` in ``[0, 1]`` and
-    ``x(s) = sum_i c_i s^i``.
-
-    Parameters
-    ----------
-    h
-        Segment durations, s, shape ``(S,)``.
-    p0, v0, a0, p1, v1, a1
-        Value, rate and acceleration at the start and at the end, shape ``(S, n)`` each
-        (units of the variable, per s, per s^2).
-
-    Returns
-    -------
-    Shape ``(S, 6, n)``: ``c_0 .. c_5`` (units of the variable).
-    """
-    h = np.asarray(h, float)[:, None]
-    dv0, dv1 = h * v0, h * v1
-    da0, da1 = h * h * a0, h * h * a1
-    dp = p1 - p0
-    c3 = 10.0 * dp - 6.0 * dv0 - 4.0 * dv1 - 1.5 * da0 + 0.5 * da1
-    c4 = -15.0 * dp + 8.0 * dv0 + 7.0 * dv1 + 1.5 * da0 - da1
-    c5 = 6.0 * dp - 3.0 * dv0 - 3.0 * dv1 - 0.5 * da0 + 0.5 * da1
-    return np.stack([p0, dv0, 0.5 * da0, c3, c4, c5], axis=1)
 
 
 def _as_knot_array(name: str, value: Any, k: int) -> np.ndarray:
@@ -364,7 +340,7 @@ def sample_times(t_end: float, dt: float) -> np.ndarray:
     return np.linspace(0.0, t_end, n + 1)
 
 
-def desired_trajectory(team: Team, plan: Any, route: Any, dt: float = MAX_SAMPLE_SPACING_S,
+def desired_trajectory(team: Team, plan: Any, route: Any, dt: float = VERIFY_SAMPLE_SPACING_S,
                        t_end: float | None = None) -> DesiredTrajectory:
     """Sample a formation plan and the dog's route into every drone's desired motion.
 

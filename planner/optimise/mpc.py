@@ -30,6 +30,7 @@ import numpy as np
 from environments.routes import DogState
 from planner.errors import ConfigError
 from planner.model.formation import FormationSample
+from planner.model.quintic import smoothstep
 from planner.optimise.nlp import (
     ClearanceModel,
     NLPOptions,
@@ -531,8 +532,7 @@ class DeviatedRoute:
 
     def _offset(self, sigma: np.ndarray) -> np.ndarray:
         T = float(self.nominal.duration)
-        x = np.clip(np.minimum(sigma, T - sigma) / self.ramp_s, 0.0, 1.0)
-        ramp = 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
+        ramp = smoothstep(np.minimum(sigma, T - sigma) / self.ramp_s)
         return self.lateral_m * ramp * np.sin(2.0 * math.pi * sigma / self.period_s + self.phase)
 
     def _offset_xy(self, sigma: np.ndarray) -> np.ndarray:

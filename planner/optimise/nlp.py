@@ -71,6 +71,7 @@ import casadi as ca
 import numpy as np
 
 from planner.errors import ConfigError
+from planner.model import quintic
 from planner.model.formation import (
     Team,
     affine_jacobian,
@@ -192,22 +193,8 @@ def hermite_basis(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     B, dB, ddB
         Each shape ``(n, 6)``.
     """
-    tau = np.atleast_1d(np.asarray(tau, dtype=float))
-    coef = np.array([
-        [1.0, 0.0, 0.0, -10.0, 15.0, -6.0],
-        [0.0, 1.0, 0.0, -6.0, 8.0, -3.0],
-        [0.0, 0.0, 0.5, -1.5, 1.5, -0.5],
-        [0.0, 0.0, 0.0, 10.0, -15.0, 6.0],
-        [0.0, 0.0, 0.0, -4.0, 7.0, -3.0],
-        [0.0, 0.0, 0.0, 0.5, -1.0, 0.5],
-    ])
-    powers = np.arange(6)
-    T = tau[:, None] ** powers[None, :]
-    dT = np.where(powers[None, :] >= 1, powers[None, :] * tau[:, None] ** np.maximum(powers - 1, 0),
-                  0.0)
-    ddT = np.where(powers[None, :] >= 2,
-                   powers * (powers - 1) * tau[:, None] ** np.maximum(powers - 2, 0), 0.0)
-    return T @ coef.T, dT @ coef.T, ddT @ coef.T
+    return quintic.hermite_basis(tau, 0), quintic.hermite_basis(tau, 1), \
+        quintic.hermite_basis(tau, 2)
 
 
 def hermite_jerk_basis(tau: np.ndarray) -> np.ndarray:
@@ -216,13 +203,7 @@ def hermite_jerk_basis(tau: np.ndarray) -> np.ndarray:
     The jerk of a segment is this applied to ``(p0, h v0, h^2 a0, p1, h v1, h^2 a1)``,
     divided by ``h^3``.
     """
-    tau = np.atleast_1d(np.asarray(tau, dtype=float))
-    # d3/dtau3 of the basis rows (coefficients of tau^3, tau^4, tau^5 only contribute)
-    c3 = np.array([-10.0, -6.0, -1.5, 10.0, -4.0, 0.5])
-    c4 = np.array([15.0, 8.0, 1.5, -15.0, 7.0, -1.0])
-    c5 = np.array([-6.0, -3.0, -0.5, 6.0, -3.0, 0.5])
-    return (6.0 * c3[None, :] + 24.0 * c4[None, :] * tau[:, None]
-            + 60.0 * c5[None, :] * tau[:, None] ** 2)
+    return quintic.hermite_basis(tau, 3)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -690,8 +671,7 @@ def _blend_window(t: np.ndarray, t_a: float, t_b: float, ramp: float) -> np.ndar
     """0 outside ``[t_a - ramp, t_b + ramp]``, 1 on ``[t_a, t_b]``, quintic ramps between."""
     up = np.clip((t - (t_a - ramp)) / ramp, 0.0, 1.0)
     down = np.clip(((t_b + ramp) - t) / ramp, 0.0, 1.0)
-    x = np.minimum(up, down)
-    return 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
+    return quintic.smoothstep(np.minimum(up, down))
 
 
 def initial_guess(problem: PlanningProblem, passages: list[Any] | None = None,
@@ -770,8 +750,7 @@ def initial_guess(problem: PlanningProblem, passages: list[Any] | None = None,
                 np.sum(np.abs(values[:, :4] - base[:4]), axis=1)
             values[more] = cand[more]
     # start at the problem's initial shape, blending into the guess over the first seconds
-    w0 = np.clip(1.0 - (t - t[0]) / 2.0, 0.0, 1.0)
-    w0 = 6.0 * w0**5 - 15.0 * w0**4 + 10.0 * w0**3
+    w0 = quintic.smoothstep(1.0 - (t - t[0]) / 2.0)
     values = w0[:, None] * init[None, :] + (1.0 - w0[:, None]) * values
     h = t[1] - t[0]
     rates = np.gradient(values, h, axis=0)

@@ -41,6 +41,7 @@ import scipy.sparse as sp
 
 from planner.errors import ConfigError, SolverError
 from planner.model.formation import Team, team_motion
+from planner.model.quintic import smoothstep
 from planner.validation import number as _number
 
 __all__ = [
@@ -812,8 +813,7 @@ class DogDeviation:
 def _ramp(t: np.ndarray, ramp_s: float) -> np.ndarray:
     if ramp_s <= 0.0:
         return np.ones_like(t)
-    x = np.clip(t / ramp_s, 0.0, 1.0)
-    return 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
+    return smoothstep(t / ramp_s)
 
 
 def deviate_dog(planned_at: Any, t: np.ndarray, deviation: DogDeviation,

@@ -40,12 +40,10 @@ from planner.model.formation import (
     jacobian_from_positions,
     strain_eigenvalues,
 )
-from planner.model.smoothing import MAX_SAMPLE_SPACING_S, desired_trajectory
+from planner.model.smoothing import VERIFY_SAMPLE_SPACING_S, desired_trajectory
 
-__all__ = ["Violation", "Extremum", "Report", "verify", "verify_desired", "MAX_SPACING_S"]
+__all__ = ["Violation", "Extremum", "Report", "verify", "verify_desired"]
 
-#: Largest allowed spacing of the samples checked, s (the same as the smoother's default).
-MAX_SPACING_S = MAX_SAMPLE_SPACING_S
 #: Default slack on every limit, in the limit's units: absorbs round-off for shapes planned
 #: exactly at a limit (a plan at ``lambda2 = 0.35`` passes ``lambda2 >= 0.35``).
 DEFAULT_TOLERANCE = 1e-6
@@ -387,7 +385,7 @@ def _check_clearance(col: _Collector, team: Team, world: Any, traj: str, t: np.n
                      P: np.ndarray, tol: float) -> None:
     T, N, _ = P.shape
     limit = team.clearance
-    dt = float(np.median(np.diff(t))) if T > 1 else MAX_SPACING_S
+    dt = float(np.median(np.diff(t))) if T > 1 else VERIFY_SAMPLE_SPACING_S
     swept, near_end, obstacle = _clearance_profile(world, P, team.r_drone, limit - tol, dt)
     for i in range(N):
         k_end = np.arange(T - 1) + near_end[:, i]
@@ -496,15 +494,15 @@ def _check_limits(col: _Collector, team: Team, traj: str, t: np.ndarray, P: np.n
 # ----------------------------------------------------------------------------------------------
 def _dense_desired(team: Team, desired: Any) -> Any:
     t = np.asarray(desired.t, float)
-    if t.size >= 2 and float(np.max(np.diff(t))) <= MAX_SPACING_S + 1e-9:
+    if t.size >= 2 and float(np.max(np.diff(t))) <= VERIFY_SAMPLE_SPACING_S + 1e-9:
         return desired
     plan, route = getattr(desired, "plan", None), getattr(desired, "route", None)
     if plan is None or route is None:
         raise ConfigError(f"samples are up to {float(np.max(np.diff(t))):.3f} s apart; "
-                          f"verification needs at most {MAX_SPACING_S} s (or a desired "
+                          f"verification needs at most {VERIFY_SAMPLE_SPACING_S} s (or a desired "
                           "trajectory that knows its plan and route to resample)",
                           field="desired.t")
-    return desired_trajectory(team, plan, route, dt=MAX_SPACING_S, t_end=float(t[-1]))
+    return desired_trajectory(team, plan, route, dt=VERIFY_SAMPLE_SPACING_S, t_end=float(t[-1]))
 
 
 def _world(scene: Any) -> Any:
@@ -565,8 +563,8 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
               np.asarray(desired.dog.position), np.asarray(desired.dog.heading))]
     if tracked is not None:
         tt = np.asarray(tracked.t, float)
-        if tt.size < 2 or float(np.max(np.diff(tt))) > MAX_SPACING_S + 1e-9:
-            raise ConfigError(f"tracked samples must be at most {MAX_SPACING_S} s apart",
+        if tt.size < 2 or float(np.max(np.diff(tt))) > VERIFY_SAMPLE_SPACING_S + 1e-9:
+            raise ConfigError(f"tracked samples must be at most {VERIFY_SAMPLE_SPACING_S} s apart",
                               field="tracked.t")
         trajs.append(("tracked", tt, np.asarray(tracked.positions),
                       np.asarray(tracked.dog_position), np.asarray(tracked.dog_heading)))

@@ -18,6 +18,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from planner.errors import ConfigError, InputError
+from planner.model.quintic import hermite_coefficient_matrix
 
 __all__ = ["DesiredLike", "ExportTrajectory", "as_export_trajectory", "hermite_matrix",
            "hermite_resample", "limit_summary", "yaw_profile"]
@@ -184,7 +185,7 @@ def hermite_resample(t: np.ndarray, t_new: np.ndarray, x: np.ndarray, dx: np.nda
     h = (t[k + 1] - t[k])[:, None]
     u = ((t_new - t[k])[:, None]) / h
     rhs = np.stack([x[k], h * dx[k], h**2 * ddx[k], x[k + 1], h * dx[k + 1], h**2 * ddx[k + 1]])
-    c = np.einsum("ij,jmc->imc", np.linalg.inv(hermite_matrix(3)), rhs)  # (6, M, C)
+    c = np.einsum("ij,jmc->imc", hermite_coefficient_matrix(), rhs)  # (6, M, C)
     powers = u[None] ** np.arange(6)[:, None, None]  # (6, M, 1)
     j = np.arange(6)[:, None, None]
     value = np.sum(c * powers, axis=0)
