@@ -5,13 +5,12 @@ Run from the repository root::
     python -m benchmarks.bench_tracking --out bench-out [--repeats 3] [--quick]
 
 Writes ``OUT/bench_tracking.json``: per team size and controller the wall time of
-:func:`planner.simulate.tracking.track`, of :func:`planner.verification.checks.verify` (desired and
-tracked,
-with the narrow-gap scene's obstacles) and of ``verify_desired`` (what the optimiser's
-verify-and-tighten loop pays), the per-call controller times (median, p99; for the OSQP
-tracker these are whole MPC steps, and OSQP's own solve times are in ``controller_stats``),
-the tracking error and the verdict. Asserts
-nothing: timings depend on the machine (report its core count and load with the figures).
+:func:`planner.simulate.closed_loop.track`, of :func:`planner.verification.checks.verify`
+(desired and tracked, with the narrow-gap scene's obstacles) and of ``verify_desired`` (what
+the optimiser's verify-and-tighten loop pays), the per-call controller times (median, p99;
+for the OSQP tracker these are whole MPC steps, and OSQP's own solve times are in
+``controller_stats``), the tracking error and the verdict. Asserts nothing: timings depend on
+the machine (report its core count and load with the figures).
 """
 
 from __future__ import annotations
@@ -30,7 +29,7 @@ from environments.generators import narrow_gap
 from planner.model.formation import Team
 from planner.model.schedule import paper_mixed_schedule
 from planner.model.smoothing import desired_trajectory
-from planner.simulate.tracking import track
+from planner.simulate.closed_loop import track
 from planner.verification.checks import verify, verify_desired
 
 #: Barycentric weights (agents 1, 2, 3) of the seven interior agents of the 10-drone team.

@@ -523,7 +523,8 @@ def disturbances_for(name: Any) -> Any:
                           f"{', '.join(DISTURBANCES)}", field="--disturbances")
     if name == "none":
         return None
-    from planner.simulate.tracking import Disturbances, DogDeviation
+    from planner.simulate.disturbances import Disturbances
+    from planner.simulate.tracking import DogDeviation
 
     base = Disturbances.lab() if name.startswith("lab") else Disturbances()
     return dataclasses.replace(base, dog=DogDeviation()) if name.endswith("dog") else base
@@ -564,7 +565,7 @@ def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
     if controller not in TRACKERS:
         raise ConfigError(f"unknown tracker '{controller}', expected one of "
                           f"{', '.join(TRACKERS)}", field="--tracker")
-    from planner.simulate.tracking import track as _track
+    from planner.simulate.closed_loop import track as _track
 
     return _track(desired, team, controller=controller,
                   disturbances=disturbances_for(disturbances), dt=dt, seed=seed)

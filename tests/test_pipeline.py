@@ -219,13 +219,13 @@ def test_import_planner_is_light():
 
 
 def test_a_diverged_simulation_is_reported_as_failed(tmp_path, monkeypatch):
-    import planner.simulate.tracking
+    import planner.simulate.closed_loop
     from planner.errors import SolverError
 
     def diverge(*args, **kwargs):
         raise SolverError("non-finite state at t = 3.20 s")
 
-    monkeypatch.setattr(planner.simulate.tracking, "track", diverge)
+    monkeypatch.setattr(planner.simulate.closed_loop, "track", diverge)
     out = tmp_path / "plan"
     outcome = pipeline.run("paper-mixed-v0", out, planner="quintic", plots=False)
     assert (outcome.status, outcome.exit_code) == ("failed", 1)

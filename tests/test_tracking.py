@@ -19,19 +19,18 @@ from planner.model.formation import (
 )
 from planner.model.schedule import paper_mixed_schedule
 from planner.model.smoothing import desired_trajectory
-from planner.simulate.tracking import (
+from planner.simulate.closed_loop import track
+from planner.simulate.disturbances import Disturbances as Dist
+from planner.simulate.drones import (
     Controller,
-    DogDeviation,
     DoubleIntegrator,
     DroneModel,
     DroneState,
-    OSQPTracker,
-    PX4Cascade,
-    PX4Gains,
     ReferenceWindow,
-    track,
 )
-from planner.simulate.tracking import Disturbances as Dist
+from planner.simulate.osqp_tracker import OSQPTracker
+from planner.simulate.px4 import PX4Cascade, PX4Gains
+from planner.simulate.tracking import DogDeviation
 
 
 @dataclass(frozen=True)
@@ -436,7 +435,7 @@ class _NoWindModel:
 
 
 def test_check_plugins_accepts_good_ones():
-    from planner.simulate.tracking import check_plugins
+    from planner.simulate.closed_loop import check_plugins
 
     check_plugins(model=DoubleIntegrator(lag_s=0.05), controller="px4")
     check_plugins(model=_NoWindModel(), controller=OSQPTracker(), n_agents=4)
@@ -461,7 +460,7 @@ class _Bad:
     ({"controller": _Bad(np.zeros((3, 3)))}, "does not accelerate towards"),
 ])
 def test_check_plugins_names_what_is_wrong(kw, match):
-    from planner.simulate.tracking import check_plugins
+    from planner.simulate.closed_loop import check_plugins
 
     with pytest.raises(ConfigError, match=match):
         check_plugins(**kw)

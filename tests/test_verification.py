@@ -25,7 +25,7 @@ from planner.model.formation import (
 )
 from planner.model.schedule import paper_hardware_schedule
 from planner.model.smoothing import DesiredTrajectory, desired_trajectory
-from planner.simulate.tracking import track
+from planner.simulate.closed_loop import track
 from planner.verification.checks import Report, Violation, verify, verify_desired
 
 

@@ -530,9 +530,8 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
         A :class:`planner.model.smoothing.DesiredTrajectory`. Samples more than 0.02 s apart are
         resampled from its plan and route.
     tracked
-        A :class:`planner.simulate.tracking.TrackedTrajectory` or ``None``. Its samples must be at
-        most
-        0.02 s apart. Tracking error is measured against its ``reference_positions`` (the
+        A :class:`planner.simulate.closed_loop.TrackedTrajectory` or ``None``. Its samples must be
+        at most 0.02 s apart. Tracking error is measured against its ``reference_positions`` (the
         plan around the dog as flown) when present, else against the desired positions.
     bounds
         The flight volume: a ``Bounds`` (``lower``, ``upper``) or ``(lower (3,), upper (3,))``;
