@@ -76,6 +76,17 @@ def check_scene(scenario: Any) -> list[str]:
             problems.append(f"{name}: the dog's {label} is not finite along the route")
     if problems:
         return problems
+    problems += _motion_problems(name, route, team, t, dog)
+    scene = getattr(scenario, "scene", None)
+    if scene is None:
+        return problems
+    return (problems + _route_in_scene_problems(name, scene, team, t, dog)
+            + _formation_problems(name, scenario, scene, duration))
+
+
+def _motion_problems(name: str, route: Any, team: Any, t: np.ndarray, dog: Any) -> list[str]:
+    """Jumps of the dog's heading or position, and turns too fast for the team to follow."""
+    problems = []
     jump = np.abs(np.diff(dog.heading))
     step = np.linalg.norm(np.diff(dog.position, axis=0), axis=1)
     if np.any(jump > 0.5):
@@ -99,9 +110,13 @@ def check_scene(scenario: Any) -> list[str]:
     if np.any(step > 2.0 * ROUTE_STEP):
         problems.append(f"{name}: the dog's position jumps by {step.max():.2f} m between "
                         "samples")
-    scene = getattr(scenario, "scene", None)
-    if scene is None:
-        return problems
+    return problems
+
+
+def _route_in_scene_problems(name: str, scene: Any, team: Any, t: np.ndarray,
+                             dog: Any) -> list[str]:
+    """The dog's route hitting an obstacle (swept with FCL) or leaving the flight volume."""
+    problems = []
     pos3 = np.column_stack([dog.position, np.full(t.size, DOG_HEIGHT)])
     world = scene.world
     if not world.is_empty:
@@ -118,6 +133,14 @@ def check_scene(scenario: Any) -> list[str]:
             k = int(np.argmax(out))
             problems.append(f"{name}: the dog's route leaves the flight volume at "
                             f"({dog.position[k, 0]:.2f}, {dog.position[k, 1]:.2f})")
+    return problems
+
+
+def _formation_problems(name: str, scenario: Any, scene: Any, duration: float) -> list[str]:
+    """The reference formation at the start and the end too close to an obstacle or outside
+    the flight volume, unless the scenario's metadata acknowledges it."""
+    problems = []
+    team, world = scenario.team, scene.world
     acknowledged = {"start": bool(scenario.metadata.get("start_in_collision", False)),
                     "end": bool(scenario.metadata.get("end_in_collision", False))}
     motion = _reference_motion(scenario, np.array([0.0, duration]))

@@ -242,59 +242,117 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
     if n != team.n_agents:
         raise ConfigError(f"the desired trajectory has {n} drones, the team {team.n_agents}",
                           field="desired.motion")
-
-    # integration grid: subdivide each desired interval so outputs land on grid points
-    gaps = np.diff(t_out)
-    uniform = np.allclose(gaps, gaps[0], rtol=1e-9, atol=1e-12)
-    if uniform:
-        sub = max(1, int(math.ceil(gaps[0] / dt - 1e-9)))
-        h = float(gaps[0]) / sub
-        n_fine = (t_out.size - 1) * sub + 1
-        t_fine = t_out[0] + h * np.arange(n_fine)
-        out_idx = np.arange(t_out.size) * sub
-    else:
-        h = dt
-        n_fine = int(math.ceil((t_out[-1] - t_out[0]) / h - 1e-9)) + 1
-        t_fine = t_out[0] + h * np.arange(n_fine)
-        out_idx = None
-    horizon = float(getattr(ctrl, "horizon_s", 0.0) or 0.0)
-    n_pre = int(math.ceil(horizon / h - 1e-9)) + 1
-    t_ext = t_out[0] + h * np.arange(n_fine + n_pre)
+    grid = _Grid.for_outputs(t_out, dt, float(getattr(ctrl, "horizon_s", 0.0) or 0.0))
 
     # the dog as flown and the reference around it
     dog_at, formation_at = _resamplers(desired)
     if dist.dog is not None:
         dog_rng = (np.random.default_rng(dist.dog.seed) if dist.dog.seed is not None
                    else rng)
-        dog = deviate_dog(dog_at, t_ext, dist.dog, dog_rng)
+        dog = deviate_dog(dog_at, grid.t_ext, dist.dog, dog_rng)
     else:
-        dog = dog_at(t_ext)
-    ref = team_motion(team, formation_at(t_ext), dog)
-    ref_p, ref_v, ref_a = ref.positions, ref.velocities, ref.accelerations
-    wind = dist.wind(rng, t_fine, n)
-    noise_p = (rng.normal(0.0, dist.position_noise_m, size=(n_fine, n, 3))
+        dog = dog_at(grid.t_ext)
+    ref = team_motion(team, formation_at(grid.t_ext), dog)
+    wind = dist.wind(rng, grid.t_fine, n)
+    shape = (grid.t_fine.size, n, 3)
+    noise_p = (rng.normal(0.0, dist.position_noise_m, size=shape)
                if dist.position_noise_m > 0.0 else None)
-    noise_v = (rng.normal(0.0, dist.velocity_noise_mps, size=(n_fine, n, 3))
+    noise_v = (rng.normal(0.0, dist.velocity_noise_mps, size=shape)
                if dist.velocity_noise_mps > 0.0 else None)
 
     mdl = model if model is not None else DoubleIntegrator.for_team(team)
     takes_wind = _accepts_disturbance(mdl)
-    calm = not np.any(wind)
-    if not takes_wind and not calm:
+    if not takes_wind and np.any(wind):
         raise ConfigError(f"{type(mdl).__name__}.step(command, dt) takes no disturbance, but "
                           "the disturbances include wind", field="track.model")
+    P, V, A, step_times = _fly(mdl, ctrl, grid, ref, wind if takes_wind else None,
+                               noise_p, noise_v, dist.delay_steps)
+    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(V))):
+        raise SolverError("the simulated flight diverged (non-finite drone state)")
+    Po, Vo, Ao, Ro, dpos, dhead = (grid.at_outputs(y, t_out) for y in (
+        P, V, A, ref.positions, dog.position, dog.heading))
+    return TrackedTrajectory(t=t_out, positions=Po, velocities=Vo, accelerations=Ao,
+                             dog_position=dpos, dog_heading=dhead,
+                             controller=str(getattr(ctrl, "name", type(ctrl).__name__)),
+                             step_times_s=np.asarray(step_times), reference_positions=Ro,
+                             dt=grid.h, stats=_controller_stats(ctrl))
+
+
+@dataclass(frozen=True, eq=False)
+class _Grid:
+    """The integration grid of one flight.
+
+    Attributes
+    ----------
+    h
+        Integration step, s.
+    t_fine
+        Simulated times, s, shape ``(F,)``.
+    t_ext
+        ``t_fine`` continued by the controller's preview, s, shape ``(F + n_pre,)``.
+    n_pre
+        Samples of reference a controller call sees.
+    out_idx
+        Indices of the output times in ``t_fine`` (``None``: outputs are interpolated).
+    """
+
+    h: float
+    t_fine: np.ndarray
+    t_ext: np.ndarray
+    n_pre: int
+    out_idx: np.ndarray | None
+
+    @classmethod
+    def for_outputs(cls, t_out: np.ndarray, dt: float, horizon_s: float) -> _Grid:
+        """Subdivide each output interval so outputs land on grid points (when uniform)."""
+        gaps = np.diff(t_out)
+        if np.allclose(gaps, gaps[0], rtol=1e-9, atol=1e-12):
+            sub = max(1, int(math.ceil(gaps[0] / dt - 1e-9)))
+            h = float(gaps[0]) / sub
+            n_fine = (t_out.size - 1) * sub + 1
+            out_idx = np.arange(t_out.size) * sub
+        else:
+            h = dt
+            n_fine = int(math.ceil((t_out[-1] - t_out[0]) / h - 1e-9)) + 1
+            out_idx = None
+        n_pre = int(math.ceil(horizon_s / h - 1e-9)) + 1
+        return cls(h=h, t_fine=t_out[0] + h * np.arange(n_fine),
+                   t_ext=t_out[0] + h * np.arange(n_fine + n_pre), n_pre=n_pre, out_idx=out_idx)
+
+    def at_outputs(self, y: np.ndarray, t_out: np.ndarray) -> np.ndarray:
+        """Samples ``y`` (on ``t_fine`` or ``t_ext``, leading axis) at the output times."""
+        if self.out_idx is not None:
+            return y[self.out_idx]
+        flat = y.reshape(y.shape[0], -1)
+        return np.stack([np.interp(t_out, self.t_ext[:y.shape[0]], c) for c in flat.T],
+                        -1).reshape((t_out.size,) + y.shape[1:])
+
+
+def _fly(mdl: Any, ctrl: Any, grid: _Grid, ref: Any, wind: np.ndarray | None,
+         noise_p: np.ndarray | None, noise_v: np.ndarray | None,
+         delay_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[float]]:
+    """Step model and controller over the grid from the reference's first sample.
+
+    Returns
+    -------
+    P, V, A
+        True positions, velocities and accelerations, shape ``(F, N, 3)`` each.
+    step_times
+        Wall time of every controller call, s.
+    """
+    ref_p, ref_v, ref_a = ref.positions, ref.velocities, ref.accelerations
+    n_fine, n_pre, h = grid.t_fine.size, grid.n_pre, grid.h
     start = DroneState(ref_p[0].copy(), ref_v[0].copy(), ref_a[0].copy())
     mdl.reset(start)
     ctrl.reset()
     period = getattr(ctrl, "period_s", None)
     every = 1 if not period else max(1, int(round(float(period) / h)))
-
-    P = np.empty((n_fine, n, 3))
-    V = np.empty((n_fine, n, 3))
-    A = np.empty((n_fine, n, 3))
+    n = ref_p.shape[1]
+    P, V, A = (np.empty((n_fine, n, 3)) for _ in range(3))
     P[0], V[0], A[0] = start.positions, start.velocities, start.accelerations
     step_times: list[float] = []
-    queue: deque[np.ndarray] = deque([ref_a[0].copy()] * dist.delay_steps)
+    # commands act delay_steps steps late; the queue starts on the reference's feed-forward
+    queue: deque[np.ndarray] = deque([ref_a[0].copy()] * delay_steps)
     state = start
     cmd = ref_a[0].copy()
     for k in range(n_fine - 1):
@@ -305,33 +363,23 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
                     state.positions + (noise_p[k] if noise_p is not None else 0.0),
                     state.velocities + (noise_v[k] if noise_v is not None else 0.0),
                     state.accelerations)
-            window = ReferenceWindow(t_ext[k:k + n_pre], ref_p[k:k + n_pre],
+            window = ReferenceWindow(grid.t_ext[k:k + n_pre], ref_p[k:k + n_pre],
                                      ref_v[k:k + n_pre], ref_a[k:k + n_pre])
             c0 = time.perf_counter()
-            cmd = np.asarray(ctrl.command(float(t_fine[k]), meas, window), dtype=float)
+            cmd = np.asarray(ctrl.command(float(grid.t_fine[k]), meas, window), dtype=float)
             step_times.append(time.perf_counter() - c0)
-        if dist.delay_steps:
+        if delay_steps:
             queue.append(cmd)
             applied = queue.popleft()
         else:
             applied = cmd
-        state = mdl.step(applied, h, wind[k]) if takes_wind else mdl.step(applied, h)
+        state = mdl.step(applied, h, wind[k]) if wind is not None else mdl.step(applied, h)
         P[k + 1], V[k + 1], A[k + 1] = state.positions, state.velocities, state.accelerations
-    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(V))):
-        raise SolverError("the simulated flight diverged (non-finite drone state)")
+    return P, V, A, step_times
 
-    if out_idx is not None:
-        Po, Vo, Ao = P[out_idx], V[out_idx], A[out_idx]
-        Ro = ref_p[out_idx]
-        dpos, dhead = dog.position[out_idx], dog.heading[out_idx]
-    else:
-        def lin(y: np.ndarray) -> np.ndarray:
-            flat = y.reshape(y.shape[0], -1)
-            return np.stack([np.interp(t_out, t_ext[:y.shape[0]], c) for c in flat.T],
-                            -1).reshape((t_out.size,) + y.shape[1:])
-        Po, Vo, Ao = lin(P), lin(V), lin(A)
-        Ro = lin(ref_p)
-        dpos, dhead = lin(dog.position), lin(dog.heading)
+
+def _controller_stats(ctrl: Any) -> dict[str, Any]:
+    """The controller's own statistics plus summaries of its iterations and OSQP times."""
     stats = dict(getattr(ctrl, "stats", {}) or {})
     iters = getattr(ctrl, "iterations", None)
     if iters:
@@ -341,8 +389,4 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
     if osqp_times:
         stats["osqp_solve_time_median_s"] = float(np.median(osqp_times))
         stats["osqp_solve_time_p99_s"] = float(np.percentile(osqp_times, 99))
-    return TrackedTrajectory(t=t_out, positions=Po, velocities=Vo, accelerations=Ao,
-                             dog_position=dpos, dog_heading=dhead,
-                             controller=str(getattr(ctrl, "name", type(ctrl).__name__)),
-                             step_times_s=np.asarray(step_times), reference_positions=Ro,
-                             dt=h, stats=stats)
+    return stats

@@ -41,6 +41,7 @@ from planner.model.formation import (
     strain_eigenvalues,
 )
 from planner.model.smoothing import VERIFY_SAMPLE_SPACING_S, desired_trajectory
+from planner.validation import number as _number
 
 __all__ = ["Violation", "Extremum", "Report", "verify", "verify_desired"]
 
@@ -550,35 +551,14 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
     ConfigError
         Samples too far apart, bad bounds, mismatched shapes.
     """
-    tol = float(tolerance)
-    if not math.isfinite(tol) or tol < 0.0:
-        raise ConfigError(f"must be >= 0, got {tolerance!r}", field="verify.tolerance")
+    tol = _number("verify.tolerance", tolerance, nonnegative=True)
     desired = _dense_desired(team, desired)
     world = _world(scene)
     box = _bounds_arrays(bounds if bounds is not None else getattr(scene, "bounds", None))
     col = _Collector(team)
-    n = team.n_agents
-    trajs = [("desired", np.asarray(desired.t, float), np.asarray(desired.motion.positions),
-              np.asarray(desired.dog.position), np.asarray(desired.dog.heading))]
-    if tracked is not None:
-        tt = np.asarray(tracked.t, float)
-        if tt.size < 2 or float(np.max(np.diff(tt))) > VERIFY_SAMPLE_SPACING_S + 1e-9:
-            raise ConfigError(f"tracked samples must be at most {VERIFY_SAMPLE_SPACING_S} s apart",
-                              field="tracked.t")
-        trajs.append(("tracked", tt, np.asarray(tracked.positions),
-                      np.asarray(tracked.dog_position), np.asarray(tracked.dog_heading)))
+    trajs = _trajectories(team, desired, tracked)
     samples = {}
     for label, t, P, dog, heading in trajs:
-        if P.ndim != 3 or P.shape[1:] != (n, 3) or P.shape[0] != t.size:
-            raise ConfigError(f"expected positions of shape ({t.size}, {n}, 3), got {P.shape}",
-                              field=f"{label}.positions")
-        # NaN compares false with every limit: it would pass every check silently
-        for what, arr in (("positions", P), ("dog position", dog), ("dog heading", heading)):
-            if not np.all(np.isfinite(arr)):
-                rows = ~np.isfinite(np.asarray(arr).reshape(t.size, -1))
-                k = int(np.nonzero(rows.any(axis=1))[0][0])
-                raise ConfigError(f"non-finite {what} at t = {t[k]:.2f} s: nothing to verify",
-                                  field=f"{label}.{what.replace(' ', '_')}")
         if world is not None:
             _check_clearance(col, team, world, label, t, P, tol)
         _check_separation(col, team, label, t, P, tol)
@@ -592,26 +572,10 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
 
     warnings = _velocity_steps(team, col.names, trajs[0][1],
                                np.asarray(desired.motion.velocities))
-
     max_err = None
     if tracked is not None:
-        ref = getattr(tracked, "reference_positions", None)
-        tt, P = trajs[1][1], trajs[1][2]
-        if ref is None:
-            dp = np.asarray(desired.motion.positions)
-            flat = dp.reshape(dp.shape[0], -1)
-            ref = np.stack([np.interp(tt, desired.t, c) for c in flat.T], -1).reshape(P.shape)
-        err = np.linalg.norm(P - np.asarray(ref), axis=-1)             # (T, N)
-        k, i = np.unravel_index(int(np.argmax(err)), err.shape)
-        max_err = float(err[k, i])
-        col.extreme("tracking", max_err, float(tt[k]), (col.names[i],), P[k, i], "tracked",
-                    largest=True)
-        if tracking_tolerance_m is not None:
-            lim = float(tracking_tolerance_m)
-            for j in range(n):
-                col.add_runs("tracking", "tracked", tt, tt, err[:, j], err[:, j] > lim + tol,
-                             lim, (col.names[j],), tt, P[:, j], "tracking error", " m",
-                             largest=True)
+        max_err = _check_tracking(col, desired, tracked, trajs[1][1], trajs[1][2], tol,
+                                  tracking_tolerance_m)
 
     b = col.best
     violations = sorted(col.violations, key=lambda v: (v.t_start, v.kind, v.agents))
@@ -630,6 +594,64 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
                   min_geofence_margin_m=b.get("geofence"), max_speed_mps=b["speed"],
                   max_accel_mps2=b["acceleration"], where=dict(col.where),
                   violations=tuple(violations), checked=checked, warnings=tuple(warnings))
+
+
+def _trajectories(team: Team, desired: Any, tracked: Any) -> list[tuple[Any, ...]]:
+    """``(label, t (T,), positions (T, N, 3), dog (T, 2), heading (T,))`` of each motion.
+
+    Raises
+    ------
+    ConfigError
+        Tracked samples too far apart, a wrong shape, or a non-finite value (NaN compares
+        false with every limit: it would pass every check silently).
+    """
+    n = team.n_agents
+    trajs = [("desired", np.asarray(desired.t, float), np.asarray(desired.motion.positions),
+              np.asarray(desired.dog.position), np.asarray(desired.dog.heading))]
+    if tracked is not None:
+        tt = np.asarray(tracked.t, float)
+        if tt.size < 2 or float(np.max(np.diff(tt))) > VERIFY_SAMPLE_SPACING_S + 1e-9:
+            raise ConfigError(f"tracked samples must be at most {VERIFY_SAMPLE_SPACING_S} s apart",
+                              field="tracked.t")
+        trajs.append(("tracked", tt, np.asarray(tracked.positions),
+                      np.asarray(tracked.dog_position), np.asarray(tracked.dog_heading)))
+    for label, t, P, dog, heading in trajs:
+        if P.ndim != 3 or P.shape[1:] != (n, 3) or P.shape[0] != t.size:
+            raise ConfigError(f"expected positions of shape ({t.size}, {n}, 3), got {P.shape}",
+                              field=f"{label}.positions")
+        for what, arr in (("positions", P), ("dog position", dog), ("dog heading", heading)):
+            if not np.all(np.isfinite(arr)):
+                rows = ~np.isfinite(np.asarray(arr).reshape(t.size, -1))
+                k = int(np.nonzero(rows.any(axis=1))[0][0])
+                raise ConfigError(f"non-finite {what} at t = {t[k]:.2f} s: nothing to verify",
+                                  field=f"{label}.{what.replace(' ', '_')}")
+    return trajs
+
+
+def _check_tracking(col: _Collector, desired: Any, tracked: Any, tt: np.ndarray, P: np.ndarray,
+                    tol: float, tracking_tolerance_m: float | None) -> float:
+    """Record the tracking error (and its violations); the largest error, m.
+
+    The error is measured against the tracked run's ``reference_positions`` (the plan around
+    the dog as flown) when present, else against the desired positions.
+    """
+    ref = getattr(tracked, "reference_positions", None)
+    if ref is None:
+        dp = np.asarray(desired.motion.positions)
+        flat = dp.reshape(dp.shape[0], -1)
+        ref = np.stack([np.interp(tt, desired.t, c) for c in flat.T], -1).reshape(P.shape)
+    err = np.linalg.norm(P - np.asarray(ref), axis=-1)             # (T, N)
+    k, i = np.unravel_index(int(np.argmax(err)), err.shape)
+    max_err = float(err[k, i])
+    col.extreme("tracking", max_err, float(tt[k]), (col.names[i],), P[k, i], "tracked",
+                largest=True)
+    if tracking_tolerance_m is not None:
+        lim = float(tracking_tolerance_m)
+        for j in range(P.shape[1]):
+            col.add_runs("tracking", "tracked", tt, tt, err[:, j], err[:, j] > lim + tol,
+                         lim, (col.names[j],), tt, P[:, j], "tracking error", " m",
+                         largest=True)
+    return max_err
 
 
 def _velocity_steps(team: Team, names: tuple[str, ...], t: np.ndarray,
