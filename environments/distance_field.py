@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from planner.errors import SceneError
+from planner.validation import number
 
 __all__ = ["DistanceField2D", "signed_distance_2d", "FAR"]
 
@@ -128,13 +129,11 @@ class DistanceField2D:
                              f"{v.shape}", field="distance_field.values")
         if not np.all(np.isfinite(v)):
             raise SceneError("values must be finite", field="distance_field.values")
-        if not math.isfinite(float(self.z)):
-            raise SceneError(f"z must be finite, got {self.z!r}", field="distance_field.z")
+        number("distance_field.z", self.z, error=SceneError)
         h = max(float(xs[1] - xs[0]), float(ys[1] - ys[0]))
-        bound = h / math.sqrt(2.0) if self.error_bound is None else float(self.error_bound)
-        if not math.isfinite(bound) or bound < 0.0:
-            raise SceneError(f"error_bound must be finite and >= 0 m, got {bound!r}",
-                             field="distance_field.error_bound")
+        bound = h / math.sqrt(2.0) if self.error_bound is None else \
+            number("distance_field.error_bound", self.error_bound, nonnegative=True, unit="m",
+                   error=SceneError)
         xs.setflags(write=False)
         ys.setflags(write=False)
         v = v.copy()
@@ -167,10 +166,8 @@ class DistanceField2D:
             How far the footprint may lie outside the true cross-section, m (added to the
             error bound).
         """
-        res = float(resolution)
-        if not math.isfinite(res) or res <= 0.0:
-            raise SceneError(f"resolution must be > 0 m, got {resolution!r}",
-                             field="distance_field.resolution")
+        res = number("distance_field.resolution", resolution, positive=True, unit="m",
+                     error=SceneError)
         try:
             x0, y0, x1, y1 = (float(v) for v in region)
         except (TypeError, ValueError):

@@ -21,6 +21,7 @@ from environments.scenario import Scenario
 from environments.scene import Bounds, Scene
 from planner.errors import ConfigError
 from planner.model.formation import Team
+from planner.validation import number
 
 __all__ = ["narrow_gap", "slalom", "corridor_turn", "pillar_forest", "doorway", "doorway_mesh",
            "SCENES_DIR", "CEILING"]
@@ -33,20 +34,11 @@ CEILING = 3.0
 
 
 def _positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(float(value)):
-        raise ConfigError(f"expected a finite number, got {value!r}", field=name)
-    value = float(value)
-    if value < 0.0 or (value == 0.0 and not allow_zero):
-        raise ConfigError(f"must be {'>=' if allow_zero else '>'} 0, got {value!r}", field=name)
-    return value
+    return number(name, value, positive=not allow_zero, nonnegative=allow_zero)
 
 
 def _finite(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) \
-            or not math.isfinite(float(value)):
-        raise ConfigError(f"expected a finite number, got {value!r}", field=name)
-    return float(value)
+    return number(name, value)
 
 
 def _team(team: Team | dict | None) -> Team:

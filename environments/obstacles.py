@@ -15,6 +15,7 @@ import numpy as np
 
 from environments.collision import BoxSolid, CylinderSolid, MeshSolid, PrismSolid, Solid
 from planner.errors import SceneError
+from planner.validation import number
 
 __all__ = ["Box", "Cylinder", "Prism", "Mesh", "OccupancyGrid", "Obstacle", "CIRCLE_SEGMENTS"]
 
@@ -88,12 +89,8 @@ class Cylinder:
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", _vec("center", self.center, 3))
         for name in ("radius", "height"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise SceneError(f"expected a finite number in m, got {v!r}", field=name)
-            if v <= 0.0:
-                raise SceneError(f"must be > 0 m, got {v!r}", field=name)
-            object.__setattr__(self, name, float(v))
+            object.__setattr__(self, name, number(name, getattr(self, name), positive=True,
+                                                  unit="m", error=SceneError))
 
     @property
     def footprint_tolerance(self) -> float:

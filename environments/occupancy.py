@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from planner.errors import SceneError
+from planner.validation import number
 
 __all__ = ["MapInfo", "OccupancyMap", "read_map_yaml", "read_map", "merge_rectangles",
            "UNKNOWN", "FREE", "OCCUPIED", "SAVER_UNKNOWN"]
@@ -163,10 +164,7 @@ def _number(data: dict, key: str, file: str, default: Any = None) -> float:
         if default is None:
             raise SceneError("missing required field", file=file, field=key)
         return default
-    v = data[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
-        raise SceneError(f"expected a finite number, got {v!r}", file=file, field=key)
-    return float(v)
+    return number(key, data[key], file=file, error=SceneError)
 
 
 def read_map_yaml(path: str | Path, data: dict | None = None) -> MapInfo:

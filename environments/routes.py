@@ -15,6 +15,7 @@ import numpy as np
 
 from planner.errors import ConfigError, SceneError
 from planner.model.quintic import smoothstep_derivatives, smoothstep_integral
+from planner.validation import number
 
 __all__ = ["DogState", "DogTrajectory", "StraightRoute", "WaypointRoute", "CsvRoute",
            "PlannedRoute", "plan_route", "team_min_width", "team_turn_radius",
@@ -141,16 +142,11 @@ class StraightRoute:
     ramp_s: float = DEFAULT_RAMP_S
 
     def __post_init__(self) -> None:
-        for name in ("heading", "speed", "length", "t_start", "ramp_s"):
-            v = getattr(self, name)
-            if not math.isfinite(float(v)):
-                raise ConfigError(f"expected a finite number, got {v!r}", field=f"route.{name}")
-        if self.speed <= 0.0:
-            raise ConfigError(f"must be > 0 m/s, got {self.speed!r}", field="route.speed")
-        if self.length <= 0.0:
-            raise ConfigError(f"must be > 0 m, got {self.length!r}", field="route.length")
-        if self.ramp_s < 0.0:
-            raise ConfigError(f"must be >= 0 s, got {self.ramp_s!r}", field="route.ramp_s")
+        for name in ("heading", "t_start"):
+            number(f"route.{name}", getattr(self, name))
+        number("route.speed", self.speed, positive=True, unit="m/s")
+        number("route.length", self.length, positive=True, unit="m")
+        number("route.ramp_s", self.ramp_s, nonnegative=True, unit="s")
         object.__setattr__(self, "start", (float(self.start[0]), float(self.start[1])))
 
     @property
@@ -287,17 +283,10 @@ class WaypointRoute:
                               field="route.waypoints")
         if not np.all(np.isfinite(wp)):
             raise ConfigError("waypoints must be finite", field="route.waypoints")
-        for name in ("speed", "corner_radius", "t_start", "ramp_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not math.isfinite(float(v)):
-                raise ConfigError(f"expected a finite number, got {v!r}", field=f"route.{name}")
-        if self.speed <= 0.0:
-            raise ConfigError(f"must be > 0 m/s, got {self.speed!r}", field="route.speed")
-        if self.ramp_s < 0.0:
-            raise ConfigError(f"must be >= 0 s, got {self.ramp_s!r}", field="route.ramp_s")
-        if self.corner_radius < 0.0:
-            raise ConfigError(f"must be >= 0 m, got {self.corner_radius!r}",
-                              field="route.corner_radius")
+        number("route.t_start", self.t_start)
+        number("route.speed", self.speed, positive=True, unit="m/s")
+        number("route.ramp_s", self.ramp_s, nonnegative=True, unit="s")
+        number("route.corner_radius", self.corner_radius, nonnegative=True, unit="m")
         if self.corner_shape not in ("smooth", "arc"):
             raise ConfigError(f"expected 'smooth' or 'arc', got {self.corner_shape!r}",
                               field="route.corner_shape")

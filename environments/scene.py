@@ -20,6 +20,7 @@ import numpy as np
 from environments.collision import CollisionWorld
 from environments.obstacles import Box, Cylinder, Mesh, Obstacle, OccupancyGrid, Prism
 from planner.errors import SceneError
+from planner.validation import number
 
 __all__ = ["Bounds", "Scene", "Box", "Cylinder", "Prism", "Mesh", "OccupancyGrid"]
 
@@ -164,11 +165,7 @@ class Scene:
 
 
 def _finite_number(value: Any, *, file: str | None, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SceneError(f"expected a number, got {value!r}", file=file, field=field)
-    if not math.isfinite(float(value)):
-        raise SceneError(f"expected a finite number, got {value!r}", file=file, field=field)
-    return float(value)
+    return number(field, value, file=file, error=SceneError)
 
 
 # ----------------------------------------------------------------------------------------------

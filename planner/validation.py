@@ -1,4 +1,5 @@
-"""Checks of numeric configuration fields, shared by every frozen configuration dataclass."""
+"""Checks of numeric configuration fields, shared by every frozen configuration dataclass and
+by the scene parser: one place says what a valid number is and how a bad one is reported."""
 
 from __future__ import annotations
 
@@ -7,14 +8,15 @@ from typing import Any
 
 import numpy as np
 
-from planner.errors import ConfigError
+from planner.errors import ConfigError, InputError
 
 __all__ = ["number"]
 
 
 def number(field: str, value: Any, *, positive: bool = False, nonnegative: bool = False,
-           optional: bool = False) -> float | None:
-    """``value`` as a finite float, or a :class:`ConfigError` naming ``field``.
+           optional: bool = False, unit: str = "", file: str | None = None,
+           error: type[InputError] = ConfigError) -> float | None:
+    """``value`` as a finite float, or an error naming ``field`` (and ``file``).
 
     Parameters
     ----------
@@ -24,16 +26,24 @@ def number(field: str, value: Any, *, positive: bool = False, nonnegative: bool 
         Also require ``> 0`` or ``>= 0``.
     optional
         ``None`` passes through unchanged.
+    unit
+        Unit named in the bound's message (``must be > 0 m/s``), e.g. ``"m"``, ``"s"``.
+    file
+        The input file the value came from, named in the message.
+    error
+        The :class:`planner.errors.InputError` subclass raised (``SceneError`` for scene
+        files); default :class:`ConfigError`.
     """
     if value is None and optional:
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"expected a number, got {value!r}", field=field)
+        raise error(f"expected a number, got {value!r}", file=file, field=field)
     value = float(value)
     if not math.isfinite(value):
-        raise ConfigError(f"expected a finite number, got {value!r}", field=field)
+        raise error(f"expected a finite number, got {value!r}", file=file, field=field)
+    suffix = f" {unit}" if unit else ""
     if positive and value <= 0.0:
-        raise ConfigError(f"must be > 0, got {value!r}", field=field)
+        raise error(f"must be > 0{suffix}, got {value!r}", file=file, field=field)
     if nonnegative and value < 0.0:
-        raise ConfigError(f"must be >= 0, got {value!r}", field=field)
+        raise error(f"must be >= 0{suffix}, got {value!r}", file=file, field=field)
     return value

@@ -101,7 +101,7 @@ def test_bad_arguments_raise():
         f.casadi("cubic")
     with pytest.raises(SceneError, match=r"shape \(K, 2\)"):
         f(np.zeros((3, 3)))
-    with pytest.raises(SceneError, match="resolution must be > 0"):
+    with pytest.raises(SceneError, match=r"distance_field\.resolution: must be > 0 m"):
         DistanceField2D.from_footprint(shapely.Polygon(), 1.5, (0, 0, 1, 1), 0.0)
     with pytest.raises(SceneError, match="region must be finite"):
         DistanceField2D.from_footprint(shapely.Polygon(), 1.5, (0, 0, -1, 1), 0.1)

@@ -197,7 +197,7 @@ def test_bad_options(desired, tmp_path) -> None:
         fit_crazyswarm(desired, max_pieces=0)
     with pytest.raises(ConfigError, match=r"crazyswarm.max_pieces: expected an integer >= 1"):
         fit_crazyswarm(desired, max_pieces=True)
-    with pytest.raises(ConfigError, match=r"crazyswarm.tolerance_m: expected a finite number > 0"):
+    with pytest.raises(ConfigError, match=r"crazyswarm.tolerance_m: must be > 0, got -0.001"):
         fit_crazyswarm(desired, tolerance_m=-1e-3)
     with pytest.raises(ConfigError, match=r"crazyswarm.yaw_tolerance_rad: expected a finite"):
         fit_crazyswarm(desired, yaw_tolerance_rad=float("inf"))

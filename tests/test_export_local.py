@@ -171,7 +171,7 @@ def test_lab_volume_validation(desired: SimpleNamespace, tmp_path) -> None:
         LabVolume(margin=-0.1)
     with pytest.raises(ConfigError, match=r"lab.margin: a margin of 1.0 m leaves no room"):
         LabVolume(margin=1.0)
-    with pytest.raises(ConfigError, match=r"lab.floor: expected a finite number"):
+    with pytest.raises(ConfigError, match=r"lab.floor: expected a number, got 'ground'"):
         LabVolume(floor="ground")
     with pytest.raises(ConfigError, match=r"local.lab_volume: expected a LabVolume"):
         export_local(desired, tmp_path, lab_volume=(5, 5, 2))

@@ -288,7 +288,7 @@ def test_mcap_bag_and_older_release(desired: SimpleNamespace, tmp_path) -> None:
 # bad input
 # ----------------------------------------------------------------------------------------------
 def test_bad_options(desired: SimpleNamespace, tmp_path) -> None:
-    with pytest.raises(ConfigError, match=r"px4.rate_hz: expected a finite number > 0"):
+    with pytest.raises(ConfigError, match=r"px4.rate_hz: must be > 0, got 0.0"):
         px4_setpoints(desired, rate_hz=0.0)
     with pytest.raises(ConfigError, match=r"px4.timestamp_offset_us: expected an integer >= 0"):
         px4_setpoints(desired, timestamp_offset_us=-1)
@@ -372,5 +372,5 @@ def test_lead_in_and_hold(desired: SimpleNamespace, tmp_path) -> None:
     paths = export_px4(desired, tmp_path, rate_hz=20.0, lead_in_s=2.0, bag=False)
     doc = json.loads(paths[-1].read_text())
     assert doc["plan_start_timestamp_us"] == 2_000_000 and doc["lead_in_s"] == 2.0
-    with pytest.raises(ConfigError, match=r"px4.lead_in_s: expected a finite number of seconds"):
+    with pytest.raises(ConfigError, match=r"px4.lead_in_s: must be >= 0 s, got -1.0"):
         px4_setpoints(desired, lead_in_s=-1.0)

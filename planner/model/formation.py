@@ -138,13 +138,9 @@ class Team:
         positive = ("l0", "l1_0", "z_d", "lambda_min", "l_min", "d_sep", "r_drone", "v_max",
                     "a_max")
         for name in positive:
-            if getattr(self, name) <= 0.0:
-                raise ConfigError(f"must be > 0, got {getattr(self, name)!r}",
-                                  field=f"team.{name}")
+            number(f"team.{name}", getattr(self, name), positive=True)
         for name in ("clearance", "r_dog"):
-            if getattr(self, name) < 0.0:
-                raise ConfigError(f"must be >= 0, got {getattr(self, name)!r}",
-                                  field=f"team.{name}")
+            number(f"team.{name}", getattr(self, name), nonnegative=True)
         if not 0.0 < self.theta2_0 < self.theta3_0 < 2.0 * math.pi:
             raise ConfigError(
                 f"need 0 < theta2_0 < theta3_0 < 2 pi (paper, Assumption 1), got "

@@ -7,7 +7,6 @@ hold between phases. Rates and accelerations are analytic.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -16,6 +15,7 @@ import numpy as np
 from planner.errors import ConfigError
 from planner.model.formation import DESIGN_VARIABLES, FormationSample, Team
 from planner.model.quintic import smoothstep_derivatives
+from planner.validation import number
 
 __all__ = [
     "Phase",
@@ -47,20 +47,15 @@ class Phase:
 
     def __post_init__(self) -> None:
         for attr in ("t0", "tf"):
-            v = getattr(self, attr)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ConfigError(f"expected a finite time in s, got {v!r}",
-                                  field=f"phase.{attr}")
+            object.__setattr__(self, attr, number(f"phase.{attr}", getattr(self, attr)))
         if self.tf <= self.t0:
             raise ConfigError(f"need tf > t0, got t0={self.t0}, tf={self.tf}", field="phase.tf")
-        for key, value in self.targets.items():
+        for key in self.targets:
             if key not in DESIGN_VARIABLES:
                 raise ConfigError(f"unknown design variable '{key}', expected one of "
                                   f"{', '.join(DESIGN_VARIABLES)}", field=f"phase.targets.{key}")
-            if not math.isfinite(float(value)):
-                raise ConfigError(f"expected a finite value, got {value!r}",
-                                  field=f"phase.targets.{key}")
-        object.__setattr__(self, "targets", dict(self.targets))
+        object.__setattr__(self, "targets", {key: number(f"phase.targets.{key}", value)
+                                             for key, value in self.targets.items()})
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ from planner.model.formation import (
     team_motion,
 )
 from planner.model.quintic import quintic_hermite_coefficients
+from planner.validation import number
 
 __all__ = [
     "SmoothedPlan",
@@ -368,15 +369,11 @@ def desired_trajectory(team: Team, plan: Any, route: Any, dt: float = VERIFY_SAM
     ConfigError
         ``dt`` or ``t_end`` not a positive finite number.
     """
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0.0):
-        raise ConfigError(f"must be a positive number of seconds, got {dt!r}",
-                          field="desired_trajectory.dt")
+    dt = number("desired_trajectory.dt", dt, positive=True, unit="s")
     if t_end is None:
         t_end = max(float(route.duration), float(plan.tf))
-    if not (isinstance(t_end, (int, float)) and math.isfinite(t_end) and t_end > 0.0):
-        raise ConfigError(f"must be a positive number of seconds, got {t_end!r}",
-                          field="desired_trajectory.t_end")
-    t = sample_times(float(t_end), float(dt))
+    t_end = number("desired_trajectory.t_end", t_end, positive=True, unit="s")
+    t = sample_times(t_end, dt)
     dog = route.sample(t)
     formation = plan.sample(t)
     motion = team_motion(team, formation, dog)

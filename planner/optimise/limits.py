@@ -39,6 +39,7 @@ from planner.model.formation import (
     local_kinematics_elements,
     local_positions,
 )
+from planner.validation import number
 
 __all__ = [
     "PassableWidth",
@@ -152,12 +153,7 @@ def _design4(design: Sequence[float] | np.ndarray) -> np.ndarray:
 
 
 def _offset(value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ConfigError(f"expected a number in m, got {value!r}", field="offset")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"expected a finite number in m, got {value!r}", field="offset")
-    return value
+    return number("offset", value)
 
 
 def shape_constraint_margins(team: Team, design: Sequence[float] | np.ndarray) -> dict[str, float]:
@@ -498,8 +494,7 @@ def widest_fitting_design(team: Team, left_m: float, right_m: float, *,
     ``(l2, l3, theta2, theta3)``, shape ``(4,)``, or ``None`` when no admissible shape fits.
     """
     for name, v in (("left_m", left_m), ("right_m", right_m)):
-        if not isinstance(v, (int, float, np.floating)) or not math.isfinite(float(v)):
-            raise ConfigError(f"expected a finite distance in m, got {v!r}", field=name)
+        number(name, v)
     m = team.min_obstacle_distance
     prog = _program(team)
     p = np.zeros(3)
@@ -673,9 +668,7 @@ def route_width_profile(scene: Any, route: Any, team: Team, *, z: float | None =
     reach_m
         How far the rays look, m; default the reference shape's half width plus one metre.
     """
-    if not isinstance(spacing, (int, float)) or not math.isfinite(spacing) or spacing <= 0.0:
-        raise ConfigError(f"must be a positive number of metres, got {spacing!r}",
-                          field="spacing")
+    number("spacing", spacing, positive=True, unit="m")
     ref = np.array([team.l0, team.l0, team.theta2_0, team.theta3_0])
     y_max_ref, y_min_ref = _lateral_extent(team, ref)
     m = team.min_obstacle_distance
@@ -735,9 +728,7 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
         (the planner can refuse with :attr:`Passage.reason`); ``passable = True`` is only a
         necessary condition.
     """
-    if not isinstance(window_m, (int, float)) or not math.isfinite(window_m) or window_m <= 0.0:
-        raise ConfigError(f"must be a positive number of metres, got {window_m!r}",
-                          field="window_m")
+    number("window_m", window_m, positive=True, unit="m")
     prof = route_width_profile(scene, route, team, z=z, spacing=spacing, reach_m=reach_m)
     if scene is None:
         return []

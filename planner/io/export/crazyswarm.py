@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +43,7 @@ from planner.io.export._input import (
     yaw_profile,
 )
 from planner.io.export.frames import LocalOrigin, world_to_origin
+from planner.validation import number
 
 __all__ = [
     "CSV_HEADER",
@@ -174,10 +174,7 @@ class CrazyswarmTrajectory:
 
 
 def _positive(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-            or not math.isfinite(float(value)) or float(value) <= 0.0:
-        raise ConfigError(f"expected a finite number > 0, got {value!r}", field=field)
-    return float(value)
+    return number(field, value, positive=True)
 
 
 class _DroneData:

@@ -47,6 +47,7 @@ from planner.io.export._input import (
 from planner.io.export.crazyswarm import export_crazyswarm
 from planner.io.export.frames import LocalOrigin, wrap_angle
 from planner.io.export.px4 import export_px4
+from planner.validation import number
 
 __all__ = [
     "LabVolume",
@@ -68,10 +69,7 @@ _WALLS = ("x_min", "y_min", "z_min", "x_max", "y_max", "z_max")
 
 
 def _number(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-            or not math.isfinite(float(value)):
-        raise ConfigError(f"expected a finite number, got {value!r}", field=field)
-    return float(value)
+    return number(field, value)
 
 
 @dataclass(frozen=True)

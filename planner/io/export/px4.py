@@ -68,6 +68,7 @@ from planner.io.export.frames import (
     enu_to_ned_yawspeed,
     world_to_origin,
 )
+from planner.validation import number
 
 __all__ = [
     "TRAJECTORY_SETPOINT_TYPE",
@@ -255,18 +256,11 @@ def _origins(origin: Any, n: int) -> list[LocalOrigin]:
 
 
 def _positive(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-            or not math.isfinite(float(value)) or float(value) <= 0.0:
-        raise ConfigError(f"expected a finite number > 0, got {value!r}", field=field)
-    return float(value)
+    return number(field, value, positive=True)
 
 
 def _nonneg(value: Any, field: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
-            or not math.isfinite(float(value)) or float(value) < 0.0:
-        raise ConfigError(f"expected a finite number of seconds >= 0, got {value!r}",
-                          field=field)
-    return float(value)
+    return number(field, value, nonnegative=True, unit="s")
 
 
 def _integer(value: Any, field: str) -> int:
