@@ -111,9 +111,7 @@ class Scene:
         """
         import shapely
 
-        band = float(band)
-        if not math.isfinite(band) or band < 0.0:
-            raise SceneError(f"band must be finite and >= 0 m, got {band!r}", field="band")
+        band = number("band", band, nonnegative=True, unit="m", error=SceneError)
         key = ("footprint", float(z), band)
         if key not in self._fields:
             parts = [o.section(float(z), band) for o in self.obstacles]
@@ -341,10 +339,8 @@ def _obstacle(item: Any, k: int, *, file: str | None, base_dir: Any) -> Obstacle
             return load_mesh_file(path, scale=scale, translation=tr, yaw=yaw, file=file,
                                   field=f + "file")
         path = _resolve(base_dir, item["file"], file=file, field=f + "file")
-        height = _finite_number(item.get("height", DEFAULT_WALL_HEIGHT), file=file,
-                                field=f + "height")
-        if height <= 0.0:
-            raise SceneError(f"must be > 0 m, got {height!r}", file=file, field=f + "height")
+        height = number(f + "height", item.get("height", DEFAULT_WALL_HEIGHT), positive=True,
+                        unit="m", file=file, error=SceneError)
         unknown = item.get("unknown", "occupied")
         if unknown not in ("occupied", "free"):
             raise SceneError(f"expected 'occupied' or 'free', got {unknown!r}"
@@ -389,9 +385,8 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
                          + (" (got several)" if has_wp + has_traj + has_sg > 1 else ""),
                          file=file, field=field)
     speed = spec.get("speed", 0.3)
-    speed = _finite_number(speed, file=file, field=f"{field}.speed")
-    if speed <= 0.0:
-        raise SceneError(f"must be > 0 m/s, got {speed!r}", file=file, field=f"{field}.speed")
+    speed = number(f"{field}.speed", speed, positive=True, unit="m/s", file=file,
+                   error=SceneError)
     corner = spec.get("corner_radius")
     if corner is None:
         # Corners the team can fly round within its speed limit.
@@ -400,20 +395,16 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
             raise SceneError(f"the dog's speed {speed} m/s leaves the drones (v_max "
                              f"{team.v_max} m/s) no margin to follow it", file=file,
                              field=f"{field}.speed")
-    corner = _finite_number(corner, file=file, field=f"{field}.corner_radius")
-    if corner < 0.0:
-        raise SceneError(f"must be >= 0 m, got {corner!r}", file=file,
-                         field=f"{field}.corner_radius")
+    corner = number(f"{field}.corner_radius", corner, nonnegative=True, unit="m", file=file,
+                    error=SceneError)
     shape = spec.get("corner_shape", "smooth")
     if shape not in ("smooth", "arc"):
         raise SceneError(f"expected 'smooth' or 'arc', got {shape!r}"
                          f"{_did_you_mean(shape, ('smooth', 'arc'))}", file=file,
                          field=f"{field}.corner_shape")
     # Seconds the dog takes to reach its speed from rest and to stop (0: starts at full speed).
-    ramp = _finite_number(spec.get("ramp", routes.DEFAULT_RAMP_S), file=file,
-                          field=f"{field}.ramp")
-    if ramp < 0.0:
-        raise SceneError(f"must be >= 0 s, got {ramp!r}", file=file, field=f"{field}.ramp")
+    ramp = number(f"{field}.ramp", spec.get("ramp", routes.DEFAULT_RAMP_S), nonnegative=True,
+                  unit="s", file=file, error=SceneError)
     try:
         if has_wp:
             wp = _points2(spec["waypoints"], file=file, field=f"{field}.waypoints", at_least=2)

@@ -137,5 +137,5 @@ def test_band_projects_a_slab_and_bounds_the_3d_distance():
     d3 = scene.world.distance(np.column_stack([p, np.full(len(p), z)])).distance
     # The centre's 3-D clearance is at least the slab field (less its error), up to the band.
     assert np.all(d3 >= np.minimum(slab(p) - slab.error_bound, band) - 1e-9)
-    with pytest.raises(SceneError, match="band must be finite and >= 0"):
+    with pytest.raises(SceneError, match=r"band: must be >= 0 m, got -0.1"):
         scene.footprint(z, -0.1)
