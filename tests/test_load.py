@@ -86,3 +86,11 @@ def test_listing_scenarios_imports_none_of_them():
     assert "environments.generators" not in out and "environments.scene" not in out
     assert "environments.registry" in out  # the probe itself ran
     assert set(builtin_registry().names()) >= {"depot-v0", "paper-mixed-v0"}
+
+
+def test_check_scene_resolves_names_through_pipeline_load():
+    from environments.checker import check_scene
+
+    assert check_scene("paper-mixed-v0") == []
+    (problem,) = check_scene("paper-mixd-v0")
+    assert "does not load" in problem and "did you mean 'paper-mixed-v0'" in problem
