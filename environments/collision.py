@@ -35,6 +35,7 @@ import fcl
 import numpy as np
 
 from planner.errors import SceneError
+from planner.validation import number
 
 __all__ = [
     "Solid",
@@ -537,9 +538,7 @@ class CollisionWorld:
             penetrating), ``witness (K, 3)``, ``obstacle (K,)``.
         """
         P = _as_points(centers)
-        radius = float(radius)
-        if not math.isfinite(radius) or radius < 0.0:
-            raise SceneError(f"radius must be finite and >= 0 m, got {radius!r}", field="radius")
+        radius = number("radius", radius, nonnegative=True, unit="m", error=SceneError)
         K = len(P)
         if self.is_empty:
             return DistanceResult(np.full(K, np.inf), np.full((K, 3), np.nan),
@@ -584,9 +583,7 @@ class CollisionWorld:
         if A.shape != B.shape:
             raise SceneError(f"p0 and p1 must have the same shape, got {A.shape} and {B.shape}",
                              field="p1")
-        radius = float(radius)
-        if not math.isfinite(radius) or radius < 0.0:
-            raise SceneError(f"radius must be finite and >= 0 m, got {radius!r}", field="radius")
+        radius = number("radius", radius, nonnegative=True, unit="m", error=SceneError)
         K = len(A)
         if self.is_empty:
             return np.full(K, np.inf)

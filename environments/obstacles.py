@@ -51,9 +51,7 @@ class Box:
         object.__setattr__(self, "size", _vec("size", self.size, 3))
         if min(self.size) <= 0.0:
             raise SceneError(f"sizes must be > 0 m, got {list(self.size)}", field="size")
-        if not math.isfinite(float(self.yaw)):
-            raise SceneError(f"expected a finite angle in rad, got {self.yaw!r}", field="yaw")
-        object.__setattr__(self, "yaw", float(self.yaw))
+        object.__setattr__(self, "yaw", number("yaw", self.yaw, error=SceneError))
 
     kind = "box"
     footprint_tolerance = 0.0

@@ -199,9 +199,8 @@ def read_map_yaml(path: str | Path, data: dict | None = None) -> MapInfo:
     if not isinstance(data["image"], str) or not data["image"]:
         raise SceneError(f"expected an image file name, got {data['image']!r}", file=file,
                          field="image")
-    res = _number(data, "resolution", file)
-    if res <= 0.0:
-        raise SceneError(f"must be > 0 m/cell, got {res!r}", file=file, field="resolution")
+    res = number("resolution", _number(data, "resolution", file), positive=True, unit="m/cell",
+                 file=file, error=SceneError)
     origin = data.get("origin", [0.0, 0.0, 0.0])
     if not isinstance(origin, (list, tuple)) or len(origin) != 3 or any(
             isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)

@@ -134,7 +134,7 @@ def test_bad_query_points_raise(world, bad, match):
 
 
 def test_bad_radius_and_paths_raise(world):
-    with pytest.raises(SceneError, match="radius must be finite and >= 0"):
+    with pytest.raises(SceneError, match=r"radius: must be >= 0 m"):
         world.distance(np.zeros((1, 3)), -1.0)
     with pytest.raises(SceneError, match="same shape"):
         world.swept_distance(np.zeros((2, 3)), np.zeros((1, 3)))

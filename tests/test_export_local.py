@@ -69,7 +69,7 @@ def test_resampling(desired: SimpleNamespace) -> None:
     assert sp.t.size == 281 and sp.t[-1] == pytest.approx(35.0)
     exact = local_setpoints(make_desired(sp.t))
     np.testing.assert_allclose(sp.positions, exact.positions, atol=1e-7)
-    with pytest.raises(ConfigError, match=r"local.rate_hz: expected a finite number > 0 or none"):
+    with pytest.raises(ConfigError, match=r"local.rate_hz: must be > 0 Hz, got -5.0"):
         local_setpoints(desired, rate_hz=-5.0)
 
 
@@ -175,7 +175,7 @@ def test_lab_volume_validation(desired: SimpleNamespace, tmp_path) -> None:
         LabVolume(floor="ground")
     with pytest.raises(ConfigError, match=r"local.lab_volume: expected a LabVolume"):
         export_local(desired, tmp_path, lab_volume=(5, 5, 2))
-    with pytest.raises(ConfigError, match=r"local.check_rate_hz: expected a finite number > 0"):
+    with pytest.raises(ConfigError, match=r"local.check_rate_hz: must be > 0 Hz, got 0"):
         check_lab_volume(local_setpoints(desired), check_rate_hz=0)
     with pytest.raises(ConfigError, match=r"local.yaw: unknown yaw mode 'up'"):
         local_setpoints(desired, yaw="up")

@@ -94,18 +94,14 @@ class LabVolume:
         size = self.size
         if isinstance(size, str) or not isinstance(size, Sequence) or len(size) != 3:
             raise ConfigError(f"expected [sx, sy, sz] in m, got {size!r}", field="lab.size")
-        size = tuple(_number(v, f"lab.size[{k}]") for k, v in enumerate(size))
-        for k, v in enumerate(size):
-            if v <= 0.0:
-                raise ConfigError(f"must be > 0 m, got {v!r}", field=f"lab.size[{k}]")
+        size = tuple(number(f"lab.size[{k}]", v, positive=True, unit="m")
+                     for k, v in enumerate(size))
         center = self.center
         if isinstance(center, str) or not isinstance(center, Sequence) or len(center) != 2:
             raise ConfigError(f"expected [x, y] in m, got {center!r}", field="lab.center")
         center = tuple(_number(v, f"lab.center[{k}]") for k, v in enumerate(center))
         floor = _number(self.floor, "lab.floor")
-        margin = _number(self.margin, "lab.margin")
-        if margin < 0.0:
-            raise ConfigError(f"must be >= 0 m, got {margin!r}", field="lab.margin")
+        margin = number("lab.margin", self.margin, nonnegative=True, unit="m")
         if 2.0 * margin >= min(size):
             raise ConfigError(f"a margin of {margin} m leaves no room in a box of {size} m",
                               field="lab.margin")
@@ -398,11 +394,7 @@ def local_setpoints(desired: Any, *, lab_origin: LocalOrigin | Sequence[float] |
     origin = LocalOrigin.coerce(lab_origin, "local.lab_origin")
     yaw_g, yaw_rate, yaw_acc = yaw_profile(traj, yaw, field="local.yaw")
     if rate_hz is not None:
-        if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float, np.floating)) \
-                or not math.isfinite(float(rate_hz)) or rate_hz <= 0:
-            raise ConfigError(f"expected a finite number > 0 or none, got {rate_hz!r}",
-                              field="local.rate_hz")
-        res = traj.uniform(float(rate_hz))
+        res = traj.uniform(number("local.rate_hz", rate_hz, positive=True, unit="Hz"))
         yaw_g, _, _ = hermite_resample(traj.t, res.t, yaw_g, yaw_rate, yaw_acc)
         traj = res
     s, ds, dds = _local_frame(traj)
@@ -424,10 +416,7 @@ def check_lab_volume(setpoints: LocalSetpoints, volume: LabVolume | None = None,
         velocity, acceleration) is also checked; the setpoints themselves are always checked.
     """
     volume = volume or LabVolume()
-    if isinstance(check_rate_hz, bool) or not isinstance(check_rate_hz, (int, float)) \
-            or not math.isfinite(float(check_rate_hz)) or check_rate_hz <= 0:
-        raise ConfigError(f"expected a finite number > 0, got {check_rate_hz!r}",
-                          field="local.check_rate_hz")
+    number("local.check_rate_hz", check_rate_hz, positive=True, unit="Hz")
     excess, per_wall = volume.excess(setpoints.positions)  # (T, N), (T, N, 6)
     violations, intervals = [], []
     for i, name in enumerate(setpoints.agents):
