@@ -407,10 +407,9 @@ def paper_hardware(team: Team | dict | None = None) -> Scenario:
     team = _team(team)
     # Table I: rigid formation for 35 s; the dog walks the lab's 1 m box in the hardware run.
     route = StraightRoute(start=(-0.5, 0.0), heading=0.0, speed=1.0 / 35.0, length=1.0)
+    # The one-line description is the registry's (environments/registry.py).
     return Scenario(name="paper-hardware-v0", scene=None, route=route, team=team,
-                    baseline=paper_hardware_schedule(team),
-                    description="Paper Table I: rigid team (l = 1.25 m) follows the dog 35 s",
-                    metadata={"paper": "Table I"})
+                    baseline=paper_hardware_schedule(team), metadata={"paper": "Table I"})
 
 
 #: The virtual narrow passage of paper-mixed-v0: walls across y outside ``|y| < GAP / 2``
@@ -444,15 +443,16 @@ def paper_mixed(team: Team | dict | None = None) -> Scenario:
                   bounds=Bounds((-lead, -span, 0.0), (route.length + lead, span, height)))
     return Scenario(name="paper-mixed-v0", scene=scene, route=route, team=team,
                     baseline=paper_mixed_schedule(team),
-                    description="Paper Table II: contract 5-15 s to (0.5, 0.7), hold through a "
-                                "virtual 2.2 m passage, expand",
                     metadata={"paper": "Table II", "gap_width": PAPER_MIXED_GAP,
                               "passage_x": PAPER_MIXED_PASSAGE_X, "gap_centre_y": 0.0})
 
 
-def _bundled(file: str, name: str, description: str, team: Team | dict | None,
-             start: Any, goal: Any, speed: float | None) -> Scenario:
-    """A scenario stored as a bundled scene file (``environments/scenes``), loaded once."""
+def _bundled(file: str, name: str, team: Team | dict | None, start: Any, goal: Any,
+             speed: float | None) -> Scenario:
+    """A scenario stored as a bundled scene file (``environments/scenes``), loaded once.
+
+    Its one-line description is the registry's (environments/registry.py).
+    """
     import dataclasses
 
     from environments.scene import load
@@ -460,7 +460,7 @@ def _bundled(file: str, name: str, description: str, team: Team | dict | None,
     # A mapping is merged onto the file's own team, as for any scene file.
     overrides = team.to_dict() if isinstance(team, Team) else team
     sc = load(SCENES_DIR / file, start=start, goal=goal, speed=speed, team=overrides)
-    return dataclasses.replace(sc, name=name, description=description,
+    return dataclasses.replace(sc, name=name, description="",
                                metadata={**sc.metadata, "scene_file": file})
 
 
@@ -477,9 +477,7 @@ def depot(team: Team | dict | None = None, start: Any = None, goal: Any = None,
     speed
         Dog speed, m/s.
     """
-    return _bundled("depot.yaml", "depot-v0",
-                    "Real SLAM map (Nav2 depot), route planned between the pillar rows",
-                    team, start, goal, speed)
+    return _bundled("depot.yaml", "depot-v0", team, start, goal, speed)
 
 
 def tb3_sandbox(team: Team | dict | None = None, start: Any = None, goal: Any = None,
@@ -488,6 +486,4 @@ def tb3_sandbox(team: Team | dict | None = None, start: Any = None, goal: Any = 
 
     Parameters are as for :func:`depot`.
     """
-    return _bundled("tb3_sandbox.yaml", "tb3-sandbox-v0",
-                    "Real SLAM map (Nav2 TurtleBot3 sandbox), low walls; the dog threads the "
-                    "pillars", team, start, goal, speed)
+    return _bundled("tb3_sandbox.yaml", "tb3-sandbox-v0", team, start, goal, speed)

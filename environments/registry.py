@@ -11,6 +11,7 @@ state leaks between callers. Register your own with :meth:`Registry.register`.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import importlib
 import re
@@ -92,13 +93,18 @@ class Registry:
         Returns
         -------
         Scenario
-            An :class:`environments.scenario.Scenario`.
+            An :class:`environments.scenario.Scenario`; one its factory left without a
+            ``description`` gets the registered one.
         """
         if name not in self.entries:
             close = difflib.get_close_matches(name, self.names(), n=1)
             hint = f"; did you mean '{close[0]}'?" if close else ""
             raise InputError(f"no scenario named '{name}'{hint}", field="scenario")
-        return _resolve(name, self.entries[name][0])(**kwargs)
+        entry_point, description = self.entries[name]
+        scenario = _resolve(name, entry_point)(**kwargs)
+        if description and not getattr(scenario, "description", "x"):
+            scenario = dataclasses.replace(scenario, description=description)
+        return scenario
 
 
 _GEN = "environments.generators"

@@ -81,7 +81,7 @@ def test_origin_offset_and_rotation() -> None:
 def test_origin_validation() -> None:
     with pytest.raises(ConfigError, match=r"origin.position: expected 3 finite numbers"):
         LocalOrigin(position=(1.0, 2.0))
-    with pytest.raises(ConfigError, match=r"origin.yaw: expected a finite angle"):
+    with pytest.raises(ConfigError, match=r"origin.yaw: expected a finite number, got nan"):
         LocalOrigin(yaw=float("nan"))
     with pytest.raises(ConfigError, match=r"px4.origin: expected a LocalOrigin or \[x, y, z\]"):
         LocalOrigin.coerce("here", "px4.origin")

@@ -41,6 +41,7 @@ def test_registered_scenario_is_built_once_per_call(monkeypatch):
                         lambda *a, **k: routes.append(a) or real_plan(*a, **k))
     sc = pipeline.load("depot-v0", team={"clearance": 0.12})
     assert sc.team.clearance == 0.12 and sc.name == "depot-v0"
+    assert sc.description == builtin_registry().describe()["depot-v0"]
     assert (len(loads), len(routes)) == (1, 1)  # the depot map read and its route planned once
 
 
@@ -71,8 +72,9 @@ def test_entry_points_are_resolved_only_when_built():
         reg.make("missing-v0")
     reg.register("free-v0", f"{__name__}:_free_scenario")
     assert reg.make("free-v0", length=3.0).route.length == 3.0
-    reg.register("callable-v0", _free_scenario)
-    assert reg.make("callable-v0", team={"l0": 1.1}).team.l0 == 1.1
+    reg.register("callable-v0", _free_scenario, "free space")
+    built = reg.make("callable-v0", team={"l0": 1.1})
+    assert (built.team.l0, built.description) == (1.1, "free space")  # filled from the entry
     with pytest.raises(InputError, match="entry point must be 'module:callable'"):
         reg.register("bad-v0", "environments.generators.narrow_gap")
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.errors import ConfigError
+from planner.validation import number
 
 __all__ = [
     "LocalOrigin",
@@ -73,11 +74,7 @@ class LocalOrigin:
     def __post_init__(self) -> None:
         object.__setattr__(self, "position",
                            _finite_vector(self.position, 3, "origin.position"))
-        if isinstance(self.yaw, bool) or not isinstance(self.yaw, (int, float, np.floating)) \
-                or not math.isfinite(float(self.yaw)):
-            raise ConfigError(f"expected a finite angle in rad, got {self.yaw!r}",
-                              field="origin.yaw")
-        object.__setattr__(self, "yaw", float(self.yaw))
+        object.__setattr__(self, "yaw", number("origin.yaw", self.yaw))
 
     @classmethod
     def coerce(cls, value: LocalOrigin | Sequence[float] | None, field: str = "origin"
