@@ -39,7 +39,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="local worker processes (default: min(2, CPUs))")
     ap.add_argument("--planners", default=None,
-                    help="comma-separated subset of paper,fixed-theta,nlp,mpc,ompl")
+                    help="comma-separated planners: registry names (paper, fixed-theta, nlp, "
+                         "mpc, ompl, those of installed packages; plan-from-map "
+                         "--list-planners) or module:callable (default: the five built-in)")
     ap.add_argument("--families", default=None, help="comma-separated family names")
     ap.add_argument("--max-cases", type=int, default=None,
                     help="keep only the first N cases of each family")
@@ -61,13 +63,13 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    from benchmarks.suite import PLANNER_KEYS, SuiteConfig, run_suite, summary_table
+    from benchmarks.suite import DEFAULT_PLANNERS, SuiteConfig, run_suite, summary_table
 
     d = QUICK_DEFAULTS if args.quick else FULL_DEFAULTS
     try:
         config = SuiteConfig(
             quick=args.quick, out=args.out, workers=args.workers, dask=args.dask,
-            planners=_csv(args.planners) or PLANNER_KEYS, families=_csv(args.families),
+            planners=_csv(args.planners) or DEFAULT_PLANNERS, families=_csv(args.families),
             max_cases=args.max_cases, thin=args.thin,
             repeats=d["repeats"] if args.repeats is None else args.repeats,
             ompl_budget_s=d["ompl_budget_s"] if args.ompl_budget is None else args.ompl_budget,

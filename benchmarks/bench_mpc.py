@@ -35,7 +35,7 @@ import numpy as np
 from environments.generators import narrow_gap
 from planner.optimise.limits import narrowest_passable_width
 from planner.optimise.mpc import DeviatedRoute, MPCController, MPCSettings, simulate
-from planner.optimise.problem import PlanningProblem
+from planner.planners import builtin_registry
 
 
 def _gap_offset(route: DeviatedRoute, meta: dict[str, Any]) -> float:
@@ -49,7 +49,8 @@ def _gap_offset(route: DeviatedRoute, meta: dict[str, Any]) -> float:
 
 def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict, list[dict]]:
     scenario = narrow_gap(width=width)
-    problem = PlanningProblem.from_scenario(scenario)
+    # the mission as the mpc planner builds it (its problem defaults)
+    problem = builtin_registry().settings("mpc").problem_for(scenario)
     team = scenario.team
     t0 = time.perf_counter()
     controller = MPCController(problem, settings)
@@ -62,7 +63,8 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         t0 = time.perf_counter()
         res = simulate(problem, route, controller=controller)
         wall = time.perf_counter() - t0
-        st = res.solve_times_s
+        loop = res.closed_loop
+        st = loop.solve_times_s
         # the first step of a run is the cold start (several linearisations from a guess)
         all_steps.append(st[1:])
         cold.append(float(st[0]))
@@ -73,12 +75,12 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         rows.append({"seed": s, "lateral_m": route.lateral_m,
                      "speed_factor": route.speed_factor, "gap_offset_m": off,
                      "width_needed_m": need, "physically_passable": need <= width,
-                     "ok": res.ok, "steps": int(st.size), "fallbacks": res.fallbacks,
+                     "ok": res.success, "steps": int(st.size), "fallbacks": loop.fallbacks,
                      "rejected": json.dumps(why), "step_median_s": float(np.median(st)),
                      "step_max_s": float(np.max(st)), "wall_s": wall,
-                     "first_violation": "" if res.ok else res.report.violations[0].message})
-        print(f"seed {s}: {'ok' if res.ok else 'FAILED'} (gap offset {off:.3f} m needs "
-              f"{need:.3f} m; {res.fallbacks} fallbacks; {wall:.1f} s)", file=sys.stderr,
+                     "first_violation": "" if res.success else loop.report.violations[0].message})
+        print(f"seed {s}: {'ok' if res.success else 'FAILED'} (gap offset {off:.3f} m needs "
+              f"{need:.3f} m; {loop.fallbacks} fallbacks; {wall:.1f} s)", file=sys.stderr,
               flush=True)
     steps = np.concatenate(all_steps)
     passable = [r for r in rows if r["physically_passable"]]

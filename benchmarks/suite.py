@@ -7,11 +7,18 @@ lambda2, enclosure, geofence, limits). A job succeeds only when that verificatio
 
 * ``ok``: verified on the desired and the tracked trajectory;
 * ``unsafe``: the planner reported success, the suite's verification found a violation;
-* ``rejected``: a baseline schedule (which claims nothing) failed verification;
+* ``rejected``: a schedule baseline (``paper``/``quintic``, ``fixed-theta``) whose plan failed
+  the dense verification (flown anyway, so its metrics say by how much);
 * ``infeasible`` / ``failed``: the planner returned no plan, or said its plan failed;
 * ``timeout``: the job ran out of its wall-time budget;
 * ``error``: the job raised (a bug; the message is kept);
 * ``unavailable``: the planner is not part of this build; neither a success nor a failure.
+
+Every planner is reached through the planner registry (:mod:`planner.planners`), and planned
+and flown through :func:`planner.pipeline.plan_and_fly`, the re-plan loop ``plan-from-map``
+runs: the suite measures what users run. A user's planner (registered on a
+:class:`planner.planners.PlannerRegistry` passed as ``SuiteConfig.registry``, declared by an
+installed package, or given as ``module:callable``) runs like the built-in ones.
 
 Jobs are independent, so they run in parallel: on local processes by default
 (:class:`concurrent.futures.ProcessPoolExecutor`; each job in a child process that is killed at
@@ -24,7 +31,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import csv
 import dataclasses
-import importlib.util
 import json
 import math
 import multiprocessing as mp
@@ -44,7 +50,7 @@ from benchmarks.families import FAMILY_NAMES, SCALING_FAMILIES, Family, build_fa
 from planner.errors import ConfigError
 
 __all__ = [
-    "PLANNER_KEYS",
+    "DEFAULT_PLANNERS",
     "SuiteConfig",
     "planner_availability",
     "make_jobs",
@@ -58,8 +64,11 @@ __all__ = [
     "run_suite",
 ]
 
-#: Planner keys in ``results.json``, in report order.
-PLANNER_KEYS: tuple[str, ...] = ("paper", "fixed-theta", "nlp", "mpc", "ompl")
+#: Planners run by default, in report order: registry names (``paper`` is the registry's
+#: alias of ``quintic``, kept as the results' historical key).
+DEFAULT_PLANNERS: tuple[str, ...] = ("paper", "fixed-theta", "nlp", "mpc", "ompl")
+#: The schedule baselines: their plans are flown even when they fail the dense check.
+_SCHEDULES = ("paper", "quintic", "fixed-theta")
 
 #: The fixed-theta baseline "tuned by hand": ``(wall_margin_m, shape_margin_m,
 #: blend_safety)`` tried in order (tighter and faster first), the first whose flight verifies
@@ -93,7 +102,8 @@ class SuiteConfig:
     dask
         Address of an existing Dask scheduler (``tcp://host:port``), or ``None``.
     planners
-        Planner keys to run (subset of :data:`PLANNER_KEYS`).
+        Planners to run: registry names (see ``plan-from-map --list-planners``) or
+        ``module:callable``; reported in this order.
     families
         Family names to run (default all).
     max_cases
@@ -115,13 +125,16 @@ class SuiteConfig:
         ``px4`` or ``mpc`` (the simulated drones' controller).
     seed
         Seed of the tracker's disturbances and of OMPL.
+    registry
+        The planner registry (default :func:`planner.planners.builtin_registry`); pass one to
+        run planners registered at run time. Not written to ``results.json``.
     """
 
     quick: bool = False
     out: str = "bench-out"
     workers: int = 2
     dask: str | None = None
-    planners: tuple[str, ...] = PLANNER_KEYS
+    planners: tuple[str, ...] = DEFAULT_PLANNERS
     families: tuple[str, ...] | None = None
     max_cases: int | None = None
     thin: int = 1
@@ -131,6 +144,7 @@ class SuiteConfig:
     tuning_trials: int = 3
     tracker: str = "px4"
     seed: int = 0
+    registry: Any = None
 
     def __post_init__(self) -> None:
         def integer(name: str, lo: int) -> None:
@@ -154,18 +168,13 @@ class SuiteConfig:
                     or v <= 0.0:
                 raise ConfigError(f"expected a positive number of seconds, got {v!r}",
                                   field=f"--{name.replace('_', '-')}")
-        object.__setattr__(self, "planners", tuple(self.planners))
-        if any(p not in PLANNER_KEYS for p in self.planners):
-            bad = next(p for p in self.planners if p not in PLANNER_KEYS)
-            raise ConfigError(f"unknown planner '{bad}', expected some of "
-                              f"{', '.join(PLANNER_KEYS)}", field="--planners")
-        # report order, whatever order they were asked in
-        object.__setattr__(self, "planners", tuple(p for p in PLANNER_KEYS
-                                                   if p in self.planners))
+        object.__setattr__(self, "planners", tuple(dict.fromkeys(self.planners)))
+        registry = _registry(self.registry)
         for p in self.planners:
-            if p not in PLANNER_KEYS:
-                raise ConfigError(f"unknown planner '{p}', expected some of "
-                                  f"{', '.join(PLANNER_KEYS)}", field="--planners")
+            try:
+                registry.spec(p)
+            except ConfigError as exc:
+                raise ConfigError(exc.problem, field="--planners") from None
         if not self.planners:
             raise ConfigError("no planner selected", field="--planners")
         if self.families is not None:
@@ -186,28 +195,15 @@ class SuiteConfig:
 # ----------------------------------------------------------------------------------------------
 # availability
 # ----------------------------------------------------------------------------------------------
-def _module_exists(name: str) -> bool:
-    try:
-        return importlib.util.find_spec(name) is not None
-    except ModuleNotFoundError:
-        return False
+def _registry(registry: Any = None) -> Any:
+    from planner.planners import builtin_registry
+
+    return registry if registry is not None else builtin_registry()
 
 
-def planner_availability(name: str) -> str | None:
+def planner_availability(name: str, registry: Any = None) -> str | None:
     """``None`` when planner ``name`` can run in this build, else why not (one line)."""
-    if name in ("paper", "fixed-theta"):
-        return None
-    if name == "nlp":
-        missing = [m for m in ("planner.optimise.nlp", "planner.optimise.problem")
-                   if not _module_exists(m)]
-        return f"{', '.join(missing)} not in this build" if missing else None
-    if name == "mpc":
-        if _module_exists("planner.optimise.mpc"):
-            return None
-        return "planner.optimise.mpc not in this build"
-    if name == "ompl":
-        return None if _module_exists("ompl") else "the 'ompl' package is not installed"
-    raise ConfigError(f"unknown planner '{name}'", field="planner")
+    return _registry(registry).availability(name)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -232,7 +228,7 @@ def make_jobs(families: Sequence[Family], config: SuiteConfig) -> list[dict[str,
                     "offset_m": case.offset_m, "x_value": case.x_value, "planner": planner,
                     "repeats": config.repeats, "ompl_budget_s": config.ompl_budget_s,
                     "tracker": config.tracker, "seed": config.seed,
-                    "tuning_trials": config.tuning_trials,
+                    "tuning_trials": config.tuning_trials, "registry": config.registry,
                 })
     return jobs
 
@@ -257,74 +253,74 @@ def _measured_width(scenario: Any) -> float | None:
     return float(np.min(prof.width))
 
 
-def _replan_nlp(scenario: Any, job: dict[str, Any], rec: dict[str, Any], report: Any,
-                walls: list[float]) -> Any:
-    """What ``plan-from-map`` does when a verified NLP plan's tracked flight falls short.
+def _job_options(planner: str, job: dict[str, Any]) -> dict[str, Any]:
+    """The suite's options for a planner (``-O`` keys): OMPL's budget and seed, and the
+    fixed-theta baseline's hand-tuned margins."""
+    if planner == "ompl":
+        return {"ompl.time_budget_s": float(job["ompl_budget_s"]), "ompl.seed": int(job["seed"])}
+    if planner == "fixed-theta":
+        wall, shape, slow = job.get("tuning") or FIXED_THETA_TUNING[0]
+        return {"baseline.wall_margin_m": wall, "baseline.shape_margin_m": shape,
+                "baseline.blend_safety": slow}
+    return {}
 
-    It plans again with the optimiser's margins grown by the tracked shortfall (at most
-    :data:`planner.pipeline.DEFAULT_REPLANS` times), exactly as :func:`planner.pipeline.run`;
-    the suite measures the tool a user runs. The solve time then counts every plan made.
-    """
+
+def _plan_once(planner: str, scenario: Any, job: dict[str, Any], settings: Any = None) -> Any:
+    """One plan, exactly as ``plan-from-map --planner NAME`` makes it (the MPC in closed loop
+    along the route)."""
     from planner import pipeline
 
-    limits = pipeline.default_limits()
-    replans = 0
-    while not rec["success"] and replans < pipeline.DEFAULT_REPLANS:
-        widened = pipeline.widened_limits(limits, report)
-        if widened is None:
-            break
-        limits = widened[0]
-        replans += 1
-        t0 = time.perf_counter()
-        result = pipeline.plan(scenario, "nlp", limits=limits)
-        wall = time.perf_counter() - t0
-        walls[:] = [w + wall for w in walls]
+    registry = _registry(job.get("registry"))
+    if settings is None:
+        settings = registry.settings(planner, _job_options(planner, job))
+    return pipeline.plan(scenario, planner, registry=registry, settings=settings)
+
+
+def _plan_and_fly(planner: str, scenario: Any, job: dict[str, Any], rec: dict[str, Any],
+                  baseline: bool) -> tuple[Any, list[float]]:
+    """Plan (``repeats`` times for the solve time) and fly, through the re-plan loop of
+    :func:`planner.pipeline.plan_and_fly`; fills ``rec``. Returns the first plan's result
+    and the wall times of every plan made (re-plans add theirs to each repeat's)."""
+    from planner import pipeline
+
+    registry = _registry(job.get("registry"))
+    walls: list[float] = []
+    first: list[Any] = []
+
+    def attempt(settings: Any) -> Any:
+        results, times = [], []
+        for _ in range(int(job["repeats"]) if not walls else 1):
+            # Solve time is the wall time of the whole planning call (problem construction,
+            # solve, the planner's own checks): what a user waits for, the same for every
+            # planner. The planner's own figure is kept beside it.
+            t_plan = time.perf_counter()
+            results.append(_plan_once(planner, scenario, job, settings))
+            times.append(time.perf_counter() - t_plan)
+        if walls:  # a re-plan: every repeat would have made it too
+            walls[:] = [w + times[0] for w in walls]
+        else:
+            walls.extend(times)
+            first.append(results[0])
+            rec["planner_reported_solve_s"] = float(statistics.median(
+                [float(r.solve_time_s) for r in results]))
+        result = results[0]
         rec["solve_times_s"] = list(walls)
         rec["solve_time_s"] = float(statistics.median(walls))
-        if result.plan is None or not result.success:
+        rec["planner_claimed_success"] = bool(result.success)
+        rec["planner_stats"] = {k: v for k, v in (result.stats or {}).items()
+                                if isinstance(v, (bool, int, float, str)) or v is None}
+        if result.plan is None or (not baseline and not result.success):
             rec.update(status=result.status if result.status in ("infeasible", "failed")
                        else "failed", success=False,
-                       reason=result.reason or "no verified plan with the grown margins")
-            break
-        report = _fly(scenario, result, job, rec, False)
-    rec["replans"] = replans
-    return report
+                       reason=result.reason or f"the {planner} planner returned no verified plan")
+            return pipeline.Flown(result)
+        report = _fly(scenario, result, job, rec, baseline)
+        return pipeline.Flown(result, None if rec["success"] else report, rec["reason"])
 
-
-def _plan_once(planner: str, scenario: Any, job: dict[str, Any]) -> Any:
-    from planner.results import PlanResult
-
-    t0 = time.perf_counter()
-    if planner in ("paper", "fixed-theta"):
-        from planner.optimise.baselines import (
-            BaselineSettings,
-            best_fixed_theta_schedule,
-            paper_schedule_for,
-        )
-
-        if planner == "paper":
-            schedule = paper_schedule_for(scenario)
-        else:
-            wall, shape, slow = job.get("tuning") or FIXED_THETA_TUNING[0]
-            schedule = best_fixed_theta_schedule(
-                scenario, BaselineSettings(wall_margin_m=wall, shape_margin_m=shape,
-                                           blend_safety=slow))
-        # A schedule claims nothing: its success is the suite's verification.
-        return PlanResult(success=False, status="ok", planner=planner, plan=schedule,
-                          solve_time_s=time.perf_counter() - t0)
-    if planner == "ompl":
-        from planner.optimise import sampling
-
-        settings = sampling.OMPLSettings(time_budget_s=float(job["ompl_budget_s"]),
-                                         seed=int(job["seed"]))
-        return sampling.plan(scenario, settings)
-    from planner import pipeline
-
-    # nlp and mpc exactly as plan-from-map runs them (the MPC in closed loop along the route).
-    result = pipeline.plan(scenario, planner)
-    if not result.solve_time_s:
-        result = dataclasses.replace(result, solve_time_s=time.perf_counter() - t0)
-    return result
+    settings = registry.settings(planner, _job_options(planner, job))
+    _, replans = pipeline.plan_and_fly(planner, settings, attempt, registry=registry)
+    rec["replans"] = len(replans)
+    return first[0], walls
 
 
 def _effort(desired: Any) -> float:
@@ -400,7 +396,7 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     wall0 = time.perf_counter()
     rec = _base_record(job)
     planner = job["planner"]
-    why = planner_availability(planner)
+    why = planner_availability(planner, job.get("registry"))
     if why is not None:
         rec.update(status="unavailable", reason=why, wall_time_s=0.0)
         return rec
@@ -412,46 +408,20 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
             rec["width_m"] = _measured_width(scenario)
             if rec["x_value"] is None:
                 rec["x_value"] = rec["width_m"]
-        baseline = planner in ("paper", "fixed-theta")
+        baseline = planner in _SCHEDULES
         rungs = (FIXED_THETA_TUNING[: int(job.get("tuning_trials", 3))]
                  if planner == "fixed-theta" else (None,))
         tuning_s = 0.0
         for k, rung in enumerate(rungs):
-            job_k = dict(job, tuning=rung)
-            results, walls = [], []
-            for _ in range(int(job["repeats"])):
-                # Solve time is the wall time of the whole planning call (problem
-                # construction, solve, the planner's own checks): what a user waits for, the
-                # same for every planner. The planner's own figure is kept beside it.
-                t_plan = time.perf_counter()
-                results.append(_plan_once(planner, scenario, job_k))
-                walls.append(time.perf_counter() - t_plan)
-            result = results[0]
-            rec["solve_times_s"] = walls
-            rec["solve_time_s"] = float(statistics.median(walls))
-            rec["planner_reported_solve_s"] = float(statistics.median(
-                [float(r.solve_time_s) for r in results]))
-            rec["planner_claimed_success"] = None if baseline else bool(result.success)
-            rec["planner_stats"] = {k: v for k, v in (result.stats or {}).items()
-                                    if isinstance(v, (bool, int, float, str)) or v is None}
-            if result.plan is None or (not baseline and not result.success):
-                rec["status"] = result.status if result.status in ("infeasible", "failed") \
-                    else "failed"
-                rec["reason"] = (result.reason
-                                 or f"the {planner} planner returned no verified plan")
-                rec["wall_time_s"] = time.perf_counter() - wall0
-                return rec
-            t_fly = time.perf_counter()
-            report = _fly(scenario, result, job, rec, baseline)
-            if planner == "nlp":
-                report = _replan_nlp(scenario, job, rec, report, walls)
+            t_job = time.perf_counter()
+            _plan_and_fly(planner, scenario, dict(job, tuning=rung), rec, baseline)
             if rung is not None:
                 rec["tuning"] = {"wall_margin_m": rung[0], "shape_margin_m": rung[1],
                                  "blend_safety": rung[2], "trials": k + 1}
-            if rec["success"] or k == len(rungs) - 1:
+            if rec["success"] or k == len(rungs) - 1 or rec["status"] not in ("rejected",):
                 break
             # A failed trial is part of tuning the baseline by hand: it costs a flight.
-            tuning_s += walls[0] + (time.perf_counter() - t_fly)
+            tuning_s += time.perf_counter() - t_job
         rec["tuning_time_s"] = tuning_s
     except Exception as exc:  # noqa: BLE001 - a job's crash is a result, recorded with its cause
         rec["status"] = "error"
@@ -621,7 +591,8 @@ def aggregate(families: Sequence[Family], runs: Sequence[dict[str, Any]],
             mine = [r for r in runs if r["family"] == fam.name and r["planner"] == p]
             entry["planners"][p] = _planner_summary(mine, limits[fam.name]["limit_m"])
         out["families"][fam.name] = entry
-    out["config"] = {k: v for k, v in dataclasses.asdict(config).items()}
+    out["config"] = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
+                     if f.name != "registry"}
     out["machine"] = {"cpu_count": os.cpu_count(), "python": sys.version.split()[0]}
     out["elapsed_s"] = elapsed_s
     return out
@@ -761,7 +732,7 @@ def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None
     families = build_families(config.quick, limits, config.families)
     jobs = make_jobs(families, config)
     for p in config.planners:
-        why = planner_availability(p)
+        why = planner_availability(p, config.registry)
         if why:
             say(f"planner '{p}' is unavailable ({why}); recorded as such")
     say(f"{len(jobs)} jobs over {len(families)} families"

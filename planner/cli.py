@@ -36,6 +36,8 @@ examples:
       a bare ROS map_server map: the dog's route is planned from start to goal (metres)
   plan-from-map scene.yaml --waypoints "-2,0;3,0.5;8,0" --team team.yaml --out run1
   plan-from-map --list
+  plan-from-map --list-planners
+  plan-from-map --planner mpc -O problem.knot_spacing=1.0 -O mpc.horizon_s=4
 
 outputs (in --out DIR): trajectory.csv (desired), tracked.csv (simulated), formation.csv,
 report.json, plots/*.png, export/<stack>/ with --export. A plan that is not verified safe
@@ -171,19 +173,22 @@ def build_parser() -> argparse.ArgumentParser:
                         f"YAML or a mesh file (default: {pipeline.DEFAULT_SCENARIO})")
     p.add_argument("--out", "-o", default="plan-out", metavar="DIR",
                    help="output folder; replaced if it holds a previous run (default: plan-out)")
-    p.add_argument("--planner", choices=pipeline.PLANNERS, default=pipeline.DEFAULT_PLANNER,
-                   help="nlp: CasADi optimisation over the route; mpc: receding horizon; "
-                        "quintic: the paper's phase schedule (default: %(default)s)")
+    p.add_argument("--planner", default=pipeline.DEFAULT_PLANNER, metavar="NAME",
+                   help="a registered planner (see --list-planners: nlp, mpc, quintic, "
+                        "fixed-theta, ompl, and those of installed packages) or "
+                        "module:callable (default: %(default)s)")
     p.add_argument("--planner-option", "-O", action="append", default=[], metavar="KEY=VALUE",
                    dest="planner_options",
-                   help="an option of the optimiser, repeatable, e.g. -O knot_spacing=1.0 "
-                        "-O max_iter=200 -O limits.margin=0.03 (fields of "
-                        "planner.optimise.problem.PlanningProblem, its Limits and CostWeights as "
-                        "limits.* and weights.*, and planner.optimise.nlp.NLPOptions)")
+                   help="an option of the planner, repeatable, landing in the dataclass that "
+                        "owns it: problem.* (PlanningProblem: knot_spacing, subsamples, ...), "
+                        "limits.*, weights.*, and the planner's own (nlp.*, mpc.*, ompl.*, "
+                        "baseline.*); a bare key where only one owner has it, e.g. "
+                        "-O problem.knot_spacing=1.0 -O mpc.horizon_s=4 "
+                        "-O limits.clearance_margin=0.03. Unknown or unused keys are errors")
     p.add_argument("--replans", type=int, default=pipeline.DEFAULT_REPLANS, metavar="N",
-                   help="nlp/mpc: when the tracked flight falls short of a limit the plan met, "
-                        "plan again with margins grown by the shortfall, at most N times "
-                        "(default: %(default)s)")
+                   help="planners that re-plan (nlp, mpc): when the tracked flight falls short "
+                        "of a limit the plan met, plan again with margins grown by the "
+                        "shortfall, at most N times (default: %(default)s)")
     p.add_argument("--tracker", choices=pipeline.TRACKERS, default=pipeline.DEFAULT_TRACKER,
                    help="simulated flight controller: px4 cascade or OSQP mpc "
                         "(default: %(default)s)")
@@ -219,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="show tracebacks of unexpected errors")
     p.add_argument("--list", action="store_true",
                    help="list the registered scenarios and exit")
+    p.add_argument("--list-planners", action="store_true",
+                   help="list the registered planners, with why any is unavailable, and exit")
     p.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     return p
 
@@ -231,6 +238,17 @@ def _list_scenarios(out: IO[str]) -> None:
     width = max((len(n) for n in described), default=0)
     for name, text in described.items():
         mark = "  (default)" if name == pipeline.DEFAULT_SCENARIO else ""
+        out.write(f"{name:<{width}}  {text}{mark}\n")
+
+
+def _list_planners(out: IO[str]) -> None:
+    from planner import pipeline
+    from planner.planners import builtin_registry
+
+    described = builtin_registry().describe()
+    width = max((len(n) for n in described), default=0)
+    for name, text in described.items():
+        mark = "  (default)" if name == pipeline.DEFAULT_PLANNER else ""
         out.write(f"{name:<{width}}  {text}{mark}\n")
 
 
@@ -311,6 +329,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     out, err = sys.stdout, sys.stderr
     if args.list:
         _list_scenarios(out)
+        return EXIT_OK
+    if args.list_planners:
+        _list_planners(out)
         return EXIT_OK
 
     started = time.perf_counter()

@@ -39,8 +39,6 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-import numpy as np
-
 from planner.errors import (
     ConfigError,
     InfeasibleError,
@@ -53,13 +51,21 @@ from planner.model.formation import (
     AgentMotion,
     Team,
 )
+from planner.planners import (
+    DESIRED_DT_S,
+    PlannerRegistry,
+    PlannerSettings,
+    builtin_registry,
+    violations_reason,
+)
 from planner.results import PlanResult
 
 __all__ = [
     "DEFAULT_SCENARIO",
     "DEFAULT_PLANNER",
     "DEFAULT_TRACKER",
-    "PLANNERS",
+    "plan_and_fly",
+    "Flown",
     "TRACKERS",
     "EXPORTS",
     "DISTURBANCES",
@@ -84,8 +90,6 @@ DEFAULT_SCENARIO = "paper-mixed-v0"
 DEFAULT_PLANNER = "nlp"
 #: The tracker used when none is named.
 DEFAULT_TRACKER = "px4"
-#: Planner names accepted by :func:`plan`.
-PLANNERS: tuple[str, ...] = ("nlp", "mpc", "quintic")
 #: Tracker names accepted by :func:`track`.
 TRACKERS: tuple[str, ...] = ("px4", "mpc")
 #: Named disturbance models for the simulated flight (``planner.simulate.tracking.Disturbances``).
@@ -94,8 +98,6 @@ DISTURBANCES: tuple[str, ...] = ("none", "lab", "dog", "lab+dog")
 DEFAULT_DISTURBANCES = "none"
 #: Flight-stack export names accepted by :func:`run`.
 EXPORTS: tuple[str, ...] = ("px4", "crazyswarm", "local")
-#: Sample spacing of the desired trajectory, s (the contract allows at most 0.05 s).
-DESIRED_DT_S = 0.02
 #: Control period of the simulated tracker, s.
 TRACK_DT_S = 0.01
 
@@ -255,23 +257,8 @@ def load(source: Any = None, *, start: Sequence[float] | None = None,
 # ----------------------------------------------------------------------------------------------
 # plan
 # ----------------------------------------------------------------------------------------------
-def _baseline_schedule(scenario: Any) -> Any:
-    if scenario.baseline is not None:
-        return scenario.baseline
-    from planner.optimise.baselines import paper_schedule_for
-
-    return paper_schedule_for(scenario)
-
-
-def _schedule_knots(schedule: Any) -> tuple[np.ndarray, np.ndarray]:
-    phases = getattr(schedule, "phases", None)
-    if phases is None or not hasattr(schedule, "knot_values"):
-        return np.zeros(0), np.zeros((0, 5))
-    t = [schedule.t0] + [float(ph.tf) for ph in phases]
-    return np.asarray(t, float), np.asarray(schedule.knot_values(), float)
-
-
 def plan(scenario: Any, planner: str = DEFAULT_PLANNER, *, progress: Progress | None = None,
+         registry: PlannerRegistry | None = None, settings: PlannerSettings | None = None,
          **options: Any) -> PlanResult:
     """Plan the team's deformation along the scenario's route.
 
@@ -280,180 +267,48 @@ def plan(scenario: Any, planner: str = DEFAULT_PLANNER, *, progress: Progress | 
     scenario
         An :class:`environments.registry.Scenario` (see :func:`load`).
     planner
-        ``nlp`` (CasADi/IPOPT over the whole route, ``planner.optimise.nlp.solve``), ``mpc`` (the
-        receding-horizon form run in closed loop along the route, ``planner.optimise.mpc.simulate``)
-        or ``quintic`` (the paper's phase schedule: the scenario's own, or placed around its
-        gaps by ``planner.optimise.baselines.paper_schedule_for``).
+        A name in the planner registry (:mod:`planner.planners`; ``plan-from-map
+        --list-planners``): ``nlp`` (CasADi/IPOPT over the whole route), ``mpc`` (the
+        receding-horizon form run in closed loop along the route), ``quintic`` (the paper's
+        phase schedule: the scenario's own, or placed around its gaps), ``fixed-theta``,
+        ``ompl``, a planner registered by an installed package, or ``"module:callable"``.
     progress
         Called with one-line messages while it works.
+    registry
+        The planner registry (default :func:`planner.planners.builtin_registry`).
+    settings
+        The planner's :class:`planner.planners.PlannerSettings`, instead of ``options``.
     **options
-        Fields of ``planner.optimise.problem.PlanningProblem`` (``knot_spacing``, ...), of its
-        ``Limits``/``CostWeights`` as dotted keys (``**{"limits.margin": 0.03}``), and of
-        ``planner.optimise.nlp.NLPOptions`` (nlp) or ``planner.optimise.mpc.MPCSettings`` (mpc);
-        unknown keys
-        are refused. The quintic planner takes none.
+        Options as ``plan-from-map -O`` takes them, each landing in the dataclass that owns
+        it: ``problem.*`` (``knot_spacing``, ...), ``limits.*``, ``weights.*`` (or
+        ``limits=Limits(...)``), and the planner's own (``nlp.*``, ``mpc.*``, ``ompl.*``,
+        ``baseline.*``); a bare key where only one owner has it. The quintic planner takes
+        none.
 
     Returns
     -------
     A :class:`planner.results.PlanResult`. Not finding a plan is a result
-    (``success=False``, ``status``/``reason``), not an exception. For ``quintic`` the
-    schedule is verified on the densely sampled desired trajectory (see :func:`verify`):
-    ``success`` is that verdict.
+    (``success=False``, ``status``/``reason``), not an exception; ``success`` means the plan
+    was verified on the densely sampled desired trajectory.
 
     Raises
     ------
     ConfigError
-        An unknown planner name or option.
+        An unknown planner, or an unknown, ambiguous or unused option (before any work).
     PlannerError
-        The planner is not part of this build.
+        The planner is not available here (says why).
     """
-    say = progress or _quiet
-    if planner not in PLANNERS:
-        raise ConfigError(f"unknown planner '{planner}', expected one of {', '.join(PLANNERS)}",
-                          field="--planner")
-    if planner == "quintic":
-        if options:
-            raise ConfigError(f"the quintic planner takes no options, got "
-                              f"{', '.join(sorted(options))}", field="planner options")
-        start = time.perf_counter()
-        schedule = _baseline_schedule(scenario)
-        t_knots, knots = _schedule_knots(schedule)
-        say(f"quintic schedule with {max(len(t_knots) - 1, 0)} phases over "
-            f"[{schedule.t0:.1f}, {schedule.tf:.1f}] s; verifying it densely")
-        desired = _sample_desired(scenario, schedule, DESIRED_DT_S)
-        report = verify(scenario.team, scenario.scene, desired)
-        elapsed = time.perf_counter() - start
-        ok = bool(report.ok)
-        return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="quintic",
-                          plan=schedule, t_knots=t_knots, knots=knots, solve_time_s=elapsed,
-                          reason="" if ok else _violations_reason(report, "the quintic schedule"),
-                          stats={"verified_samples": int(desired.t.size)})
-    module = _optional(f"planner.optimise.{planner}")
-    if module is None:
-        raise PlannerError(f"the '{planner}' planner is not available in this build "
-                           f"(planner/optimise/{planner}.py is missing); use --planner quintic")
-    if planner == "nlp":
-        return _plan_nlp(module, scenario, say, options)
-    return _plan_mpc(module, scenario, say, options)
-
-
-#: Problem fields that come from the scenario, never from planner options.
-_FROM_SCENARIO = ("route", "scene", "team")
-
-
-def _split_options(options: Mapping[str, Any], *targets: type) -> list[dict[str, Any]]:
-    """Share keyword options out to the dataclasses that take them; reject the rest."""
-    out: list[dict[str, Any]] = [{} for _ in targets]
-    for key, value in options.items():
-        for k, cls in enumerate(targets):
-            if key in {f.name for f in dataclasses.fields(cls) if f.init}:
-                out[k][key] = value
-                break
-        else:
-            known = sorted({f.name for cls in targets for f in dataclasses.fields(cls)
-                            if f.init and not f.name.startswith("_")} - set(_FROM_SCENARIO))
-            raise ConfigError(f"unknown planner option '{key}'; known: {', '.join(known)}",
-                              field="planner options")
-    return out
-
-
-def _nested_options(options: Mapping[str, Any], owner: type) -> dict[str, Any]:
-    """Fold dotted keys (``limits.margin=0.05``) into dataclass-valued fields of ``owner``.
-
-    ``limits.margin`` becomes ``limits=Limits(margin=0.05)`` (other fields at their defaults);
-    keys without a dot pass through.
-    """
-    flat = {k: v for k, v in options.items() if "." not in k}
-    groups: dict[str, dict[str, Any]] = {}
-    for key, value in options.items():
-        if "." in key:
-            head, _, tail = key.partition(".")
-            groups.setdefault(head, {})[tail] = value
-    fields_ = {f.name: f for f in dataclasses.fields(owner)}
-    for head, values in groups.items():
-        f = fields_.get(head)
-        factory = None if f is None else f.default_factory
-        if f is None or factory is dataclasses.MISSING or not dataclasses.is_dataclass(
-                factory):
-            raise ConfigError(f"unknown planner option group '{head}' (in "
-                              f"{', '.join(f'{head}.{k}' for k in values)})",
-                              field="planner options")
-        if head in flat:
-            raise ConfigError(f"give '{head}' or '{head}.*' options, not both",
-                              field="planner options")
-        names = {g.name for g in dataclasses.fields(factory)}
-        for k in values:
-            if k not in names:
-                raise ConfigError(f"unknown planner option '{head}.{k}'; known: "
-                                  f"{', '.join(f'{head}.{n}' for n in sorted(names))}",
-                                  field="planner options")
-        flat[head] = factory(**values)
-    return flat
-
-
-def _problem_and_settings(scenario: Any, options: Mapping[str, Any],
-                          settings_type: type) -> tuple[Any, dict[str, Any]]:
-    """The planning problem of ``scenario`` and the keywords left for ``settings_type``.
-
-    ``options`` are split between :class:`planner.optimise.problem.PlanningProblem` (with its
-    ``limits.*`` and ``weights.*``) and the solver's settings; what the scenario itself fixes
-    (route, team, scene) cannot be overridden.
-    """
-    from planner.optimise.problem import PlanningProblem
-
-    options = _nested_options(options, PlanningProblem)
-    problem_kw, settings_kw = _split_options(options, PlanningProblem, settings_type)
-    for key in _FROM_SCENARIO:
-        if key in problem_kw:
-            raise ConfigError(f"'{key}' comes from the scenario, not from an option",
-                              field="planner options")
-    return PlanningProblem.from_scenario(scenario, **problem_kw), settings_kw
-
-
-def _plan_nlp(nlp: Any, scenario: Any, say: Progress, options: Mapping[str, Any]) -> PlanResult:
-    problem, solver_kw = _problem_and_settings(scenario, options, nlp.NLPOptions)
-    say(f"NLP over [{problem.t0:.1f}, {problem.tf:.1f}] s with {problem.n_knots} knots, "
-        f"constraints at {problem.t_points.size} points; solving and verifying")
-    return nlp.solve(problem, nlp.NLPOptions(**solver_kw))
-
-
-def _plan_mpc(mpc: Any, scenario: Any, say: Progress, options: Mapping[str, Any]) -> PlanResult:
-    """The receding-horizon planner run in closed loop along the route, as a PlanResult.
-
-    The executed formation (each accepted solution flown until the next) is the plan; it was
-    verified densely by ``planner.optimise.mpc.simulate`` around the dog as it walked.
-    """
-    problem, settings_kw = _problem_and_settings(scenario, options, mpc.MPCSettings)
-    settings = mpc.MPCSettings(**settings_kw)
-    say(f"receding-horizon MPC: {settings.horizon_s:g} s horizon re-solved every "
-        f"{settings.period_s:g} s over [{problem.t0:.1f}, {problem.tf:.1f}] s")
-    start = time.perf_counter()
-    run = mpc.simulate(problem, settings=settings)
-    elapsed = time.perf_counter() - start
-    steps = np.asarray(run.solve_times_s, float)
-    stats = {"steps": int(steps.size), "fallbacks": int(run.fallbacks),
-             "build_time_s": float(run.build_time_s),
-             "median_step_s": float(np.median(steps)) if steps.size else None,
-             "max_step_s": float(np.max(steps)) if steps.size else None,
-             "wall_time_s": elapsed}
-    ok = bool(run.ok)
-    return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="mpc",
-                      plan=run.plan,
-                      solve_time_s=float(steps.sum()) + float(run.build_time_s),
-                      iterations=int(np.sum(run.iterations)),
-                      reason="" if ok else _violations_reason(run.report, "the MPC's formation"),
-                      stats=stats)
+    reg = registry or builtin_registry()
+    if settings is None:
+        settings = reg.settings(planner, options)
+    elif options:
+        raise ConfigError("give settings or options, not both", field="planner options")
+    return reg.plan(planner, scenario, settings, progress=progress or _quiet)
 
 
 # ----------------------------------------------------------------------------------------------
 # desired trajectory
 # ----------------------------------------------------------------------------------------------
-def _sample_desired(scenario: Any, plan_: Any, dt: float) -> Any:
-    from planner.model.smoothing import desired_trajectory as _desired
-
-    return _desired(scenario.team, plan_, scenario.route, dt=dt)
-
-
 def desired_trajectory(scenario: Any, result: PlanResult, dt: float = DESIRED_DT_S) -> Any:
     """The desired motion of the dog and every drone, densely sampled.
 
@@ -481,7 +336,9 @@ def desired_trajectory(scenario: Any, result: PlanResult, dt: float = DESIRED_DT
                            f"{result.reason or result.status}")
     if not 0.0 < dt <= 0.05:
         raise ConfigError(f"must be in (0, 0.05] s, got {dt!r}", field="dt")
-    return _sample_desired(scenario, result.plan, dt)
+    from planner.model.smoothing import desired_trajectory as _desired
+
+    return _desired(scenario.team, result.plan, scenario.route, dt=dt)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -579,21 +436,6 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None) -> Any:
     from planner.verification.checks import verify as _verify
 
     return _verify(team, scene, desired, tracked)
-
-
-def _violations_reason(report: Any, what: str) -> str:
-    v = list(getattr(report, "violations", ()) or ())
-    if not v:
-        return f"{what} did not pass verification"
-    first = v[0] if isinstance(v[0], str) else _describe_violation(v[0])
-    more = f" (and {len(v) - 1} more)" if len(v) > 1 else ""
-    return f"{what} is not safe: {first}{more}"
-
-
-def _describe_violation(v: Any) -> str:
-    if isinstance(v, Mapping):
-        return "; ".join(f"{k}={v[k]}" for k in v)
-    return str(v)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -719,14 +561,15 @@ class _Flight:
     report: Any = None
 
 
-def _plan_fly_verify(scenario: Any, planner: str, tracker: str, disturbances: Any, seed: int,
-                     options: dict[str, Any], say: Progress,
+def _plan_fly_verify(scenario: Any, planner: str, settings: PlannerSettings, registry:
+                     PlannerRegistry, tracker: str, disturbances: Any, seed: int, say: Progress,
                      timed: Callable[[str, Callable[[], Any]], Any]) -> _Flight:
     """Plan; sample the plan; fly it; verify desired and tracked. Each failure is a status."""
     team = scenario.team
     say(f"planning with {planner}")
     try:
-        result = timed("plan", lambda: plan(scenario, planner, progress=say, **options))
+        result = timed("plan", lambda: plan(scenario, planner, progress=say, registry=registry,
+                                            settings=settings))
     except InfeasibleError as exc:
         return _Flight("infeasible", exc.reason)
     flight = _Flight(result.status, result.reason, result)
@@ -754,10 +597,13 @@ def _plan_fly_verify(scenario: Any, planner: str, tracker: str, disturbances: An
         flight.status, flight.reason = "ok", ""
     else:
         flight.status = "infeasible"
-        flight.reason = _violations_reason(flight.report, f"the {tracker}-tracked {planner} plan")
+        flight.reason = violations_reason(flight.report, f"the {tracker}-tracked {planner} plan")
     return flight
 
 
+# ----------------------------------------------------------------------------------------------
+# the re-plan loop
+# ----------------------------------------------------------------------------------------------
 #: How much a re-plan adds beyond the tracked flight's shortfall, per Limits field
 #: (m for the distances, dimensionless for lambda).
 _REPLAN_SLACK = MappingProxyType({"clearance_margin": 0.01, "margin": 0.01,
@@ -768,8 +614,8 @@ _REPLAN_FIELD = MappingProxyType({"clearance": "clearance_margin", "separation":
                                   "lambda2_affine": "lambda_margin"})
 
 
-#: How often ``run`` (and the benchmark suite) re-plans an nlp/mpc plan whose tracked flight
-#: fell short of a limit the plan met.
+#: How often ``run`` (and the benchmark suite) re-plans a plan whose tracked flight fell short
+#: of a limit the plan met, for planners that can re-plan (``PlannerSpec.replans``).
 DEFAULT_REPLANS = 2
 
 
@@ -799,6 +645,157 @@ def widened_limits(limits: Any, report: Any) -> tuple[Any, dict[str, float]] | N
     return dataclasses.replace(limits, **grown), grown
 
 
+@dataclass(frozen=True)
+class Flown:
+    """What one plan-and-fly attempt of :func:`plan_and_fly` gives back.
+
+    Attributes
+    ----------
+    outcome
+        The caller's own record of the attempt (returned as it is).
+    report
+        The verification report when the attempt fell short (``None`` when it passed or
+        cannot be re-planned); :func:`widened_limits` decides whether margins can absorb it.
+    reason
+        Why it fell short (for ``report.json``'s ``replans``).
+    """
+
+    outcome: Any
+    report: Any = None
+    reason: str = ""
+
+
+def plan_and_fly(planner: str, settings: PlannerSettings, attempt: Callable[[PlannerSettings],
+                 Flown], *, registry: PlannerRegistry | None = None,
+                 max_replans: int = DEFAULT_REPLANS, progress: Progress | None = None
+                 ) -> tuple[Any, list[dict[str, Any]]]:
+    """The one re-plan loop: plan and fly, and while the tracked flight falls short, plan again
+    with the optimiser's margins grown by the shortfall.
+
+    ``plan-from-map`` (:func:`run`) and the benchmark suite both run their planners through
+    it, so the suite measures what users run.
+
+    Parameters
+    ----------
+    planner
+        The planner's registry name; only planners with ``PlannerSpec.replans`` re-plan.
+    settings
+        Its settings; a re-plan replaces ``settings.problem["limits"]`` (a
+        ``planner.optimise.problem.Limits``) by :func:`widened_limits`.
+    attempt
+        Plans with the settings given, flies and verifies; returns a :class:`Flown`.
+    max_replans
+        At most this many re-plans.
+
+    Returns
+    -------
+    outcome, replans
+        The last attempt's ``outcome``, and one ``{"reason", "limits"}`` per re-plan (the grown
+        ``Limits`` fields).
+    """
+    say = progress or _quiet
+    spec = (registry or builtin_registry()).spec(planner)
+    flown = attempt(settings)
+    replans: list[dict[str, Any]] = []
+    while spec.replans and flown.report is not None and len(replans) < max_replans:
+        widened = widened_limits(settings.problem.get("limits") or default_limits(),
+                                 flown.report)
+        if widened is None:
+            break
+        limits, grown = widened
+        settings = settings.with_problem(limits=limits)
+        replans.append({"reason": flown.reason, "limits": grown})
+        say("the tracked flight fell short; re-planning with larger margins ("
+            + ", ".join(f"{k} {v:.3f}" for k, v in grown.items()) + ")")
+        flown = attempt(settings)
+    return flown.outcome, replans
+
+
+# ----------------------------------------------------------------------------------------------
+# run
+# ----------------------------------------------------------------------------------------------
+def _check_run_arguments(planner: str, tracker: str, registry: PlannerRegistry,
+                         planner_options: Mapping[str, Any] | None, export: Any,
+                         disturbances: Any, max_replans: Any) -> tuple[PlannerSettings, Any,
+                                                                       Any]:
+    """Every argument :func:`run` can check before it starts: settings, exports, disturbances."""
+    settings = registry.settings(planner, planner_options or {})
+    why = registry.availability(planner)
+    if why is not None:
+        raise PlannerError(f"the '{planner}' planner is not available: {why}")
+    if tracker not in TRACKERS:
+        raise ConfigError(f"unknown tracker '{tracker}', expected one of "
+                          f"{', '.join(TRACKERS)}", field="--tracker")
+    exports = _parse_exports(export)
+    disturb = disturbances_for(disturbances)
+    if isinstance(max_replans, bool) or not isinstance(max_replans, int) or max_replans < 0:
+        raise ConfigError(f"must be an integer >= 0, got {max_replans!r}", field="--replans")
+    return settings, exports, disturb
+
+
+def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
+            disturbances: Any, seed: int, replans: list[dict[str, Any]],
+            solve_time: float | None) -> dict[str, Any]:
+    """The content of ``report.json`` before figures, exports and timings."""
+    result, desired = flight.result, flight.desired
+    report: dict[str, Any] = {
+        "status": flight.status,
+        "planner": planner,
+        "team": team.to_dict(),
+        **(_metrics(flight.report) if flight.report is not None else _empty_metrics()),
+        "solve_time_s": solve_time,
+        "reason": flight.reason,
+        "scenario": name,
+        "tracker": tracker if flight.tracked is not None else None,
+        "disturbances": (disturbances if isinstance(disturbances, str) or disturbances is None
+                         else dataclasses.asdict(disturbances)),
+        "seed": seed,
+        "duration_s": float(desired.t[-1] - desired.t[0]) if desired is not None else None,
+    }
+    if result is not None:
+        report["plan"] = {"status": result.status, "iterations": int(result.iterations),
+                          "knots": int(len(result.t_knots)), "stats": result.stats}
+    if replans:
+        report["replans"] = replans
+    return report
+
+
+def _write_folder(tmp: Path, flight: _Flight, scenario: Any, team: Team, report: dict[str, Any],
+                  exports: Sequence[str], plots: bool, animate: bool, say: Progress,
+                  timed: Callable[[str, Callable[[], Any]], Any]) -> None:
+    """Trajectories, figures and exports of one run into the staging folder ``tmp``."""
+    status, desired, tracked = flight.status, flight.desired, flight.tracked
+    if desired is not None:
+        say("writing trajectories" if status == "ok" else
+            "writing the unverified trajectories under unverified/")
+        folder = tmp if status == "ok" else tmp / "unverified"
+        timed("write", lambda: _write_motion_files(folder, team, desired, tracked))
+    if plots and desired is None and scenario is not None:
+        say("drawing the scene")
+        plots_mod = importlib.import_module("planner.io.plots")
+        figs = timed("plots", lambda: plots_mod.write_scene_figure(tmp / "plots",
+                                                                   scenario, report))
+        report["figures"] = [p.name for p in figs]
+    if plots and desired is not None:
+        say("drawing figures")
+        plots_mod = importlib.import_module("planner.io.plots")
+        figs = timed("plots", lambda: plots_mod.write_figures(
+            tmp / "plots", scenario, desired, tracked, report))
+        report["figures"] = [p.name for p in figs]
+        if animate:
+            say("rendering the animation")
+            anim = importlib.import_module("planner.io.animation")
+            movies = timed("animate", lambda: anim.write_animation(
+                tmp / "plots", scenario, desired, tracked))
+            report["figures"] += [p.name for p in movies]
+    if exports:
+        if status == "ok":
+            report["exports"] = timed("export", lambda: _run_exports(
+                exports, desired, tmp, team, say))
+        else:
+            report["exports"] = {"skipped": "the plan is not verified"}
+
+
 def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         planner: str = DEFAULT_PLANNER, tracker: str = DEFAULT_TRACKER,
         start: Sequence[float] | None = None, goal: Sequence[float] | None = None,
@@ -807,7 +804,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         animate: bool = False, export: str | Sequence[str] | None = None,
         disturbances: Any = DEFAULT_DISTURBANCES, seed: int = 0,
         progress: Progress | None = None, planner_options: Mapping[str, Any] | None = None,
-        max_replans: int = DEFAULT_REPLANS) -> RunOutcome:
+        max_replans: int = DEFAULT_REPLANS, registry: PlannerRegistry | None = None
+        ) -> RunOutcome:
     """Load, plan, track, verify, and write the plan folder of DESIGN.md section 4.
 
     Parameters
@@ -832,14 +830,15 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     progress
         Called with one-line messages as the stages run.
     planner_options
-        Passed to the optimiser (see :func:`plan`).
+        The planner's options (see :func:`plan`); checked before anything else runs.
     max_replans
-        For ``nlp`` and ``mpc``: when the plan verifies but the tracked flight falls short on
-        clearance, separation, enclosure or lambda2, plan again with the optimiser's margins
-        (``planner.optimise.problem.Limits``) grown by the shortfall plus a little, at most this
-        many
-        times. Each attempt is listed in ``report.json``'s ``replans``; ``solve_time_s`` sums
-        them.
+        For planners that can re-plan (``nlp``, ``mpc``): when the plan verifies but the
+        tracked flight falls short on clearance, separation, enclosure or lambda2, plan again
+        with the optimiser's margins (``planner.optimise.problem.Limits``) grown by the
+        shortfall plus a little, at most this many times (:func:`plan_and_fly`). Each
+        attempt is listed in ``report.json``'s ``replans``; ``solve_time_s`` sums them.
+    registry
+        The planner registry (default :func:`planner.planners.builtin_registry`).
 
     Returns
     -------
@@ -856,16 +855,9 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     from planner.io import outputs
 
     say = progress or _quiet
-    if planner not in PLANNERS:
-        raise ConfigError(f"unknown planner '{planner}', expected one of {', '.join(PLANNERS)}",
-                          field="--planner")
-    if tracker not in TRACKERS:
-        raise ConfigError(f"unknown tracker '{tracker}', expected one of "
-                          f"{', '.join(TRACKERS)}", field="--tracker")
-    exports = _parse_exports(export)
-    disturb = disturbances_for(disturbances)
-    if isinstance(max_replans, bool) or not isinstance(max_replans, int) or max_replans < 0:
-        raise ConfigError(f"must be an integer >= 0, got {max_replans!r}", field="--replans")
+    reg = registry or builtin_registry()
+    settings, exports, disturb = _check_run_arguments(planner, tracker, reg, planner_options,
+                                                      export, disturbances, max_replans)
     out = outputs.check_output_dir(out_dir)
     timings: dict[str, float] = {}
 
@@ -878,7 +870,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
             timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t
 
     replans: list[dict[str, Any]] = []
-    solve_time: float | None = None
+    solve_times: list[float] = []
     try:
         scenario = timed("load", lambda: load(source, start=start, goal=goal,
                                               waypoints=waypoints, speed=speed, team=team))
@@ -893,84 +885,25 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         team_, name = scenario.team, scenario.name
         say(f"scenario {scenario.name}: {team_.n_agents} drones, {scenario.duration:.1f} s, "
             f"{'free space' if scenario.scene is None else 'with obstacles'}")
-        options = dict(planner_options or {})
-        flight = _plan_fly_verify(scenario, planner, tracker, disturb, seed, options, say,
-                                  timed)
-        solve_time = 0.0 if flight.result is None else float(flight.result.solve_time_s)
-        while (planner in ("nlp", "mpc") and flight.status == "infeasible"
-               and len(replans) < max_replans):
-            from planner.optimise.problem import PlanningProblem
 
-            options = _nested_options(options, PlanningProblem)
-            widened = widened_limits(options.get("limits") or default_limits(),
-                                      flight.report)
-            if widened is None:
-                break
-            options["limits"], grown = widened
-            replans.append({"reason": flight.reason, "limits": grown})
-            say("the tracked flight fell short; re-planning with larger margins ("
-                + ", ".join(f"{k} {v:.3f}" for k, v in grown.items()) + ")")
-            flight = _plan_fly_verify(scenario, planner, tracker, disturb, seed, options,
-                                      say, timed)
-            solve_time += 0.0 if flight.result is None else float(flight.result.solve_time_s)
-    status, result, desired, tracked = flight.status, flight.result, flight.desired, \
-        flight.tracked
+        def attempt(settings_: PlannerSettings) -> Flown:
+            f = _plan_fly_verify(scenario, planner, settings_, reg, tracker, disturb, seed,
+                                 say, timed)
+            solve_times.append(0.0 if f.result is None else float(f.result.solve_time_s))
+            return Flown(f, f.report if f.status == "infeasible" else None, f.reason)
 
-    report: dict[str, Any] = {
-        "status": status,
-        "planner": planner,
-        "team": team_.to_dict(),
-        **(_metrics(flight.report) if flight.report is not None else _empty_metrics()),
-        "solve_time_s": solve_time,
-        "reason": flight.reason,
-        "scenario": name,
-        "tracker": tracker if tracked is not None else None,
-        "disturbances": (disturbances if isinstance(disturbances, str) or disturbances is None
-                         else dataclasses.asdict(disturbances)),
-        "seed": seed,
-        "duration_s": float(desired.t[-1] - desired.t[0]) if desired is not None else None,
-    }
-    if result is not None:
-        report["plan"] = {"status": result.status, "iterations": int(result.iterations),
-                          "knots": int(len(result.t_knots)), "stats": result.stats}
-    if replans:
-        report["replans"] = replans
+        flight, replans = plan_and_fly(planner, settings, attempt, registry=reg,
+                                       max_replans=max_replans, progress=say)
+    report = _report(flight, planner, tracker, team_, name, disturbances, seed, replans,
+                     sum(solve_times) if solve_times else None)
 
     with outputs.StagedOutput(out) as tmp:
-        if desired is not None:
-            say("writing trajectories" if status == "ok" else
-                "writing the unverified trajectories under unverified/")
-            folder = tmp if status == "ok" else tmp / "unverified"
-            timed("write", lambda: _write_motion_files(folder, team_, desired, tracked))
-        if plots and desired is None and scenario is not None:
-            say("drawing the scene")
-            plots_mod = importlib.import_module("planner.io.plots")
-            figs = timed("plots", lambda: plots_mod.write_scene_figure(tmp / "plots",
-                                                                       scenario, report))
-            report["figures"] = [p.name for p in figs]
-        if plots and desired is not None:
-            say("drawing figures")
-            plots_mod = importlib.import_module("planner.io.plots")
-            figs = timed("plots", lambda: plots_mod.write_figures(
-                tmp / "plots", scenario, desired, tracked, report))
-            report["figures"] = [p.name for p in figs]
-            if animate:
-                say("rendering the animation")
-                anim = importlib.import_module("planner.io.animation")
-                movies = timed("animate", lambda: anim.write_animation(
-                    tmp / "plots", scenario, desired, tracked))
-                report["figures"] += [p.name for p in movies]
-        if exports:
-            if status == "ok":
-                report["exports"] = timed("export", lambda: _run_exports(
-                    exports, desired, tmp, team_, say))
-            else:
-                report["exports"] = {"skipped": "the plan is not verified"}
+        _write_folder(tmp, flight, scenario, team_, report, exports, plots, animate, say, timed)
         report["timings_s"] = dict(timings)
         outputs.write_report_json(tmp / "report.json", report)
         files = tuple(sorted(os.path.relpath(os.path.join(r, f), tmp)
                              for r, _, fs in os.walk(tmp) for f in fs))
 
-    return RunOutcome(status=status, exit_code=exit_code_for(status), out_dir=out,
-                      report=outputs.json_safe(report), files=files, plan_result=result,
-                      desired=desired, tracked=tracked, timings_s=dict(timings))
+    return RunOutcome(status=flight.status, exit_code=exit_code_for(flight.status), out_dir=out,
+                      report=outputs.json_safe(report), files=files, plan_result=flight.result,
+                      desired=flight.desired, tracked=flight.tracked, timings_s=dict(timings))

@@ -13,7 +13,7 @@ import numpy as np
 
 from planner.model.formation import FormationSample
 
-__all__ = ["FormationPlan", "PlanResult", "PlanStatus"]
+__all__ = ["ClosedLoop", "FormationPlan", "PlanResult", "PlanStatus"]
 
 PlanStatus = Literal["ok", "infeasible", "failed"]
 
@@ -32,6 +32,35 @@ class FormationPlan(Protocol):
 
     def sample(self, t: np.ndarray) -> FormationSample:
         """Values, rates and accelerations of ``(l2, l3, theta2, theta3, z_d)`` at ``t``."""
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """What a closed-loop planner (the MPC) did along the route.
+
+    Attributes
+    ----------
+    report
+        The :class:`planner.verification.checks.Report` of the formation flown around the
+        dog as it actually walked.
+    route
+        The dog's actual route (``sample(t)``, ``duration``).
+    solve_times_s
+        Wall time of every control step, s, shape ``(S,)``.
+    iterations
+        Solver iterations of every step, shape ``(S,)``.
+    fallbacks
+        Steps whose solution was not flown (the previous one was).
+    build_time_s
+        Building the controller (NLP and distance field), s.
+    """
+
+    report: Any
+    route: Any
+    solve_times_s: np.ndarray
+    iterations: np.ndarray
+    fallbacks: int
+    build_time_s: float
 
 
 @dataclass(frozen=True)
@@ -62,6 +91,8 @@ class PlanResult:
         For ``infeasible``/``failed``: where and why, one sentence.
     stats
         Solver statistics and per-attempt details (JSON-serialisable).
+    closed_loop
+        For a closed-loop planner (``mpc``), what its loop did; else ``None``.
     """
 
     success: bool
@@ -74,3 +105,4 @@ class PlanResult:
     iterations: int = 0
     reason: str = ""
     stats: dict[str, Any] = field(default_factory=dict)
+    closed_loop: ClosedLoop | None = None

@@ -357,3 +357,47 @@ def best_fixed_theta_schedule(scenario: Any, settings: BaselineSettings | None =
         return minimum_blend_duration(team, a, b, speed, settings.blend_safety)
 
     return _schedule(team, windows, blend, _mission_end(scenario))
+
+
+# ----------------------------------------------------------------------------------------------
+# as planners of the registry (planner.planners)
+# ----------------------------------------------------------------------------------------------
+def _schedule_knots(schedule: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Phase boundaries, s, shape ``(K,)``, and the design values there, shape ``(K, 5)``."""
+    phases = getattr(schedule, "phases", None)
+    if phases is None or not hasattr(schedule, "knot_values"):
+        return np.zeros(0), np.zeros((0, 5))
+    t = [schedule.t0] + [float(ph.tf) for ph in phases]
+    return np.asarray(t, float), np.asarray(schedule.knot_values(), float)
+
+
+def _verified_schedule(scenario: Any, schedule: PhaseSchedule, planner: str, t_start: float,
+                       progress: Any) -> Any:
+    from planner.planners import verified_result
+
+    t_knots, knots = _schedule_knots(schedule)
+    progress(f"{planner} schedule with {max(len(t_knots) - 1, 0)} phases over "
+             f"[{schedule.t0:.1f}, {schedule.tf:.1f}] s; verifying it densely")
+    return verified_result(scenario, schedule, planner=planner, t_start=t_start,
+                           t_knots=t_knots, knots=knots, what=f"the {planner} schedule")
+
+
+def plan_paper(scenario: Any, settings: Any, *, progress: Any) -> Any:
+    """The ``quintic`` planner: the scenario's own phase schedule, else
+    :func:`paper_schedule_for`, verified densely (``success`` is that verdict)."""
+    import time
+
+    t_start = time.perf_counter()
+    schedule = scenario.baseline if scenario.baseline is not None else \
+        paper_schedule_for(scenario)
+    return _verified_schedule(scenario, schedule, "quintic", t_start, progress)
+
+
+def plan_fixed_theta(scenario: Any, settings: Any, *, progress: Any) -> Any:
+    """The ``fixed-theta`` planner: :func:`best_fixed_theta_schedule` with
+    ``settings.options`` (:class:`BaselineSettings`), verified densely."""
+    import time
+
+    t_start = time.perf_counter()
+    schedule = best_fixed_theta_schedule(scenario, settings.options)
+    return _verified_schedule(scenario, schedule, "fixed-theta", t_start, progress)

@@ -13,9 +13,10 @@ counted as a fallback.
 
 :func:`simulate` runs the loop against a dog that walks off its planned route
 (:class:`DeviatedRoute`) and verifies the formation actually flown around the actual dog
-densely (:func:`planner.verification.checks.verify_desired`); :func:`closed_loop_trials` runs N
-seeded
-simulations and counts the runs that hold every constraint.
+densely (:func:`planner.verification.checks.verify_desired`), returning a
+:class:`planner.results.PlanResult` whose ``closed_loop`` holds the loop's record;
+:func:`closed_loop_trials` runs N seeded simulations and counts the runs that hold every
+constraint.
 """
 
 from __future__ import annotations
@@ -34,13 +35,11 @@ from planner.optimise.nlp import (
     ClearanceModel,
     NLPOptions,
     NLPPlanner,
-    drone_xy,
     initial_guess,
     route_region,
 )
 from planner.optimise.problem import PlanningProblem
-
-_CONVERGED_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+from planner.results import ClosedLoop, PlanResult
 
 __all__ = [
     "MPCSettings",
@@ -48,8 +47,8 @@ __all__ = [
     "MPCController",
     "DeviatedRoute",
     "ExecutedPlan",
-    "ClosedLoopResult",
     "simulate",
+    "plan_scenario",
     "closed_loop_trials",
     "TrialSummary",
 ]
@@ -71,10 +70,6 @@ class MPCSettings:
     ----------
     horizon_s
         Length of the predicted horizon, s, in [1, 20].
-    knot_spacing
-        Knot spacing of the horizon's NLP, s.
-    subsamples
-        Constraint points per knot interval.
     period_s
         Control period: the NLP is re-solved every this many seconds, s.
     max_solve_s
@@ -88,44 +83,33 @@ class MPCSettings:
         A step's solution is flown only if the distance field (not the linear model) misses
         the required clearance by at most this, m; else one more linearisation is solved
         within the time budget, then the previous solution is kept.
-    clearance_margin
-        Extra obstacle clearance the horizon NLP demands, m (absorbs prediction error between
-        steps; replaces the mission's ``limits.clearance_margin``).
     dual_warm_start
         Also start IPOPT from the previous step's multipliers (``warm_start_init_point``);
         otherwise only the primal solution is shifted.
     """
 
     horizon_s: float = 5.0
-    knot_spacing: float = 0.5
-    subsamples: int = 2
     period_s: float = 0.2
     max_solve_s: float = 0.2
     max_iter: int = 60
     lateral_lookahead_s: float = 1.0
     accept_tol: float = 0.01
-    clearance_margin: float = 0.01
     dual_warm_start: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("horizon_s", "knot_spacing", "period_s", "max_solve_s",
-                     "lateral_lookahead_s", "accept_tol", "clearance_margin"):
+        for name in ("horizon_s", "period_s", "max_solve_s", "lateral_lookahead_s",
+                     "accept_tol"):
             object.__setattr__(self, name, _positive(f"mpc.{name}", getattr(self, name),
                                                      allow_inf=name == "max_solve_s"))
         if not 1.0 <= self.horizon_s <= 20.0:
             raise ConfigError(f"must be in [1, 20] s, got {self.horizon_s!r}",
                               field="mpc.horizon_s")
-        if self.knot_spacing > 0.5 * self.horizon_s:
-            raise ConfigError(f"need at least 2 intervals in the horizon, got knot_spacing "
-                              f"{self.knot_spacing} s for horizon {self.horizon_s} s",
-                              field="mpc.knot_spacing")
         if self.period_s > self.horizon_s / 2.0:
             raise ConfigError(f"must be at most half the horizon, got {self.period_s!r} s",
                               field="mpc.period_s")
-        for name in ("subsamples", "max_iter"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"expected a positive integer, got {v!r}", field=f"mpc.{name}")
+        v = self.max_iter
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ConfigError(f"expected a positive integer, got {v!r}", field="mpc.max_iter")
 
 
 @dataclass(frozen=True)
@@ -216,9 +200,11 @@ class MPCController:
     Parameters
     ----------
     problem
-        The mission: scene, nominal route, team, limits, weights (its ``knot_spacing`` and
-        ``subsamples`` are replaced by the settings'). The distance field is built once over
-        the nominal route's reach plus ``deviation_pad`` metres.
+        The mission: scene, nominal route, team, limits, weights. The horizon NLP uses its
+        ``knot_spacing``, ``subsamples`` and ``limits`` as they are (the ``mpc`` planner of
+        :mod:`planner.planners` defaults them to 0.5 s, 2 and ``clearance_margin`` 0.01 m, the
+        extra clearance absorbing prediction error between steps). The distance field is
+        built once over the nominal route's reach plus ``deviation_pad`` metres.
     settings
         Horizon, period and limits of the loop.
     options
@@ -234,10 +220,11 @@ class MPCController:
         self.mission = problem
         self.team = problem.team
         self._planner = NLPPlanner(opts, scp_iterations=1, scp_tol=st.accept_tol)
-        self.horizon = replace(problem, t0=0.0, tf=st.horizon_s, knot_spacing=st.knot_spacing,
-                               subsamples=st.subsamples,
-                               limits=replace(problem.limits,
-                                              clearance_margin=st.clearance_margin))
+        if problem.knot_spacing > 0.5 * st.horizon_s:
+            raise ConfigError(f"need at least 2 intervals in the MPC's horizon, got "
+                              f"knot_spacing {problem.knot_spacing} s for horizon "
+                              f"{st.horizon_s} s", field="problem.knot_spacing")
+        self.horizon = replace(problem, t0=0.0, tf=st.horizon_s)
         t_b = time.perf_counter()
         self.tr = self._planner.transcription(self.horizon)
         region = route_region(problem)
@@ -253,7 +240,7 @@ class MPCController:
         self._route_s = problem.route.sample(self._route_t)
         self._s_guess = 0.0
         self._current: _Segment | None = None
-        self._last: dict[str, Any] | None = None
+        self._last: Any = None
         self.steps: list[MPCStep] = []
 
     # -- prediction ------------------------------------------------------------------------------
@@ -338,69 +325,46 @@ class MPCController:
             What happened; :attr:`current` is the plan to fly from ``t`` on.
         """
         t_start = time.perf_counter()
-        tr, team = self.tr, self.team
-        nd, m = tr.n_design, 3 * tr.n_design
-        dog = self.predict(t, measured)
-        wk = self._work(t, dog)
-        if state is None:
-            if self._current is None:
-                v0 = np.asarray(self.mission.initial, float)
-                r0 = np.zeros(5)
-                a0 = np.zeros(5)
-            else:
-                s = self._current.sample(np.array([t]))
-                v0, r0, a0 = s.values[0], s.rates[0], s.accels[0]
-        else:
-            v0, r0, a0 = (np.asarray(state.values, float).reshape(-1, 5)[0],
-                          np.asarray(state.rates, float).reshape(-1, 5)[0],
-                          np.asarray(state.accels, float).reshape(-1, 5)[0])
-        wk.lbx[:m] = wk.ubx[:m] = np.r_[v0[:nd], r0[:nd], a0[:nd]]
+        tr = self.tr
+        wk = self._work(t, self.predict(t, measured))
+        v0, r0, a0 = self._start_state(t, state)
+        wk.fix_knot(0, v0, r0, a0)
         cold = self._current is None
+        attempts: list[Any] = []
         if cold:
             pb = replace(self.horizon, initial=v0)
             x0 = tr.pack(*_shift_guess(initial_guess(pb, None, None), v0, r0, a0), self.h)
-            warm = None
+            res = self._planner.scp(wk, x0, attempts, "mpc-cold", iterations=8)
         else:
             s = self._current.sample(t + self._tau_knots)
             values, rates, accels = _deform_where_blocked(
                 (s.values, s.rates, s.accels), self._passage_guess(t, measured, v0),
                 self.team.reference_design())
             x0 = tr.pack(values, rates, accels, self.h)
-            x0[:m] = wk.lbx[:m]
+            x0[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
             warm = self._last if self.settings.dual_warm_start else None
-        attempts: list[Any] = []
-        if cold:
-            res = self._planner.scp(wk, x0, attempts, "mpc-cold", iterations=8)
-        else:
             # one linearisation per period (real-time iteration); scp accepts only when the
             # field agrees with the model within its tolerance
             res = self._planner.scp(wk, x0, attempts, "mpc", warm=warm, iterations=1)
-            if not res["success"] and res.get("x") is not None and \
-                    time.perf_counter() - t_start < 0.5 * self.settings.max_solve_s:
-                res = self._planner.scp(wk, res["x"], attempts, "mpc-again", warm=res,
+            if not res.success and time.perf_counter() - t_start < \
+                    0.5 * self.settings.max_solve_s:
+                res = self._planner.scp(wk, res.x, attempts, "mpc-again", warm=res,
                                         iterations=1)
         wall = time.perf_counter() - t_start
         late = wall > self.settings.max_solve_s and not cold
         # Slack left in the obstacle model shows up in the field check scp already made (the
         # shortfall against the requirement, margin included), so it needs no test of its own.
-        accepted = bool(res["success"]) and not late
-        why = ""
-        if not accepted:
-            why = ("late" if late else "model" if res.get("status") in _CONVERGED_STATUS
-                   else "solver")
-        if not accepted and why == "model" and self._current is not None:
+        accepted = res.success and not late
+        why = "" if accepted else "late" if late else "model" if res.solved else "solver"
+        if why == "model" and self._current is not None:
             # Neither plan meets the requirement under the new prediction. Fly the one that
             # misses it by less (the previous plan was made for an older prediction and may
             # be the worse of the two); the step still counts as a fallback.
-            new_short = wk.clearance_shortfall(res["x"])
-            s = self._current.sample(t + self._tau_points)
-            old_xy = drone_xy(team, s.values, wk.dog)
-            d_old, _ = self.model.evaluate(old_xy)
-            old_short = float(max(0.0, np.max(wk.required[:, None] - d_old)))
-            if new_short < old_short:
+            old = self._current.sample(t + self._tau_points).values
+            if wk.clearance_shortfall(res.x) < wk.shortfall_of(old):
                 why = "model-flown"
         if accepted or why == "model-flown":
-            values, rates, accels = tr.unpack(res["x"], team.z_d)
+            values, rates, accels = tr.unpack(res.x, self.team.z_d)
             self._current = _Segment(t + self._tau_knots, values, rates, accels)
             self._last = res
         elif self._current is None:
@@ -410,10 +374,20 @@ class MPCController:
                                      np.zeros((K, 5)))
         rec = MPCStep(t=float(t), solve_time_s=wall,
                       iterations=int(sum(a.iterations for a in attempts)),
-                      status=str(res.get("status", "")), accepted=accepted,
-                      rejected_because=why)
+                      status=res.status, accepted=accepted, rejected_because=why)
         self.steps.append(rec)
         return rec
+
+    def _start_state(self, t: float, state: FormationSample | None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Values, rates and accelerations, shape ``(5,)`` each, the step starts from."""
+        if state is not None:
+            return tuple(np.asarray(a, float).reshape(-1, 5)[0]  # type: ignore[return-value]
+                         for a in (state.values, state.rates, state.accels))
+        if self._current is None:
+            return np.asarray(self.mission.initial, float), np.zeros(5), np.zeros(5)
+        s = self._current.sample(np.array([t]))
+        return s.values[0], s.rates[0], s.accels[0]
 
     def _passage_guess(self, t: float, measured: DogState, v0: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -564,43 +538,9 @@ class DeviatedRoute:
 # ----------------------------------------------------------------------------------------------
 # closed loop
 # ----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ClosedLoopResult:
-    """One closed-loop run.
-
-    Attributes
-    ----------
-    ok
-        True when the formation flown around the actual dog passed the dense verification.
-    report
-        The :class:`planner.verification.checks.Report` of that check.
-    plan
-        The executed formation plan (:class:`ExecutedPlan`).
-    route
-        The actual dog's route.
-    solve_times_s
-        Wall time of every control step, s, shape ``(S,)``.
-    iterations
-        IPOPT iterations of every step, shape ``(S,)``.
-    fallbacks
-        Steps whose solution was not accepted (the previous one flown on).
-    build_time_s
-        Building the controller (NLP and distance field), s.
-    """
-
-    ok: bool
-    report: Any
-    plan: ExecutedPlan
-    route: Any
-    solve_times_s: np.ndarray
-    iterations: np.ndarray
-    fallbacks: int
-    build_time_s: float
-
-
 def simulate(problem: PlanningProblem, route: Any | None = None,
              settings: MPCSettings | None = None, controller: MPCController | None = None,
-             verify_dt: float = 0.02) -> ClosedLoopResult:
+             verify_dt: float = 0.02) -> PlanResult:
     """Run the MPC in closed loop against the dog's actual ``route`` and verify the result.
 
     The dog is measured exactly every control period (its state at that time); the formation
@@ -614,8 +554,17 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
         What the dog actually does (default: the nominal route).
     controller
         Reuse a built controller for the same mission (it is reset); else one is built.
+
+    Returns
+    -------
+    PlanResult
+        ``planner = "mpc"``; ``plan`` the executed formation (:class:`ExecutedPlan`),
+        ``success`` whether the formation flown around the actual dog passed the dense
+        verification, ``closed_loop`` the loop's record (:class:`planner.results.ClosedLoop`);
+        ``solve_time_s`` sums the steps and the build.
     """
     from planner.model.smoothing import desired_trajectory
+    from planner.planners import violations_reason
     from planner.verification.checks import verify_desired
 
     actual = problem.route if route is None else route
@@ -635,11 +584,37 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
     desired = desired_trajectory(problem.team, executed, actual, dt=verify_dt, t_end=t_end)
     report = verify_desired(problem.team, problem.scene, desired)
     steps = controller.steps
-    return ClosedLoopResult(ok=bool(report.ok), report=report, plan=executed, route=actual,
-                            solve_times_s=np.array([s.solve_time_s for s in steps]),
-                            iterations=np.array([s.iterations for s in steps]),
-                            fallbacks=int(sum(not s.accepted for s in steps)),
-                            build_time_s=controller.build_time_s)
+    loop = ClosedLoop(report=report, route=actual,
+                      solve_times_s=np.array([s.solve_time_s for s in steps]),
+                      iterations=np.array([s.iterations for s in steps], dtype=int),
+                      fallbacks=int(sum(not s.accepted for s in steps)),
+                      build_time_s=float(controller.build_time_s))
+    ok = bool(report.ok)
+    times = loop.solve_times_s
+    stats = {"steps": int(times.size), "fallbacks": loop.fallbacks,
+             "build_time_s": loop.build_time_s, "knots": int(controller.tr.n_knots),
+             "median_step_s": float(np.median(times)) if times.size else None,
+             "max_step_s": float(np.max(times)) if times.size else None}
+    return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="mpc",
+                      plan=executed, solve_time_s=float(times.sum()) + loop.build_time_s,
+                      iterations=int(loop.iterations.sum()),
+                      reason="" if ok else violations_reason(report, "the MPC's formation"),
+                      stats=stats, closed_loop=loop)
+
+
+def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
+    """The ``mpc`` planner of the registry (:mod:`planner.planners`): the controller run in
+    closed loop along the scenario's route (:func:`simulate`), with ``settings.problem``
+    (the mission) and ``settings.options`` (:class:`MPCSettings`)."""
+    problem = settings.problem_for(scenario)
+    st = settings.options or MPCSettings()
+    progress(f"receding-horizon MPC: {st.horizon_s:g} s horizon with knots every "
+             f"{problem.knot_spacing:g} s, re-solved every {st.period_s:g} s over "
+             f"[{problem.t0:.1f}, {problem.tf:.1f}] s")
+    start = time.perf_counter()
+    result = simulate(problem, settings=st)
+    result.stats["wall_time_s"] = time.perf_counter() - start
+    return result
 
 
 @dataclass(frozen=True)
@@ -688,11 +663,12 @@ def closed_loop_trials(problem: PlanningProblem, n_runs: int, *, seed: int = 0,
         route = DeviatedRoute.random(problem.route, int(s), lateral_max=lateral_max,
                                      speed_off=speed_off)
         res = simulate(problem, route, controller=controller)
-        oks.append(res.ok)
+        loop = res.closed_loop
+        oks.append(res.success)
         devs.append((route.lateral_m, route.speed_factor))
-        times.append(res.solve_times_s)
-        fb.append(res.fallbacks)
-        first.append("" if res.ok else str(res.report.violations[0].message))
+        times.append(loop.solve_times_s)
+        fb.append(loop.fallbacks)
+        first.append("" if res.success else str(loop.report.violations[0].message))
     ok = np.array(oks, bool)
     return TrialSummary(n_runs=int(n_runs), n_ok=int(ok.sum()), seeds=seeds, ok=ok,
                         deviations=np.array(devs), solve_times_s=np.concatenate(times),

@@ -64,7 +64,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import casadi as ca
@@ -84,6 +84,9 @@ from planner.results import PlanResult
 
 __all__ = [
     "NLPOptions",
+    "SolveResult",
+    "CONVERGED_STATUSES",
+    "Workspace",
     "Transcription",
     "NLPPlanner",
     "solve",
@@ -91,10 +94,13 @@ __all__ = [
     "hermite_jerk_basis",
     "initial_guess",
     "dog_parameters",
+    "plan_scenario",
 ]
 
-#: Return statuses of the CasADi solvers that mean "converged".
-_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "SOLVE_SUCCEEDED", "success")
+#: Return statuses of the CasADi solvers that mean "converged": the one vocabulary of
+#: :attr:`SolveResult.solved`, for the NLP and the MPC alike.
+CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "SOLVE_SUCCEEDED",
+                      "success")
 #: Dog data per constraint point: position (2), cos/sin heading (2), velocity and acceleration
 #: in the dog's frame L (2 + 2), heading rate and its derivative (2).
 _N_DOG = 10
@@ -169,6 +175,54 @@ class NLPOptions:
         if self.verify_dt > 0.02:
             raise ConfigError(f"must be <= 0.02 s (dense verification), got {self.verify_dt!r}",
                               field="nlp.verify_dt")
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """One solve of the NLP (:meth:`Transcription.run`), or the last of a sequence of
+    re-linearised solves (:meth:`NLPPlanner.scp`).
+
+    Attributes
+    ----------
+    x
+        Decision vector, shape ``(n_x,)``.
+    lam_x, lam_g
+        Multipliers of the variable bounds and constraints, shapes ``(n_x,)``, ``(n_g,)``.
+    f
+        Objective value.
+    g
+        Constraint values, shape ``(n_g,)``.
+    status
+        The solver's own return status (IPOPT's ``return_status``).
+    solved
+        The solver converged (:data:`CONVERGED_STATUSES` or CasADi's ``success``).
+    iterations
+        Solver iterations.
+    time_s
+        Wall time of the call, s.
+    max_violation
+        Largest constraint violation, in the constraints' scaled units.
+    model_agrees
+        For :meth:`NLPPlanner.scp`: whether the distance field agreed with the linear obstacle
+        model at the solution (within ``scp_tol``); ``None`` for a single solve.
+    """
+
+    x: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    f: float
+    g: np.ndarray
+    status: str
+    solved: bool
+    iterations: int
+    time_s: float
+    max_violation: float
+    model_agrees: bool | None = None
+
+    @property
+    def success(self) -> bool:
+        """Solved, and (after re-linearisation) the model agrees with the field."""
+        return bool(self.solved and self.model_agrees is not False)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -640,7 +694,7 @@ class Transcription:
         return self._warm_solver
 
     def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-            lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None) -> dict[str, Any]:
+            lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None) -> SolveResult:
         """One call of the solver; returns the solution, multipliers and statistics.
 
         With multipliers given, the warm-started variant (:meth:`warm_solver`) is used.
@@ -659,11 +713,13 @@ class Transcription:
         status = str(st.get("return_status", ""))
         g = np.asarray(sol["g"]).ravel()
         viol = float(max(0.0, np.max(self.lbg - g), np.max(g - self.ubg))) if g.size else 0.0
-        return {"x": np.asarray(sol["x"]).ravel(), "lam_x": np.asarray(sol["lam_x"]).ravel(),
-                "lam_g": np.asarray(sol["lam_g"]).ravel(), "f": float(sol["f"]), "g": g,
-                "status": status, "success": bool(st.get("success", False)) or
-                status in _CONVERGED, "iterations": int(st.get("iter_count", 0)),
-                "time_s": wall, "max_violation": viol}
+        return SolveResult(x=np.asarray(sol["x"]).ravel(),
+                           lam_x=np.asarray(sol["lam_x"]).ravel(),
+                           lam_g=np.asarray(sol["lam_g"]).ravel(), f=float(sol["f"]), g=g,
+                           status=status,
+                           solved=bool(st.get("success", False)) or status in CONVERGED_STATUSES,
+                           iterations=int(st.get("iter_count", 0)), time_s=wall,
+                           max_violation=viol)
 
 
 def _hermite_points(values: np.ndarray, rates: np.ndarray, accels: np.ndarray, h: float,
@@ -882,8 +938,13 @@ class _Attempt:
 
 
 @dataclass
-class _Work:
-    """Everything one solve of one problem needs besides the decision vector."""
+class Workspace:
+    """Everything one solve of one problem needs besides the decision vector.
+
+    Built by :meth:`NLPPlanner.work`; the per-point demands (``required``, ``speed``,
+    ``accel``, ``shape_margin``, ``lambda_margin``, shape ``(P,)``) may be raised in place
+    between solves, and the variable bounds are changed through :meth:`fix_knot`.
+    """
 
     problem: PlanningProblem
     tr: Transcription
@@ -913,11 +974,32 @@ class _Work:
 
     def clearance_shortfall(self, x: np.ndarray) -> float:
         """Largest amount, m, by which the field (not the model) misses the requirement."""
+        return self.shortfall_of(self.tr.point_values(x, self.problem.team.z_d)[0])
+
+    def shortfall_of(self, values: np.ndarray) -> float:
+        """:meth:`clearance_shortfall` of design values at the points, shape ``(P, 5)``, m."""
         if self.model.field is None:
             return 0.0
-        values = self.tr.point_values(x, self.problem.team.z_d)[0]
         d, _ = self.model.evaluate(drone_xy(self.problem.team, values, self.dog))
         return float(max(0.0, np.max(self.required[:, None] - d)))
+
+    def fix_knot(self, k: int, values: np.ndarray | None = None,
+                 rates: np.ndarray | None = None, accels: np.ndarray | None = None) -> None:
+        """Pin knot ``k``'s design values, rates and/or accelerations (shape ``(5,)`` or
+        ``(n_design,)`` each; ``None`` leaves that part free) for the next solves."""
+        nd = self.tr.n_design
+        base = 3 * nd * (int(k) % self.tr.n_knots)
+        for part, arr in enumerate((values, rates, accels)):
+            if arr is not None:
+                sl = slice(base + part * nd, base + (part + 1) * nd)
+                self.lbx[sl] = self.ubx[sl] = np.asarray(arr, float).reshape(-1)[:nd]
+
+    def knot_bounds(self, k: int) -> np.ndarray:
+        """Lower bounds of knot ``k``'s ``3 n_design`` numbers (the pinned state, where
+        pinned), a copy."""
+        nd = self.tr.n_design
+        base = 3 * nd * (int(k) % self.tr.n_knots)
+        return self.lbx[base:base + 3 * nd].copy()
 
 
 @dataclass
@@ -975,7 +1057,7 @@ class NLPPlanner:
         return hit
 
     def work(self, problem: PlanningProblem, tr: Transcription, model: ClearanceModel,
-             dog: Any | None = None) -> _Work:
+             dog: Any | None = None) -> Workspace:
         """Default per-point data of ``problem`` for transcription ``tr``."""
         team, lim = problem.team, problem.limits
         tp = problem.t_points
@@ -987,7 +1069,7 @@ class NLPPlanner:
         # shortfall the requirement is raised there by that much (see _tighten).
         P = tp.size
         lbx, ubx = tr.lbx.copy(), tr.ubx.copy()
-        return _Work(problem=problem, tr=tr, model=model,
+        return Workspace(problem=problem, tr=tr, model=model,
                      h=float(problem.t_knots[1] - problem.t_knots[0]),
                      dog=dog_parameters(dog), geofence=_geofence(problem.scene),
                      required=np.full(P, team.min_obstacle_distance + lim.clearance_margin),
@@ -996,41 +1078,38 @@ class NLPPlanner:
                      shape_margin=np.full(P, lim.margin),
                      lambda_margin=np.full(P, lim.lambda_margin), lbx=lbx, ubx=ubx)
 
-    def scp(self, wk: _Work, x0: np.ndarray, attempts: list[_Attempt], name: str, *,
-            scale: float = 1.0, warm: dict[str, Any] | None = None,
-            iterations: int | None = None) -> dict[str, Any]:
+    def scp(self, wk: Workspace, x0: np.ndarray, attempts: list[_Attempt], name: str, *,
+            scale: float = 1.0, warm: SolveResult | None = None,
+            iterations: int | None = None) -> SolveResult:
         """Solve with the obstacle model re-linearised until it agrees with the field.
 
-        Returns the last solver result (``success`` False if a solve failed or the model did
-        not converge within ``iterations``).
+        Returns the last solve (``success`` False if a solve failed or the model did not
+        converge within ``iterations``; ``model_agrees`` says which).
         """
         x = x0
-        res: dict[str, Any] = {}
+        res: SolveResult | None = None
         n = self.scp_iterations if iterations is None else iterations
         for it in range(max(1, n)):
             xy_before = self._xy(wk, x)
             res = wk.tr.run(x, wk.params(x, scale), wk.lbx, wk.ubx,
-                            None if warm is None else warm.get("lam_x"),
-                            None if warm is None else warm.get("lam_g"))
-            short = wk.clearance_shortfall(res["x"]) if scale >= 1.0 else 0.0
-            moved = float(np.max(np.linalg.norm(self._xy(wk, res["x"]) - xy_before, axis=-1)))
-            attempts.append(_Attempt(f"{name}-{it + 1}", res["status"], res["iterations"],
-                                     res["time_s"], res["f"], res["max_violation"], short))
-            if not res["success"]:
+                            None if warm is None else warm.lam_x,
+                            None if warm is None else warm.lam_g)
+            short = wk.clearance_shortfall(res.x) if scale >= 1.0 else 0.0
+            moved = float(np.max(np.linalg.norm(self._xy(wk, res.x) - xy_before, axis=-1)))
+            attempts.append(_Attempt(f"{name}-{it + 1}", res.status, res.iterations,
+                                     res.time_s, res.f, res.max_violation, short))
+            if not res.solved:
                 return res
-            x = res["x"]
+            x = res.x
             warm = res
             if short <= self.scp_tol and moved <= 10.0 * self.scp_tol:
-                res["converged"] = True
-                return res
+                return replace(res, model_agrees=True)
             if it >= 2 and short > self.scp_tol and moved <= 10.0 * self.scp_tol:
                 break  # stalled with a shortfall: the model agrees, the shape cannot fit
-        res["converged"] = wk.clearance_shortfall(x) <= self.scp_tol
-        res["success"] = bool(res["success"] and res["converged"])
-        return res
+        return replace(res, model_agrees=wk.clearance_shortfall(x) <= self.scp_tol)
 
     @staticmethod
-    def _xy(wk: _Work, x: np.ndarray) -> np.ndarray:
+    def _xy(wk: Workspace, x: np.ndarray) -> np.ndarray:
         values = wk.tr.point_values(x, wk.problem.team.z_d)[0]
         return drone_xy(wk.problem.team, values, wk.dog)
 
@@ -1077,18 +1156,16 @@ class NLPPlanner:
         stats["n_variables"], stats["n_constraints"] = tr.n_x, tr.n_g
         wk = self.work(problem, tr, model)
         init = np.asarray(problem.initial, float)
-        nd, K = tr.n_design, tr.n_knots
-        m = 3 * nd
         # start at the given shape at rest; end at rest (the plan holds after tf)
-        wk.lbx[:m] = wk.ubx[:m] = np.r_[init[:nd], np.zeros(2 * nd)]
-        wk.lbx[m * (K - 1) + nd:m * K] = wk.ubx[m * (K - 1) + nd:m * K] = 0.0
+        wk.fix_knot(0, init, np.zeros(5), np.zeros(5))
+        wk.fix_knot(-1, None, np.zeros(5), np.zeros(5))
         attempts: list[_Attempt] = []
 
         sol = None
         for mode in ("fit", "narrowest"):
             x0 = tr.pack(*initial_guess(problem, passages, model, mode=mode), wk.h)
             r = self.scp(wk, x0, attempts, f"guess-{mode}")
-            if r["success"]:
+            if r.success:
                 sol = r
                 break
             # homotopy on the clearance: solve relaxed, then tighten back to the requirement
@@ -1096,10 +1173,10 @@ class NLPPlanner:
             ok = True
             for frac in (0.5, 0.8, 1.0):
                 r = self.scp(wk, x_h, attempts, f"homotopy-{mode}-{frac:.1f}", scale=frac)
-                ok = r["success"]
+                ok = r.success
                 if not ok:
                     break
-                x_h = r["x"]
+                x_h = r.x
             if ok:
                 sol = r
                 break
@@ -1120,7 +1197,7 @@ class NLPPlanner:
                                  f"(last solver status {last.status} after {len(attempts)} "
                                  "solves)")
 
-        values, rates, accels = tr.unpack(sol["x"], team.z_d)
+        values, rates, accels = tr.unpack(sol.x, team.z_d)
         plan, report = None, None
         verified = False
         for refinement in range(self.options.max_refinements + 1):
@@ -1139,14 +1216,14 @@ class NLPPlanner:
                 break
             if not _tighten(problem, report, wk):
                 break
-            r = self.scp(wk, sol["x"], attempts, f"refine-{refinement + 1}", warm=sol)
-            if not r["success"]:
+            r = self.scp(wk, sol.x, attempts, f"refine-{refinement + 1}", warm=sol)
+            if not r.success:
                 break
             sol = r
-            values, rates, accels = tr.unpack(sol["x"], team.z_d)
+            values, rates, accels = tr.unpack(sol.x, team.z_d)
 
-        stats["return_status"] = sol["status"]
-        stats["objective"] = sol["f"]
+        stats["return_status"] = sol.status
+        stats["objective"] = sol.f
         if report is not None:
             stats["verification"] = _report_summary(report)
         if verified:
@@ -1199,7 +1276,7 @@ def _verify(problem: PlanningProblem, plan: Any, dt: float) -> Any:
     return verify_desired(problem.team, problem.scene, desired)
 
 
-def _tighten(problem: PlanningProblem, report: Any, wk: _Work) -> bool:
+def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:
     """Raise the demands near each violation (in place); True when something changed.
 
     Each violation's interval ``[t_start, t_end]``, widened by one knot spacing, gets more
@@ -1240,3 +1317,15 @@ def _first_violation(report: Any) -> str:
         return "unknown"
     v = report.violations[0]
     return str(getattr(v, "message", None) or v)
+
+
+def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
+    """The ``nlp`` planner of the registry (:mod:`planner.planners`).
+
+    ``settings.problem`` overrides the scenario's :class:`PlanningProblem` and
+    ``settings.options`` is the :class:`NLPOptions`.
+    """
+    problem = settings.problem_for(scenario)
+    progress(f"NLP over [{problem.t0:.1f}, {problem.tf:.1f}] s with {problem.n_knots} knots, "
+             f"constraints at {problem.t_points.size} points; solving and verifying")
+    return solve(problem, settings.options)

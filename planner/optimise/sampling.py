@@ -253,37 +253,13 @@ def _knots_from_path(states: np.ndarray, validity: FormationValidity,
     return np.array(out_t), np.hstack([X, z])
 
 
-def plan(scenario: Any, settings: OMPLSettings | None = None, *, verify: bool = True) -> PlanResult:
-    """Plan the team's deformation along a scenario's route with OMPL.
-
-    Parameters
-    ----------
-    scenario
-        An :class:`environments.registry.Scenario`.
-    settings
-        The peer's settings (time budget, planner, margins, seed).
-    verify
-        Check the smoothed plan densely (:func:`planner.pipeline.verify` on the desired
-        trajectory); ``success`` is that verdict. With ``False`` (for tests of the search
-        alone) ``success`` only says a path was found, and ``stats['verified']`` is False.
-
-    Returns
-    -------
-    PlanResult
-        ``planner = "ompl"``; ``status`` ``ok``, ``infeasible`` (no path within the time
-        budget, or the smoothed path failed verification; ``reason`` says which) or ``failed``.
-    """
-    settings = settings or OMPLSettings()
-    t_start = time.perf_counter()
-    ob, og, ou = _ompl_modules()
-    ou.setLogLevel(ou.LogLevel.LOG_ERROR)
-    ou.RNG.setSeed(int(settings.seed) + 1)  # OMPL treats seed 0 as "unset"
+def _setup(scenario: Any, settings: OMPLSettings, val: FormationValidity
+           ) -> tuple[Any, Any, Any]:
+    """OMPL's ``SimpleSetup`` over ``(u, l2, l3, theta2, theta3)`` with this module's directed
+    motion validator and state checker; returns it, the space and the validator (which the
+    caller keeps alive: OMPL holds only a raw pointer to it)."""
+    ob, og, _ = _ompl_modules()
     team = scenario.team
-    val = FormationValidity(scenario, settings)
-    if val.v_local <= 0.0:
-        return _failed("infeasible", "the dog is too fast for the drones to deform while "
-                       f"following it (v_max = {team.v_max:.2f} m/s)", t_start, {})
-
     space = ob.RealVectorStateSpace(5)
     bounds = ob.RealVectorBounds(5)
     span = settings.theta_span_rad
@@ -296,17 +272,73 @@ def plan(scenario: Any, settings: OMPLSettings | None = None, *, verify: bool = 
     ss = og.SimpleSetup(space)
     si = ss.getSpaceInformation()
 
-    def as_array(state: Any) -> np.ndarray:
-        return np.array([state[i] for i in range(5)])
-
     class _Motion(ob.MotionValidator):
         def checkMotion(self, s1: Any, s2: Any, *rest: Any) -> bool:  # noqa: N802 (OMPL API)
-            return val.motion_valid(as_array(s1), as_array(s2))
+            return val.motion_valid(_as_array(s1), _as_array(s2))
 
-    motion_validator = _Motion(si)
-    si.setMotionValidator(motion_validator)
-    ss.setStateValidityChecker(lambda s: bool(val.states_valid(as_array(s)[None])[0]))
+    motion = _Motion(si)
+    si.setMotionValidator(motion)
+    ss.setStateValidityChecker(lambda s: bool(val.states_valid(_as_array(s)[None])[0]))
+    return ss, space, motion
 
+
+def _as_array(state: Any) -> np.ndarray:
+    return np.array([state[i] for i in range(5)])
+
+
+def _path_states(ss: Any) -> np.ndarray:
+    path = ss.getSolutionPath()
+    return np.array([_as_array(path.getState(i)) for i in range(path.getStateCount())])
+
+
+def _simplified_states(ss: Any, settings: OMPLSettings, stats: dict[str, Any]) -> np.ndarray:
+    """The solution path, shortcut by OMPL's simplifier when that keeps it moving forward."""
+    states = _path_states(ss)
+    if settings.simplify_s > 0.0:
+        ss.simplifySolution(settings.simplify_s)
+        simplified = _path_states(ss)
+        # The simplifier's smoothing steps are not bound to the direction of time; keep its
+        # path only when it still moves forward along the route.
+        if len(simplified) >= 2 and np.all(np.diff(simplified[:, 0]) > 0.0):
+            states = simplified
+        else:
+            stats["simplified_path_rejected"] = True
+    stats["path_states"] = int(len(states))
+    return states
+
+
+def plan(scenario: Any, settings: OMPLSettings | None = None, *, verify: bool = True) -> PlanResult:
+    """Plan the team's deformation along a scenario's route with OMPL.
+
+    Parameters
+    ----------
+    scenario
+        An :class:`environments.registry.Scenario`.
+    settings
+        The peer's settings (time budget, planner, margins, seed).
+    verify
+        Check the smoothed plan densely (:func:`planner.planners.verified_result` on the
+        desired trajectory); ``success`` is that verdict. With ``False`` (for tests of the
+        search alone) ``success`` only says a path was found, and ``stats['verified']`` is
+        False.
+
+    Returns
+    -------
+    PlanResult
+        ``planner = "ompl"``; ``status`` ``ok``, ``infeasible`` (no path within the time
+        budget, or the smoothed path failed verification; ``reason`` says which) or ``failed``.
+    """
+    settings = settings or OMPLSettings()
+    t_start = time.perf_counter()
+    _, og, ou = _ompl_modules()
+    ou.setLogLevel(ou.LogLevel.LOG_ERROR)
+    ou.RNG.setSeed(int(settings.seed) + 1)  # OMPL treats seed 0 as "unset"
+    team = scenario.team
+    val = FormationValidity(scenario, settings)
+    if val.v_local <= 0.0:
+        return _failed("infeasible", "the dog is too fast for the drones to deform while "
+                       f"following it (v_max = {team.v_max:.2f} m/s)", t_start, {})
+    ss, space, _motion = _setup(scenario, settings, val)
     ref = np.array([team.l0, team.l0, team.theta2_0, team.theta3_0])
     start_x = np.r_[0.0, ref]
     goal_x = np.r_[val.u_end, ref]
@@ -321,8 +353,7 @@ def plan(scenario: Any, settings: OMPLSettings | None = None, *, verify: bool = 
         start[i] = float(start_x[i])
         goal[i] = float(goal_x[i])
     ss.setStartAndGoalStates(start, goal, 1e-6)
-    planner_cls = getattr(og, settings.planner)
-    planner = planner_cls(si)
+    planner = getattr(og, settings.planner)(ss.getSpaceInformation())
     if hasattr(planner, "setRange"):
         planner.setRange(settings.range_m)
     ss.setPlanner(planner)
@@ -333,21 +364,7 @@ def plan(scenario: Any, settings: OMPLSettings | None = None, *, verify: bool = 
         return _failed("infeasible", f"OMPL {settings.planner} found no valid path along the "
                        f"route within {settings.time_budget_s:.1f} s "
                        f"({val.n_motions} motions checked)", t_start, stats)
-    def path_states() -> np.ndarray:
-        path = ss.getSolutionPath()
-        return np.array([as_array(path.getState(i)) for i in range(path.getStateCount())])
-
-    states = path_states()
-    if settings.simplify_s > 0.0:
-        ss.simplifySolution(settings.simplify_s)
-        simplified = path_states()
-        # The simplifier's smoothing steps are not bound to the direction of time; keep its
-        # path only when it still moves forward along the route.
-        if len(simplified) >= 2 and np.all(np.diff(simplified[:, 0]) > 0.0):
-            states = simplified
-        else:
-            stats["simplified_path_rejected"] = True
-    stats["path_states"] = int(len(states))
+    states = _simplified_states(ss, settings, stats)
 
     from planner.model.smoothing import SmoothedPlan
 
@@ -358,17 +375,19 @@ def plan(scenario: Any, settings: OMPLSettings | None = None, *, verify: bool = 
         return PlanResult(success=True, status="ok", planner="ompl", plan=smoothed,
                           t_knots=t_knots, knots=knots,
                           solve_time_s=time.perf_counter() - t_start, stats=stats)
-    from planner import pipeline
+    from planner.planners import verified_result
 
-    desired = pipeline.desired_trajectory(scenario, PlanResult(
-        success=False, status="ok", planner="ompl", plan=smoothed))
-    report = pipeline.verify(team, scenario.scene, desired)
-    ok = bool(report.ok)
-    stats["verified"] = ok
-    reason = ""
-    if not ok:
-        shown = "; ".join(list(report.violations)[:2])
-        reason = f"the smoothed OMPL path failed verification: {shown}"
-    return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="ompl",
-                      plan=smoothed, t_knots=t_knots, knots=knots,
-                      solve_time_s=time.perf_counter() - t_start, reason=reason, stats=stats)
+    result = verified_result(scenario, smoothed, planner="ompl", t_start=t_start,
+                             t_knots=t_knots, knots=knots, what="the smoothed OMPL path",
+                             stats=stats)
+    result.stats["verified"] = bool(result.success)
+    return result
+
+
+def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
+    """The ``ompl`` planner of the registry (:mod:`planner.planners`): :func:`plan` with
+    ``settings.options`` (:class:`OMPLSettings`)."""
+    opts = settings.options or OMPLSettings()
+    progress(f"OMPL {opts.planner} over the route's progress and the design variables, "
+             f"{opts.time_budget_s:g} s budget; verifying the smoothed path densely")
+    return plan(scenario, opts)
