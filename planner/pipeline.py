@@ -720,9 +720,7 @@ def _check_run_arguments(planner: str, tracker: str, registry: PlannerRegistry,
                                                                        Any]:
     """Every argument :func:`run` can check before it starts: settings, exports, disturbances."""
     settings = registry.settings(planner, planner_options or {})
-    why = registry.availability(planner)
-    if why is not None:
-        raise PlannerError(f"the '{planner}' planner is not available: {why}")
+    registry.resolve(planner)  # available (imported), before any work starts
     if tracker not in TRACKERS:
         raise ConfigError(f"unknown tracker '{tracker}', expected one of "
                           f"{', '.join(TRACKERS)}", field="--tracker")

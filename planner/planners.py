@@ -322,7 +322,9 @@ class PlannerRegistry:
             The planner is not available here.
         """
         spec = self.spec(name)
-        why = self.availability(name)
+        # A registered planner missing a dependency is this build's limit; a module:callable
+        # the user gave that cannot be imported is bad input (resolve says which).
+        why = self.availability(name) if name in self else None
         if why is not None:
             raise PlannerError(f"the '{spec.name}' planner is not available: {why}")
         fn = resolve(spec.entry_point)
@@ -438,8 +440,8 @@ def _namespaced(spec: PlannerSpec, options: Mapping[str, Any]) -> dict[str, Any]
                 raise ConfigError(f"'{key}' comes from the scenario, not from an option",
                                   field="planner options")
             known = sorted(f"{g}.{n}" for g, names in fields_.items() for n in names)
-            raise ConfigError(f"the {spec.name} planner has no option '{key}'; known: "
-                              + (", ".join(known) or "none"), field="planner options")
+            raise ConfigError(f"unknown planner option '{key}'; known: " + ", ".join(known),
+                              field="planner options")
         out[f"{owners[0]}.{key}"] = value
     return out
 

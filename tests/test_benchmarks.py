@@ -97,12 +97,12 @@ def test_paper_schedule_in_a_wide_gap_is_a_verified_success():
 
 def test_a_claimed_success_that_fails_verification_is_unsafe(monkeypatch):
     # a "planner" that claims its rigid formation is safe through a 1.6 m gap
-    def liar(planner, scenario, job):
+    def liar(planner, scenario, job, settings=None):
         return PlanResult(success=True, status="ok", planner=planner,
                           plan=paper_hardware_schedule(scenario.team, t_end=40.0))
 
     monkeypatch.setattr(suite, "_plan_once", liar)
-    monkeypatch.setattr(suite, "planner_availability", lambda name: None)
+    monkeypatch.setattr(suite, "planner_availability", lambda name, registry=None: None)
     rec = suite.run_job(_job("nlp", 1.6))
     assert rec["planner_claimed_success"] is True
     assert rec["status"] == "unsafe" and not rec["success"]
@@ -110,7 +110,8 @@ def test_a_claimed_success_that_fails_verification_is_unsafe(monkeypatch):
 
 
 def test_unavailable_planner_is_neither_success_nor_failure(monkeypatch):
-    monkeypatch.setattr(suite, "_module_exists", lambda name: name != "planner.optimise.mpc")
+    monkeypatch.setattr("planner.planners._module_missing",
+                        lambda name: name == "planner.optimise.mpc")
     assert "planner.optimise.mpc" in suite.planner_availability("mpc")
     rec = suite.run_job(_job("mpc", 3.0))
     assert rec["status"] == "unavailable" and rec["success"] is False

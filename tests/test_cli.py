@@ -151,7 +151,7 @@ def test_infeasible_team_exits_3_with_the_reason(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, message", [
     (["no-such-scene.yaml"], "no-such-scene.yaml"),
-    (["--planner", "rrt"], "argument --planner: invalid choice: 'rrt'"),
+    (["--planner", "rrt"], "--planner: unknown planner 'rrt', expected one of quintic"),
     (["--bogus"], "unrecognized arguments: --bogus"),
     (["--seed", "x"], "argument --seed: invalid int value: 'x'"),
     (["paper-mixed-v0", "--export", "px5"], "--export: unknown export format 'px5'"),

@@ -25,12 +25,15 @@ from planner.optimise.mpc import (
     simulate,
 )
 from planner.optimise.problem import PlanningProblem
+from planner.planners import builtin_registry
 
 ROUTE_M = 6.0
 
 
-def gap_problem(width: float) -> PlanningProblem:
-    return PlanningProblem.from_scenario(narrow_gap(width=width, route_length=ROUTE_M))
+def gap_problem(width: float, **options) -> PlanningProblem:
+    """The mission as the ``mpc`` planner builds it (its problem defaults, then ``options``)."""
+    settings = builtin_registry().settings("mpc", options)
+    return settings.problem_for(narrow_gap(width=width, route_length=ROUTE_M))
 
 
 @pytest.fixture(scope="module")
@@ -47,15 +50,35 @@ def wide_gap() -> tuple[PlanningProblem, MPCController]:
 @pytest.mark.parametrize(("kwargs", "match"), [
     ({"horizon_s": 0.5}, "mpc.horizon_s: must be in \\[1, 20\\] s"),
     ({"horizon_s": -1.0}, "mpc.horizon_s: must be a positive number"),
-    ({"knot_spacing": 3.0}, "need at least 2 intervals"),
     ({"period_s": 4.0}, "at most half the horizon"),
-    ({"subsamples": 0}, "mpc.subsamples: expected a positive integer"),
     ({"max_iter": 1.5}, "mpc.max_iter: expected a positive integer"),
     ({"accept_tol": 0.0}, "mpc.accept_tol: must be a positive number"),
 ])
 def test_settings_reject_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         MPCSettings(**kwargs)
+
+
+def test_controller_rejects_a_horizon_of_fewer_than_two_knot_intervals() -> None:
+    with pytest.raises(ConfigError, match=r"problem.knot_spacing: need at least 2 intervals in "
+                                          r"the MPC's horizon, got knot_spacing 3.0 s"):
+        MPCController(gap_problem(2.0, knot_spacing=3.0), MPCSettings(horizon_s=5.0))
+
+
+def test_the_horizon_nlp_is_built_from_the_problem_it_is_given() -> None:
+    """No setting overrides the mission: its knot spacing, subsamples and clearance margin
+    are the horizon NLP's (the mpc planner's defaults 0.5 s, 2, 0.01 m when none are given)."""
+    default = MPCController(gap_problem(2.0), MPCSettings())
+    assert default.horizon.knot_spacing == 0.5 and default.horizon.subsamples == 2
+    assert default.horizon.limits.clearance_margin == 0.01
+    assert default.tr.n_knots == 11  # 5 s / 0.5 s + 1
+    mine = MPCController(gap_problem(2.0, **{"problem.knot_spacing": 1.0, "subsamples": 3,
+                                            "limits.clearance_margin": 0.03}), MPCSettings())
+    assert mine.tr.n_knots == 6 and mine.tr.subsamples == 3
+    assert mine.tr.n_points == 16  # (6 - 1) * 3 + 1
+    team = mine.mission.team
+    wk = mine._work(0.0, mine.predict(0.0, mine.mission.route.sample(np.array([0.0]))))
+    np.testing.assert_allclose(wk.required, team.min_obstacle_distance + 0.03)
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [
@@ -147,9 +170,11 @@ def test_executed_plan_flies_each_segment_from_its_start() -> None:
 def test_closed_loop_on_the_planned_route_holds_every_constraint(wide_gap) -> None:
     pb, ctl = wide_gap
     res = simulate(pb, controller=ctl)
-    assert res.ok, res.report.violations[:1]
-    assert res.solve_times_s.size == int(round(pb.route.duration / ctl.settings.period_s)) + 1
-    assert res.fallbacks <= res.solve_times_s.size // 10
+    loop = res.closed_loop
+    assert res.success and res.status == "ok", loop.report.violations[:1]
+    assert loop.solve_times_s.size == int(round(pb.route.duration / ctl.settings.period_s)) + 1
+    assert loop.fallbacks <= loop.solve_times_s.size // 10
+    assert res.stats["steps"] == loop.solve_times_s.size and res.planner == "mpc"
     # the formation really was re-planned around the gap: it narrowed there
     t = np.arange(0.0, pb.route.duration, 0.02)
     f = res.plan.sample(t)

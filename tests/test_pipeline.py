@@ -94,7 +94,8 @@ def test_quintic_plan_that_breaks_lambda_min_is_infeasible():
 
 def test_plan_rejects_unknown_planners_and_options(mixed):
     with pytest.raises(ConfigError, match=r"--planner: unknown planner 'rrt', expected one of "
-                                          r"nlp, mpc, quintic"):
+                                          r"quintic, fixed-theta, nlp, mpc, ompl or "
+                                          r"module:callable"):
         pipeline.plan(mixed, "rrt")
     with pytest.raises(ConfigError, match="the quintic planner takes no options, got knots"):
         pipeline.plan(mixed, "quintic", knots=3)
@@ -245,11 +246,15 @@ def test_every_public_name_resolves():
 
 
 def test_dotted_planner_options_build_the_nested_settings(mixed):
-    from planner.optimise.problem import Limits, PlanningProblem
+    from planner.optimise.nlp import NLPOptions
+    from planner.optimise.problem import CostWeights, Limits
+    from planner.planners import builtin_registry
 
-    folded = pipeline._nested_options({"limits.margin": 0.03, "knot_spacing": 1.0},
-                                      PlanningProblem)
-    assert folded == {"knot_spacing": 1.0, "limits": Limits(margin=0.03)}
+    folded = builtin_registry().settings("nlp", {"limits.margin": 0.03, "knot_spacing": 1.0,
+                                                 "nlp.max_iter": 7})
+    assert folded.problem == {"knot_spacing": 1.0, "limits": Limits(margin=0.03),
+                              "weights": CostWeights()}
+    assert folded.options == NLPOptions(max_iter=7)
     with pytest.raises(ConfigError, match=r"unknown planner option 'limits.marjin'; known: "
                                           r"limits.clearance_margin"):
         pipeline.plan(mixed, "nlp", **{"limits.marjin": 1.0})
@@ -297,9 +302,9 @@ def test_run_replans_until_the_tracked_flight_passes(tmp_path, monkeypatch):
     seen = []
     real = pipeline._plan_fly_verify
 
-    def fake(scenario, planner, tracker, disturbances, seed, options, say, timed):
-        seen.append(options.get("limits"))
-        flight = real(scenario, "quintic", tracker, disturbances, seed, {}, say, timed)
+    def fake(scenario, planner, settings, registry, *rest):
+        seen.append(settings.problem.get("limits"))
+        flight = real(scenario, "quintic", registry.settings("quintic"), registry, *rest)
         if len(seen) == 1:  # the first flight "falls short" by 5 mm on the enclosure
             flight.status, flight.reason = "infeasible", "tracked enclosure short"
             flight.report = SimpleNamespace(violations=(_violation("enclosure", 0.245, 0.25),))
@@ -308,8 +313,12 @@ def test_run_replans_until_the_tracked_flight_passes(tmp_path, monkeypatch):
     monkeypatch.setattr(pipeline, "_plan_fly_verify", fake)
     outcome = pipeline.run("paper-mixed-v0", tmp_path / "plan", planner="nlp", plots=False)
     assert outcome.status == "ok" and len(seen) == 2
-    assert seen[0] is None and seen[1].margin == pytest.approx(Limits().margin + 0.015)
+    assert seen[0] == Limits() and seen[1].margin == pytest.approx(Limits().margin + 0.015)
     assert outcome.report["replans"] == [{"reason": "tracked enclosure short",
                                           "limits": {"margin": pytest.approx(0.02)}}]
+    # a planner that cannot re-plan (the quintic schedule) is flown once
+    seen.clear()
+    outcome = pipeline.run("paper-mixed-v0", tmp_path / "once", planner="quintic", plots=False)
+    assert len(seen) == 1 and outcome.status == "infeasible" and "replans" not in outcome.report
     with pytest.raises(ConfigError, match=r"--replans: must be an integer >= 0, got -1"):
         pipeline.run("paper-mixed-v0", tmp_path / "other", max_replans=-1)
