@@ -794,6 +794,40 @@ def _write_folder(tmp: Path, flight: _Flight, scenario: Any, team: Team, report:
             report["exports"] = {"skipped": "the plan is not verified"}
 
 
+def _load_and_fly(source: Any, load_kw: dict[str, Any], planner: str, settings: PlannerSettings,
+                  reg: PlannerRegistry, tracker: str, disturb: Any, seed: int,
+                  max_replans: int, say: Progress, timed: Callable[[str, Callable[[], Any]], Any]
+                  ) -> tuple[Any, _Flight, list[dict[str, Any]], Team, str, float | None]:
+    """Load the scenario, then plan and fly it through :func:`plan_and_fly`.
+
+    Returns the scenario (``None`` when its route is blocked), the last flight, the re-plans,
+    the team, the scenario's name and the summed solve time (``None`` if nothing was planned).
+    """
+    try:
+        scenario = timed("load", lambda: load(source, **load_kw))
+    except InfeasibleError as exc:
+        # The dog's route itself is blocked (a planned start->goal route through gaps the team
+        # cannot pass): no safe plan exists, and report.json says where.
+        say(f"no safe route: {exc.reason}")
+        name = os.fspath(source) if source is not None else DEFAULT_SCENARIO
+        return (None, _Flight("infeasible", exc.reason), [],
+                resolve_team(load_kw.get("team")) or Team(), name, None)
+    say(f"scenario {scenario.name}: {scenario.team.n_agents} drones, "
+        f"{scenario.duration:.1f} s, "
+        f"{'free space' if scenario.scene is None else 'with obstacles'}")
+    solve_times: list[float] = []
+
+    def attempt(settings_: PlannerSettings) -> Flown:
+        f = _plan_fly_verify(scenario, planner, settings_, reg, tracker, disturb, seed, say,
+                             timed)
+        solve_times.append(0.0 if f.result is None else float(f.result.solve_time_s))
+        return Flown(f, f.report if f.status == "infeasible" else None, f.reason)
+
+    flight, replans = plan_and_fly(planner, settings, attempt, registry=reg,
+                                   max_replans=max_replans, progress=say)
+    return scenario, flight, replans, scenario.team, scenario.name, sum(solve_times)
+
+
 def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         planner: str = DEFAULT_PLANNER, tracker: str = DEFAULT_TRACKER,
         start: Sequence[float] | None = None, goal: Sequence[float] | None = None,
@@ -867,33 +901,11 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
             # Summed: a re-plan runs the stages again.
             timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t
 
-    replans: list[dict[str, Any]] = []
-    solve_times: list[float] = []
-    try:
-        scenario = timed("load", lambda: load(source, start=start, goal=goal,
-                                              waypoints=waypoints, speed=speed, team=team))
-    except InfeasibleError as exc:
-        # The dog's route itself is blocked (a planned start->goal route through gaps the team
-        # cannot pass): no safe plan exists, and report.json says where.
-        scenario, flight = None, _Flight("infeasible", exc.reason)
-        team_ = resolve_team(team) or Team()
-        name = os.fspath(source) if source is not None else DEFAULT_SCENARIO
-        say(f"no safe route: {exc.reason}")
-    else:
-        team_, name = scenario.team, scenario.name
-        say(f"scenario {scenario.name}: {team_.n_agents} drones, {scenario.duration:.1f} s, "
-            f"{'free space' if scenario.scene is None else 'with obstacles'}")
-
-        def attempt(settings_: PlannerSettings) -> Flown:
-            f = _plan_fly_verify(scenario, planner, settings_, reg, tracker, disturb, seed,
-                                 say, timed)
-            solve_times.append(0.0 if f.result is None else float(f.result.solve_time_s))
-            return Flown(f, f.report if f.status == "infeasible" else None, f.reason)
-
-        flight, replans = plan_and_fly(planner, settings, attempt, registry=reg,
-                                       max_replans=max_replans, progress=say)
+    scenario, flight, replans, team_, name, solve_time = _load_and_fly(
+        source, dict(start=start, goal=goal, waypoints=waypoints, speed=speed, team=team),
+        planner, settings, reg, tracker, disturb, seed, max_replans, say, timed)
     report = _report(flight, planner, tracker, team_, name, disturbances, seed, replans,
-                     sum(solve_times) if solve_times else None)
+                     solve_time)
 
     with outputs.StagedOutput(out) as tmp:
         _write_folder(tmp, flight, scenario, team_, report, exports, plots, animate, say, timed)

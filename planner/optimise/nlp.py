@@ -31,19 +31,15 @@ Obstacles. The clearance of each drone at each point is a linear model ``d(x0) +
 at the new solution and solved again, warm-started with its multipliers, until the field itself
 agrees (sequential convex programming, :meth:`NLPPlanner.scp`); an L1-penalised slack keeps
 each solve feasible while a start is still inside an obstacle. The distance field's CasADi
-B-spline interpolant was tried first: its second derivatives cost about 150 us per point, which
-made one IPOPT iteration of the 40 s plan take 150-200 ms; the linear model is exact along flat
-walls and conservative near convex obstacles (a distance to a convex set lies above its tangent
-planes).
+B-spline interpolant was tried first and was far slower (its second derivatives dominate each
+IPOPT iteration); the linear model is exact along flat walls and conservative near convex
+obstacles (a distance to a convex set lies above its tangent planes).
 
-Solver (measured by ``benchmarks/bench_nlp.py`` on the 40 s narrow-gap plan, 1.6 m gap, 2
-shared cores): IPOPT with MUMPS and the exact Hessian, 43 iterations over four linearisations,
-about 1.2 s per plan including the passage check and the dense verification (the first call
-also builds the NLP, about 2.5 s); IPOPT with L-BFGS needed 1,462 iterations and 69 s; the SQP
-method is not competitive here (with osqp the QP update failed, ``osqp_update_P_A``; with
-qrqp the benchmark had not finished its calls after six minutes and was stopped). ``fatrop``
-needs a stage-wise layout that the lifted points and the shared parameters do not have. IPOPT
-with the exact Hessian is the default.
+Solver: IPOPT with MUMPS and the exact Hessian is the default; L-BFGS needs far more
+iterations, and the SQP method is not competitive here (with osqp the QP update failed,
+``osqp_update_P_A``). ``fatrop`` needs a stage-wise layout that the lifted points and the
+shared parameters do not have. The measured figures are in ``benchmarks/README.md``
+("Solver variants of the NLP"), from ``benchmarks/bench_nlp.py``.
 
 The loop. A plan is a success only when :func:`planner.verification.checks.verify_desired` passes
 on the
@@ -399,7 +395,6 @@ class Transcription:
         self.point_sub[inner] = np.arange(S)
         seg = inner // ns
         tau = (inner % ns) / ns
-        B, dB, ddB = hermite_basis(tau) if S else (None, None, None)
 
         q_s, r_s, a_s = ca.SX.sym("q", nd), ca.SX.sym("r", nd), ca.SX.sym("a", nd)
         pp_s, geo_s, ref_s = ca.SX.sym("pp", npp), ca.SX.sym("geo", 6), ca.SX.sym("ref", 5)
@@ -416,8 +411,45 @@ class Transcription:
         stage = ca.Function("stage", [q_s, r_s, a_s, ref_s],
                             [self._stage_cost(q_s, r_s, a_s, ref_s)])
 
+        eqs = self._lifting_equalities(knots, subs, seg, tau, h) if S else []
+        g_pts: list[ca.SX] = []
+        J = 0.0
+        for i in range(P):
+            col = knots[:, self.point_knot[i]] if self.point_knot[i] >= 0 \
+                else subs[:, self.point_sub[i]]
+            qi, ri, ai = col[:nd], col[nd:2 * nd], col[2 * nd:]
+            fn = point_g if self.point_knot[i] >= 0 else inner_g
+            g_pts.append(fn(qi, ri, ai, pts[:, i], geo, slack[:, i]))
+            wgt = 0.5 if i in (0, P - 1) else 1.0
+            J = J + wgt * (h / ns) * stage(qi, ri, ai, ref)
+        J = J + self._jerk_cost(knots, h)
+        J = J + _SLACK_WEIGHT * ca.sum1(ca.vec(slack))
+        self.n_slack = P * N
+        g = ca.vertcat(*(eqs + g_pts))
+        self.n_eq = m * S
+        self.n_g = int(g.shape[0])
+        self.n_x = int(x.shape[0])
+        self.n_p = n_par
+        self.lbg = np.r_[np.zeros(self.n_eq), np.zeros(self.n_g - self.n_eq)]
+        self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.n_g - self.n_eq, np.inf)]
+
+        opts = _solver_options(options)
+        self._nlp = {"x": x, "p": p, "f": J, "g": g}
+        self._opts = opts
+        self._warm_solver: Any = None
+        self.solver = ca.nlpsol("formation_nlp", options.solver, self._nlp, opts)
+        self.lbx, self.ubx = self._variable_bounds()
+        self.build_time_s = time.perf_counter() - t_build
+
+    # -- graph pieces --------------------------------------------------------------------------
+    def _lifting_equalities(self, knots: ca.SX, subs: ca.SX, seg: np.ndarray, tau: np.ndarray,
+                            h: ca.SX) -> list[ca.SX]:
+        """The points inside the intervals equal the quintic Hermite segment of their knots:
+        one ``3 n_d`` equality per inner point ``j`` (interval ``seg[j]``, at ``tau[j]``)."""
+        nd = self.n_design
+        B, dB, ddB = hermite_basis(tau)
         eqs: list[ca.SX] = []
-        for j in range(S):
+        for j in range(len(seg)):
             k = int(seg[j])
             c0, c1 = knots[:, k], knots[:, k + 1]
             q0, r0, a0 = c0[:nd], c0[nd:2 * nd], c0[2 * nd:]
@@ -429,64 +461,25 @@ class Transcription:
             av = (ddB[j, 0] * q0 / (h * h) + ddB[j, 1] * r0 / h + ddB[j, 2] * a0
                   + ddB[j, 3] * q1 / (h * h) + ddB[j, 4] * r1 / h + ddB[j, 5] * a1)
             eqs.append(subs[:, j] - ca.vertcat(qv, rv, av))
-        g_pts: list[ca.SX] = []
-        J = 0.0
-        for i in range(P):
-            col = knots[:, self.point_knot[i]] if self.point_knot[i] >= 0 \
-                else subs[:, self.point_sub[i]]
-            qi, ri, ai = col[:nd], col[nd:2 * nd], col[2 * nd:]
-            fn = point_g if self.point_knot[i] >= 0 else inner_g
-            g_pts.append(fn(qi, ri, ai, pts[:, i], geo, slack[:, i]))
-            wgt = 0.5 if i in (0, P - 1) else 1.0
-            J = J + wgt * (h / ns) * stage(qi, ri, ai, ref)
-        # integral of the squared jerk over every segment (the jerk of a quintic is a
-        # quadratic in tau, so 3-point Gauss quadrature is exact): no wiggles between points
+        return eqs
+
+    def _jerk_cost(self, knots: ca.SX, h: ca.SX) -> ca.SX:
+        """``weights.jerk`` times the integral of the squared jerk over every segment (the
+        jerk of a quintic is a quadratic in tau, so 3-point Gauss quadrature is exact): no
+        wiggles between points."""
+        nd = self.n_design
         gauss = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
         gw = np.array([5.0, 8.0, 5.0]) / 18.0
         d3 = hermite_jerk_basis(gauss)
         q0, r0, a0 = knots[:nd, :-1], knots[nd:2 * nd, :-1], knots[2 * nd:, :-1]
         q1, r1, a1 = knots[:nd, 1:], knots[nd:2 * nd, 1:], knots[2 * nd:, 1:]
+        J = 0.0
         for j in range(3):
             jerk = (d3[j, 0] * q0 / h**3 + d3[j, 1] * r0 / h**2 + d3[j, 2] * a0 / h
                     + d3[j, 3] * q1 / h**3 + d3[j, 4] * r1 / h**2 + d3[j, 5] * a1 / h)
-            J = J + weights.jerk * gw[j] * h * ca.sumsqr(jerk)
-        J = J + _SLACK_WEIGHT * ca.sum1(ca.vec(slack))
-        self.n_slack = P * N
-        g = ca.vertcat(*(eqs + g_pts))
-        self.n_eq = m * S
-        self.n_g = int(g.shape[0])
-        self.n_x = int(x.shape[0])
-        self.n_p = n_par
-        self.lbg = np.r_[np.zeros(self.n_eq), np.zeros(self.n_g - self.n_eq)]
-        self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.n_g - self.n_eq, np.inf)]
+            J = J + self.weights.jerk * gw[j] * h * ca.sumsqr(jerk)
+        return J
 
-        opts: dict[str, Any] = {"print_time": False}
-        if options.solver == "ipopt":
-            ip = {"print_level": int(options.print_level), "sb": "yes", "tol": options.tol,
-                  "acceptable_tol": 10.0 * options.tol, "constr_viol_tol": 1e-6,
-                  "max_iter": int(options.max_iter), "linear_solver": "mumps",
-                  "mu_strategy": "adaptive"}
-            if options.hessian == "limited-memory":
-                ip["hessian_approximation"] = "limited-memory"
-            opts["ipopt"] = ip
-        else:
-            # qrqp (CasADi's own active-set QP solver): osqp's in-place matrix update failed
-            # on this problem's changing Hessian sparsity (osqp_update_P_A)
-            opts.update({"qpsol": "qrqp", "max_iter": int(options.max_iter),
-                         "print_header": False, "print_iteration": False,
-                         "print_status": False, "error_on_fail": False,
-                         "qpsol_options": {"error_on_fail": False, "print_iter": False,
-                                           "print_header": False, "print_info": False}})
-            if options.hessian == "limited-memory":
-                opts["hessian_approximation"] = "limited-memory"
-        self._nlp = {"x": x, "p": p, "f": J, "g": g}
-        self._opts = opts
-        self._warm_solver: Any = None
-        self.solver = ca.nlpsol("formation_nlp", options.solver, self._nlp, opts)
-        self.lbx, self.ubx = self._variable_bounds()
-        self.build_time_s = time.perf_counter() - t_build
-
-    # -- graph pieces --------------------------------------------------------------------------
     def _point_constraints(self, q: ca.SX, r: ca.SX, a: ca.SX, dog: ca.SX, geo: ca.SX,
                            slack: ca.SX) -> tuple[ca.SX, list[str]]:
         """Every constraint at one point in the form ``g >= 0``, scaled to order one."""
@@ -720,6 +713,30 @@ class Transcription:
                            solved=bool(st.get("success", False)) or status in CONVERGED_STATUSES,
                            iterations=int(st.get("iter_count", 0)), time_s=wall,
                            max_violation=viol)
+
+
+def _solver_options(options: NLPOptions) -> dict[str, Any]:
+    """CasADi ``nlpsol`` options for ``options`` (IPOPT with MUMPS, or SQP with qrqp)."""
+    opts: dict[str, Any] = {"print_time": False}
+    if options.solver == "ipopt":
+        ip = {"print_level": int(options.print_level), "sb": "yes", "tol": options.tol,
+              "acceptable_tol": 10.0 * options.tol, "constr_viol_tol": 1e-6,
+              "max_iter": int(options.max_iter), "linear_solver": "mumps",
+              "mu_strategy": "adaptive"}
+        if options.hessian == "limited-memory":
+            ip["hessian_approximation"] = "limited-memory"
+        opts["ipopt"] = ip
+    else:
+        # qrqp (CasADi's own active-set QP solver): osqp's in-place matrix update failed
+        # on this problem's changing Hessian sparsity (osqp_update_P_A)
+        opts.update({"qpsol": "qrqp", "max_iter": int(options.max_iter),
+                     "print_header": False, "print_iteration": False,
+                     "print_status": False, "error_on_fail": False,
+                     "qpsol_options": {"error_on_fail": False, "print_iter": False,
+                                       "print_header": False, "print_info": False}})
+        if options.hessian == "limited-memory":
+            opts["hessian_approximation"] = "limited-memory"
+    return opts
 
 
 def _hermite_points(values: np.ndarray, rates: np.ndarray, accels: np.ndarray, h: float,
@@ -1114,6 +1131,43 @@ class NLPPlanner:
         return drone_xy(wk.problem.team, values, wk.dog)
 
     # -- solve -----------------------------------------------------------------------------------
+    @staticmethod
+    def _passages(problem: PlanningProblem, stats: dict[str, Any]) -> list[Any]:
+        """The route's passages near the planned interval (their widths and the team's
+        narrowest passable width), recorded in ``stats``; none in free space."""
+        if problem.scene is None:
+            return []
+        from planner.optimise.limits import route_passages
+
+        t_pre = time.perf_counter()
+        passages = [p for p in route_passages(problem.scene, problem.route, problem.team)
+                    if problem.t0 - 5.0 <= p.t <= problem.tf + 5.0]
+        stats["precheck_time_s"] = time.perf_counter() - t_pre
+        stats["passages"] = [{"t": p.t, "x": p.x, "y": p.y, "width_m": p.width_m,
+                              "required_m": p.required_m, "passable": p.passable}
+                             for p in passages]
+        return passages
+
+    def _first_solution(self, problem: PlanningProblem, wk: Workspace, passages: list[Any],
+                        model: ClearanceModel, attempts: list[_Attempt]) -> SolveResult | None:
+        """A first solution that meets the obstacle model, from the guess that fits the
+        passages, else the narrowest; each directly, else by a homotopy on the clearance
+        (solved relaxed, then tightened back to the requirement). ``None`` if none solves."""
+        for mode in ("fit", "narrowest"):
+            x0 = wk.tr.pack(*initial_guess(problem, passages, model, mode=mode), wk.h)
+            r = self.scp(wk, x0, attempts, f"guess-{mode}")
+            if r.success:
+                return r
+            x_h = x0
+            for frac in (0.5, 0.8, 1.0):
+                r = self.scp(wk, x_h, attempts, f"homotopy-{mode}-{frac:.1f}", scale=frac)
+                if not r.success:
+                    break
+                x_h = r.x
+            else:
+                return r
+        return None
+
     def solve(self, problem: PlanningProblem) -> PlanResult:
         """Plan, verify, refine; see the module docstring.
 
@@ -1127,25 +1181,15 @@ class NLPPlanner:
         t_all = time.perf_counter()
         team = problem.team
         stats: dict[str, Any] = {"solver": self.options.solver, "hessian": self.options.hessian}
-        passages: list[Any] = []
-        if problem.scene is not None:
-            from planner.optimise.limits import route_passages
-
-            t_pre = time.perf_counter()
-            passages = [p for p in route_passages(problem.scene, problem.route, team)
-                        if problem.t0 - 5.0 <= p.t <= problem.tf + 5.0]
-            stats["precheck_time_s"] = time.perf_counter() - t_pre
-            stats["passages"] = [{"t": p.t, "x": p.x, "y": p.y, "width_m": p.width_m,
-                                  "required_m": p.required_m, "passable": p.passable}
-                                 for p in passages]
-            blocked = [p for p in passages if not p.passable]
-            if self.options.precheck and blocked:
-                worst = min(blocked, key=lambda p: p.width_m - p.required_m)
-                stats["total_time_s"] = time.perf_counter() - t_all
-                return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
-                                  t_knots=problem.t_knots, knots=np.zeros((0, 5)),
-                                  solve_time_s=0.0, iterations=0, reason=worst.reason,
-                                  stats=stats)
+        passages = self._passages(problem, stats)
+        blocked = [p for p in passages if not p.passable]
+        if self.options.precheck and blocked:
+            worst = min(blocked, key=lambda p: p.width_m - p.required_m)
+            stats["total_time_s"] = time.perf_counter() - t_all
+            return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
+                              t_knots=problem.t_knots, knots=np.zeros((0, 5)),
+                              solve_time_s=0.0, iterations=0, reason=worst.reason,
+                              stats=stats)
         t_b = time.perf_counter()
         field_ = self.distance_field(problem)
         model = ClearanceModel(field_)
@@ -1161,25 +1205,7 @@ class NLPPlanner:
         wk.fix_knot(-1, None, np.zeros(5), np.zeros(5))
         attempts: list[_Attempt] = []
 
-        sol = None
-        for mode in ("fit", "narrowest"):
-            x0 = tr.pack(*initial_guess(problem, passages, model, mode=mode), wk.h)
-            r = self.scp(wk, x0, attempts, f"guess-{mode}")
-            if r.success:
-                sol = r
-                break
-            # homotopy on the clearance: solve relaxed, then tighten back to the requirement
-            x_h = x0
-            ok = True
-            for frac in (0.5, 0.8, 1.0):
-                r = self.scp(wk, x_h, attempts, f"homotopy-{mode}-{frac:.1f}", scale=frac)
-                ok = r.success
-                if not ok:
-                    break
-                x_h = r.x
-            if ok:
-                sol = r
-                break
+        sol = self._first_solution(problem, wk, passages, model, attempts)
 
         def finish(**kw: Any) -> PlanResult:
             stats["attempts"] = [a.__dict__ for a in attempts]
