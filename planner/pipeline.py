@@ -366,7 +366,8 @@ def disturbances_for(name: Any) -> Any:
                           f"{', '.join(DISTURBANCES)}", field="--disturbances")
     if name == "none":
         return None
-    from planner.simulate.tracking import Disturbances, DogDeviation
+    from planner.simulate.dog import DogDeviation
+    from planner.simulate.tracking import Disturbances
 
     base = Disturbances.lab() if name.startswith("lab") else Disturbances()
     return dataclasses.replace(base, dog=DogDeviation()) if name.endswith("dog") else base

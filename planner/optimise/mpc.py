@@ -40,6 +40,7 @@ from planner.optimise.nlp import (
 )
 from planner.optimise.problem import PlanningProblem
 from planner.results import ClosedLoop, PlanResult
+from planner.simulate.dog import DeviatedRoute
 
 __all__ = [
     "MPCSettings",
@@ -439,100 +440,6 @@ def _shift_guess(guess: tuple[np.ndarray, np.ndarray, np.ndarray], v0: np.ndarra
     values, rates, accels = (g.copy() for g in guess)
     values[0], rates[0], accels[0] = v0, r0, a0
     return values, rates, accels
-
-
-# ----------------------------------------------------------------------------------------------
-# a dog that does not follow its route
-# ----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class DeviatedRoute:
-    """The nominal route walked at a different speed with a smooth lateral offset.
-
-    The dog is at ``r(sigma) + e(sigma) n(sigma)`` at time ``t`` with ``sigma = speed_factor
-    t`` (the nominal route's own time), ``n`` the left normal of the route and ``e(sigma) =
-    lateral_m * ramp(sigma) * sin(2 pi sigma / period_s + phase)``, ``ramp`` rising smoothly
-    from 0 over the first ``ramp_s`` seconds and falling back to 0 over the last ones (the dog
-    starts and stops on its route). The nominal part is analytic; derivatives of the offset are
-    taken by central differences (this is the simulated "true" dog).
-
-    Attributes
-    ----------
-    nominal
-        The planned route.
-    lateral_m
-        Amplitude of the lateral offset, m, ``|lateral_m| <= 1``.
-    speed_factor
-        Actual speed over planned speed, in [0.5, 1.5].
-    period_s
-        Period of the lateral wave in the route's time, s, > 0.
-    phase
-        Phase of the wave, rad.
-    ramp_s
-        Time over which the offset grows from zero, s, > 0.
-    """
-
-    nominal: Any
-    lateral_m: float = 0.0
-    speed_factor: float = 1.0
-    period_s: float = 30.0
-    phase: float = 0.0
-    ramp_s: float = 3.0
-
-    def __post_init__(self) -> None:
-        if abs(float(self.lateral_m)) > 1.0:
-            raise ConfigError(f"must be at most 1 m, got {self.lateral_m!r}",
-                              field="deviation.lateral_m")
-        if not 0.5 <= float(self.speed_factor) <= 1.5:
-            raise ConfigError(f"must be in [0.5, 1.5], got {self.speed_factor!r}",
-                              field="deviation.speed_factor")
-        _positive("deviation.period_s", self.period_s)
-        _positive("deviation.ramp_s", self.ramp_s)
-
-    @classmethod
-    def random(cls, nominal: Any, seed: int, *, lateral_max: float = 0.3,
-               speed_off: float = 0.3) -> DeviatedRoute:
-        """A seeded deviation: amplitude up to ``lateral_max`` (m), speed off by up to
-        ``speed_off`` (fraction), random period (12-40 s) and phase."""
-        rng = np.random.default_rng(seed)
-        return cls(nominal=nominal, lateral_m=float(rng.uniform(-lateral_max, lateral_max)),
-                   speed_factor=float(1.0 + rng.uniform(-speed_off, speed_off)),
-                   period_s=float(rng.uniform(12.0, 40.0)),
-                   phase=float(rng.uniform(0.0, 2.0 * math.pi)))
-
-    @property
-    def duration(self) -> float:
-        return float(self.nominal.duration) / float(self.speed_factor)
-
-    def _offset(self, sigma: np.ndarray) -> np.ndarray:
-        T = float(self.nominal.duration)
-        x = np.clip(np.minimum(sigma, T - sigma) / self.ramp_s, 0.0, 1.0)
-        ramp = 6.0 * x**5 - 15.0 * x**4 + 10.0 * x**3
-        return self.lateral_m * ramp * np.sin(2.0 * math.pi * sigma / self.period_s + self.phase)
-
-    def _offset_xy(self, sigma: np.ndarray) -> np.ndarray:
-        nom = self.nominal.sample(sigma)
-        n = np.stack([-np.sin(nom.heading), np.cos(nom.heading)], -1)
-        return self._offset(sigma)[:, None] * n
-
-    def sample(self, t: Any) -> DogState:
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        f = float(self.speed_factor)
-        T = float(self.nominal.duration)
-        sigma = np.clip(f * t, 0.0, T)
-        nom = self.nominal.sample(sigma)
-        moving = (f * t > 0.0) & (f * t < T)
-        # the nominal part is analytic (a route may start and stop without a ramp); only the
-        # smooth lateral offset is differentiated numerically, in the route's own time
-        eps = 1e-3
-        off = self._offset_xy(sigma)
-        d_off = (self._offset_xy(sigma + eps) - self._offset_xy(sigma - eps)) / (2 * eps)
-        dd_off = (self._offset_xy(sigma + eps) - 2 * off + self._offset_xy(sigma - eps)) / eps**2
-        m = moving[:, None]
-        return DogState(t=t, position=nom.position + off,
-                        velocity=f * nom.velocity + np.where(m, f * d_off, 0.0),
-                        acceleration=f * f * nom.acceleration + np.where(m, f * f * dd_off, 0.0),
-                        heading=nom.heading, heading_rate=f * nom.heading_rate,
-                        heading_accel=f * f * nom.heading_accel)
 
 
 # ----------------------------------------------------------------------------------------------
