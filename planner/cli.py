@@ -230,26 +230,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _listing(out: IO[str], described: dict[str, str], default: str) -> None:
+    """One line per name: the name, its description, and whether it is the default."""
+    width = max((len(n) for n in described), default=0)
+    for name, text in described.items():
+        mark = "  (default)" if name == default else ""
+        out.write(f"{name:<{width}}  {text}{mark}\n")
+
+
 def _list_scenarios(out: IO[str]) -> None:
     from environments.registry import builtin_registry
     from planner import pipeline
 
-    described = builtin_registry().describe()
-    width = max((len(n) for n in described), default=0)
-    for name, text in described.items():
-        mark = "  (default)" if name == pipeline.DEFAULT_SCENARIO else ""
-        out.write(f"{name:<{width}}  {text}{mark}\n")
+    _listing(out, builtin_registry().describe(), pipeline.DEFAULT_SCENARIO)
 
 
 def _list_planners(out: IO[str]) -> None:
     from planner import pipeline
     from planner.planners import builtin_registry
 
-    described = builtin_registry().describe()
-    width = max((len(n) for n in described), default=0)
-    for name, text in described.items():
-        mark = "  (default)" if name == pipeline.DEFAULT_PLANNER else ""
-        out.write(f"{name:<{width}}  {text}{mark}\n")
+    _listing(out, builtin_registry().describe(), pipeline.DEFAULT_PLANNER)
 
 
 def _fmt(value: Any, unit: str = "", digits: int = 3) -> str:
