@@ -349,7 +349,8 @@ def test_mpc_planner_end_to_end(tmp_path):
     """The receding-horizon planner in closed loop, re-solved every 1 s to keep it short.
 
     ``max_solve_s`` is raised so that a loaded test machine cannot turn late solves into
-    fallbacks (the result would depend on the machine); the clearance margin absorbs the
+    fallbacks (the result would depend on the machine); the clearance margin (which the MPC's
+    horizon NLP now uses: it no longer replaces it by a setting of its own) absorbs the
     tracker's few millimetres of lag.
     """
     out = tmp_path / "mpc"
@@ -361,6 +362,7 @@ def test_mpc_planner_end_to_end(tmp_path):
     assert report["status"] == "ok" and report["planner"] == "mpc"
     stats = report["plan"]["stats"]
     assert stats["steps"] == 36 and stats["fallbacks"] == 0  # t = 0, 1, ..., 35 s
+    assert stats["knots"] == 11  # the 5 s horizon at the mpc planner's 0.5 s knot spacing
     assert report["min_clearance_m"] >= report["team"]["clearance"]
 
 

@@ -36,10 +36,11 @@ from planner.model.formation import Team, global_positions, local_positions
 from planner.optimise.limits import admissible_margin
 from planner.results import PlanResult
 
-__all__ = ["OMPLSettings", "FormationValidity", "plan", "PLANNERS"]
+__all__ = ["OMPLSettings", "FormationValidity", "plan", "plan_scenario", "OMPL_ALGORITHMS"]
 
 #: OMPL geometric planners this module can use, by the name accepted in :class:`OMPLSettings`.
-PLANNERS: tuple[str, ...] = ("RRTConnect", "RRT", "KPIECE1", "BKPIECE1", "LBKPIECE1", "PRM")
+OMPL_ALGORITHMS: tuple[str, ...] = ("RRTConnect", "RRT", "KPIECE1", "BKPIECE1", "LBKPIECE1",
+                                    "PRM")
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,8 @@ class OMPLSettings:
     time_budget_s
         Wall time OMPL may spend searching for one query, s (> 0).
     planner
-        One of :data:`PLANNERS`.
+        One of :data:`OMPL_ALGORITHMS` (OMPL's geometric planners; this project's planners
+        are in :mod:`planner.planners`).
     range_m
         Longest motion the tree adds at once, in state units (m, rad), > 0.
     resolution_m
@@ -111,9 +113,9 @@ class OMPLSettings:
                               field="ompl.theta_span_rad")
         if self.rate_safety < 1.0:
             raise ConfigError(f"must be >= 1, got {self.rate_safety!r}", field="ompl.rate_safety")
-        if self.planner not in PLANNERS:
+        if self.planner not in OMPL_ALGORITHMS:
             raise ConfigError(f"unknown OMPL planner '{self.planner}', expected one of "
-                              f"{', '.join(PLANNERS)}", field="ompl.planner")
+                              f"{', '.join(OMPL_ALGORITHMS)}", field="ompl.planner")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"expected an integer >= 0, got {self.seed!r}", field="ompl.seed")
 
