@@ -21,7 +21,9 @@ installed packages declare in the entry-point group :data:`ENTRY_POINT_GROUP`::
     [project.entry-points."quadruped_formation_planner.planners"]
     straight = "my_package.planners:plan_straight"
 
-or at run time, on a registry the caller then passes on::
+(the value may name a :class:`PlannerSpec` instead of the callable, to declare the planner's
+settings; it is read when the planner is first used), or at run time, on a registry the
+caller then passes on::
 
     registry = builtin_registry()
     registry.register(PlannerSpec("straight", "my_package.planners:plan_straight"))
@@ -121,6 +123,9 @@ class PlannerSpec:
         The name users give (``--planner NAME``).
     entry_point
         ``"module:callable"`` of ``plan(scenario, settings, *, progress) -> PlanResult``.
+        A package's entry point (:data:`ENTRY_POINT_GROUP`) may instead name a
+        ``PlannerSpec`` (``"module:SPEC"``), to declare its settings and fields; it is read
+        when the planner is first used, not when planners are listed.
     description
         One line for ``plan-from-map --list-planners``.
     settings
@@ -288,8 +293,11 @@ class PlannerRegistry:
             raise ConfigError(f"expected a planner name, got {type(name).__name__}",
                               field="--planner")
         name = self._aliases.get(name, name)
-        if name in self._specs:
-            return self._specs[name]
+        spec = self._specs.get(name)
+        if spec is not None and spec.settings == _DECLARED_BY_ENTRY_POINT:
+            spec = self._specs[name] = _entry_point_spec(spec)
+        if spec is not None:
+            return spec
         if ":" in name:
             return PlannerSpec(name.replace(":", "."), name, f"user planner {name}")
         raise ConfigError(f"unknown planner '{name}', expected one of "
@@ -297,7 +305,13 @@ class PlannerRegistry:
 
     def availability(self, name: str) -> str | None:
         """``None`` when the planner can run here, else why not (one line)."""
-        spec = self.spec(name)
+        name = self._aliases.get(name, name)
+        spec = self._specs.get(name)
+        return self._missing(self.spec(name) if spec is None else spec)
+
+    @staticmethod
+    def _missing(spec: PlannerSpec) -> str | None:
+        """Why ``spec`` cannot run (its modules are looked up, not imported), or ``None``."""
         needed = list(spec.requires) + [spec.entry_point.partition(":")[0]]
         missing = [m for m in needed if _module_missing(m)]
         if missing:
@@ -308,7 +322,7 @@ class PlannerRegistry:
         """Name -> one line (with why it is unavailable, if it is)."""
         out = {}
         for name, spec in self._specs.items():
-            why = self.availability(name)
+            why = self._missing(spec)
             out[name] = spec.description + ("" if why is None else f" [unavailable: {why}]")
         return out
 
@@ -373,10 +387,25 @@ def builtin_registry() -> PlannerRegistry:
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
         if ep.name not in reg:
             dist = getattr(getattr(ep, "dist", None), "name", None)
+            # Read on first use (see _entry_point_spec): listing imports nothing.
             reg.register(PlannerSpec(ep.name, ep.value, f"from the package {dist}"
                                      if dist else f"entry point {ep.value}",
-                                     uses_problem=True))
+                                     settings=_DECLARED_BY_ENTRY_POINT))
     return reg
+
+
+#: Placeholder ``settings`` of a package's planner whose spec is not read yet.
+_DECLARED_BY_ENTRY_POINT = "<declared by the entry point>"
+
+
+def _entry_point_spec(placeholder: PlannerSpec) -> PlannerSpec:
+    """The spec of a package's planner: the ``PlannerSpec`` its entry point names (under the
+    entry point's name), or an option-less planner when it names the callable itself."""
+    target = resolve(placeholder.entry_point)
+    if isinstance(target, PlannerSpec):
+        return dataclasses.replace(target, name=placeholder.name,
+                                   description=target.description or placeholder.description)
+    return dataclasses.replace(placeholder, settings=None)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -234,15 +234,28 @@ def test_a_user_planner_runs_through_the_command(tmp_path, capsys):
     assert "cannot import 'no_such_module'" in capsys.readouterr().err
 
 
-def test_a_planner_declared_by_an_installed_package_is_registered(monkeypatch):
-    ep = metadata.EntryPoint(name="rigid", value=f"{__name__}:plan_rigid",
-                             group=ENTRY_POINT_GROUP)
+RIGID = PlannerSpec("ignored", f"{__name__}:plan_rigid", "the team held rigid",
+                    settings=f"{__name__}:RigidSettings", namespace="rigid")
+
+
+def test_a_planner_declared_by_an_installed_package_is_registered(monkeypatch, mixed):
+    eps = [metadata.EntryPoint(name="rigid", value=f"{__name__}:RIGID", group=ENTRY_POINT_GROUP),
+           metadata.EntryPoint(name="bare", value=f"{__name__}:plan_rigid",
+                               group=ENTRY_POINT_GROUP)]
     real = metadata.entry_points
     monkeypatch.setattr(metadata, "entry_points", lambda **kw: (
-        [ep] if kw.get("group") == ENTRY_POINT_GROUP else real(**kw)))
+        eps if kw.get("group") == ENTRY_POINT_GROUP else real(**kw)))
     reg = builtin_registry()
-    assert reg.names()[-1] == "rigid" and reg.spec("rigid").uses_problem
-    assert reg.resolve("rigid") is plan_rigid
+    assert reg.names()[-2:] == ["rigid", "bare"]
+    assert reg.describe()["bare"] == "entry point test_planners:plan_rigid"
+    # the spec the entry point names, read on first use: its settings are the planner's options
+    assert reg.spec("rigid").settings == f"{__name__}:RigidSettings"
+    assert reg.settings("rigid", {"l2": 0.9}).options == RigidSettings(l2=0.9)
+    assert reg.resolve("rigid") is plan_rigid and reg.resolve("bare") is plan_rigid
+    # a bare callable takes no options
+    with pytest.raises(ConfigError, match="the bare planner takes no options, got l2"):
+        reg.settings("bare", {"l2": 0.9})
+    assert pipeline.plan(mixed, "bare", registry=reg).planner == "rigid"
 
 
 def test_a_user_planner_runs_through_the_suite():
