@@ -143,6 +143,8 @@ class PlannerSpec:
         the problem's ``limits`` grown when the tracked flight falls short.
     requires
         Importable modules the planner needs; a missing one makes it unavailable.
+    ignores
+        Option keys of its groups the planner does not use (refused like unknown ones).
     """
 
     name: str
@@ -154,6 +156,7 @@ class PlannerSpec:
     problem_defaults: Mapping[str, Any] = field(default_factory=dict)
     replans: bool = False
     requires: tuple[str, ...] = ()
+    ignores: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name or ":" in self.name:
@@ -166,6 +169,7 @@ class PlannerSpec:
         # a plain dict (copied), so specs and registries pickle for worker processes
         object.__setattr__(self, "problem_defaults", dict(self.problem_defaults))
         object.__setattr__(self, "requires", tuple(self.requires))
+        object.__setattr__(self, "ignores", tuple(self.ignores))
         if self.namespace in PROBLEM_GROUPS:
             raise ConfigError(f"'{self.namespace}' is a problem option group",
                               field=f"planner {self.name}.namespace")
@@ -227,7 +231,8 @@ _BUILTIN: tuple[PlannerSpec, ...] = (
                 settings="planner.optimise.mpc:MPCSettings", uses_problem=True, replans=True,
                 problem_defaults={"problem.knot_spacing": 0.5, "problem.subsamples": 2,
                                   "limits.clearance_margin": 0.01},
-                requires=("casadi",)),
+                # the loop runs over the whole route; each horizon is [0, mpc.horizon_s]
+                ignores=("problem.t0", "problem.tf"), requires=("casadi",)),
     PlannerSpec("ompl", "planner.optimise.sampling:plan_scenario",
                 "sampling-based peer: OMPL over progress and the design variables",
                 settings="planner.optimise.sampling:OMPLSettings", requires=("ompl",)),
@@ -422,7 +427,8 @@ def _group_fields(spec: PlannerSpec) -> dict[str, set[str]]:
         names = set(_init_fields(resolve(target)))
         if group == "problem":
             names -= set(_FROM_SCENARIO) | set(_NESTED)
-        out[group] = names
+        out[group] = names - {k.partition(".")[2] for k in spec.ignores
+                              if k.partition(".")[0] == group}
     return out
 
 
@@ -443,6 +449,9 @@ def _namespaced(spec: PlannerSpec, options: Mapping[str, Any]) -> dict[str, Any]
         if not isinstance(key, str) or not key:
             raise ConfigError(f"expected an option name, got {key!r}", field="planner options")
         head, dot, tail = key.partition(".")
+        if key in spec.ignores or f"problem.{key}" in spec.ignores:
+            raise ConfigError(f"the {spec.name} planner does not use '{key}'",
+                              field="planner options")
         if dot:
             if head in fields_:
                 if tail not in fields_[head] and not (head == "problem" and tail in _NESTED):
