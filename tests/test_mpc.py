@@ -84,7 +84,7 @@ def test_the_horizon_nlp_is_built_from_the_problem_it_is_given() -> None:
 @pytest.mark.parametrize(("kwargs", "match"), [
     ({"lateral_m": 1.5}, "deviation.lateral_m: must be at most 1 m"),
     ({"speed_factor": 2.0}, "deviation.speed_factor: must be in \\[0.5, 1.5\\]"),
-    ({"period_s": 0.0}, "deviation.period_s: must be a positive number"),
+    ({"period_s": 0.0}, "deviation.period_s: must be > 0"),
 ])
 def test_deviation_rejects_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):

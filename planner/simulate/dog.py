@@ -179,11 +179,7 @@ class DeviatedRoute:
             raise ConfigError(f"must be in [0.5, 1.5], got {self.speed_factor!r}",
                               field="deviation.speed_factor")
         for name in ("period_s", "ramp_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) \
-                    or not math.isfinite(float(v)) or float(v) <= 0.0:
-                raise ConfigError(f"must be a positive number, got {v!r}",
-                                  field=f"deviation.{name}")
+            _number(f"deviation.{name}", getattr(self, name), positive=True)
 
     @classmethod
     def random(cls, nominal: Any, seed: int, *, lateral_max: float = 0.3,
