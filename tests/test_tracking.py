@@ -21,6 +21,7 @@ from planner.model.schedule import paper_mixed_schedule
 from planner.model.smoothing import desired_trajectory
 from planner.simulate.closed_loop import track
 from planner.simulate.disturbances import Disturbances as Dist
+from planner.simulate.dog import DogDeviation
 from planner.simulate.drones import (
     Controller,
     DoubleIntegrator,
@@ -30,7 +31,6 @@ from planner.simulate.drones import (
 )
 from planner.simulate.osqp_tracker import OSQPTracker
 from planner.simulate.px4 import PX4Cascade, PX4Gains
-from planner.simulate.tracking import DogDeviation
 
 
 @dataclass(frozen=True)

@@ -31,19 +31,15 @@ Obstacles. The clearance of each drone at each point is a linear model ``d(x0) +
 at the new solution and solved again, warm-started with its multipliers, until the field itself
 agrees (sequential convex programming, :meth:`NLPPlanner.scp`); an L1-penalised slack keeps
 each solve feasible while a start is still inside an obstacle. The distance field's CasADi
-B-spline interpolant was tried first: its second derivatives cost about 150 us per point, which
-made one IPOPT iteration of the 40 s plan take 150-200 ms; the linear model is exact along flat
-walls and conservative near convex obstacles (a distance to a convex set lies above its tangent
-planes).
+B-spline interpolant was tried first and was far slower (its second derivatives dominate each
+IPOPT iteration); the linear model is exact along flat walls and conservative near convex
+obstacles (a distance to a convex set lies above its tangent planes).
 
-Solver (measured by ``benchmarks/bench_nlp.py`` on the 40 s narrow-gap plan, 1.6 m gap, 2
-shared cores): IPOPT with MUMPS and the exact Hessian, 43 iterations over four linearisations,
-about 1.2 s per plan including the passage check and the dense verification (the first call
-also builds the NLP, about 2.5 s); IPOPT with L-BFGS needed 1,462 iterations and 69 s; the SQP
-method is not competitive here (with osqp the QP update failed, ``osqp_update_P_A``; with
-qrqp the benchmark had not finished its calls after six minutes and was stopped). ``fatrop``
-needs a stage-wise layout that the lifted points and the shared parameters do not have. IPOPT
-with the exact Hessian is the default.
+Solver: IPOPT with MUMPS and the exact Hessian is the default; L-BFGS needs far more
+iterations, and the SQP method is not competitive here (with osqp the QP update failed,
+``osqp_update_P_A``). ``fatrop`` needs a stage-wise layout that the lifted points and the
+shared parameters do not have. The measured figures are in ``benchmarks/README.md``
+("Solver variants of the NLP"), from ``benchmarks/bench_nlp.py``.
 
 The loop. A plan is a success only when :func:`planner.verification.checks.verify_desired` passes
 on the
@@ -64,7 +60,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import casadi as ca
@@ -85,6 +81,9 @@ from planner.results import PlanResult
 
 __all__ = [
     "NLPOptions",
+    "SolveResult",
+    "CONVERGED_STATUSES",
+    "Workspace",
     "Transcription",
     "NLPPlanner",
     "solve",
@@ -92,10 +91,13 @@ __all__ = [
     "hermite_jerk_basis",
     "initial_guess",
     "dog_parameters",
+    "plan_scenario",
 ]
 
-#: Return statuses of the CasADi solvers that mean "converged".
-_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "SOLVE_SUCCEEDED", "success")
+#: Return statuses of the CasADi solvers that mean "converged": the one vocabulary of
+#: :attr:`SolveResult.solved`, for the NLP and the MPC alike.
+CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "SOLVE_SUCCEEDED",
+                      "success")
 #: Dog data per constraint point: position (2), cos/sin heading (2), velocity and acceleration
 #: in the dog's frame L (2 + 2), heading rate and its derivative (2).
 _N_DOG = 10
@@ -170,6 +172,54 @@ class NLPOptions:
         if self.verify_dt > 0.02:
             raise ConfigError(f"must be <= 0.02 s (dense verification), got {self.verify_dt!r}",
                               field="nlp.verify_dt")
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """One solve of the NLP (:meth:`Transcription.run`), or the last of a sequence of
+    re-linearised solves (:meth:`NLPPlanner.scp`).
+
+    Attributes
+    ----------
+    x
+        Decision vector, shape ``(n_x,)``.
+    lam_x, lam_g
+        Multipliers of the variable bounds and constraints, shapes ``(n_x,)``, ``(n_g,)``.
+    f
+        Objective value.
+    g
+        Constraint values, shape ``(n_g,)``.
+    status
+        The solver's own return status (IPOPT's ``return_status``).
+    solved
+        The solver converged (:data:`CONVERGED_STATUSES` or CasADi's ``success``).
+    iterations
+        Solver iterations.
+    time_s
+        Wall time of the call, s.
+    max_violation
+        Largest constraint violation, in the constraints' scaled units.
+    model_agrees
+        For :meth:`NLPPlanner.scp`: whether the distance field agreed with the linear obstacle
+        model at the solution (within ``scp_tol``); ``None`` for a single solve.
+    """
+
+    x: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    f: float
+    g: np.ndarray
+    status: str
+    solved: bool
+    iterations: int
+    time_s: float
+    max_violation: float
+    model_agrees: bool | None = None
+
+    @property
+    def success(self) -> bool:
+        """Solved, and (after re-linearisation) the model agrees with the field."""
+        return bool(self.solved and self.model_agrees is not False)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -326,7 +376,6 @@ class Transcription:
         self.point_sub[inner] = np.arange(S)
         seg = inner // ns
         tau = (inner % ns) / ns
-        B, dB, ddB = hermite_basis(tau) if S else (None, None, None)
 
         q_s, r_s, a_s = ca.SX.sym("q", nd), ca.SX.sym("r", nd), ca.SX.sym("a", nd)
         pp_s, geo_s, ref_s = ca.SX.sym("pp", npp), ca.SX.sym("geo", 6), ca.SX.sym("ref", 5)
@@ -343,8 +392,45 @@ class Transcription:
         stage = ca.Function("stage", [q_s, r_s, a_s, ref_s],
                             [self._stage_cost(q_s, r_s, a_s, ref_s)])
 
+        eqs = self._lifting_equalities(knots, subs, seg, tau, h) if S else []
+        g_pts: list[ca.SX] = []
+        J = 0.0
+        for i in range(P):
+            col = knots[:, self.point_knot[i]] if self.point_knot[i] >= 0 \
+                else subs[:, self.point_sub[i]]
+            qi, ri, ai = col[:nd], col[nd:2 * nd], col[2 * nd:]
+            fn = point_g if self.point_knot[i] >= 0 else inner_g
+            g_pts.append(fn(qi, ri, ai, pts[:, i], geo, slack[:, i]))
+            wgt = 0.5 if i in (0, P - 1) else 1.0
+            J = J + wgt * (h / ns) * stage(qi, ri, ai, ref)
+        J = J + self._jerk_cost(knots, h)
+        J = J + _SLACK_WEIGHT * ca.sum1(ca.vec(slack))
+        self.n_slack = P * N
+        g = ca.vertcat(*(eqs + g_pts))
+        self.n_eq = m * S
+        self.n_g = int(g.shape[0])
+        self.n_x = int(x.shape[0])
+        self.n_p = n_par
+        self.lbg = np.r_[np.zeros(self.n_eq), np.zeros(self.n_g - self.n_eq)]
+        self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.n_g - self.n_eq, np.inf)]
+
+        opts = _solver_options(options)
+        self._nlp = {"x": x, "p": p, "f": J, "g": g}
+        self._opts = opts
+        self._warm_solver: Any = None
+        self.solver = ca.nlpsol("formation_nlp", options.solver, self._nlp, opts)
+        self.lbx, self.ubx = self._variable_bounds()
+        self.build_time_s = time.perf_counter() - t_build
+
+    # -- graph pieces --------------------------------------------------------------------------
+    def _lifting_equalities(self, knots: ca.SX, subs: ca.SX, seg: np.ndarray, tau: np.ndarray,
+                            h: ca.SX) -> list[ca.SX]:
+        """The points inside the intervals equal the quintic Hermite segment of their knots:
+        one ``3 n_d`` equality per inner point ``j`` (interval ``seg[j]``, at ``tau[j]``)."""
+        nd = self.n_design
+        B, dB, ddB = hermite_basis(tau)
         eqs: list[ca.SX] = []
-        for j in range(S):
+        for j in range(len(seg)):
             k = int(seg[j])
             c0, c1 = knots[:, k], knots[:, k + 1]
             q0, r0, a0 = c0[:nd], c0[nd:2 * nd], c0[2 * nd:]
@@ -356,64 +442,25 @@ class Transcription:
             av = (ddB[j, 0] * q0 / (h * h) + ddB[j, 1] * r0 / h + ddB[j, 2] * a0
                   + ddB[j, 3] * q1 / (h * h) + ddB[j, 4] * r1 / h + ddB[j, 5] * a1)
             eqs.append(subs[:, j] - ca.vertcat(qv, rv, av))
-        g_pts: list[ca.SX] = []
-        J = 0.0
-        for i in range(P):
-            col = knots[:, self.point_knot[i]] if self.point_knot[i] >= 0 \
-                else subs[:, self.point_sub[i]]
-            qi, ri, ai = col[:nd], col[nd:2 * nd], col[2 * nd:]
-            fn = point_g if self.point_knot[i] >= 0 else inner_g
-            g_pts.append(fn(qi, ri, ai, pts[:, i], geo, slack[:, i]))
-            wgt = 0.5 if i in (0, P - 1) else 1.0
-            J = J + wgt * (h / ns) * stage(qi, ri, ai, ref)
-        # integral of the squared jerk over every segment (the jerk of a quintic is a
-        # quadratic in tau, so 3-point Gauss quadrature is exact): no wiggles between points
+        return eqs
+
+    def _jerk_cost(self, knots: ca.SX, h: ca.SX) -> ca.SX:
+        """``weights.jerk`` times the integral of the squared jerk over every segment (the
+        jerk of a quintic is a quadratic in tau, so 3-point Gauss quadrature is exact): no
+        wiggles between points."""
+        nd = self.n_design
         gauss = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
         gw = np.array([5.0, 8.0, 5.0]) / 18.0
         d3 = hermite_jerk_basis(gauss)
         q0, r0, a0 = knots[:nd, :-1], knots[nd:2 * nd, :-1], knots[2 * nd:, :-1]
         q1, r1, a1 = knots[:nd, 1:], knots[nd:2 * nd, 1:], knots[2 * nd:, 1:]
+        J = 0.0
         for j in range(3):
             jerk = (d3[j, 0] * q0 / h**3 + d3[j, 1] * r0 / h**2 + d3[j, 2] * a0 / h
                     + d3[j, 3] * q1 / h**3 + d3[j, 4] * r1 / h**2 + d3[j, 5] * a1 / h)
-            J = J + weights.jerk * gw[j] * h * ca.sumsqr(jerk)
-        J = J + _SLACK_WEIGHT * ca.sum1(ca.vec(slack))
-        self.n_slack = P * N
-        g = ca.vertcat(*(eqs + g_pts))
-        self.n_eq = m * S
-        self.n_g = int(g.shape[0])
-        self.n_x = int(x.shape[0])
-        self.n_p = n_par
-        self.lbg = np.r_[np.zeros(self.n_eq), np.zeros(self.n_g - self.n_eq)]
-        self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.n_g - self.n_eq, np.inf)]
+            J = J + self.weights.jerk * gw[j] * h * ca.sumsqr(jerk)
+        return J
 
-        opts: dict[str, Any] = {"print_time": False}
-        if options.solver == "ipopt":
-            ip = {"print_level": int(options.print_level), "sb": "yes", "tol": options.tol,
-                  "acceptable_tol": 10.0 * options.tol, "constr_viol_tol": 1e-6,
-                  "max_iter": int(options.max_iter), "linear_solver": "mumps",
-                  "mu_strategy": "adaptive"}
-            if options.hessian == "limited-memory":
-                ip["hessian_approximation"] = "limited-memory"
-            opts["ipopt"] = ip
-        else:
-            # qrqp (CasADi's own active-set QP solver): osqp's in-place matrix update failed
-            # on this problem's changing Hessian sparsity (osqp_update_P_A)
-            opts.update({"qpsol": "qrqp", "max_iter": int(options.max_iter),
-                         "print_header": False, "print_iteration": False,
-                         "print_status": False, "error_on_fail": False,
-                         "qpsol_options": {"error_on_fail": False, "print_iter": False,
-                                           "print_header": False, "print_info": False}})
-            if options.hessian == "limited-memory":
-                opts["hessian_approximation"] = "limited-memory"
-        self._nlp = {"x": x, "p": p, "f": J, "g": g}
-        self._opts = opts
-        self._warm_solver: Any = None
-        self.solver = ca.nlpsol("formation_nlp", options.solver, self._nlp, opts)
-        self.lbx, self.ubx = self._variable_bounds()
-        self.build_time_s = time.perf_counter() - t_build
-
-    # -- graph pieces --------------------------------------------------------------------------
     def _point_constraints(self, q: ca.SX, r: ca.SX, a: ca.SX, dog: ca.SX, geo: ca.SX,
                            slack: ca.SX) -> tuple[ca.SX, list[str]]:
         """Every constraint at one point in the form ``g >= 0``, scaled to order one."""
@@ -621,7 +668,7 @@ class Transcription:
         return self._warm_solver
 
     def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-            lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None) -> dict[str, Any]:
+            lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None) -> SolveResult:
         """One call of the solver; returns the solution, multipliers and statistics.
 
         With multipliers given, the warm-started variant (:meth:`warm_solver`) is used.
@@ -640,11 +687,37 @@ class Transcription:
         status = str(st.get("return_status", ""))
         g = np.asarray(sol["g"]).ravel()
         viol = float(max(0.0, np.max(self.lbg - g), np.max(g - self.ubg))) if g.size else 0.0
-        return {"x": np.asarray(sol["x"]).ravel(), "lam_x": np.asarray(sol["lam_x"]).ravel(),
-                "lam_g": np.asarray(sol["lam_g"]).ravel(), "f": float(sol["f"]), "g": g,
-                "status": status, "success": bool(st.get("success", False)) or
-                status in _CONVERGED, "iterations": int(st.get("iter_count", 0)),
-                "time_s": wall, "max_violation": viol}
+        return SolveResult(x=np.asarray(sol["x"]).ravel(),
+                           lam_x=np.asarray(sol["lam_x"]).ravel(),
+                           lam_g=np.asarray(sol["lam_g"]).ravel(), f=float(sol["f"]), g=g,
+                           status=status,
+                           solved=bool(st.get("success", False)) or status in CONVERGED_STATUSES,
+                           iterations=int(st.get("iter_count", 0)), time_s=wall,
+                           max_violation=viol)
+
+
+def _solver_options(options: NLPOptions) -> dict[str, Any]:
+    """CasADi ``nlpsol`` options for ``options`` (IPOPT with MUMPS, or SQP with qrqp)."""
+    opts: dict[str, Any] = {"print_time": False}
+    if options.solver == "ipopt":
+        ip = {"print_level": int(options.print_level), "sb": "yes", "tol": options.tol,
+              "acceptable_tol": 10.0 * options.tol, "constr_viol_tol": 1e-6,
+              "max_iter": int(options.max_iter), "linear_solver": "mumps",
+              "mu_strategy": "adaptive"}
+        if options.hessian == "limited-memory":
+            ip["hessian_approximation"] = "limited-memory"
+        opts["ipopt"] = ip
+    else:
+        # qrqp (CasADi's own active-set QP solver): osqp's in-place matrix update failed
+        # on this problem's changing Hessian sparsity (osqp_update_P_A)
+        opts.update({"qpsol": "qrqp", "max_iter": int(options.max_iter),
+                     "print_header": False, "print_iteration": False,
+                     "print_status": False, "error_on_fail": False,
+                     "qpsol_options": {"error_on_fail": False, "print_iter": False,
+                                       "print_header": False, "print_info": False}})
+        if options.hessian == "limited-memory":
+            opts["hessian_approximation"] = "limited-memory"
+    return opts
 
 
 def _hermite_points(values: np.ndarray, rates: np.ndarray, accels: np.ndarray, h: float,
@@ -861,8 +934,13 @@ class _Attempt:
 
 
 @dataclass
-class _Work:
-    """Everything one solve of one problem needs besides the decision vector."""
+class Workspace:
+    """Everything one solve of one problem needs besides the decision vector.
+
+    Built by :meth:`NLPPlanner.work`; the per-point demands (``required``, ``speed``,
+    ``accel``, ``shape_margin``, ``lambda_margin``, shape ``(P,)``) may be raised in place
+    between solves, and the variable bounds are changed through :meth:`fix_knot`.
+    """
 
     problem: PlanningProblem
     tr: Transcription
@@ -892,11 +970,32 @@ class _Work:
 
     def clearance_shortfall(self, x: np.ndarray) -> float:
         """Largest amount, m, by which the field (not the model) misses the requirement."""
+        return self.shortfall_of(self.tr.point_values(x, self.problem.team.z_d)[0])
+
+    def shortfall_of(self, values: np.ndarray) -> float:
+        """:meth:`clearance_shortfall` of design values at the points, shape ``(P, 5)``, m."""
         if self.model.field is None:
             return 0.0
-        values = self.tr.point_values(x, self.problem.team.z_d)[0]
         d, _ = self.model.evaluate(drone_xy(self.problem.team, values, self.dog))
         return float(max(0.0, np.max(self.required[:, None] - d)))
+
+    def fix_knot(self, k: int, values: np.ndarray | None = None,
+                 rates: np.ndarray | None = None, accels: np.ndarray | None = None) -> None:
+        """Pin knot ``k``'s design values, rates and/or accelerations (shape ``(5,)`` or
+        ``(n_design,)`` each; ``None`` leaves that part free) for the next solves."""
+        nd = self.tr.n_design
+        base = 3 * nd * (int(k) % self.tr.n_knots)
+        for part, arr in enumerate((values, rates, accels)):
+            if arr is not None:
+                sl = slice(base + part * nd, base + (part + 1) * nd)
+                self.lbx[sl] = self.ubx[sl] = np.asarray(arr, float).reshape(-1)[:nd]
+
+    def knot_bounds(self, k: int) -> np.ndarray:
+        """Lower bounds of knot ``k``'s ``3 n_design`` numbers (the pinned state, where
+        pinned), a copy."""
+        nd = self.tr.n_design
+        base = 3 * nd * (int(k) % self.tr.n_knots)
+        return self.lbx[base:base + 3 * nd].copy()
 
 
 @dataclass
@@ -954,7 +1053,7 @@ class NLPPlanner:
         return hit
 
     def work(self, problem: PlanningProblem, tr: Transcription, model: ClearanceModel,
-             dog: Any | None = None) -> _Work:
+             dog: Any | None = None) -> Workspace:
         """Default per-point data of ``problem`` for transcription ``tr``."""
         team, lim = problem.team, problem.limits
         tp = problem.t_points
@@ -966,7 +1065,7 @@ class NLPPlanner:
         # shortfall the requirement is raised there by that much (see _tighten).
         P = tp.size
         lbx, ubx = tr.lbx.copy(), tr.ubx.copy()
-        return _Work(problem=problem, tr=tr, model=model,
+        return Workspace(problem=problem, tr=tr, model=model,
                      h=float(problem.t_knots[1] - problem.t_knots[0]),
                      dog=dog_parameters(dog), geofence=_geofence(problem.scene),
                      required=np.full(P, team.min_obstacle_distance + lim.clearance_margin),
@@ -975,45 +1074,79 @@ class NLPPlanner:
                      shape_margin=np.full(P, lim.margin),
                      lambda_margin=np.full(P, lim.lambda_margin), lbx=lbx, ubx=ubx)
 
-    def scp(self, wk: _Work, x0: np.ndarray, attempts: list[_Attempt], name: str, *,
-            scale: float = 1.0, warm: dict[str, Any] | None = None,
-            iterations: int | None = None) -> dict[str, Any]:
+    def scp(self, wk: Workspace, x0: np.ndarray, attempts: list[_Attempt], name: str, *,
+            scale: float = 1.0, warm: SolveResult | None = None,
+            iterations: int | None = None) -> SolveResult:
         """Solve with the obstacle model re-linearised until it agrees with the field.
 
-        Returns the last solver result (``success`` False if a solve failed or the model did
-        not converge within ``iterations``).
+        Returns the last solve (``success`` False if a solve failed or the model did not
+        converge within ``iterations``; ``model_agrees`` says which).
         """
         x = x0
-        res: dict[str, Any] = {}
+        res: SolveResult | None = None
         n = self.scp_iterations if iterations is None else iterations
         for it in range(max(1, n)):
             xy_before = self._xy(wk, x)
             res = wk.tr.run(x, wk.params(x, scale), wk.lbx, wk.ubx,
-                            None if warm is None else warm.get("lam_x"),
-                            None if warm is None else warm.get("lam_g"))
-            short = wk.clearance_shortfall(res["x"]) if scale >= 1.0 else 0.0
-            moved = float(np.max(np.linalg.norm(self._xy(wk, res["x"]) - xy_before, axis=-1)))
-            attempts.append(_Attempt(f"{name}-{it + 1}", res["status"], res["iterations"],
-                                     res["time_s"], res["f"], res["max_violation"], short))
-            if not res["success"]:
+                            None if warm is None else warm.lam_x,
+                            None if warm is None else warm.lam_g)
+            short = wk.clearance_shortfall(res.x) if scale >= 1.0 else 0.0
+            moved = float(np.max(np.linalg.norm(self._xy(wk, res.x) - xy_before, axis=-1)))
+            attempts.append(_Attempt(f"{name}-{it + 1}", res.status, res.iterations,
+                                     res.time_s, res.f, res.max_violation, short))
+            if not res.solved:
                 return res
-            x = res["x"]
+            x = res.x
             warm = res
             if short <= self.scp_tol and moved <= 10.0 * self.scp_tol:
-                res["converged"] = True
-                return res
+                return replace(res, model_agrees=True)
             if it >= 2 and short > self.scp_tol and moved <= 10.0 * self.scp_tol:
                 break  # stalled with a shortfall: the model agrees, the shape cannot fit
-        res["converged"] = wk.clearance_shortfall(x) <= self.scp_tol
-        res["success"] = bool(res["success"] and res["converged"])
-        return res
+        return replace(res, model_agrees=wk.clearance_shortfall(x) <= self.scp_tol)
 
     @staticmethod
-    def _xy(wk: _Work, x: np.ndarray) -> np.ndarray:
+    def _xy(wk: Workspace, x: np.ndarray) -> np.ndarray:
         values = wk.tr.point_values(x, wk.problem.team.z_d)[0]
         return drone_xy(wk.problem.team, values, wk.dog)
 
     # -- solve -----------------------------------------------------------------------------------
+    @staticmethod
+    def _passages(problem: PlanningProblem, stats: dict[str, Any]) -> list[Any]:
+        """The route's passages near the planned interval (their widths and the team's
+        narrowest passable width), recorded in ``stats``; none in free space."""
+        if problem.scene is None:
+            return []
+        from planner.optimise.limits import route_passages
+
+        t_pre = time.perf_counter()
+        passages = [p for p in route_passages(problem.scene, problem.route, problem.team)
+                    if problem.t0 - 5.0 <= p.t <= problem.tf + 5.0]
+        stats["precheck_time_s"] = time.perf_counter() - t_pre
+        stats["passages"] = [{"t": p.t, "x": p.x, "y": p.y, "width_m": p.width_m,
+                              "required_m": p.required_m, "passable": p.passable}
+                             for p in passages]
+        return passages
+
+    def _first_solution(self, problem: PlanningProblem, wk: Workspace, passages: list[Any],
+                        model: ClearanceModel, attempts: list[_Attempt]) -> SolveResult | None:
+        """A first solution that meets the obstacle model, from the guess that fits the
+        passages, else the narrowest; each directly, else by a homotopy on the clearance
+        (solved relaxed, then tightened back to the requirement). ``None`` if none solves."""
+        for mode in ("fit", "narrowest"):
+            x0 = wk.tr.pack(*initial_guess(problem, passages, model, mode=mode), wk.h)
+            r = self.scp(wk, x0, attempts, f"guess-{mode}")
+            if r.success:
+                return r
+            x_h = x0
+            for frac in (0.5, 0.8, 1.0):
+                r = self.scp(wk, x_h, attempts, f"homotopy-{mode}-{frac:.1f}", scale=frac)
+                if not r.success:
+                    break
+                x_h = r.x
+            else:
+                return r
+        return None
+
     def solve(self, problem: PlanningProblem) -> PlanResult:
         """Plan, verify, refine; see the module docstring.
 
@@ -1027,25 +1160,15 @@ class NLPPlanner:
         t_all = time.perf_counter()
         team = problem.team
         stats: dict[str, Any] = {"solver": self.options.solver, "hessian": self.options.hessian}
-        passages: list[Any] = []
-        if problem.scene is not None:
-            from planner.optimise.limits import route_passages
-
-            t_pre = time.perf_counter()
-            passages = [p for p in route_passages(problem.scene, problem.route, team)
-                        if problem.t0 - 5.0 <= p.t <= problem.tf + 5.0]
-            stats["precheck_time_s"] = time.perf_counter() - t_pre
-            stats["passages"] = [{"t": p.t, "x": p.x, "y": p.y, "width_m": p.width_m,
-                                  "required_m": p.required_m, "passable": p.passable}
-                                 for p in passages]
-            blocked = [p for p in passages if not p.passable]
-            if self.options.precheck and blocked:
-                worst = min(blocked, key=lambda p: p.width_m - p.required_m)
-                stats["total_time_s"] = time.perf_counter() - t_all
-                return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
-                                  t_knots=problem.t_knots, knots=np.zeros((0, 5)),
-                                  solve_time_s=0.0, iterations=0, reason=worst.reason,
-                                  stats=stats)
+        passages = self._passages(problem, stats)
+        blocked = [p for p in passages if not p.passable]
+        if self.options.precheck and blocked:
+            worst = min(blocked, key=lambda p: p.width_m - p.required_m)
+            stats["total_time_s"] = time.perf_counter() - t_all
+            return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
+                              t_knots=problem.t_knots, knots=np.zeros((0, 5)),
+                              solve_time_s=0.0, iterations=0, reason=worst.reason,
+                              stats=stats)
         t_b = time.perf_counter()
         field_ = self.distance_field(problem)
         model = ClearanceModel(field_)
@@ -1056,32 +1179,12 @@ class NLPPlanner:
         stats["n_variables"], stats["n_constraints"] = tr.n_x, tr.n_g
         wk = self.work(problem, tr, model)
         init = np.asarray(problem.initial, float)
-        nd, K = tr.n_design, tr.n_knots
-        m = 3 * nd
         # start at the given shape at rest; end at rest (the plan holds after tf)
-        wk.lbx[:m] = wk.ubx[:m] = np.r_[init[:nd], np.zeros(2 * nd)]
-        wk.lbx[m * (K - 1) + nd:m * K] = wk.ubx[m * (K - 1) + nd:m * K] = 0.0
+        wk.fix_knot(0, init, np.zeros(5), np.zeros(5))
+        wk.fix_knot(-1, None, np.zeros(5), np.zeros(5))
         attempts: list[_Attempt] = []
 
-        sol = None
-        for mode in ("fit", "narrowest"):
-            x0 = tr.pack(*initial_guess(problem, passages, model, mode=mode), wk.h)
-            r = self.scp(wk, x0, attempts, f"guess-{mode}")
-            if r["success"]:
-                sol = r
-                break
-            # homotopy on the clearance: solve relaxed, then tighten back to the requirement
-            x_h = x0
-            ok = True
-            for frac in (0.5, 0.8, 1.0):
-                r = self.scp(wk, x_h, attempts, f"homotopy-{mode}-{frac:.1f}", scale=frac)
-                ok = r["success"]
-                if not ok:
-                    break
-                x_h = r["x"]
-            if ok:
-                sol = r
-                break
+        sol = self._first_solution(problem, wk, passages, model, attempts)
 
         def finish(**kw: Any) -> PlanResult:
             stats["attempts"] = [a.__dict__ for a in attempts]
@@ -1099,7 +1202,7 @@ class NLPPlanner:
                                  f"(last solver status {last.status} after {len(attempts)} "
                                  "solves)")
 
-        values, rates, accels = tr.unpack(sol["x"], team.z_d)
+        values, rates, accels = tr.unpack(sol.x, team.z_d)
         plan, report = None, None
         verified = False
         for refinement in range(self.options.max_refinements + 1):
@@ -1118,14 +1221,14 @@ class NLPPlanner:
                 break
             if not _tighten(problem, report, wk):
                 break
-            r = self.scp(wk, sol["x"], attempts, f"refine-{refinement + 1}", warm=sol)
-            if not r["success"]:
+            r = self.scp(wk, sol.x, attempts, f"refine-{refinement + 1}", warm=sol)
+            if not r.success:
                 break
             sol = r
-            values, rates, accels = tr.unpack(sol["x"], team.z_d)
+            values, rates, accels = tr.unpack(sol.x, team.z_d)
 
-        stats["return_status"] = sol["status"]
-        stats["objective"] = sol["f"]
+        stats["return_status"] = sol.status
+        stats["objective"] = sol.f
         if report is not None:
             stats["verification"] = _report_summary(report)
         if verified:
@@ -1178,7 +1281,7 @@ def _verify(problem: PlanningProblem, plan: Any, dt: float) -> Any:
     return verify_desired(problem.team, problem.scene, desired)
 
 
-def _tighten(problem: PlanningProblem, report: Any, wk: _Work) -> bool:
+def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:
     """Raise the demands near each violation (in place); True when something changed.
 
     Each violation's interval ``[t_start, t_end]``, widened by one knot spacing, gets more
@@ -1219,3 +1322,15 @@ def _first_violation(report: Any) -> str:
         return "unknown"
     v = report.violations[0]
     return str(getattr(v, "message", None) or v)
+
+
+def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
+    """The ``nlp`` planner of the registry (:mod:`planner.planners`).
+
+    ``settings.problem`` overrides the scenario's :class:`PlanningProblem` and
+    ``settings.options`` is the :class:`NLPOptions`.
+    """
+    problem = settings.problem_for(scenario)
+    progress(f"NLP over [{problem.t0:.1f}, {problem.tf:.1f}] s with {problem.n_knots} knots, "
+             f"constraints at {problem.t_points.size} points; solving and verifying")
+    return solve(problem, settings.options)

@@ -37,10 +37,10 @@ import numpy as np
 from planner.errors import ConfigError, SolverError
 from planner.model.formation import Team, team_motion
 from planner.simulate.disturbances import Disturbances
+from planner.simulate.dog import deviate_dog
 from planner.simulate.drones import DoubleIntegrator, DroneState, ReferenceWindow
 from planner.simulate.osqp_tracker import OSQPTracker
 from planner.simulate.px4 import PX4Cascade
-from planner.simulate.tracking import deviate_dog
 from planner.validation import number as _number
 
 __all__ = ["TrackedTrajectory", "track", "check_plugins"]

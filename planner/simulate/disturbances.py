@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.errors import ConfigError
+from planner.simulate.dog import DogDeviation
 from planner.simulate.noise import smooth_noise
-from planner.simulate.tracking import DogDeviation
 from planner.validation import number as _number
 
 __all__ = ["Disturbances"]
