@@ -72,8 +72,8 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         for step in controller.steps:
             if not step.accepted:
                 why[step.rejected_because] = why.get(step.rejected_because, 0) + 1
-        rows.append({"seed": s, "lateral_m": route.lateral_m,
-                     "speed_factor": route.speed_factor, "gap_offset_m": off,
+        rows.append({"seed": s, "lateral_m": route.deviation.lateral_m,
+                     "speed_factor": route.deviation.speed_factor, "gap_offset_m": off,
                      "width_needed_m": need, "physically_passable": need <= width,
                      "ok": res.success, "steps": int(st.size), "fallbacks": loop.fallbacks,
                      "rejected": json.dumps(why), "step_median_s": float(np.median(st)),

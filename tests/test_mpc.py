@@ -26,6 +26,7 @@ from planner.optimise.mpc import (
 )
 from planner.optimise.problem import PlanningProblem
 from planner.planners import builtin_registry
+from planner.simulate.dog import WaveDeviation
 
 ROUTE_M = 6.0
 
@@ -88,7 +89,7 @@ def test_the_horizon_nlp_is_built_from_the_problem_it_is_given() -> None:
 ])
 def test_deviation_rejects_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
-        DeviatedRoute(StraightRoute(), **kwargs)
+        WaveDeviation(**kwargs)
 
 
 def test_trials_reject_bad_run_count(wide_gap) -> None:
@@ -99,8 +100,8 @@ def test_trials_reject_bad_run_count(wide_gap) -> None:
 
 def test_deviated_route_is_the_nominal_shifted_sideways_and_rescaled_in_time() -> None:
     nominal = StraightRoute(start=(1.0, 2.0), heading=math.pi / 2, speed=0.3, length=6.0)
-    dev = DeviatedRoute(nominal, lateral_m=0.2, speed_factor=1.2, period_s=10.0, phase=0.3,
-                        ramp_s=1.0)
+    dev = WaveDeviation(lateral_m=0.2, speed_factor=1.2, period_s=10.0, phase=0.3,
+                        ramp_s=1.0).walk(nominal)
     assert dev.duration == pytest.approx(20.0 / 1.2)
     t = np.array([2.0, 5.0, 9.0])
     s = dev.sample(t)
@@ -110,12 +111,12 @@ def test_deviated_route_is_the_nominal_shifted_sideways_and_rescaled_in_time() -
     np.testing.assert_allclose(s.position[:, 0], 1.0 - e, atol=1e-12)
     np.testing.assert_allclose(s.position[:, 1], 2.0 + 0.3 * sigma, atol=1e-12)
     de = 0.2 * np.cos(2 * np.pi * sigma / 10.0 + 0.3) * 2 * np.pi / 10.0 * 1.2
-    np.testing.assert_allclose(s.velocity[:, 0], -de, atol=1e-5)
+    np.testing.assert_allclose(s.velocity[:, 0], -de, atol=1e-12)
     np.testing.assert_allclose(s.velocity[:, 1], 0.36, atol=1e-9)
     dde = -0.2 * np.sin(2 * np.pi * sigma / 10.0 + 0.3) * (2 * np.pi / 10.0 * 1.2) ** 2
-    np.testing.assert_allclose(s.acceleration[:, 0], -dde, atol=1e-4)
+    np.testing.assert_allclose(s.acceleration[:, 0], -dde, atol=1e-12)
     # no deviation: the nominal route exactly, including its start without a speed ramp
-    same = DeviatedRoute(nominal).sample(np.array([0.0, 3.0]))
+    same = WaveDeviation().walk(nominal).sample(np.array([0.0, 3.0]))
     ref = nominal.sample(np.array([0.0, 3.0]))
     np.testing.assert_allclose(same.position, ref.position, atol=1e-12)
     np.testing.assert_allclose(same.velocity, ref.velocity, atol=1e-12)
@@ -125,8 +126,10 @@ def test_deviated_route_is_the_nominal_shifted_sideways_and_rescaled_in_time() -
 def test_random_deviation_is_seeded_and_bounded() -> None:
     a = DeviatedRoute.random(StraightRoute(), 7)
     b = DeviatedRoute.random(StraightRoute(), 7)
-    assert a == b
-    devs = [DeviatedRoute.random(StraightRoute(), s) for s in range(50)]
+    assert a.deviation == b.deviation == WaveDeviation.random(7)
+    t = np.linspace(0.0, a.duration, 101)
+    np.testing.assert_array_equal(a.sample(t).position, b.sample(t).position)
+    devs = [WaveDeviation.random(s) for s in range(50)]
     assert max(abs(d.lateral_m) for d in devs) <= 0.3
     assert all(0.7 <= d.speed_factor <= 1.3 for d in devs)
     assert len({d.lateral_m for d in devs}) == 50
@@ -143,8 +146,8 @@ def test_prediction_follows_the_route_with_the_measured_offset_and_speed(wide_ga
     np.testing.assert_allclose(p.position, ref.position, atol=0.03)  # projection grid 5 cm
     np.testing.assert_allclose(p.velocity, ref.velocity, atol=1e-9)
     # 0.2 m to the left, walking 20 % fast, not drifting: shifted and stretched
-    dev = DeviatedRoute(pb.route, lateral_m=0.2, speed_factor=1.2, phase=math.pi / 2,
-                        period_s=1e6, ramp_s=1e-3)
+    dev = WaveDeviation(lateral_m=0.2, speed_factor=1.2, phase=math.pi / 2, period_s=1e6,
+                        ramp_s=1e-3).walk(pb.route)
     meas = dev.sample(np.array([5.0]))
     p = ctl.predict(5.0, meas)
     np.testing.assert_allclose(p.position[:, 1], 0.2, atol=1e-3)

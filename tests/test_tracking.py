@@ -21,7 +21,7 @@ from planner.model.schedule import paper_mixed_schedule
 from planner.model.smoothing import desired_trajectory
 from planner.simulate.closed_loop import track
 from planner.simulate.disturbances import Disturbances as Dist
-from planner.simulate.dog import DogDeviation
+from planner.simulate.dog import DogDeviation, WaveDeviation
 from planner.simulate.drones import (
     Controller,
     DoubleIntegrator,
@@ -293,11 +293,17 @@ def test_wind_model_shapes_and_statistics():
     assert np.mean(w[:, :, 0]) == pytest.approx(0.1, abs=0.05)
 
 
-def test_dog_deviation_moves_the_reference_with_the_dog():
+@pytest.mark.parametrize("deviation", [
+    DogDeviation(lateral_std_m=0.15, speed_std=0.05, seed=7),
+    WaveDeviation(lateral_m=0.2, speed_factor=1.1, period_s=5.0, ramp_s=2.0)])
+def test_dog_deviation_moves_the_reference_with_the_dog(deviation):
     team = Team()
     des = _feasible_desired(team)
-    dev = Dist(dog=DogDeviation(lateral_std_m=0.15, speed_std=0.05, seed=7))
-    tr = track(des, team, "px4", dev)
+    tr = track(des, team, "px4", Dist(dog=deviation))
+    # the dog as flown is the planned route as walked with that deviation (seed 7: the
+    # DogDeviation's own; the wave draws nothing)
+    walked = deviation.walk(des.route, np.random.default_rng(7))
+    np.testing.assert_allclose(tr.dog_position, walked.sample(des.t).position, atol=1e-12)
     shift = np.linalg.norm(tr.dog_position - des.dog.position, axis=-1)
     assert shift[0] == pytest.approx(0.0, abs=1e-12)     # starts where planned
     assert shift.max() > 0.05

@@ -572,7 +572,7 @@ def closed_loop_trials(problem: PlanningProblem, n_runs: int, *, seed: int = 0,
         res = simulate(problem, route, controller=controller)
         loop = res.closed_loop
         oks.append(res.success)
-        devs.append((route.lateral_m, route.speed_factor))
+        devs.append((route.deviation.lateral_m, route.deviation.speed_factor))
         times.append(loop.solve_times_s)
         fb.append(loop.fallbacks)
         first.append("" if res.success else str(loop.report.violations[0].message))

@@ -37,7 +37,7 @@ import numpy as np
 from planner.errors import ConfigError, SolverError
 from planner.model.formation import Team, team_motion
 from planner.simulate.disturbances import Disturbances
-from planner.simulate.dog import deviate_dog
+from planner.simulate.dog import PlannedDog
 from planner.simulate.drones import DoubleIntegrator, DroneState, ReferenceWindow
 from planner.simulate.osqp_tracker import OSQPTracker
 from planner.simulate.px4 import PX4Cascade
@@ -247,9 +247,11 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
     # the dog as flown and the reference around it
     dog_at, formation_at = _resamplers(desired)
     if dist.dog is not None:
-        dog_rng = (np.random.default_rng(dist.dog.seed) if dist.dog.seed is not None
-                   else rng)
-        dog = deviate_dog(dog_at, grid.t_ext, dist.dog, dog_rng)
+        own_seed = getattr(dist.dog, "seed", None)  # a wave draws nothing and has none
+        dog_rng = np.random.default_rng(own_seed) if own_seed is not None else rng
+        route = getattr(desired, "route", None)
+        nominal = route if route is not None else PlannedDog(dog_at, float(t_out[-1]))
+        dog = dist.dog.walk(nominal, dog_rng).sample(grid.t_ext)
     else:
         dog = dog_at(grid.t_ext)
     ref = team_motion(team, formation_at(grid.t_ext), dog)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.errors import ConfigError
-from planner.simulate.dog import DogDeviation
+from planner.simulate.dog import DogDeviation, WaveDeviation
 from planner.simulate.noise import smooth_noise
 from planner.validation import number as _number
 
@@ -45,8 +45,9 @@ class Disturbances:
     """Standard deviation of the measured velocity per axis, m/s."""
     delay_steps: int = 0
     """Commands act this many simulation steps after they are computed."""
-    dog: DogDeviation | None = None
-    """The dog's own deviation from its route, or ``None`` (flown as planned)."""
+    dog: DogDeviation | WaveDeviation | None = None
+    """The dog's own deviation from its route (seeded noise or a wave), or ``None`` (walked as
+    planned)."""
     seed: int | None = None
     """Seed of all random draws; ``None``: the ``seed`` given to :func:`track`."""
 
@@ -73,9 +74,9 @@ class Disturbances:
                 or self.delay_steps < 0:
             raise ConfigError(f"must be an integer >= 0, got {self.delay_steps!r}",
                               field="disturbances.delay_steps")
-        if self.dog is not None and not isinstance(self.dog, DogDeviation):
-            raise ConfigError(f"expected a DogDeviation or None, got {type(self.dog).__name__}",
-                              field="disturbances.dog")
+        if self.dog is not None and not isinstance(self.dog, (DogDeviation, WaveDeviation)):
+            raise ConfigError(f"expected a DogDeviation, a WaveDeviation or None, got "
+                              f"{type(self.dog).__name__}", field="disturbances.dog")
         if self.seed is not None and (isinstance(self.seed, bool)
                                       or not isinstance(self.seed, (int, np.integer))):
             raise ConfigError(f"expected an integer or None, got {self.seed!r}",
