@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import brentq
 
 from environments.routes import DogState
 from planner.errors import ConfigError
@@ -191,6 +190,9 @@ class DeviatedRoute:
     _duration: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        # SciPy's optimiser only where a deviated route is built (it costs import time)
+        from scipy.optimize import brentq
+
         if not isinstance(self.progress, Progress):
             raise ConfigError(f"expected a Progress, got {type(self.progress).__name__}",
                               field="deviated_route.progress")
@@ -201,9 +203,13 @@ class DeviatedRoute:
         if end <= 0.0:
             object.__setattr__(self, "_duration", 0.0)
             return
+
+        def short_of_end(t: float) -> float:
+            return float(self.progress(np.array([t]))[0][0]) - end
+
         # sigma' >= slowest_rate > 0: sigma is increasing and reaches end by end / slowest_rate
-        reach = lambda t: float(self.progress(np.array([t]))[0][0]) - end  # noqa: E731
-        t_end = brentq(reach, 0.0, end / self.progress.slowest_rate, xtol=1e-12, rtol=1e-14)
+        t_end = brentq(short_of_end, 0.0, end / self.progress.slowest_rate, xtol=1e-12,
+                       rtol=1e-14)
         object.__setattr__(self, "_duration", float(t_end))
 
     @classmethod
