@@ -47,6 +47,7 @@ from planner.errors import (
     SceneError,
     SolverError,
 )
+from planner.io.export import FORMATS as EXPORTS  # the export names run() accepts
 from planner.model.formation import (
     AgentMotion,
     Team,
@@ -97,8 +98,6 @@ TRACKERS: tuple[str, ...] = ("px4", "mpc")
 DISTURBANCES: tuple[str, ...] = ("none", "lab", "dog", "lab+dog")
 #: Disturbances used when none are named: the nominal flight, deterministic.
 DEFAULT_DISTURBANCES = "none"
-#: Flight-stack export names accepted by :func:`run`.
-EXPORTS: tuple[str, ...] = ("px4", "crazyswarm", "local")
 #: Control period of the simulated tracker, s.
 TRACK_DT_S = 0.01
 
@@ -543,11 +542,12 @@ def _write_motion_files(folder: Path, team: Team, desired: Any, tracked: Any) ->
 
 
 def _run_exports(names: Sequence[str], desired: Any, out: Path, team: Team,
-                 say: Progress) -> dict[str, Any]:
+                 say: Progress, scene: Any = None, tracked: Any = None) -> dict[str, Any]:
     from planner.io.export import export_all
 
     say(f"exporting {', '.join(names)} under export/")
-    written = export_all(desired, out / "export", names, team=team, option_name="--export")
+    written = export_all(desired, out / "export", names, team=team, scene=scene,
+                         tracked=tracked, option_name="--export")
     summary: dict[str, Any] = {}
     for fmt, paths in written.items():
         entry: dict[str, Any] = {"files": sorted(os.path.relpath(p, out) for p in paths)}
@@ -805,7 +805,7 @@ def _write_folder(tmp: Path, flight: _Flight, scenario: Any, team: Team, report:
     if exports:
         if status == "ok":
             report["exports"] = timed("export", lambda: _run_exports(
-                exports, desired, tmp, team, say))
+                exports, desired, tmp, team, say, scenario.scene, tracked))
         else:
             report["exports"] = {"skipped": "the plan is not verified"}
 

@@ -191,7 +191,7 @@ def test_export_all_writes_each_format_in_its_folder(tmp_path) -> None:
     written = export_all(desired, tmp_path, team=Team(),
                          options={"px4": {"rate_hz": 10.0, "bag": False}})
     assert list(written) == list(FORMATS)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["crazyswarm", "local", "px4"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(FORMATS)
     for fmt, paths in written.items():
         assert paths and all(p.exists() and p.parent == tmp_path / fmt for p in paths)
     assert (tmp_path / "px4" / "px4_export.json").exists()
@@ -201,7 +201,7 @@ def test_export_all_writes_each_format_in_its_folder(tmp_path) -> None:
     assert list(again) == ["local"]
     assert (tmp_path / "crazyswarm" / "q1.csv").exists()
     assert len((tmp_path / "local" / "q1.csv").read_text().splitlines()) == 1 + 71
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["crazyswarm", "local", "px4"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(FORMATS)
 
 
 def test_export_all_leaves_nothing_behind_on_failure(tmp_path) -> None:

@@ -9,9 +9,11 @@ Each exporter takes the desired trajectory (any object with ``t``, ``dog`` and `
   ``uploadTrajectory`` (:mod:`planner.io.export.crazyswarm`).
 - :func:`export_local`: the paper's mixed virtual-hardware setpoints in the dog's frame, checked
   against a lab volume (:mod:`planner.io.export.local`).
+- :func:`export_foxglove`: a Foxglove recording (``plan.mcap``: scene, frames, team, paths and
+  the formation's scalar series) and a layout for it (:mod:`planner.io.export.foxglove`).
 
 :func:`export_all` runs any subset, each into ``out_dir/<format>/``, and is what
-``plan-from-map --export px4,crazyswarm,local`` calls. See ``planner/io/export/README.md``.
+``plan-from-map --export px4,crazyswarm,local,foxglove`` calls. See ``planner/io/export/README.md``.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from typing import Any
 from planner.errors import ConfigError, InputError
 from planner.io.export._input import as_export_trajectory
 from planner.io.export.crazyswarm import export_crazyswarm, fit_crazyswarm
+from planner.io.export.foxglove import export_foxglove
 from planner.io.export.frames import LocalOrigin
 from planner.io.export.local import LabVolume, LocalExportResult, export_local
 from planner.io.export.px4 import export_px4, px4_setpoints
@@ -38,6 +41,7 @@ __all__ = [
     "LocalOrigin",
     "export_all",
     "export_crazyswarm",
+    "export_foxglove",
     "export_local",
     "export_px4",
     "fit_crazyswarm",
@@ -45,12 +49,17 @@ __all__ = [
     "px4_setpoints",
 ]
 
-#: Format names accepted by :func:`export_all` and ``--export``, in the order they run.
-FORMATS: tuple[str, ...] = ("px4", "crazyswarm", "local")
+#: Format names accepted by :func:`export_all`, ``planner.run`` and ``--export``, in the order
+#: they run (the one list of them; ``planner.pipeline.EXPORTS`` is this tuple).
+FORMATS: tuple[str, ...] = ("px4", "crazyswarm", "local", "foxglove")
+
+#: Arguments :func:`export_all` fills in itself for every exporter that takes them.
+_CONTEXT = ("desired", "out_dir", "team", "scene", "tracked")
 
 
 def _exporters() -> dict[str, Callable[..., Any]]:
-    return {"px4": export_px4, "crazyswarm": export_crazyswarm, "local": export_local}
+    return {"px4": export_px4, "crazyswarm": export_crazyswarm, "local": export_local,
+            "foxglove": export_foxglove}
 
 
 def parse_formats(formats: str | Sequence[str], *, option: str = "--export") -> tuple[str, ...]:
@@ -110,7 +119,7 @@ def _check_options(options: Mapping[str, Mapping[str, Any]] | None,
             raise ConfigError(f"expected a mapping of keyword options, got {kwargs!r}",
                               field=f"export.options.{fmt}")
         params = [p for p in inspect.signature(funcs[fmt]).parameters
-                  if p not in ("desired", "out_dir", "team")]
+                  if p not in _CONTEXT]
         for key in kwargs:
             if key not in params:
                 close = difflib.get_close_matches(str(key), params, n=1)
@@ -125,8 +134,8 @@ def _check_options(options: Mapping[str, Mapping[str, Any]] | None,
 def export_all(desired: Any, out_dir: str | Path,
                formats: str | Sequence[str] = FORMATS, *,
                options: Mapping[str, Mapping[str, Any]] | None = None,
-               team: Any | None = None, option_name: str = "--export"
-               ) -> dict[str, list[Path]]:
+               team: Any | None = None, scene: Any | None = None, tracked: Any | None = None,
+               option_name: str = "--export") -> dict[str, list[Path]]:
     """Run the chosen exports, each into ``out_dir/<format>/``.
 
     Every format is written into a temporary folder beside its destination and moved into
@@ -140,13 +149,16 @@ def export_all(desired: Any, out_dir: str | Path,
     out_dir
         Parent folder (``DIR/export`` for ``plan-from-map``).
     formats
-        Any of ``px4``, ``crazyswarm``, ``local``, as a sequence or a comma-separated string.
+        Any of :data:`FORMATS`, as a sequence or a comma-separated string.
     options
         Keyword options per format, e.g. ``{"px4": {"rate_hz": 100.0}, "local":
         {"lab_volume": LabVolume(size=(4, 4, 2))}}``; unknown keys are rejected.
     team
         The :class:`planner.model.formation.Team`, passed to every exporter (speed and acceleration
         limits in the manifests, the drone radius as the lab margin).
+    scene, tracked
+        The :class:`environments.scene.Scene` and the simulated flight, passed to the exporters
+        that draw them (``foxglove``); either may be None.
     option_name
         How the caller names the format list in error messages (the CLI's ``--export``).
 
@@ -171,7 +183,9 @@ def export_all(desired: Any, out_dir: str | Path,
             tmp = Path(tempfile.mkdtemp(prefix=f".{fmt}-", dir=out_dir))
             tmp.chmod(0o755)  # mkdtemp's 0700 would stay on the final folder
             staged[fmt] = (tmp, [])
-            result = funcs[fmt](desired, tmp, team=team, **opts[fmt])
+            takes = inspect.signature(funcs[fmt]).parameters
+            extra = {k: v for k, v in (("scene", scene), ("tracked", tracked)) if k in takes}
+            result = funcs[fmt](desired, tmp, team=team, **extra, **opts[fmt])
             paths = list(result.paths) if isinstance(result, LocalExportResult) else result
             staged[fmt] = (tmp, [Path(p).relative_to(tmp) for p in paths])
     except BaseException:
