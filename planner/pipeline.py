@@ -927,6 +927,10 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         _write_folder(tmp, flight, scenario, team_, report, exports, plots, animate, say, timed)
         report["timings_s"] = dict(timings)
         outputs.write_report_json(tmp / "report.json", report)
+        html_mod = importlib.import_module("planner.io.report_html")
+        timed("report_html", lambda: html_mod.write_report_html(
+            tmp / "report.html", scenario, desired, tracked, report,
+            [tmp / "plots" / f for f in report.get("figures", ())]))
         files = tuple(sorted(os.path.relpath(os.path.join(r, f), tmp)
                              for r, _, fs in os.walk(tmp) for f in fs))
 

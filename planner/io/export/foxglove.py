@@ -183,14 +183,12 @@ def _obstacle_entity(k: int, obs: Any, t0: float) -> Any:
             cubes.append(CubePrimitive(
                 pose=_pose((ox + c * cx - s * cy, oy + s * cx + c * cy, 0.5 * obs.height), yaw),
                 size=Vector3(x=x1 - x0, y=y1 - y0, z=obs.height), color=_color(_GREY)))
-    elif kind == "mesh":
-        triangles.append(_triangles(obs.mesh))
-    elif kind == "prism":
-        import trimesh
+    else:
+        from planner.io.geometry import obstacle_mesh
 
-        mesh = trimesh.creation.extrude_polygon(obs.shape(), obs.z[1] - obs.z[0])
-        mesh.apply_translation((0.0, 0.0, obs.z[0]))
-        triangles.append(_triangles(mesh))
+        mesh = obstacle_mesh(obs)  # meshes and prisms
+        if mesh is not None:
+            triangles.append(_triangles(mesh))
     return SceneEntity(timestamp=_stamp(t0), frame_id="world", id=f"obstacle/{k}",
                        cubes=cubes, cylinders=cylinders, triangles=triangles)
 
