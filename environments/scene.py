@@ -540,8 +540,9 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     Parameters
     ----------
     source
-        A scene YAML, a bare ROS map YAML, or a bare mesh file (STL, OBJ, PLY, GLB, ...). A
-        registered scenario name is resolved by :func:`planner.pipeline.load`, not here.
+        A scene YAML, a bare ROS map YAML, a Gazebo SDF world (``.sdf``, ``.world``;
+        :mod:`environments.sdf`) or a bare mesh file (STL, OBJ, PLY, GLB, ...). A registered
+        scenario name is resolved by :func:`planner.pipeline.load`, not here.
     start, goal
         ``(x, y)``, m: plan the dog's route between them (required with a bare map or mesh,
         unless ``waypoints`` are given; override the scene file's route).
@@ -583,9 +584,15 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
         mesh = load_mesh_file(path, file=text)
         data = {"name": path.stem, "obstacles": []}
         return _bare(data, [mesh], text, path, overrides, team)
+    if suffix in (".sdf", ".world"):
+        from environments.sdf import read_sdf_world  # Gazebo worlds: environments/sdf.py
+
+        world = read_sdf_world(path)
+        return _bare({"name": world.name}, list(world.obstacles), text, path, overrides, team)
     if suffix not in (".yaml", ".yml"):
         raise SceneError(f"unsupported file type '{suffix}', expected a scene or map YAML "
-                         f"(.yaml) or a mesh ({', '.join(MESH_SUFFIXES)})", file=text)
+                         f"(.yaml), a Gazebo world (.sdf, .world) or a mesh "
+                         f"({', '.join(MESH_SUFFIXES)})", file=text)
     data = _read_yaml(path)
     if isinstance(data, dict) and "image" in data and "obstacles" not in data:
         obs = load_occupancy_obstacle(path, data=data)
@@ -606,6 +613,11 @@ def _team_override(team: Any, base: Any) -> Any:
     return Team.from_mapping(team, field="team", base=base)
 
 
+#: What a bare input is called in a scenario's description, by file suffix.
+_BARE_KIND = MappingProxyType({".yaml": "map", ".yml": "map", ".sdf": "SDF world",
+                               ".world": "SDF world"})
+
+
 def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
           team: dict | None) -> Any:
     """A scenario from a bare map or mesh: bounds from its extent, route from the overrides."""
@@ -619,7 +631,7 @@ def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
     scene = Scene(name=data["name"], source=text, obstacles=tuple(obstacles))
     lo, hi = scene.world.bounds() if not scene.world.is_empty else (np.zeros(3), np.ones(3))
     lo, hi = lo[:2].copy(), hi[:2].copy()
-    grid = getattr(obstacles[0], "grid", None)
+    grid = getattr(obstacles[0], "grid", None) if obstacles else None
     if grid is not None:
         # A map is the whole world: its extent is the flight volume.
         corners = grid.to_global(np.array([[0, 0], [1, 0], [0, 1], [1, 1]])
@@ -642,5 +654,5 @@ def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
     route = _route_from(overrides, scene, team_obj, file=text, base_dir=path.parent,
                         field="quadruped")
     return Scenario(name=data["name"], scene=scene, route=route, team=team_obj,
-                    description=f"bare {'map' if path.suffix in ('.yaml', '.yml') else 'mesh'}"
-                                f" {text}", metadata={"source": text})
+                    description=f"bare {_BARE_KIND.get(path.suffix.lower(), 'mesh')} {text}",
+                    metadata={"source": text})
