@@ -209,6 +209,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", metavar="LIST", default=None,
                    help=f"flight-stack files for a verified plan, any of "
                         f"{','.join(pipeline.EXPORTS)} (written under DIR/export/<name>/)")
+    p.add_argument("--ros-distro", choices=("humble", "jazzy"), default=None,
+                   help="ROS 2 release the PX4 bag is for (with --export px4): humble writes "
+                        "rosbag2 metadata version 8 on sqlite3, which Humble and Jazzy both "
+                        "play; jazzy writes version 9 on MCAP (default: humble)")
     p.add_argument("--disturbances", choices=pipeline.DISTURBANCES,
                    default=pipeline.DEFAULT_DISTURBANCES,
                    help="what the simulated flight meets: none (nominal), lab (motion-capture "
@@ -268,6 +272,17 @@ def _where(report: dict[str, Any], key: str) -> str:
     pos = where.get("position") or [math.nan, math.nan]
     return (f" at t = {where['t']:.2f} s ({where.get('trajectory', '')} {agents}, "
             f"x = {pos[0]:.2f}, y = {pos[1]:.2f} m)")
+
+
+def _export_options(export: str | None, ros_distro: str | None) -> dict[str, Any] | None:
+    """Per-format options from the export flags (``--ros-distro`` belongs to ``px4``)."""
+    if ros_distro is None:
+        return None
+    from planner.io.export import parse_formats
+
+    if export is None or "px4" not in parse_formats(export):
+        raise InputError("applies to the PX4 bag: add --export px4", field="--ros-distro")
+    return {"px4": {"ros_distro": ros_distro}}
 
 
 def _export_lines(report: dict[str, Any]) -> list[str]:
@@ -357,12 +372,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise InputError(f"must be a positive speed in m/s, got {args.speed}",
                              field="--speed")
         options = parse_options(args.planner_options)
+        export_options = _export_options(args.export, args.ros_distro)
         outcome = pipeline.run(
             args.scene, args.out, planner=args.planner, tracker=args.tracker, start=start,
             goal=goal, waypoints=waypoints, speed=args.speed, team=args.team,
             plots=args.plots, animate=args.animate, export=args.export,
             disturbances=args.disturbances, seed=args.seed, planner_options=options,
-            max_replans=args.replans,
+            max_replans=args.replans, export_options=export_options,
             progress=progress)
     except InputError as exc:
         err.write(f"{_PROG}: error: {exc}\n")

@@ -542,12 +542,13 @@ def _write_motion_files(folder: Path, team: Team, desired: Any, tracked: Any) ->
 
 
 def _run_exports(names: Sequence[str], desired: Any, out: Path, team: Team,
-                 say: Progress, scene: Any = None, tracked: Any = None) -> dict[str, Any]:
+                 say: Progress, scene: Any = None, tracked: Any = None,
+                 options: Mapping[str, Mapping[str, Any]] | None = None) -> dict[str, Any]:
     from planner.io.export import export_all
 
     say(f"exporting {', '.join(names)} under export/")
     written = export_all(desired, out / "export", names, team=team, scene=scene,
-                         tracked=tracked, option_name="--export")
+                         tracked=tracked, options=options, option_name="--export")
     summary: dict[str, Any] = {}
     for fmt, paths in written.items():
         entry: dict[str, Any] = {"files": sorted(os.path.relpath(p, out) for p in paths)}
@@ -776,7 +777,8 @@ def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
 
 def _write_folder(tmp: Path, flight: _Flight, scenario: Any, team: Team, report: dict[str, Any],
                   exports: Sequence[str], plots: bool, animate: bool, say: Progress,
-                  timed: Callable[[str, Callable[[], Any]], Any]) -> None:
+                  timed: Callable[[str, Callable[[], Any]], Any],
+                  export_options: Mapping[str, Mapping[str, Any]] | None = None) -> None:
     """Trajectories, figures and exports of one run into the staging folder ``tmp``."""
     status, desired, tracked = flight.status, flight.desired, flight.tracked
     if desired is not None:
@@ -805,7 +807,7 @@ def _write_folder(tmp: Path, flight: _Flight, scenario: Any, team: Team, report:
     if exports:
         if status == "ok":
             report["exports"] = timed("export", lambda: _run_exports(
-                exports, desired, tmp, team, say, scenario.scene, tracked))
+                exports, desired, tmp, team, say, scenario.scene, tracked, export_options))
         else:
             report["exports"] = {"skipped": "the plan is not verified"}
 
@@ -852,8 +854,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         animate: bool = False, export: str | Sequence[str] | None = None,
         disturbances: Any = DEFAULT_DISTURBANCES, seed: int = 0,
         progress: Progress | None = None, planner_options: Mapping[str, Any] | None = None,
-        max_replans: int = DEFAULT_REPLANS, registry: PlannerRegistry | None = None
-        ) -> RunOutcome:
+        max_replans: int = DEFAULT_REPLANS, registry: PlannerRegistry | None = None,
+        export_options: Mapping[str, Mapping[str, Any]] | None = None) -> RunOutcome:
     """Load, plan, track, verify, and write the plan folder of DESIGN.md section 4.
 
     Parameters
@@ -868,8 +870,11 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     plots, animate
         Write ``plots/*.png``; also ``plots/top_view.gif`` (and ``.mp4`` when ffmpeg exists).
     export
-        Any of ``px4``, ``crazyswarm``, ``local`` (a list or a comma-separated string),
-        written under ``out_dir/export/<name>/`` for a verified plan only.
+        Any of :data:`EXPORTS` (a list or a comma-separated string), written under
+        ``out_dir/export/<name>/`` for a verified plan only.
+    export_options
+        Keyword options per export format, as ``planner.io.export.export_all`` takes them
+        (e.g. ``{"px4": {"ros_distro": "jazzy"}}``).
     disturbances
         What the simulated flight meets: ``none`` (nominal), ``lab`` (noise, latency, gusts)
         or a ``planner.simulate.disturbances.Disturbances``.
@@ -924,12 +929,13 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
                      solve_time)
 
     with outputs.StagedOutput(out) as tmp:
-        _write_folder(tmp, flight, scenario, team_, report, exports, plots, animate, say, timed)
+        _write_folder(tmp, flight, scenario, team_, report, exports, plots, animate, say, timed,
+                      export_options)
         report["timings_s"] = dict(timings)
         outputs.write_report_json(tmp / "report.json", report)
         html_mod = importlib.import_module("planner.io.report_html")
         timed("report_html", lambda: html_mod.write_report_html(
-            tmp / "report.html", scenario, desired, tracked, report,
+            tmp / "report.html", scenario, flight.desired, flight.tracked, report,
             [tmp / "plots" / f for f in report.get("figures", ())]))
         files = tuple(sorted(os.path.relpath(os.path.join(r, f), tmp)
                              for r, _, fs in os.walk(tmp) for f in fs))

@@ -18,6 +18,7 @@ from planner.io.export.crazyswarm import (
     MAX_PIECES,
     export_crazyswarm,
     fit_crazyswarm,
+    halve_piece,
     hermite7,
     read_crazyswarm_csv,
 )
@@ -193,9 +194,9 @@ def test_inconsistent_samples_are_reported(tmp_path, caplog) -> None:
 
 
 def test_bad_options(desired, tmp_path) -> None:
-    with pytest.raises(ConfigError, match=r"crazyswarm.max_pieces: expected an integer >= 1"):
+    with pytest.raises(ConfigError, match=r"crazyswarm.max_pieces: expected an integer >= 2"):
         fit_crazyswarm(desired, max_pieces=0)
-    with pytest.raises(ConfigError, match=r"crazyswarm.max_pieces: expected an integer >= 1"):
+    with pytest.raises(ConfigError, match=r"crazyswarm.max_pieces: expected an integer >= 2"):
         fit_crazyswarm(desired, max_pieces=True)
     with pytest.raises(ConfigError, match=r"crazyswarm.tolerance_m: must be > 0, got -0.001"):
         fit_crazyswarm(desired, tolerance_m=-1e-3)
@@ -214,3 +215,88 @@ def test_bad_options(desired, tmp_path) -> None:
     (tmp_path / "text.csv").write_text(CSV_HEADER + "\nx,y\n")
     with pytest.raises(InputError, match=r"text.csv: not a numeric trajectory table"):
         read_crazyswarm_csv(tmp_path / "text.csv")
+
+
+# ----------------------------------------------------------------------------------------------
+# read the way Crazyswarm2's loader reads
+# ----------------------------------------------------------------------------------------------
+def _loader_pieces(path) -> list[tuple[float, np.ndarray]]:
+    """What ``uav_trajectory.Trajectory.loadcsv`` does: ``np.loadtxt`` of the rows after the
+    header, 33 columns, then row by row a duration and the x, y, z, yaw coefficient blocks.
+    (Written from its documented behaviour; the loader itself is not a dependency.)"""
+    data = np.loadtxt(path, delimiter=",", skiprows=1, usecols=range(33))
+    return [(float(row[0]), row[1:].reshape(4, 8)) for row in data]
+
+
+def _loader_eval(pieces, t: np.ndarray) -> np.ndarray:
+    """Piece-by-piece evaluation as the loader's ``eval``: find the piece, Horner in it."""
+    out = np.empty((t.size, 4))
+    for m, tm in enumerate(t):
+        start = 0.0
+        for k, (dur, c) in enumerate(pieces):
+            if tm <= start + dur or k == len(pieces) - 1:
+                tau = min(tm - start, dur)
+                out[m] = [np.polynomial.polynomial.polyval(tau, c[j]) for j in range(4)]
+                break
+            start += dur
+    return out
+
+
+def test_every_part_of_a_split_mission_loads_in_the_crazyswarm2_loader(desired, tmp_path):
+    export_crazyswarm(desired, tmp_path, max_pieces=2)
+    doc = json.loads((tmp_path / "crazyswarm_export.json").read_text())
+    assert doc["n_parts"] >= 3
+    t = np.linspace(0.0, 35.0, 1401)
+    for entry in doc["files"]:
+        pieces = _loader_pieces(tmp_path / entry["file"])  # fails on a one-row file
+        assert len(pieces) == entry["n_pieces"] >= 2
+        t0 = entry["t_start_s"]
+        sel = (t >= t0) & (t <= t0 + entry["duration_s"])
+        got = _loader_eval(pieces, t[sel] - t0)[:, :3]
+        i = int(entry["agent"][1:]) - 1
+        err = np.linalg.norm(got - make_desired(t[sel]).motion.positions[:, i], axis=1)
+        assert err.max() <= 1e-3
+
+
+def test_a_piece_halved_is_the_same_polynomial():
+    rng = np.random.default_rng(7)
+    c = rng.normal(size=(4, 8))
+    first, second = halve_piece(c, 0.3)
+    tau = np.linspace(0.0, 0.15, 31)
+    np.testing.assert_allclose(np.polynomial.polynomial.polyval(tau, first.T).T,
+                               np.polynomial.polynomial.polyval(tau, c.T).T, atol=1e-12)
+    np.testing.assert_allclose(np.polynomial.polynomial.polyval(tau, second.T).T,
+                               np.polynomial.polynomial.polyval(tau + 0.15, c.T).T, atol=1e-5)
+
+
+def test_a_short_mission_still_has_two_pieces_a_file(tmp_path):
+    # three samples 0.05 s apart fit in one piece; the file gets two, split at the middle one
+    desired = make_desired(np.array([0.0, 0.05, 0.1]))
+    export_crazyswarm(desired, tmp_path)
+    for i in (1, 2, 3):
+        pieces = _loader_pieces(tmp_path / f"q{i}.csv")
+        assert [round(d, 6) for d, _ in pieces] == [0.05, 0.05]
+        got = _loader_eval(pieces, desired.t)[:, :3]
+        np.testing.assert_allclose(got, desired.motion.positions[:, i - 1], atol=1e-6)
+
+
+def test_limits_are_those_of_the_polynomials_as_written(tmp_path):
+    """A full-speed start: the plan's samples step from rest to v_max; the pieces cannot."""
+    team = Team()
+    route = StraightRoute(speed=team.v_max, length=8.0)
+    t = np.linspace(0.0, 10.0, 201)
+    f = paper_mixed_schedule(team).sample(t)
+    dog = route.sample(t)
+    desired = SimpleNamespace(t=t, dog=dog, motion=team_motion(team, f, dog))
+    export_crazyswarm(desired, tmp_path, team=team)
+    doc = json.loads((tmp_path / "crazyswarm_export.json").read_text())
+    limits = doc["limits"]
+    # recompute from the files the way a reader would: dense evaluation of each polynomial
+    worst = 0.0
+    for entry in doc["files"]:
+        tr = read_crazyswarm_csv(tmp_path / entry["file"], t_start=entry["t_start_s"])
+        tt = np.linspace(tr.breaks[0], tr.breaks[-1], 4001)
+        worst = max(worst, float(np.max(np.linalg.norm(tr.evaluate(tt, 2)[:, :2], axis=1))))
+    assert limits["max_horizontal_accel_mps2"] == pytest.approx(worst, rel=0.02)
+    assert limits["max_horizontal_accel_mps2"] > team.a_max  # the step shows
+    assert limits["within_limits"] is False

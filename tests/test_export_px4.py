@@ -374,3 +374,71 @@ def test_lead_in_and_hold(desired: SimpleNamespace, tmp_path) -> None:
     assert doc["plan_start_timestamp_us"] == 2_000_000 and doc["lead_in_s"] == 2.0
     with pytest.raises(ConfigError, match=r"px4.lead_in_s: must be >= 0 s, got -1.0"):
         px4_setpoints(desired, lead_in_s=-1.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# bags both ROS 2 releases play; an even stream to the end; limits of what is written
+# ----------------------------------------------------------------------------------------------
+def test_bags_for_humble_and_jazzy(desired: SimpleNamespace, tmp_path) -> None:
+    import yaml
+    from mcap.reader import make_reader
+
+    sps = px4_setpoints(desired, rate_hz=5.0)
+    store = px4_typestore()
+    for distro, version, suffix in (("humble", 8, ".db3"), ("jazzy", 9, ".mcap")):
+        path = write_px4_bag(sps, tmp_path / distro, ros_distro=distro)
+        meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert meta["version"] == version
+        (rel,) = meta["relative_file_paths"]
+        assert rel.endswith(suffix)
+        qos = [t["topic_metadata"]["offered_qos_profiles"]
+               for t in meta["topics_with_message_count"]]
+        # Humble's reader converts this field to a std::string: a list makes it fail
+        assert all(isinstance(q, str) for q in qos) == (distro == "humble")
+        with Reader(path) as reader:
+            conn = next(c for c in reader.connections if c.topic == sps[1].topic)
+            rows = [store.deserialize_cdr(raw, TRAJECTORY_SETPOINT_TYPE).position
+                    for _, _, raw in reader.messages(connections=[conn])]
+        np.testing.assert_array_equal(np.array(rows), sps[1].position.astype(np.float32))
+    # Jazzy's MCAP storage is plain MCAP: the mcap package reads it too
+    with open(tmp_path / "jazzy" / "jazzy.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    counts = {summary.channels[k].topic: n
+              for k, n in summary.statistics.channel_message_counts.items()}
+    assert counts[sps[0].topic] == sps[0].t.size
+    with pytest.raises(ConfigError, match=r"px4.ros_distro: unknown ROS 2 release 'iron'"):
+        write_px4_bag(sps, tmp_path / "iron", ros_distro="iron")
+
+
+def test_the_last_setpoint_comes_one_period_after_the_one_before(tmp_path) -> None:
+    # 35.013 s is off the 50 Hz grid: the stream still ends on it, holding the plan's end
+    desired = make_desired(np.linspace(0.0, 35.013, 701))
+    (sp, *_) = px4_setpoints(desired, rate_hz=50.0)
+    np.testing.assert_allclose(np.diff(sp.t), 0.02, atol=1e-9)
+    np.testing.assert_array_equal(np.diff(sp.timestamp), 20_000)
+    assert sp.t[-1] == pytest.approx(35.02) and sp.t[-2] < 35.013
+    np.testing.assert_allclose(sp.position[-1],
+                               enu_to_ned_position(desired.motion.positions[-1, 0]), atol=1e-12)
+
+
+def test_limits_are_those_of_the_setpoints_as_written(tmp_path) -> None:
+    """A full-speed start and stop: the setpoints' accelerations, not the plan's samples."""
+    from environments.routes import StraightRoute
+    from planner.model.formation import team_motion
+    from planner.model.schedule import paper_mixed_schedule
+
+    team = Team()
+    route = StraightRoute(speed=team.v_max, length=8.0)  # starts and stops at full speed
+    t = np.linspace(0.0, route.duration, 161)
+    dog = route.sample(t)
+    desired = SimpleNamespace(t=t, dog=dog, motion=team_motion(
+        team, paper_mixed_schedule(team).sample(t), dog))
+    export_px4(desired, tmp_path, team=team, bag=False)
+    limits = json.loads((tmp_path / "px4_export.json").read_text())["limits"]
+    written = [read_px4_csv(tmp_path / f"q{i}_trajectory_setpoint.csv") for i in (1, 2, 3)]
+    accel = max(float(np.max(np.linalg.norm(w["acceleration"][:, :2], axis=1)))
+                for w in written)
+    speed = max(float(np.max(np.linalg.norm(w["velocity"][:, :2], axis=1))) for w in written)
+    assert limits["max_horizontal_accel_mps2"] == pytest.approx(accel, rel=1e-6)
+    assert limits["max_horizontal_speed_mps"] == pytest.approx(speed, rel=1e-6)
+    assert accel > team.a_max and limits["within_limits"] is False

@@ -10,6 +10,7 @@ with the plan exactly at its own samples.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -130,13 +131,17 @@ class ExportTrajectory:
                                 heading=h, heading_rate=hr, heading_accel=ha)
 
     def uniform(self, rate_hz: float) -> ExportTrajectory:
-        """Resampled at ``rate_hz`` from ``t[0]``, with ``t[-1]`` appended when off the grid."""
+        """Resampled at ``rate_hz`` from ``t[0]``: every step one period, the last included.
+
+        When ``t[-1]`` is off the grid, the last sample is the next grid point after it and
+        carries the end state (the plan at ``t[-1]``, less than one period earlier): a flight
+        stack sees an even stream, not a last setpoint a few milliseconds after the one before.
+        """
         step = 1.0 / rate_hz
-        n = int(math.floor(self.duration / step + 1e-9))
+        n = int(math.ceil(self.duration / step - 1e-9))
         t_new = self.t[0] + step * np.arange(n + 1)
-        if self.t[-1] - t_new[-1] > 1e-9:
-            t_new = np.append(t_new, self.t[-1])
-        return self.resample(t_new)
+        res = self.resample(np.minimum(t_new, self.t[-1]))
+        return dataclasses.replace(res, t=t_new)
 
 
 def hermite_matrix(n_derivatives: int) -> np.ndarray:
@@ -309,19 +314,28 @@ def yaw_profile(traj: ExportTrajectory, yaw: str | Sequence[float] | np.ndarray,
     return arr, rate, accel
 
 
-def limit_summary(traj: ExportTrajectory, team: Any | None) -> dict[str, Any]:
-    """Largest horizontal speed and acceleration of the setpoints against the team's limits.
+def limit_summary(velocities: np.ndarray, accelerations: np.ndarray,
+                  team: Any | None) -> dict[str, Any]:
+    """Largest horizontal speed and acceleration of what an export writes, against the limits.
 
     PX4 clips setpoints at ``MPC_XY_VEL_MAX`` / ``MPC_ACC_HOR`` (the team's ``v_max``,
-    ``a_max``), so an export that exceeds them will not be flown as planned.
+    ``a_max``), so an export that exceeds them will not be flown as planned. The values must be
+    the written ones (the setpoints, the polynomials evaluated), not the plan's samples: a
+    velocity step in the plan becomes a large acceleration in any smooth export of it.
+
+    Parameters
+    ----------
+    velocities, accelerations
+        Shape ``(..., 3)`` (or ``(..., 2)``), m/s and m/s^2, in any frame whose first two axes
+        are horizontal (ENU or NED).
 
     Returns
     -------
     JSON-ready dict: ``max_horizontal_speed_mps``, ``max_horizontal_accel_mps2`` and, with a
     team, ``v_max_mps``, ``a_max_mps2``, ``within_limits``.
     """
-    speed = float(np.max(np.linalg.norm(traj.velocities[..., :2], axis=-1)))
-    accel = float(np.max(np.linalg.norm(traj.accelerations[..., :2], axis=-1)))
+    speed = float(np.nanmax(np.linalg.norm(np.asarray(velocities)[..., :2], axis=-1)))
+    accel = float(np.nanmax(np.linalg.norm(np.asarray(accelerations)[..., :2], axis=-1)))
     out: dict[str, Any] = {"max_horizontal_speed_mps": speed,
                            "max_horizontal_accel_mps2": accel}
     if team is not None:

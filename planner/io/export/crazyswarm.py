@@ -7,7 +7,11 @@ piece's local time ``tau in [0, Duration]``. ``cf.uploadTrajectory(id, offset, t
 pieces to the Crazyflie, which stores them as float32 and holds at most 31 of them (its 4 KB
 trajectory memory, 132 bytes a piece); ``startTrajectory(id)`` flies them. The positions are in
 the mocap world frame (ENU, z up), so ``startTrajectory`` must be called with
-``relative=False`` (the default).
+``relative=False``: both of Crazyswarm2's ``startTrajectory`` methods (``Crazyflie`` and
+``CrazyflieServer``) default to ``relative=True``, which shifts the whole path so that it starts
+wherever the drone is; a formation flown that way loses its shape and its clearance. Every file
+holds at least two pieces: Crazyswarm2's ``loadcsv`` reads it with ``np.loadtxt``, which returns
+one row as a 1-D array and fails on it.
 
 The fit. Each piece is the 7th-order Hermite polynomial that matches position, velocity,
 acceleration and jerk of the plan at both ends, so the pieces join with continuous position,
@@ -26,6 +30,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -173,6 +178,29 @@ class CrazyswarmTrajectory:
         return out
 
 
+def halve_piece(coeffs: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """One piece of duration ``h`` (s) as two of ``h / 2``: the same polynomial, re-expanded.
+
+    Parameters
+    ----------
+    coeffs
+        Ascending coefficients in the piece's own time, shape ``(C, 8)``.
+
+    Returns
+    -------
+    The two halves' coefficients, each ``(C, 8)``, float32 values (the first is ``coeffs``).
+    """
+    c = np.asarray(coeffs, float)
+    n = c.shape[1]
+    shift = 0.5 * h
+    # p(tau + s) = sum_k tau^k sum_{j >= k} c_j binom(j, k) s^(j - k)
+    second = np.zeros_like(c)
+    for k in range(n):
+        for j in range(k, n):
+            second[:, k] += c[:, j] * math.comb(j, k) * shift ** (j - k)
+    return c.copy(), second.astype(np.float32).astype(float)
+
+
 def _positive(value: Any, field: str) -> float:
     return number(field, value, positive=True)
 
@@ -294,9 +322,9 @@ def fit_crazyswarm(desired: Any, *, max_pieces: int = MAX_PIECES, tolerance_m: f
     """
     traj = as_export_trajectory(desired)
     if isinstance(max_pieces, bool) or not isinstance(max_pieces, (int, np.integer)) \
-            or max_pieces < 1:
-        raise ConfigError(f"expected an integer >= 1, got {max_pieces!r}",
-                          field="crazyswarm.max_pieces")
+            or max_pieces < 2:
+        raise ConfigError(f"expected an integer >= 2 (Crazyswarm2's loader needs at least two "
+                          f"pieces a file), got {max_pieces!r}", field="crazyswarm.max_pieces")
     tol = _positive(tolerance_m, "crazyswarm.tolerance_m")
     yaw_tol = _positive(yaw_tolerance_rad, "crazyswarm.yaw_tolerance_rad")
     o = LocalOrigin.coerce(origin, "crazyswarm.origin")
@@ -318,15 +346,24 @@ def fit_crazyswarm(desired: Any, *, max_pieces: int = MAX_PIECES, tolerance_m: f
         row = []
         for name, d in zip(traj.agent_names, drones, strict=True):
             brk = _greedy(d, a, b, tol, yaw_tol, None)
+            if len(brk) == 2 and b - a >= 2:
+                # Crazyswarm2's loader cannot read a file of one piece (np.loadtxt returns
+                # a 1-D row): break at the middle sample instead.
+                brk = [a, (a + b) // 2, b]
             coeffs, err, yerr = [], 0.0, 0.0
             for p, q in zip(brk[:-1], brk[1:], strict=True):
                 c = d.fit(p, q)
                 e, ey = d.errors(p, q, c)
                 coeffs.append(c)
                 err, yerr = max(err, e), max(yerr, ey)
+            times = traj.t[brk]
+            if len(coeffs) == 1:
+                # one sample step: the same polynomial as two halves
+                coeffs = list(halve_piece(coeffs[0], float(times[1] - times[0])))
+                times = np.array([times[0], 0.5 * (times[0] + times[1]), times[1]])
             row.append(CrazyswarmTrajectory(
                 agent=name, part=k + 1, n_parts=len(windows), t_start=float(traj.t[a]),
-                durations=_float32_durations(traj.t[brk]),
+                durations=_float32_durations(times),
                 coefficients=np.array(coeffs), max_error_m=err, max_yaw_error_rad=yerr))
         parts.append(row)
     # A drone's greedy fit of a shorter window can need more pieces than its greedy reach
@@ -338,6 +375,24 @@ def fit_crazyswarm(desired: Any, *, max_pieces: int = MAX_PIECES, tolerance_m: f
                                  f"than max_pieces = {max_pieces}; loosen tolerance_m",
                                  field="crazyswarm.max_pieces")
     return parts
+
+
+def written_limits(parts: Sequence[Sequence[CrazyswarmTrajectory]], team: Any | None,
+                   per_piece: int = 32) -> dict[str, Any]:
+    """:func:`limit_summary` of the polynomials themselves, ``per_piece`` instants a piece.
+
+    What the Crazyflie flies is the polynomials, whose velocity and acceleration between the
+    plan's samples can exceed the plan's (a velocity step in the plan becomes a steep piece).
+    """
+    vel, acc = [], []
+    for row in parts:
+        for tr in row:
+            b = tr.breaks
+            t = (b[:-1, None] + np.diff(b)[:, None] * np.linspace(0.0, 1.0, per_piece + 1)
+                 ).ravel()
+            vel.append(tr.evaluate(t, 1)[:, :3])
+            acc.append(tr.evaluate(t, 2)[:, :3])
+    return limit_summary(np.concatenate(vel), np.concatenate(acc), team)
 
 
 def write_crazyswarm_csv(trajectory: CrazyswarmTrajectory, path: str | Path) -> Path:
@@ -400,7 +455,7 @@ def export_crazyswarm(desired: Any, out_dir: str | Path, *, max_pieces: int = MA
     parts = fit_crazyswarm(desired, max_pieces=max_pieces, tolerance_m=tolerance_m, yaw=yaw,
                            yaw_tolerance_rad=yaw_tolerance_rad, origin=origin)
     traj = as_export_trajectory(desired)
-    limits = limit_summary(traj, team)
+    limits = written_limits(parts, team)
     o = LocalOrigin.coerce(origin, "crazyswarm.origin")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -13,9 +13,9 @@ Files written into ``out_dir``:
 - ``q<i>_trajectory_setpoint.csv``: one row per setpoint, columns in the message's field order
   and named as PX4's ``ulog2csv`` names them (``timestamp, position[0], ..., yawspeed``);
   values are the float32 values the message carries.
-- ``rosbag2_trajectory_setpoint/`` (with ``bag=True``): a rosbag2 (metadata version 9, sqlite3
-  or mcap storage) written by the ``rosbags`` package, no ROS install needed. Per drone, topic
-  ``/px4_<i>/fmu/in/trajectory_setpoint`` and, with ``offboard_mode=True``,
+- ``rosbag2_trajectory_setpoint/`` (with ``bag=True``): a rosbag2 written by the ``rosbags``
+  package, no ROS install needed, for the ROS 2 release ``ros_distro`` names (below). Per drone,
+  topic ``/px4_<i>/fmu/in/trajectory_setpoint`` and, with ``offboard_mode=True``,
   ``/px4_<i>/fmu/in/offboard_control_mode`` (position, velocity and acceleration control) at the
   same instants, because PX4 leaves offboard mode when that heartbeat stops.
   Bag receive times are ``start_time_ns`` plus the plan time.
@@ -32,8 +32,14 @@ Message definitions follow PX4 1.16 and later (``TrajectorySetpoint`` is version
 the constant. The serialised bytes are identical; only the recorded definition and type hash
 differ.
 
-Replay. The bag replays with ``ros2 bag play`` (Jazzy or later reads metadata version 9) once
-the vehicles are armed, airborne at the first setpoint and switched to offboard. The message
+ROS 2 releases. ``ros_distro="humble"`` (the default) writes metadata version 8, whose
+``offered_qos_profiles`` is a YAML string as Humble's rosbag2 reads it (Humble fails with "bad
+conversion" on version 9's list) and which Jazzy reads as well, with sqlite3 storage;
+``ros_distro="jazzy"`` writes version 9 with MCAP storage, Jazzy's default. ``storage`` overrides
+the storage either way (Humble reads MCAP with its ``rosbag2_storage_mcap`` plugin).
+
+Replay. The bag replays with ``ros2 bag play`` once the vehicles are armed, airborne at the
+first setpoint and switched to offboard. The message
 ``timestamp`` fields hold plan time plus ``timestamp_offset_us``; a replay node that republishes
 the CSV rows should stamp them with its own clock, as PX4's offboard examples do.
 """
@@ -47,6 +53,7 @@ import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -103,6 +110,10 @@ CSV_COLUMNS: tuple[str, ...] = (
 
 _RELEASES = ("1.14", "1.15", "1.16")
 _STORAGES = ("sqlite3", "mcap")
+#: rosbag2 metadata version and default storage per ROS 2 release (see the module docstring).
+ROS_DISTROS = MappingProxyType({"humble": (8, "sqlite3"), "jazzy": (9, "mcap")})
+#: The release whose bags both releases play.
+DEFAULT_ROS_DISTRO = "humble"
 BAG_DIR = "rosbag2_trajectory_setpoint"
 MANIFEST = "px4_export.json"
 
@@ -140,6 +151,19 @@ def offboard_control_mode_msg() -> str:
         "bool position\nbool velocity\nbool acceleration\nbool attitude\nbool body_rate\n"
         "bool thrust_and_torque\nbool direct_actuator\n"
     )
+
+
+def _bag_format(ros_distro: Any, storage: Any) -> tuple[int, str]:
+    """The rosbag2 metadata version and storage for a ROS 2 release (storage None: its own)."""
+    if ros_distro not in ROS_DISTROS:
+        raise ConfigError(f"unknown ROS 2 release {ros_distro!r}; expected one of "
+                          f"{', '.join(ROS_DISTROS)}", field="px4.ros_distro")
+    version, default = ROS_DISTROS[ros_distro]
+    storage = default if storage is None else storage
+    if storage not in _STORAGES:
+        raise ConfigError(f"unknown bag storage {storage!r}; expected one of "
+                          f"{', '.join(_STORAGES)}", field="px4.storage")
+    return version, storage
 
 
 def _check_release(px4_release: str) -> None:
@@ -400,8 +424,9 @@ def read_px4_csv(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def write_px4_bag(setpoints: Sequence[Px4Setpoints], path: str | Path, *,
-                  storage: str = "sqlite3", offboard_mode: bool = True,
-                  start_time_ns: int = 0, px4_release: str = "1.16") -> Path:
+                  storage: str | None = None, offboard_mode: bool = True,
+                  start_time_ns: int = 0, px4_release: str = "1.16",
+                  ros_distro: str = DEFAULT_ROS_DISTRO) -> Path:
     """Write all drones' setpoints into one rosbag2 directory at ``path``.
 
     An existing rosbag2 directory at ``path`` (one holding ``metadata.yaml``) is replaced;
@@ -410,16 +435,17 @@ def write_px4_bag(setpoints: Sequence[Px4Setpoints], path: str | Path, *,
     Parameters
     ----------
     storage
-        ``sqlite3`` (``.db3``, rosbag2's default before Iron) or ``mcap``.
+        ``sqlite3`` (``.db3``, rosbag2's default before Iron) or ``mcap``; None: the release's
+        default.
+    ros_distro
+        ``humble`` (metadata version 8, both releases play it) or ``jazzy`` (version 9).
     offboard_mode
         Also write ``OffboardControlMode`` (position, velocity, acceleration) beside every
         setpoint, on ``<namespace>/fmu/in/offboard_control_mode``.
     start_time_ns
         Bag receive time of plan time 0 (of the first setpoint), ns.
     """
-    if storage not in _STORAGES:
-        raise ConfigError(f"unknown bag storage {storage!r}; expected one of "
-                          f"{', '.join(_STORAGES)}", field="px4.storage")
+    version, storage = _bag_format(ros_distro, storage)
     start = _integer(start_time_ns, "px4.start_time_ns")
     path = Path(path)
     if path.exists():
@@ -433,7 +459,7 @@ def write_px4_bag(setpoints: Sequence[Px4Setpoints], path: str | Path, *,
     mode_cls = store.types[OFFBOARD_CONTROL_MODE_TYPE]
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     records: list[tuple[int, int, Any, bytes]] = []  # (receive time, order, connection, data)
-    with Writer(path, version=9, storage_plugin=plugin) as writer:
+    with Writer(path, version=version, storage_plugin=plugin) as writer:
         for sp in setpoints:
             conn = writer.add_connection(sp.topic, TRAJECTORY_SETPOINT_TYPE, typestore=store)
             mode_conn = None
@@ -472,7 +498,8 @@ def export_px4(desired: Any, out_dir: str | Path, *,
                bag: bool = True,
                origin: LocalOrigin | Sequence[float] | Sequence[Any] | None = None,
                include_jerk: bool = False, namespaces: Sequence[str] | None = None,
-               storage: str = "sqlite3", offboard_mode: bool = True,
+               storage: str | None = None, ros_distro: str = DEFAULT_ROS_DISTRO,
+               offboard_mode: bool = True,
                timestamp_offset_us: int = 0, start_time_ns: int = 0,
                px4_release: str = "1.16", lead_in_s: float = 0.0, hold_after_s: float = 0.0,
                team: Any | None = None) -> list[Path]:
@@ -497,15 +524,15 @@ def export_px4(desired: Any, out_dir: str | Path, *,
     if not isinstance(bag, bool):
         raise ConfigError(f"expected true or false, got {bag!r}", field="px4.bag")
     _check_release(px4_release)
-    if storage not in _STORAGES:
-        raise ConfigError(f"unknown bag storage {storage!r}; expected one of "
-                          f"{', '.join(_STORAGES)}", field="px4.storage")
+    version, storage = _bag_format(ros_distro, storage)
     setpoints = px4_setpoints(desired, yaw=yaw, rate_hz=rate_hz, origin=origin,
                               include_jerk=include_jerk, namespaces=namespaces,
                               timestamp_offset_us=timestamp_offset_us, lead_in_s=lead_in_s,
                               hold_after_s=hold_after_s)
     traj = as_export_trajectory(desired)
-    limits = limit_summary(traj, team)
+    # from the setpoints as written (holds and the even last step included)
+    limits = limit_summary(np.stack([sp.velocity for sp in setpoints]),
+                           np.stack([sp.acceleration for sp in setpoints]), team)
     residual = traj.kinematic_residual()
     if residual.max() > RESIDUAL_WARNING_M:
         _LOG.warning("PX4 export: the plan's samples are not one smooth motion (position and "
@@ -517,6 +544,7 @@ def export_px4(desired: Any, out_dir: str | Path, *,
              for sp in setpoints]
     if bag:
         paths.append(write_px4_bag(setpoints, out_dir / BAG_DIR, storage=storage,
+                                   ros_distro=ros_distro,
                                    offboard_mode=offboard_mode, start_time_ns=start_time_ns,
                                    px4_release=px4_release))
     manifest = {
@@ -545,7 +573,8 @@ def export_px4(desired: Any, out_dir: str | Path, *,
              "first_position_ned_m": [float(v) for v in sp.position[0]]}
             for sp in setpoints
         ],
-        "bag": ({"path": BAG_DIR, "storage": storage, "rosbag2_version": 9,
+        "bag": ({"path": BAG_DIR, "storage": storage, "rosbag2_version": version,
+                 "ros_distro": ros_distro,
                  "start_time_ns": int(start_time_ns)} if bag else None),
         "message_definitions": {
             TRAJECTORY_SETPOINT_TYPE: trajectory_setpoint_msg(px4_release),
