@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["CYLINDER_SECTIONS", "obstacle_mesh"]
+__all__ = ["CYLINDER_SECTIONS", "box_edges", "obstacle_mesh"]
 
 #: Sides of the prism that draws a cylinder.
 CYLINDER_SECTIONS = 48
@@ -68,3 +68,18 @@ def obstacle_mesh(obstacle: Any) -> Any:
                                               transform=_yaw_transform(centre, yaw)))
         return trimesh.util.concatenate(boxes) if boxes else None
     return None
+
+
+def box_edges(lower: Any, upper: Any) -> np.ndarray:
+    """The 12 edges of an axis-aligned box (a flight volume) as point pairs.
+
+    Returns
+    -------
+    Shape ``(12, 2, 3)``, m: each edge's two corners.
+    """
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])])
+    # corners whose indices differ in one bit differ in one coordinate: an edge
+    pairs = [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+    return corners[np.array(pairs)]

@@ -77,14 +77,11 @@ def _mesh_trace(scene: Any) -> dict[str, Any] | None:
 
 
 def _volume_trace(bounds: Any) -> dict[str, Any]:
-    lo, hi = np.asarray(bounds.lower, float), np.asarray(bounds.upper, float)
-    xs, ys, zs = [], [], []
-    corners = [(x, y, z) for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
-    for a in range(8):
-        for b in range(a + 1, 8):
-            if bin(a ^ b).count("1") == 1:
-                for axis, out in zip(range(3), (xs, ys, zs), strict=True):
-                    out.extend([corners[a][axis], corners[b][axis], None])
+    from planner.io.geometry import box_edges
+
+    edges = box_edges(bounds.lower, bounds.upper)
+    # one line trace: the edges separated by gaps (None)
+    xs, ys, zs = ([v for e in edges for v in (e[0][k], e[1][k], None)] for k in range(3))
     return {"type": "scatter3d", "mode": "lines", "name": "flight volume", "x": xs, "y": ys,
             "z": zs, "line": {"color": "#4a78c8", "width": 2, "dash": "dot"},
             "hoverinfo": "skip"}
@@ -392,8 +389,8 @@ _SCRIPT = r"""
                   legend: {orientation: 'h', x: 0, y: 0, yanchor: 'top', font: {size: 12}},
                   scene: {aspectmode: 'data', xaxis: {title: {text: 'x (m)'}},
                           yaxis: {title: {text: 'y (m)'}}, zaxis: {title: {text: 'z (m)'}},
-                          camera: {eye: {x: -0.75, y: -1.75, z: 1.35},
-                                   center: {x: 0, y: 0, z: -0.15}}},
+                          camera: {eye: {x: -1.0, y: -2.35, z: 2.0},
+                                   center: {x: 0, y: 0, z: -0.1}}},
                   uirevision: 'keep'};
   function frame(k) {
     const d = m.drones[k];

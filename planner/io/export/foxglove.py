@@ -193,15 +193,6 @@ def _obstacle_entity(k: int, obs: Any, t0: float) -> Any:
                        cubes=cubes, cylinders=cylinders, triangles=triangles)
 
 
-def _box_edges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """The 12 edges of an axis-aligned box as 24 points (a line list)."""
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                        for z in (lo[2], hi[2])])
-    pairs = [(a, b) for a in range(8) for b in range(a + 1, 8)
-             if bin(a ^ b).count("1") == 1]
-    return corners[np.array(pairs).ravel()]
-
-
 def _static_scene(traj: ExportTrajectory, scene: Any, tracked: Any) -> Any:
     """Obstacles, flight volume and paths: the one message of ``/scene``."""
     from foxglove.messages import LinePrimitive, LinePrimitiveLineType, SceneEntity, SceneUpdate
@@ -210,7 +201,9 @@ def _static_scene(traj: ExportTrajectory, scene: Any, tracked: Any) -> Any:
     entities = [_obstacle_entity(k, o, t0) for k, o in enumerate(scene.obstacles)] \
         if scene is not None else []
     if scene is not None and scene.bounds is not None:
-        edges = _box_edges(scene.bounds.lower, scene.bounds.upper)
+        from planner.io.geometry import box_edges
+
+        edges = box_edges(scene.bounds.lower, scene.bounds.upper).reshape(-1, 3)
         entities.append(SceneEntity(
             timestamp=_stamp(t0), frame_id="world", id="flight_volume",
             lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose((0, 0, 0)),
