@@ -294,6 +294,7 @@ def test_limits_are_those_of_the_polynomials_as_written(tmp_path):
     # recompute from the files the way a reader would: dense evaluation of each polynomial
     worst = 0.0
     for entry in doc["files"]:
+        assert len(_loader_pieces(tmp_path / entry["file"])) >= 2  # Crazyswarm2 loads it
         tr = read_crazyswarm_csv(tmp_path / entry["file"], t_start=entry["t_start_s"])
         tt = np.linspace(tr.breaks[0], tr.breaks[-1], 4001)
         worst = max(worst, float(np.max(np.linalg.norm(tr.evaluate(tt, 2)[:, :2], axis=1))))

@@ -197,3 +197,29 @@ def test_cylinders_meshes_and_a_scene_without_obstacles(tmp_path):
         reader = _reader(fh)
         rows = [m for _, _, _, m in reader.iter_decoded_messages(topics=[FORMATION_TOPIC])]
     assert len(rows) == 81 and rows[0]["clearance_m"] is None
+
+
+def test_an_occupancy_map_is_a_grid_and_its_boxes(tmp_path):
+    from circle_route import make_desired
+
+    scenario = pipeline.load("environments/scenes/maps/depot.yaml", start=(2.0, 7.5),
+                             goal=(12.0, 8.0))
+    (grid,) = scenario.scene.obstacles
+    desired = make_desired(np.linspace(0.0, 2.0, 41))
+    written = export_all(desired, tmp_path, "foxglove", team=Team(), scene=scenario.scene)
+    with open(written["foxglove"][0], "rb") as fh:
+        found = {ch.topic: m for _, ch, _, m in _reader(fh).iter_decoded_messages(
+            topics=["/map", "/scene"])}
+    cells = np.asarray(grid.grid.cells)
+    msg = found["/map"]
+    assert (msg.column_count, len(msg.data)) == (cells.shape[1], cells.size)
+    assert msg.cell_size.x == pytest.approx(grid.grid.info.resolution)
+    # Grid rows run up in y from the origin; the image's row 0 is the top
+    data = np.frombuffer(msg.data, np.uint8).reshape(cells.shape)
+    np.testing.assert_array_equal(data == 100, (cells == 1)[::-1])
+    np.testing.assert_array_equal(data == 50, (cells == -1)[::-1])
+    boxes = next(e for e in found["/scene"].entities if e.id == "obstacle/0").cubes
+    assert len(boxes) == len(grid.rectangles)
+    area = sum(b.size.x * b.size.y for b in boxes)
+    res = grid.grid.info.resolution
+    assert area == pytest.approx(grid.grid.occupied(grid.unknown).sum() * res * res, rel=1e-9)
