@@ -587,7 +587,7 @@ def load(source: Any, *, start: Any = None, goal: Any = None, waypoints: Any = N
     if suffix in (".sdf", ".world"):
         from environments.sdf import read_sdf_world  # Gazebo worlds: environments/sdf.py
 
-        world = read_sdf_world(path)
+        world = read_sdf_world(path, load_mesh=load_mesh_file)
         return _bare({"name": world.name}, list(world.obstacles), text, path, overrides, team)
     if suffix not in (".yaml", ".yml"):
         raise SceneError(f"unsupported file type '{suffix}', expected a scene or map YAML "

@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 import os
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -83,12 +84,17 @@ class _Where:
 
     file: Path
     path: str
-    depth: int = 0
+    depth: int
+    load_mesh: Callable[..., Any]
+    """The mesh reader (:func:`read_sdf_world`'s ``load_mesh``)."""
 
     def child(self, element: ET.Element) -> _Where:
         name = element.get("name")
-        return _Where(self.file, f"{self.path}/{element.tag}" + (f"[{name}]" if name else ""),
-                      self.depth)
+        return self.at(self.file, f"{self.path}/{element.tag}" + (f"[{name}]" if name else ""))
+
+    def at(self, file: Path, path: str, deeper: bool = False) -> _Where:
+        """The same reading context in another file or element (an include one level down)."""
+        return _Where(file, path, self.depth + int(deeper), self.load_mesh)
 
     def error(self, problem: str, element: ET.Element | None = None) -> SceneError:
         field = self.child(element).path if element is not None else self.path
@@ -300,8 +306,6 @@ def _resolve(uri: str, where: _Where, element: ET.Element) -> Path:
 
 
 def _mesh(shape: ET.Element, T: np.ndarray, where: _Where) -> Any:
-    from environments.scene import load_mesh_file
-
     uri = shape.find("uri")
     if uri is None or not (uri.text or "").strip():
         raise where.error("a mesh needs a <uri>", shape)
@@ -310,7 +314,7 @@ def _mesh(shape: ET.Element, T: np.ndarray, where: _Where) -> Any:
                           shape)
     path = _resolve(uri.text or "", where.child(shape), uri)
     scale = _child_numbers(shape, "scale", 3, where.child(shape), default=(1.0, 1.0, 1.0))
-    mesh = load_mesh_file(path, scale=scale, file=str(where.file),
+    mesh = where.load_mesh(path, scale=scale, file=str(where.file),
                           field=where.child(shape).child(uri).path)
     return _mesh_obstacle(mesh.mesh, T, where, shape)
 
@@ -350,13 +354,13 @@ def _include(inc: ET.Element, parent_T: np.ndarray, parent_static: bool, where: 
     if model is None:
         raise SceneError("expected an <sdf> with a <model>", file=str(file), field="sdf")
     name = (inc.findtext("name") or "").strip() or model.get("name") or file.stem
-    inner = _Where(file, f"sdf/model[{name}]", where.depth + 1)
+    inner = where.at(file, f"sdf/model[{name}]", deeper=True)
     # The include's own pose and static flag stand in for the model's.
     pose = _pose(inc, where) if inc.find("pose") is not None else _pose(model,
-                                                                        _Where(file, "sdf"))
+                                                                        where.at(file, "sdf"))
     static = _flag(inc, "static", where)
     if static is None:
-        static = parent_static or bool(_flag(model, "static", _Where(file, "sdf")))
+        static = parent_static or bool(_flag(model, "static", where.at(file, "sdf")))
     _model(model, parent_T @ pose, static, inner, out, skipped, name)
 
 
@@ -399,13 +403,19 @@ def _parse(file: Path) -> ET.Element:
     return root
 
 
-def read_sdf_world(path: str | os.PathLike) -> SdfWorld:
+def read_sdf_world(path: str | os.PathLike, *, load_mesh: Callable[..., Any]) -> SdfWorld:
     """Read the static collision geometry of an SDF world (see the module docstring).
 
     Parameters
     ----------
     path
         The ``.sdf`` / ``.world`` file; relative URIs are taken from its folder.
+    load_mesh
+        Reads a mesh file into an :class:`environments.obstacles.Mesh`, called as
+        ``load_mesh(path, scale=(sx, sy, sz), file=..., field=...)``:
+        :func:`environments.scene.load_mesh_file`, which :func:`environments.scene.load` passes
+        (given, not imported, so that this module and the scene loader do not import each
+        other).
 
     Returns
     -------
@@ -421,7 +431,8 @@ def read_sdf_world(path: str | os.PathLike) -> SdfWorld:
     world = root.find("world")
     if world is None:
         raise SceneError("expected a <world> in the <sdf>", file=str(file), field="sdf")
-    where = _Where(file, f"world[{world.get('name')}]" if world.get("name") else "world")
+    where = _Where(file, f"world[{world.get('name')}]" if world.get("name") else "world", 0,
+                   load_mesh)
     out: list[Any] = []
     skipped: list[str] = []
     for child in world:

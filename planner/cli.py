@@ -34,14 +34,17 @@ examples:
   plan-from-map scene.yaml --tracker mpc --disturbances lab --seed 3 --export px4,local
   plan-from-map environments/scenes/maps/depot.yaml --start 2,7.5 --goal 12,8 --out depot
       a bare ROS map_server map: the dog's route is planned from start to goal (metres)
+  plan-from-map world.sdf --start 0,0 --goal 12,0 --export foxglove --out w
+      a Gazebo SDF world in, a Foxglove recording out (export/foxglove/plan.mcap)
   plan-from-map scene.yaml --waypoints "-2,0;3,0.5;8,0" --team team.yaml --out run1
   plan-from-map --list
   plan-from-map --list-planners
   plan-from-map --planner mpc -O problem.knot_spacing=1.0 -O mpc.horizon_s=4
 
 outputs (in --out DIR): trajectory.csv (desired), tracked.csv (simulated), formation.csv,
-report.json, plots/*.png, export/<stack>/ with --export. A plan that is not verified safe
-writes report.json with the reason and puts its trajectories under DIR/unverified/.
+report.json, report.html (open it in a browser, offline), plots/*.png, export/<stack>/ with
+--export. A plan that is not verified safe writes report.json and report.html with the reason
+and puts its trajectories under DIR/unverified/.
 
 exit codes: 0 verified plan written; 2 bad input (nothing written); 3 no safe plan
 (report.json says why); 1 anything else.

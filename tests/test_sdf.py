@@ -18,6 +18,7 @@ import pytest
 import trimesh
 
 from environments.obstacles import Box, Cylinder, Mesh
+from environments.scene import load_mesh_file
 from environments.sdf import RESOURCE_PATH_VAR, circumscribed_sphere, read_sdf_world
 from planner import pipeline
 from planner.errors import SceneError
@@ -143,7 +144,8 @@ def test_primitives_nested_poses_and_meshes_match_their_yaml_twin(tmp_path):
     world = _write(tmp_path / "primitives.sdf", PRIMITIVES)
     twin = _write(tmp_path / "primitives.yaml", PRIMITIVES_YAML)
     scenario, plan, report = _twins(world, twin)
-    assert read_sdf_world(world).skipped == ("robot",)  # not static: not an obstacle
+    # not static: not an obstacle
+    assert read_sdf_world(world, load_mesh=load_mesh_file).skipped == ("robot",)
     assert scenario.description == f"bare SDF world {world}"
     assert plan.status == "ok" and report.ok  # the team gets through
 
@@ -204,7 +206,7 @@ def test_includes_resolve_through_the_resource_path_and_match_their_twin(tmp_pat
     monkeypatch.setenv(RESOURCE_PATH_VAR, f"{tmp_path / 'nothing'}:{tmp_path / 'models'}")
     _twins(world, twin)
     # a model that is not static, included without an override, is not an obstacle
-    assert read_sdf_world(world).skipped == ("moving_post",)
+    assert read_sdf_world(world, load_mesh=load_mesh_file).skipped == ("moving_post",)
 
 
 def test_spheres_tilted_cylinders_and_walls_against_the_analytic_distance(tmp_path):
@@ -222,7 +224,7 @@ def test_spheres_tilted_cylinders_and_walls_against_the_analytic_distance(tmp_pa
           <plane><normal>0 -1 0</normal><size>20 2</size></plane>
         </geometry></collision></link></model>
     </world>"""))
-    ball, log, wall = read_sdf_world(world).obstacles
+    ball, log, wall = read_sdf_world(world, load_mesh=load_mesh_file).obstacles
     assert isinstance(ball, Mesh) and isinstance(log, Mesh) and isinstance(wall, Box)
     from environments.scene import Scene
 
@@ -284,14 +286,14 @@ def test_what_it_cannot_read_names_the_element(tmp_path, monkeypatch, body, mess
 def test_unreadable_files_are_bad_input(tmp_path):
     broken = _write(tmp_path / "broken.sdf", "<sdf><world name='w'><model></sdf>")
     with pytest.raises(SceneError, match=r"broken\.sdf: invalid XML \(mismatched tag"):
-        read_sdf_world(broken)
+        read_sdf_world(broken, load_mesh=load_mesh_file)
     not_sdf = _write(tmp_path / "a.world", "<world/>")
     with pytest.raises(SceneError, match=r"a\.world: expected an <sdf> root element, got "
                                          r"<world>"):
-        read_sdf_world(not_sdf)
+        read_sdf_world(not_sdf, load_mesh=load_mesh_file)
     model_only = _write(tmp_path / "m.sdf", _sdf('<model name="m"/>'))
     with pytest.raises(SceneError, match=r"m\.sdf: sdf: expected a <world> in the <sdf>"):
-        read_sdf_world(model_only)
+        read_sdf_world(model_only, load_mesh=load_mesh_file)
 
 
 def test_the_command_exits_2_naming_the_element(tmp_path):
