@@ -13,7 +13,10 @@ team flew in Gazebo). What it reads:
 - ``<include>`` of a model by ``<uri>`` (``model://NAME``, a folder with ``model.config`` /
   ``model.sdf``, or a path relative to the including file), with its ``<name>``, ``<pose>`` and
   ``<static>`` overrides. ``model://`` and mesh URIs are searched in the including file's folder,
-  then in every folder of ``GZ_SIM_RESOURCE_PATH`` (``:``-separated), as Gazebo does.
+  then in every folder of ``GZ_SIM_RESOURCE_PATH`` (``:``-separated), as Gazebo does;
+  ``https://fuel.gazebosim.org/1.0/OWNER/models/NAME`` URIs (and files inside such models) are
+  read from the local Fuel cache where Gazebo keeps what it downloaded (``~/.gz/fuel`` or
+  ``GZ_FUEL_CACHE_PATH``), never fetched.
 
 How geometry becomes obstacles (:mod:`environments.obstacles`): a box or cylinder that stands
 upright (any yaw) stays a ``Box`` or ``Cylinder``; tilted ones, spheres and meshes become a
@@ -23,7 +26,7 @@ which the flight volume already starts on; any other plane is a 5 cm slab behind
 
 Anything it cannot read is bad input (``SceneError``, exit 2) naming the file and the element's
 path, e.g. ``world/model[terrain]/link[l]/collision[c]/geometry/heightmap``: heightmaps and other
-geometry kinds, URIs it cannot resolve (``https://`` Fuel models are not fetched), poses
+geometry kinds, URIs it cannot resolve (a Fuel model that is not in the cache), poses
 relative to other frames, malformed numbers.
 """
 
@@ -31,23 +34,27 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from urllib.parse import unquote
 
 import numpy as np
 
 from planner.errors import SceneError
 
-__all__ = ["RESOURCE_PATH_VAR", "SDF_SUFFIXES", "SPHERE_SUBDIVISIONS", "SdfWorld",
+__all__ = ["FUEL_CACHE_VAR", "RESOURCE_PATH_VAR", "SDF_SUFFIXES", "SPHERE_SUBDIVISIONS", "SdfWorld",
            "circumscribed_cylinder", "circumscribed_sphere", "read_sdf_world"]
 
 #: File suffixes read as SDF worlds.
 SDF_SUFFIXES = (".sdf", ".world")
 #: The environment variable Gazebo (gz-sim) searches for ``model://`` URIs and meshes.
 RESOURCE_PATH_VAR = "GZ_SIM_RESOURCE_PATH"
+#: Where Gazebo's Fuel client keeps downloaded models (default ``~/.gz/fuel``).
+FUEL_CACHE_VAR = "GZ_FUEL_CACHE_PATH"
 #: Subdivisions of the icosphere that draws a sphere (3: 1,280 triangles).
 SPHERE_SUBDIVISIONS = 3
 #: Sides of the prism that draws a tilted cylinder.
@@ -280,6 +287,32 @@ def _plane(shape: ET.Element, T: np.ndarray, where: _Where) -> Any | None:
     return _box(np.array([size[0], size[1], PLANE_THICKNESS]), T @ local, where, shape)
 
 
+def _fuel_root() -> Path:
+    return Path(os.environ.get(FUEL_CACHE_VAR) or Path.home() / ".gz" / "fuel")
+
+
+def _fuel_cache(url: str) -> list[Path] | None:
+    """Where Gazebo's Fuel client caches a model URL (or a file in it), or None if not one.
+
+    ``https://HOST/1.0/OWNER/models/NAME[/VERSION|tip][/files][/PATH]`` is cached under
+    ``<cache>/HOST/<owner>/models/<name>/<version>/PATH`` (owner and name in lower case);
+    without a version the newest cached one. Returns the candidate paths ([] when the model is
+    not cached).
+    """
+    found = re.match(r"https?://([^/]+)/1\.0/([^/]+)/models/([^/]+)(?:/(\d+|tip))?"
+                     r"(?:/files)?(?:/(.*))?$", url.strip().rstrip("/"))
+    if not found:
+        return None
+    host, owner, name, version, rest = found.groups()
+    base = _fuel_root() / host / unquote(owner).lower() / "models" / unquote(name).lower()
+    if version and version != "tip":
+        versions = [base / version]
+    else:
+        cached = [p for p in base.glob("*") if p.is_dir() and p.name.isdigit()]
+        versions = sorted(cached, key=lambda p: int(p.name), reverse=True)[:1]
+    return [v / unquote(rest) if rest else v for v in versions]
+
+
 def _resolve(uri: str, where: _Where, element: ET.Element) -> Path:
     """A URI of a mesh or an included model as a local path (searched as Gazebo does)."""
     text = uri.strip()
@@ -291,9 +324,19 @@ def _resolve(uri: str, where: _Where, element: ET.Element) -> Path:
                                        os.environ.get(RESOURCE_PATH_VAR, "").split(os.pathsep)
                                        if p]
         candidates = [root / rest for root in roots]
+    elif text.startswith(("https://", "http://")):
+        candidates = _fuel_cache(text)
+        if candidates is None:
+            raise where.error(f"cannot resolve URI '{text}': only model://, file://, paths and "
+                              "Gazebo Fuel models already in the local Fuel cache are read "
+                              "(nothing is downloaded)", element)
+        if not candidates:
+            raise where.error(f"cannot resolve URI '{text}': the model is not in the Fuel cache "
+                              f"{_fuel_root()} (nothing is downloaded; fetch it once with Gazebo, "
+                              f"or set {FUEL_CACHE_VAR})", element)
     elif "://" in text:
-        raise where.error(f"cannot resolve URI '{text}': only model://, file:// and paths are "
-                          "read (nothing is downloaded)", element)
+        raise where.error(f"cannot resolve URI '{text}': only model://, file://, paths and "
+                          "cached Fuel models are read (nothing is downloaded)", element)
     else:
         p = Path(text)
         candidates = [p] if p.is_absolute() else [where.file.parent / p]

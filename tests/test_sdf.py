@@ -19,7 +19,12 @@ import trimesh
 
 from environments.obstacles import Box, Cylinder, Mesh
 from environments.scene import load_mesh_file
-from environments.sdf import RESOURCE_PATH_VAR, circumscribed_sphere, read_sdf_world
+from environments.sdf import (
+    FUEL_CACHE_VAR,
+    RESOURCE_PATH_VAR,
+    circumscribed_sphere,
+    read_sdf_world,
+)
 from planner import pipeline
 from planner.errors import SceneError
 
@@ -255,8 +260,10 @@ def test_spheres_tilted_cylinders_and_walls_against_the_analytic_distance(tmp_pa
      r"geometry is not supported"),
     ("""<include><uri>https://fuel.gazebosim.org/1.0/OpenRobotics/models/Table</uri>
         </include>""",
-     r"world\[w\]/include/uri: cannot resolve URI 'https://fuel.gazebosim.org/.*nothing is "
-     r"downloaded"),
+     r"world\[w\]/include/uri: cannot resolve URI 'https://fuel.gazebosim.org/.*': the model "
+     r"is not in the Fuel cache .*empty-fuel-cache \(nothing is downloaded"),
+    ("<include><uri>ftp://example.org/m</uri></include>",
+     r"world\[w\]/include/uri: cannot resolve URI 'ftp://example.org/m': only model://"),
     ("<include><uri>model://no_such_model</uri></include>",
      r"world\[w\]/include/uri: cannot resolve URI 'model://no_such_model': not found in .*"
      r"\(set GZ_SIM_RESOURCE_PATH\)"),
@@ -278,6 +285,7 @@ def test_spheres_tilted_cylinders_and_walls_against_the_analytic_distance(tmp_pa
 ])
 def test_what_it_cannot_read_names_the_element(tmp_path, monkeypatch, body, message):
     monkeypatch.delenv(RESOURCE_PATH_VAR, raising=False)
+    monkeypatch.setenv(FUEL_CACHE_VAR, str(tmp_path / "empty-fuel-cache"))
     world = _write(tmp_path / "w.sdf", _sdf(f'<world name="w">{body}</world>'))
     with pytest.raises(SceneError, match=r"w\.sdf: " + message):
         pipeline.load(world, start=START, goal=GOAL)
@@ -316,3 +324,27 @@ def test_a_sphere_polyhedron_contains_the_sphere():
     d = np.abs(np.einsum("ij,ij->i", mesh.face_normals, mesh.triangles[:, 0] - [1.0, 2.0, 3.0]))
     assert d.min() == pytest.approx(0.5, abs=1e-12)
     assert np.linalg.norm(mesh.vertices - [1.0, 2.0, 3.0], axis=1).max() < 0.5 * 1.01
+
+
+def test_fuel_models_come_from_the_local_fuel_cache(tmp_path, monkeypatch):
+    # where Gazebo's Fuel client keeps a downloaded model: <cache>/<host>/<owner>/models/<name>/<v>
+    cache = tmp_path / "fuel"
+    for version in ("1", "3"):
+        model = cache / "fuel.gazebosim.org" / "openrobotics" / "models" / "post" / version
+        _write(model / "model.config", '<?xml version="1.0"?>\n<model><name>post</name>'
+                                       '<sdf version="1.9">model.sdf</sdf></model>\n')
+        # a file inside the model, by its own Fuel URL
+        _write(model / "model.sdf", POST_MODEL.replace(
+            "model://post/meshes/cap.stl",
+            "https://fuel.gazebosim.org/1.0/OpenRobotics/models/Post/files/meshes/cap.stl"))
+        _cube_stl(model / "meshes" / "cap.stl", edge=0.5 if version == "3" else 2.0)
+    monkeypatch.setenv(FUEL_CACHE_VAR, str(cache))
+    world = _write(tmp_path / "fuel.sdf", _sdf("""
+    <world name="fuel">
+      <include><uri>https://fuel.gazebosim.org/1.0/OpenRobotics/models/Post</uri>
+        <pose>4 2 0 0 0 0</pose><static>true</static></include>
+    </world>"""))
+    shaft, cap = read_sdf_world(world, load_mesh=load_mesh_file).obstacles
+    assert isinstance(shaft, Cylinder) and shaft.center == (4.0, 2.0, 1.0)
+    # the newest cached version (3), whose cap is the 0.5 m cube
+    np.testing.assert_allclose(cap.mesh.bounds, [[3.75, 1.75, 2.0], [4.25, 2.25, 2.5]])
