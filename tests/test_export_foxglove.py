@@ -196,7 +196,7 @@ def test_cylinders_meshes_and_a_scene_without_obstacles(tmp_path):
     with open(written["foxglove"][0], "rb") as fh:
         reader = _reader(fh)
         rows = [m for _, _, _, m in reader.iter_decoded_messages(topics=[FORMATION_TOPIC])]
-    assert len(rows) == 81 and rows[0]["clearance_m"] is None
+    assert len(rows) == 81 and "clearance_m" not in rows[0] and "lambda2" in rows[0]
 
 
 def test_an_occupancy_map_is_a_grid_and_its_boxes(tmp_path):

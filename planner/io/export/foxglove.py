@@ -17,9 +17,10 @@ Topics (``foxglove.*`` schemas, protobuf-encoded, except ``/formation`` which is
   radius ``r_dog`` and ``r_drone``, the tracked drones as smaller spheres, and the boundary
   triangle ``q1 q2 q3`` as a closed line.
 - ``/formation`` (JSON, every sample): ``lambda1``, ``lambda2``, ``lambda_min``, ``clearance_m``
-  (smallest clearance of a drone's sphere to the obstacles, FCL), ``separation_m`` (closest pair
-  of drone centres), ``enclosure_margin_m``, and the design variables ``l2, l3, theta2, theta3,
-  z_d``, ready for a Plot panel (``/formation.lambda2``).
+  (smallest clearance of a drone's sphere to the obstacles, FCL; absent without obstacles),
+  ``separation_m`` (closest pair of drone centres), ``enclosure_margin_m``, each limit beside
+  its series, and the design variables ``l2, l3, theta2, theta3, z_d``, ready for a Plot panel
+  (``/formation.lambda2``).
 
 ``layout.json`` beside the recording is a Foxglove layout (import it with *Layout -> Import from
 file*): a 3-D panel following ``world`` beside plots of lambda, clearance, separation and
@@ -307,7 +308,9 @@ def _transforms(k: int, traj: ExportTrajectory, names: Sequence[str]) -> Any:
 
 def _formation_schema() -> dict[str, Any]:
     props: dict[str, Any] = {"t": {"type": "number", "description": "plan time, s"}}
-    props.update({k: {"type": ["number", "null"], "description": v} for k, v in _SERIES.items()})
+    # one plain type per field, as Foxglove's schema reader wants; a value that does not exist
+    # (the clearance of a scene without obstacles) is left out of the message
+    props.update({k: {"type": "number", "description": v} for k, v in _SERIES.items()})
     return {"type": "object", "title": TOPICS[FORMATION_TOPIC], "properties": props}
 
 
@@ -352,7 +355,8 @@ def _json_row(t: float, series: dict[str, np.ndarray], k: int) -> dict[str, Any]
     row: dict[str, Any] = {"t": t}
     for key, values in series.items():
         v = float(values[k])
-        row[key] = v if math.isfinite(v) else None
+        if math.isfinite(v):
+            row[key] = v
     return row
 
 
