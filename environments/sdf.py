@@ -6,10 +6,11 @@ team flew in Gazebo). What it reads:
 - every ``<model>`` under ``<world>`` whose ``<static>`` is true (nested models inherit it),
   its ``<link>`` elements and their ``<collision>`` geometry (``<visual>`` is ignored: planning
   is against what collides); models that are not static (robots, movable objects) are left out;
-- geometry ``<box>``, ``<cylinder>``, ``<sphere>``, ``<plane>`` and ``<mesh>`` (any format
-  trimesh reads, with ``<scale>``), under ``<pose>`` elements composed from the world down
-  (model, nested models, link, collision; ``x y z roll pitch yaw`` with SDF's fixed-axis
-  roll-pitch-yaw, ``degrees="true"`` and ``rotation_format="quat_xyzw"`` understood);
+- geometry ``<box>``, ``<cylinder>``, ``<sphere>``, ``<plane>``, ``<mesh>`` (any format
+  trimesh reads, with ``<scale>``), ``<capsule>``, ``<ellipsoid>`` and ``<polyline>``, under
+  ``<pose>`` elements composed from the world down (model, nested models, link, collision;
+  ``x y z roll pitch yaw`` with SDF's fixed-axis roll-pitch-yaw, ``degrees="true"`` and
+  ``rotation_format="quat_xyzw"`` understood);
 - ``<include>`` of a model by ``<uri>`` (``model://NAME``, a folder with ``model.config`` /
   ``model.sdf``, or a path relative to the including file), with its ``<name>``, ``<pose>`` and
   ``<static>`` overrides. ``model://`` and mesh URIs are searched in the including file's folder,
@@ -19,10 +20,11 @@ team flew in Gazebo). What it reads:
   ``GZ_FUEL_CACHE_PATH``), never fetched.
 
 How geometry becomes obstacles (:mod:`environments.obstacles`): a box or cylinder that stands
-upright (any yaw) stays a ``Box`` or ``Cylinder``; tilted ones, spheres and meshes become a
-``Mesh`` (spheres and tilted cylinders as polyhedra circumscribing the true surface, so the
-obstacle is never smaller than the solid). A plane facing up at or below ``z = 0`` is the ground,
-which the flight volume already starts on; any other plane is a 5 cm slab behind its face.
+upright (any yaw) stays a ``Box`` or ``Cylinder``, an upright polyline a ``Prism``; tilted ones,
+spheres, capsules, ellipsoids and meshes become a ``Mesh`` (the round shapes as polyhedra that
+contain the true surface, so the obstacle is never smaller than the solid). A plane facing up
+at or below ``z = 0`` is the ground, which the flight volume already starts on; any other plane
+is a 5 cm slab behind its face.
 
 Anything it cannot read is bad input (``SceneError``, exit 2) naming the file and the element's
 path, e.g. ``world/model[terrain]/link[l]/collision[c]/geometry/heightmap``: heightmaps and other
@@ -264,8 +266,56 @@ def _geometry(geometry: ET.Element, T: np.ndarray, where: _Where) -> Any | None:
         return _plane(shape, T, here)
     if shape.tag == "mesh":
         return _mesh(shape, T, here)
-    raise here.error(f"<{shape.tag}> geometry is not supported (box, cylinder, sphere, plane "
-                     "and mesh are)", shape)
+    if shape.tag in ("capsule", "ellipsoid"):
+        return _mesh_obstacle(_round_shape(shape, here), T, here, shape)
+    if shape.tag == "polyline":
+        return _polyline(geometry, T, where)
+    raise here.error(f"<{shape.tag}> geometry is not supported (box, cylinder, sphere, plane, "
+                     "mesh, capsule, ellipsoid and polyline are)", shape)
+
+
+def _round_shape(shape: ET.Element, where: _Where) -> Any:
+    """A capsule or an ellipsoid as a polyhedron that contains it (in its own frame)."""
+    import trimesh
+
+    ball = circumscribed_sphere(1.0)
+    if shape.tag == "ellipsoid":
+        radii = _child_numbers(shape, "radii", 3, where)
+        if np.any(radii <= 0.0):
+            raise where.error(f"radii must be > 0 m, got {radii.tolist()}", shape)
+        # an affine map keeps the unit ball inside the polyhedron that contains it
+        ball.apply_scale(radii)
+        return ball
+    r = float(_child_numbers(shape, "radius", 1, where)[0])
+    length = float(_child_numbers(shape, "length", 1, where)[0])
+    if r <= 0.0 or length <= 0.0:
+        raise where.error(f"radius and length must be > 0 m, got {r} and {length}", shape)
+    # the capsule is the hull of two balls; the hull of two polyhedra around them holds it
+    pts = np.asarray(ball.vertices) * r
+    ends = np.vstack([pts + (0.0, 0.0, 0.5 * length), pts - (0.0, 0.0, 0.5 * length)])
+    return trimesh.convex.convex_hull(ends)
+
+
+def _polyline(geometry: ET.Element, T: np.ndarray, where: _Where) -> Any:
+    """A ``<polyline>``: its points extruded ``height`` up its frame's z axis."""
+    import shapely
+
+    from environments.collision import extrude_polygon
+    from environments.obstacles import Prism
+
+    here = where.child(geometry)
+    shape = geometry.find("polyline")
+    points = [_numbers(p, 2, here.child(shape)) for p in shape.findall("point")]
+    height = float(_child_numbers(shape, "height", 1, here, default=(1.0,))[0])
+    polygon = shapely.Polygon(points) if len(points) >= 3 else shapely.Polygon()
+    if not polygon.is_valid or polygon.area <= 0.0 or height <= 0.0:
+        raise here.error(f"a polyline needs at least 3 points making a simple polygon and a "
+                         f"height > 0 m, got {len(points)} points and height {height}", shape)
+    if abs(T[2, 2] - 1.0) < 1e-9:
+        xy = np.column_stack([np.asarray(points), np.zeros(len(points)), np.ones(len(points))])
+        world = (T @ xy.T).T
+        return Prism(polygon=tuple(map(tuple, world[:, :2])), z=(T[2, 3], T[2, 3] + height))
+    return _mesh_obstacle(extrude_polygon(polygon, height), T, here, shape)
 
 
 def _plane(shape: ET.Element, T: np.ndarray, where: _Where) -> Any | None:

@@ -348,3 +348,46 @@ def test_fuel_models_come_from_the_local_fuel_cache(tmp_path, monkeypatch):
     assert isinstance(shaft, Cylinder) and shaft.center == (4.0, 2.0, 1.0)
     # the newest cached version (3), whose cap is the 0.5 m cube
     np.testing.assert_allclose(cap.mesh.bounds, [[3.75, 1.75, 2.0], [4.25, 2.25, 2.5]])
+
+
+def test_capsules_ellipsoids_and_polylines(tmp_path):
+    from environments.obstacles import Prism
+    from environments.scene import Scene
+
+    world = _write(tmp_path / "more.sdf", _sdf("""
+    <world name="more">
+      <model name="pill"><static>true</static><pose>0 0 1 0 0 0</pose>
+        <link name="l"><collision name="c"><geometry>
+          <capsule><radius>0.3</radius><length>1.0</length></capsule>
+        </geometry></collision></link></model>
+      <model name="egg"><static>true</static><pose>5 0 1 0 0 0.4</pose>
+        <link name="l"><collision name="c"><geometry>
+          <ellipsoid><radii>0.6 0.3 0.2</radii></ellipsoid>
+        </geometry></collision></link></model>
+      <model name="kerb"><static>true</static><pose>10 0 0.1 0 0 1.5707963267948966</pose>
+        <link name="l"><collision name="c"><geometry>
+          <polyline><point>0 0</point><point>2 0</point><point>2 1</point>
+            <height>0.5</height></polyline>
+        </geometry></collision></link></model>
+    </world>"""))
+    pill, egg, kerb = read_sdf_world(world, load_mesh=load_mesh_file).obstacles
+    rng = np.random.default_rng(2)
+    # capsule: distance to its core segment minus the radius (contained, within 0.7 % of r,
+    # the sphere polyhedron's bound)
+    p = rng.uniform(-1.5, 1.5, size=(60, 3)) + [0.0, 0.0, 1.0]
+    z = np.clip(p[:, 2], 0.5, 1.5)
+    exact = np.linalg.norm(p - np.column_stack([np.zeros(60), np.zeros(60), z]), axis=1) - 0.3
+    keep = exact > 0.05
+    got = Scene("p", obstacles=(pill,)).clearance(p[keep])
+    assert np.all(got <= exact[keep] + 1e-9) and np.all(got >= exact[keep] - 0.3 * 0.007)
+    # ellipsoid: every point of its surface is inside or on the polyhedron
+    u = rng.normal(size=(200, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    c, s = np.cos(0.4), np.sin(0.4)
+    surface = (u * [0.6, 0.3, 0.2]) @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    surface += [5.0, 0.0, 1.0]
+    assert np.all(Scene("e", obstacles=(egg,)).clearance(surface) <= 1e-9)
+    # an upright polyline is a prism: the points turned a quarter turn and moved, z from 0.1
+    assert isinstance(kerb, Prism)
+    np.testing.assert_allclose(kerb.polygon, [(10, 0), (10, 2), (9, 2)], atol=1e-12)
+    assert kerb.z == pytest.approx((0.1, 0.6))
