@@ -38,6 +38,16 @@ def _sdf(body: str) -> str:
     return f'<?xml version="1.0"?>\n<sdf version="1.9">\n{textwrap.dedent(body)}\n</sdf>\n'
 
 
+def _static_model(name: str, pose: str, geometry: str) -> str:
+    """A static model of one link with one collision of ``geometry`` (SDF text)."""
+    return (f'<model name="{name}"><static>true</static><pose>{pose}</pose><link name="l">'
+            f'<collision name="c"><geometry>{geometry}</geometry></collision></link></model>')
+
+
+def _world(name: str, models: list[str]) -> str:
+    return f'<world name="{name}">' + "".join(models) + "</world>"
+
+
 def _write(path, text: str):
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text, encoding="utf-8")
@@ -215,20 +225,12 @@ def test_includes_resolve_through_the_resource_path_and_match_their_twin(tmp_pat
 
 
 def test_spheres_tilted_cylinders_and_walls_against_the_analytic_distance(tmp_path):
-    world = _write(tmp_path / "shapes.sdf", _sdf("""
-    <world name="shapes">
-      <model name="ball"><static>true</static><pose>2 0 1.5 0 0 0</pose>
-        <link name="l"><collision name="c"><geometry><sphere><radius>0.5</radius></sphere>
-        </geometry></collision></link></model>
-      <model name="log"><static>true</static><pose>6 0 0.4 0 1.5707963267948966 0</pose>
-        <link name="l"><collision name="c"><geometry>
-          <cylinder><radius>0.4</radius><length>3</length></cylinder>
-        </geometry></collision></link></model>
-      <model name="wall"><static>true</static><pose>0 3 1 0 0 0</pose>
-        <link name="l"><collision name="c"><geometry>
-          <plane><normal>0 -1 0</normal><size>20 2</size></plane>
-        </geometry></collision></link></model>
-    </world>"""))
+    world = _write(tmp_path / "shapes.sdf", _sdf(_world("shapes", [
+        _static_model("ball", "2 0 1.5 0 0 0", "<sphere><radius>0.5</radius></sphere>"),
+        _static_model("log", "6 0 0.4 0 1.5707963267948966 0",
+                      "<cylinder><radius>0.4</radius><length>3</length></cylinder>"),
+        _static_model("wall", "0 3 1 0 0 0",
+                      "<plane><normal>0 -1 0</normal><size>20 2</size></plane>")])))
     ball, log, wall = read_sdf_world(world, load_mesh=load_mesh_file).obstacles
     assert isinstance(ball, Mesh) and isinstance(log, Mesh) and isinstance(wall, Box)
     from environments.scene import Scene
@@ -354,22 +356,13 @@ def test_capsules_ellipsoids_and_polylines(tmp_path):
     from environments.obstacles import Prism
     from environments.scene import Scene
 
-    world = _write(tmp_path / "more.sdf", _sdf("""
-    <world name="more">
-      <model name="pill"><static>true</static><pose>0 0 1 0 0 0</pose>
-        <link name="l"><collision name="c"><geometry>
-          <capsule><radius>0.3</radius><length>1.0</length></capsule>
-        </geometry></collision></link></model>
-      <model name="egg"><static>true</static><pose>5 0 1 0 0 0.4</pose>
-        <link name="l"><collision name="c"><geometry>
-          <ellipsoid><radii>0.6 0.3 0.2</radii></ellipsoid>
-        </geometry></collision></link></model>
-      <model name="kerb"><static>true</static><pose>10 0 0.1 0 0 1.5707963267948966</pose>
-        <link name="l"><collision name="c"><geometry>
-          <polyline><point>0 0</point><point>2 0</point><point>2 1</point>
-            <height>0.5</height></polyline>
-        </geometry></collision></link></model>
-    </world>"""))
+    world = _write(tmp_path / "more.sdf", _sdf(_world("more", [
+        _static_model("pill", "0 0 1 0 0 0",
+                      "<capsule><radius>0.3</radius><length>1.0</length></capsule>"),
+        _static_model("egg", "5 0 1 0 0 0.4", "<ellipsoid><radii>0.6 0.3 0.2</radii></ellipsoid>"),
+        _static_model("kerb", "10 0 0.1 0 0 1.5707963267948966",
+                      "<polyline><point>0 0</point><point>2 0</point><point>2 1</point>"
+                      "<height>0.5</height></polyline>")])))
     pill, egg, kerb = read_sdf_world(world, load_mesh=load_mesh_file).obstacles
     rng = np.random.default_rng(2)
     # capsule: distance to its core segment minus the radius (contained, within 0.7 % of r,
