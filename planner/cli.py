@@ -233,6 +233,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="list the registered scenarios and exit")
     p.add_argument("--list-planners", action="store_true",
                    help="list the registered planners, with why any is unavailable, and exit")
+    p.add_argument("--cache", choices=("info", "clear"), default=None,
+                   help="show or empty the folder of compiled solvers and exit")
+    p.add_argument("--cache-dir", metavar="DIR", default=None,
+                   help="folder of compiled solvers (default: $QFP_CACHE_DIR, else "
+                        "$XDG_CACHE_HOME/quadruped-formation-planner)")
     p.add_argument("--version", action="version", version=f"%(prog)s {version()}")
     return p
 
@@ -351,7 +356,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list_planners:
         _list_planners(out)
         return EXIT_OK
+    from planner.optimise.solver_cache import cache_folder
 
+    with cache_folder(args.cache_dir) as cache:
+        if args.cache:
+            out.write(cache.describe() if args.cache == "info" else
+                      f"removed {cache.clear()} file(s) from {cache.root}\n")
+            return EXIT_OK
+        return _run(args, out, err)
+
+
+def _run(args: argparse.Namespace, out: IO[str], err: IO[str]) -> int:
+    """Plan, fly, verify and write as ``args`` say; the exit code."""
     started = time.perf_counter()
 
     def progress(message: str) -> None:

@@ -41,6 +41,13 @@ iterations, and the SQP method is not competitive here (with osqp the QP update 
 shared parameters do not have. The measured figures are in ``benchmarks/README.md``
 ("Solver variants of the NLP"), from ``benchmarks/bench_nlp.py``.
 
+Building. The graph maps small per-point SX functions over the points (an MX graph), so its
+derivatives and generated C code hold each per-point function once: inlining every point as SX
+took 2.5 s of ``nlpsol`` creation per process and 28 MB of C for the 40 s plan, the mapped
+graph 0.6 s and 10 MB. Short horizons (the MPC's) stay inlined, where that is faster. With a C
+compiler the solver's functions are compiled once per machine and structure and loaded from the
+cache in milliseconds (:mod:`planner.optimise.solver_cache`).
+
 The loop. A plan is a success only when :func:`planner.verification.checks.verify_desired` passes
 on the
 plan sampled every ``verify_dt`` (swept FCL clearance, separation, lambda2, enclosure, limits).
@@ -58,9 +65,11 @@ altitude, so it cannot yet plan over a low obstacle (the 3-D FCL verification st
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -77,6 +86,7 @@ from planner.model.formation import (
     local_kinematics_elements,
 )
 from planner.optimise.problem import PlanningProblem
+from planner.optimise.solver_cache import SolverCache
 from planner.results import PlanResult
 
 __all__ = [
@@ -110,6 +120,8 @@ _N_TUNE = 4
 _SLACK_WEIGHT = 1.0e3
 #: Stand-in for "no flight volume": far beyond any indoor scene, m.
 _FAR = 1.0e4
+#: Up to this many constraint points the graph is inlined as SX, beyond it mapped as MX.
+_INLINE_POINTS = 60
 
 
 @dataclass(frozen=True)
@@ -338,7 +350,8 @@ class Transcription:
     """
 
     def __init__(self, team: Team, n_knots: int, subsamples: int, n_design: int, limits: Any,
-                 weights: Any, options: NLPOptions, fence: bool = True) -> None:
+                 weights: Any, options: NLPOptions, fence: bool = True,
+                 cache: Any | None = None) -> None:
         t_build = time.perf_counter()
         self.team = team
         self.fence = bool(fence)
@@ -350,100 +363,170 @@ class Transcription:
         self.limits = limits
         self.weights = weights
         N = team.n_agents
-        self.n_point_par = npp = _N_DOG + _N_TUNE + 3 * N
+        self.n_point_par = _N_DOG + _N_TUNE + 3 * N
         S = P - K
-        m = 3 * nd
-
-        # Slack of each drone's clearance at each point (elastic constraint, L1 penalty): a
-        # start inside an obstacle or a stale obstacle model never makes the NLP infeasible,
-        # and a plan only counts once every slack is zero (see NLPPlanner.scp).
-        x = ca.SX.sym("x", m * (K + S) + P * N)
-        slack = ca.reshape(x[m * (K + S):], N, P)
-        n_par = 1 + 5 + 6 + P * npp
-        p = ca.SX.sym("p", n_par)
-        h = p[0]
-        ref = p[1:6]
-        geo = p[6:12]
-        pts = ca.reshape(p[12:], npp, P)
-        knots = ca.reshape(x[:m * K], m, K)
-        subs = ca.reshape(x[m * K:m * (K + S)], m, S) if S else None
-
-        # which point is which: knot k or sub-point s inside interval k at tau
+        # which point is which: knot k or sub-point s inside an interval
         self.point_knot = np.full(P, -1)
         self.point_sub = np.full(P, -1)
         self.point_knot[::ns] = np.arange(K)
-        inner = np.setdiff1d(np.arange(P), np.arange(0, P, ns))
-        self.point_sub[inner] = np.arange(S)
-        seg = inner // ns
-        tau = (inner % ns) / ns
+        self.point_sub[self.point_knot < 0] = np.arange(S)
+        self._fn = self._point_functions()
+        # Slack of each drone's clearance at each point (elastic constraint, L1 penalty): a
+        # start inside an obstacle or a stale obstacle model never makes the NLP infeasible,
+        # and a plan only counts once every slack is zero (see NLPPlanner.scp).
+        self.n_slack = P * N
+        self.n_eq = 3 * nd * S
+        self.n_g = self.n_eq + K * len(self.g_names) + S * len(self.g_names_inner)
+        self.n_x = 3 * nd * P + self.n_slack
+        self.n_p = 1 + 5 + 6 + P * self.n_point_par
+        self.lbg = np.zeros(self.n_g)
+        self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.n_g - self.n_eq, np.inf)]
+        self._opts = _solver_options(options)
+        self._cache = cache
+        self._nlp: dict[str, Any] | None = None
+        self._library: Any = None
+        self._warm_solver: Any = None
+        self.solver = self._nlpsol("formation_nlp", self._opts)
+        self.lbx, self.ubx = self._variable_bounds()
+        self.build_time_s = time.perf_counter() - t_build
 
+    # -- building the solver -------------------------------------------------------------------
+    def _point_functions(self) -> dict[str, ca.Function]:
+        """The per-point pieces as small SX functions (the NLP maps them over the points)."""
+        nd, N, m = self.n_design, self.team.n_agents, 3 * self.n_design
         q_s, r_s, a_s = ca.SX.sym("q", nd), ca.SX.sym("r", nd), ca.SX.sym("a", nd)
-        pp_s, geo_s, ref_s = ca.SX.sym("pp", npp), ca.SX.sym("geo", 6), ca.SX.sym("ref", 5)
+        pp_s, geo_s, ref_s = ca.SX.sym("pp", self.n_point_par), ca.SX.sym("geo", 6), \
+            ca.SX.sym("ref", 5)
         sl_s = ca.SX.sym("slack", N)
-        g_expr, self.g_names = self._point_constraints(q_s, r_s, a_s, pp_s, geo_s, sl_s)
-        point_g = ca.Function("point_g", [q_s, r_s, a_s, pp_s, geo_s, sl_s], [g_expr])
+        args = [q_s, r_s, a_s, pp_s, geo_s, sl_s]
+        g_expr, self.g_names = self._point_constraints(*args)
         # The flight volume's walls are imposed at the knots only (its margin is the drone's
         # radius and the dense check covers the rest); they cost a third of all constraints.
         fence_on = self.fence
         self.fence = False
-        g_inner, self.g_names_inner = self._point_constraints(q_s, r_s, a_s, pp_s, geo_s, sl_s)
+        g_inner, self.g_names_inner = self._point_constraints(*args)
         self.fence = fence_on
-        inner_g = ca.Function("inner_g", [q_s, r_s, a_s, pp_s, geo_s, sl_s], [g_inner])
-        stage = ca.Function("stage", [q_s, r_s, a_s, ref_s],
-                            [self._stage_cost(q_s, r_s, a_s, ref_s)])
+        # a point inside an interval from the two knots' (value, h rate, h^2 accel) and the
+        # Hermite basis there (B, dB, ddB rows: 18 numbers)
+        c0, c1, bas, h = ca.SX.sym("c0", m), ca.SX.sym("c1", m), ca.SX.sym("b", 18), \
+            ca.SX.sym("h")
+        q0, r0, a0 = c0[:nd], c0[nd:2 * nd], c0[2 * nd:]
+        q1, r1, a1 = c1[:nd], c1[nd:2 * nd], c1[2 * nd:]
+        B, dB, ddB = bas[:6], bas[6:12], bas[12:]
+        qv = (B[0] * q0 + B[1] * h * r0 + B[2] * h * h * a0
+              + B[3] * q1 + B[4] * h * r1 + B[5] * h * h * a1)
+        rv = (dB[0] * q0 / h + dB[1] * r0 + dB[2] * h * a0
+              + dB[3] * q1 / h + dB[4] * r1 + dB[5] * h * a1)
+        av = (ddB[0] * q0 / (h * h) + ddB[1] * r0 / h + ddB[2] * a0
+              + ddB[3] * q1 / (h * h) + ddB[4] * r1 / h + ddB[5] * a1)
+        return {"point_g": ca.Function("point_g", args, [g_expr]),
+                "inner_g": ca.Function("inner_g", args, [g_inner]),
+                "stage": ca.Function("stage", [q_s, r_s, a_s, ref_s],
+                                     [self._stage_cost(q_s, r_s, a_s, ref_s)]),
+                "lift": ca.Function("lift", [c0, c1, bas, h], [ca.vertcat(qv, rv, av)])}
 
-        eqs = self._lifting_equalities(knots, subs, seg, tau, h) if S else []
-        g_pts: list[ca.SX] = []
-        J = 0.0
+    def _graph(self) -> dict[str, Any]:
+        """The NLP as an MX graph that maps the per-point functions over the points.
+
+        Each per-point function appears once in the graph (and in generated code) however many
+        points there are; inlining them point by point as SX gave 28 MB of C for the 40 s plan,
+        which gcc could not compile at -O1 in six minutes.
+        """
+        if self._nlp is not None:
+            return self._nlp
+        K, P, ns, nd = self.n_knots, self.n_points, self.subsamples, self.n_design
+        S, N, m = P - K, self.team.n_agents, 3 * nd
+        fn = self._fn
+        # A short horizon (the MPC's) is inlined as SX: its code stays small and runs faster
+        # than the mapped form, whose per-call overhead dominates there.
+        sym = ca.SX.sym if P <= _INLINE_POINTS else ca.MX.sym
+        x = sym("x", self.n_x)
+        p = sym("p", self.n_p)
+        h, ref, geo = p[0], p[1:6], p[6:12]
+        pts = ca.reshape(p[12:], self.n_point_par, P)
+        slack = ca.reshape(x[m * (K + S):], N, P)
+        knots = ca.reshape(x[:m * K], m, K)
+        kn_pts = [int(i) for i in np.flatnonzero(self.point_knot >= 0)]
+        in_pts = [int(i) for i in np.flatnonzero(self.point_sub >= 0)]
+        g_k = fn["point_g"].map(K)(knots[:nd, :], knots[nd:2 * nd, :], knots[2 * nd:, :],
+                                  pts[:, kn_pts], geo, slack[:, kn_pts])
+        parts = [ca.vec(g_k)]
+        cols = knots
+        eqs: list[Any] = []
+        if S:
+            subs = ca.reshape(x[m * K:m * (K + S)], m, S)
+            inner = np.asarray(in_pts)
+            seg = [int(k) for k in inner // ns]
+            B, dB, ddB = hermite_basis((inner % ns) / ns)
+            lifted = fn["lift"].map(S)(knots[:, seg], knots[:, [k + 1 for k in seg]],
+                                       ca.DM(np.hstack([B, dB, ddB]).T), h)
+            eqs = [ca.vec(subs - lifted)]
+            g_i = fn["inner_g"].map(S)(subs[:nd, :], subs[nd:2 * nd, :], subs[2 * nd:, :],
+                                      pts[:, in_pts], geo, slack[:, in_pts])
+            parts.append(ca.vec(g_i))
+            cols = ca.horzcat(knots, subs)
+        # constraints and columns in point order (knot or sub-point, as point_knot says)
+        n_k, n_i = len(self.g_names), len(self.g_names_inner)
+        order, rows = [], []
         for i in range(P):
-            col = knots[:, self.point_knot[i]] if self.point_knot[i] >= 0 \
-                else subs[:, self.point_sub[i]]
-            qi, ri, ai = col[:nd], col[nd:2 * nd], col[2 * nd:]
-            fn = point_g if self.point_knot[i] >= 0 else inner_g
-            g_pts.append(fn(qi, ri, ai, pts[:, i], geo, slack[:, i]))
-            wgt = 0.5 if i in (0, P - 1) else 1.0
-            J = J + wgt * (h / ns) * stage(qi, ri, ai, ref)
+            k, s = int(self.point_knot[i]), int(self.point_sub[i])
+            order.append(k if k >= 0 else K + s)
+            rows.extend(range(k * n_k, (k + 1) * n_k) if k >= 0 else
+                        range(K * n_k + s * n_i, K * n_k + (s + 1) * n_i))
+        g_pts = ca.vertcat(*parts)[rows]
+        allp = cols[:, order]
+        wgt = np.full(P, 1.0)
+        wgt[[0, -1]] = 0.5
+        J = (h / ns) * ca.mtimes(fn["stage"].map(P)(allp[:nd, :], allp[nd:2 * nd, :],
+                                                     allp[2 * nd:, :], ref), ca.DM(wgt))
         J = J + self._jerk_cost(knots, h)
         J = J + _SLACK_WEIGHT * ca.sum1(ca.vec(slack))
-        self.n_slack = P * N
-        g = ca.vertcat(*(eqs + g_pts))
-        self.n_eq = m * S
-        self.n_g = int(g.shape[0])
-        self.n_x = int(x.shape[0])
-        self.n_p = n_par
-        self.lbg = np.r_[np.zeros(self.n_eq), np.zeros(self.n_g - self.n_eq)]
-        self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.n_g - self.n_eq, np.inf)]
+        self._nlp = {"x": x, "p": p, "f": J, "g": ca.vertcat(*eqs, g_pts)}
+        return self._nlp
 
-        opts = _solver_options(options)
-        self._nlp = {"x": x, "p": p, "f": J, "g": g}
-        self._opts = opts
-        self._warm_solver: Any = None
-        self.solver = ca.nlpsol("formation_nlp", options.solver, self._nlp, opts)
-        self.lbx, self.ubx = self._variable_bounds()
-        self.build_time_s = time.perf_counter() - t_build
+    def cache_key(self) -> dict[str, Any]:
+        """Everything the generated solver code depends on (see
+        :mod:`planner.optimise.solver_cache`): the structure, the solver and Hessian kind
+        (tolerances and iteration limits are run-time options of the loaded library) and the
+        source of the modules that write the graph."""
+        from planner.model import formation
+
+        sources = [Path(__file__), Path(formation.__file__)]
+        return {"kind": "formation_nlp", "team": repr(self.team), "n_knots": self.n_knots,
+                "subsamples": self.subsamples, "n_design": self.n_design,
+                # the only limits the graph reads: the margins are parameters and the bounds
+                # run-time arrays, so re-plans with grown margins reuse the library
+                "limits": [self.limits.theta_gap_min, self.limits.det_min,
+                           self.limits.vz_max],
+                "weights": repr(self.weights),
+                "fence": self.fence, "solver": self.options.solver,
+                "hessian": self.options.hessian,
+                "sources": [hashlib.sha256(f.read_bytes()).hexdigest() for f in sources]}
+
+    def _generate(self, directory: Path, name: str) -> Path:
+        """Write the C code of the solver's functions to ``directory/name.c``."""
+        solver = ca.nlpsol("formation_nlp", self.options.solver, self._graph(), self._opts)
+        cg = ca.CodeGenerator(name)
+        cg.add(solver.oracle())
+        for f in solver.get_function():
+            cg.add(solver.get_function(f))
+        cg.generate(str(directory) + "/")
+        return directory / f"{name}.c"
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the solver runs compiled code from the cache (else the in-memory graph)."""
+        return bool(self._library)
+
+    def _nlpsol(self, name: str, opts: dict[str, Any]) -> Any:
+        """The solver: loaded from the compiled cache where it can be, else built in memory."""
+        if self._library is None and self._cache is not None:
+            self._library = self._cache.library(self.cache_key(), self._generate) or False
+        if self._library:
+            return ca.nlpsol(name, self.options.solver, str(self._library), opts)
+        return ca.nlpsol(name, self.options.solver, self._graph(), opts)
 
     # -- graph pieces --------------------------------------------------------------------------
-    def _lifting_equalities(self, knots: ca.SX, subs: ca.SX, seg: np.ndarray, tau: np.ndarray,
-                            h: ca.SX) -> list[ca.SX]:
-        """The points inside the intervals equal the quintic Hermite segment of their knots:
-        one ``3 n_d`` equality per inner point ``j`` (interval ``seg[j]``, at ``tau[j]``)."""
-        nd = self.n_design
-        B, dB, ddB = hermite_basis(tau)
-        eqs: list[ca.SX] = []
-        for j in range(len(seg)):
-            k = int(seg[j])
-            c0, c1 = knots[:, k], knots[:, k + 1]
-            q0, r0, a0 = c0[:nd], c0[nd:2 * nd], c0[2 * nd:]
-            q1, r1, a1 = c1[:nd], c1[nd:2 * nd], c1[2 * nd:]
-            qv = (B[j, 0] * q0 + B[j, 1] * h * r0 + B[j, 2] * h * h * a0
-                  + B[j, 3] * q1 + B[j, 4] * h * r1 + B[j, 5] * h * h * a1)
-            rv = (dB[j, 0] * q0 / h + dB[j, 1] * r0 + dB[j, 2] * h * a0
-                  + dB[j, 3] * q1 / h + dB[j, 4] * r1 + dB[j, 5] * h * a1)
-            av = (ddB[j, 0] * q0 / (h * h) + ddB[j, 1] * r0 / h + ddB[j, 2] * a0
-                  + ddB[j, 3] * q1 / (h * h) + ddB[j, 4] * r1 / h + ddB[j, 5] * a1)
-            eqs.append(subs[:, j] - ca.vertcat(qv, rv, av))
-        return eqs
-
     def _jerk_cost(self, knots: ca.SX, h: ca.SX) -> ca.SX:
         """``weights.jerk`` times the integral of the squared jerk over every segment (the
         jerk of a quintic is a quadratic in tau, so 3-point Gauss quadrature is exact): no
@@ -664,7 +747,7 @@ class Transcription:
             opts["ipopt"] = dict(opts["ipopt"], warm_start_init_point="yes",
                                  warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
                                  warm_start_slack_bound_push=1e-6, mu_init=1e-4)
-            self._warm_solver = ca.nlpsol("formation_nlp_warm", "ipopt", self._nlp, opts)
+            self._warm_solver = self._nlpsol("formation_nlp_warm", opts)
         return self._warm_solver
 
     def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
@@ -1017,12 +1100,21 @@ class NLPPlanner:
     scp_tol
         Converged when the field misses the requirement by at most this and the drones moved
         less than ten times this since the last linearisation, m.
+    scp_gain
+        Also converged when the field meets the requirement and the last re-linearisation
+        lowered the cost by less than this fraction (on the paper's mixed mission the fourth
+        pass of four changed the cost by -0.6 % for 8 % of the planning time).
+    solver_cache
+        Where compiled solvers are kept (:mod:`planner.optimise.solver_cache`); ``None``
+        builds every solver in memory.
     """
 
     options: NLPOptions = field(default_factory=NLPOptions)
     max_cached: int = 8
     scp_iterations: int = 8
     scp_tol: float = 0.002
+    scp_gain: float = 0.02
+    solver_cache: SolverCache | None = field(default_factory=SolverCache.from_environment)
     _cache: dict[_Structure, Transcription] = field(default_factory=dict, repr=False)
 
     # -- pieces that MPC reuses ------------------------------------------------------------------
@@ -1046,7 +1138,7 @@ class NLPPlanner:
         if hit is None:
             hit = Transcription(problem.team, problem.n_knots, problem.subsamples,
                                 problem.n_design, problem.limits, problem.weights, self.options,
-                                key.fence)
+                                key.fence, cache=self.solver_cache)
         self._cache[key] = hit
         while len(self._cache) > self.max_cached:
             self._cache.pop(next(iter(self._cache)))
@@ -1085,6 +1177,7 @@ class NLPPlanner:
         x = x0
         res: SolveResult | None = None
         n = self.scp_iterations if iterations is None else iterations
+        prev_f = math.inf
         for it in range(max(1, n)):
             xy_before = self._xy(wk, x)
             res = wk.tr.run(x, wk.params(x, scale), wk.lbx, wk.ubx,
@@ -1098,7 +1191,11 @@ class NLPPlanner:
                 return res
             x = res.x
             warm = res
-            if short <= self.scp_tol and moved <= 10.0 * self.scp_tol:
+            small_gain = it > 0 and prev_f - res.f <= self.scp_gain * abs(prev_f)
+            prev_f = res.f
+            # in free space the model is exact: nothing to re-linearise
+            if short <= self.scp_tol and (moved <= 10.0 * self.scp_tol or small_gain
+                                          or wk.model.field is None):
                 return replace(res, model_agrees=True)
             if it >= 2 and short > self.scp_tol and moved <= 10.0 * self.scp_tol:
                 break  # stalled with a shortfall: the model agrees, the shape cannot fit

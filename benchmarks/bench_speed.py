@@ -1,0 +1,270 @@
+"""Speed of the planners side by side in one session, as a user runs them, and how it scales.
+
+Run from the repository root::
+
+    python -m benchmarks.bench_speed --out bench-out [--repeats 3] [--quick]
+
+Part 1, pipelines: for each scene, one process per command as a user types it
+(``plan-from-map SCENE --no-plots``), interleaved so load on the machine hits every pipeline
+alike: ``--planner quintic``; the NLP with a cold solver cache (a fresh, empty cache folder: the
+first run generates and compiles its solver) and with a warm one (the same folder again); the
+MPC (``--planner mpc``, warm); and the OMPL peer (``planner.optimise.sampling.plan`` in its own
+process, load included). Each process's wall time is measured from outside; the plan stage's
+own time and, for the MPC, report.json's step statistics (``plan.stats``) are read back.
+
+Part 2, scaling, in this process with solvers built in memory (a compile per size would
+dominate): the NLP's build and solve time on the narrow gap against mission length (20-320 s)
+and on a free walk against drone count (3-12, interior agents on a grid inside the triangle).
+
+Writes ``OUT/bench_speed.json`` and ``OUT/bench_speed.png``; asserts nothing. Medians of the
+repeats; ratios are against the quintic command measured in the same session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: Scenes timed in part 1 (registered names).
+SCENES = ("paper-mixed-v0", "narrow-gap-v0")
+#: Mission lengths of part 2, s.
+LENGTHS_S = (20.0, 40.0, 80.0, 160.0, 320.0)
+#: Drone counts of part 2.
+DRONES = (3, 6, 9, 12)
+#: Pipelines of part 1, in the order they are run within a repeat.
+PIPELINES = ("quintic", "nlp-cold", "nlp-warm", "mpc", "ompl")
+
+
+def _command(pipeline: str, scene: str, out: Path) -> list[str]:
+    if pipeline == "ompl":
+        return [sys.executable, "-m", "benchmarks.bench_speed", "--ompl-one", scene]
+    planner = pipeline.split("-")[0]
+    return [sys.executable, "-m", "planner", scene, "--no-plots", "-q", "--out", str(out),
+            "--planner", planner]
+
+
+def _time_process(pipeline: str, scene: str, work: Path, cache_dir: Path) -> dict[str, Any]:
+    """Run one command in its own process; wall time and what its report says."""
+    out = work / f"out-{pipeline}"
+    env = dict(os.environ, MPLBACKEND="Agg", QFP_CACHE_DIR=str(cache_dir),
+               QFP_SOLVER_CACHE="on")
+    t0 = time.perf_counter()
+    proc = subprocess.run(_command(pipeline, scene, out), env=env, capture_output=True,
+                          text=True)
+    wall = time.perf_counter() - t0
+    row: dict[str, Any] = {"pipeline": pipeline, "scene": scene, "wall_s": wall,
+                           "exit_code": proc.returncode}
+    if pipeline == "ompl":
+        row.update(json.loads(proc.stdout.strip().splitlines()[-1]) if proc.returncode == 0
+                   else {"error": proc.stderr.strip()[-300:]})
+        return row
+    report = out / "report.json"
+    if report.is_file():
+        rep = json.loads(report.read_text())
+        row["status"] = rep.get("status")
+        row["solve_time_s"] = rep.get("solve_time_s")
+        stats = (rep.get("plan") or {}).get("stats") or {}
+        for k in ("build_time_s", "total_time_s", "median_step_s", "p99_step_s", "max_step_s",
+                  "late_steps", "fallback_steps", "steps"):
+            if k in stats:
+                row[k] = stats[k]
+    return row
+
+
+def _ompl_one(scene: str) -> int:
+    """Worker: load ``scene`` and plan it with OMPL; one JSON line on stdout."""
+    from planner import pipeline
+    from planner.optimise import sampling
+
+    t0 = time.perf_counter()
+    scenario = pipeline.load(scene)
+    t1 = time.perf_counter()
+    res = sampling.plan(scenario, sampling.OMPLSettings())
+    print(json.dumps({"status": res.status, "load_s": t1 - t0,
+                      "solve_time_s": time.perf_counter() - t1}))
+    return 0
+
+
+def pipelines(scenes: tuple[str, ...], repeats: int, work: Path) -> list[dict[str, Any]]:
+    """Part 1: every pipeline on every scene, ``repeats`` interleaved rounds."""
+    rows = []
+    for scene in scenes:
+        warm_dir = work / f"cache-{scene}"
+        for rep in range(repeats):
+            for name in PIPELINES:
+                if name == "nlp-cold" and rep > 0:
+                    continue  # one compile per scene and structure is what a user pays
+                cache_dir = Path(tempfile.mkdtemp(dir=work)) if name == "nlp-cold" \
+                    else warm_dir
+                if name == "nlp-cold":
+                    # the warm runs reuse what the cold run compiled
+                    warm_dir = cache_dir
+                row = _time_process(name, scene, work, cache_dir)
+                row["repeat"] = rep
+                rows.append(row)
+                print(f"{scene} {name} #{rep}: {row['wall_s']:.2f} s "
+                      f"({row.get('status', row.get('error', '?'))})", file=sys.stderr,
+                      flush=True)
+    return rows
+
+
+def _team(n: int) -> Any:
+    """The default team with ``n - 3`` interior agents on a barycentric grid inside its
+    reference triangle (the triangle grown with the count so they keep ``d_sep`` apart)."""
+    from planner.model.formation import Team
+
+    if n == 3:
+        return Team()
+    k = n - 3
+    rows = int(np.ceil((np.sqrt(8 * k + 1) - 1) / 2))  # least r with r (r + 1) / 2 >= k
+    grown = Team(l0=Team().l0 * (1.0 + 0.5 * rows), l1_0=Team().l1_0 * (1.0 + 0.5 * rows))
+    tri = grown.reference_positions()[:3]
+    m = rows + 2
+    pts = [tuple(np.array([i, j, m - i - j], float) / m @ tri)
+           for i in range(1, m) for j in range(1, m - i)]
+    return Team(l0=grown.l0, l1_0=grown.l1_0, d_sep=Team().d_sep, interior=tuple(pts[:k]))
+
+
+def scaling(lengths: tuple[float, ...] = LENGTHS_S, drones: tuple[int, ...] = DRONES
+            ) -> dict[str, list[dict[str, Any]]]:
+    """Part 2: NLP build and solve time against mission length (s) and drone count."""
+    from environments.generators import narrow_gap
+    from environments.routes import StraightRoute
+    from planner.optimise.nlp import NLPOptions, NLPPlanner
+    from planner.optimise.problem import PlanningProblem
+
+    out: dict[str, list[dict[str, Any]]] = {"length": [], "drones": []}
+    for length in lengths:
+        pb = PlanningProblem.from_scenario(narrow_gap(route_length=0.3 * length))
+        out["length"].append(_solve_row(NLPPlanner(NLPOptions(), solver_cache=None), pb,
+                                        mission_s=length))
+    for n in drones:
+        try:
+            team = _team(n)
+        except Exception as exc:  # noqa: BLE001 - a team that cannot be built is a row
+            out["drones"].append({"drones": n, "error": str(exc)})
+            continue
+        pb = PlanningProblem(route=StraightRoute(length=12.0), team=team)
+        out["drones"].append(_solve_row(NLPPlanner(NLPOptions(), solver_cache=None), pb,
+                                        drones=n))
+    return out
+
+
+def _solve_row(planner: Any, pb: Any, **tag: Any) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    res = planner.solve(pb)
+    row = {**tag, "status": res.status, "wall_s": time.perf_counter() - t0,
+           "build_s": float(res.stats.get("build_time_s", np.nan)),
+           "solve_s": float(res.solve_time_s), "iterations": int(res.iterations),
+           "knots": int(pb.n_knots), "points": int(pb.t_points.size),
+           "variables": int(res.stats.get("n_variables", 0))}
+    print(f"scaling {tag}: {row['wall_s']:.2f} s ({res.status})", file=sys.stderr, flush=True)
+    return row
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Medians per scene and pipeline, and ratios against the quintic command."""
+    out: dict[str, Any] = {}
+    for scene in sorted({r["scene"] for r in rows}):
+        per: dict[str, Any] = {}
+        for name in PIPELINES:
+            sel = [r for r in rows if r["scene"] == scene and r["pipeline"] == name]
+            if not sel:
+                continue
+            wall = float(np.median([r["wall_s"] for r in sel]))
+            per[name] = {"wall_median_s": wall, "runs": len(sel),
+                         "statuses": sorted({str(r.get("status")) for r in sel})}
+            for k in ("solve_time_s", "median_step_s", "p99_step_s", "max_step_s",
+                      "late_steps", "fallback_steps"):
+                vals = [r[k] for r in sel if r.get(k) is not None]
+                if vals:
+                    per[name][k] = float(np.median(vals))
+        q = per.get("quintic", {}).get("wall_median_s")
+        for v in per.values():
+            v["ratio_to_quintic"] = v["wall_median_s"] / q if q else None
+        out[scene] = per
+    return out
+
+
+def figure(summary: dict[str, Any], scale: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    ax = axes[0]
+    scenes = list(summary)
+    width = 0.8 / max(1, len(PIPELINES))
+    for k, name in enumerate(PIPELINES):
+        vals = [summary[s].get(name, {}).get("wall_median_s", np.nan) for s in scenes]
+        pos = np.arange(len(scenes)) + (k - len(PIPELINES) / 2 + 0.5) * width
+        ax.bar(pos, vals, width, label=name)
+    ax.set_xticks(np.arange(len(scenes)), scenes)
+    ax.set_yscale("log")
+    ax.set_ylabel("wall time per command, s (median)")
+    ax.set_title("one process per command")
+    ax.legend(fontsize=8)
+    for ax, key, xlabel in ((axes[1], "length", "mission length, s"),
+                            (axes[2], "drones", "drones")):
+        sel = [r for r in scale.get(key, []) if "wall_s" in r]
+        xs = [r["mission_s" if key == "length" else "drones"] for r in sel]
+        for field_, label in (("build_s", "build (in memory)"), ("solve_s", "solve"),
+                              ("wall_s", "whole plan")):
+            ax.plot(xs, [r[field_] for r in sel], "o-", label=label)
+        if len(xs) >= 2:
+            # the linear trend through the first point, for comparison
+            ref = sel[0]["wall_s"] / xs[0]
+            ax.plot(xs, [ref * x for x in xs], "k:", label="linear from the first")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("s")
+        ax.set_title(f"NLP cost vs {xlabel}")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="bench-out", help="output directory")
+    ap.add_argument("--repeats", type=int, default=3, help="rounds of part 1")
+    ap.add_argument("--quick", action="store_true",
+                    help="one round, paper-mixed only, three lengths and two team sizes")
+    ap.add_argument("--no-scaling", action="store_true", help="skip part 2")
+    ap.add_argument("--ompl-one", metavar="SCENE", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.ompl_one:
+        return _ompl_one(args.ompl_one)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scenes = SCENES[:1] if args.quick else SCENES
+    repeats = 1 if args.quick else max(1, args.repeats)
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    with tempfile.TemporaryDirectory(prefix="bench-speed-") as tmp:
+        rows = pipelines(scenes, repeats, Path(tmp))
+    scale = {} if args.no_scaling else \
+        scaling(LENGTHS_S[:3], DRONES[:2]) if args.quick else scaling()
+    summary = summarise(rows)
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    result = {"started": started, "summary": summary, "runs": rows, "scaling": scale,
+              "machine": {"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
+                          "python": platform.python_version()}}
+    (out / "bench_speed.json").write_text(json.dumps(result, indent=1, default=float))
+    figure(summary, scale, out / "bench_speed.png")
+    print(json.dumps(summary, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

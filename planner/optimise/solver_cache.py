@@ -1,0 +1,338 @@
+"""Compiled solvers, built once per machine and kept in the user's cache folder.
+
+Creating a CasADi ``nlpsol`` for the formation NLP (deriving its Jacobian and Hessian) costs
+seconds in every process, although it depends only on the problem's *structure*. A
+:class:`SolverCache` turns the solver's functions into C code once, compiles them with the
+system C compiler into a shared library and keeps it under a key of everything the code depends
+on; later processes load the library (a few milliseconds) instead of deriving the graph again.
+
+Where it lives: ``$QFP_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/quadruped-formation-planner``,
+else ``~/.cache/quadruped-formation-planner`` (``plan-from-map --cache-dir DIR`` sets the
+first). ``QFP_SOLVER_CACHE=off`` switches compiling off (solvers are then built in memory, as
+without a compiler).
+
+An entry is a manifest ``nlp/<key>.json`` (the key's fields, the library's file name and its
+SHA-256) and the library ``nlp/<key>-<sha>.so`` it names. The key is the SHA-256 of the
+caller's structure description together with the CasADi version, the compiler (path, size and
+date of the program) and its flags. A library is only loaded when its hash matches the manifest
+and the manifest's fields match the key; anything else (a truncated file, a stale or foreign
+entry) is rebuilt, never trusted. Builders write into a private temporary folder and move the
+finished library and then the manifest into place with atomic renames; libraries are named by
+their content, so a process never sees a file being replaced under it. A lock file serialises
+builders of the same key (the second waits and then finds the entry built).
+
+Without a C compiler (``CC`` unset and no ``cc``/``gcc`` on the path, or ``CC`` naming a program
+that does not exist), with an unwritable cache folder or a failed compile, :meth:`library`
+returns ``None`` and the caller builds its solver in memory; one warning line says so.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from planner.errors import ConfigError
+
+__all__ = ["SolverCache", "SolverCacheWarning", "cache_folder", "default_cache_dir", "ENV_DIR",
+           "ENV_SWITCH"]
+
+#: Environment variable that names the cache folder.
+ENV_DIR = "QFP_CACHE_DIR"
+#: Environment variable that switches compiled solvers off (``off``, ``0``, ``no``).
+ENV_SWITCH = "QFP_SOLVER_CACHE"
+#: Folder name under the XDG cache home.
+_APP = "quadruped-formation-planner"
+#: Flags the library is compiled with (measured on the 40 s narrow-gap NLP, 10 MB of C, 2
+#: shared cores: -O0 14 s, -O1 40 s, -O2 90 s of gcc; see benchmarks/bench_speed.py).
+DEFAULT_FLAGS = ("-O0",)
+#: Longest a compile may take, s.
+_COMPILE_TIMEOUT_S = 900.0
+
+
+class SolverCacheWarning(RuntimeWarning):
+    """Compiled solvers are unavailable; solvers are built in memory (slower start)."""
+
+
+def default_cache_dir(environ: Mapping[str, str] | None = None) -> Path:
+    """The cache folder by the environment (see the module docstring)."""
+    env = os.environ if environ is None else environ
+    if env.get(ENV_DIR):
+        return Path(env[ENV_DIR]).expanduser()
+    base = env.get("XDG_CACHE_HOME") or str(Path("~/.cache").expanduser())
+    return Path(base) / _APP
+
+
+def _warn(message: str) -> None:
+    """One line on stderr (once per message and process, as :mod:`warnings` filters)."""
+    module = sys.modules[__name__]
+    registry = module.__dict__.setdefault("__warningregistry__", {})
+    warnings.warn_explicit(message, SolverCacheWarning, filename="solver cache", lineno=0,
+                           module=__name__, registry=registry)
+
+
+@dataclass(frozen=True)
+class SolverCache:
+    """Compiled solver libraries under ``root``.
+
+    Attributes
+    ----------
+    root
+        The cache folder (created on first build).
+    compiler
+        The C compiler command (``shlex``-split); ``None`` means ``$CC``, else ``cc`` or
+        ``gcc`` from the path. A name that is not an existing program means "no compiler".
+    flags
+        Compiler flags (besides ``-shared -fPIC``); part of the key.
+    enabled
+        False: :meth:`library` always returns ``None`` without a warning.
+    """
+
+    root: Path
+    compiler: str | None = None
+    flags: tuple[str, ...] = DEFAULT_FLAGS
+    enabled: bool = True
+    _env: Mapping[str, str] = field(default_factory=lambda: dict(os.environ), repr=False,
+                                    compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root).expanduser())
+        if isinstance(self.flags, str) or not all(isinstance(f, str) for f in self.flags):
+            raise ConfigError(f"expected a tuple of strings, got {self.flags!r}",
+                              field="solver_cache.flags")
+        object.__setattr__(self, "flags", tuple(self.flags))
+
+    @classmethod
+    def from_environment(cls, environ: Mapping[str, str] | None = None) -> SolverCache:
+        """The cache the environment asks for (folder, ``CC``, on/off)."""
+        env = dict(os.environ if environ is None else environ)
+        on = env.get(ENV_SWITCH, "on").strip().lower() not in ("off", "0", "no", "false")
+        return cls(root=default_cache_dir(env), enabled=on, _env=env)
+
+    # -- the compiler ----------------------------------------------------------------------------
+    def compiler_command(self) -> list[str] | None:
+        """The compiler as an argument list with its program resolved, or None if missing."""
+        text = self.compiler if self.compiler is not None else self._env.get("CC")
+        candidates = [shlex.split(text)] if text else [["cc"], ["gcc"]]
+        for cmd in candidates:
+            if not cmd:
+                continue
+            prog = shutil.which(cmd[0], path=self._env.get("PATH"))
+            if prog is not None:
+                return [prog, *cmd[1:]]
+        return None
+
+    def key_digest(self, key: Mapping[str, Any], command: list[str]) -> tuple[str, dict]:
+        """SHA-256 (hex) of the full key and the full key itself."""
+        import casadi
+
+        st = os.stat(command[0])
+        full = {"key": dict(key), "casadi": casadi.__version__,
+                "compiler": [os.path.realpath(command[0]), *command[1:]],
+                "compiler_stat": [st.st_size, st.st_mtime_ns], "flags": list(self.flags),
+                "platform": sys.platform}
+        text = json.dumps(full, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest(), json.loads(text)
+
+    # -- lookup and build ------------------------------------------------------------------------
+    def library(self, key: Mapping[str, Any],
+                generate: Callable[[Path, str], Path]) -> Path | None:
+        """The compiled library for ``key``, built with ``generate`` on a miss.
+
+        Parameters
+        ----------
+        key
+            JSON-serialisable description of everything the generated code depends on.
+        generate
+            ``generate(directory, name)`` writes the C code into ``directory`` and returns the
+            path of the ``.c`` file; ``name`` is a valid C identifier.
+
+        Returns
+        -------
+        The path of the library to load, or ``None`` (no compiler, cache switched off or
+        unwritable, or the compile failed: the caller builds in memory).
+        """
+        if not self.enabled:
+            return None
+        command = self.compiler_command()
+        if command is None:
+            cc = self.compiler if self.compiler is not None else self._env.get("CC", "cc/gcc")
+            _warn(f"no C compiler ('{cc}' not found): building solvers in memory, which "
+                  "is slower to start; install gcc or set CC to use compiled solvers")
+            return None
+        digest, full = self.key_digest(key, command)
+        hit = self._lookup(digest, full)
+        if hit is not None:
+            return hit
+        try:
+            return self._build(digest, full, command, generate)
+        except (OSError, subprocess.SubprocessError) as exc:
+            _warn(f"compiling the solver failed ({exc}): building it in memory")
+            return None
+
+    def _folder(self) -> Path:
+        return self.root / "nlp"
+
+    def _lookup(self, digest: str, full: Mapping[str, Any]) -> Path | None:
+        manifest = self._folder() / f"{digest}.json"
+        try:
+            entry = json.loads(manifest.read_text())
+            lib = self._folder() / str(entry["library"])
+            ok = entry.get("key") == full and _sha256(lib) == entry.get("sha256")
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        return lib if ok else None
+
+    def _build(self, digest: str, full: Mapping[str, Any], command: list[str],
+               generate: Callable[[Path, str], Path]) -> Path:
+        folder = self._folder()
+        folder.mkdir(parents=True, exist_ok=True)
+        with _Lock(folder / f"{digest}.lock"):
+            hit = self._lookup(digest, full)  # built by another process while we waited
+            if hit is not None:
+                return hit
+            with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
+                t0 = time.perf_counter()
+                name = f"qfp_{digest[:16]}"
+                source = generate(Path(tmp), name)
+                t1 = time.perf_counter()
+                out = Path(tmp) / f"{name}.so"
+                subprocess.run([*command, *self.flags, "-fPIC", "-shared", str(source),
+                                "-o", str(out), "-lm"], check=True, capture_output=True,
+                               timeout=_COMPILE_TIMEOUT_S)
+                t2 = time.perf_counter()
+                sha = _sha256(out)
+                lib = folder / f"{digest}-{sha[:16]}.so"
+                os.replace(out, lib)
+                entry = {"key": full, "library": lib.name, "sha256": sha,
+                         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                         "generate_s": round(t1 - t0, 3), "compile_s": round(t2 - t1, 3),
+                         "source_bytes": source.stat().st_size}
+                tmp_manifest = Path(tmp) / "manifest.json"
+                tmp_manifest.write_text(json.dumps(entry, indent=1, sort_keys=True))
+                os.replace(tmp_manifest, folder / f"{digest}.json")
+            self._drop_stale(digest, lib)
+        return lib
+
+    def _drop_stale(self, digest: str, keep: Path) -> None:
+        """Remove libraries of this key that the manifest no longer names."""
+        for old in self._folder().glob(f"{digest}-*.so"):
+            if old != keep:
+                old.unlink(missing_ok=True)
+
+    # -- housekeeping ----------------------------------------------------------------------------
+    def info(self) -> dict[str, Any]:
+        """What the cache holds: folder, compiler, entries (key fields, size, build times)."""
+        entries = []
+        for manifest in sorted(self._folder().glob("*.json")):
+            try:
+                e = json.loads(manifest.read_text())
+                lib = self._folder() / e["library"]
+                k = e["key"]["key"]
+                entries.append({"entry": manifest.stem[:16], "kind": k.get("kind"),
+                                "n_knots": k.get("n_knots"),
+                                "subsamples": k.get("subsamples"),
+                                "casadi": e["key"].get("casadi"), "created": e.get("created"),
+                                "compile_s": e.get("compile_s"),
+                                "bytes": lib.stat().st_size if lib.exists() else 0,
+                                "intact": lib.exists() and _sha256(lib) == e.get("sha256")})
+            except (OSError, ValueError, KeyError, TypeError):
+                entries.append({"entry": manifest.stem[:16], "intact": False})
+        command = self.compiler_command()
+        return {"folder": str(self.root), "enabled": self.enabled,
+                "compiler": None if command is None else " ".join(command),
+                "flags": list(self.flags), "entries": entries,
+                "bytes": int(sum(int(e.get("bytes", 0)) for e in entries))}
+
+    def describe(self) -> str:
+        """:meth:`info` as lines of text for a terminal."""
+        i = self.info()
+        lines = [f"solver cache: {i['folder']} ({'on' if i['enabled'] else 'off'}, "
+                 f"compiler {i['compiler'] or 'none'} {' '.join(i['flags'])})",
+                 f"  {len(i['entries'])} entr{'y' if len(i['entries']) == 1 else 'ies'}, "
+                 f"{i['bytes'] / 1e6:.1f} MB"]
+        for e in i["entries"]:
+            lines.append(f"  {e['entry']}  {e.get('kind') or '?'}  knots {e.get('n_knots')}  "
+                         f"subsamples {e.get('subsamples')}  casadi {e.get('casadi')}  "
+                         f"compiled in {e.get('compile_s')} s  {e.get('bytes', 0) / 1e6:.1f} MB"
+                         f"  {'ok' if e.get('intact') else 'CORRUPT (rebuilt on next use)'}")
+        return "\n".join(lines) + "\n"
+
+    def clear(self) -> int:
+        """Remove every entry; returns how many files were removed."""
+        n = 0
+        folder = self._folder()
+        if not folder.is_dir():
+            return 0
+        for path in folder.iterdir():
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            n += 1
+        return n
+
+
+@contextlib.contextmanager
+def cache_folder(path: str | os.PathLike | None) -> Iterator[SolverCache]:
+    """The environment's cache, with its folder set to ``path`` (if given) for the duration.
+
+    The folder is passed on through the environment (``QFP_CACHE_DIR``), so every solver
+    built meanwhile, in this process or in worker processes it starts, uses it.
+    """
+    old = os.environ.get(ENV_DIR)
+    if path is not None:
+        os.environ[ENV_DIR] = str(Path(path).expanduser().absolute())
+    try:
+        yield SolverCache.from_environment()
+    finally:
+        if path is not None:
+            if old is None:
+                os.environ.pop(ENV_DIR, None)
+            else:
+                os.environ[ENV_DIR] = old
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class _Lock:
+    """An exclusive advisory lock on ``path`` (POSIX ``flock``; no-op where unavailable)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fd: int | None = None
+
+    def __enter__(self) -> _Lock:
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: concurrent builders still never clash (renames)
+            return self
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        fcntl.flock(self._fd, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._fd is not None:
+            import fcntl
+
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None

@@ -1,0 +1,194 @@
+"""The cache of compiled solvers: hit, miss, corruption, no compiler, concurrent builders, and
+a compiled formation NLP that solves exactly as the one built in memory.
+
+The cache's own behaviour is tested on a two-variable NLP (compiles in a fraction of a second);
+one test compiles a short formation plan (the slow one, about 15 s at -O0).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from environments.routes import StraightRoute
+from planner.optimise.nlp import NLPOptions, NLPPlanner
+from planner.optimise.problem import PlanningProblem
+from planner.optimise.solver_cache import (
+    ENV_DIR,
+    ENV_SWITCH,
+    SolverCache,
+    SolverCacheWarning,
+    cache_folder,
+    default_cache_dir,
+)
+
+_OPTS = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}}
+
+
+class Toy:
+    """min |x - p|^2 s.t. x0 + x1 <= 1: the solution for p = (1, 1) is (0.5, 0.5)."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def nlp(self) -> dict:
+        x, p = ca.SX.sym("x", 2), ca.SX.sym("p", 2)
+        return {"x": x, "p": p, "f": ca.sumsqr(x - p), "g": x[0] + x[1]}
+
+    def generate(self, directory: Path, name: str) -> Path:
+        self.calls += 1
+        solver = ca.nlpsol("toy", "ipopt", self.nlp(), _OPTS)
+        cg = ca.CodeGenerator(name)
+        cg.add(solver.oracle())
+        for f in solver.get_function():
+            cg.add(solver.get_function(f))
+        cg.generate(str(directory) + "/")
+        return directory / f"{name}.c"
+
+
+def solve_toy(lib: Path) -> np.ndarray:
+    s = ca.nlpsol("toy", "ipopt", str(lib), _OPTS)
+    return np.asarray(s(x0=[0, 0], p=[1, 1], lbg=-np.inf, ubg=1.0)["x"]).ravel()
+
+
+def cache(tmp_path: Path, **kw) -> SolverCache:
+    return SolverCache(root=tmp_path / "cache", flags=("-O0",), **kw)
+
+
+KEY = {"kind": "toy", "n": 2}
+
+
+def test_miss_builds_then_hit_loads_without_building(tmp_path: Path) -> None:
+    c, toy = cache(tmp_path), Toy()
+    lib = c.library(KEY, toy.generate)
+    assert lib is not None and lib.is_file() and toy.calls == 1
+    np.testing.assert_allclose(solve_toy(lib), [0.5, 0.5], atol=1e-6)
+    again = cache(tmp_path).library(KEY, toy.generate)
+    assert again == lib and toy.calls == 1
+    other = c.library({**KEY, "n": 3}, toy.generate)  # another structure: a miss
+    assert other is not None and other != lib and toy.calls == 2
+    info = c.info()
+    assert len(info["entries"]) == 2 and all(e["intact"] for e in info["entries"])
+
+
+def test_key_covers_casadi_version_compiler_and_flags(tmp_path: Path) -> None:
+    c = cache(tmp_path)
+    cmd = c.compiler_command()
+    assert cmd is not None
+    digest, full = c.key_digest(KEY, cmd)
+    assert full["casadi"] == ca.__version__ and full["flags"] == ["-O0"]
+    assert full["key"] == KEY
+    assert SolverCache(root=tmp_path, flags=("-O1",)).key_digest(KEY, cmd)[0] != digest
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "manifest", "foreign-key"])
+def test_corrupt_or_stale_entry_is_rebuilt(tmp_path: Path, damage: str) -> None:
+    c, toy = cache(tmp_path), Toy()
+    lib = c.library(KEY, toy.generate)
+    manifest = next((tmp_path / "cache" / "nlp").glob("*.json"))
+    if damage == "truncate":
+        lib.write_bytes(lib.read_bytes()[:1000])
+    elif damage == "flip":
+        data = bytearray(lib.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        lib.write_bytes(bytes(data))
+    elif damage == "manifest":
+        manifest.write_text("{not json")
+    else:  # an entry whose recorded key is not this key (stale or colliding)
+        entry = json.loads(manifest.read_text())
+        entry["key"]["key"]["n"] = 99
+        manifest.write_text(json.dumps(entry))
+    assert c.info()["entries"][0]["intact"] is (damage == "foreign-key")
+    rebuilt = c.library(KEY, toy.generate)
+    assert toy.calls == 2
+    np.testing.assert_allclose(solve_toy(rebuilt), [0.5, 0.5], atol=1e-6)
+    assert c.library(KEY, toy.generate) == rebuilt and toy.calls == 2
+
+
+def test_concurrent_builders_build_once_and_agree(tmp_path: Path) -> None:
+    toy = Toy()
+    with ThreadPoolExecutor(4) as pool:
+        libs = list(pool.map(lambda _: cache(tmp_path).library(KEY, toy.generate), range(4)))
+    assert toy.calls == 1 and len(set(libs)) == 1
+    leftovers = [p.name for p in (tmp_path / "cache" / "nlp").iterdir()
+                 if p.suffix not in (".so", ".json", ".lock")]
+    assert leftovers == []  # no temporary build folders left behind
+    np.testing.assert_allclose(solve_toy(libs[0]), [0.5, 0.5], atol=1e-6)
+
+
+def test_missing_compiler_falls_back_with_a_warning(tmp_path: Path) -> None:
+    c = cache(tmp_path, compiler=str(tmp_path / "no-such-cc"))
+    assert c.compiler_command() is None
+    with pytest.warns(SolverCacheWarning, match="no C compiler"):
+        assert c.library({"kind": "toy", "fallback": str(tmp_path)}, Toy().generate) is None
+    assert not (tmp_path / "cache").exists()
+
+
+def test_switched_off_and_folder_from_environment(tmp_path: Path) -> None:
+    env = {ENV_SWITCH: "off", "XDG_CACHE_HOME": str(tmp_path)}
+    c = SolverCache.from_environment(env)
+    assert not c.enabled and c.library(KEY, Toy().generate) is None
+    assert c.root == tmp_path / "quadruped-formation-planner"
+    assert default_cache_dir({ENV_DIR: str(tmp_path / "x")}) == tmp_path / "x"
+    assert SolverCache.from_environment({}).root.name == "quadruped-formation-planner"
+
+
+def test_clear_removes_every_entry(tmp_path: Path) -> None:
+    c = cache(tmp_path)
+    c.library(KEY, Toy().generate)
+    assert c.clear() >= 3  # manifest, library, lock
+    assert c.info()["entries"] == [] and c.clear() == 0
+
+
+def test_cli_cache_info_and_clear(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(ENV_SWITCH, "on")
+    cmd = [sys.executable, "-m", "planner", "--cache-dir", str(tmp_path / "c")]
+    with cache_folder(tmp_path / "c") as c:
+        c.library(KEY, Toy().generate)
+    info = subprocess.run([*cmd, "--cache", "info"], capture_output=True, text=True)
+    assert info.returncode == 0 and "1 entry" in info.stdout and " ok" in info.stdout
+    cleared = subprocess.run([*cmd, "--cache", "clear"], capture_output=True, text=True)
+    assert cleared.returncode == 0 and "removed" in cleared.stdout
+    assert not list((tmp_path / "c" / "nlp").iterdir())
+
+
+def test_compiled_formation_nlp_solves_as_the_one_in_memory(tmp_path: Path) -> None:
+    """Cross-check: the compiled library and the in-memory graph give one solution; the
+    second planner loads the library (no build) and a missing compiler builds in memory."""
+    pb = PlanningProblem(route=StraightRoute(length=1.5), knot_spacing=1.0)
+    memory = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
+    compiled = NLPPlanner(NLPOptions(), solver_cache=cache(tmp_path)).solve(pb)
+    loaded = NLPPlanner(NLPOptions(), solver_cache=cache(tmp_path))
+    res = loaded.solve(pb)
+    tr = loaded.transcription(pb)
+    assert tr.compiled and memory.success and compiled.success and res.success
+    np.testing.assert_allclose(compiled.knots, memory.knots, atol=1e-7)
+    np.testing.assert_allclose(res.knots, memory.knots, atol=1e-7)
+    assert len(cache(tmp_path).info()["entries"]) == 1
+    no_cc = cache(tmp_path, compiler=str(tmp_path / "no-such-cc"))
+    with pytest.warns(SolverCacheWarning):
+        fallback = NLPPlanner(NLPOptions(), solver_cache=no_cc)
+        assert not fallback.transcription(pb).compiled
+    np.testing.assert_allclose(fallback.solve(pb).knots, memory.knots, atol=1e-7)
+
+
+def test_inlined_and_mapped_graphs_give_one_solution(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Cross-check of the two forms of the graph (SX inlined for short horizons, MX mapped
+    beyond): the same problem solved both ways."""
+    from planner.optimise import nlp
+
+    pb = PlanningProblem(route=StraightRoute(length=3.0), knot_spacing=1.0)
+    assert pb.t_points.size <= nlp._INLINE_POINTS
+    inlined = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
+    monkeypatch.setattr(nlp, "_INLINE_POINTS", 0)
+    mapped = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
+    assert inlined.success and mapped.success
+    np.testing.assert_allclose(mapped.knots, inlined.knots, atol=1e-7)
+    assert mapped.stats["objective"] == pytest.approx(inlined.stats["objective"], rel=1e-9)
