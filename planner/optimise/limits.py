@@ -24,8 +24,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.ndimage import minimum_filter1d
-from scipy.optimize import minimize
 
 from planner.errors import ConfigError, InfeasibleError
 from planner.model.formation import (
@@ -392,6 +390,8 @@ def _starts(team: Team, fixed_theta: bool, offset: float, left_right: tuple | No
 
 
 def _solve(team: Team, offset: float, fixed_theta: bool) -> PassableWidth | None:
+    from scipy.optimize import minimize  # 0.5 s to import: only where a passage is sized
+
     prog = _program(team)
     p = np.array([offset, 0.0, 0.0])
     two_pi = 2.0 * math.pi
@@ -493,6 +493,8 @@ def widest_fitting_design(team: Team, left_m: float, right_m: float, *,
     -------
     ``(l2, l3, theta2, theta3)``, shape ``(4,)``, or ``None`` when no admissible shape fits.
     """
+    from scipy.optimize import minimize
+
     for name, v in (("left_m", left_m), ("right_m", right_m)):
         number(name, v)
     m = team.min_obstacle_distance
@@ -742,7 +744,11 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
     if not np.any(blocked):
         return []
     size = max(3, int(round(window_m / spacing)) | 1)
-    local_min = width <= minimum_filter1d(width, size=size, mode="nearest") + 1e-9
+    # running minimum over a centred window, edges repeated (SciPy's minimum_filter1d with
+    # mode "nearest"; NumPy's windows spare a plain run the 0.5 s import of scipy.ndimage)
+    padded = np.pad(width, size // 2, mode="edge")
+    local_min = width <= np.lib.stride_tricks.sliding_window_view(padded, size).min(axis=1) \
+        + 1e-9
     cand = local_min & blocked
 
     out: list[Passage] = []

@@ -498,10 +498,18 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
                       build_time_s=float(controller.build_time_s))
     ok = bool(report.ok)
     times = loop.solve_times_s
+    # the first step is the cold start (several linearisations from a guess): the per-period
+    # figures are over the warm steps, as benchmarks/bench_mpc.py reports them
+    warm = times[1:]
     stats = {"steps": int(times.size), "fallbacks": loop.fallbacks,
+             "fallback_steps": loop.fallbacks,
              "build_time_s": loop.build_time_s, "knots": int(controller.tr.n_knots),
-             "median_step_s": float(np.median(times)) if times.size else None,
-             "max_step_s": float(np.max(times)) if times.size else None}
+             "cold_step_s": float(times[0]) if times.size else None,
+             "median_step_s": float(np.median(warm)) if warm.size else None,
+             "p99_step_s": float(np.percentile(warm, 99)) if warm.size else None,
+             "max_step_s": float(np.max(warm)) if warm.size else None,
+             "late_steps": int(sum(s.rejected_because == "late" for s in steps)),
+             "period_s": float(st.period_s)}
     return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="mpc",
                       plan=executed, solve_time_s=float(times.sum()) + loop.build_time_s,
                       iterations=int(loop.iterations.sum()),
