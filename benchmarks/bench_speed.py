@@ -8,9 +8,9 @@ Part 1, pipelines: for each scene, one process per command as a user types it
 (``plan-from-map SCENE --no-plots``), interleaved so load on the machine hits every pipeline
 alike: ``--planner quintic``; the NLP with a cold solver cache (a fresh, empty cache folder: the
 first run generates and compiles its solver) and with a warm one (the same folder again); the
-MPC (``--planner mpc``, warm); and the OMPL peer (``planner.optimise.sampling.plan`` in its own
-process, load included). Each process's wall time is measured from outside; the plan stage's
-own time and, for the MPC, report.json's step statistics (``plan.stats``) are read back.
+MPC (``--planner mpc``, warm); and the OMPL peer (``--planner ompl``). Each process's wall
+time is measured from outside; the plan stage's own time and, for the MPC, report.json's step
+statistics (``plan.stats``) are read back.
 
 Part 2, scaling, in this process with solvers built in memory (a compile per size would
 dominate): the NLP's build and solve time on the narrow gap against mission length (20-320 s)
@@ -46,8 +46,6 @@ PIPELINES = ("quintic", "nlp-cold", "nlp-warm", "mpc", "ompl")
 
 
 def _command(pipeline: str, scene: str, out: Path) -> list[str]:
-    if pipeline == "ompl":
-        return [sys.executable, "-m", "benchmarks.bench_speed", "--ompl-one", scene]
     planner = pipeline.split("-")[0]
     return [sys.executable, "-m", "planner", scene, "--no-plots", "-q", "--out", str(out),
             "--planner", planner]
@@ -64,10 +62,6 @@ def _time_process(pipeline: str, scene: str, work: Path, cache_dir: Path) -> dic
     wall = time.perf_counter() - t0
     row: dict[str, Any] = {"pipeline": pipeline, "scene": scene, "wall_s": wall,
                            "exit_code": proc.returncode}
-    if pipeline == "ompl":
-        row.update(json.loads(proc.stdout.strip().splitlines()[-1]) if proc.returncode == 0
-                   else {"error": proc.stderr.strip()[-300:]})
-        return row
     report = out / "report.json"
     if report.is_file():
         rep = json.loads(report.read_text())
@@ -79,20 +73,6 @@ def _time_process(pipeline: str, scene: str, work: Path, cache_dir: Path) -> dic
             if k in stats:
                 row[k] = stats[k]
     return row
-
-
-def _ompl_one(scene: str) -> int:
-    """Worker: load ``scene`` and plan it with OMPL; one JSON line on stdout."""
-    from planner import pipeline
-    from planner.optimise import sampling
-
-    t0 = time.perf_counter()
-    scenario = pipeline.load(scene)
-    t1 = time.perf_counter()
-    res = sampling.plan(scenario, sampling.OMPLSettings())
-    print(json.dumps({"status": res.status, "load_s": t1 - t0,
-                      "solve_time_s": time.perf_counter() - t1}))
-    return 0
 
 
 def pipelines(scenes: tuple[str, ...], repeats: int, work: Path) -> list[dict[str, Any]]:
@@ -242,10 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="one round, paper-mixed only, three lengths and two team sizes")
     ap.add_argument("--no-scaling", action="store_true", help="skip part 2")
-    ap.add_argument("--ompl-one", metavar="SCENE", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.ompl_one:
-        return _ompl_one(args.ompl_one)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scenes = SCENES[:1] if args.quick else SCENES
