@@ -192,3 +192,35 @@ def test_inlined_and_mapped_graphs_give_one_solution(monkeypatch: pytest.MonkeyP
     assert inlined.success and mapped.success
     np.testing.assert_allclose(mapped.knots, inlined.knots, atol=1e-7)
     assert mapped.stats["objective"] == pytest.approx(inlined.stats["objective"], rel=1e-9)
+
+
+def test_command_without_compiler_plans_with_one_warning_line(tmp_path: Path) -> None:
+    """CC naming a missing program: the plan is made in memory and stderr has exactly one line,
+    the warning; nothing is written to the cache folder."""
+    import os
+
+    env = dict(os.environ, CC=str(tmp_path / "no-such-cc"), QFP_SOLVER_CACHE="on",
+               QFP_CACHE_DIR=str(tmp_path / "cache"), MPLBACKEND="Agg")
+    proc = subprocess.run([sys.executable, "-m", "planner", "paper-hardware-v0", "--no-plots",
+                           "-q", "-O", "tf=4", "--out", str(tmp_path / "out")], env=env,
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and "no C compiler" in lines[0] and "no-such-cc" in lines[0]
+    assert not (tmp_path / "cache").exists()
+    assert json.loads((tmp_path / "out" / "report.json").read_text())["status"] == "ok"
+
+
+def test_failed_compile_or_unwritable_folder_falls_back(tmp_path: Path) -> None:
+    def broken(directory: Path, name: str) -> Path:
+        (directory / f"{name}.c").write_text("this is not C\n")
+        return directory / f"{name}.c"
+
+    c = cache(tmp_path)
+    with pytest.warns(SolverCacheWarning, match="compiling the solver failed"):
+        assert c.library({"kind": "broken"}, broken) is None
+    assert list((tmp_path / "cache" / "nlp").glob("*.json")) == []
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.warns(SolverCacheWarning, match="compiling the solver failed"):
+        assert SolverCache(root=blocker / "sub").library(KEY, Toy().generate) is None

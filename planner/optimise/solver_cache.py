@@ -178,8 +178,11 @@ class SolverCache:
             return hit
         try:
             return self._build(digest, full, command, generate)
-        except (OSError, subprocess.SubprocessError) as exc:
-            _warn(f"compiling the solver failed ({exc}): building it in memory")
+        except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+            # an unwritable folder, a failed compile or code generation (CasADi raises
+            # RuntimeError): the solver still works, built in memory
+            _warn(f"compiling the solver failed ({' '.join(str(exc).split())[:200]}): "
+                  "building it in memory")
             return None
 
     def _folder(self) -> Path:
