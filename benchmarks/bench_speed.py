@@ -189,11 +189,14 @@ def figure(summary: dict[str, Any], scale: dict[str, Any], path: Path) -> None:
     for k, name in enumerate(PIPELINES):
         vals = [summary[s].get(name, {}).get("wall_median_s", np.nan) for s in scenes]
         pos = np.arange(len(scenes)) + (k - len(PIPELINES) / 2 + 0.5) * width
-        ax.bar(pos, vals, width, label=name)
+        bars = ax.bar(pos, vals, width, label=name)
+        for bar, s in zip(bars, scenes, strict=True):
+            if "ok" not in summary[s].get(name, {}).get("statuses", ["ok"]):
+                bar.set_hatch("//")  # no verified plan (exit 3): timed all the same
     ax.set_xticks(np.arange(len(scenes)), scenes)
     ax.set_yscale("log")
     ax.set_ylabel("wall time per command, s (median)")
-    ax.set_title("one process per command")
+    ax.set_title("one process per command (hatched: no verified plan)")
     ax.legend(fontsize=8)
     for ax, key, xlabel in ((axes[1], "length", "mission length, s"),
                             (axes[2], "drones", "drones")):
