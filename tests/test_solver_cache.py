@@ -224,3 +224,24 @@ def test_failed_compile_or_unwritable_folder_falls_back(tmp_path: Path) -> None:
     blocker.write_text("")
     with pytest.warns(SolverCacheWarning, match="compiling the solver failed"):
         assert SolverCache(root=blocker / "sub").library(KEY, Toy().generate) is None
+
+
+def test_key_ignores_margins_but_not_the_graph() -> None:
+    """Re-plans grow margins, which are parameters: they reuse the library; a limit the
+    graph reads, a knot count or the team compile anew."""
+    from dataclasses import replace
+
+    from planner.optimise.nlp import Transcription
+    from planner.optimise.problem import Limits
+
+    pb = PlanningProblem(route=StraightRoute(length=1.5), knot_spacing=1.0)
+
+    def key(limits: Limits, knots: int = pb.n_knots, team=pb.team) -> dict:
+        return Transcription(team, knots, pb.subsamples, pb.n_design, limits, pb.weights,
+                             NLPOptions()).cache_key()
+
+    base = key(pb.limits)
+    assert key(replace(pb.limits, clearance_margin=0.05, margin=0.03)) == base
+    assert key(replace(pb.limits, theta_gap_min=0.4)) != base
+    assert key(pb.limits, knots=pb.n_knots + 1) != base
+    assert key(pb.limits, team=replace(pb.team, r_dog=0.3)) != base

@@ -488,10 +488,11 @@ class Transcription:
         """Everything the generated solver code depends on (see
         :mod:`planner.optimise.solver_cache`): the structure, the solver and Hessian kind
         (tolerances and iteration limits are run-time options of the loaded library) and the
-        source of the modules that write the graph."""
+        source of the modules that write the graph (this one, the formation model and the
+        quintic segment), so any edit of them compiles anew."""
         from planner.model import formation
 
-        sources = [Path(__file__), Path(formation.__file__)]
+        sources = [Path(__file__), Path(formation.__file__), Path(quintic.__file__)]
         return {"kind": "formation_nlp", "team": repr(self.team), "n_knots": self.n_knots,
                 "subsamples": self.subsamples, "n_design": self.n_design,
                 # the only limits the graph reads: the margins are parameters and the bounds
