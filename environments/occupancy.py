@@ -21,12 +21,14 @@ geometry small: a few hundred boxes for a real map instead of thousands of cells
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from environments.resources import MAX_COORDINATE_M
 from planner.errors import SceneError
 from planner.validation import number
 
@@ -164,29 +166,19 @@ def _number(data: dict, key: str, file: str, default: Any = None) -> float:
         if default is None:
             raise SceneError("missing required field", file=file, field=key)
         return default
-    return number(key, data[key], file=file, error=SceneError)
+    return number(key, data[key], file=file, error=SceneError, bound=MAX_COORDINATE_M)
 
 
 def read_map_yaml(path: str | Path, data: dict | None = None) -> MapInfo:
     """Read and validate a map YAML (``data``: already parsed contents)."""
     import difflib
 
-    import yaml
-
     path = Path(path)
     file = str(path)
     if data is None:
-        try:
-            data = yaml.safe_load(path.read_text())
-        except FileNotFoundError:
-            raise SceneError("map file not found", file=file) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise SceneError(f"cannot read map file ({exc.__class__.__name__})",
-                             file=file) from None
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            where = f" at line {mark.line + 1}" if mark is not None else ""
-            raise SceneError(f"invalid YAML{where}", file=file) from None
+        from planner.io.yamlfile import read_yaml
+
+        data = read_yaml(path, error=SceneError, what="map file")
     if not isinstance(data, dict):
         raise SceneError("expected a mapping of map fields", file=file)
     for key in data:
@@ -202,11 +194,11 @@ def read_map_yaml(path: str | Path, data: dict | None = None) -> MapInfo:
     res = number("resolution", _number(data, "resolution", file), positive=True, unit="m/cell",
                  file=file, error=SceneError)
     origin = data.get("origin", [0.0, 0.0, 0.0])
-    if not isinstance(origin, (list, tuple)) or len(origin) != 3 or any(
-            isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-            for v in origin):
-        raise SceneError(f"expected [x, y, yaw] of finite numbers, got {origin!r}", file=file,
-                         field="origin")
+    if not isinstance(origin, (list, tuple)) or len(origin) != 3:
+        raise SceneError(f"expected [x, y, yaw] of finite numbers, got {str(origin)[:60]}",
+                         file=file, field="origin")
+    origin = [number("origin", v, file=file, error=SceneError, bound=MAX_COORDINATE_M)
+              for v in origin]
     negate = data.get("negate", 0)
     if negate not in (0, 1, True, False):
         raise SceneError(f"expected 0 or 1, got {negate!r}", file=file, field="negate")
@@ -232,6 +224,23 @@ def read_map_yaml(path: str | Path, data: dict | None = None) -> MapInfo:
                    file=file)
 
 
+def _check_map_size(size: tuple[int, int], info: MapInfo) -> None:
+    """Refuse a map this machine cannot hold, before its image is decoded."""
+    from environments import resources
+
+    width, height = size
+    limit = resources.machine_limits().max_map_cells
+    if width * height > limit:
+        raise SceneError(f"the map is {width} x {height} = {width * height:.3g} cells; this "
+                         f"machine reads maps of at most {limit:.3g} cells (README, resource "
+                         "limits)", file=str(info.image), field="image")
+    extent = max(width, height) * info.resolution
+    if extent > MAX_COORDINATE_M:
+        raise SceneError(f"{max(width, height)} cells at {info.resolution:g} m span "
+                         f"{extent:.3g} m; at most {MAX_COORDINATE_M:g} m", file=info.file,
+                         field="resolution")
+
+
 def read_map(path: str | Path, data: dict | None = None) -> OccupancyMap:
     """Read a map YAML and its image and classify every cell (Nav2 rules, see module doc)."""
     from PIL import Image, UnidentifiedImageError
@@ -239,7 +248,13 @@ def read_map(path: str | Path, data: dict | None = None) -> OccupancyMap:
     info = read_map_yaml(path, data)
     img_file = str(info.image)
     try:
-        with Image.open(info.image) as im:
+        with warnings.catch_warnings():
+            # Pillow warns (and from 2x its limit raises) on huge images; the map size is
+            # checked against this machine's memory below instead, before decoding.
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            im = Image.open(info.image)
+        with im:
+            _check_map_size(im.size, info)
             im.load()
             bands = im.getbands()
             alpha = np.asarray(im.getchannel("A"), dtype=np.uint8) if "A" in bands else None
@@ -250,7 +265,14 @@ def read_map(path: str | Path, data: dict | None = None) -> OccupancyMap:
     except FileNotFoundError:
         raise SceneError(f"image '{info.image.name}' not found", file=info.file,
                          field="image") from None
-    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
+    except Image.DecompressionBombError:
+        from environments import resources
+
+        limit = min(resources.machine_limits().max_map_cells, 2 * (Image.MAX_IMAGE_PIXELS or 0))
+        raise SceneError(f"the image has more than {2 * (Image.MAX_IMAGE_PIXELS or 0):.3g} "
+                         f"pixels; maps of at most {limit:.3g} cells are read (README, "
+                         "resource limits)", file=img_file, field="image") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
         raise SceneError(f"cannot read the image ({exc.__class__.__name__}: truncated or not "
                          "an image)", file=img_file, field="image") from None
     if grey.ndim != 2 or min(grey.shape) < 1:

@@ -17,10 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from environments import resources
 from environments.collision import CollisionWorld
 from environments.obstacles import Box, Cylinder, Mesh, Obstacle, OccupancyGrid, Prism
+from environments.resources import MAX_COORDINATE_M, MAX_NAME_CHARS
 from planner.errors import SceneError
-from planner.validation import number
+from planner.validation import number, short_repr
 
 __all__ = ["Bounds", "Scene", "Box", "Cylinder", "Prism", "Mesh", "OccupancyGrid"]
 
@@ -163,7 +165,8 @@ class Scene:
 
 
 def _finite_number(value: Any, *, file: str | None, field: str) -> float:
-    return number(field, value, file=file, error=SceneError)
+    # Bounded: FCL crashes the process on huge sizes and centres (environments.resources).
+    return number(field, value, file=file, error=SceneError, bound=MAX_COORDINATE_M)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -188,6 +191,8 @@ _REQUIRED = MappingProxyType({
 })
 _QUADRUPED_KEYS = ("waypoints", "trajectory", "start", "goal", "speed", "corner_radius",
                    "corner_shape", "ramp")
+#: The dog's walking speed when the scene gives none, m/s (DESIGN.md section 2).
+DEFAULT_DOG_SPEED = 0.3
 #: Wall height of a bare ROS map, m.
 DEFAULT_WALL_HEIGHT = 2.5
 
@@ -208,7 +213,7 @@ def _check_keys(data: dict, allowed: Any, *, file: str | None, prefix: str, what
 
 def _vector(value: Any, n: int, *, file: str | None, field: str) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise SceneError(f"expected a list of {n} numbers, got {value!r}", file=file,
+        raise SceneError(f"expected a list of {n} numbers, got {short_repr(value)}", file=file,
                          field=field)
     return tuple(_finite_number(v, file=file, field=field) for v in value)
 
@@ -216,7 +221,7 @@ def _vector(value: Any, n: int, *, file: str | None, field: str) -> tuple[float,
 def _points2(value: Any, *, file: str | None, field: str, at_least: int) -> np.ndarray:
     if not isinstance(value, (list, tuple)) or len(value) < at_least:
         raise SceneError(f"expected a list of at least {at_least} [x, y] points, got "
-                         f"{value!r}", file=file, field=field)
+                         f"{short_repr(value)}", file=file, field=field)
     return np.array([_vector(p, 2, file=file, field=f"{field}[{k}]")
                      for k, p in enumerate(value)])
 
@@ -371,8 +376,8 @@ def _bounds(data: Any, *, file: str | None) -> Bounds:
         raise SceneError(exc.problem, file=file, field=exc.field) from None
 
 
-def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_dir: Any,
-                field: str = "quadruped") -> Any:
+def _route_from_spec(spec: dict, scene: Scene, team: Any, *, file: str | None, base_dir: Any,
+                     field: str = "quadruped") -> Any:
     from environments import routes
     from planner.errors import ConfigError
 
@@ -384,9 +389,9 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
         raise SceneError("give exactly one of: waypoints, trajectory, or start and goal"
                          + (" (got several)" if has_wp + has_traj + has_sg > 1 else ""),
                          file=file, field=field)
-    speed = spec.get("speed", 0.3)
+    speed = spec.get("speed", DEFAULT_DOG_SPEED)
     speed = number(f"{field}.speed", speed, positive=True, unit="m/s", file=file,
-                   error=SceneError)
+                   error=SceneError, bound=MAX_COORDINATE_M)
     corner = spec.get("corner_radius")
     if corner is None:
         # Corners the team can fly round within its speed limit.
@@ -408,6 +413,8 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
     try:
         if has_wp:
             wp = _points2(spec["waypoints"], file=file, field=f"{field}.waypoints", at_least=2)
+            _check_walk(float(np.sum(np.linalg.norm(np.diff(wp, axis=0), axis=1))), speed,
+                        file=file, field=f"{field}.waypoints", speed_field=f"{field}.speed")
             return routes.WaypointRoute(wp, speed=speed, corner_radius=corner,
                                         corner_shape=shape, ramp_s=ramp)
         if has_traj:
@@ -426,6 +433,9 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
                                  field=f"{field}.{key}")
         start = _vector(spec["start"], 2, file=file, field=f"{field}.start")
         goal = _vector(spec["goal"], 2, file=file, field=f"{field}.goal")
+        _check_walk(math.dist(start, goal), speed, file=file, field=f"{field}.goal",
+                    speed_field=f"{field}.speed")
+        _check_route_grid(scene, start, goal, file=file, field=f"{field}.start")
         return routes.plan_route(scene, start, goal, team, speed=speed, corner_radius=corner,
                                  corner_shape=shape, ramp_s=ramp)
     except SceneError as exc:
@@ -437,6 +447,88 @@ def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_d
     except ConfigError as exc:  # raised by the route classes, which know no file
         fld = exc.field.replace("route.", f"{field}.", 1) if exc.field else field
         raise SceneError(exc.problem, file=file, field=fld) from None
+
+
+#: The command-line option of each route field that can be given there.
+_ROUTE_OPTIONS = MappingProxyType({"waypoints": "--waypoints", "start": "--start",
+                                   "goal": "--goal", "speed": "--speed"})
+
+
+def _route_from(spec: dict, scene: Scene, team: Any, *, file: str | None, base_dir: Any,
+                field: str = "quadruped", options: Any = ()) -> Any:
+    """The dog's route of ``spec``, checked against this machine's limits before it is built.
+
+    ``options``: keys of ``spec`` given on the command line; an error about one names the
+    option (``--start``), not the scene field the user never wrote.
+    """
+    try:
+        route = _route_from_spec(spec, scene, team, file=file, base_dir=base_dir, field=field)
+        _check_walk(float(route.duration), 1.0, file=file, field=field, what="lasts")
+        _check_dog_speed(route, team, file=file, field=field)
+    except SceneError as exc:
+        for key in options:
+            prefix = f"{field}.{key}"
+            if key in _ROUTE_OPTIONS and exc.field and (
+                    exc.field == prefix or exc.field.startswith((prefix + ".", prefix + "["))):
+                raise SceneError(exc.problem, file=exc.file,
+                                 field=_ROUTE_OPTIONS[key] + exc.field[len(prefix):]) from None
+        raise
+    return route
+
+
+def _check_walk(length: float, speed: float, *, file: str | None, field: str,
+                what: str = "is", speed_field: str | None = None) -> None:
+    """Refuse a route whose walk lasts longer than this machine can plan (before building it).
+
+    ``length`` in m and ``speed`` in m/s (or a duration in s and 1.0). The error names
+    ``speed_field`` when the route would fit at the default walking speed (the speed is then
+    what is wrong), else ``field``.
+    """
+    limits = resources.machine_limits()
+    duration = length / speed
+    if duration > limits.max_route_duration_s:
+        if speed_field and length / DEFAULT_DOG_SPEED <= limits.max_route_duration_s:
+            field = speed_field
+        size = (f"{length:.4g} m at {speed:g} m/s, {duration:.4g} s" if what == "is"
+                else f"{duration:.4g} s")
+        raise SceneError(f"the dog's route {what} {size}; this machine plans walks of at most "
+                         f"{limits.max_route_duration_s:.0f} s ({limits.max_knots} knots; "
+                         f"README, resource limits)", file=file, field=field)
+
+
+def _check_route_grid(scene: Scene, start: Any, goal: Any, *, file: str | None,
+                      field: str) -> None:
+    """Refuse a start/goal route whose planning grid would not fit in memory.
+
+    The grid of :func:`environments.routes.plan_route`: the flight volume (or the obstacles'
+    extent with room around start and goal) at the finest map resolution, else 0.1 m.
+    """
+    x0, y0, x1, y1 = scene.default_region()
+    x0, x1 = min(x0, start[0], goal[0]), max(x1, start[0], goal[0])
+    y0, y1 = min(y0, start[1], goal[1]), max(y1, start[1], goal[1])
+    res = min((o.grid.info.resolution for o in scene.obstacles
+               if getattr(o, "grid", None) is not None), default=0.1)
+    cells = (x1 - x0) / res * ((y1 - y0) / res)
+    limit = resources.machine_limits().max_route_grid_cells
+    if cells > limit:
+        raise SceneError(f"planning the route from start to goal needs a grid of {cells:.3g} "
+                         f"cells ({x1 - x0:.4g} x {y1 - y0:.4g} m at {res:g} m); this machine "
+                         f"plans on at most {limit:.3g} (README, resource limits; give "
+                         "waypoints instead)", file=file, field=field)
+
+
+def _check_dog_speed(route: Any, team: Any, *, file: str | None, field: str) -> None:
+    """Refuse a route the drones cannot follow: the dog faster than ``v_max`` anywhere."""
+    n = int(min(max(route.duration / 0.01, 2), 2_000_000))
+    t = np.linspace(0.0, route.duration, n)
+    state = route.sample(t)
+    speed = np.linalg.norm(state.velocity, axis=1)
+    k = int(np.argmax(speed))
+    if speed[k] > team.v_max + 1e-9:
+        x, y = state.position[k]
+        raise SceneError(f"the dog moves at {speed[k]:.3g} m/s at t = {t[k]:.2f} s (x = "
+                         f"{x:.2f}, y = {y:.2f} m); the drones fly at most v_max = "
+                         f"{team.v_max:g} m/s and cannot follow it", file=file, field=field)
 
 
 def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
@@ -476,7 +568,10 @@ def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
 
         name = Path(str(source)).stem
     if not isinstance(name, str):
-        raise SceneError(f"expected text, got {name!r}", file=file, field="name")
+        raise SceneError(f"expected text, got {short_repr(name)}", file=file, field="name")
+    if len(name) > MAX_NAME_CHARS or "\n" in name:
+        raise SceneError(f"expected one line of at most {MAX_NAME_CHARS} characters, got "
+                         f"{len(name)}", file=file, field="name")
     bounds = _bounds(data["bounds"], file=file) if data.get("bounds") is not None else None
     items = data.get("obstacles", []) or []
     if not isinstance(items, list):
@@ -489,6 +584,7 @@ def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
     except ConfigError as exc:
         raise SceneError(exc.problem, file=exc.file or file, field=exc.field) from None
     team_obj = _team_override(team, team_obj)
+    _check_team(team_obj, file=file)
     scene = Scene(name=name, source=str(source), obstacles=obstacles, bounds=bounds)
     spec = data.get("quadruped")
     if route_overrides:
@@ -506,30 +602,18 @@ def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
                          file=file, field="quadruped")
     if not isinstance(spec, dict):
         raise SceneError(f"expected a mapping, got {spec!r}", file=file, field="quadruped")
-    route = _route_from(spec, scene, team_obj, file=file, base_dir=base_dir)
+    route = _route_from(spec, scene, team_obj, file=file, base_dir=base_dir,
+                        options=tuple(route_overrides or ()))
     return Scenario(name=name, scene=scene, route=route, team=team_obj,
                     description=f"scene file {source}", metadata={"source": str(source)})
 
 
 def _read_yaml(path: Any) -> Any:
-    import yaml
+    from planner.io.yamlfile import read_yaml
 
-    file = str(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise SceneError("file not found", file=file) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SceneError(f"cannot read the file ({exc.__class__.__name__})", file=file) from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or "syntax error"
-        raise SceneError(f"invalid YAML{where}: {problem}", file=file) from None
+    data = read_yaml(path, error=SceneError)
     if data is None:
-        raise SceneError("the file is empty", file=file)
+        raise SceneError("the file is empty", file=str(path))
     return data
 
 
@@ -618,6 +702,17 @@ _BARE_KIND = MappingProxyType({".yaml": "map", ".yml": "map", ".sdf": "SDF world
                                ".world": "SDF world"})
 
 
+def _check_team(team: Any, *, file: str) -> None:
+    """A team no formation shape can fly is bad input (exit 2), found before any planning."""
+    from planner.errors import ConfigError
+    from planner.optimise.limits import check_team_exists
+
+    try:
+        check_team_exists(team, file=file)
+    except ConfigError as exc:
+        raise SceneError(exc.problem, file=exc.file, field=exc.field) from None
+
+
 def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
           team: dict | None) -> Any:
     """A scenario from a bare map or mesh: bounds from its extent, route from the overrides."""
@@ -628,6 +723,7 @@ def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
         raise SceneError("a bare map or mesh needs the dog's route: give start and goal "
                          "(--start X,Y --goal X,Y) or waypoints", file=text, field="quadruped")
     team_obj = _team_override(team, Team())
+    _check_team(team_obj, file=text)
     scene = Scene(name=data["name"], source=text, obstacles=tuple(obstacles))
     lo, hi = scene.world.bounds() if not scene.world.is_empty else (np.zeros(3), np.ones(3))
     lo, hi = lo[:2].copy(), hi[:2].copy()
@@ -652,7 +748,7 @@ def _bare(data: dict, obstacles: list, text: str, path: Any, overrides: dict,
     bounds = Bounds(np.array([lo[0], lo[1], 0.0]), np.array([hi[0], hi[1], top]))
     scene = Scene(name=data["name"], source=text, obstacles=tuple(obstacles), bounds=bounds)
     route = _route_from(overrides, scene, team_obj, file=text, base_dir=path.parent,
-                        field="quadruped")
+                        field="quadruped", options=tuple(overrides))
     return Scenario(name=data["name"], scene=scene, route=route, team=team_obj,
                     description=f"bare {_BARE_KIND.get(path.suffix.lower(), 'mesh')} {text}",
                     metadata={"source": text})

@@ -126,22 +126,9 @@ def _optional(module: str) -> Any | None:
 # scenario and team
 # ----------------------------------------------------------------------------------------------
 def _read_team_file(path: Path) -> Mapping[str, Any]:
-    import yaml
+    from planner.io.yamlfile import read_yaml
 
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError("no such file", file=path, field="--team") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read: {exc.__class__.__name__}", file=path,
-                          field="--team") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or "invalid YAML"
-        raise ConfigError(f"{where}{problem}", file=path) from None
+    data = read_yaml(path, field="--team", error=ConfigError)
     if isinstance(data, Mapping) and set(data) == {"team"}:
         data = data["team"]
     if data is None:
@@ -223,6 +210,7 @@ def load(source: Any = None, *, start: Sequence[float] | None = None,
 
     from environments.registry import builtin_registry
     from environments.scenario import Scenario
+    from planner.optimise.limits import check_team_exists
 
     if source is None:
         source = DEFAULT_SCENARIO
@@ -238,11 +226,17 @@ def load(source: Any = None, *, start: Sequence[float] | None = None,
         # Check the file against the defaults here, so its errors name it; then hand over the
         # mapping, which the scenario merges onto its own team.
         override = _read_team_file(Path(team))
-        Team.from_mapping(override, file=os.fspath(team), field="team")
+        check_team_exists(Team.from_mapping(override, file=os.fspath(team), field="team"),
+                          file=os.fspath(team))
     registry = builtin_registry()
     if name in registry:
         _refuse_route_options(name, start, goal, waypoints, speed)
-        return registry.make(name) if override is None else registry.make(name, team=override)
+        if override is None:
+            return registry.make(name)
+        scenario = registry.make(name, team=override)
+        check_team_exists(scenario.team, file=os.fspath(team) if isinstance(
+            team, (str, os.PathLike)) else None)
+        return scenario
     scene_mod = _optional("environments.scene")
     if not Path(name).exists():
         close = difflib.get_close_matches(name, registry.names(), n=1)

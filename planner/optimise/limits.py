@@ -444,6 +444,47 @@ def _narrowest(team: Team, offset: float, fixed_theta: bool) -> PassableWidth:
     return res
 
 
+#: The team field each shape constraint of :func:`shape_constraint_margins` is set by.
+_CONSTRAINT_FIELD = {"lambda2": "lambda_min", "lambda2_affine": "interior",
+                     "enclosure": "r_dog", "separation": "d_sep", "l_lower": "l_min",
+                     "l_upper": "l0", "theta_order": "theta3_0"}
+
+
+def check_team_exists(team: Team, *, file: str | None = None, field: str = "team") -> None:
+    """Refuse a team that no shape can fly: its parameters contradict each other.
+
+    A team exists when some shape satisfies every constraint of DESIGN.md section 2 (the search
+    of :func:`narrowest_passable_width`). ``lambda_min`` above 1, ``d_sep`` beyond the widest
+    shape, or interior agents closer than ``d_sep`` at every shape make it impossible; that is
+    bad input (exit 2), not a plan that failed.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``file`` and the team field of the constraint the reference shape misses most.
+    """
+    if team.lambda_min > 1.0:
+        # lambda2 <= |Q s_20| / |s_20| = l2 / l0 <= 1 for every shape with l2 <= l0.
+        raise ConfigError(f"must be <= 1 (lambda2 never exceeds l2 / l0 <= 1), got "
+                          f"{team.lambda_min:g}", file=file, field=f"{field}.lambda_min")
+    try:
+        narrowest_passable_width(team)
+    except InfeasibleError:
+        margins = shape_constraint_margins(team, team.reference_design()[:4])
+        worst = min(margins, key=margins.get)
+        name = _CONSTRAINT_FIELD[worst]
+        raise ConfigError(f"this team cannot exist: no formation shape satisfies l_min, "
+                          f"lambda_min, r_dog and d_sep together (even the reference shape "
+                          f"misses {worst} by {-margins[worst]:.3g}; {name} = "
+                          f"{_team_value(team, name)})", file=file,
+                          field=f"{field}.{name}") from None
+
+
+def _team_value(team: Team, name: str) -> str:
+    value = getattr(team, name)
+    return f"{value:g}" if isinstance(value, float) else str(list(map(list, value)))
+
+
 def narrowest_passable_width(team: Team, offset: float = 0.0) -> PassableWidth:
     """The narrowest straight gap the team can pass, over all admissible shapes.
 
