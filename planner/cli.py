@@ -16,6 +16,7 @@ import os
 import sys
 import time
 import traceback
+import warnings
 from collections.abc import Sequence
 from typing import IO, Any, NoReturn
 
@@ -337,13 +338,71 @@ def _summary(outcome: Any) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``plan-from-map`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
-    parser = build_parser()
+    """Run ``plan-from-map`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code.
+
+    Ctrl-C at any point (the heavy imports included) either leaves everything as it was and
+    returns 130, or, once the new plan folder is in place, returns that plan's exit code.
+    """
+    out_dir: str | None = None
     try:
-        args = parser.parse_args(_attach_negative_values(sys.argv[1:] if argv is None
-                                                          else argv))
-    except SystemExit as exc:  # --help, --version and argparse errors
-        return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
+        parser = build_parser()
+        try:
+            args = parser.parse_args(_attach_negative_values(sys.argv[1:] if argv is None
+                                                              else argv))
+        except SystemExit as exc:  # --help, --version and argparse errors
+            return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
+        out_dir = args.out
+        return _run(args)
+    except KeyboardInterrupt:
+        return _interrupted(out_dir)
+
+
+def _interrupted(out_dir: str | None) -> int:
+    """The exit code and message of a Ctrl-C: 130 if nothing changed, else the plan's code."""
+    from planner.io.outputs import written_by_this_process
+
+    err = sys.stderr
+    if out_dir is not None and written_by_this_process(out_dir):
+        import json
+        from pathlib import Path
+
+        try:
+            status = json.loads((Path(out_dir) / "report.json").read_text())["status"]
+        except (OSError, ValueError, KeyError, TypeError):
+            status = "failed"
+        err.write(f"{_PROG}: interrupted after the plan was written to {out_dir} "
+                  f"(status {status}); it is complete\n")
+        return {"ok": EXIT_OK, "infeasible": EXIT_INFEASIBLE}.get(status, EXIT_ERROR)
+    where = f" to {out_dir}" if out_dir is not None else ""
+    err.write(f"{_PROG}: interrupted; nothing written{where}\n")
+    return 130
+
+
+#: Largest --seed: NumPy's legacy seeding (the disturbances) takes 32-bit seeds.
+_MAX_SEED = 2**32 - 1
+
+
+def _route_options(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+    """``--start``, ``--goal`` and ``--waypoints`` parsed, and ``--speed``/``--seed`` checked."""
+    start = parse_point(args.start, "--start") if args.start else None
+    goal = parse_point(args.goal, "--goal") if args.goal else None
+    waypoints = parse_points(args.waypoints) if args.waypoints else None
+    if waypoints is not None and (start is not None or goal is not None):
+        raise InputError("give either --waypoints or --start/--goal, not both",
+                         field="--waypoints")
+    if (start is None) != (goal is None):
+        raise InputError("--start and --goal go together", field="--goal"
+                         if goal is None else "--start")
+    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
+        raise InputError(f"must be a positive speed in m/s, got {args.speed}",
+                         field="--speed")
+    if not 0 <= args.seed <= _MAX_SEED:
+        raise InputError(f"must be an integer in [0, {_MAX_SEED}], got {args.seed}",
+                         field="--seed")
+    return start, goal, waypoints
+
+
+def _run(args: argparse.Namespace) -> int:
     out, err = sys.stdout, sys.stderr
     if args.list:
         _list_scenarios(out)
@@ -359,54 +418,50 @@ def main(argv: Sequence[str] | None = None) -> int:
             err.write(f"[{time.perf_counter() - started:6.1f} s] {message}\n")
             err.flush()
 
-    from planner import pipeline
-
     try:
-        start = parse_point(args.start, "--start") if args.start else None
-        goal = parse_point(args.goal, "--goal") if args.goal else None
-        waypoints = parse_points(args.waypoints) if args.waypoints else None
-        if waypoints is not None and (start is not None or goal is not None):
-            raise InputError("give either --waypoints or --start/--goal, not both",
-                             field="--waypoints")
-        if (start is None) != (goal is None):
-            raise InputError("--start and --goal go together", field="--goal"
-                             if goal is None else "--start")
-        if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
-            raise InputError(f"must be a positive speed in m/s, got {args.speed}",
-                             field="--speed")
+        from planner import pipeline
+
+        start, goal, waypoints = _route_options(args)
         options = parse_options(args.planner_options)
         export_options = _export_options(args.export, args.ros_distro)
-        outcome = pipeline.run(
-            args.scene, args.out, planner=args.planner, tracker=args.tracker, start=start,
-            goal=goal, waypoints=waypoints, speed=args.speed, team=args.team,
-            plots=args.plots, animate=args.animate, export=args.export,
-            disturbances=args.disturbances, seed=args.seed, planner_options=options,
-            max_replans=args.replans, export_options=export_options,
-            progress=progress)
+        with warnings.catch_warnings(record=True) as caught:
+            # Library warnings would break the one-line contract of exit 2; shown with -v.
+            warnings.simplefilter("default")
+            outcome = pipeline.run(
+                args.scene, args.out, planner=args.planner, tracker=args.tracker, start=start,
+                goal=goal, waypoints=waypoints, speed=args.speed, team=args.team,
+                plots=args.plots, animate=args.animate, export=args.export,
+                disturbances=args.disturbances, seed=args.seed, planner_options=options,
+                max_replans=args.replans, export_options=export_options,
+                progress=progress)
     except InputError as exc:
         err.write(f"{_PROG}: error: {exc}\n")
         return EXIT_INPUT
-    except KeyboardInterrupt:
-        err.write(f"{_PROG}: interrupted; nothing written to {args.out}\n")
-        return 130
-    except PlannerError as exc:
-        if args.verbose:
-            traceback.print_exc(file=err)
-        err.write(f"{_PROG}: error: {_one_line(exc)}\n")
-        return EXIT_ERROR
     except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
         if args.verbose:
             traceback.print_exc(file=err)
-        hint = "" if args.verbose else " (run with --verbose for the traceback)"
-        err.write(f"{_PROG}: unexpected error: {exc.__class__.__name__}: "
-                  f"{_one_line(exc)}{hint}\n")
+        err.write(f"{_PROG}: {_describe_failure(exc, args.verbose)}\n")
         return EXIT_ERROR
+    if args.verbose:
+        for w in caught:
+            err.write(f"{_PROG}: warning: {w.category.__name__}: {_one_line(w.message)}\n")
     if not args.quiet:
         out.write(_summary(outcome) + "\n")
         if args.verbose:
             stages = ", ".join(f"{k} {v:.2f} s" for k, v in outcome.timings_s.items())
             out.write(f"  stage times:         {stages}\n")
     return outcome.exit_code
+
+
+def _describe_failure(exc: BaseException, verbose: bool) -> str:
+    """One line for an exit 1: a deliberate error, memory running out, or a defect."""
+    if isinstance(exc, PlannerError):
+        return f"error: {_one_line(exc)}"
+    if isinstance(exc, MemoryError):
+        return ("error: out of memory; the inputs are within this machine's limits but the run "
+                "needed more (README, resource limits)")
+    hint = "" if verbose else " (run with --verbose for the traceback)"
+    return f"unexpected error: {exc.__class__.__name__}: {_one_line(exc)}{hint}"
 
 
 def _one_line(exc: BaseException) -> str:

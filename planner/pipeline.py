@@ -905,7 +905,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     reg = registry or builtin_registry()
     settings, exports, disturb = _check_run_arguments(planner, tracker, reg, planner_options,
                                                       export, disturbances, max_replans)
-    out = outputs.check_output_dir(out_dir)
+    inputs = outputs.input_files(source, team)  # they must survive replacing the folder
+    out = outputs.check_output_dir(out_dir, inputs)
     timings: dict[str, float] = {}
 
     def timed(stage: str, fn: Callable[[], Any]) -> Any:
@@ -922,7 +923,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     report = _report(flight, planner, tracker, team_, name, disturbances, seed, replans,
                      solve_time)
 
-    with outputs.StagedOutput(out) as tmp:
+    with outputs.StagedOutput(out, inputs) as tmp:
         _write_folder(tmp, flight, scenario, team_, report, exports, plots, animate, say, timed,
                       export_options)
         report["timings_s"] = dict(timings)

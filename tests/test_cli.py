@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from planner import cli, pipeline
-from planner.io.outputs import FORMATION_COLUMNS, TRAJECTORY_COLUMNS
+from planner.io.outputs import FORMATION_COLUMNS, MANIFEST, TRAJECTORY_COLUMNS
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -268,7 +268,8 @@ def test_blocked_route_on_a_bare_map_exits_3(tmp_path, capsys):
     report = json.loads((out / "report.json").read_text())
     assert report["status"] == "infeasible"
     assert "gap" in report["reason"] and "1.46 m" in report["reason"]
-    assert sorted(p.name for p in out.iterdir()) == ["report.html", "report.json"]
+    assert sorted(p.name for p in out.iterdir() if p.name != MANIFEST) == ["report.html",
+                                                                          "report.json"]
     assert "status: infeasible" in capsys.readouterr().out
 
 
@@ -303,7 +304,8 @@ def test_gap_below_the_team_limit_exits_3_naming_the_gap(tmp_path):
     assert "x = 6.00 m" in report["reason"] and "1.30 m wide" in report["reason"]
     assert "1.46 m" in report["reason"]
     # No trajectory at all: the report, and a top view of the scene with the blocking gap.
-    assert sorted(p.name for p in out.iterdir()) == ["plots", "report.html", "report.json"]
+    assert sorted(p.name for p in out.iterdir() if p.name != MANIFEST) == [
+        "plots", "report.html", "report.json"]
     assert report["figures"] == ["top_view.png"]
     assert (out / "plots" / "top_view.png").read_bytes()[:4] == b"\x89PNG"
 

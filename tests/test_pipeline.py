@@ -48,7 +48,7 @@ def test_team_file_errors_name_file_and_field(tmp_path):
         pipeline.resolve_team(negative)
     broken = tmp_path / "broken.yaml"
     broken.write_text("l0: [1.0\n")
-    with pytest.raises(ConfigError, match=r"broken.yaml: line \d+: "):
+    with pytest.raises(ConfigError, match=r"broken.yaml: --team: invalid YAML at line \d+"):
         pipeline.resolve_team(broken)
     listed = tmp_path / "list.yaml"
     listed.write_text("- 1\n- 2\n")

@@ -29,6 +29,7 @@ import csv
 import json
 import math
 import os
+import re
 import shutil
 import uuid
 from collections.abc import Mapping, Sequence
@@ -61,6 +62,9 @@ __all__ = [
     "write_report_json",
     "read_tidy_csv",
     "check_output_dir",
+    "remove_stale_staging",
+    "written_by_this_process",
+    "MANIFEST",
     "StagedOutput",
 ]
 
@@ -313,11 +317,73 @@ def write_report_json(path: str | os.PathLike, report: Mapping[str, Any]) -> Pat
 # ----------------------------------------------------------------------------------------------
 # atomic output folder
 # ----------------------------------------------------------------------------------------------
-def check_output_dir(out_dir: str | os.PathLike) -> Path:
+#: The list of what a run wrote, left in its folder: a later run replaces only folders whose
+#: every file is listed there (``files``), and ``pid`` tells the command whether the folder in
+#: place is its own (a Ctrl-C after the rename).
+MANIFEST = ".plan-from-map.json"
+#: Top-level names a run writes; a folder from before the manifest existed may hold only these.
+_OUTPUT_NAMES = frozenset({"trajectory.csv", "tracked.csv", "formation.csv", "report.json",
+                           "report.html", "plots", "export", "unverified", MANIFEST})
+# Hidden siblings: ".<name>.partial-<pid>-<hex>" (being written) and ".<name>.old-<pid>-<hex>"
+# (the previous run, moved aside for the rename).
+_STAGING = re.compile(r"^\.(?P<name>.+)\.(?P<kind>partial|old)-(?P<pid>[0-9]+)-[0-9a-f]{12}$")
+# FS_IOC_GETFLAGS and the immutable / append-only flags of chattr(1) (linux/fs.h).
+_FS_IOC_GETFLAGS, _FS_FLAGS_FROZEN = 0x80086601, 0x00000010 | 0x00000020
+
+
+def _frozen(path: Path) -> bool:
+    """True when ``path`` carries chattr's immutable or append-only flag (even root cannot
+    rename or empty it then); False where the flags cannot be read."""
+    try:
+        import array
+        import fcntl
+
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except (ImportError, OSError):
+        return False
+    try:
+        buf = array.array("l", [0])
+        fcntl.ioctl(fd, _FS_IOC_GETFLAGS, buf, True)
+        return bool(buf[0] & _FS_FLAGS_FROZEN)
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
+def _foreign_files(out: Path) -> list[str]:
+    """Files in ``out`` that no run of this tool wrote, relative paths (empty: all its own)."""
+    try:
+        listed = set(json.loads((out / MANIFEST).read_text(encoding="utf-8"))["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        listed = None
+    foreign = []
+    for root, dirs, files in os.walk(out):
+        rel_root = os.path.relpath(root, out)
+        for name in files + [d for d in dirs if os.path.islink(os.path.join(root, d))]:
+            rel = os.path.normpath(os.path.join(rel_root, name))
+            if listed is None:
+                if rel.split(os.sep)[0] not in _OUTPUT_NAMES:
+                    foreign.append(rel)
+            elif rel not in listed and rel != MANIFEST:
+                foreign.append(rel)
+    return sorted(foreign)
+
+
+def check_output_dir(out_dir: str | os.PathLike,
+                     inputs: Sequence[str | os.PathLike] = ()) -> Path:
     """Check that ``out_dir`` may be written (before any work is done).
 
     A folder may be (re)placed when it does not exist, is empty, or holds a previous run's
-    ``report.json``; anything else is refused so a typo cannot wipe a user's folder.
+    output and nothing else: every file listed in the run's :data:`MANIFEST` (or, for a folder
+    from before the manifest, only the names a run writes). A user's file in there, an input
+    of this run in there, a folder that cannot be renamed or a parent that cannot be written
+    is refused, so replacing the folder never deletes anything the run did not write.
+
+    Parameters
+    ----------
+    inputs
+        Files this run reads (scene, team file); none may be inside ``out_dir``.
 
     Raises
     ------
@@ -325,18 +391,128 @@ def check_output_dir(out_dir: str | os.PathLike) -> Path:
         Naming the folder and the problem (the CLI exits 2, nothing written).
     """
     out = Path(out_dir)
+    final = out.resolve()
+    for item in inputs:
+        p = Path(item).resolve()
+        if p == final or final in p.parents:
+            raise InputError(f"holds the input '{item}', which replacing the folder would "
+                             "delete; choose another --out", file=out, field="--out")
     if out.exists() or out.is_symlink():
         if not out.is_dir() or out.is_symlink():
             raise InputError("exists and is not a folder", file=out, field="--out")
-        if any(out.iterdir()) and not (out / _MARKER).is_file():
-            raise InputError("folder is not empty and holds no previous plan-from-map output "
-                             "(report.json); choose another --out", file=out, field="--out")
-    parent = out.resolve().parent
-    if parent.exists() and not os.access(parent, os.W_OK):
-        raise InputError(f"cannot write into {parent.name or parent}", file=out, field="--out")
+        if any(out.iterdir()):
+            if not ((out / _MARKER).is_file() or (out / MANIFEST).is_file()):
+                raise InputError("folder is not empty and holds no previous plan-from-map "
+                                 "output (report.json); choose another --out", file=out,
+                                 field="--out")
+            foreign = _foreign_files(out)
+            if foreign:
+                more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+                names = ", ".join(foreign[:3])
+                raise InputError(f"holds files plan-from-map did not write ({names}{more}); "
+                                 "replacing the folder would delete them: move them "
+                                 "or choose another --out", file=out, field="--out")
+        if _frozen(out) or not os.access(out, os.W_OK | os.X_OK):
+            raise InputError("the folder cannot be replaced (read-only or immutable)", file=out,
+                             field="--out")
+    parent = final.parent
     if parent.exists() and not parent.is_dir():
         raise InputError("parent is not a folder", file=out, field="--out")
+    if parent.exists() and (not os.access(parent, os.W_OK) or _frozen(parent)):
+        raise InputError(f"cannot write into {parent.name or parent}", file=out, field="--out")
     return out
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True  # someone else's process, or not a pid at all: leave it alone
+    return True
+
+
+def remove_stale_staging(final: Path) -> list[Path]:
+    """Remove what killed runs into ``final`` left beside it; returns what was removed.
+
+    A run killed by SIGKILL leaves its hidden ``.<name>.partial-<pid>-*`` folder (and, when
+    killed during the rename, the previous run as ``.<name>.old-<pid>-*``). Only folders of
+    this user whose process no longer exists are touched; a previous run whose replacement
+    never arrived is moved back into place rather than deleted.
+    """
+    removed: list[Path] = []
+    try:
+        siblings = list(final.parent.iterdir())
+    except OSError:
+        return removed
+    for p in sorted(siblings):
+        m = _STAGING.match(p.name)
+        if (m is None or m["name"] != final.name or not p.is_dir() or p.is_symlink()
+                or _process_alive(int(m["pid"]))):
+            continue
+        try:
+            if p.stat().st_uid != os.getuid():
+                continue
+            if m["kind"] == "old" and not final.exists():
+                os.replace(p, final)
+                continue
+        except OSError:
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+def _staging_name(final: Path, kind: str) -> Path:
+    return final.parent / f".{final.name}.{kind}-{os.getpid()}-{uuid.uuid4().hex[:12]}"
+
+
+def _write_manifest(tmp: Path) -> None:
+    files = sorted(os.path.relpath(os.path.join(r, f), tmp)
+                   for r, _, fs in os.walk(tmp) for f in fs)
+    (tmp / MANIFEST).write_text(json.dumps({"files": files, "pid": os.getpid()}) + "\n",
+                                encoding="utf-8")
+
+
+def written_by_this_process(out_dir: str | os.PathLike) -> bool:
+    """True when the folder in place is this process's output (its manifest names our pid)."""
+    try:
+        data = json.loads((Path(out_dir) / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and data.get("pid") == os.getpid()
+
+
+class _SignalsHeld:
+    """Hold SIGINT and SIGTERM while the folders are renamed, so an interrupt cannot land
+    between the two renames; one that arrived meanwhile is dropped (the plan is then in
+    place) and recorded in :attr:`arrived`. A no-op off the main thread."""
+
+    _SIGNALS = ("SIGINT", "SIGTERM")
+
+    def __enter__(self) -> _SignalsHeld:
+        import signal
+        import threading
+
+        self.arrived: list[int] = []
+        self._sigs = {getattr(signal, n) for n in self._SIGNALS if hasattr(signal, n)}
+        self._active = (threading.current_thread() is threading.main_thread()
+                        and hasattr(signal, "pthread_sigmask"))
+        if self._active:
+            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, self._sigs)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        import signal
+
+        if not self._active:
+            return
+        pending = signal.sigpending() & self._sigs
+        for sig in pending:
+            signal.sigtimedwait({sig}, 0)
+            self.arrived.append(int(sig))
+        signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
 
 
 @dataclass
@@ -349,27 +525,37 @@ class StagedOutput:
             write files under tmp
         # now out_dir holds them all, or (after an exception) is as it was
 
-    The staging folder is a hidden sibling ``.<name>.partial-XXXX`` on the same file system, so
-    the final step is a rename. An existing ``out_dir`` (see :func:`check_output_dir`) is moved
-    aside first and deleted after the new folder is in place.
+    The staging folder is a hidden sibling ``.<name>.partial-<pid>-XXXX`` on the same file
+    system, so the final step is a rename; stale ones of killed runs are removed first
+    (:func:`remove_stale_staging`). An existing ``out_dir`` (see :func:`check_output_dir`) is
+    moved aside and deleted after the new folder is in place; SIGINT and SIGTERM are held
+    while that happens, so an interrupt leaves the old folder or the new one, never neither.
 
     Attributes
     ----------
     out_dir
         The final folder.
+    inputs
+        Files the run read (see :func:`check_output_dir`).
+    interrupted
+        True when SIGINT or SIGTERM arrived during the rename (and was dropped: the new
+        folder is complete and in place).
     """
 
     out_dir: Path
+    inputs: Sequence[str | os.PathLike] = ()
 
     def __post_init__(self) -> None:
-        self.out_dir = check_output_dir(self.out_dir)
+        self.out_dir = check_output_dir(self.out_dir, self.inputs)
         self._tmp: Path | None = None
+        self.interrupted = False
 
     def __enter__(self) -> Path:
         final = self.out_dir.resolve()  # "." and "run/.." have no usable name of their own
         final.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_staging(final)
         # mkdir (not mkdtemp) so the folder gets the user's umask, not mode 0700.
-        self._tmp = final.parent / f".{final.name}.partial-{uuid.uuid4().hex[:12]}"
+        self._tmp = _staging_name(final, "partial")
         self._tmp.mkdir()
         return self._tmp
 
@@ -389,16 +575,23 @@ class StagedOutput:
 
     def _commit(self, tmp: Path) -> None:
         final = self.out_dir.resolve()
-        check_output_dir(final)  # the folder may have changed while we worked
+        check_output_dir(final, self.inputs)  # the folder may have changed while we worked
+        _write_manifest(tmp)
         old: Path | None = None
-        if final.exists():
-            old = final.parent / f".{final.name}.old-{uuid.uuid4().hex[:12]}"
-            os.replace(final, old)
-        try:
-            os.replace(tmp, final)
-        except BaseException:
+        with _SignalsHeld() as held:
+            try:
+                if final.exists():
+                    old = _staging_name(final, "old")
+                    os.replace(final, old)
+                try:
+                    os.replace(tmp, final)
+                except BaseException:
+                    if old is not None:
+                        os.replace(old, final)
+                    raise
+            except OSError as exc:
+                raise InputError(f"cannot move the new plan into place ({exc.strerror or exc})",
+                                 file=self.out_dir, field="--out") from None
             if old is not None:
-                os.replace(old, final)
-            raise
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+                shutil.rmtree(old, ignore_errors=True)
+        self.interrupted = bool(held.arrived)

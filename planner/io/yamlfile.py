@@ -125,7 +125,7 @@ def read_yaml(path: str | os.PathLike, *, field: str | None = None,
                         f"{MAX_YAML_BYTES // 2**20} MiB", file=file, field=field)
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise error(f"{what} not found", file=file, field=field) from None
+        raise error(f"no such {what}", file=file, field=field) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"cannot read the {what} ({exc.__class__.__name__})", file=file,
                     field=field) from None
