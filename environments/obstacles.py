@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 
 from environments.collision import BoxSolid, CylinderSolid, MeshSolid, PrismSolid, Solid
+from environments.resources import MAX_COORDINATE_M
 from planner.errors import SceneError
-from planner.validation import number
+from planner.validation import number, short_repr
 
 __all__ = ["Box", "Cylinder", "Prism", "Mesh", "OccupancyGrid", "Obstacle", "CIRCLE_SEGMENTS"]
 
@@ -26,13 +27,15 @@ CIRCLE_SEGMENTS = 32
 def _vec(name: str, value: Any, n: int) -> tuple[float, ...]:
     try:
         v = tuple(float(x) for x in value)
-    except (TypeError, ValueError):
-        raise SceneError(f"expected {n} numbers, got {value!r}", field=name) from None
+    except (TypeError, ValueError, OverflowError):
+        raise SceneError(f"expected {n} finite numbers, got {short_repr(value)}",
+                         field=name) from None
     if len(v) != n:
-        raise SceneError(f"expected {n} numbers, got {len(v)}: {list(v)}", field=name)
-    if not all(map(math.isfinite, v)):
-        raise SceneError(f"expected finite numbers, got {list(v)}", field=name)
-    return v
+        raise SceneError(f"expected {n} numbers, got {len(v)}: {short_repr(list(v))}",
+                         field=name)
+    # Bounded: FCL crashes the process on huge sizes and centres (environments.resources).
+    return tuple(number(name, x, unit="m", error=SceneError, bound=MAX_COORDINATE_M)
+                 for x in v)
 
 
 @dataclass(frozen=True)
@@ -88,7 +91,8 @@ class Cylinder:
         object.__setattr__(self, "center", _vec("center", self.center, 3))
         for name in ("radius", "height"):
             object.__setattr__(self, name, number(name, getattr(self, name), positive=True,
-                                                  unit="m", error=SceneError))
+                                                  unit="m", error=SceneError,
+                                                  bound=MAX_COORDINATE_M))
 
     @property
     def footprint_tolerance(self) -> float:
@@ -182,6 +186,10 @@ class Mesh:
     def __post_init__(self) -> None:
         if len(self.mesh.faces) == 0:
             raise SceneError("mesh has no triangles", file=self.file, field="file")
+        extent = float(np.max(np.abs(self.mesh.bounds)))
+        if not math.isfinite(extent) or extent > MAX_COORDINATE_M:
+            raise SceneError(f"vertices reach {extent:g} m from the origin; at most "
+                             f"{MAX_COORDINATE_M:g} m", file=self.file, field="file")
         if not self.mesh.is_watertight:
             raise SceneError("mesh is not watertight (closed), so its inside is undefined; "
                              "close its holes", file=self.file, field="file")

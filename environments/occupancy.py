@@ -265,6 +265,8 @@ def read_map(path: str | Path, data: dict | None = None) -> OccupancyMap:
     except FileNotFoundError:
         raise SceneError(f"image '{info.image.name}' not found", file=info.file,
                          field="image") from None
+    except SceneError:
+        raise
     except Image.DecompressionBombError:
         from environments import resources
 

@@ -45,7 +45,8 @@ def number(field: str, value: Any, *, positive: bool = False, nonnegative: bool 
     try:
         value = float(value)
     except OverflowError:  # an integer such as 10**400
-        raise error(f"number too large, got {short_repr(value)}", file=file, field=field) from None
+        raise error(f"number too large for a float, got {short_repr(value)}", file=file,
+                    field=field) from None
     if not math.isfinite(value):
         raise error(f"expected a finite number, got {value!r}", file=file, field=field)
     suffix = f" {unit}" if unit else ""

@@ -104,6 +104,9 @@ def parse_yaml(text: str, *, file: str | os.PathLike | None = None, field: str |
         raise error(f"invalid YAML{where}: {problem}", file=file, field=field) from None
     except RecursionError:
         raise error("invalid YAML: nested too deeply to read", file=file, field=field) from None
+    except ValueError as exc:  # e.g. an integer beyond Python's 4300-digit conversion limit
+        raise error(f"invalid YAML: {str(exc).splitlines()[0][:80]}", file=file,
+                    field=field) from None
 
 
 def read_yaml(path: str | os.PathLike, *, field: str | None = None,
