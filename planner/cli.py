@@ -344,25 +344,73 @@ def main(argv: Sequence[str] | None = None) -> int:
     returns 130, or, once the new plan folder is in place, returns that plan's exit code.
     """
     out_dir: str | None = None
+    watch = _InterruptWatch()
     try:
-        parser = build_parser()
-        try:
-            args = parser.parse_args(_attach_negative_values(sys.argv[1:] if argv is None
-                                                              else argv))
-        except SystemExit as exc:  # --help, --version and argparse errors
-            return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
-        out_dir = args.out
-        return _run(args)
-    except KeyboardInterrupt:
-        return _interrupted(out_dir)
+        with watch:
+            parser = build_parser()
+            try:
+                args = parser.parse_args(_attach_negative_values(sys.argv[1:] if argv is None
+                                                                  else argv))
+            except SystemExit as exc:  # --help, --version and argparse errors
+                return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
+            out_dir = args.out
+            code = _run(args, watch)
+    except BaseException as exc:
+        if not (isinstance(exc, KeyboardInterrupt) or watch.seen):
+            raise
+        # Some libraries turn a KeyboardInterrupt during their import into an ImportError;
+        # the watch knows it was Ctrl-C all the same.
+        code = _interrupted(out_dir)
+        if argv is None:
+            # The command itself: an interrupt inside code run by PyRun_* (some extension
+            # modules import that way) marks it unhandled, and the interpreter would kill
+            # itself with SIGINT at exit even though it was handled here.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+    if argv is None:
+        # The plan folder is in place (or nothing was written): a Ctrl-C during the
+        # interpreter's shutdown must not turn that into a death by SIGINT.
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
+
+
+class _InterruptWatch:
+    """SIGINT raises KeyboardInterrupt as usual and is remembered in :attr:`seen`; the previous
+    handler is restored on exit (``main`` may be called from a program of its own)."""
+
+    def __init__(self) -> None:
+        self.seen = False
+        self._old: Any = None
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.seen = True
+        raise KeyboardInterrupt
+
+    def __enter__(self) -> _InterruptWatch:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
 
 
 def _interrupted(out_dir: str | None) -> int:
     """The exit code and message of a Ctrl-C: 130 if nothing changed, else the plan's code."""
-    from planner.io.outputs import written_by_this_process
-
     err = sys.stderr
-    if out_dir is not None and written_by_this_process(out_dir):
+    # Not imported yet: then nothing can have been written (and importing it now, half way
+    # through an interrupted import of NumPy, would fail).
+    outputs = sys.modules.get("planner.io.outputs")
+    if out_dir is not None and outputs is not None and outputs.written_by_this_process(out_dir):
         import json
         from pathlib import Path
 
@@ -402,7 +450,7 @@ def _route_options(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     return start, goal, waypoints
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, watch: _InterruptWatch) -> int:
     out, err = sys.stdout, sys.stderr
     if args.list:
         _list_scenarios(out)
@@ -438,6 +486,8 @@ def _run(args: argparse.Namespace) -> int:
         err.write(f"{_PROG}: error: {exc}\n")
         return EXIT_INPUT
     except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
+        if watch.seen:
+            raise  # a Ctrl-C that a library turned into another error
         if args.verbose:
             traceback.print_exc(file=err)
         err.write(f"{_PROG}: {_describe_failure(exc, args.verbose)}\n")

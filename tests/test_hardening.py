@@ -420,5 +420,5 @@ def test_ctrl_c_during_the_imports_gives_no_traceback(tmp_path):
                            "--out", str(tmp_path / "out")], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 130, proc.stderr
-    assert proc.stderr.splitlines() == [f"plan-from-map: interrupted; nothing written to "
-                                        f"{tmp_path / 'out'}"]
+    assert proc.stderr.splitlines() == ["plan-from-map: interrupted; nothing written"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.yaml"]

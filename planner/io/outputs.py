@@ -391,6 +391,19 @@ def check_output_dir(out_dir: str | os.PathLike,
         Naming the folder and the problem (the CLI exits 2, nothing written).
     """
     out = Path(out_dir)
+    try:
+        return _check_output_dir(out, inputs)
+    except OSError as exc:  # a name too long, a loop of links, a folder we may not list
+        raise InputError(f"cannot use this folder ({exc.strerror or exc.__class__.__name__})",
+                         file=_short_name(out), field="--out") from None
+
+
+def _short_name(path: Path) -> str:
+    text = os.fspath(path)
+    return text if len(text) <= 80 else f"{text[:60]}...({len(text)} characters)"
+
+
+def _check_output_dir(out: Path, inputs: Sequence[str | os.PathLike]) -> Path:
     final = out.resolve()
     for item in inputs:
         p = Path(item).resolve()
@@ -486,8 +499,13 @@ def written_by_this_process(out_dir: str | os.PathLike) -> bool:
 
 class _SignalsHeld:
     """Hold SIGINT and SIGTERM while the folders are renamed, so an interrupt cannot land
-    between the two renames; one that arrived meanwhile is dropped (the plan is then in
-    place) and recorded in :attr:`arrived`. A no-op off the main thread."""
+    between the two renames; one that arrives meanwhile is noted in :attr:`arrived` and
+    dropped (the new plan is then in place).
+
+    Python runs its signal handlers in the main thread whichever thread the signal reached,
+    so swapping the handlers holds them for the whole process (a signal mask would hold them
+    only for the calling thread). A no-op off the main thread.
+    """
 
     _SIGNALS = ("SIGINT", "SIGTERM")
 
@@ -496,23 +514,22 @@ class _SignalsHeld:
         import threading
 
         self.arrived: list[int] = []
-        self._sigs = {getattr(signal, n) for n in self._SIGNALS if hasattr(signal, n)}
-        self._active = (threading.current_thread() is threading.main_thread()
-                        and hasattr(signal, "pthread_sigmask"))
-        if self._active:
-            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, self._sigs)
+        self._old: dict[int, Any] = {}
+        if threading.current_thread() is threading.main_thread():
+            for name in self._SIGNALS:
+                sig = getattr(signal, name, None)
+                if sig is not None:
+                    self._old[sig] = signal.signal(sig, self._note)
         return self
+
+    def _note(self, signum: int, frame: Any) -> None:
+        self.arrived.append(int(signum))
 
     def __exit__(self, *exc: Any) -> None:
         import signal
 
-        if not self._active:
-            return
-        pending = signal.sigpending() & self._sigs
-        for sig in pending:
-            signal.sigtimedwait({sig}, 0)
-            self.arrived.append(int(sig))
-        signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 @dataclass
