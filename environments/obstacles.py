@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from environments.collision import BoxSolid, CylinderSolid, MeshSolid, PrismSolid, Solid
-from environments.resources import MAX_COORDINATE_M
+from environments.resources import MAX_COORDINATE_M, MIN_SIZE_M
 from planner.errors import SceneError
 from planner.validation import number, short_repr
 
@@ -52,8 +52,9 @@ class Box:
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", _vec("center", self.center, 3))
         object.__setattr__(self, "size", _vec("size", self.size, 3))
-        if min(self.size) <= 0.0:
-            raise SceneError(f"sizes must be > 0 m, got {list(self.size)}", field="size")
+        if min(self.size) < MIN_SIZE_M:
+            raise SceneError(f"sizes must be >= {MIN_SIZE_M:g} m, got {list(self.size)}",
+                             field="size")
         object.__setattr__(self, "yaw", number("yaw", self.yaw, error=SceneError))
 
     kind = "box"
@@ -90,9 +91,11 @@ class Cylinder:
     def __post_init__(self) -> None:
         object.__setattr__(self, "center", _vec("center", self.center, 3))
         for name in ("radius", "height"):
-            object.__setattr__(self, name, number(name, getattr(self, name), positive=True,
-                                                  unit="m", error=SceneError,
-                                                  bound=MAX_COORDINATE_M))
+            v = number(name, getattr(self, name), positive=True, unit="m", error=SceneError,
+                       bound=MAX_COORDINATE_M)
+            if v < MIN_SIZE_M:
+                raise SceneError(f"must be >= {MIN_SIZE_M:g} m, got {v!r}", field=name)
+            object.__setattr__(self, name, v)
 
     @property
     def footprint_tolerance(self) -> float:
@@ -139,10 +142,11 @@ class Prism:
             raise SceneError(f"a polygon needs at least 3 vertices, got {len(pts)}",
                              field="polygon")
         z = _vec("z", self.z, 2)
-        if z[1] <= z[0]:
-            raise SceneError(f"need z = [zmin, zmax] with zmax > zmin, got {list(z)}", field="z")
+        if z[1] - z[0] < MIN_SIZE_M:
+            raise SceneError(f"need z = [zmin, zmax] with zmax >= zmin + {MIN_SIZE_M:g} m, got "
+                             f"{list(z)}", field="z")
         poly = shapely.Polygon(pts)
-        if not poly.is_valid or poly.area <= 0.0:
+        if not poly.is_valid or poly.area < MIN_SIZE_M**2:
             reason = shapely.is_valid_reason(poly)
             raise SceneError(f"polygon is not a simple polygon ({reason})", field="polygon")
         object.__setattr__(self, "polygon", tuple(pts))
