@@ -143,8 +143,8 @@ class Prism:
                              field="polygon")
         z = _vec("z", self.z, 2)
         if z[1] - z[0] < MIN_SIZE_M:
-            raise SceneError(f"need z = [zmin, zmax] with zmax >= zmin + {MIN_SIZE_M:g} m, got "
-                             f"{list(z)}", field="z")
+            raise SceneError(f"need z = [zmin, zmax] with zmax > zmin (by >= {MIN_SIZE_M:g} m), "
+                             f"got {list(z)}", field="z")
         poly = shapely.Polygon(pts)
         if not poly.is_valid or poly.area < MIN_SIZE_M**2:
             reason = shapely.is_valid_reason(poly)

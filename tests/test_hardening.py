@@ -111,7 +111,7 @@ def test_deep_nesting_and_endless_digits_are_bad_input(tmp_path, text, match):
     ("center: [6.0, -2.9, 1.5]", "center: [1.0e+200, 1e6, 1]",
      r"obstacles\[0\]\.center: must be within"),
     ("size: [1.0, 4.2, 3.0]", "size: [1" + "0" * 400 + ", 1, 1]",
-     r"obstacles\[0\]\.size: number too large, got 1000.*\(401 characters\)"),
+     r"obstacles\[0\]\.size: number too large for a float, got 1000.*\(401 characters\)"),
     ("yaw", "yaw", None),
     ("- {type: box, center: [6.0, -2.9, 1.5], size: [1.0, 4.2, 3.0]}",
      "- {type: cylinder, center: [6, 2, 1], radius: 1.0e+200, height: 2}",

@@ -63,6 +63,7 @@ __all__ = [
     "read_tidy_csv",
     "check_output_dir",
     "remove_stale_staging",
+    "input_files",
     "written_by_this_process",
     "MANIFEST",
     "StagedOutput",
@@ -433,6 +434,19 @@ def _check_output_dir(out: Path, inputs: Sequence[str | os.PathLike]) -> Path:
         raise InputError("parent is not a folder", file=out, field="--out")
     if parent.exists() and (not os.access(parent, os.W_OK) or _frozen(parent)):
         raise InputError(f"cannot write into {parent.name or parent}", file=out, field="--out")
+    return out
+
+
+def input_files(*sources: Any) -> list[str]:
+    """The existing files among ``sources`` (paths, names, None), for :func:`check_output_dir`."""
+    out = []
+    for x in sources:
+        if isinstance(x, (str, os.PathLike)):
+            try:
+                if Path(x).exists():
+                    out.append(os.fspath(x))
+            except OSError:  # a name the file system refuses is no file of ours
+                continue
     return out
 
 
