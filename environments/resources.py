@@ -34,11 +34,11 @@ MIN_SIZE_M = 1.0e-6
 #: Longest scene ``name`` (it titles every figure), characters.
 MAX_NAME_CHARS = 200
 #: Peak memory per cell of a ROS map while it is read and merged into rectangles, bytes
-#: (an 8000 x 8000 map: 2.6 GB).
+#: (a 3000 x 3000 map with waypoints: 0.36 GB above the interpreter's, 40 bytes per cell).
 BYTES_PER_MAP_CELL = 48.0
 #: Peak memory per cell of the grid a start/goal route is planned on, bytes (two distance
-#: fields and an 8-connected graph; an 8000 x 8000 grid: 12.5 GB).
-BYTES_PER_ROUTE_GRID_CELL = 200.0
+#: fields and an 8-connected graph; a 3000 x 3000 map: 3.5 GB, about 390 bytes per cell).
+BYTES_PER_ROUTE_GRID_CELL = 400.0
 #: Peak memory per second of the dog's route for the NLP (the largest of the planners, knots
 #: every :data:`KNOT_SPACING_S`), with tracking, verification and figures, bytes
 #: (a 33 s route: 217 MB, a 133 s route: 425 MB).

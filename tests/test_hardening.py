@@ -195,7 +195,7 @@ def test_a_dog_trajectory_that_jumps_is_refused(tmp_path):
 # ----------------------------------------------------------------------------------------------
 @pytest.fixture
 def small_machine(monkeypatch):
-    """A 64 MB budget: 1.4 M map cells, 0.34 M route-grid cells, 30.5 s walks."""
+    """A 64 MB budget: 1.4 M map cells, 0.17 M route-grid cells, 30.5 s walks."""
     limits = resources.ResourceLimits(64 * 2**20)
     monkeypatch.setattr(resources, "machine_limits", lambda: limits)
     return limits
@@ -244,7 +244,7 @@ def test_a_start_goal_grid_too_large_is_refused_naming_the_option(tmp_path, smal
     from environments import routes
 
     monkeypatch.setattr(routes, "plan_route", lambda *a, **k: pytest.fail("planned"))
-    m = _free_map(tmp_path, 700, 700)  # 0.49 M cells > 0.34 M
+    m = _free_map(tmp_path, 700, 700)  # 0.49 M cells > 0.17 M
     with pytest.raises(SceneError, match=r"m.yaml: --start: planning the route from start to "
                                          r"goal needs a grid of 4.9e\+05 cells"):
         scene.load(m, start=(1.0, 1.0), goal=(2.0, 1.0))
