@@ -166,8 +166,10 @@ def mutate_tree(doc: Pairs, rng: random.Random) -> str:
     path = rng.choice(paths)
     parent = _get(doc, path[:-1])
     kind, i = path[-1]
-    op = rng.choice(("value", "value", "value", "delete", "duplicate", "typo", "retype",
-                     "nest", "grow"))
+    ops = ["value", "value", "value", "delete", "retype", "nest"]
+    ops += ["duplicate", "typo"] if kind == "p" else []
+    ops += ["grow"] if isinstance(_get(doc, path), list) else []
+    op = rng.choice(ops)
     if op == "value":
         _set(doc, path, hostile_scalar(rng))
     elif op == "delete":
@@ -175,10 +177,10 @@ def mutate_tree(doc: Pairs, rng: random.Random) -> str:
             del parent.items[i]
         else:
             del parent[i]
-    elif op == "duplicate" and kind == "p":
+    elif op == "duplicate":
         key, _ = parent.items[i]
         parent.items.append((key, hostile_scalar(rng) if rng.random() < 0.5 else []))
-    elif op == "typo" and kind == "p":
+    elif op == "typo":
         key, v = parent.items[i]
         parent.items[i] = (_typo(key, rng), v)
     elif op == "retype":
@@ -188,7 +190,7 @@ def mutate_tree(doc: Pairs, rng: random.Random) -> str:
         _set(doc, path, Raw("[" * rng.choice((50, 900, 5000)) + "]" * rng.choice((0, 50))))
     else:
         v = _get(doc, path)
-        _set(doc, path, [v] * rng.choice((3, 1000, 20000)) if isinstance(v, list) else v)
+        _set(doc, path, v * rng.choice((3, 1000, 20000)))
     return f"{op} {'/'.join(str(x[1]) for x in path)}"
 
 
@@ -237,12 +239,13 @@ def png(width: int, height: int, grey: int = 254, *, bit_depth: int = 8,
             + chunk(b"IEND", b""))
 
 
-def walled_png(width: int = 120, height: int = 80) -> bytes:
-    """A free map with a wall across it at one third and a door in the middle."""
+def walled_png(width: int = 120, height: int = 100) -> bytes:
+    """A free map (0.05 m cells) with a wall across it at one third and a 3.25 m door
+    (wide enough for the rigid reference formation)."""
     rows = []
     for r in range(height):
         row = bytearray([254] * width)
-        if abs(r - height // 2) > 12:
+        if abs(r - height // 2) > 32:
             row[width // 3] = row[width // 3 + 1] = 0
         rows.append(b"\x00" + bytes(row))
     head = (width.to_bytes(4, "big") + height.to_bytes(4, "big") + bytes([8, 0, 0, 0, 0]))
@@ -337,8 +340,8 @@ def _seed_scenes() -> list[tuple[dict, dict[str, bytes]]]:
                   "quadruped": {"waypoints": [[-2.0, 0.0], [4.0, 0.0]]}}
     grid = {"name": "grid", "obstacles": [{"type": "occupancy_grid", "file": "map.yaml",
                                            "height": 2.5, "unknown": "occupied"}],
-            "bounds": {"min": [0, 0, 0], "max": [6, 4, 3]},
-            "quadruped": {"start": [0.8, 2.0], "goal": [5.0, 2.0]}}
+            "bounds": {"min": [0, 0, 0], "max": [6, 5, 3]},
+            "quadruped": {"start": [1.2, 2.5], "goal": [4.2, 2.5]}}
     traj = {"name": "traj", "quadruped": {"trajectory": "dog.csv"}}
     map_yaml = b"image: map.png\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n" \
                b"occupied_thresh: 0.65\nfree_thresh: 0.196\n"
@@ -384,8 +387,8 @@ def map_case(rng: random.Random) -> Case:
     else:
         image, mutation = hostile_image(rng)
     text = "\n".join(f"{k}: {emit(v)}" for k, v in fields.items) + "\n"
-    route = rng.choice((["--start", "0.8,2.0", "--goal", "5.0,2.0"],
-                        ["--waypoints", "0.8,2.0;5.0,2.0"], []))
+    route = rng.choice((["--start", "1.2,2.5", "--goal", "4.2,2.5"],
+                        ["--waypoints", "1.2,2.5;4.2,2.5"], []))
     return Case("map", mutation, {"map.yaml": text.encode(), "map.png": image},
                 ["map.yaml", *route])
 
