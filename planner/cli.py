@@ -146,7 +146,7 @@ def parse_options(items: Sequence[str], option: str = "--planner-option") -> dic
     InputError
         Naming the option, for an item without ``=`` or with an empty key.
     """
-    import yaml
+    from planner.io.yamlfile import parse_yaml
 
     out: dict[str, Any] = {}
     for item in items:
@@ -155,8 +155,10 @@ def parse_options(items: Sequence[str], option: str = "--planner-option") -> dic
         if not sep or not key:
             raise InputError(f"expected KEY=VALUE, got '{item}'", field=option)
         try:
-            out[key] = yaml.safe_load(value) if value.strip() else None
-        except yaml.YAMLError:
+            # The scene files' YAML rules: 1e-5 is a number here too.
+            out[key] = parse_yaml(value, field=option, error=InputError) if value.strip() \
+                else None
+        except InputError:
             raise InputError(f"cannot read the value of '{key}': '{value}'",
                              field=option) from None
     return out

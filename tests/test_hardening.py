@@ -88,6 +88,13 @@ def test_yaml_12_numbers_are_numbers_and_everything_else_is_unchanged():
     assert a[12] == float("inf")
 
 
+def test_option_values_follow_the_same_yaml_rules():
+    assert cli.parse_options(["tol=1e-6", "n=3", "name=ipopt"]) == {"tol": 1e-6, "n": 3,
+                                                                    "name": "ipopt"}
+    with pytest.raises(InputError, match=r"--planner-option: cannot read the value of 'a'"):
+        cli.parse_options(["a={b: 1, b: 2}"])
+
+
 def test_a_scene_speed_written_1e_minus_1_is_read_as_a_number(tmp_path):
     path = _scene_file(tmp_path, BASE.replace("speed: 0.3", "speed: 3e-1"))
     assert scene.load(path).route.speed == pytest.approx(0.3, abs=1e-15)
