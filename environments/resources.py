@@ -23,14 +23,19 @@ from dataclasses import dataclass
 from planner.validation import number
 
 __all__ = ["ResourceLimits", "machine_limits", "MAX_COORDINATE_M", "MIN_SIZE_M", "MAX_NAME_CHARS",
-           "BYTES_PER_MAP_CELL", "BYTES_PER_ROUTE_GRID_CELL", "BYTES_PER_ROUTE_SECOND",
-           "KNOT_SPACING_S"]
+           "MAX_OBSTACLES", "BYTES_PER_MAP_CELL", "BYTES_PER_ROUTE_GRID_CELL",
+           "BYTES_PER_ROUTE_SECOND", "KNOT_SPACING_S"]
 
 #: Largest absolute coordinate, size, radius or height accepted in a scene or map, m.
 MAX_COORDINATE_M = 1.0e6
 #: Smallest size, radius, height or thickness of an obstacle, m: below it trimesh and shapely
 #: treat a solid as degenerate (a prism 1e-63 m tall).
 MIN_SIZE_M = 1.0e-6
+#: Most obstacles listed in one scene file: each costs about 7 ms to load, place in the
+#: collision world and cut at flight altitude (5,000 boxes: 37 s for the quintic planner), so
+#: the 20,000 of a runaway generator would run for minutes. An occupancy grid is one obstacle
+#: however many cells it has.
+MAX_OBSTACLES = 5000
 #: Longest scene ``name`` (it titles every figure), characters.
 MAX_NAME_CHARS = 200
 #: Peak memory per cell of a ROS map while it is read and merged into rectangles, bytes

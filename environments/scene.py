@@ -20,7 +20,7 @@ import numpy as np
 from environments import resources
 from environments.collision import CollisionWorld
 from environments.obstacles import Box, Cylinder, Mesh, Obstacle, OccupancyGrid, Prism
-from environments.resources import MAX_COORDINATE_M, MAX_NAME_CHARS
+from environments.resources import MAX_COORDINATE_M, MAX_NAME_CHARS, MAX_OBSTACLES
 from planner.errors import SceneError
 from planner.validation import number, short_repr
 
@@ -577,6 +577,10 @@ def scene_from_dict(data: Any, *, source: str = "<scene>", base_dir: Any = ".",
     if not isinstance(items, list):
         raise SceneError(f"expected a list of obstacles, got {type(items).__name__}",
                          file=file, field="obstacles")
+    if len(items) > MAX_OBSTACLES:
+        raise SceneError(f"{len(items)} obstacles; a scene lists at most {MAX_OBSTACLES} "
+                         "(merge them into meshes or an occupancy grid)", file=file,
+                         field="obstacles")
     obstacles = tuple(_obstacle(it, k, file=file, base_dir=base_dir)
                       for k, it in enumerate(items))
     try:

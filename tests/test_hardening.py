@@ -157,6 +157,15 @@ def test_overflowing_team_and_map_numbers_name_their_field(tmp_path):
         scene.load(m, waypoints=[(0.2, 0.2), (0.8, 0.2)])
 
 
+def test_a_scene_of_too_many_obstacles_is_refused_before_loading_them(tmp_path, monkeypatch):
+    box = "  - {type: box, center: [0, 3, 1], size: [0.1, 0.1, 0.1]}\n"
+    text = BASE.replace("obstacles:\n", "obstacles:\n" + box * resources.MAX_OBSTACLES)
+    monkeypatch.setattr(scene, "_obstacle", lambda *a, **k: pytest.fail("loaded"))
+    with pytest.raises(SceneError, match=r"s.yaml: obstacles: 5001 obstacles; a scene lists at "
+                                         r"most 5000"):
+        scene.load(_scene_file(tmp_path, text))
+
+
 def test_a_megabyte_scene_name_is_refused(tmp_path):
     path = _scene_file(tmp_path, BASE.replace("name: t", "name: " + "x" * 1_000_000))
     with pytest.raises(SceneError, match=r"s.yaml: name: expected one line of at most 200 "
