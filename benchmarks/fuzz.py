@@ -730,6 +730,11 @@ def summarise(outcomes: Sequence[Outcome], memory_bytes: int) -> dict[str, Any]:
             "cpu_count": os.cpu_count()}
 
 
+#: Colours of the exit codes in the figures (red is kept for broken contracts).
+_CODE_COLOURS = {"0": "tab:blue", "2": "tab:orange", "3": "tab:purple", "130": "tab:cyan",
+                 str(-signal.SIGKILL): "tab:grey", "1": "tab:red"}
+
+
 def write_figures(outcomes: Sequence[Outcome], out: Path) -> list[Path]:
     import matplotlib
 
@@ -737,13 +742,15 @@ def write_figures(outcomes: Sequence[Outcome], out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     kinds = [k for k in KINDS if any(o.kind == k for o in outcomes)]
-    codes = sorted({str(o.returncode) for o in outcomes}, key=lambda c: (len(c), c))
+    codes = sorted({str(o.returncode) for o in outcomes}, key=lambda c: int(c))
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     bottom = [0] * len(kinds)
     for code in codes:
         counts = [sum(o.kind == k and str(o.returncode) == code for o in outcomes)
                   for k in kinds]
-        axes[0].bar(kinds, counts, bottom=bottom, label=f"exit {code}")
+        name = "killed (SIGKILL)" if code == str(-signal.SIGKILL) else f"exit {code}"
+        axes[0].bar(kinds, counts, bottom=bottom, label=name,
+                    color=_CODE_COLOURS.get(code, "black"))
         bottom = [b + c for b, c in zip(bottom, counts, strict=True)]
     axes[0].set_ylabel("cases")
     axes[0].set_title("exit codes per kind of input")
@@ -760,13 +767,18 @@ def write_figures(outcomes: Sequence[Outcome], out: Path) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for k in kinds:
-        sel = [o for o in outcomes if o.kind == k]
-        ax.scatter([o.seconds for o in sel], [o.peak_mb for o in sel], s=12, label=k, alpha=0.7)
-    ax.set_xscale("log")
+    groups = (("exit 2 (bad input)", lambda c: c == 2), ("exit 0 / 3 (plan written)",
+              lambda c: c in (0, 3)), ("exit 130 (Ctrl-C)", lambda c: c == 130),
+              ("killed (SIGKILL)", lambda c: c is not None and c < 0),
+              ("other", lambda c: c not in (0, 2, 3, 130) and not (c is not None and c < 0)))
+    for label, test in groups:
+        sel = [o for o in outcomes if test(o.returncode)]
+        if sel:
+            ax.scatter([o.seconds for o in sel], [o.peak_mb for o in sel], s=12, label=label,
+                       alpha=0.7)
     ax.set_xlabel("wall time of the run, s")
     ax.set_ylabel("peak resident memory, MB")
-    ax.set_title("cost of each fuzz case (bad input exits before the work)")
+    ax.set_title("cost of each fuzz case (two at a time on two cores)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     cost = out / "fuzz_cost.png"

@@ -101,7 +101,7 @@ def test_a_scene_speed_written_1e_minus_1_is_read_as_a_number(tmp_path):
 
 
 @pytest.mark.parametrize("text, match", [
-    ("name: " + "[" * 5000, r"invalid YAML: nested too deeply to read"),
+    ("name: " + "[" * 5000, r"invalid YAML.*(nested too deeply to read|maximum nesting depth)"),
     ("name: t\nbounds: " + "1" * 5000 + "\n", r"invalid YAML: Exceeds the limit"),
 ])
 def test_deep_nesting_and_endless_digits_are_bad_input(tmp_path, text, match):

@@ -53,11 +53,16 @@ def _with_yaml12_floats(resolvers: dict) -> dict:
     return out
 
 
-class _StrictLoader(yaml.SafeLoader):
+# libyaml's parser when PyYAML was built with it (about ten times faster on large files); the
+# constructor and resolver below are the Python ones either way.
+_BASE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _StrictLoader(_BASE_LOADER):  # type: ignore[misc, valid-type]
     """SafeLoader that refuses duplicate keys and reads YAML 1.2 floats (module docstring)."""
 
     # A class attribute of PyYAML's loaders; a copy, so plain SafeLoader is unchanged.
-    yaml_implicit_resolvers = _with_yaml12_floats(yaml.SafeLoader.yaml_implicit_resolvers)
+    yaml_implicit_resolvers = _with_yaml12_floats(_BASE_LOADER.yaml_implicit_resolvers)
 
     def construct_mapping(self, node: Any, deep: bool = False) -> dict:
         seen: dict[Any, int] = {}
