@@ -438,3 +438,15 @@ def test_ctrl_c_during_the_imports_gives_no_traceback(tmp_path):
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr.splitlines() == ["plan-from-map: interrupted; nothing written"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.yaml"]
+
+
+def test_the_command_never_deletes_its_scene_inside_the_output_folder(tmp_path, capsys):
+    """Issue 14, item 3: a previous run's folder that also holds the scene file itself."""
+    out = tmp_path / "run"
+    code, _ = _cli([str(_scene_file(tmp_path, BASE)), "--out", str(out)], tmp_path, capsys)
+    assert code == 0 and (out / "report.json").is_file()
+    inside = _scene_file(out, BASE)
+    code, lines = _cli([str(inside), "--out", str(out)], tmp_path, capsys)
+    assert code == 2 and len(lines) == 1
+    assert re.search(r"run: --out: holds the input '.*run/s.yaml'", lines[0])
+    assert inside.read_text() == BASE
