@@ -767,15 +767,16 @@ def write_figures(outcomes: Sequence[Outcome], out: Path) -> list[Path]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    groups = (("exit 2 (bad input)", lambda c: c == 2), ("exit 0 / 3 (plan written)",
-              lambda c: c in (0, 3)), ("exit 130 (Ctrl-C)", lambda c: c == 130),
-              ("killed (SIGKILL)", lambda c: c is not None and c < 0),
-              ("other", lambda c: c not in (0, 2, 3, 130) and not (c is not None and c < 0)))
-    for label, test in groups:
+    groups = (("exit 2 (bad input)", "2", lambda c: c == 2),
+              ("exit 0 / 3 (plan written)", "0", lambda c: c in (0, 3)),
+              ("exit 130 (Ctrl-C)", "130", lambda c: c == 130),
+              ("killed (SIGKILL)", str(-signal.SIGKILL), lambda c: c is not None and c < 0),
+              ("other", "1", lambda c: c not in (0, 2, 3, 130) and not (c is not None and c < 0)))
+    for label, code, test in groups:
         sel = [o for o in outcomes if test(o.returncode)]
         if sel:
             ax.scatter([o.seconds for o in sel], [o.peak_mb for o in sel], s=12, label=label,
-                       alpha=0.7)
+                       alpha=0.7, color=_CODE_COLOURS[code])
     ax.set_xlabel("wall time of the run, s")
     ax.set_ylabel("peak resident memory, MB")
     ax.set_title("cost of each fuzz case (two at a time on two cores)")
