@@ -16,10 +16,11 @@ import os
 import sys
 import time
 import traceback
+import warnings
 from collections.abc import Sequence
 from typing import IO, Any, NoReturn
 
-from planner.errors import InputError, PlannerError
+from planner.errors import InputError, PlannerError, PlannerWarning
 
 __all__ = ["main", "build_parser", "parse_point", "parse_points", "parse_options", "version"]
 
@@ -145,7 +146,7 @@ def parse_options(items: Sequence[str], option: str = "--planner-option") -> dic
     InputError
         Naming the option, for an item without ``=`` or with an empty key.
     """
-    import yaml
+    from planner.io.yamlfile import parse_yaml
 
     out: dict[str, Any] = {}
     for item in items:
@@ -154,8 +155,10 @@ def parse_options(items: Sequence[str], option: str = "--planner-option") -> dic
         if not sep or not key:
             raise InputError(f"expected KEY=VALUE, got '{item}'", field=option)
         try:
-            out[key] = yaml.safe_load(value) if value.strip() else None
-        except yaml.YAMLError:
+            # The scene files' YAML rules: 1e-5 is a number here too.
+            out[key] = parse_yaml(value, field=option, error=InputError) if value.strip() \
+                else None
+        except InputError:
             raise InputError(f"cannot read the value of '{key}': '{value}'",
                              field=option) from None
     return out
@@ -342,13 +345,120 @@ def _summary(outcome: Any) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``plan-from-map`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
-    parser = build_parser()
+    """Run ``plan-from-map`` with ``argv`` (default ``sys.argv[1:]``); returns the exit code.
+
+    Ctrl-C at any point (the heavy imports included) either leaves everything as it was and
+    returns 130, or, once the new plan folder is in place, returns that plan's exit code.
+    """
+    out_dir: str | None = None
+    watch = _InterruptWatch()
     try:
-        args = parser.parse_args(_attach_negative_values(sys.argv[1:] if argv is None
-                                                          else argv))
-    except SystemExit as exc:  # --help, --version and argparse errors
-        return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
+        with watch:
+            parser = build_parser()
+            try:
+                args = parser.parse_args(_attach_negative_values(sys.argv[1:] if argv is None
+                                                                  else argv))
+            except SystemExit as exc:  # --help, --version and argparse errors
+                return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
+            out_dir = args.out
+            code = _dispatch(args, watch)
+    except BaseException as exc:
+        if not (isinstance(exc, KeyboardInterrupt) or watch.seen):
+            raise
+        # Some libraries turn a KeyboardInterrupt during their import into an ImportError;
+        # the watch knows it was Ctrl-C all the same.
+        code = _interrupted(out_dir)
+        if argv is None:
+            # The command itself: an interrupt inside code run by PyRun_* (some extension
+            # modules import that way) marks it unhandled, and the interpreter would kill
+            # itself with SIGINT at exit even though it was handled here.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+    if argv is None:
+        # The plan folder is in place (or nothing was written): a Ctrl-C during the
+        # interpreter's shutdown must not turn that into a death by SIGINT.
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
+
+
+class _InterruptWatch:
+    """SIGINT raises KeyboardInterrupt as usual and is remembered in :attr:`seen`; the previous
+    handler is restored on exit (``main`` may be called from a program of its own)."""
+
+    def __init__(self) -> None:
+        self.seen = False
+        self._old: Any = None
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.seen = True
+        raise KeyboardInterrupt
+
+    def __enter__(self) -> _InterruptWatch:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+def _interrupted(out_dir: str | None) -> int:
+    """The exit code and message of a Ctrl-C: 130 if nothing changed, else the plan's code."""
+    err = sys.stderr
+    # Not imported yet: then nothing can have been written (and importing it now, half way
+    # through an interrupted import of NumPy, would fail).
+    outputs = sys.modules.get("planner.io.outputs")
+    if out_dir is not None and outputs is not None and outputs.written_by_this_process(out_dir):
+        import json
+        from pathlib import Path
+
+        try:
+            status = json.loads((Path(out_dir) / "report.json").read_text())["status"]
+        except (OSError, ValueError, KeyError, TypeError):
+            status = "failed"
+        err.write(f"{_PROG}: interrupted after the plan was written to {out_dir} "
+                  f"(status {status}); it is complete\n")
+        return {"ok": EXIT_OK, "infeasible": EXIT_INFEASIBLE}.get(status, EXIT_ERROR)
+    where = f" to {out_dir}" if out_dir is not None else ""
+    err.write(f"{_PROG}: interrupted; nothing written{where}\n")
+    return 130
+
+
+#: Largest --seed: NumPy's legacy seeding (the disturbances) takes 32-bit seeds.
+_MAX_SEED = 2**32 - 1
+
+
+def _route_options(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+    """``--start``, ``--goal`` and ``--waypoints`` parsed, and ``--speed``/``--seed`` checked."""
+    start = parse_point(args.start, "--start") if args.start else None
+    goal = parse_point(args.goal, "--goal") if args.goal else None
+    waypoints = parse_points(args.waypoints) if args.waypoints else None
+    if waypoints is not None and (start is not None or goal is not None):
+        raise InputError("give either --waypoints or --start/--goal, not both",
+                         field="--waypoints")
+    if (start is None) != (goal is None):
+        raise InputError("--start and --goal go together", field="--goal"
+                         if goal is None else "--start")
+    if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
+        raise InputError(f"must be a positive speed in m/s, got {args.speed}",
+                         field="--speed")
+    if not 0 <= args.seed <= _MAX_SEED:
+        raise InputError(f"must be an integer in [0, {_MAX_SEED}], got {args.seed}",
+                         field="--seed")
+    return start, goal, waypoints
+
+
+def _dispatch(args: argparse.Namespace, watch: _InterruptWatch) -> int:
+    """Listings and the solver cache's subcommands, else the plan; the exit code."""
     out, err = sys.stdout, sys.stderr
     if args.list:
         _list_scenarios(out)
@@ -363,10 +473,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             out.write(cache.describe() if args.cache == "info" else
                       f"removed {cache.clear()} file(s) from {cache.root}\n")
             return EXIT_OK
-        return _run(args, out, err)
+        return _run(args, watch, out, err)
 
 
-def _run(args: argparse.Namespace, out: IO[str], err: IO[str]) -> int:
+def _run(args: argparse.Namespace, watch: _InterruptWatch, out: IO[str], err: IO[str]) -> int:
     """Plan, fly, verify and write as ``args`` say; the exit code."""
     started = time.perf_counter()
 
@@ -375,54 +485,60 @@ def _run(args: argparse.Namespace, out: IO[str], err: IO[str]) -> int:
             err.write(f"[{time.perf_counter() - started:6.1f} s] {message}\n")
             err.flush()
 
-    from planner import pipeline
-
     try:
-        start = parse_point(args.start, "--start") if args.start else None
-        goal = parse_point(args.goal, "--goal") if args.goal else None
-        waypoints = parse_points(args.waypoints) if args.waypoints else None
-        if waypoints is not None and (start is not None or goal is not None):
-            raise InputError("give either --waypoints or --start/--goal, not both",
-                             field="--waypoints")
-        if (start is None) != (goal is None):
-            raise InputError("--start and --goal go together", field="--goal"
-                             if goal is None else "--start")
-        if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
-            raise InputError(f"must be a positive speed in m/s, got {args.speed}",
-                             field="--speed")
+        from planner import pipeline
+
+        start, goal, waypoints = _route_options(args)
         options = parse_options(args.planner_options)
         export_options = _export_options(args.export, args.ros_distro)
-        outcome = pipeline.run(
-            args.scene, args.out, planner=args.planner, tracker=args.tracker, start=start,
-            goal=goal, waypoints=waypoints, speed=args.speed, team=args.team,
-            plots=args.plots, animate=args.animate, export=args.export,
-            disturbances=args.disturbances, seed=args.seed, planner_options=options,
-            max_replans=args.replans, export_options=export_options,
-            progress=progress)
+        with warnings.catch_warnings(record=True) as caught:
+            # Library warnings would break the one-line contract of exit 2; shown with -v.
+            warnings.simplefilter("default")
+            outcome = pipeline.run(
+                args.scene, args.out, planner=args.planner, tracker=args.tracker, start=start,
+                goal=goal, waypoints=waypoints, speed=args.speed, team=args.team,
+                plots=args.plots, animate=args.animate, export=args.export,
+                disturbances=args.disturbances, seed=args.seed, planner_options=options,
+                max_replans=args.replans, export_options=export_options,
+                progress=progress)
     except InputError as exc:
         err.write(f"{_PROG}: error: {exc}\n")
         return EXIT_INPUT
-    except KeyboardInterrupt:
-        err.write(f"{_PROG}: interrupted; nothing written to {args.out}\n")
-        return 130
-    except PlannerError as exc:
-        if args.verbose:
-            traceback.print_exc(file=err)
-        err.write(f"{_PROG}: error: {_one_line(exc)}\n")
-        return EXIT_ERROR
     except Exception as exc:  # noqa: BLE001 - the last line of defence: one line, exit 1
+        if watch.seen:
+            raise  # a Ctrl-C that a library turned into another error
         if args.verbose:
             traceback.print_exc(file=err)
-        hint = "" if args.verbose else " (run with --verbose for the traceback)"
-        err.write(f"{_PROG}: unexpected error: {exc.__class__.__name__}: "
-                  f"{_one_line(exc)}{hint}\n")
+        err.write(f"{_PROG}: {_describe_failure(exc, args.verbose)}\n")
         return EXIT_ERROR
+    shown: set[str] = set()
+    for w in caught:
+        # The tool's own warnings always (one line each); the libraries' only with -v.
+        line = f"{_PROG}: warning: {_one_line(w.message)}"
+        if not issubclass(w.category, PlannerWarning):
+            if not args.verbose:
+                continue
+            line = f"{_PROG}: warning: {w.category.__name__}: {_one_line(w.message)}"
+        if line not in shown:
+            shown.add(line)
+            err.write(line + "\n")
     if not args.quiet:
         out.write(_summary(outcome) + "\n")
         if args.verbose:
             stages = ", ".join(f"{k} {v:.2f} s" for k, v in outcome.timings_s.items())
             out.write(f"  stage times:         {stages}\n")
     return outcome.exit_code
+
+
+def _describe_failure(exc: BaseException, verbose: bool) -> str:
+    """One line for an exit 1: a deliberate error, memory running out, or a defect."""
+    if isinstance(exc, PlannerError):
+        return f"error: {_one_line(exc)}"
+    if isinstance(exc, MemoryError):
+        return ("error: out of memory; the inputs are within this machine's limits but the run "
+                "needed more (README, resource limits)")
+    hint = "" if verbose else " (run with --verbose for the traceback)"
+    return f"unexpected error: {exc.__class__.__name__}: {_one_line(exc)}{hint}"
 
 
 def _one_line(exc: BaseException) -> str:

@@ -17,6 +17,8 @@ __all__ = [
     "ConfigError",
     "InfeasibleError",
     "SolverError",
+    "PlannerWarning",
+    "SolverCacheWarning",
 ]
 
 
@@ -80,3 +82,12 @@ class InfeasibleError(PlannerError):
 
 class SolverError(PlannerError):
     """A numerical solver failed in a way that is not a statement about feasibility."""
+
+
+class PlannerWarning(UserWarning):
+    """Something the user should know that does not stop the run; ``plan-from-map`` prints each
+    one as one line on stderr (library warnings only with ``-v``)."""
+
+
+class SolverCacheWarning(PlannerWarning, RuntimeWarning):
+    """Compiled solvers are unavailable; solvers are built in memory (slower start)."""

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from planner.errors import ConfigError
+from planner.errors import ConfigError, SolverCacheWarning
 
 __all__ = ["SolverCache", "SolverCacheWarning", "cache_folder", "default_cache_dir", "ENV_DIR",
            "ENV_SWITCH"]
@@ -60,10 +60,6 @@ _APP = "quadruped-formation-planner"
 DEFAULT_FLAGS = ("-O0",)
 #: Longest a compile may take, s.
 _COMPILE_TIMEOUT_S = 900.0
-
-
-class SolverCacheWarning(RuntimeWarning):
-    """Compiled solvers are unavailable; solvers are built in memory (slower start)."""
 
 
 def default_cache_dir(environ: Mapping[str, str] | None = None) -> Path:
