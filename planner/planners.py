@@ -64,6 +64,10 @@ __all__ = [
     "resolve",
 ]
 
+#: The field named by an error in a planner option: ``-O KEY=VALUE`` on the command line,
+#: keyword options of ``planner.plan`` in the library.
+OPTIONS_FIELD = "-O (planner options)"
+
 #: Entry-point group in which installed packages declare their planners (name = planner name,
 #: value = ``"module:callable"``).
 ENTRY_POINT_GROUP = "quadruped_formation_planner.planners"
@@ -443,28 +447,28 @@ def _namespaced(spec: PlannerSpec, options: Mapping[str, Any]) -> dict[str, Any]
     fields_ = _group_fields(spec)
     if options and not fields_:
         raise ConfigError(f"the {spec.name} planner takes no options, got "
-                          f"{', '.join(sorted(map(str, options)))}", field="planner options")
+                          f"{', '.join(sorted(map(str, options)))}", field=OPTIONS_FIELD)
     out: dict[str, Any] = {}
     for key, value in options.items():
         if not isinstance(key, str) or not key:
-            raise ConfigError(f"expected an option name, got {key!r}", field="planner options")
+            raise ConfigError(f"expected an option name, got {key!r}", field=OPTIONS_FIELD)
         head, dot, tail = key.partition(".")
         if key in spec.ignores or f"problem.{key}" in spec.ignores:
             raise ConfigError(f"the {spec.name} planner does not use '{key}'",
-                              field="planner options")
+                              field=OPTIONS_FIELD)
         if dot:
             if head in fields_:
                 if tail not in fields_[head] and not (head == "problem" and tail in _NESTED):
                     known = ", ".join(f"{head}.{n}" for n in sorted(fields_[head]))
                     raise ConfigError(f"unknown planner option '{key}'; known: {known}",
-                                      field="planner options")
+                                      field=OPTIONS_FIELD)
                 out[key] = value
                 continue
             if head in _other_namespaces(spec):
                 raise ConfigError(f"the {spec.name} planner does not use '{key}'",
-                                  field="planner options")
+                                  field=OPTIONS_FIELD)
             raise ConfigError(f"unknown planner option group '{head}' (in '{key}')",
-                              field="planner options")
+                              field=OPTIONS_FIELD)
         if key in _NESTED and "problem" in fields_:
             out[f"problem.{key}"] = value
             continue
@@ -472,14 +476,14 @@ def _namespaced(spec: PlannerSpec, options: Mapping[str, Any]) -> dict[str, Any]
         if len(owners) > 1:
             raise ConfigError(f"ambiguous planner option '{key}': give one of "
                               f"{', '.join(f'{g}.{key}' for g in owners)}",
-                              field="planner options")
+                              field=OPTIONS_FIELD)
         if not owners:
             if key in _FROM_SCENARIO:
                 raise ConfigError(f"'{key}' comes from the scenario, not from an option",
-                                  field="planner options")
+                                  field=OPTIONS_FIELD)
             known = sorted(f"{g}.{n}" for g, names in fields_.items() for n in names)
             raise ConfigError(f"unknown planner option '{key}'; known: " + ", ".join(known),
-                              field="planner options")
+                              field=OPTIONS_FIELD)
         out[f"{owners[0]}.{key}"] = value
     return out
 
@@ -497,14 +501,14 @@ def _build_settings(spec: PlannerSpec, options: Mapping[str, Any]) -> PlannerSet
         given = problem.get(nested)
         if values and given is not None:
             raise ConfigError(f"give '{nested}' or '{nested}.*' options, not both",
-                              field="planner options")
+                              field=OPTIONS_FIELD)
         if given is None:
             problem[nested] = resolve(PROBLEM_GROUPS[nested])(**(values or {}))
     options_obj = None
     if spec.settings is not None:
         options_obj = resolve(spec.settings)(**groups.pop(spec.namespace, {}))
     if groups:  # cannot happen after _namespaced; kept so a new group cannot slip through
-        raise ConfigError(f"unused planner options {sorted(groups)}", field="planner options")
+        raise ConfigError(f"unused planner options {sorted(groups)}", field=OPTIONS_FIELD)
     return PlannerSettings(problem=problem, options=options_obj)
 
 

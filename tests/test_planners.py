@@ -209,7 +209,7 @@ def test_an_unknown_option_is_one_line_exit_2_before_any_work(tmp_path, capsys):
     out = tmp_path / "plan"
     assert cli.main(["--planner", "mpc", "-O", "mpc.horizon=4", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("plan-from-map: error: planner options: unknown planner option "
+    assert err.startswith("plan-from-map: error: -O (planner options): unknown planner option "
                           "'mpc.horizon'; known: mpc.accept_tol")
     assert len(err.splitlines()) == 1 and not out.exists()  # no progress line, nothing written
 
