@@ -433,8 +433,6 @@ def _interrupted(out_dir: str | None) -> int:
     return 130
 
 
-#: Largest --seed: NumPy's legacy seeding (the disturbances) takes 32-bit seeds.
-_MAX_SEED = 2**32 - 1
 
 
 def _route_options(args: argparse.Namespace) -> tuple[Any, Any, Any]:
@@ -451,9 +449,9 @@ def _route_options(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
         raise InputError(f"must be a positive speed in m/s, got {args.speed}",
                          field="--speed")
-    if not 0 <= args.seed <= _MAX_SEED:
-        raise InputError(f"must be an integer in [0, {_MAX_SEED}], got {args.seed}",
-                         field="--seed")
+    from planner.pipeline import check_seed
+
+    check_seed(args.seed)
     return start, goal, waypoints
 
 

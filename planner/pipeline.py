@@ -31,8 +31,11 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
+import numbers
 import os
+import shutil
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +47,7 @@ from planner.errors import (
     InfeasibleError,
     InputError,
     PlannerError,
+    PlannerWarning,
     SceneError,
     SolverError,
 )
@@ -725,11 +729,26 @@ def plan_and_fly(planner: str, settings: PlannerSettings, attempt: Callable[[Pla
 # ----------------------------------------------------------------------------------------------
 # run
 # ----------------------------------------------------------------------------------------------
+#: Largest seed of the simulated disturbances: NumPy's legacy seeding, which they use, takes
+#: 32-bit seeds.
+MAX_SEED = 2**32 - 1
+
+
+def check_seed(seed: Any, field: str = "--seed") -> int:
+    """``seed`` as an ``int`` in ``[0, MAX_SEED]``, else a :class:`ConfigError` naming ``field``."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) \
+            or not 0 <= int(seed) <= MAX_SEED:
+        raise ConfigError(f"must be an integer in [0, {MAX_SEED}], got {seed!r}", field=field)
+    return int(seed)
+
+
 def _check_run_arguments(planner: str, tracker: str, registry: PlannerRegistry,
                          planner_options: Mapping[str, Any] | None, export: Any,
-                         disturbances: Any, max_replans: Any) -> tuple[PlannerSettings, Any,
-                                                                       Any]:
-    """Every argument :func:`run` can check before it starts: settings, exports, disturbances."""
+                         disturbances: Any, max_replans: Any, seed: Any
+                         ) -> tuple[PlannerSettings, Any, Any]:
+    """Every argument :func:`run` can check before it starts: settings, exports, disturbances,
+    re-plans and the seed."""
+    check_seed(seed)
     settings = registry.settings(planner, planner_options or {})
     registry.resolve(planner)  # available (imported), before any work starts
     if tracker not in TRACKERS:
@@ -769,6 +788,45 @@ def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
     return report
 
 
+def _draw_figures(folder: Path, flight: _Flight, scenario: Any, report: dict[str, Any],
+                  animate: bool, say: Progress,
+                  timed: Callable[[str, Callable[[], Any]], Any]) -> list[str]:
+    """The figures of one run, by name; a figure that cannot be drawn never costs the plan.
+
+    A failure of matplotlib (e.g. an image too large for a very long title) is one
+    :class:`planner.errors.PlannerWarning` and ``report["figures_error"]``; the verified plan
+    and its files stay; no figure of that run is kept.
+    """
+    desired, tracked = flight.desired, flight.tracked
+    try:
+        plots_mod = importlib.import_module("planner.io.plots")
+        if desired is None:
+            if scenario is None:
+                return []
+            say("drawing the scene")
+            figs = timed("plots", lambda: plots_mod.write_scene_figure(folder, scenario, report))
+            return [p.name for p in figs]
+        say("drawing figures")
+        figs = timed("plots", lambda: plots_mod.write_figures(folder, scenario, desired,
+                                                              tracked, report))
+        names = [p.name for p in figs]
+        if animate:
+            say("rendering the animation")
+            anim = importlib.import_module("planner.io.animation")
+            movies = timed("animate", lambda: anim.write_animation(folder, scenario, desired,
+                                                                   tracked))
+            names += [p.name for p in movies]
+        return names
+    except Exception as exc:  # noqa: BLE001 - figures are a view of the plan, not the plan
+        problem = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+        report["figures_error"] = problem
+        warnings.warn(f"the figures could not be drawn ({problem}); the plan is kept",
+                      PlannerWarning, stacklevel=2)
+        # What was drawn before the failure may be half-written: none of it is kept.
+        shutil.rmtree(folder, ignore_errors=True)
+        return []
+
+
 def _write_folder(tmp: Path, flight: _Flight, scenario: Any, team: Team, report: dict[str, Any],
                   exports: Sequence[str], plots: bool, animate: bool, say: Progress,
                   timed: Callable[[str, Callable[[], Any]], Any],
@@ -780,24 +838,9 @@ def _write_folder(tmp: Path, flight: _Flight, scenario: Any, team: Team, report:
             "writing the unverified trajectories under unverified/")
         folder = tmp if status == "ok" else tmp / "unverified"
         timed("write", lambda: _write_motion_files(folder, team, desired, tracked))
-    if plots and desired is None and scenario is not None:
-        say("drawing the scene")
-        plots_mod = importlib.import_module("planner.io.plots")
-        figs = timed("plots", lambda: plots_mod.write_scene_figure(tmp / "plots",
-                                                                   scenario, report))
-        report["figures"] = [p.name for p in figs]
-    if plots and desired is not None:
-        say("drawing figures")
-        plots_mod = importlib.import_module("planner.io.plots")
-        figs = timed("plots", lambda: plots_mod.write_figures(
-            tmp / "plots", scenario, desired, tracked, report))
-        report["figures"] = [p.name for p in figs]
-        if animate:
-            say("rendering the animation")
-            anim = importlib.import_module("planner.io.animation")
-            movies = timed("animate", lambda: anim.write_animation(
-                tmp / "plots", scenario, desired, tracked))
-            report["figures"] += [p.name for p in movies]
+    if plots:
+        report["figures"] = _draw_figures(tmp / "plots", flight, scenario, report, animate, say,
+                                          timed)
     if exports:
         if status == "ok":
             report["exports"] = timed("export", lambda: _run_exports(
@@ -904,7 +947,7 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     say = progress or _quiet
     reg = registry or builtin_registry()
     settings, exports, disturb = _check_run_arguments(planner, tracker, reg, planner_options,
-                                                      export, disturbances, max_replans)
+                                                      export, disturbances, max_replans, seed)
     inputs = outputs.input_files(source, team)  # they must survive replacing the folder
     out = outputs.check_output_dir(out_dir, inputs)
     timings: dict[str, float] = {}

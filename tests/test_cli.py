@@ -194,14 +194,13 @@ def test_foreign_output_folder_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize("exc, code", [(RuntimeError("disk on fire"), 1),
                                        (KeyboardInterrupt(), 130)])
 def test_a_failure_mid_way_leaves_no_output_folder(tmp_path, capsys, monkeypatch, exc, code):
-    import planner.io.plots
+    import planner.io.outputs
 
-    def broken(folder, *args, **kwargs):
-        Path(folder).mkdir(parents=True, exist_ok=True)
-        (Path(folder) / "positions.png").write_bytes(b"half")
+    def broken(path, *args, **kwargs):
+        Path(path).write_text('{"status": "o')  # half-written
         raise exc
 
-    monkeypatch.setattr(planner.io.plots, "write_figures", broken)
+    monkeypatch.setattr(planner.io.outputs, "write_report_json", broken)
     out = tmp_path / "plan"
     assert cli.main(["--planner", "quintic", "--out", str(out), "--quiet"]) == code
     err = capsys.readouterr().err

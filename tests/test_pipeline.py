@@ -164,7 +164,33 @@ def test_run_rejects_bad_options_before_writing(tmp_path):
         pipeline.run("paper-mixed-v0", out, export="px5")
     with pytest.raises(ConfigError, match=r"--tracker: unknown tracker"):
         pipeline.run("paper-mixed-v0", out, tracker="pid")
+    for seed in (-1, 2**32, 1.5, True):
+        with pytest.raises(ConfigError, match=r"--seed: must be an integer in \[0, 4294967295\]"):
+            pipeline.run("paper-mixed-v0", out, planner="quintic", disturbances="lab", seed=seed)
     assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_a_figure_that_cannot_be_drawn_keeps_the_verified_plan(tmp_path, monkeypatch):
+    """matplotlib failing (as it does for a title too long for any image) costs the figures, not
+    the plan: exit 0, the trajectories and report written, one PlannerWarning, no figure kept."""
+    from planner.errors import PlannerWarning
+    from planner.io import plots
+
+    def broken(folder, *args, **kwargs):
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        (Path(folder) / "half.png").write_bytes(b"\x89PNG")
+        raise ValueError("Image size of 70000x400 pixels is too large")
+
+    monkeypatch.setattr(plots, "write_figures", broken)
+    out = tmp_path / "plan"
+    with pytest.warns(PlannerWarning, match=r"figures could not be drawn \(ValueError: Image size"):
+        outcome = pipeline.run("paper-mixed-v0", out, planner="quintic")
+    assert (outcome.status, outcome.exit_code) == ("ok", 0)
+    assert (out / "trajectory.csv").is_file() and (out / "tracked.csv").is_file()
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "ok" and report["figures"] == []
+    assert report["figures_error"].startswith("ValueError: Image size")
+    assert not (out / "plots").exists()
 
 
 def test_ok_needs_the_tracked_flight_to_pass_too(tmp_path):
