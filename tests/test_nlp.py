@@ -118,6 +118,19 @@ def test_problem_rejects_bad_fields(kwargs: dict, match: str) -> None:
         PlanningProblem(route=ROUTE, **kwargs)
 
 
+def test_problem_refuses_a_knot_grid_larger_than_the_machine(monkeypatch) -> None:
+    """A fine knot spacing on a 10 s route is refused before anything is built, against the
+    memory the machine has (here a 1 GiB budget: 488 s of route, 977 knots at 0.5 s)."""
+    from environments import resources
+
+    monkeypatch.setattr(resources, "machine_limits", lambda: resources.ResourceLimits(2**30))
+    assert resources.ResourceLimits(2**30).max_knots == 977
+    PlanningProblem(route=ROUTE, knot_spacing=0.0125)  # 801 knots over 10 s: within it
+    with pytest.raises(ConfigError, match=r"problem.knot_spacing: 10001 knots over 10.0 s at "
+                                          r"0.001 s spacing; this machine accepts at most 977"):
+        PlanningProblem(route=ROUTE, knot_spacing=0.001)
+
+
 def test_problem_rejects_non_route() -> None:
     with pytest.raises(ConfigError, match="problem.route: expected a dog route"):
         PlanningProblem(route=object())

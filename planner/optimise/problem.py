@@ -190,6 +190,7 @@ class PlanningProblem:
             raise ConfigError(f"must be in [1, 20], got {self.subsamples!r}",
                               field="problem.subsamples")
         object.__setattr__(self, "subsamples", int(self.subsamples))
+        self._check_size()
         object.__setattr__(self, "free_altitude", bool(self.free_altitude))
         res = _number("problem.field_resolution", self.field_resolution, positive=True)
         if res > 0.5:
@@ -218,6 +219,21 @@ class PlanningProblem:
             raise ConfigError(f"initial z_d = {init[4]!r} m is outside [z_min, z_max] = "
                               f"[{self.limits.z_min}, {self.limits.z_max}] m",
                               field="problem.initial")
+
+    def _check_size(self) -> None:
+        """Refuse, before anything is built, a knot grid larger than this machine can hold
+        (the route-duration limit of :mod:`environments.resources` holds only at its knot
+        spacing; a finer ``knot_spacing`` would pass it and then exhaust the memory)."""
+        from environments.resources import machine_limits
+
+        limits = machine_limits()
+        knots = math.ceil(self.horizon / self.knot_spacing - 1e-9) + 1
+        if knots > limits.max_knots:
+            raise ConfigError(
+                f"{knots} knots over {self.horizon:.1f} s at {self.knot_spacing:g} s spacing; "
+                f"this machine accepts at most {limits.max_knots} knots (memory "
+                f"{limits.memory_bytes / 2**30:.1f} GiB): use a larger spacing",
+                field="problem.knot_spacing")
 
     # -- the grid ------------------------------------------------------------------------------
     @property
