@@ -172,6 +172,72 @@ def test_widest_fitting_design_fixed_theta():
         widest_fitting_design(team, float("inf"), 0.8)
 
 
+#: Teams of the cross-check between the two local solvers: the defaults, a wider separation,
+#: an interior agent and a larger drone with a longer shortest arm.
+_CROSS_TEAMS = [Team(), Team(d_sep=0.7), Team(interior=((0.3, 0.2),)),
+                Team(r_drone=0.2, clearance=0.15, l_min=0.4)]
+
+
+@pytest.mark.parametrize("team", _CROSS_TEAMS, ids=["default", "d_sep", "interior", "drone"])
+def test_ipopt_search_matches_the_slsqp_search(team):
+    """The IPOPT polish (the default) against the original SLSQP one on seeded offsets."""
+    offsets = np.r_[0.0, np.random.default_rng(12).uniform(-0.35, 0.35, 3)]
+    for offset in offsets:
+        for fixed in (False, True):
+            fn = fixed_theta_width if fixed else narrowest_passable_width
+            new, old = fn(team, offset), fn(team, offset, method="slsqp")
+            assert new.width_m == pytest.approx(old.width_m, abs=1e-6)
+            assert shape_is_admissible(team, new.design)
+            # the width is for the offset rounded to the millimetre
+            assert new.dog_offset_m == pytest.approx(offset, abs=5e-4)
+            assert shape_width(team, new.design, new.dog_offset_m) == pytest.approx(
+                new.width_m, abs=1e-12)
+
+
+@pytest.mark.parametrize("team", _CROSS_TEAMS[:2], ids=["default", "d_sep"])
+def test_ipopt_fit_matches_the_slsqp_fit(team):
+    walls = np.random.default_rng(7).uniform(0.6, 1.2, (3, 2))
+    m = team.min_obstacle_distance
+    for left, right in walls:
+        for fixed in (False, True):
+            new = widest_fitting_design(team, left, right, fixed_theta=fixed)
+            old = widest_fitting_design(team, left, right, fixed_theta=fixed, method="slsqp")
+            assert (new is None) == (old is None)
+            if new is None:
+                continue
+            assert new[0] + new[1] == pytest.approx(old[0] + old[1], abs=1e-5)
+            assert new[2:] == pytest.approx(old[2:], abs=1e-3)
+            assert shape_is_admissible(team, new)
+            y = local_positions(team, new[None])[0][:, 1]
+            assert np.max(y) + m <= left + 1e-6 and -np.min(y) + m <= right + 1e-6
+
+
+@pytest.mark.parametrize("method", ["ipopt", "slsqp"])
+def test_design_figures_with_either_solver(method):
+    """DESIGN.md's figures: 1.458 m centred, 1.734 m at 0.2 m offset, 1.566 m fixed thetas."""
+    team = Team()
+    assert narrowest_passable_width(team, method=method).width_m == pytest.approx(1.458,
+                                                                                  abs=1e-3)
+    assert narrowest_passable_width(team, 0.2, method=method).width_m == pytest.approx(
+        1.734, abs=1e-3)
+    assert fixed_theta_width(team, method=method).width_m == pytest.approx(1.566, abs=1e-3)
+
+
+def test_fit_is_memoised_but_returned_as_a_copy():
+    team = Team()
+    d = widest_fitting_design(team, 0.8, 0.8)
+    expected = d.copy()
+    d[:] = 0.0
+    assert widest_fitting_design(team, 0.8, 0.8) == pytest.approx(expected, abs=0.0)
+
+
+def test_unknown_method():
+    with pytest.raises(ConfigError, match="unknown method 'bfgs'"):
+        narrowest_passable_width(Team(), method="bfgs")
+    with pytest.raises(ConfigError, match="unknown method 'bfgs'"):
+        widest_fitting_design(Team(), 0.8, 0.8, method="bfgs")
+
+
 class _Gap:
     """A scene with one straight gap of ``width`` across x in [5.8, 6.2], centre at ``-off``."""
 

@@ -348,14 +348,20 @@ def admissible_margin(team: Team, designs: np.ndarray) -> np.ndarray:
     return out
 
 
-def _starts(team: Team, fixed_theta: bool, offset: float, left_right: tuple | None = None,
-            n_best: int = 10) -> list[np.ndarray]:
-    """Starting shapes for the local solver: the best admissible points of a coarse grid.
+@functools.lru_cache(maxsize=64)
+def _shape_grid(team: Team, fixed_theta: bool) -> tuple[np.ndarray, ...]:
+    """The coarse grid of shapes the global search scores, built once per team.
 
-    With ``left_right = None`` "best" is the smallest lateral extent about the gap's centre
-    line; otherwise the largest ``l2 + l3`` among shapes that fit between the walls. Starts
-    are spread out (no two within one grid cell of each other) so the local solves explore
-    different basins; a few fixed starts are added in case the grid finds nothing admissible.
+    Returns
+    -------
+    grid
+        ``(l2, l3, theta2, theta3)`` with ``theta2 < theta3``, shape ``(K, 4)``.
+    admissible
+        Which grid shapes satisfy every constraint, shape ``(K,)``.
+    lateral
+        The drones' lateral local coordinates ``y``, m, shape ``(K, N)``.
+    cell
+        The grid's spacing in each coordinate, shape ``(4,)``.
     """
     ls = np.linspace(team.l_min, team.l0, 9)
     if fixed_theta:
@@ -366,8 +372,25 @@ def _starts(team: Team, fixed_theta: bool, offset: float, left_right: tuple | No
     grid = np.stack(np.meshgrid(ls, ls, g2, g3, indexing="ij"), -1).reshape(-1, 4)
     grid = grid[grid[:, 3] > grid[:, 2]]
     ok = admissible_margin(team, grid) >= 0.0
-    s = local_positions(team, grid)
-    y = s[..., 1]
+    y = local_positions(team, grid)[..., 1]
+    cell = np.array([ls[1] - ls[0]] * 2 + ([g2[1] - g2[0]] * 2 if len(g2) > 1 else [1.0] * 2))
+    for a in (grid, ok, y, cell):
+        a.setflags(write=False)
+    return grid, ok, y, cell
+
+
+def _starts(team: Team, fixed_theta: bool, offset: float, left_right: tuple | None = None,
+            n_best: int = 10, pad_only: bool = False) -> list[np.ndarray]:
+    """Starting shapes for the local solver: the best admissible points of a coarse grid.
+
+    With ``left_right = None`` "best" is the smallest lateral extent about the gap's centre
+    line; otherwise the largest ``l2 + l3`` among shapes that fit between the walls. Starts
+    are spread out (no two within one grid cell of each other) so the local solves explore
+    different basins; a few fixed starts are added in case the grid finds nothing admissible
+    (with ``pad_only``, only when it finds fewer than ``n_best``).
+    """
+    grid, ok, y, cell = _shape_grid(team, fixed_theta)
+    ok = ok.copy()
     m = team.min_obstacle_distance
     if left_right is None:
         score = np.max(np.abs(y + offset), axis=1)
@@ -376,42 +399,124 @@ def _starts(team: Team, fixed_theta: bool, offset: float, left_right: tuple | No
         ok &= (np.max(y, 1) + m <= left) & (-np.min(y, 1) + m <= right)
         score = -(grid[:, 0] + grid[:, 1])
     cand = grid[ok][np.argsort(score[ok], kind="stable")]
-    cell = np.array([ls[1] - ls[0]] * 2 + ([g2[1] - g2[0]] * 2 if len(g2) > 1 else [1.0] * 2))
     chosen: list[np.ndarray] = []
     for c in cand:
         if all(np.any(np.abs(c - o) > 1.01 * cell) for o in chosen):
             chosen.append(c)
         if len(chosen) >= n_best:
             break
+    if pad_only and len(chosen) >= n_best:
+        return chosen
     mid = 0.5 * (team.l_min + team.l0)
     chosen += [np.array([a, b, team.theta2_0, team.theta3_0])
                for a in (mid, team.l0) for b in (mid, team.l0)]
     return chosen
 
 
-def _solve(team: Team, offset: float, fixed_theta: bool) -> PassableWidth | None:
-    from scipy.optimize import minimize  # 0.5 s to import: only where a passage is sized
+#: Local solvers that polish the grid's best shapes: CasADi's IPOPT (already loaded by the NLP,
+#: so a plain run pays no import for it) or SciPy's SLSQP (the original method, kept as the
+#: cross-check the tests compare against).
+METHODS = ("ipopt", "slsqp")
+#: Grid starts polished per search, by method. IPOPT follows the active constraints from fewer
+#: starts to the same optimum (tests/test_limits.py checks the two methods agree).
+_N_STARTS = {"ipopt": 4, "slsqp": 10}
+#: With IPOPT the fixed fallback starts are used only when the grid has too few admissible
+#: points; SLSQP keeps its original eight extra solves.
+_PAD_ONLY = {"ipopt": True, "slsqp": False}
+#: IPOPT reaches the grid's basins' optima in 10-50 iterations with these (an adaptive barrier;
+#: a tighter ``tol`` only adds iterations: every answer is re-checked with the direct tests).
+_IPOPT_OPTIONS = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
+                  "ipopt.tol": 1e-8, "ipopt.constr_viol_tol": 1e-9,
+                  "ipopt.mu_strategy": "adaptive", "ipopt.max_iter": 200}
 
+
+def _method(method: str) -> str:
+    if method not in METHODS:
+        raise ConfigError(f"unknown method '{method}', expected one of {', '.join(METHODS)}",
+                          field="method")
+    return method
+
+
+def _shape_bounds(team: Team, fixed_theta: bool, e_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on ``z = (l2, l3, th2, th3, e)``: lower and upper, each shape ``(5,)``."""
+    if fixed_theta:
+        th_lo = th_hi = np.array([team.theta2_0, team.theta3_0])
+    else:
+        th_lo, th_hi = np.zeros(2), np.full(2, 2.0 * math.pi)
+    lo = np.r_[team.l_min, team.l_min, th_lo, 0.0]
+    hi = np.r_[team.l0, team.l0, th_hi, e_max]
+    return lo, hi
+
+
+@functools.lru_cache(maxsize=64)
+def _ipopt_solvers(team: Team) -> tuple[ca.Function, ca.Function]:
+    """IPOPT solvers of the two searches, built once per team.
+
+    ``narrowest``: minimise ``e`` subject to ``g(z, offset) >= 0``, parameter ``offset``.
+    ``fit``: minimise ``-(l2 + l3) + w_th |theta - theta_ref|^2`` subject to the shape rows of
+    ``g`` and the drones' lateral positions inside the walls, parameter ``(left - m, right - m,
+    w_th)`` with ``m = r_drone + clearance``.
+    """
+    prog = _program(team)
+    z = ca.SX.sym("z", 5)
+    off = ca.SX.sym("off")
+    n_lat = 2 * team.n_agents
+    g = prog.g(z, ca.vertcat(off, 0.0, 0.0))
+    narrowest = ca.nlpsol("narrowest", "ipopt", {"x": z, "p": off, "f": z[4], "g": g},
+                          _IPOPT_OPTIONS)
+    walls = ca.SX.sym("walls", 3)
+    y = prog.lateral(z)
+    th_ref = ca.DM([team.theta2_0, team.theta3_0])
+    cost = -(z[0] + z[1]) + walls[2] * ca.sumsqr(z[2:4] - th_ref)
+    g_fit = ca.vertcat(prog.g(z, ca.DM.zeros(3))[n_lat:], walls[0] - y, y + walls[1])
+    fit = ca.nlpsol("fit", "ipopt", {"x": z, "p": walls, "f": cost, "g": g_fit},
+                    _IPOPT_OPTIONS)
+    return narrowest, fit
+
+
+def _polish_ipopt(solver: ca.Function, z0: np.ndarray, p: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray) -> np.ndarray:
+    """One IPOPT solve from ``z0``; the answer clipped to the bounds (IPOPT relaxes them by
+    1e-8), shape ``(5,)``."""
+    res = solver(x0=np.clip(z0, lo, hi), p=p, lbx=lo, ubx=hi, lbg=0.0, ubg=np.inf)
+    return np.clip(np.asarray(res["x"], dtype=float).ravel(), lo, hi)
+
+
+def _polish_slsqp(cost: Any, cost_jac: Any, cons: list, z0: np.ndarray, lo: np.ndarray,
+                  hi: np.ndarray) -> np.ndarray:
+    """One SLSQP solve from ``z0``, shape ``(5,)``."""
+    from scipy.optimize import minimize  # 0.5 s to import: only when asked for by name
+
+    bounds = [(a, None if math.isinf(b) else b) for a, b in zip(lo, hi, strict=True)]
+    res = minimize(cost, z0, jac=cost_jac, method="SLSQP", bounds=bounds, constraints=cons,
+                   options={"maxiter": 200, "ftol": 1e-10})
+    return np.asarray(res.x, dtype=float)
+
+
+def _solve(team: Team, offset: float, fixed_theta: bool,
+           method: str = "ipopt") -> PassableWidth | None:
+    """Grid search for the narrowest shape, then a local polish of the best grid points."""
     prog = _program(team)
     p = np.array([offset, 0.0, 0.0])
-    two_pi = 2.0 * math.pi
-    if fixed_theta:
-        bounds = [(team.l_min, team.l0), (team.l_min, team.l0),
-                  (team.theta2_0, team.theta2_0), (team.theta3_0, team.theta3_0), (0.0, None)]
+    lo, hi = _shape_bounds(team, fixed_theta, math.inf)
+    if method == "ipopt":
+        solver = _ipopt_solvers(team)[0]
+
+        def polish(z0: np.ndarray) -> np.ndarray:
+            return _polish_ipopt(solver, z0, np.array([offset]), lo, hi)
     else:
-        bounds = [(team.l_min, team.l0), (team.l_min, team.l0), (0.0, two_pi), (0.0, two_pi),
-                  (0.0, None)]
-    cons = [{"type": "ineq",
-             "fun": lambda z: np.asarray(prog.g(z, p)).ravel(),
-             "jac": lambda z: np.asarray(prog.g_jac(z, p))}]
+        cons = [{"type": "ineq",
+                 "fun": lambda z: np.asarray(prog.g(z, p)).ravel(),
+                 "jac": lambda z: np.asarray(prog.g_jac(z, p))}]
+
+        def polish(z0: np.ndarray) -> np.ndarray:
+            return _polish_slsqp(lambda z: z[4], lambda z: np.array([0, 0, 0, 0, 1.0]), cons,
+                                 z0, lo, hi)
     best: PassableWidth | None = None
-    for d0 in _starts(team, fixed_theta, offset):
+    for d0 in _starts(team, fixed_theta, offset, n_best=_N_STARTS[method],
+                      pad_only=_PAD_ONLY[method]):
         y = np.asarray(prog.lateral(np.r_[d0, 0.0])).ravel()
-        z0 = np.r_[d0, float(np.max(np.abs(y + offset)))]
-        res = minimize(lambda z: z[4], z0, jac=lambda z: np.array([0, 0, 0, 0, 1.0]),
-                       method="SLSQP", bounds=bounds, constraints=cons,
-                       options={"maxiter": 200, "ftol": 1e-10})
-        design = np.asarray(res.x[:4], dtype=float)
+        design = polish(np.r_[d0, float(np.max(np.abs(y + offset)))])[:4]
         if fixed_theta:
             design[2:] = (team.theta2_0, team.theta3_0)
         if not shape_is_admissible(team, design):
@@ -426,17 +531,17 @@ def _solve(team: Team, offset: float, fixed_theta: bool) -> PassableWidth | None
 
 
 @functools.lru_cache(maxsize=1024)
-def _cached(team: Team, offset_mm: int, fixed_theta: bool) -> PassableWidth | None:
-    return _solve(team, offset_mm * 1e-3, fixed_theta)
+def _cached(team: Team, offset_mm: int, fixed_theta: bool, method: str) -> PassableWidth | None:
+    return _solve(team, offset_mm * 1e-3, fixed_theta, method)
 
 
-def _narrowest(team: Team, offset: float, fixed_theta: bool) -> PassableWidth:
+def _narrowest(team: Team, offset: float, fixed_theta: bool, method: str) -> PassableWidth:
     if not isinstance(team, Team):
         raise ConfigError(f"expected a planner.model.formation.Team, got {type(team).__name__}",
                           field="team")
     o = _offset(offset)
     # Offsets are cached to the millimetre: the width moves by at most 2 mm per mm of offset.
-    res = _cached(team, int(round(o * 1000.0)), fixed_theta)
+    res = _cached(team, int(round(o * 1000.0)), fixed_theta, _method(method))
     if res is None:
         raise InfeasibleError(
             "no shape satisfies the team's constraints (l_min, lambda_min, r_dog, d_sep)"
@@ -485,16 +590,20 @@ def _team_value(team: Team, name: str) -> str:
     return f"{value:g}" if isinstance(value, float) else str(list(map(list, value)))
 
 
-def narrowest_passable_width(team: Team, offset: float = 0.0) -> PassableWidth:
+def narrowest_passable_width(team: Team, offset: float = 0.0, *,
+                             method: str = "ipopt") -> PassableWidth:
     """The narrowest straight gap the team can pass, over all admissible shapes.
 
     Parameters
     ----------
     team
-        Team parameters (the result is cached per team and offset).
+        Team parameters (the result is cached per team, offset and method).
     offset
         The dog's distance from the gap's centre line, m, positive to the left of its heading;
         rounded to the millimetre.
+    method
+        Local solver that polishes the grid's best shapes: ``"ipopt"`` (CasADi) or
+        ``"slsqp"`` (SciPy; the original method, kept as a cross-check).
 
     Returns
     -------
@@ -507,97 +616,112 @@ def narrowest_passable_width(team: Team, offset: float = 0.0) -> PassableWidth:
     InfeasibleError
         When no shape satisfies the constraints at all.
     ConfigError
-        For a non-numeric offset or a team that is not a :class:`Team`.
+        For a non-numeric offset, an unknown method or a team that is not a :class:`Team`.
     """
-    return _narrowest(team, offset, fixed_theta=False)
+    return _narrowest(team, offset, False, method)
 
 
-def fixed_theta_width(team: Team, offset: float = 0.0) -> PassableWidth:
+def fixed_theta_width(team: Team, offset: float = 0.0, *,
+                      method: str = "ipopt") -> PassableWidth:
     """As :func:`narrowest_passable_width` with ``theta2, theta3`` held at their reference.
 
     Only ``l2, l3`` vary (the paper's schedule family); about 1.566 m under the defaults
     (``l2 = l3 = 0.5``, bound by the enclosure of the dog).
     """
-    return _narrowest(team, offset, fixed_theta=True)
+    return _narrowest(team, offset, True, method)
 
 
-def widest_fitting_design(team: Team, left_m: float, right_m: float, *,
-                          fixed_theta: bool = True) -> np.ndarray | None:
-    """The admissible shape closest to the reference that fits between two walls.
+def _fits(team: Team, design: np.ndarray, left_m: float, right_m: float) -> bool:
+    """True when ``design`` is admissible and every drone clears both walls."""
+    if not shape_is_admissible(team, design):
+        return False
+    m = team.min_obstacle_distance
+    y_max, y_min = _lateral_extent(team, design)
+    return y_max + m <= left_m + _CHECK_TOL and -y_min + m <= right_m + _CHECK_TOL
 
-    The walls are ``left_m`` and ``right_m`` from the dog's line (each drone's centre must stay
-    ``r_drone + clearance`` inside). "Closest" maximises ``l2 + l3`` (and, with free thetas,
-    penalises their departure from the reference), which is the paper's method tuned at its
-    best: deform no more than the gap needs.
 
-    Returns
-    -------
-    ``(l2, l3, theta2, theta3)``, shape ``(4,)``, or ``None`` when no admissible shape fits.
-    """
-    from scipy.optimize import minimize
-
-    for name, v in (("left_m", left_m), ("right_m", right_m)):
-        number(name, v)
+def _slsqp_fit_problem(team: Team, left_m: float, right_m: float, w_th: float) -> tuple:
+    """Cost, its gradient and the constraints of the fitting search in SciPy's form."""
     m = team.min_obstacle_distance
     prog = _program(team)
     p = np.zeros(3)
     n_lat = team.n_agents
-    two_pi = 2.0 * math.pi
-    ref = np.array([team.l0, team.l0, team.theta2_0, team.theta3_0])
+    ref = np.array([team.theta2_0, team.theta3_0])
 
     def fit(z: np.ndarray) -> np.ndarray:
         y = np.asarray(prog.lateral(z)).ravel()
         return np.r_[(left_m - m) - y, y + (right_m - m)]
 
     def fit_jac(z: np.ndarray) -> np.ndarray:
-        J = np.asarray(prog.g_jac(z, p))[: 2 * n_lat : 2]
         # rows 0, 2, 4, ... of g are e - y_i: their z-gradient is (-dy_i/dz, 1)
-        dy = -J
+        dy = -np.asarray(prog.g_jac(z, p))[: 2 * n_lat : 2]
         dy[:, 4] = 0.0
         return np.vstack([-dy, dy])
 
     # The shape-only constraints are g without the epigraph rows (e is unused here).
-    def shape_g(z):
-        return np.asarray(prog.g(z, p)).ravel()[2 * n_lat:]
-
-    def shape_gj(z):
-        return np.asarray(prog.g_jac(z, p))[2 * n_lat:]
-
-    w_th = 0.0 if fixed_theta else 0.05
-
-    def cost(z):
-        return -(z[0] + z[1]) + w_th * float(np.sum((z[2:4] - ref[2:]) ** 2))
-
-    def cost_jac(z):
-        g = np.zeros(5)
-        g[0] = g[1] = -1.0
-        g[2:4] = 2.0 * w_th * (z[2:4] - ref[2:])
-        return g
-
-    if fixed_theta:
-        bounds = [(team.l_min, team.l0), (team.l_min, team.l0),
-                  (team.theta2_0, team.theta2_0), (team.theta3_0, team.theta3_0), (0.0, 0.0)]
-    else:
-        bounds = [(team.l_min, team.l0), (team.l_min, team.l0), (0.0, two_pi), (0.0, two_pi),
-                  (0.0, 0.0)]
-    cons = [{"type": "ineq", "fun": shape_g, "jac": shape_gj},
+    cons = [{"type": "ineq", "fun": lambda z: np.asarray(prog.g(z, p)).ravel()[2 * n_lat:],
+             "jac": lambda z: np.asarray(prog.g_jac(z, p))[2 * n_lat:]},
             {"type": "ineq", "fun": fit, "jac": fit_jac}]
+
+    def cost(z: np.ndarray) -> float:
+        return -(z[0] + z[1]) + w_th * float(np.sum((z[2:4] - ref) ** 2))
+
+    def cost_jac(z: np.ndarray) -> np.ndarray:
+        return np.r_[-1.0, -1.0, 2.0 * w_th * (z[2:4] - ref), 0.0]
+
+    return cost, cost_jac, cons
+
+
+@functools.lru_cache(maxsize=1024)
+def _fit_cached(team: Team, left_m: float, right_m: float, fixed_theta: bool,
+                method: str) -> np.ndarray | None:
+    w_th = 0.0 if fixed_theta else 0.05
+    lo, hi = _shape_bounds(team, fixed_theta, 0.0)
+    cost, cost_jac, cons = _slsqp_fit_problem(team, left_m, right_m, w_th)
+    if method == "ipopt":
+        solver = _ipopt_solvers(team)[1]
+        m = team.min_obstacle_distance
+        walls = np.array([left_m - m, right_m - m, w_th])
+
+        def polish(z0: np.ndarray) -> np.ndarray:
+            return _polish_ipopt(solver, z0, walls, lo, hi)
+    else:
+        def polish(z0: np.ndarray) -> np.ndarray:
+            return _polish_slsqp(cost, cost_jac, cons, z0, lo, hi)
     best, best_cost = None, math.inf
-    for d0 in _starts(team, fixed_theta, 0.0, (left_m, right_m)):
-        res = minimize(cost, np.r_[d0, 0.0], jac=cost_jac, method="SLSQP", bounds=bounds,
-                       constraints=cons, options={"maxiter": 200, "ftol": 1e-10})
-        design = np.asarray(res.x[:4], dtype=float)
+    for d0 in _starts(team, fixed_theta, 0.0, (left_m, right_m), n_best=_N_STARTS[method],
+                      pad_only=_PAD_ONLY[method]):
+        design = polish(np.r_[d0, 0.0])[:4]
         if fixed_theta:
             design[2:] = (team.theta2_0, team.theta3_0)
-        if not shape_is_admissible(team, design):
-            continue
-        y_max, y_min = _lateral_extent(team, design)
-        if y_max + m > left_m + _CHECK_TOL or -y_min + m > right_m + _CHECK_TOL:
+        if not _fits(team, design, left_m, right_m):
             continue
         c = cost(np.r_[design, 0.0])
         if c < best_cost - 1e-12:
             best, best_cost = design, c
+    if best is not None:
+        best.setflags(write=False)
     return best
+
+
+def widest_fitting_design(team: Team, left_m: float, right_m: float, *,
+                          fixed_theta: bool = True, method: str = "ipopt") -> np.ndarray | None:
+    """The admissible shape closest to the reference that fits between two walls.
+
+    The walls are ``left_m`` and ``right_m`` from the dog's line (each drone's centre must stay
+    ``r_drone + clearance`` inside). "Closest" maximises ``l2 + l3`` (and, with free thetas,
+    penalises their departure from the reference), which is the paper's method tuned at its
+    best: deform no more than the gap needs. Cached per team, walls and method; ``method`` as
+    in :func:`narrowest_passable_width`.
+
+    Returns
+    -------
+    ``(l2, l3, theta2, theta3)``, shape ``(4,)``, or ``None`` when no admissible shape fits.
+    """
+    left = number("left_m", left_m)
+    right = number("right_m", right_m)
+    best = _fit_cached(team, left, right, bool(fixed_theta), _method(method))
+    return None if best is None else best.copy()
 
 
 # ----------------------------------------------------------------------------------------------
