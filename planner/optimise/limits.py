@@ -6,9 +6,11 @@ all shapes ``(l2, l3, theta2, theta3)`` that satisfy the model's constraints (bo
 ``theta2 < theta3``, ``det Q > 0``, ``lambda2 >= lambda_min`` for ``Q`` and, with interior agents,
 for the affine Jacobian ``Q_A``, enclosure of the dog with margin ``r_dog``, separation of every
 pair of drones of at least ``d_sep``) we minimise the largest lateral extent. This is a small
-non-convex problem; it is solved by SLSQP from a grid of starts with exact derivatives from
-CasADi, and every candidate is re-checked with the direct (eigenvalue, geometric) tests of
-:mod:`planner.model.formation` before it is accepted.
+non-convex problem: a vectorised grid over the shapes (built once per team) picks the best
+starts in distinct basins, and CasADi's IPOPT polishes them with exact derivatives (SciPy's
+SLSQP, the original method, on request as a cross-check); every candidate is re-checked with
+the direct (eigenvalue, geometric) tests of :mod:`planner.model.formation` before it is
+accepted. Results are memoised per team, offset (to the millimetre) or walls, and method.
 
 The width is a necessary condition: a planner can still fail (time to deform, tracking, the
 passage's length or bends), but no shape can get through a narrower straight gap.
