@@ -3,6 +3,7 @@
 Run from the repository root::
 
     python -m benchmarks.bench_speed --out bench-out [--repeats 3] [--quick]
+        [--scenes paper-mixed-v0] [--pipelines quintic,nlp-warm] [--no-scaling] [--limits]
 
 Part 1, pipelines: for each scene, one process per command as a user types it
 (``plan-from-map SCENE --no-plots``), interleaved so load on the machine hits every pipeline
@@ -15,6 +16,10 @@ statistics (``plan.stats``) are read back.
 Part 2, scaling, in this process with solvers built in memory (a compile per size would
 dominate): the NLP's build and solve time on the narrow gap against mission length (20-320 s)
 and on a free walk against drone count (3-12, interior agents on a grid inside the triangle).
+
+Part 3 (``--limits``), passage sizing: the work the NLP's passage pre-check asks of
+:mod:`planner.optimise.limits` (two offsets and one fit between walls) in a fresh process per run,
+with the IPOPT polish against the original SLSQP one, interleaved, at least five rounds.
 
 Writes ``OUT/bench_speed.json`` and ``OUT/bench_speed.png``; asserts nothing. Medians of the
 repeats; ratios are against the quintic command measured in the same session.
@@ -75,13 +80,17 @@ def _time_process(pipeline: str, scene: str, work: Path, cache_dir: Path) -> dic
     return row
 
 
-def pipelines(scenes: tuple[str, ...], repeats: int, work: Path) -> list[dict[str, Any]]:
-    """Part 1: every pipeline on every scene, ``repeats`` interleaved rounds."""
+def pipelines(scenes: tuple[str, ...], repeats: int, work: Path,
+              names: tuple[str, ...] = PIPELINES) -> list[dict[str, Any]]:
+    """Part 1: the pipelines ``names`` on every scene, ``repeats`` interleaved rounds."""
     rows = []
     for scene in scenes:
         warm_dir = work / f"cache-{scene}"
+        if "nlp-cold" not in names and {"nlp-warm", "mpc"} & set(names):
+            # warm means compiled before: one untimed run fills the cache
+            _time_process("nlp-warm", scene, work, warm_dir)
         for rep in range(repeats):
-            for name in PIPELINES:
+            for name in names:
                 if name == "nlp-cold" and rep > 0:
                     continue  # one compile per scene and structure is what a user pays
                 cache_dir = Path(tempfile.mkdtemp(dir=work)) if name == "nlp-cold" \
@@ -152,6 +161,46 @@ def _solve_row(planner: Any, pb: Any, **tag: Any) -> dict[str, Any]:
     return row
 
 
+#: Part 3's work in a fresh process: what the passage pre-check of one plan asks for (two
+#: offsets, one fit between walls), timed after the shared imports (CasADi, the model).
+_LIMITS_SNIPPET = """
+import json, sys, time
+from planner.model.formation import Team
+from planner.optimise.limits import narrowest_passable_width, widest_fitting_design
+method = sys.argv[1]
+team = Team()
+t0 = time.perf_counter()
+w = [narrowest_passable_width(team, o, method=method).width_m for o in (0.0, 0.2)]
+t1 = time.perf_counter()
+fit = widest_fitting_design(team, 0.8, 0.9, fixed_theta=False, method=method)
+t2 = time.perf_counter()
+print(json.dumps({"narrowest_s": t1 - t0, "fit_s": t2 - t1, "total_s": t2 - t0,
+                  "widths_m": w, "fit": [float(v) for v in fit]}))
+"""
+
+
+def limits_speed(repeats: int) -> dict[str, Any]:
+    """Part 3: passage sizing with each local solver, one fresh process per run, interleaved
+    (so the SLSQP runs pay SciPy's import, as the pre-check did before IPOPT)."""
+    rows = []
+    env = dict(os.environ, MPLBACKEND="Agg")
+    for rep in range(max(5, repeats)):
+        for method in ("ipopt", "slsqp"):
+            proc = subprocess.run([sys.executable, "-c", _LIMITS_SNIPPET, method], env=env,
+                                  capture_output=True, text=True, check=True)
+            row = json.loads(proc.stdout.strip().splitlines()[-1])
+            rows.append({"method": method, "repeat": rep, **row})
+            print(f"limits {method} #{rep}: {row['total_s']:.3f} s", file=sys.stderr,
+                  flush=True)
+    summary: dict[str, Any] = {}
+    for method in ("ipopt", "slsqp"):
+        sel = [r for r in rows if r["method"] == method]
+        summary[method] = {k: float(np.median([r[k] for r in sel]))
+                           for k in ("narrowest_s", "fit_s", "total_s")}
+    summary["ratio_ipopt_to_slsqp"] = summary["ipopt"]["total_s"] / summary["slsqp"]["total_s"]
+    return {"summary": summary, "runs": rows}
+
+
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Medians per scene and pipeline, and ratios against the quintic command."""
     out: dict[str, Any] = {}
@@ -170,8 +219,16 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
                 if vals:
                     per[name][k] = float(np.median(vals))
         q = per.get("quintic", {}).get("wall_median_s")
-        for v in per.values():
+        quintic = {r["repeat"]: r["wall_s"] for r in rows
+                   if r["scene"] == scene and r["pipeline"] == "quintic"}
+        for name, v in per.items():
             v["ratio_to_quintic"] = v["wall_median_s"] / q if q else None
+            # the same ratio round by round: load that drifts during a session moves both
+            # commands of a round alike, so the median of these is the steadier figure
+            paired = [r["wall_s"] / quintic[r["repeat"]] for r in rows
+                      if r["scene"] == scene and r["pipeline"] == name
+                      and r["repeat"] in quintic]
+            v["paired_ratio_median"] = float(np.median(paired)) if paired else None
         out[scene] = per
     return out
 
@@ -225,24 +282,40 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help="one round, paper-mixed only, three lengths and two team sizes")
     ap.add_argument("--no-scaling", action="store_true", help="skip part 2")
+    ap.add_argument("--scenes", default=None,
+                    help=f"comma-separated registered scenes (default {','.join(SCENES)})")
+    ap.add_argument("--pipelines", default=None,
+                    help=f"comma-separated subset of {','.join(PIPELINES)} (default all)")
+    ap.add_argument("--limits", action="store_true",
+                    help="part 3: passage sizing with IPOPT against SLSQP, fresh processes")
     args = ap.parse_args(argv)
+    names = PIPELINES if args.pipelines is None else tuple(args.pipelines.split(","))
+    unknown = sorted(set(names) - set(PIPELINES))
+    if unknown:
+        ap.error(f"--pipelines: unknown {', '.join(unknown)}; expected some of "
+                 f"{', '.join(PIPELINES)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scenes = SCENES[:1] if args.quick else SCENES
+    if args.scenes is not None:
+        scenes = tuple(args.scenes.split(","))
     repeats = 1 if args.quick else max(1, args.repeats)
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     with tempfile.TemporaryDirectory(prefix="bench-speed-") as tmp:
-        rows = pipelines(scenes, repeats, Path(tmp))
+        rows = pipelines(scenes, repeats, Path(tmp), names)
     scale = {} if args.no_scaling else \
         scaling(LENGTHS_S[:3], DRONES[:2]) if args.quick else scaling()
     summary = summarise(rows)
+    limits = limits_speed(repeats) if args.limits else {}
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     result = {"started": started, "summary": summary, "runs": rows, "scaling": scale,
+              "limits": limits,
               "machine": {"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
                           "python": platform.python_version()}}
     (out / "bench_speed.json").write_text(json.dumps(result, indent=1, default=float))
     figure(summary, scale, out / "bench_speed.png")
-    print(json.dumps(summary, indent=1, default=float))
+    print(json.dumps({"summary": summary, "limits": limits.get("summary", {})}, indent=1,
+                     default=float))
     return 0
 
 

@@ -421,7 +421,7 @@ def _starts(team: Team, fixed_theta: bool, offset: float, left_right: tuple | No
 METHODS = ("ipopt", "slsqp")
 #: Grid starts polished per search, by method. IPOPT follows the active constraints from fewer
 #: starts to the same optimum (tests/test_limits.py checks the two methods agree).
-_N_STARTS = {"ipopt": 4, "slsqp": 10}
+_N_STARTS = {"ipopt": 3, "slsqp": 10}
 #: With IPOPT the fixed fallback starts are used only when the grid has too few admissible
 #: points; SLSQP keeps its original eight extra solves.
 _PAD_ONLY = {"ipopt": True, "slsqp": False}
@@ -451,29 +451,29 @@ def _shape_bounds(team: Team, fixed_theta: bool, e_max: float) -> tuple[np.ndarr
 
 
 @functools.lru_cache(maxsize=64)
-def _ipopt_solvers(team: Team) -> tuple[ca.Function, ca.Function]:
-    """IPOPT solvers of the two searches, built once per team.
+def _ipopt_solver(team: Team, search: str) -> ca.Function:
+    """IPOPT solver of one search, built once per team (and only when first asked for).
 
-    ``narrowest``: minimise ``e`` subject to ``g(z, offset) >= 0``, parameter ``offset``.
-    ``fit``: minimise ``-(l2 + l3) + w_th |theta - theta_ref|^2`` subject to the shape rows of
-    ``g`` and the drones' lateral positions inside the walls, parameter ``(left - m, right - m,
-    w_th)`` with ``m = r_drone + clearance``.
+    ``"narrowest"``: minimise ``e`` subject to ``g(z, offset) >= 0``, parameter ``offset``.
+    ``"fit"``: minimise ``-(l2 + l3) + w_th |theta - theta_ref|^2`` subject to the shape rows
+    of ``g`` and the drones' lateral positions inside the walls, parameter ``(left - m,
+    right - m, w_th)`` with ``m = r_drone + clearance``.
     """
     prog = _program(team)
     z = ca.SX.sym("z", 5)
-    off = ca.SX.sym("off")
-    n_lat = 2 * team.n_agents
-    g = prog.g(z, ca.vertcat(off, 0.0, 0.0))
-    narrowest = ca.nlpsol("narrowest", "ipopt", {"x": z, "p": off, "f": z[4], "g": g},
-                          _IPOPT_OPTIONS)
+    if search == "narrowest":
+        off = ca.SX.sym("off")
+        g = prog.g(z, ca.vertcat(off, 0.0, 0.0))
+        return ca.nlpsol("narrowest", "ipopt", {"x": z, "p": off, "f": z[4], "g": g},
+                         _IPOPT_OPTIONS)
     walls = ca.SX.sym("walls", 3)
     y = prog.lateral(z)
     th_ref = ca.DM([team.theta2_0, team.theta3_0])
     cost = -(z[0] + z[1]) + walls[2] * ca.sumsqr(z[2:4] - th_ref)
-    g_fit = ca.vertcat(prog.g(z, ca.DM.zeros(3))[n_lat:], walls[0] - y, y + walls[1])
-    fit = ca.nlpsol("fit", "ipopt", {"x": z, "p": walls, "f": cost, "g": g_fit},
-                    _IPOPT_OPTIONS)
-    return narrowest, fit
+    g_fit = ca.vertcat(prog.g(z, ca.DM.zeros(3))[2 * team.n_agents:], walls[0] - y,
+                       y + walls[1])
+    return ca.nlpsol("fit", "ipopt", {"x": z, "p": walls, "f": cost, "g": g_fit},
+                     _IPOPT_OPTIONS)
 
 
 def _polish_ipopt(solver: ca.Function, z0: np.ndarray, p: np.ndarray, lo: np.ndarray,
@@ -502,7 +502,7 @@ def _solve(team: Team, offset: float, fixed_theta: bool,
     p = np.array([offset, 0.0, 0.0])
     lo, hi = _shape_bounds(team, fixed_theta, math.inf)
     if method == "ipopt":
-        solver = _ipopt_solvers(team)[0]
+        solver = _ipopt_solver(team, "narrowest")
 
         def polish(z0: np.ndarray) -> np.ndarray:
             return _polish_ipopt(solver, z0, np.array([offset]), lo, hi)
@@ -681,7 +681,7 @@ def _fit_cached(team: Team, left_m: float, right_m: float, fixed_theta: bool,
     lo, hi = _shape_bounds(team, fixed_theta, 0.0)
     cost, cost_jac, cons = _slsqp_fit_problem(team, left_m, right_m, w_th)
     if method == "ipopt":
-        solver = _ipopt_solvers(team)[1]
+        solver = _ipopt_solver(team, "fit")
         m = team.min_obstacle_distance
         walls = np.array([left_m - m, right_m - m, w_th])
 
