@@ -242,22 +242,29 @@ def figure(summary: dict[str, Any], scale: dict[str, Any], path: Path) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
     ax = axes[0]
     scenes = list(summary)
-    width = 0.8 / max(1, len(PIPELINES))
-    for k, name in enumerate(PIPELINES):
+    names = [n for n in PIPELINES if any(n in summary[s] for s in scenes)]
+    width = 0.8 / max(1, len(names))
+    for k, name in enumerate(names):
         vals = [summary[s].get(name, {}).get("wall_median_s", np.nan) for s in scenes]
-        pos = np.arange(len(scenes)) + (k - len(PIPELINES) / 2 + 0.5) * width
+        pos = np.arange(len(scenes)) + (k - len(names) / 2 + 0.5) * width
         bars = ax.bar(pos, vals, width, label=name)
         for bar, s in zip(bars, scenes, strict=True):
             if "ok" not in summary[s].get(name, {}).get("statuses", ["ok"]):
                 bar.set_hatch("//")  # no verified plan (exit 3): timed all the same
     ax.set_xticks(np.arange(len(scenes)), scenes)
     ax.set_yscale("log")
+    ax.set_ylim(bottom=0.1)  # bars from one floor for every run, or short ones look tiny
     ax.set_ylabel("wall time per command, s (median)")
     ax.set_title("one process per command (hatched: no verified plan)")
     ax.legend(fontsize=8)
     for ax, key, xlabel in ((axes[1], "length", "mission length, s"),
                             (axes[2], "drones", "drones")):
         sel = [r for r in scale.get(key, []) if "wall_s" in r]
+        if not sel:
+            ax.text(0.5, 0.5, "not measured in this run (--no-scaling)", ha="center",
+                    va="center", transform=ax.transAxes)
+            ax.set_axis_off()
+            continue
         xs = [r["mission_s" if key == "length" else "drones"] for r in sel]
         for field_, label in (("build_s", "build (in memory)"), ("solve_s", "solve"),
                               ("wall_s", "whole plan")):
