@@ -6,6 +6,7 @@ runs that break it, so the slice cannot pass by judging nothing.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -21,8 +22,13 @@ SEED = 2026
 
 
 def test_a_seeded_slice_of_every_kind_keeps_the_contract(tmp_path):
-    cases = fuzz.generate(14, SEED)
+    # Signals from 0.4 s on here: under the suite's own load (two cases at once beside pytest)
+    # the interpreter can take longer than the campaign's 0.1 s floor to reach our first line,
+    # and a Ctrl-C before that is Python's, not the tool's.
+    cases = [dataclasses.replace(c, signal_plan=(c.signal_plan[0], max(c.signal_plan[1], 0.4)))
+             if c.signal_plan else c for c in fuzz.generate(14, SEED)]
     assert {c.kind for c in cases} == set(fuzz.KINDS)
+    assert sum(bool(c.signal_plan) and c.signal_plan[0] == "SIGINT" for c in cases) >= 2
     outcomes = fuzz.run_campaign(cases, tmp_path, jobs=2, timeout=90.0,
                                  memory_bytes=3 * 2**30)
     broken = [f"{o.kind} [{o.mutation[:60]}] exit {o.returncode}: {o.problems}"
