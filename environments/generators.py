@@ -406,7 +406,9 @@ def paper_hardware(team: Team | dict | None = None) -> Scenario:
 
     team = _team(team)
     # Table I: rigid formation for 35 s; the dog walks the lab's 1 m box in the hardware run.
-    route = StraightRoute(start=(-0.5, 0.0), heading=0.0, speed=1.0 / 35.0, length=1.0)
+    # ramp_s=0: the paper's idealised start at full speed, as in its experiments.
+    route = StraightRoute(start=(-0.5, 0.0), heading=0.0, speed=1.0 / 35.0, length=1.0,
+                          ramp_s=0.0)
     # The one-line description is the registry's (environments/registry.py).
     return Scenario(name="paper-hardware-v0", scene=None, route=route, team=team,
                     baseline=paper_hardware_schedule(team), metadata={"paper": "Table I"})
@@ -432,7 +434,9 @@ def paper_mixed(team: Team | dict | None = None) -> Scenario:
     from planner.model.schedule import paper_mixed_schedule
 
     team = _team(team)
-    route = StraightRoute(start=(0.0, 0.0), heading=0.0, speed=0.3, length=0.3 * 35.0)
+    # ramp_s=0: the paper's idealised start at full speed, so its 35 s schedule fits.
+    route = StraightRoute(start=(0.0, 0.0), heading=0.0, speed=0.3, length=0.3 * 35.0,
+                          ramp_s=0.0)
     x0, x1 = PAPER_MIXED_PASSAGE_X
     half, span, height = 0.5 * PAPER_MIXED_GAP, 4.0, 3.0
     # Walls reach 1 m past the flight volume so nothing slips round their ends.

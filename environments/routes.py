@@ -64,8 +64,11 @@ class DogTrajectory(Protocol):
         """The state at times ``t`` (shape ``(T,)``, s); held at the end after ``duration``."""
 
 
-#: Default time the dog takes to reach its walking speed from rest (and to stop), s.
-DEFAULT_RAMP_S = 0.0
+#: Default time the dog takes to reach its walking speed from rest (and to stop), s. With the
+#: quintic ramp the peak acceleration is ``1.875 speed / ramp_s`` (0.28 m/s^2 at 0.3 m/s), well
+#: within a Go1's and the drones' limits, and no setpoint steps; ``ramp_s=0`` gives the paper's
+#: idealised start at full speed (its registered scenarios keep it).
+DEFAULT_RAMP_S = 2.0
 
 
 def _walk_progress(t: np.ndarray, speed: float, length: float, t_start: float,

@@ -40,7 +40,8 @@ class _Gaps:
 
 
 def _scenario(*gaps, length=12.0) -> Scenario:
-    return Scenario(name="t", scene=_Gaps(*gaps), route=StraightRoute(speed=0.3, length=length))
+    return Scenario(name="t", scene=_Gaps(*gaps), route=StraightRoute(speed=0.3, length=length,
+                                                                   ramp_s=0.0))
 
 
 def _drones_in(stretch, schedule, scenario, m):

@@ -180,9 +180,9 @@ def test_fit_options(desired) -> None:
 
 
 def test_inconsistent_samples_are_reported(tmp_path, caplog) -> None:
-    # StraightRoute starts walking at full speed: the velocity steps from 0 to 0.3 m/s between
-    # the first two samples, which no smooth curve through the samples can follow.
-    team, route = Team(), StraightRoute(speed=0.3, length=3.0)
+    # A route that starts walking at full speed (ramp_s=0): the velocity steps from 0 to
+    # 0.3 m/s between the first two samples, which no smooth curve through them can follow.
+    team, route = Team(), StraightRoute(speed=0.3, length=3.0, ramp_s=0.0)
     t = np.linspace(0.0, 10.0, 201)
     f = paper_mixed_schedule(team).sample(t)
     dog = route.sample(t)

@@ -251,7 +251,7 @@ class _Gap:
 
 def test_route_passages_finds_the_gap_and_refuses_too_narrow():
     team = Team()
-    route = StraightRoute(start=(0.0, 0.0), speed=0.3, length=12.0)
+    route = StraightRoute(start=(0.0, 0.0), speed=0.3, length=12.0, ramp_s=0.0)
     (p,) = route_passages(_Gap(1.35), route, team)
     assert (p.x, p.y, p.t) == pytest.approx((6.0, 0.0, 20.0), abs=1e-9)
     assert p.width_m == pytest.approx(1.35, abs=1e-9)

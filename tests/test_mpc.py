@@ -5,6 +5,7 @@ Closed loops use a 6 m route (20 s, 100 control steps) through a gap at x = 3 m 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -32,9 +33,12 @@ ROUTE_M = 6.0
 
 
 def gap_problem(width: float, **options) -> PlanningProblem:
-    """The mission as the ``mpc`` planner builds it (its problem defaults, then ``options``)."""
+    """The mission as the ``mpc`` planner builds it (its problem defaults, then ``options``);
+    the dog starts at full speed (``ramp_s=0``), so positions along the route are analytic."""
     settings = builtin_registry().settings("mpc", options)
-    return settings.problem_for(narrow_gap(width=width, route_length=ROUTE_M))
+    sc = narrow_gap(width=width, route_length=ROUTE_M)
+    return settings.problem_for(dataclasses.replace(
+        sc, route=dataclasses.replace(sc.route, ramp_s=0.0)))
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +103,8 @@ def test_trials_reject_bad_run_count(wide_gap) -> None:
 
 
 def test_deviated_route_is_the_nominal_shifted_sideways_and_rescaled_in_time() -> None:
-    nominal = StraightRoute(start=(1.0, 2.0), heading=math.pi / 2, speed=0.3, length=6.0)
+    nominal = StraightRoute(start=(1.0, 2.0), heading=math.pi / 2, speed=0.3, length=6.0,
+                            ramp_s=0.0)
     dev = WaveDeviation(lateral_m=0.2, speed_factor=1.2, period_s=10.0, phase=0.3,
                         ramp_s=1.0).walk(nominal)
     assert dev.duration == pytest.approx(20.0 / 1.2)

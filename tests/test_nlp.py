@@ -7,6 +7,7 @@ and the narrow-gap route is shortened to 8 m (27 s) so each solve stays a few se
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -95,7 +96,7 @@ def test_hermite_jerk_basis_is_derivative_of_acceleration_basis() -> None:
 # ----------------------------------------------------------------------------------------------
 # validation
 # ----------------------------------------------------------------------------------------------
-ROUTE = StraightRoute(length=3.0)
+ROUTE = StraightRoute(length=3.0, ramp_s=0.0)
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [
@@ -207,7 +208,8 @@ def test_below_the_limit_is_refused_with_a_located_reason(planner: NLPPlanner) -
     pb, _ = gap_problem(round(limit - 0.06, 2))
     res = planner.solve(pb)
     assert not res.success and res.status == "infeasible" and res.plan is None
-    assert "x = 4.00 m" in res.reason and "1.40 m wide" in res.reason
+    # the gap at x = 4 m, located on the route's samples (the dog ramps up its speed)
+    assert re.search(r"x = (3\.9[5-9]|4\.0[0-5]) m", res.reason) and "1.40 m wide" in res.reason
     assert f"needs at least {limit:.2f} m" in res.reason
     assert res.iterations == 0  # refused before any solve
 

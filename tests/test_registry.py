@@ -18,7 +18,7 @@ from environments.generators import (
     slalom,
 )
 from environments.registry import builtin_registry, make, names
-from environments.routes import StraightRoute
+from environments.routes import DEFAULT_RAMP_S, StraightRoute
 from environments.scenario import Scenario
 from planner.errors import ConfigError, InputError
 from planner.model.formation import Team, team_motion
@@ -75,7 +75,8 @@ def test_narrow_gap_geometry_matches_its_metadata():
     m = sc.metadata
     assert (m["width"], m["offset"], m["gap_x"], m["gap_length"]) == (1.5, 0.2, 6.0, 0.8)
     assert m["gap_centre_y"] == pytest.approx(-0.2)
-    assert sc.route.duration == pytest.approx(40.0)
+    # 12 m at 0.3 m/s plus the default start and stop ramps (each costs half its time)
+    assert sc.route.duration == pytest.approx(40.0 + DEFAULT_RAMP_S)
     w = sc.scene.world
     # At the gap's centre the nearest walls are half the width away on either side.
     d = w.distance(np.array([[6.0, -0.2, 1.5]])).distance[0]

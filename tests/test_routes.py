@@ -174,7 +174,8 @@ def test_planned_route_through_depot_is_clear_for_the_dog_and_smooth():
     clear = sc.scene.world.path_clearance(pts, sc.team.r_dog)
     assert clear.min() >= 0.0
     dt = t[1] - t[0]
-    assert np.abs(np.diff(s.heading)).max() <= np.abs(s.heading_rate).max() * dt + 1e-9
+    # mean value theorem, with 1 % for the largest rate falling between samples
+    assert np.abs(np.diff(s.heading)).max() <= 1.01 * np.abs(s.heading_rate).max() * dt
     assert np.abs(s.heading_rate).max() <= 0.3 / 0.2  # no corner tighter than 0.2 m
     np.testing.assert_allclose(s.position[0], [2.0, 7.5])
     np.testing.assert_allclose(s.position[-1], [27.5, 9.0], atol=1e-9)

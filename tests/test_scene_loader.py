@@ -12,7 +12,7 @@ from PIL import Image
 
 from environments.generators import SCENES_DIR, doorway_mesh
 from environments.obstacles import Box, Cylinder, Mesh, OccupancyGrid, Prism
-from environments.routes import CsvRoute, PlannedRoute, WaypointRoute
+from environments.routes import DEFAULT_RAMP_S, CsvRoute, PlannedRoute, WaypointRoute
 from environments.scene import load, scene_from_dict
 from planner.errors import ConfigError, InfeasibleError, InputError, SceneError
 
@@ -119,15 +119,17 @@ def test_trajectory_and_start_goal_routes(tmp_path):
     assert isinstance(sc.route, CsvRoute) and sc.route.duration == 20.0
     assert sc.name == "s"
     sc2 = load(p, waypoints=[[0, 0], [5, 0]], speed=0.5)
-    assert isinstance(sc2.route, WaypointRoute) and sc2.route.duration == pytest.approx(10.0)
+    # 10 s of walking plus the default start and stop ramps (each costs half its time)
+    assert isinstance(sc2.route, WaypointRoute) and sc2.route.duration == pytest.approx(
+        10.0 + DEFAULT_RAMP_S)
     with pytest.raises(SceneError, match="speed does not apply to a trajectory"):
         load(p, speed=0.5)
     # A speed alone changes how the file's waypoints are walked.
     q = write(tmp_path, "w.yaml", """\
         quadruped: {waypoints: [[0, 0], [6, 0]], speed: 0.3}
         """)
-    assert load(q).route.duration == pytest.approx(20.0)
-    assert load(q, speed=0.6).route.duration == pytest.approx(10.0)
+    assert load(q).route.duration == pytest.approx(20.0 + DEFAULT_RAMP_S)
+    assert load(q, speed=0.6).route.duration == pytest.approx(10.0 + DEFAULT_RAMP_S)
 
 
 def test_bundled_scene_files_load():

@@ -171,7 +171,7 @@ def test_bad_knots_are_rejected(kwargs, match):
 def test_desired_trajectory_samples_and_defaults():
     team = Team()
     sched = paper_mixed_schedule(team)
-    route = StraightRoute(speed=0.3, length=12.0)   # 40 s, longer than the 35 s schedule
+    route = StraightRoute(speed=0.3, length=12.0, ramp_s=0.0)  # 40 s, beyond the schedule
     des = desired_trajectory(team, sched, route, dt=0.02)
     assert isinstance(des, DesiredTrajectory)
     assert des.t[0] == 0.0 and des.t[-1] == pytest.approx(40.0)
