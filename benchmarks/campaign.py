@@ -123,6 +123,19 @@ def run_campaign(out: Path, counts: dict[str, int], seed: int, jobs: int = 2,
                 f"{rec['oracle'].get('verdict')}")
     recs = [json.loads((out / "cases" / f"{c.case_id}.json").read_text(encoding="utf-8"))
             for c in cases]
+    return _judge_unjudged(out, recs)
+
+
+def _judge_unjudged(out: Path, recs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Run the oracle here on the cases whose child process never got to it (timeouts)."""
+    for rec in recs:
+        if rec["oracle"].get("verdict") in ("unknown", None):
+            try:
+                rec["oracle"] = _oracle(out / rec["scene_file"])
+            except Exception as exc:  # recorded, never hidden
+                rec["oracle"] = {"verdict": "error", "reason": f"{type(exc).__name__}: {exc}"}
+            (out / "cases" / f"{rec['case_id']}.json").write_text(json.dumps(rec, indent=1),
+                                                                    encoding="utf-8")
     return recs
 
 
@@ -352,6 +365,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for p in sorted((out / "cases").glob("*.json"))]
         order = {c: k for k, c in enumerate(CAMPAIGN_FAMILIES)}
         recs.sort(key=lambda r: (order.get(r["family"], 99), r["case_id"]))
+        recs = _judge_unjudged(out, recs)
     else:
         recs = run_campaign(out, counts, args.seed, args.jobs, args.timeout)
     meta = {"command": "python -m benchmarks.campaign " + " ".join(

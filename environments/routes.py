@@ -6,6 +6,7 @@ Every route implements :class:`DogTrajectory`: ``sample(t)`` returns a :class:`D
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass
@@ -651,32 +652,249 @@ class PlannedRoute:
         return self.route.sample(t)
 
 
-def _grid_graph(cost: np.ndarray, free: np.ndarray, res: float) -> Any:
-    """8-connected sparse graph of the free cells, edge weight = length x mean cost."""
-    from scipy.sparse import coo_matrix
+@dataclass(frozen=True, eq=False)
+class _RouteMap:
+    """The grid ``plan_route`` searches: cells, what they cost, and the two distance fields."""
 
-    nx, ny = cost.shape
-    idx = np.arange(nx * ny).reshape(nx, ny)
-    rows, cols, w = [], [], []
-    for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
-        xa = slice(max(0, -dx), nx - max(0, dx))
-        ya = slice(max(0, -dy), ny - max(0, dy))
-        xb = slice(xa.start + dx, xa.stop + dx)
-        yb = slice(ya.start + dy, ya.stop + dy)
-        ok = free[xa, ya] & free[xb, yb]
-        if dx and dy:
-            # No corner cutting between two occupied cells.
-            ok &= free[xb, ya] & free[xa, yb]
-        a = idx[xa, ya][ok]
-        b = idx[xb, yb][ok]
-        length = res * math.hypot(dx, dy)
-        ww = length * 0.5 * (cost[xa, ya][ok] + cost[xb, yb][ok])
-        rows += [a, b]
-        cols += [b, a]
-        w += [ww, ww]
-    n = nx * ny
-    return coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(n, n)).tocsr()
+    xs: np.ndarray
+    ys: np.ndarray
+    res: float
+    dog_field: Any
+    team_field: Any
+    free: np.ndarray
+    cost: np.ndarray
+    team: Any
+    footprint: Any
+
+    def cell(self, p: np.ndarray) -> tuple[int, int]:
+        return (int(np.clip(round((p[0] - self.xs[0]) / self.res), 0, self.xs.size - 1)),
+                int(np.clip(round((p[1] - self.ys[0]) / self.res), 0, self.ys.size - 1)))
+
+    def dog_clear(self, p: np.ndarray) -> np.ndarray:
+        # Conservative: the interpolated field minus its stated error.
+        return self.dog_field(p) - self.dog_field.error_bound
+
+    def team_clear(self, p: np.ndarray) -> np.ndarray:
+        return self.team_field(p) - self.team_field.error_bound
+
+    def samples(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        n = max(2, int(math.ceil(np.hypot(*(b - a)) / (0.5 * self.res))) + 1)
+        return a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
+
+    def line_cost(self, pts: np.ndarray) -> float:
+        i = np.clip(np.rint((pts[:, 0] - self.xs[0]) / self.res).astype(int), 0, self.xs.size - 1)
+        j = np.clip(np.rint((pts[:, 1] - self.ys[0]) / self.res).astype(int), 0, self.ys.size - 1)
+        c = self.cost[i, j]
+        return float(np.sum(np.hypot(*np.diff(pts, axis=0).T) * 0.5 * (c[:-1] + c[1:])))
+
+    def walkable(self, a: np.ndarray, b: np.ndarray) -> bool:
+        return bool(np.all(self.dog_clear(self.samples(a, b)) >= self.team.r_dog))
+
+    def width_at(self, p: np.ndarray, heading: float) -> float:
+        """The passage's real width at ``p``, m (inf where it is open on a side).
+
+        The shortest chord through ``p`` between obstacles of the team's footprint, over 36
+        directions about the one across ``heading``, each side traced over the whole map (no
+        capped rays).
+        """
+        import shapely
+
+        reach = float(np.hypot(self.xs[-1] - self.xs[0], self.ys[-1] - self.ys[0]))
+        best = math.inf
+        for a in heading + math.pi / 2 + np.linspace(0.0, math.pi, 36, endpoint=False):
+            n = np.array([math.cos(a), math.sin(a)])
+            chord = 0.0
+            for side in (1.0, -1.0):
+                hit = shapely.LineString([p, p + side * reach * n]).intersection(self.footprint)
+                if hit.is_empty:
+                    chord = math.inf
+                    break
+                chord += float(shapely.Point(p).distance(hit))
+            best = min(best, chord)
+        return best
+
+
+def _route_map(scene: Any, team: Any, region: tuple, res: float, need: float,
+               narrow_penalty: float, width_preference: float) -> _RouteMap:
+    """Fields and cell costs over ``region`` (see :func:`plan_route`, steps 1-2)."""
+    from environments.distance_field import FAR
+    from planner.model.formation import reference_shape_width
+
+    # The dog's body spans the ground to twice DOG_HEIGHT; the team's spheres r_drone about z_d.
+    dog_fp = scene.footprint(DOG_HEIGHT, DOG_HEIGHT)
+    team_fp = scene.footprint(team.z_d, team.r_drone)
+    dog_field = scene.distance_field(DOG_HEIGHT, region, res, band=DOG_HEIGHT)
+    same = team_fp is dog_fp or team_fp.equals_exact(dog_fp, 0.0)
+    team_field = dog_field if same else scene.distance_field(team.z_d, region, res,
+                                                             band=team.r_drone)
+    ref_width = reference_shape_width(team, team.reference_design()[:4])
+    margin = team.r_dog + res  # one cell of slack for the grid's discretisation
+    free = dog_field.values >= margin
+    width = np.where(team_field.values >= FAR, np.inf, 2.0 * team_field.values)
+    short = np.clip((ref_width - width) / ref_width, 0.0, 1.0)
+    cost = 1.0 + width_preference * short + narrow_penalty * (width < need)
+    return _RouteMap(dog_field.xs, dog_field.ys, res, dog_field, team_field, free, cost, team,
+                     team_fp)
+
+
+#: The 8 grid moves (di, dj) and their lengths in cells.
+_MOVES = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def _astar(m: _RouteMap, a: tuple[int, int], b: tuple[int, int]) -> list[tuple[int, int]] | None:
+    """Cheapest 8-connected path of free cells (no corner cutting), A* with the straight-line
+    lower bound; memory is two arrays the size of the grid, not a graph of its edges."""
+    import heapq
+
+    nx, ny = m.cost.shape
+    g = np.full((nx, ny), np.inf)
+    parent = np.full((nx, ny), -1, dtype=np.int64)
+    g[a] = 0.0
+    heap = [(0.0, a)]
+    closed = np.zeros((nx, ny), bool)
+    cost, free, res = m.cost, m.free, m.res
+    while heap:
+        _, (i, j) = heapq.heappop(heap)
+        if closed[i, j]:
+            continue
+        if (i, j) == b:
+            break
+        closed[i, j] = True
+        for di, dj in _MOVES:
+            u, v = i + di, j + dj
+            if not (0 <= u < nx and 0 <= v < ny) or closed[u, v] or not free[u, v]:
+                continue
+            if di and dj and not (free[u, j] and free[i, v]):
+                continue
+            step = res * (1.4142135623730951 if di and dj else 1.0)
+            cand = g[i, j] + step * 0.5 * (cost[i, j] + cost[u, v])
+            if cand < g[u, v]:
+                g[u, v] = cand
+                parent[u, v] = i * ny + j
+                h = res * math.hypot(u - b[0], v - b[1])
+                heapq.heappush(heap, (cand + h, (u, v)))
+    if not np.isfinite(g[b]):
+        return None
+    path = [b]
+    while path[-1] != a:
+        k = int(parent[path[-1]])
+        path.append((k // ny, k % ny))
+    return path[::-1]
+
+
+def _grid_path(m: _RouteMap, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """The shortened grid path from ``start`` to ``goal``, waypoints ``(K, 2)``, m."""
+    from planner.errors import InfeasibleError
+
+    cs, cg = m.cell(start), m.cell(goal)
+    free = m.free.copy()
+    # The start and goal cells may sit in the inflation margin: let the dog leave them.
+    free[cs] = free[cg] = True
+    cells = _astar(dataclasses.replace(m, free=free), cs, cg)
+    if cells is None:
+        raise InfeasibleError(f"no route for the dog (footprint radius {m.team.r_dog:.2f} m) "
+                              f"from {start.tolist()} to {goal.tolist()}",
+                              location=(float(goal[0]), float(goal[1])))
+    ij = np.array(cells)
+    path = np.column_stack([m.xs[ij[:, 0]], m.ys[ij[:, 1]]])
+    path[0], path[-1] = start, goal
+    c = m.cost[ij[:, 0], ij[:, 1]]
+    step_cost = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T)
+                                                 * 0.5 * (c[:-1] + c[1:]))])
+    # Shortcuts: from each kept point walk forward while the straight line stays clear for the
+    # dog and costs no more than the grid path it replaces (plus a cell, for the sampling).
+    keep, i = [0], 0
+    while i < len(path) - 1:
+        j = i + 1
+        while j + 1 < len(path) and m.walkable(path[i], path[j + 1]) and m.line_cost(
+                m.samples(path[i], path[j + 1])) <= 1.01 * (step_cost[j + 1] - step_cost[i]) \
+                + m.res:
+            j += 1
+        keep.append(j)
+        i = j
+    wp = path[keep]
+    # Grid snapping leaves short kinks (notably next to start and goal): drop a waypoint when
+    # it is within a metre of a neighbour and the line past it is clear for the dog.
+    k = 1
+    while k < len(wp) - 1:
+        near = min(np.hypot(*(wp[k] - wp[k - 1])), np.hypot(*(wp[k + 1] - wp[k])))
+        if near < 1.0 and m.walkable(wp[k - 1], wp[k + 1]):
+            wp = np.delete(wp, k, axis=0)
+        else:
+            k += 1
+    return wp
+
+
+def _lead_room(m: _RouteMap, points: np.ndarray, heading: float) -> float:
+    """Least clearance beyond ``r_drone + clearance`` of agent 1 (``l1_0`` ahead of the dog,
+    whatever the shape) with the dog at ``points`` ``(K, 2)`` facing ``heading``, m."""
+    u = np.array([math.cos(heading), math.sin(heading)])
+    lead = np.atleast_2d(points) + m.team.l1_0 * u[None, :]
+    return float(np.min(m.team_clear(lead))) - m.team.min_obstacle_distance
+
+
+def _reference_room(m: _RouteMap, p: np.ndarray, heading: float) -> float:
+    """As :func:`_lead_room` for every drone of the reference shape at one pose, m."""
+    c, s = math.cos(heading), math.sin(heading)
+    local = m.team.reference_positions()
+    xy = p[None, :] + np.column_stack([c * local[:, 0] - s * local[:, 1],
+                                       s * local[:, 0] + c * local[:, 1]])
+    return float(np.min(m.team_clear(xy))) - m.team.min_obstacle_distance
+
+
+def _end_poses(m: _RouteMap, end: np.ndarray, toward: np.ndarray, yaw: float | None,
+               at_start: bool, n: int = 4) -> list[np.ndarray | None]:
+    """Points one approach length from ``end`` so that the route leaves (or reaches) ``end``
+    along a heading where the team fits, best first; ``[None]`` when the natural heading is
+    fine.
+
+    With ``yaw`` given (the goal's heading) that heading is used. Otherwise the heading along
+    the route is kept if the reference shape clears the obstacles there; else, among 72
+    headings whose approach the dog can walk, the ``n`` best: agent 1 (which no shape moves)
+    clear along the approach first, then most room for the reference shape, then closest to
+    the natural heading.
+    """
+    sign = 1.0 if at_start else -1.0
+    natural = math.atan2(*(sign * (toward - end))[::-1])
+    if yaw is None and _reference_room(m, end, natural) >= 0.0:
+        return [None]
+    reach = max(m.team.l1_0, m.team.l0) + 0.5
+    if yaw is not None:
+        return [end + sign * reach * np.array([math.cos(yaw), math.sin(yaw)])]
+    scored = []
+    for h in natural + np.linspace(0, 2 * math.pi, 72, endpoint=False):
+        u = np.array([math.cos(h), math.sin(h)])
+        # A longer straight approach keeps the turn onto it (where agent 1 sweeps round the
+        # dog) further from what is in the way at the end.
+        for k, length in enumerate((2.0 * reach, reach)):
+            q = end + sign * length * u
+            if not m.walkable(end, q):
+                continue
+            scored.append(((min(_lead_room(m, m.samples(end, q), h), 0.0),
+                            min(_reference_room(m, end, h), 0.0), -k,
+                            -abs(math.remainder(h - natural, 2 * math.pi))), q))
+    scored.sort(key=lambda item: item[0], reverse=True)
+    return [q for _, q in scored[:n]] or [None]
+
+
+def _leader_check(m: _RouteMap, route: WaypointRoute, tt: np.ndarray) -> None:
+    """Exit 3 where agent 1 (fixed ``l1_0`` ahead of the dog) cannot clear the obstacles."""
+    from planner.errors import InfeasibleError
+
+    st = route.sample(tt)
+    team = m.team
+    lead = st.position + team.l1_0 * np.column_stack([np.cos(st.heading), np.sin(st.heading)])
+    room = m.team_clear(lead) - team.min_obstacle_distance  # as _lead_room, per sample
+    k = int(np.argmin(room))
+    if room[k] < 0.0:
+        x, y = st.position[k]
+        d = float(room[k]) + team.min_obstacle_distance
+        where = f"{d:.2f} m from" if d > 0.0 else f"{-d:.2f} m inside"
+        raise InfeasibleError(
+            f"at x = {x:.2f}, y = {y:.2f} m (t = {tt[k]:.1f} s) the leading drone, "
+            f"{team.l1_0:.2f} m ahead of the dog, is {where} an obstacle; it needs "
+            f"{team.min_obstacle_distance:.2f} m: no team shape can pass there on this route",
+            location=(float(x), float(y)))
 
 
 def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: float = 0.3,
@@ -686,27 +904,34 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
                narrow_penalty: float = 50.0, width_preference: float = 2.0,
                require_passable: bool = True, corner_shape: str = "smooth",
                ramp_s: float = DEFAULT_RAMP_S) -> PlannedRoute:
-    """Plan the dog's route from ``start`` to ``goal`` on the scene's map.
+    """Plan the dog's route from ``start`` to ``goal`` on the scene's map, for the team.
 
     1. A grid over ``region`` (default: the scene's flight volume) at ``resolution``; a cell is
        free for the dog when everything below ``2 DOG_HEIGHT`` (projected) is at least
        ``r_dog`` plus one cell away (the free space inflated by the dog's footprint).
-    2. Dijkstra (scipy) on the 8-connected free cells. A cell costs ``1`` plus
-       ``width_preference`` times how far the local passage at the team's altitude (twice the
-       distance to the nearest obstacle within ``r_drone`` of ``z_d``) falls short of the
-       reference shape's width, plus ``narrow_penalty`` where it is narrower than
-       ``min_width``: wide corridors are preferred and gaps the team cannot pass are used
-       only when there is no other way.
-    3. The path is shortened (a shortcut is taken when it stays free for the dog and costs no
-       more), then its corners are rounded (:class:`WaypointRoute`); the corner radius is halved
-       until the rounded route keeps the dog's clearance.
+    2. A* on the 8-connected free cells (memory: a few arrays the size of the grid). A cell
+       costs ``1`` plus ``width_preference`` times how far the local passage at the team's
+       altitude (twice the distance to the nearest obstacle within ``r_drone`` of ``z_d``)
+       falls short of the reference shape's width, plus ``narrow_penalty`` where it is
+       narrower than ``min_width``: wide corridors are preferred and gaps the team cannot pass
+       are used only when there is no other way.
+    3. The ends are planned for the team: where the reference shape would not clear the
+       obstacles at the start or the goal along the route's own heading (agent 1 leads the dog
+       by ``l1_0``), the route leaves or reaches them along the heading with the most room (or
+       the goal's ``yaw`` when given).
+    4. The path is shortened (a shortcut is taken when it stays free for the dog and costs no
+       more), then its corners are rounded (:class:`WaypointRoute`); the corner radius is
+       halved until the rounded route keeps the dog's clearance.
+    5. Agent 1, whose place no shape changes, must clear the obstacles all along.
 
     Parameters
     ----------
     scene
         A :class:`environments.scene.Scene`.
-    start, goal
+    start
         ``(x, y)``, m.
+    goal
+        ``(x, y)`` or ``(x, y, yaw)``: m, m, rad (the dog's final heading; free if not given).
     team
         :class:`planner.model.formation.Team` (default team if None).
     speed
@@ -736,23 +961,101 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     SceneError
         ``start`` or ``goal`` outside the region or too close to an obstacle for the dog.
     InfeasibleError
-        No route exists for the dog, or (``require_passable``) only through gaps too narrow for
-        the team; the reason names the place and both widths.
+        No route exists for the dog, agent 1 cannot clear the obstacles along it, or
+        (``require_passable``) it passes gaps too narrow for the team; the reason names the
+        place and, for a gap, its real width and the width needed.
     """
-    from scipy.sparse.csgraph import dijkstra
-
-    from environments.distance_field import FAR
     from planner.errors import InfeasibleError
-    from planner.model.formation import Team, reference_shape_width
+    from planner.model.formation import Team
 
     team = team if team is not None else Team()
     need = team_min_width(team) if min_width is None else float(min_width)
-    ref_width = reference_shape_width(team, team.reference_design()[:4])
+    start, goal, yaw = _ends(start, goal)
+    region = _region(scene, start, goal, region)
+    if resolution is None:
+        cells = [o.grid.info.resolution for o in scene.obstacles
+                 if getattr(o, "grid", None) is not None]
+        resolution = min(cells) if cells else 0.1
+    m = _route_map(scene, team, region, float(resolution), need, narrow_penalty,
+                   width_preference)
+    for name, p in (("start", start), ("goal", goal)):
+        d = float(m.dog_clear(p[None, :])[0])
+        if d < team.r_dog:
+            raise SceneError(f"{p.tolist()} is {d:.2f} m from an obstacle; the dog needs "
+                             f"{team.r_dog:.2f} m", field=name)
+    wp, route, tt, clear = _team_route(m, start, goal, yaw, (speed, corner_radius,
+                                                              corner_shape, ramp_s))
+    st = route.sample(tt)
+    along = m.team_field(st.position)
+    k = int(np.argmin(along))
+    narrow = m.width_at(st.position[k], float(st.heading[k]))
+    planned = PlannedRoute(route=route, waypoints=wp, narrowest_width=narrow,
+                           narrowest_location=(float(st.position[k, 0]),
+                                               float(st.position[k, 1])),
+                           min_width=need, dog_clearance=float(np.min(clear)),
+                           max_heading_rate=float(np.max(np.abs(st.heading_rate))))
+    if require_passable and not planned.passable:
+        x, y = planned.narrowest_location
+        raise InfeasibleError(f"every route from {start.tolist()} to {goal.tolist()} passes a "
+                              f"gap {narrow:.2f} m wide at ({x:.2f}, {y:.2f}); this team "
+                              f"needs at least {need:.2f} m", location=(x, y))
+    if require_passable:
+        _leader_check(m, route, tt)
+    return planned
+
+
+def _team_route(m: _RouteMap, start: np.ndarray, goal: np.ndarray, yaw: float | None,
+                walk: tuple) -> tuple[np.ndarray, WaypointRoute, np.ndarray, np.ndarray]:
+    """The grid route, with its ends turned where the team needs it (see :func:`plan_route`,
+    step 3): the first of the candidate departures and arrivals along which agent 1 clears
+    the obstacles, else the best-scored one (which the leader check then refuses)."""
+    from planner.errors import InfeasibleError
+
+    wp = _grid_path(m, start, goal)
+    departs = _end_poses(m, start, wp[1], None, at_start=True, n=2)
+    arrives = _end_poses(m, goal, wp[-2], yaw, at_start=False)
+    pairs = [(d, a) for d in departs for a in arrives]
+    if yaw is None and not any(d is None and a is None for d, a in pairs):
+        pairs.append((None, None))  # the plain route, refused below if agent 1 cannot pass
+    first = None
+    for depart, arrive in pairs:
+        try:
+            if depart is None and arrive is None:
+                path = wp
+            else:
+                inner = _grid_path(m, start if depart is None else depart,
+                                   goal if arrive is None else arrive)
+                path = np.vstack([[start]] * (depart is not None) + [inner]
+                                 + [[goal]] * (arrive is not None))
+            route, tt, clear = _rounded(m, path, *walk)
+        except (ConfigError, InfeasibleError):
+            continue  # e.g. an approach that doubles back on the path to it
+        first = first or (path, route, tt, clear)
+        try:
+            _leader_check(m, route, tt)
+        except InfeasibleError:
+            continue
+        return path, route, tt, clear
+    if first is None:
+        raise InfeasibleError(f"no route for the dog from {start.tolist()} to "
+                              f"{goal.tolist()} reaches the goal along a heading it can walk",
+                              location=(float(goal[0]), float(goal[1])))
+    return first
+
+
+def _ends(start: Any, goal: Any) -> tuple[np.ndarray, np.ndarray, float | None]:
     start = np.asarray(start, dtype=float).ravel()
     goal = np.asarray(goal, dtype=float).ravel()
-    for name, p in (("start", start), ("goal", goal)):
-        if p.shape != (2,) or not np.all(np.isfinite(p)):
-            raise SceneError(f"expected finite [x, y], got {p.tolist()}", field=name)
+    if start.shape != (2,) or not np.all(np.isfinite(start)):
+        raise SceneError(f"expected finite [x, y], got {start.tolist()}", field="start")
+    if goal.shape not in ((2,), (3,)) or not np.all(np.isfinite(goal)):
+        raise SceneError(f"expected finite [x, y] or [x, y, yaw], got {goal.tolist()}",
+                         field="goal")
+    yaw = float(goal[2]) if goal.size == 3 else None
+    return start, goal[:2].copy(), yaw
+
+
+def _region(scene: Any, start: np.ndarray, goal: np.ndarray, region: Any) -> tuple:
     if region is None:
         region = scene.default_region(margin=1.0)
         if scene.bounds is None:
@@ -765,120 +1068,22 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
         if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
             raise SceneError(f"{p.tolist()} is outside the map [{x0:.2f}, {x1:.2f}] x "
                              f"[{y0:.2f}, {y1:.2f}] m", field=name)
-    if resolution is None:
-        cells = [o.grid.info.resolution for o in scene.obstacles
-                 if getattr(o, "grid", None) is not None]
-        resolution = min(cells) if cells else 0.1
-    res = float(resolution)
-    # The dog's body spans the ground to twice DOG_HEIGHT; the team's spheres r_drone about z_d.
-    dog_fp = scene.footprint(DOG_HEIGHT, DOG_HEIGHT)
-    team_fp = scene.footprint(team.z_d, team.r_drone)
-    dog_field = scene.distance_field(DOG_HEIGHT, (x0, y0, x1, y1), res, band=DOG_HEIGHT)
-    same = team_fp is dog_fp or team_fp.equals_exact(dog_fp, 0.0)
-    team_field = dog_field if same else scene.distance_field(team.z_d, (x0, y0, x1, y1), res,
-                                                             band=team.r_drone)
-    xs, ys = dog_field.xs, dog_field.ys
-    x0, y0 = float(xs[0]), float(ys[0])
-    sd_dog = dog_field.values
-    sd_team = team_field.values
-    margin = team.r_dog + res  # one cell of slack for the grid's discretisation
-    free = sd_dog >= margin
-    width = np.where(sd_team >= FAR, np.inf, 2.0 * sd_team)
-    short = np.clip((ref_width - width) / ref_width, 0.0, 1.0)
-    cost = 1.0 + width_preference * short + narrow_penalty * (width < need)
+    return (x0, y0, x1, y1)
 
-    def cell(p: np.ndarray) -> tuple[int, int]:
-        return (int(np.clip(round((p[0] - x0) / res), 0, xs.size - 1)),
-                int(np.clip(round((p[1] - y0) / res), 0, ys.size - 1)))
 
-    def dog_clear(p: np.ndarray) -> np.ndarray:
-        # Conservative: the interpolated field minus its stated error.
-        return dog_field(p) - dog_field.error_bound
-
-    for name, p in (("start", start), ("goal", goal)):
-        d = float(dog_clear(p[None, :])[0])
-        if d < team.r_dog:
-            raise SceneError(f"{p.tolist()} is {d:.2f} m from an obstacle; the dog needs "
-                             f"{team.r_dog:.2f} m", field=name)
-    cs, cg = cell(start), cell(goal)
-    # The start and goal cells may sit in the inflation margin: let the dog leave them.
-    free[cs] = free[cg] = True
-    graph = _grid_graph(cost, free, res)
-    n_y = ys.size
-    dist, pred = dijkstra(graph, indices=cs[0] * n_y + cs[1], return_predecessors=True)
-    goal_id = cg[0] * n_y + cg[1]
-    if not np.isfinite(dist[goal_id]):
-        raise InfeasibleError(f"no route for the dog (footprint radius {team.r_dog:.2f} m) "
-                              f"from {start.tolist()} to {goal.tolist()}",
-                              location=tuple(goal.tolist()))
-    ids = [goal_id]
-    while ids[-1] != cs[0] * n_y + cs[1]:
-        ids.append(int(pred[ids[-1]]))
-    ids = ids[::-1]
-    path = np.column_stack([xs[np.array(ids) // n_y], ys[np.array(ids) % n_y]])
-    path[0], path[-1] = start, goal
-    step_cost = np.concatenate([[0.0], np.cumsum(
-        np.hypot(*np.diff(path, axis=0).T) * 0.5 * (cost.ravel()[ids[:-1]]
-                                                    + cost.ravel()[ids[1:]]))])
-
-    def seg_samples(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        n = max(2, int(math.ceil(np.hypot(*(b - a)) / (0.5 * res))) + 1)
-        s = np.linspace(0.0, 1.0, n)[:, None]
-        return a[None, :] + s * (b - a)[None, :]
-
-    def seg_cost(pts: np.ndarray) -> float:
-        i = np.clip(np.rint((pts[:, 0] - x0) / res).astype(int), 0, xs.size - 1)
-        j = np.clip(np.rint((pts[:, 1] - y0) / res).astype(int), 0, ys.size - 1)
-        c = cost[i, j]
-        return float(np.sum(np.hypot(*np.diff(pts, axis=0).T) * 0.5 * (c[:-1] + c[1:])))
-
-    # Shortcuts: from each kept point walk forward while the straight line stays clear for the
-    # dog and costs no more than the grid path it replaces (plus a cell, for the sampling).
-    def shortcut_ok(a: int, b: int) -> bool:
-        pts = seg_samples(path[a], path[b])
-        return bool(np.all(dog_clear(pts) >= team.r_dog)) and \
-            seg_cost(pts) <= 1.01 * (step_cost[b] - step_cost[a]) + res
-
-    keep = [0]
-    i = 0
-    while i < len(path) - 1:
-        j = i + 1
-        while j + 1 < len(path) and shortcut_ok(i, j + 1):
-            j += 1
-        keep.append(j)
-        i = j
-    wp = path[keep]
-    # Grid snapping leaves short kinks (notably next to start and goal): drop a waypoint when
-    # it is within a metre of a neighbour and the line past it is clear for the dog.
-    k = 1
-    while k < len(wp) - 1:
-        near = min(np.hypot(*(wp[k] - wp[k - 1])), np.hypot(*(wp[k + 1] - wp[k])))
-        if near < 1.0 and np.all(dog_clear(seg_samples(wp[k - 1], wp[k + 1])) >= team.r_dog):
-            wp = np.delete(wp, k, axis=0)
-        else:
-            k += 1
+def _rounded(m: _RouteMap, wp: np.ndarray, speed: float, corner_radius: float | None,
+             corner_shape: str, ramp_s: float) -> tuple[WaypointRoute, np.ndarray, np.ndarray]:
+    """The route with rounded corners, halving the radius until the dog keeps its clearance;
+    with its sample times and the dog's clearance at them."""
+    team = m.team
     radius = team_turn_radius(team, speed) if corner_radius is None else float(corner_radius)
     radius = min(radius, 1e3)
     for _ in range(6):
         route = WaypointRoute(wp, speed=speed, corner_radius=radius, corner_shape=corner_shape,
                               ramp_s=ramp_s)
-        tt = np.linspace(0.0, route.duration, max(2, int(route.length / (0.25 * res)) + 1))
-        pts = route.sample(tt).position
-        clear = dog_clear(pts)
+        tt = np.linspace(0.0, route.duration, max(2, int(route.length / (0.25 * m.res)) + 1))
+        clear = m.dog_clear(route.sample(tt).position)
         if np.all(clear >= team.r_dog) or radius < 1e-3:
             break
         radius *= 0.5
-    along = team_field(pts)
-    k = int(np.argmin(along))
-    narrow = float("inf") if along[k] >= 0.5 * FAR else 2.0 * float(along[k])
-    rate = float(np.max(np.abs(route.sample(tt).heading_rate)))
-    planned = PlannedRoute(route=route, waypoints=wp, narrowest_width=narrow,
-                           narrowest_location=(float(pts[k, 0]), float(pts[k, 1])),
-                           min_width=need, dog_clearance=float(np.min(clear)),
-                           max_heading_rate=rate)
-    if require_passable and not planned.passable:
-        x, y = planned.narrowest_location
-        raise InfeasibleError(f"every route from {start.tolist()} to {goal.tolist()} passes a "
-                              f"gap about {narrow:.2f} m wide at ({x:.2f}, {y:.2f}); this team "
-                              f"needs at least {need:.2f} m", location=(x, y))
-    return planned
+    return route, tt, clear

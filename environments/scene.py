@@ -432,10 +432,12 @@ def _route_from_spec(spec: dict, scene: Scene, team: Any, *, file: str | None, b
                 raise SceneError(f"start and goal go together; {key} is missing", file=file,
                                  field=f"{field}.{key}")
         start = _vector(spec["start"], 2, file=file, field=f"{field}.start")
-        goal = _vector(spec["goal"], 2, file=file, field=f"{field}.goal")
-        _check_walk(math.dist(start, goal), speed, file=file, field=f"{field}.goal",
+        # The goal may carry the dog's final heading: [x, y, yaw] (DESIGN.md 4, additions).
+        n_goal = 3 if isinstance(spec["goal"], (list, tuple)) and len(spec["goal"]) == 3 else 2
+        goal = _vector(spec["goal"], n_goal, file=file, field=f"{field}.goal")
+        _check_walk(math.dist(start, goal[:2]), speed, file=file, field=f"{field}.goal",
                     speed_field=f"{field}.speed")
-        _check_route_grid(scene, start, goal, file=file, field=f"{field}.start")
+        _check_route_grid(scene, start, goal[:2], file=file, field=f"{field}.start")
         return routes.plan_route(scene, start, goal, team, speed=speed, corner_radius=corner,
                                  corner_shape=shape, ramp_s=ramp)
     except SceneError as exc:

@@ -96,6 +96,22 @@ def parse_point(text: str, option: str = "--start") -> tuple[float, float]:
     return x, y
 
 
+def parse_goal(text: str, option: str = "--goal") -> tuple[float, ...]:
+    """``"X,Y"`` or ``"X,Y,YAW"`` (m, m, rad: the dog's final heading) -> a tuple."""
+    parts = str(text).split(",")
+    if len(parts) == 3:
+        x, y = parse_point(",".join(parts[:2]), option)
+        try:
+            yaw = float(parts[2])
+        except ValueError:
+            raise InputError(f"expected X,Y[,YAW] (m, m, rad), got '{text}'",
+                             field=option) from None
+        if not math.isfinite(yaw):
+            raise InputError(f"expected a finite YAW, got '{text}'", field=option)
+        return x, y, yaw
+    return parse_point(text, option)
+
+
 def parse_points(text: str, option: str = "--waypoints") -> list[tuple[float, float]]:
     """``"X,Y;X,Y;..."`` -> ``[(x, y), ...]`` (at least two points)."""
     items = [s for s in str(text).split(";") if s.strip()]
@@ -200,7 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: %(default)s)")
     route = p.add_argument_group("route of the dog (bare maps and meshes)")
     route.add_argument("--start", metavar="X,Y", help="start of the dog, m")
-    route.add_argument("--goal", metavar="X,Y", help="goal of the dog, m")
+    route.add_argument("--goal", metavar="X,Y[,YAW]",
+                       help="goal of the dog, m (and its final heading, rad; free if not given)")
     route.add_argument("--waypoints", metavar="'X,Y;X,Y;...'",
                        help="the dog's waypoints, m, instead of --start/--goal")
     route.add_argument("--speed", type=float, metavar="M_S",
@@ -438,7 +455,7 @@ def _interrupted(out_dir: str | None) -> int:
 def _route_options(args: argparse.Namespace) -> tuple[Any, Any, Any]:
     """``--start``, ``--goal`` and ``--waypoints`` parsed, and ``--speed``/``--seed`` checked."""
     start = parse_point(args.start, "--start") if args.start else None
-    goal = parse_point(args.goal, "--goal") if args.goal else None
+    goal = parse_goal(args.goal, "--goal") if args.goal else None
     waypoints = parse_points(args.waypoints) if args.waypoints else None
     if waypoints is not None and (start is not None or goal is not None):
         raise InputError("give either --waypoints or --start/--goal, not both",

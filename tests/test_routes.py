@@ -21,7 +21,7 @@ from environments.routes import (
     team_min_width,
     team_turn_radius,
 )
-from environments.scene import Scene, load
+from environments.scene import Bounds, Scene, load
 from planner.errors import ConfigError, InfeasibleError, SceneError
 from planner.model.formation import Team
 
@@ -203,7 +203,7 @@ def test_planner_prefers_the_wide_corridor():
 
 def test_planner_reports_gaps_too_narrow_and_blocked_routes():
     sc = narrow_gap(width=1.2)
-    with pytest.raises(InfeasibleError, match=r"gap about 1.2\d m wide at \([56].\d\d, "
+    with pytest.raises(InfeasibleError, match=r"gap 1.20 m wide at \([56].\d\d, "
                                               r"-?0.\d\d\); this team needs at least 1.46 m"):
         plan_route(sc.scene, (0.0, 0.0), (12.0, 0.0), sc.team)
     pr = plan_route(sc.scene, (0.0, 0.0), (12.0, 0.0), sc.team, require_passable=False)
@@ -311,3 +311,44 @@ def test_ramp_must_not_be_negative():
         StraightRoute(ramp_s=-1.0)
     with pytest.raises(ConfigError, match=r"route\.ramp_s: must be >= 0 s"):
         WaypointRoute(np.array([[0.0, 0.0], [1.0, 0.0]]), ramp_s=-0.1)
+
+
+def _dead_end_scene(wall: float = 2.0) -> Scene:
+    # An open room; a wall 0.8 m past the goal, square across the natural approach.
+    return Scene("wall-ahead", obstacles=(Box((8.8, 0.0, 1.5), (0.4, wall, 3.0)),),
+                 bounds=Bounds((-3.0, -5.0, 0.0), (11.0, 5.0, 3.0)))
+
+
+def test_planned_route_reaches_the_goal_where_the_leader_fits():
+    # Walking straight at the wall would put agent 1 (1.25 m ahead) into it; the route comes
+    # in along a heading where agent 1 clears the wall instead.
+    scene, team = _dead_end_scene(), Team()
+    # The goal is 1.2 m before the wall's face: straight on, agent 1 would be 0.25 m inside.
+    pr = plan_route(scene, (0.0, 0.0), (7.6, 0.0), team, resolution=0.1)
+    end = pr.sample(np.array([pr.duration]))
+    np.testing.assert_allclose(end.position[0], [7.6, 0.0], atol=1e-9)
+    assert math.cos(float(end.heading[0])) < 0.9  # not straight at the wall
+    # agent 1 clears the wall all along (FCL, exact geometry)
+    s = pr.sample(np.linspace(0.0, pr.duration, 1500))
+    lead = np.column_stack([s.position + team.l1_0 * np.column_stack([np.cos(s.heading),
+                                                                      np.sin(s.heading)]),
+                            np.full(len(s.t), team.z_d)])
+    assert scene.world.distance(lead, team.r_drone).distance.min() >= team.clearance - 0.01
+
+
+def test_goal_heading_is_kept_when_given():
+    scene = _dead_end_scene()
+    pr = plan_route(scene, (0.0, 0.0), (6.0, 0.0, math.pi / 2), Team(), resolution=0.1)
+    end = pr.sample(np.array([pr.duration]))
+    np.testing.assert_allclose(end.position[0], [6.0, 0.0], atol=1e-9)
+    assert math.remainder(float(end.heading[0]) - math.pi / 2, 2 * math.pi) == pytest.approx(
+        0.0, abs=1e-6)
+    with pytest.raises(SceneError, match=r"goal: expected finite \[x, y\] or \[x, y, yaw\]"):
+        plan_route(scene, (0.0, 0.0), (6.0, 0.0, 1.0, 2.0))
+
+
+def test_a_goal_the_leader_cannot_reach_is_refused_with_the_place():
+    # Before a 6 m wall every way in found swings agent 1 into it: exit 3 says where.
+    with pytest.raises(InfeasibleError, match=r"at x = \d+\.\d\d, y = -?\d+\.\d\d m .* the "
+                                              r"leading drone, 1.25 m ahead of the dog, is"):
+        plan_route(_dead_end_scene(6.0), (0.0, 0.0), (8.0, 0.0), Team(), resolution=0.1)

@@ -94,7 +94,7 @@ def test_bare_map_needs_a_route_and_reports_a_gap_too_narrow(tmp_path):
     with pytest.raises(SceneError, match="needs the dog's route"):
         load(path)
     # The only way through the wall is its 0.4 m door: the dog fits, the team does not.
-    with pytest.raises(InfeasibleError, match=r"gap about 0.40 m wide at \(1.8\d, 1.00\); "
+    with pytest.raises(InfeasibleError, match=r"gap 0.40 m wide at \(1.8\d, 1.00\); "
                                               r"this team needs at least 1.46 m"):
         load(path, start=(0.5, 1.0), goal=(3.5, 1.0), team={"r_dog": 0.1})
     sc = load(path, waypoints=[(0.5, 1.0), (3.5, 1.0)], team={"r_dog": 0.1})
