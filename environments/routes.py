@@ -978,11 +978,7 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
         resolution = min(cells) if cells else 0.1
     m = _route_map(scene, team, region, float(resolution), need, narrow_penalty,
                    width_preference)
-    for name, p in (("start", start), ("goal", goal)):
-        d = float(m.dog_clear(p[None, :])[0])
-        if d < team.r_dog:
-            raise SceneError(f"{p.tolist()} is {d:.2f} m from an obstacle; the dog needs "
-                             f"{team.r_dog:.2f} m", field=name)
+    _check_ends(m, start, goal)
     wp, route, tt, clear = _team_route(m, start, goal, yaw, (speed, corner_radius,
                                                               corner_shape, ramp_s))
     st = route.sample(tt)
@@ -1041,6 +1037,14 @@ def _team_route(m: _RouteMap, start: np.ndarray, goal: np.ndarray, yaw: float | 
                               f"{goal.tolist()} reaches the goal along a heading it can walk",
                               location=(float(goal[0]), float(goal[1])))
     return first
+
+
+def _check_ends(m: _RouteMap, start: np.ndarray, goal: np.ndarray) -> None:
+    for name, p in (("start", start), ("goal", goal)):
+        d = float(m.dog_clear(p[None, :])[0])
+        if d < m.team.r_dog:
+            raise SceneError(f"{p.tolist()} is {d:.2f} m from an obstacle; the dog needs "
+                             f"{m.team.r_dog:.2f} m", field=name)
 
 
 def _ends(start: Any, goal: Any) -> tuple[np.ndarray, np.ndarray, float | None]:
