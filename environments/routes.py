@@ -928,10 +928,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     ----------
     scene
         A :class:`environments.scene.Scene`.
-    start
-        ``(x, y)``, m.
-    goal
-        ``(x, y)`` or ``(x, y, yaw)``: m, m, rad (the dog's final heading; free if not given).
+    start, goal
+        ``(x, y)``, m; the goal may be ``(x, y, yaw)`` (rad: the dog's final heading, else free).
     team
         :class:`planner.model.formation.Team` (default team if None).
     speed

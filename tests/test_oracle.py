@@ -17,8 +17,8 @@ from benchmarks.oracle import (
 )
 from environments.generators import corridor_turn, narrow_gap
 from environments.obstacles import Box, Cylinder, Prism
-from environments.registry import Scenario
 from environments.routes import StraightRoute
+from environments.scenario import Scenario
 from environments.scene import Bounds, Scene
 from planner.errors import ConfigError
 from planner.model.formation import Team
