@@ -283,7 +283,7 @@ def test_a_short_mission_still_has_two_pieces_a_file(tmp_path):
 def test_limits_are_those_of_the_polynomials_as_written(tmp_path):
     """A full-speed start: the plan's samples step from rest to v_max; the pieces cannot."""
     team = Team()
-    route = StraightRoute(speed=team.v_max, length=8.0)
+    route = StraightRoute(speed=team.v_max, length=8.0, ramp_s=0.0)
     t = np.linspace(0.0, 10.0, 201)
     f = paper_mixed_schedule(team).sample(t)
     dog = route.sample(t)

@@ -428,7 +428,7 @@ def test_limits_are_those_of_the_setpoints_as_written(tmp_path) -> None:
     from planner.model.schedule import paper_mixed_schedule
 
     team = Team()
-    route = StraightRoute(speed=team.v_max, length=8.0)  # starts and stops at full speed
+    route = StraightRoute(speed=team.v_max, length=8.0, ramp_s=0.0)  # full-speed start, stop
     t = np.linspace(0.0, route.duration, 161)
     dog = route.sample(t)
     desired = SimpleNamespace(t=t, dog=dog, motion=team_motion(
