@@ -270,6 +270,20 @@ class WaypointRoute:
         ``"smooth"`` or ``"arc"``.
     ramp_s
         Time to reach ``speed`` from rest and to stop at the last waypoint, s, >= 0.
+    corner_tolerance
+        How far the rounded route may pass from an interior waypoint, m, > 0; ``None``: the
+        larger of 0.5 m and ``0.6 corner_radius``, which every turn of up to 90 degrees keeps (a
+        right angle cuts ``0.50 R`` smooth, ``0.41 R`` as an arc; at the default 0.5 m radius
+        turns up to about 110 degrees). A sharper turn would cut the corner by more (a
+        170-degree turn at 0.5 m misses its waypoint by metres): the route is refused, naming
+        the waypoint, instead of silently walking somewhere else. ``math.inf``: no limit (the
+        waypoints of a planned route, whose rounded path is what gets checked).
+
+    Raises
+    ------
+    ConfigError
+        Bad fields, a route that turns back on itself, or a corner that misses its waypoint by
+        more than ``corner_tolerance``.
     """
 
     waypoints: np.ndarray
@@ -278,6 +292,7 @@ class WaypointRoute:
     t_start: float = 0.0
     corner_shape: str = "smooth"
     ramp_s: float = DEFAULT_RAMP_S
+    corner_tolerance: float | None = None
     _pieces: tuple = ()
 
     def __post_init__(self) -> None:
@@ -304,6 +319,7 @@ class WaypointRoute:
         object.__setattr__(self, "waypoints", wp)
         object.__setattr__(self, "_pieces", self._build(wp, float(self.corner_radius),
                                                         self.corner_shape))
+        self._check_corners()
 
     @staticmethod
     def _build(wp: np.ndarray, radius: float, shape: str) -> tuple:
@@ -362,6 +378,44 @@ class WaypointRoute:
                     s += turn.L
                 heading += phi
         return tuple(pieces)
+
+    def corner_misses(self) -> np.ndarray:
+        """How far the rounded route passes from each waypoint, m, shape ``(K,)`` (0 at the
+        ends and where a corner is not rounded)."""
+        miss = np.zeros(len(self.waypoints))
+        corner = 0  # interior waypoint of the next turn piece: the one after the last line
+        for _, length, kind, data in self._pieces:
+            if kind == "line":
+                corner += 1
+                continue
+            w = self.waypoints[corner]
+            if kind == "arc":
+                miss[corner] = abs(float(np.hypot(*(data[0] - w))) - data[1])
+            else:
+                p = data.position(np.linspace(0.0, length, 401))
+                miss[corner] = float(np.min(np.hypot(p[:, 0] - w[0], p[:, 1] - w[1])))
+        return miss
+
+    def _check_corners(self) -> None:
+        tol = self.corner_tolerance
+        if tol is None:
+            tol = max(0.5, 0.6 * float(self.corner_radius))
+        if tol != math.inf:
+            tol = number("route.corner_tolerance", tol, positive=True, unit="m")
+        object.__setattr__(self, "corner_tolerance", float(tol))
+        miss = self.corner_misses()
+        k = int(np.argmax(miss))
+        if miss[k] > tol:
+            seg = np.diff(self.waypoints, axis=0)
+            u0, u1 = seg[k - 1], seg[k]
+            turn = math.degrees(abs(math.atan2(u0[0] * u1[1] - u0[1] * u1[0], float(u0 @ u1))))
+            raise ConfigError(
+                f"the rounded corner passes {miss[k]:.2f} m from waypoint {k} "
+                f"({self.waypoints[k, 0]:g}, {self.waypoints[k, 1]:g}); at most "
+                f"{tol:.2f} m allowed: a {turn:.0f}-degree turn is too sharp for corner radius "
+                f"{float(self.corner_radius):.2f} m on legs of {np.hypot(*u0):.2f} and "
+                f"{np.hypot(*u1):.2f} m (add waypoints round it or lower corner_radius)",
+                field=f"route.waypoints[{k}]")
 
     @property
     def length(self) -> float:
@@ -1081,8 +1135,10 @@ def _rounded(m: _RouteMap, wp: np.ndarray, speed: float, corner_radius: float | 
     radius = team_turn_radius(team, speed) if corner_radius is None else float(corner_radius)
     radius = min(radius, 1e3)
     for _ in range(6):
+        # No corner tolerance: these waypoints are the planner's own, and the rounded path
+        # itself is what the clearance and leader checks judge.
         route = WaypointRoute(wp, speed=speed, corner_radius=radius, corner_shape=corner_shape,
-                              ramp_s=ramp_s)
+                              ramp_s=ramp_s, corner_tolerance=math.inf)
         tt = np.linspace(0.0, route.duration, max(2, int(route.length / (0.25 * m.res)) + 1))
         clear = m.dog_clear(route.sample(tt).position)
         if np.all(clear >= team.r_dog) or radius < 1e-3:

@@ -352,3 +352,52 @@ def test_a_goal_the_leader_cannot_reach_is_refused_with_the_place():
     with pytest.raises(InfeasibleError, match=r"at x = \d+\.\d\d, y = -?\d+\.\d\d m .* the "
                                               r"leading drone, 1.25 m ahead of the dog, is"):
         plan_route(_dead_end_scene(6.0), (0.0, 0.0), (8.0, 0.0), Team(), resolution=0.1)
+
+
+# ----------------------------------------------------------------------------------------------
+# corner rounding stays near every waypoint
+# ----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("radius", [0.5, 1.0, 2.5])
+def test_corner_miss_of_an_arc_is_the_analytic_one(radius):
+    """A right-angle arc of radius R passes R (sqrt 2 - 1) from its waypoint."""
+    route = WaypointRoute(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]),
+                          corner_radius=radius, corner_shape="arc")
+    np.testing.assert_allclose(route.corner_misses(), [0.0, radius * (math.sqrt(2) - 1), 0.0],
+                               rtol=0, atol=1e-9)
+
+
+def test_corner_miss_of_a_smooth_turn_matches_the_sampled_route():
+    wp = np.array([[0.0, 0.0], [4.0, 0.0], [5.0, 3.0], [9.0, 3.5]])
+    route = WaypointRoute(wp, corner_radius=0.8)
+    p = route.sample(np.linspace(0.0, route.duration, 40001)).position
+    sampled = [float(np.min(np.hypot(*(p - w).T))) for w in wp]
+    np.testing.assert_allclose(route.corner_misses(), sampled, rtol=0, atol=2e-3)
+    assert route.corner_misses()[1] > 0.05  # a real cut, not a trivial zero
+
+
+def test_a_sharp_turn_that_would_miss_its_waypoint_is_refused():
+    """Issue 14 item 6: the dog used never to get past x = 0.64 m on this route."""
+    with pytest.raises(ConfigError, match=r"route.waypoints\[1\]: the rounded corner passes "
+                                          r"3.37 m from waypoint 1 \(4, 0\); at most 0.50 m "
+                                          r"allowed: a 170-degree turn is too sharp"):
+        WaypointRoute(np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 0.7]]))
+    # The tolerance is stated and can be given; a right angle keeps the default at any radius.
+    with pytest.raises(ConfigError, match=r"at most 0.20 m allowed: a 90-degree turn"):
+        WaypointRoute(np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]]), corner_tolerance=0.2)
+    for radius in (0.5, 1.5, 3.0):
+        WaypointRoute(np.array([[0.0, 0.0], [9.0, 0.0], [9.0, 9.0]]), corner_radius=radius)
+    with pytest.raises(ConfigError, match=r"route.corner_tolerance: must be > 0"):
+        WaypointRoute(np.array([[0.0, 0.0], [4.0, 0.0]]), corner_tolerance=0.0)
+
+
+def test_a_scene_whose_corner_misses_its_waypoint_is_exit_2(tmp_path, capsys):
+    from planner import cli
+
+    scene = tmp_path / "sharp.yaml"
+    scene.write_text("name: sharp\nquadruped:\n  waypoints: [[0, 0], [4, 0], [0, 0.7]]\n")
+    out = tmp_path / "out"
+    assert cli.main([str(scene), "--out", str(out), "--no-plots"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sharp.yaml: quadruped.waypoints[1]: the rounded corner passes" \
+        in err[0]
+    assert not out.exists()
