@@ -190,7 +190,7 @@ _REQUIRED = MappingProxyType({
     "occupancy_grid": ("file",),
 })
 _QUADRUPED_KEYS = ("waypoints", "trajectory", "start", "goal", "speed", "corner_radius",
-                   "corner_shape", "ramp")
+                   "corner_shape", "corner_tolerance", "ramp")
 #: The dog's walking speed when the scene gives none, m/s (DESIGN.md section 2).
 DEFAULT_DOG_SPEED = 0.3
 #: Wall height of a bare ROS map, m.
@@ -410,13 +410,22 @@ def _route_from_spec(spec: dict, scene: Scene, team: Any, *, file: str | None, b
     # Seconds the dog takes to reach its speed from rest and to stop (0: starts at full speed).
     ramp = number(f"{field}.ramp", spec.get("ramp", routes.DEFAULT_RAMP_S), nonnegative=True,
                   unit="s", file=file, error=SceneError)
+    if "corner_tolerance" in spec and not has_wp:
+        raise SceneError("corner_tolerance applies to waypoints only (a planned route's corners "
+                         "are checked on the rounded path itself)", file=file,
+                         field=f"{field}.corner_tolerance")
     try:
         if has_wp:
             wp = _points2(spec["waypoints"], file=file, field=f"{field}.waypoints", at_least=2)
             _check_walk(float(np.sum(np.linalg.norm(np.diff(wp, axis=0), axis=1))), speed,
                         file=file, field=f"{field}.waypoints", speed_field=f"{field}.speed")
+            tolerance = spec.get("corner_tolerance")
+            if tolerance is not None:
+                tolerance = number(f"{field}.corner_tolerance", tolerance, positive=True,
+                                   unit="m", file=file, error=SceneError)
             return routes.WaypointRoute(wp, speed=speed, corner_radius=corner,
-                                        corner_shape=shape, ramp_s=ramp)
+                                        corner_shape=shape, ramp_s=ramp,
+                                        corner_tolerance=tolerance)
         if has_traj:
             if "ramp" in spec:
                 raise SceneError("ramp does not apply to a trajectory file (its times do)",

@@ -401,3 +401,17 @@ def test_a_scene_whose_corner_misses_its_waypoint_is_exit_2(tmp_path, capsys):
     assert len(err) == 1 and "sharp.yaml: quadruped.waypoints[1]: the rounded corner passes" \
         in err[0]
     assert not out.exists()
+
+
+def test_scene_corner_tolerance_reaches_the_route_and_applies_to_waypoints_only(tmp_path):
+    scene = tmp_path / "s.yaml"
+    scene.write_text("name: s\nquadruped:\n  waypoints: [[0, 0], [4, 0], [4, 4]]\n"
+                     "  corner_radius: 0.5\n  corner_tolerance: 0.2\n")
+    with pytest.raises(SceneError, match=r"s.yaml: quadruped.waypoints\[1\]: the rounded "
+                                         r"corner passes 0.25 m .* at most 0.20 m"):
+        load(scene)
+    scene.write_text("name: s\nquadruped:\n  start: [0, 0]\n  goal: [4, 0]\n"
+                     "  corner_tolerance: 0.2\n")
+    with pytest.raises(SceneError, match=r"quadruped.corner_tolerance: corner_tolerance applies "
+                                         r"to waypoints only"):
+        load(scene)
