@@ -773,6 +773,7 @@ def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
         **(_metrics(flight.report) if flight.report is not None else _empty_metrics()),
         "solve_time_s": solve_time,
         "reason": flight.reason,
+        "worst_constraint": result.worst_constraint if result is not None else None,
         "scenario": name,
         "tracker": tracker if flight.tracked is not None else None,
         "disturbances": (disturbances if isinstance(disturbances, str) or disturbances is None

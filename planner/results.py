@@ -93,6 +93,11 @@ class PlanResult:
         Solver statistics and per-attempt details (JSON-serialisable).
     closed_loop
         For a closed-loop planner (``mpc``), what its loop did; else ``None``.
+    worst_constraint
+        When the solver did not converge: the worst violated constraint of its best iterate,
+        ``{name, family, agents, t, x, y, value, limit, unit, upper, violation}`` (s, m, the
+        constraint's unit; :class:`planner.optimise.constraint_index.WorstConstraint`);
+        else ``None``.
     """
 
     success: bool
@@ -106,3 +111,4 @@ class PlanResult:
     reason: str = ""
     stats: dict[str, Any] = field(default_factory=dict)
     closed_loop: ClosedLoop | None = None
+    worst_constraint: dict[str, Any] | None = None

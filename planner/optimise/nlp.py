@@ -386,6 +386,7 @@ class Transcription:
         self._nlp: dict[str, Any] | None = None
         self._library: Any = None
         self._warm_solver: Any = None
+        self._g_fn: Any = None
         self.solver = self._nlpsol("formation_nlp", self._opts)
         self.lbx, self.ubx = self._variable_bounds()
         self.build_time_s = time.perf_counter() - t_build
@@ -727,6 +728,14 @@ class Transcription:
         return np.asarray(x, float)[3 * self.n_design * self.n_points:].reshape(
             self.n_points, self.team.n_agents)
 
+    def constraint_function(self) -> ca.Function:
+        """``g(x, p)``, the NLP's constraint vector as a CasADi function (built on first
+        use from the graph the solver was built from)."""
+        if self._g_fn is None:
+            nlp = self._graph()
+            self._g_fn = ca.Function("formation_g", [nlp["x"], nlp["p"]], [nlp["g"]])
+        return self._g_fn
+
     def point_constraints(self, g: np.ndarray) -> list[dict[str, float]]:
         """The point-wise part of a constraint vector, one ``{name: value}`` per point (``>=
         0`` holds; knots also carry the flight volume's walls)."""
@@ -1039,6 +1048,8 @@ class Workspace:
     lambda_margin: np.ndarray
     lbx: np.ndarray
     ubx: np.ndarray
+    #: Decision vectors of every solve so far, for the worst constraint of a failure.
+    iterates: list[np.ndarray] = field(default_factory=list)
 
     def params(self, x: np.ndarray, scale: float = 1.0) -> np.ndarray:
         """Parameters with the obstacle model linearised at the drones' positions under ``x``.
@@ -1184,6 +1195,7 @@ class NLPPlanner:
             res = wk.tr.run(x, wk.params(x, scale), wk.lbx, wk.ubx,
                             None if warm is None else warm.lam_x,
                             None if warm is None else warm.lam_g)
+            wk.iterates.append(res.x)
             short = wk.clearance_shortfall(res.x) if scale >= 1.0 else 0.0
             moved = float(np.max(np.linalg.norm(self._xy(wk, res.x) - xy_before, axis=-1)))
             attempts.append(_Attempt(f"{name}-{it + 1}", res.status, res.iterations,
@@ -1293,12 +1305,10 @@ class NLPPlanner:
                               **kw)
 
         if sol is None:
-            last = attempts[-1]
-            return finish(success=False, status="infeasible" if passages else "failed",
-                          plan=None, knots=np.zeros((0, 5)),
-                          reason=f"the NLP found no plan that meets every constraint "
-                                 f"(last solver status {last.status} after {len(attempts)} "
-                                 "solves)")
+            worst = _worst_of(wk)
+            return finish(success=False, status="infeasible", plan=None,
+                          knots=np.zeros((0, 5)), worst_constraint=worst.to_dict(),
+                          reason=_no_convergence_reason(attempts, worst))
 
         values, rates, accels = tr.unpack(sol.x, team.z_d)
         plan, report = None, None
@@ -1403,6 +1413,28 @@ def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:
         arr[near] += step + math.copysign(deficit, step)
         changed = changed or bool(near.any())
     return changed
+
+
+def _worst_of(wk: Workspace) -> Any:
+    """The worst constraint (:mod:`planner.optimise.constraint_index`) of the iterate of
+    ``wk`` whose worst constraint is least violated."""
+    from planner.optimise.constraint_index import ConstraintIndex, worst_constraint
+
+    index = ConstraintIndex.from_transcription(wk.tr)
+    return min((worst_constraint(wk.tr, wk, x, index) for x in wk.iterates),
+               key=lambda w: w.violation)
+
+
+def _no_convergence_reason(attempts: list[_Attempt], worst: Any) -> str:
+    """``the NLP did not converge (<status> after <n> solves); worst constraint: ...``."""
+    status = attempts[-1].status
+    if status in CONVERGED_STATUSES:  # solved, but the obstacle model never settled
+        status += ", the obstacle model unsettled"
+    head = f"the NLP did not converge ({status} after {len(attempts)} solves)"
+    if worst.violation <= 1e-6:
+        return (f"{head}; every constraint is met at its best iterate, the tightest: "
+                f"{worst.describe()}")
+    return f"{head}; worst constraint: {worst.describe()}"
 
 
 def _report_summary(report: Any) -> dict[str, Any]:
