@@ -2,7 +2,8 @@
 
 Run from the repository root::
 
-    python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--quick]
+    python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--scheme rti|nlp]
+        [--quick]
 
 One controller is built (its horizon NLP and distance field), then ``runs`` seeded closed loops
 are flown (as :func:`planner.optimise.mpc.closed_loop_trials` does): the dog walks with a smooth
@@ -112,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--width", type=float, default=None,
                     help="gap width, m (default: the team's limit + 0.3 m)")
     ap.add_argument("--period", type=float, default=0.2, help="control period, s")
+    ap.add_argument("--scheme", default="rti", choices=["rti", "nlp"],
+                    help="the warm step: one QP (rti, the default) or IPOPT to convergence")
     ap.add_argument("--quick", action="store_true", help="5 runs")
     args = ap.parse_args(argv)
     from planner.model.formation import Team
@@ -119,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     width = args.width if args.width is not None else \
         round(narrowest_passable_width(Team()).width_m + 0.3, 3)
     runs = 5 if args.quick else max(1, args.runs)
-    summary, rows = run(width, runs, args.seed, MPCSettings(period_s=args.period))
+    summary, rows = run(width, runs, args.seed, MPCSettings(period_s=args.period,
+                                                                  scheme=args.scheme))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench_mpc.json").write_text(json.dumps(summary, indent=2, default=float))

@@ -21,6 +21,7 @@ from planner.optimise.mpc import (
     ExecutedPlan,
     MPCController,
     MPCSettings,
+    _RealTimeIteration,
     _Segment,
     closed_loop_trials,
     simulate,
@@ -58,6 +59,8 @@ def wide_gap() -> tuple[PlanningProblem, MPCController]:
     ({"period_s": 4.0}, "at most half the horizon"),
     ({"max_iter": 1.5}, "mpc.max_iter: expected a positive integer"),
     ({"accept_tol": 0.0}, "mpc.accept_tol: must be a positive number"),
+    ({"scheme": "fast"}, "mpc.scheme: unknown scheme 'fast', expected rti or nlp"),
+    ({"rti_violation_tol": -1e-3}, "mpc.rti_violation_tol: must be a positive number"),
 ])
 def test_settings_reject_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -199,3 +202,65 @@ def test_seeded_deviating_dog_runs_hold_every_constraint(wide_gap) -> None:
     assert summary.n_ok == 2, summary.first_violation
     assert np.all(np.abs(summary.deviations[:, 0]) <= 0.3)
     assert summary.solve_times_s.size > 100
+
+
+def test_real_time_iterations_descend_towards_the_nlp_solution(wide_gap) -> None:
+    """Cross-check with IPOPT on one horizon problem (free space, so the obstacle model does
+    not move): each real-time iteration stays feasible and lowers the cost, never below
+    IPOPT's optimum of the same NLP. (They do not reach it in a dozen steps: the Hessian is
+    regularised to be convex, which shortens the steps; see benchmarks/README.md.)"""
+    from planner.optimise.nlp import ClearanceModel, initial_guess
+
+    pb, ctl = wide_gap
+    ctl.reset()
+    dog = ctl.predict(2.0, pb.route.sample(np.array([2.0])))
+    wk = ctl._planner.work(ctl.horizon, ctl.tr, ClearanceModel(None), dog=dog)
+    v0 = np.asarray(pb.initial, float)
+    wk.fix_knot(0, v0, np.r_[0.05, -0.05, 0.0, 0.0, 0.0], np.zeros(5))
+    x0 = ctl.tr.pack(*initial_guess(ctl.horizon, None, None), ctl.h)
+    x0[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
+    ref = ctl.tr.run(x0, wk.params(x0), wk.lbx, wk.ubx)
+    assert ref.solved, ref.status
+    rti = _RealTimeIteration(ctl.tr)
+    x, warm, costs = x0, None, []
+    for _ in range(6):
+        res, why = rti.step(wk, x, warm, ctl.settings)
+        assert why == "" and res.max_violation <= 1e-6, (why, res.max_violation)
+        # the pinned first knot is exactly the state the step starts from
+        np.testing.assert_array_equal(res.x[:wk.knot_bounds(0).size], wk.knot_bounds(0))
+        costs.append(res.f)
+        x, warm = res.x, res
+    assert np.all(np.diff(costs) < 0.0), costs
+    assert min(costs) >= ref.f - 1e-6
+
+
+def test_reference_is_continuous_across_every_replan_and_fallback(wide_gap) -> None:
+    """Each step starts its plan from the flown plan's value, rate and acceleration at that
+    instant, and a fallback keeps flying the same plan: at every switch the design variables
+    and the drones' positions, velocities and accelerations agree on both sides."""
+    pb, ctl = wide_gap
+    route = WaveDeviation(lateral_m=0.25, speed_factor=1.2, period_s=8.0).walk(pb.route)
+    res = simulate(pb, route, controller=ctl)
+    ex = res.plan
+    starts = ex._starts
+    assert len(starts) == res.stats["steps"] > 50
+    dog = route.sample(np.asarray(starts[1:]))
+    before = [ex._segments[k - 1].sample(np.array([starts[k]])) for k in range(1, len(starts))]
+    after = [ex._segments[k].sample(np.array([starts[k]])) for k in range(1, len(starts))]
+    for part in ("values", "rates", "accels"):
+        a = np.concatenate([getattr(s, part) for s in before])
+        b = np.concatenate([getattr(s, part) for s in after])
+        np.testing.assert_allclose(b, a, atol=1e-9, err_msg=part)
+    from planner.model.formation import FormationSample
+
+    def motion(samples):
+        f = FormationSample(t=np.asarray(starts[1:]),
+                            values=np.concatenate([s.values for s in samples]),
+                            rates=np.concatenate([s.rates for s in samples]),
+                            accels=np.concatenate([s.accels for s in samples]))
+        return team_motion(pb.team, f, dog)
+
+    m0, m1 = motion(before), motion(after)
+    for part in ("positions", "velocities", "accelerations"):
+        np.testing.assert_allclose(getattr(m1, part), getattr(m0, part), atol=1e-8,
+                                   err_msg=part)

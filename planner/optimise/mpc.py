@@ -35,6 +35,7 @@ from planner.optimise.nlp import (
     ClearanceModel,
     NLPOptions,
     NLPPlanner,
+    SolveResult,
     initial_guess,
     route_region,
 )
@@ -53,6 +54,10 @@ __all__ = [
     "closed_loop_trials",
     "TrialSummary",
 ]
+
+
+#: The warm step's schemes (see :attr:`MPCSettings.scheme`).
+SCHEMES = ("rti", "nlp")
 
 
 def _positive(name: str, value: Any, allow_inf: bool = False) -> float:
@@ -87,6 +92,15 @@ class MPCSettings:
     dual_warm_start
         Also start IPOPT from the previous step's multipliers (``warm_start_init_point``);
         otherwise only the primal solution is shifted.
+    scheme
+        ``rti`` (real-time iteration: each warm step linearises the horizon NLP once at the
+        shifted previous solution and solves one sparse QP with OSQP, CasADi's
+        ``sqpmethod`` capped at one iteration, warm-started from the previous step's primal
+        and dual solution) or ``nlp`` (each warm step runs IPOPT to convergence, at most
+        ``max_iter`` iterations). The cold first step is a full solve either way.
+    rti_violation_tol
+        An RTI step is flown only if the nonlinear constraints hold at its solution to
+        within this, in their scaled units (order one; for the distance-like ones, m).
     """
 
     horizon_s: float = 5.0
@@ -96,10 +110,15 @@ class MPCSettings:
     lateral_lookahead_s: float = 1.0
     accept_tol: float = 0.01
     dual_warm_start: bool = True
+    scheme: str = "rti"
+    rti_violation_tol: float = 1e-3
 
     def __post_init__(self) -> None:
+        if self.scheme not in SCHEMES:
+            raise ConfigError(f"unknown scheme {self.scheme!r}, expected rti or nlp",
+                              field="mpc.scheme")
         for name in ("horizon_s", "period_s", "max_solve_s", "lateral_lookahead_s",
-                     "accept_tol"):
+                     "accept_tol", "rti_violation_tol"):
             object.__setattr__(self, name, _positive(f"mpc.{name}", getattr(self, name),
                                                      allow_inf=name == "max_solve_s"))
         if not 1.0 <= self.horizon_s <= 20.0:
@@ -130,7 +149,9 @@ class MPCStep:
     accepted
         False when the team flew on the previous solution (failed, slack left, or late).
     rejected_because
-        ``""`` when accepted, else ``solver`` | ``late`` | ``model`` (the distance field
+        ``""`` when accepted, else ``solver`` | ``late`` | ``constraints`` (an RTI step
+        whose solution breaks a nonlinear constraint by more than
+        ``rti_violation_tol``) | ``model`` (the distance field
         misses the required clearance by more than ``accept_tol`` at the solution; the previous
         plan flown on) | ``model-flown`` (the same, but the new solution misses it by less
         than the previous plan does under the new prediction, so the new one is flown).
@@ -241,7 +262,9 @@ class MPCController:
         self._route_s = problem.route.sample(self._route_t)
         self._s_guess = 0.0
         self._current: _Segment | None = None
+        self._pending: _Segment | None = None
         self._last: Any = None
+        self._rti_solver: _RealTimeIteration | None = None
         self.steps: list[MPCStep] = []
 
     # -- prediction ------------------------------------------------------------------------------
@@ -299,6 +322,7 @@ class MPCController:
         """Forget the previous solution (the next step starts cold)."""
         self._s_guess = 0.0
         self._current = None
+        self._pending = None
         self._last = None
         self.steps = []
 
@@ -336,27 +360,18 @@ class MPCController:
             pb = replace(self.horizon, initial=v0)
             x0 = tr.pack(*_shift_guess(initial_guess(pb, None, None), v0, r0, a0), self.h)
             res = self._planner.scp(wk, x0, attempts, "mpc-cold", iterations=8)
+            why = "" if res.success else "model" if res.solved else "solver"
         else:
-            s = self._current.sample(t + self._tau_knots)
-            values, rates, accels = _deform_where_blocked(
-                (s.values, s.rates, s.accels), self._passage_guess(t, measured, v0),
-                self.team.reference_design())
-            x0 = tr.pack(values, rates, accels, self.h)
-            x0[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
+            x0 = self._warm_point(t, measured, v0, wk)
             warm = self._last if self.settings.dual_warm_start else None
-            # one linearisation per period (real-time iteration); scp accepts only when the
-            # field agrees with the model within its tolerance
-            res = self._planner.scp(wk, x0, attempts, "mpc", warm=warm, iterations=1)
-            if not res.success and time.perf_counter() - t_start < \
-                    0.5 * self.settings.max_solve_s:
-                res = self._planner.scp(wk, res.x, attempts, "mpc-again", warm=res,
-                                        iterations=1)
+            if self.settings.scheme == "rti":
+                res, why = self._rti(wk, x0, warm, attempts, t_start)
+            else:
+                res, why = self._nlp(wk, x0, warm, attempts, t_start)
         wall = time.perf_counter() - t_start
-        late = wall > self.settings.max_solve_s and not cold
-        # Slack left in the obstacle model shows up in the field check scp already made (the
-        # shortfall against the requirement, margin included), so it needs no test of its own.
-        accepted = res.success and not late
-        why = "" if accepted else "late" if late else "model" if res.solved else "solver"
+        if wall > self.settings.max_solve_s and not cold:
+            why = "late"
+        accepted = why == ""
         if why == "model" and self._current is not None:
             # Neither plan meets the requirement under the new prediction. Fly the one that
             # misses it by less (the previous plan was made for an older prediction and may
@@ -368,16 +383,64 @@ class MPCController:
             values, rates, accels = tr.unpack(res.x, self.team.z_d)
             self._current = _Segment(t + self._tau_knots, values, rates, accels)
             self._last = res
+            self._pending = None
         elif self._current is None:
             # nothing to fall back on yet: hold the initial shape (the caller sees the failure)
             K = tr.n_knots
             self._current = _Segment(t + self._tau_knots, np.tile(v0, (K, 1)), np.zeros((K, 5)),
                                      np.zeros((K, 5)))
+        elif self.settings.scheme == "rti" and why in ("constraints", "model"):
+            # A real-time iteration that was not flown still moved towards the solution (its
+            # QP solved): the next step linearises there, shifted, rather than at the flown
+            # plan again, and starts from its multipliers.
+            values, rates, accels = tr.unpack(res.x, self.team.z_d)
+            self._pending = _Segment(t + self._tau_knots, values, rates, accels)
+            self._last = res
         rec = MPCStep(t=float(t), solve_time_s=wall,
                       iterations=int(sum(a.iterations for a in attempts)),
                       status=res.status, accepted=accepted, rejected_because=why)
         self.steps.append(rec)
         return rec
+
+    def _warm_point(self, t: float, measured: DogState, v0: np.ndarray, wk: Any) -> np.ndarray:
+        """The previous step's solution shifted to ``t`` (the flown plan, or the last real-time
+        iterate not flown), deformed where the passage guess is, its first knot pinned."""
+        src = self._pending if self._pending is not None else self._current
+        s = src.sample(t + self._tau_knots)
+        values, rates, accels = _deform_where_blocked(
+            (s.values, s.rates, s.accels), self._passage_guess(t, measured, v0),
+            self.team.reference_design())
+        x0 = self.tr.pack(values, rates, accels, self.h)
+        x0[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
+        return x0
+
+    def _nlp(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any], t_start: float
+             ) -> tuple[Any, str]:
+        """IPOPT to convergence on one linearisation, and on a second if the field disagrees
+        with the model and half the time budget is left; returns the result and the reason
+        to reject it (``""`` to fly it)."""
+        res = self._planner.scp(wk, x0, attempts, "mpc", warm=warm, iterations=1)
+        if not res.success and time.perf_counter() - t_start < \
+                0.5 * self.settings.max_solve_s:
+            res = self._planner.scp(wk, res.x, attempts, "mpc-again", warm=res, iterations=1)
+        # Slack left in the obstacle model shows up in the field check scp already made (the
+        # shortfall against the requirement, margin included), so it needs no test of its own.
+        return res, "" if res.success else "model" if res.solved else "solver"
+
+    def _rti(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any], t_start: float
+             ) -> tuple[Any, str]:
+        """One real-time iteration (a second from its result if the first is rejected and a
+        quarter of the time budget is left); returns the result and the reason to reject it
+        (``""`` to fly it)."""
+        if self._rti_solver is None:
+            self._rti_solver = _RealTimeIteration(self.tr)
+        res, why = self._rti_solver.step(wk, x0, warm, self.settings)
+        attempts.append(res)
+        if why and why != "solver" and time.perf_counter() - t_start < \
+                0.25 * self.settings.max_solve_s:
+            res, why = self._rti_solver.step(wk, res.x, res, self.settings)
+            attempts.append(res)
+        return res, why
 
     def _start_state(self, t: float, state: FormationSample | None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -403,6 +466,85 @@ class MPCController:
     def current(self) -> _Segment | None:
         """The solution being flown (sample it at any t inside the horizon)."""
         return self._current
+
+
+class _RealTimeIteration:
+    """One SQP iteration of the horizon NLP: the NLP linearised once (exact Hessian of the
+    Lagrangian, regularised to be convex) and one sparse QP solved by OSQP, through CasADi's
+    ``sqpmethod`` with ``max_iter`` 1, warm-started from the previous step's primal and dual
+    solution. The nonlinear constraints are evaluated at the result, independently of the
+    solver, before it may be flown.
+    """
+
+    def __init__(self, tr: Any) -> None:
+        import casadi as ca
+
+        # the horizon's own graph (short horizons are inlined as SX, cheap to evaluate)
+        nlp = tr._graph()
+        opts = {"print_time": False, "qpsol": "osqp", "max_iter": 1,
+                "print_header": False, "print_iteration": False, "print_status": False,
+                "error_on_fail": False, "convexify_strategy": "regularize",
+                "convexify_margin": 1e-6,
+                "qpsol_options": {"osqp": {"verbose": False, "eps_abs": 1e-5, "eps_rel": 1e-5,
+                                           "max_iter": 4000, "polish": True},
+                                  "warm_start_primal": True,
+                                  "error_on_fail": False}}
+        self.tr = tr
+        self.solver = ca.nlpsol("mpc_rti", "sqpmethod", nlp, opts)
+        self.constraints = ca.Function("mpc_g", [nlp["x"], nlp["p"]], [nlp["g"]])
+
+    def step(self, wk: Any, x0: np.ndarray, warm: Any, settings: MPCSettings
+             ) -> tuple[SolveResult, str]:
+        """Linearise at ``x0`` (obstacle model included), solve the QP, check the result.
+
+        Returns the iterate (its first knot set exactly to the pinned state, so the flown
+        reference cannot jump by the QP's tolerance) and ``""``, ``solver`` (the QP failed),
+        ``constraints`` or ``model`` (the distance field misses the requirement by more than
+        ``settings.accept_tol``).
+        """
+        tr = self.tr
+        p = wk.params(x0)
+        args: dict[str, Any] = {"x0": x0, "p": p, "lbx": wk.lbx, "ubx": wk.ubx,
+                                "lbg": tr.lbg, "ubg": tr.ubg}
+        if warm is not None and warm.lam_g.size == tr.n_g and \
+                max(np.max(np.abs(warm.lam_g)), np.max(np.abs(warm.lam_x))) < _RTI_MAX_DUAL:
+            args["lam_x0"], args["lam_g0"] = warm.lam_x, warm.lam_g
+        t = time.perf_counter()
+        try:
+            sol = self.solver(**args)
+            status = str(self.solver.stats().get("return_status", ""))
+        except RuntimeError as exc:
+            # OSQP refuses a QP whose KKT matrix it cannot factorise (osqp_update_P_A):
+            # that step is a solver failure, the previous plan is flown
+            sol = {"x": np.full(tr.n_x, np.nan), "lam_x": np.zeros(tr.n_x),
+                   "lam_g": np.zeros(tr.n_g), "f": math.nan}
+            status = f"qp-failed: {str(exc).splitlines()[-1]}"
+        x = np.asarray(sol["x"]).ravel()
+        n0 = wk.knot_bounds(0).size
+        x[:n0] = wk.knot_bounds(0)
+        # sqpmethod reports the iteration cap however its QP ended: an unsolved QP shows as
+        # a step outside the variable bounds (OSQP meets them to its tolerance when solved)
+        ok = status in _RTI_STATUSES and bool(np.all(np.isfinite(x))) and \
+            bool(np.all(x >= wk.lbx - 1e-3) and np.all(x <= wk.ubx + 1e-3))
+        g = np.asarray(self.constraints(x, p)).ravel() if ok else np.full(tr.n_g, np.nan)
+        viol = float(max(np.max(tr.lbg - g), np.max(g - tr.ubg), 0.0)) if ok else math.inf
+        short = wk.clearance_shortfall(x) if ok else math.inf
+        res = SolveResult(x=x, lam_x=np.asarray(sol["lam_x"]).ravel(),
+                          lam_g=np.asarray(sol["lam_g"]).ravel(), f=float(sol["f"]), g=g,
+                          status=status, solved=ok and viol <= settings.rti_violation_tol,
+                          iterations=1, time_s=time.perf_counter() - t, max_violation=viol,
+                          model_agrees=short <= settings.accept_tol)
+        why = "solver" if not ok else "constraints" if not res.solved else \
+            "" if res.model_agrees else "model"
+        return res, why
+
+
+#: Multipliers beyond this (an infeasible QP's certificate, not a dual solution) are not
+#: carried into the next step's Hessian of the Lagrangian.
+_RTI_MAX_DUAL = 1.0e4
+
+#: sqpmethod's statuses after one iteration that has taken its step.
+_RTI_STATUSES = ("Maximum_Iterations_Exceeded", "Solve_Succeeded")
 
 
 @dataclass(frozen=True)
