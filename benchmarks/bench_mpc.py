@@ -113,8 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--width", type=float, default=None,
                     help="gap width, m (default: the team's limit + 0.3 m)")
     ap.add_argument("--period", type=float, default=0.2, help="control period, s")
-    ap.add_argument("--scheme", default="rti", choices=["rti", "nlp"],
-                    help="the warm step: one QP (rti, the default) or IPOPT to convergence")
+    ap.add_argument("--scheme", default="nlp", choices=["nlp", "rti"],
+                    help="the warm step: IPOPT to convergence (nlp, the default) or one QP "
+                         "(rti, experimental)")
     ap.add_argument("--quick", action="store_true", help="5 runs")
     args = ap.parse_args(argv)
     from planner.model.formation import Team

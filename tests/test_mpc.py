@@ -238,12 +238,20 @@ def test_reference_is_continuous_across_every_replan_and_fallback(wide_gap) -> N
     """Each step starts its plan from the flown plan's value, rate and acceleration at that
     instant, and a fallback keeps flying the same plan: at every switch the design variables
     and the drones' positions, velocities and accelerations agree on both sides."""
-    pb, ctl = wide_gap
+    pb, _ = wide_gap
     route = WaveDeviation(lateral_m=0.25, speed_factor=1.2, period_s=8.0).walk(pb.route)
-    res = simulate(pb, route, controller=ctl)
+    for scheme in ("nlp", "rti"):
+        ctl = MPCController(pb, MPCSettings(max_solve_s=math.inf, scheme=scheme))
+        _check_continuity(pb, route, simulate(pb, route, controller=ctl))
+
+
+def _check_continuity(pb: PlanningProblem, route, res) -> None:
     ex = res.plan
     starts = ex._starts
     assert len(starts) == res.stats["steps"] > 50
+    # real switches: the plan changed at most steps (a fallback appends the same plan)
+    assert sum(a is not b for a, b in zip(ex._segments[:-1], ex._segments[1:],
+                                                   strict=True)) > 10
     dog = route.sample(np.asarray(starts[1:]))
     before = [ex._segments[k - 1].sample(np.array([starts[k]])) for k in range(1, len(starts))]
     after = [ex._segments[k].sample(np.array([starts[k]])) for k in range(1, len(starts))]

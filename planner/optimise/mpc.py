@@ -6,10 +6,16 @@ built once. Every control period it takes the dog's *measured* state, predicts t
 over the horizon (the planned route, shifted by the measured lateral offset and run at the
 measured speed), fixes the first knot at the formation's current state (value, rate and
 acceleration, so the commanded formation stays C2), re-linearises the obstacle model at the
-previous solution shifted in time, and solves warm-started from it. When a solve fails, leaves
-slack in the obstacle model, or takes longer than the control period allows, the team keeps
-flying the previous solution (which was feasible for the previous prediction) and the step is
-counted as a fallback.
+previous solution shifted in time, and solves the NLP with IPOPT (``scheme = "nlp"``, the
+default) or takes one real-time iteration (``scheme = "rti"``, experimental: one linearisation
+of the horizon NLP and one sparse QP solved by OSQP, warm-started). Every result is checked
+before it is flown (for the RTI the nonlinear constraints at the new iterate; for both the
+distance field against the required clearance, and the deadline); when a step fails the check,
+or takes longer than the control period allows, the team keeps flying the previous solution
+(which was feasible for the previous prediction) and the step is counted as a fallback. The
+first knot of every new solution is the flown state exactly, and a fallback keeps the flown
+plan, so the reference is continuous in value, rate and acceleration across every re-plan and
+fallback.
 
 :func:`simulate` runs the loop against a dog that walks off its planned route
 (:class:`DeviatedRoute`) and verifies the formation actually flown around the actual dog
@@ -93,11 +99,11 @@ class MPCSettings:
         Also start IPOPT from the previous step's multipliers (``warm_start_init_point``);
         otherwise only the primal solution is shifted.
     scheme
-        ``rti`` (real-time iteration: each warm step linearises the horizon NLP once at the
-        shifted previous solution and solves one sparse QP with OSQP, CasADi's
-        ``sqpmethod`` capped at one iteration, warm-started from the previous step's primal
-        and dual solution) or ``nlp`` (each warm step runs IPOPT to convergence, at most
-        ``max_iter`` iterations). The cold first step is a full solve either way.
+        ``nlp`` (the default: each warm step runs IPOPT to convergence, at most ``max_iter``
+        iterations) or ``rti`` (experimental real-time iteration: each warm step linearises
+        the horizon NLP once at the shifted previous solution and solves one sparse QP with
+        OSQP, CasADi's ``sqpmethod`` capped at one iteration; see benchmarks/README.md for
+        why it is not the default yet). The cold first step is a full solve either way.
     rti_violation_tol
         An RTI step is flown only if the nonlinear constraints hold at its solution to
         within this, in their scaled units (order one; for the distance-like ones, m).
@@ -110,7 +116,7 @@ class MPCSettings:
     lateral_lookahead_s: float = 1.0
     accept_tol: float = 0.01
     dual_warm_start: bool = True
-    scheme: str = "rti"
+    scheme: str = "nlp"
     rti_violation_tol: float = 1e-3
 
     def __post_init__(self) -> None:
@@ -469,11 +475,11 @@ class MPCController:
 
 
 class _RealTimeIteration:
-    """One SQP iteration of the horizon NLP: the NLP linearised once (exact Hessian of the
-    Lagrangian, regularised to be convex) and one sparse QP solved by OSQP, through CasADi's
-    ``sqpmethod`` with ``max_iter`` 1, warm-started from the previous step's primal and dual
-    solution. The nonlinear constraints are evaluated at the result, independently of the
-    solver, before it may be flown.
+    """One SQP iteration of the horizon NLP: the NLP linearised once (the cost's Hessian, a
+    Gauss-Newton step) and one sparse QP solved by OSQP, through CasADi's ``sqpmethod`` with
+    ``max_iter`` 1, warm-started from the previous step's solution shifted in time. The
+    nonlinear constraints are evaluated at the result, independently of the solver, before
+    it may be flown.
     """
 
     def __init__(self, tr: Any) -> None:
@@ -483,10 +489,9 @@ class _RealTimeIteration:
         nlp = tr._graph()
         opts = {"print_time": False, "qpsol": "osqp", "max_iter": 1,
                 "print_header": False, "print_iteration": False, "print_status": False,
-                "error_on_fail": False, "convexify_strategy": "regularize",
-                "convexify_margin": 1e-6,
-                "qpsol_options": {"osqp": {"verbose": False, "eps_abs": 1e-5, "eps_rel": 1e-5,
-                                           "max_iter": 4000, "polish": True},
+                "error_on_fail": False, "convexify_strategy": "none",
+                "qpsol_options": {"osqp": {"verbose": False, "eps_abs": 1e-4, "eps_rel": 1e-4,
+                                           "max_iter": 1000, "polish": True},
                                   "warm_start_primal": True,
                                   "error_on_fail": False}}
         self.tr = tr
@@ -506,9 +511,9 @@ class _RealTimeIteration:
         p = wk.params(x0)
         args: dict[str, Any] = {"x0": x0, "p": p, "lbx": wk.lbx, "ubx": wk.ubx,
                                 "lbg": tr.lbg, "ubg": tr.ubg}
-        if warm is not None and warm.lam_g.size == tr.n_g and \
-                max(np.max(np.abs(warm.lam_g)), np.max(np.abs(warm.lam_x))) < _RTI_MAX_DUAL:
-            args["lam_x0"], args["lam_g0"] = warm.lam_x, warm.lam_g
+        # No multipliers go in: the QP's Hessian is then the cost's (a sum of squares, so
+        # convex as it is; a regularised Hessian of the Lagrangian made steps several times
+        # shorter), and the constraints enter through their linearisation only.
         t = time.perf_counter()
         try:
             sol = self.solver(**args)
@@ -538,10 +543,6 @@ class _RealTimeIteration:
             "" if res.model_agrees else "model"
         return res, why
 
-
-#: Multipliers beyond this (an infeasible QP's certificate, not a dual solution) are not
-#: carried into the next step's Hessian of the Lagrangian.
-_RTI_MAX_DUAL = 1.0e4
 
 #: sqpmethod's statuses after one iteration that has taken its step.
 _RTI_STATUSES = ("Maximum_Iterations_Exceeded", "Solve_Succeeded")
