@@ -133,7 +133,8 @@ def _changed(value):
         return value + 1
     if isinstance(value, float):
         return 0.01 if value == 0.0 else round(0.9 * value, 6)
-    return {"ipopt": "sqpmethod", "exact": "limited-memory", "RRTConnect": "RRT"}[value]
+    return {"ipopt": "sqpmethod", "exact": "limited-memory", "RRTConnect": "RRT",
+            "nlp": "rti"}[value]
 
 
 def _documented_options():
