@@ -784,6 +784,9 @@ def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
     if result is not None:
         report["plan"] = {"status": result.status, "iterations": int(result.iterations),
                           "knots": int(len(result.t_knots)), "stats": result.stats}
+        # the shapes the drones take off and land in, and whether the planner chose them
+        report["plan"].update({k: result.stats[k] for k in ("start_shape", "end_shape")
+                               if k in result.stats})
     if replans:
         report["replans"] = replans
     return report

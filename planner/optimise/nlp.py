@@ -1238,12 +1238,21 @@ class NLPPlanner:
         return passages
 
     def _first_solution(self, problem: PlanningProblem, wk: Workspace, passages: list[Any],
-                        model: ClearanceModel, attempts: list[_Attempt]) -> SolveResult | None:
+                        model: ClearanceModel, attempts: list[_Attempt],
+                        ends: Any = None) -> SolveResult | None:
         """A first solution that meets the obstacle model, from the guess that fits the
-        passages, else the narrowest; each directly, else by a homotopy on the clearance
+        passages, else the narrowest, else the shape search's path (first where the plan
+        starts or ends in a chosen shape); each directly, else by a homotopy on the clearance
         (solved relaxed, then tightened back to the requirement). ``None`` if none solves."""
-        for mode in ("fit", "narrowest"):
-            x0 = wk.tr.pack(*initial_guess(problem, passages, model, mode=mode), wk.h)
+        from planner.optimise.ends import search_guess
+
+        modes = ["fit", "narrowest"]
+        if ends is not None and ends.path is not None:
+            modes.insert(0 if ends.start_chosen or ends.end_chosen else 2, "search")
+        for mode in modes:
+            guess = search_guess(problem, ends) if mode == "search" else \
+                initial_guess(problem, passages, model, mode=mode)
+            x0 = wk.tr.pack(*guess, wk.h)
             r = self.scp(wk, x0, attempts, f"guess-{mode}")
             if r.success:
                 return r
@@ -1256,6 +1265,17 @@ class NLPPlanner:
             else:
                 return r
         return None
+
+    @staticmethod
+    def _ends(problem: PlanningProblem, field_: Any, stats: dict[str, Any]) -> Any:
+        """:func:`planner.optimise.ends.choose_ends`, timed and described in ``stats``."""
+        from planner.optimise.ends import choose_ends
+
+        t_s = time.perf_counter()
+        ends = choose_ends(problem, field_)
+        stats["shape_search_time_s"] = time.perf_counter() - t_s
+        stats.update(ends.describe())
+        return ends
 
     def solve(self, problem: PlanningProblem) -> PlanResult:
         """Plan, verify, refine; see the module docstring.
@@ -1287,14 +1307,22 @@ class NLPPlanner:
         tr = self.transcription(problem)
         stats["build_time_s"] = time.perf_counter() - t_b
         stats["n_variables"], stats["n_constraints"] = tr.n_x, tr.n_g
+        ends = self._ends(problem, field_, stats)
+        if ends.reason:
+            stats["total_time_s"] = time.perf_counter() - t_all
+            return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
+                              t_knots=problem.t_knots, knots=np.zeros((0, 5)),
+                              solve_time_s=0.0, iterations=0, reason=ends.reason,
+                              stats=stats)
+        problem = replace(problem, initial=ends.start)
         wk = self.work(problem, tr, model)
-        init = np.asarray(problem.initial, float)
-        # start at the given shape at rest; end at rest (the plan holds after tf)
-        wk.fix_knot(0, init, np.zeros(5), np.zeros(5))
-        wk.fix_knot(-1, None, np.zeros(5), np.zeros(5))
+        # start at the given (or chosen) shape at rest; end at rest (the plan holds after tf),
+        # in the pinned shape if there is one
+        wk.fix_knot(0, ends.start, np.zeros(5), np.zeros(5))
+        wk.fix_knot(-1, ends.end, np.zeros(5), np.zeros(5))
         attempts: list[_Attempt] = []
 
-        sol = self._first_solution(problem, wk, passages, model, attempts)
+        sol = self._first_solution(problem, wk, passages, model, attempts, ends)
 
         def finish(**kw: Any) -> PlanResult:
             stats["attempts"] = [a.__dict__ for a in attempts]
@@ -1311,6 +1339,7 @@ class NLPPlanner:
                           reason=_no_convergence_reason(attempts, worst))
 
         values, rates, accels = tr.unpack(sol.x, team.z_d)
+        stats.update(ends.describe(values[-1]))
         plan, report = None, None
         verified = False
         for refinement in range(self.options.max_refinements + 1):

@@ -137,7 +137,15 @@ class PlanningProblem:
         otherwise it stays at ``team.z_d``.
     initial
         Design variables at ``t0``, shape ``(5,)``; ``None`` means the team's reference shape.
-        The plan starts there at rest (zero rates and accelerations).
+        The plan starts there at rest (zero rates and accelerations). Where the reference
+        shape does not clear the obstacles at ``t0`` and no shape is given, the planner
+        chooses the nearest that does (:mod:`planner.optimise.ends`).
+    final
+        Design variables at ``tf``, shape ``(5,)``, pinned; ``None`` (default) lets the
+        planner choose the shape the team lands in.
+    initial_pinned
+        Whether ``initial`` is the user's (kept even where it collides: the planner then
+        refuses); ``None`` means "whether ``initial`` was given".
     limits
         Margins and altitude bounds.
     weights
@@ -155,6 +163,8 @@ class PlanningProblem:
     subsamples: int = 2
     free_altitude: bool = False
     initial: np.ndarray | None = None
+    final: np.ndarray | None = None
+    initial_pinned: bool | None = None
     limits: Limits = field(default_factory=Limits)
     weights: CostWeights = field(default_factory=CostWeights)
     field_resolution: float = 0.05
@@ -196,22 +206,13 @@ class PlanningProblem:
         if res > 0.5:
             raise ConfigError(f"must be <= 0.5 m, got {res!r}", field="problem.field_resolution")
         object.__setattr__(self, "field_resolution", res)
-        if self.initial is None:
-            init = self.team.reference_design()
-        else:
-            init = np.asarray(self.initial, dtype=float).reshape(-1)
-            if init.shape != (len(DESIGN_VARIABLES),) or not np.all(np.isfinite(init)):
-                raise ConfigError(f"expected {len(DESIGN_VARIABLES)} finite values "
-                                  f"({', '.join(DESIGN_VARIABLES)}), got {self.initial!r}",
-                                  field="problem.initial")
-            if not self.team.l_min <= init[0] <= self.team.l0 or \
-                    not self.team.l_min <= init[1] <= self.team.l0:
-                raise ConfigError(f"l2 and l3 must be in [l_min, l0] = [{self.team.l_min}, "
-                                  f"{self.team.l0}] m, got {init[0]!r}, {init[1]!r}",
-                                  field="problem.initial")
-            if not init[2] < init[3]:
-                raise ConfigError(f"need theta2 < theta3, got {init[2]!r}, {init[3]!r}",
-                                  field="problem.initial")
+        if self.initial_pinned is None:
+            object.__setattr__(self, "initial_pinned", self.initial is not None)
+        object.__setattr__(self, "initial_pinned", bool(self.initial_pinned))
+        init = self.team.reference_design() if self.initial is None else \
+            self._design("problem.initial", self.initial)
+        if self.final is not None:
+            object.__setattr__(self, "final", self._design("problem.final", self.final))
         init = init.copy()
         init.setflags(write=False)
         object.__setattr__(self, "initial", init)
@@ -219,6 +220,21 @@ class PlanningProblem:
             raise ConfigError(f"initial z_d = {init[4]!r} m is outside [z_min, z_max] = "
                               f"[{self.limits.z_min}, {self.limits.z_max}] m",
                               field="problem.initial")
+
+    def _design(self, name: str, value: Any) -> np.ndarray:
+        """``value`` as 5 validated design variables, a read-only copy."""
+        d = np.array(value, dtype=float).reshape(-1)
+        if d.shape != (len(DESIGN_VARIABLES),) or not np.all(np.isfinite(d)):
+            raise ConfigError(f"expected {len(DESIGN_VARIABLES)} finite values "
+                              f"({', '.join(DESIGN_VARIABLES)}), got {value!r}", field=name)
+        if not self.team.l_min <= d[0] <= self.team.l0 or \
+                not self.team.l_min <= d[1] <= self.team.l0:
+            raise ConfigError(f"l2 and l3 must be in [l_min, l0] = [{self.team.l_min}, "
+                              f"{self.team.l0}] m, got {d[0]!r}, {d[1]!r}", field=name)
+        if not d[2] < d[3]:
+            raise ConfigError(f"need theta2 < theta3, got {d[2]!r}, {d[3]!r}", field=name)
+        d.setflags(write=False)
+        return d
 
     def _check_size(self) -> None:
         """Refuse, before anything is built, a knot grid larger than this machine can hold
