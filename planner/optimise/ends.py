@@ -107,6 +107,18 @@ def _pinned_reason(problem: Any, field: Any, name: str, design: np.ndarray, t: f
             f"{spare + need:.2f} m, needed {need:.2f} m")
 
 
+def _grid_slack(team: Any, settings: Any) -> float:
+    """How much better than the best grid shape any shape can do, m.
+
+    Drone ``i`` (2 or 3) depends on ``(l_i, theta_i)`` only, and any shape is within half a
+    grid step of a grid shape in both: its drone is within ``hypot(dl, l0 dtheta) / 2`` of
+    that grid shape's, and the distance field changes by at most as much. A grid shortfall
+    larger than this proves no shape clears there; a smaller one is left to the NLP.
+    """
+    dl = (team.l0 - team.l_min) / (settings.n_length - 1)
+    return 0.5 * float(np.hypot(dl, team.l0 * np.radians(settings.angle_step_deg)))
+
+
 def choose_ends(problem: Any, field: Any) -> EndShapes:
     """The start and end shapes of ``problem`` in the distance field ``field`` (see module).
 
@@ -117,7 +129,7 @@ def choose_ends(problem: Any, field: Any) -> EndShapes:
     field
         The NLP's distance field (``None`` in free space).
     """
-    from planner.optimise.shape_search import search_shapes
+    from planner.optimise.shape_search import ShapeSearchSettings, search_shapes
 
     team = problem.team
     start = np.array(problem.initial, float)
@@ -140,8 +152,9 @@ def choose_ends(problem: Any, field: Any) -> EndShapes:
     fit_end = final is not None or _spare(problem, field, ref_end, problem.tf)[0] >= 0
     if team.interior:
         return trivial
-    path = search_shapes(problem.scene, problem.route, team, problem.t_knots)
-    if not path.success and float(np.min(path.best_spare_m)) < 0.0:
+    settings = ShapeSearchSettings()
+    path = search_shapes(problem.scene, problem.route, team, problem.t_knots, settings)
+    if not path.success and float(np.min(path.best_spare_m)) < -_grid_slack(team, settings):
         k = int(np.argmin(path.best_spare_m))
         xy = np.array(path.location)
         near = _obstacle_at(problem.scene, xy, team.z_d)

@@ -1294,11 +1294,7 @@ class NLPPlanner:
         blocked = [p for p in passages if not p.passable]
         if self.options.precheck and blocked:
             worst = min(blocked, key=lambda p: p.width_m - p.required_m)
-            stats["total_time_s"] = time.perf_counter() - t_all
-            return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
-                              t_knots=problem.t_knots, knots=np.zeros((0, 5)),
-                              solve_time_s=0.0, iterations=0, reason=worst.reason,
-                              stats=stats)
+            return _refusal(problem, worst.reason, stats, t_all)
         t_b = time.perf_counter()
         field_ = self.distance_field(problem)
         model = ClearanceModel(field_)
@@ -1309,11 +1305,7 @@ class NLPPlanner:
         stats["n_variables"], stats["n_constraints"] = tr.n_x, tr.n_g
         ends = self._ends(problem, field_, stats)
         if ends.reason:
-            stats["total_time_s"] = time.perf_counter() - t_all
-            return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
-                              t_knots=problem.t_knots, knots=np.zeros((0, 5)),
-                              solve_time_s=0.0, iterations=0, reason=ends.reason,
-                              stats=stats)
+            return _refusal(problem, ends.reason, stats, t_all)
         problem = replace(problem, initial=ends.start)
         wk = self.work(problem, tr, model)
         # start at the given (or chosen) shape at rest; end at rest (the plan holds after tf),
@@ -1376,6 +1368,15 @@ class NLPPlanner:
         return finish(success=False, status="infeasible", plan=None, knots=values,
                       reason="no plan passed the dense verification: "
                              + _first_violation(report))
+
+
+def _refusal(problem: PlanningProblem, reason: str, stats: dict[str, Any],
+             t_all: float) -> PlanResult:
+    """The refusal before any solve: no plan exists, for ``reason`` (a place and a cause)."""
+    stats["total_time_s"] = time.perf_counter() - t_all
+    return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
+                      t_knots=problem.t_knots, knots=np.zeros((0, 5)), solve_time_s=0.0,
+                      iterations=0, reason=reason, stats=stats)
 
 
 def solve(problem: PlanningProblem, options: NLPOptions | None = None,
