@@ -278,3 +278,12 @@ def test_route_passages_off_centre():
     assert route_passages(None, route, team) == []
     with pytest.raises(ConfigError, match="spacing"):
         route_passages(_Gap(1.6), route, team, spacing=0.0)
+
+
+def test_true_runs_are_the_maximal_runs_of_true():
+    from planner.optimise.limits import true_runs
+
+    assert true_runs(np.array([], bool)) == []
+    assert true_runs(np.array([False, False])) == []
+    assert true_runs(np.array([True])) == [(0, 0)]
+    assert true_runs(np.array([1, 1, 0, 1, 0, 0, 1, 1, 1], bool)) == [(0, 1), (3, 3), (6, 8)]

@@ -38,6 +38,7 @@ from planner.optimise.limits import (
     WidthProfile,
     fixed_theta_width,
     route_width_profile,
+    true_runs,
     widest_fitting_design,
 )
 
@@ -135,20 +136,10 @@ def passage_stretches(profile: WidthProfile, team: Team) -> list[tuple[float, fl
     y = local_positions(team, ref)[0, :, 1]
     m = team.min_obstacle_distance
     blocked = (np.max(y) + m > profile.left) | (-np.min(y) + m > profile.right)
-    out = []
-    k, n = 0, len(blocked)
-    while k < n:
-        if not blocked[k]:
-            k += 1
-            continue
-        j = k
-        while j + 1 < n and blocked[j + 1]:
-            j += 1
-        # the stretch may begin and end up to one sample spacing outside the blocked samples
-        step = float(profile.s[1] - profile.s[0]) if len(profile.s) > 1 else 0.0
-        out.append((float(profile.s[k]) - step, float(profile.s[j]) + step))
-        k = j + 1
-    return out
+    # the stretch may begin and end up to one sample spacing outside the blocked samples
+    step = float(profile.s[1] - profile.s[0]) if len(profile.s) > 1 else 0.0
+    return [(float(profile.s[k]) - step, float(profile.s[j]) + step)
+            for k, j in true_runs(blocked)]
 
 
 def _hold_interval(stretch: tuple[float, float], team: Team, design: np.ndarray,

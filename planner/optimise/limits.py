@@ -48,6 +48,7 @@ __all__ = [
     "shape_is_admissible",
     "admissible_margin",
     "shape_width",
+    "true_runs",
     "narrowest_passable_width",
     "fixed_theta_width",
     "widest_fitting_design",
@@ -919,15 +920,8 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
     cand = local_min & blocked
 
     out: list[Passage] = []
-    k = 0
     n = len(width)
-    while k < n:
-        if not cand[k]:
-            k += 1
-            continue
-        j = k
-        while j + 1 < n and cand[j + 1]:
-            j += 1
+    for k, j in true_runs(cand):
         c = (k + j) // 2  # middle of a plateau of equal minima
         a, b = c, c
         while a > 0 and blocked[a - 1]:
@@ -937,7 +931,6 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
         if out and out[-1].s_enter_m == float(s[a]):
             # one blocked stretch is one passage: keep its narrowest place
             if out[-1].width_m <= width[c] + 1e-9:
-                k = j + 1
                 continue
             out.pop()
         offset = 0.5 * (right[c] - left[c])
@@ -955,8 +948,17 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
                            required_m=float(required), passable=passable,
                            s_enter_m=float(s[a]), s_exit_m=float(s[b]),
                            t_enter=float(ts[a]), t_exit=float(ts[b])))
-        k = j + 1
     return out
+
+
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs of ``True`` in a 1-D boolean array, as inclusive index pairs ``(first,
+    last)`` in order (the blocked stretches of a route's samples)."""
+    m = np.asarray(mask, dtype=bool).ravel()
+    edges = np.diff(np.concatenate([[False], m, [False]]).astype(np.int8))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
 
 
 def check_route_passable(scene: Any, route: Any, team: Team, **kwargs: Any) -> list[Passage]:
