@@ -168,6 +168,27 @@ def test_grid_and_guess_shapes() -> None:
         initial_guess(pb, mode="best")
 
 
+def test_narrowest_guess_fits_the_offset_passage_not_its_mirror() -> None:
+    # The dog walks 0.15 m off the gap's centre line: the "narrowest" guess must take the
+    # shape for that side (offset = (right - left) / 2), which clears both walls, and not the
+    # mirrored one, which pushes a drone ~0.3 m towards the nearer wall.
+    from planner.optimise.limits import route_passages
+
+    pb, meta = gap_problem(1.70, 0.15)
+    field = pb.scene.distance_field(pb.team.z_d, region=(-1.0, -3.0, 9.0, 3.0), resolution=0.05)
+    passages = route_passages(pb.scene, pb.route, pb.team, z=pb.team.z_d)
+    v, _, _ = initial_guess(pb, passages, ClearanceModel(field), mode="narrowest")
+    x0, x1 = meta["wall_x"]
+    dog = pb.route.sample(pb.t_knots)
+    inside = (dog.position[:, 0] > x0) & (dog.position[:, 0] < x1)
+    assert inside.any()
+    motion = team_motion(pb.team, SmoothedPlan.from_knots(pb.t_knots, v).sample(pb.t_knots),
+                         dog)
+    clearance = box_distance(motion.positions[inside][..., :2], meta)
+    # the guess is the narrowest shape of the model (no margin): it clears the walls
+    assert clearance.min() >= pb.team.min_obstacle_distance - 0.01, clearance.min()
+
+
 def test_solve_rejects_planner_with_other_options(planner: NLPPlanner) -> None:
     with pytest.raises(ConfigError, match="nlp.options"):
         solve(PlanningProblem(route=ROUTE), NLPOptions(tol=1e-3), planner)

@@ -906,7 +906,7 @@ def initial_guess(problem: PlanningProblem, passages: list[Any] | None = None,
                         design = cand
             if design is None:
                 p = min(inside, key=lambda q: q.width_m) if inside else None
-                offset = 0.0 if p is None else 0.5 * (p.left_m - p.right_m)
+                offset = 0.0 if p is None else 0.5 * (p.right_m - p.left_m)
                 design = np.r_[np.asarray(narrowest_passable_width(team, offset).design,
                                           float)[:4], base[4]]
             wgt = _blend_window(t, t_a, t_b, 2.0)
