@@ -787,6 +787,8 @@ def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
         # the shapes the drones take off and land in, and whether the planner chose them
         report["plan"].update({k: result.stats[k] for k in ("start_shape", "end_shape")
                                if k in result.stats})
+    # counted always, so a first-try pass (0) is told from a pass after re-plans
+    report["replan_count"] = len(replans)
     if replans:
         report["replans"] = replans
     return report

@@ -150,6 +150,11 @@ class NLPOptions:
         Compare the route's passages with the team's narrowest passable width before solving.
     print_level
         IPOPT's print level (0 silent).
+    tube_passes
+        How many times a plan whose desired motion passed, but whose PX4-tracked flight is
+        predicted to fall short, is solved again with the demands raised by what the tracker
+        loses (:mod:`planner.optimise.tube`); 0 switches the tracker tube off. Only the
+        NLP's parameters change, not its structure.
     """
 
     solver: str = "ipopt"
@@ -161,6 +166,7 @@ class NLPOptions:
     verify: bool = True
     precheck: bool = True
     print_level: int = 0
+    tube_passes: int = 4
 
     def __post_init__(self) -> None:
         if self.solver not in ("ipopt", "sqpmethod"):
@@ -169,7 +175,7 @@ class NLPOptions:
         if self.hessian not in ("exact", "limited-memory"):
             raise ConfigError(f"unknown hessian '{self.hessian}', expected exact or "
                               "limited-memory", field="nlp.hessian")
-        for name in ("max_iter", "max_refinements", "print_level"):
+        for name in ("max_iter", "max_refinements", "print_level", "tube_passes"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ConfigError(f"expected a non-negative integer, got {v!r}",
@@ -1277,6 +1283,56 @@ class NLPPlanner:
         stats.update(ends.describe())
         return ends
 
+    def _refine(self, problem: PlanningProblem, wk: Workspace, sol: SolveResult,
+                attempts: list[_Attempt], stats: dict[str, Any]) -> tuple[Any, ...]:
+        """Verify the smoothed plan densely and solve again with raised demands where it
+        fails; then, while its predicted PX4-tracked flight falls short, raise the demands by
+        the tracker's losses (the tracker tube) and solve again. The last plan whose desired
+        motion passed is kept when a later solve fails.
+
+        Returns ``(sol, plan, values, report, verified)``.
+        """
+        from planner.optimise import tube
+
+        team, tr = problem.team, wk.tr
+        values, rates, accels = tr.unpack(sol.x, team.z_d)
+        refinements = passes = 0
+        best: tuple[Any, ...] | None = None
+        while True:
+            plan = _smoothed(problem.t_knots, values, rates, accels)
+            if not self.options.verify:
+                return sol, plan, values, None, False
+            t_v = time.perf_counter()
+            report = _verify(problem, plan, self.options.verify_dt)
+            stats["verify_time_s"] = stats.get("verify_time_s", 0.0) + time.perf_counter() - t_v
+            attempts[-1].verified = bool(report.ok)
+            attempts[-1].violations = len(report.violations)
+            if report.ok:
+                best = (sol, plan, values, report, True)
+                if self.options.tube_passes == 0:
+                    break
+                t_v = time.perf_counter()
+                check = tube.check_tracked(problem, plan, self.options.verify_dt)
+                stats["tube_time_s"] = stats.get("tube_time_s", 0.0) + time.perf_counter() - t_v
+                stats["tracker_tube"] = dict(check.describe(), passes=passes)
+                if check.ok or passes >= self.options.tube_passes \
+                        or not tube.tighten_tube(problem, wk, check):
+                    break
+                passes += 1
+                name = f"tube-{passes}"
+            else:
+                if refinements >= self.options.max_refinements \
+                        or not _tighten(problem, report, wk):
+                    break
+                refinements += 1
+                name = f"refine-{refinements}"
+            r = self.scp(wk, sol.x, attempts, name, warm=sol)
+            if not r.success:
+                break
+            sol = r
+            values, rates, accels = tr.unpack(sol.x, team.z_d)
+        return best if best is not None else (sol, plan, values, report, False)
+
     def solve(self, problem: PlanningProblem) -> PlanResult:
         """Plan, verify, refine; see the module docstring.
 
@@ -1332,29 +1388,7 @@ class NLPPlanner:
 
         values, rates, accels = tr.unpack(sol.x, team.z_d)
         stats.update(ends.describe(values[-1]))
-        plan, report = None, None
-        verified = False
-        for refinement in range(self.options.max_refinements + 1):
-            plan = _smoothed(problem.t_knots, values, rates, accels)
-            if not self.options.verify:
-                break
-            t_v = time.perf_counter()
-            report = _verify(problem, plan, self.options.verify_dt)
-            stats["verify_time_s"] = stats.get("verify_time_s", 0.0) + time.perf_counter() - t_v
-            attempts[-1].verified = bool(report.ok)
-            attempts[-1].violations = len(report.violations)
-            if report.ok:
-                verified = True
-                break
-            if refinement == self.options.max_refinements:
-                break
-            if not _tighten(problem, report, wk):
-                break
-            r = self.scp(wk, sol.x, attempts, f"refine-{refinement + 1}", warm=sol)
-            if not r.success:
-                break
-            sol = r
-            values, rates, accels = tr.unpack(sol.x, team.z_d)
+        sol, plan, values, report, verified = self._refine(problem, wk, sol, attempts, stats)
 
         stats["return_status"] = sol.status
         stats["objective"] = sol.f

@@ -1,0 +1,190 @@
+"""The tracker tube: plans whose PX4-tracked flight keeps every limit the plan keeps.
+
+The NLP's plan meets its limits with millimetres to spare; the PX4 cascade flies it a few
+centimetres behind wherever the drones accelerate (:mod:`planner.simulate.tracking_error`), so
+the tracked flight fell short near the limit and the pipeline had to re-plan. Here, after
+the NLP's plan has passed the dense check of its desired motion, its tracked flight is
+predicted (exactly, by the cascade's linear error dynamics, while no limit of the cascade
+acts; by the simulated cascade itself otherwise) and checked with the same dense
+verification. Where the predicted flight falls short, or anywhere the prediction says the
+tracker gives away margin, the NLP's per-point demands are raised by what the tracker loses
+there (obstacle clearance, separation, enclosure, lambda2, each from the predicted positions),
+plus a little slack, and the NLP is solved again. Only parameters of the NLP change (no
+rebuild). The pipeline still flies and verifies the plan for real; this only makes the first
+plan the one that passes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from planner.model.formation import (
+    enclosure_margin,
+    jacobian_from_positions,
+    pairwise_separations,
+    strain_eigenvalues,
+)
+
+__all__ = ["TubeCheck", "check_tracked", "tracker_losses", "tighten_tube"]
+
+#: Slack added to each loss when the demand is raised (m for distances, 1 for lambda): the
+#: re-solved plan moves a little and its own tracking error with it.
+_SLACK_M = 0.003
+_SLACK_LAMBDA = 0.003
+
+
+@dataclass(frozen=True, eq=False)
+class TubeCheck:
+    """The predicted tracked flight of one plan.
+
+    Attributes
+    ----------
+    ok
+        The predicted tracked flight passes the dense verification.
+    linear
+        The prediction is the cascade's linear model (no limit acts); else the cascade was
+        simulated.
+    report
+        The verification report of desired and predicted tracked motion.
+    desired
+        The desired trajectory checked (:func:`planner.model.smoothing.desired_trajectory`).
+    error
+        Predicted tracked minus desired positions at ``desired.t``, m, shape ``(T, N, 3)``.
+    """
+
+    ok: bool
+    linear: bool
+    report: Any
+    desired: Any
+    error: np.ndarray
+
+    def describe(self) -> dict[str, Any]:
+        """JSON summary for the plan's stats."""
+        r = self.report
+        return {"predicted_ok": bool(self.ok), "linear_model": bool(self.linear),
+                "predicted_max_error_m": float(np.max(np.linalg.norm(self.error, axis=-1))),
+                "predicted_min_separation_m": r.min_separation_m,
+                "predicted_min_lambda2": r.min_lambda2,
+                "predicted_min_enclosure_margin_m": r.min_enclosure_margin_m,
+                "predicted_min_clearance_m": r.min_clearance_m,
+                "predicted_violations": len(r.violations)}
+
+
+def check_tracked(problem: Any, plan: Any, dt: float = 0.02) -> TubeCheck:
+    """Predict the PX4-tracked flight of ``plan`` (default cascade, the team's limits) and
+    verify it densely with the desired motion."""
+    from planner.model.smoothing import desired_trajectory
+    from planner.simulate.tracking_error import predict_tracking, predicted_tracked
+    from planner.verification.checks import verify
+
+    team = problem.team
+    desired = desired_trajectory(team, plan, problem.route, dt=dt)
+    pred = predict_tracking(team, plan, problem.route, float(desired.t[-1]))
+    if pred.linear:
+        tracked = predicted_tracked(desired, pred)
+    else:
+        from planner.simulate.closed_loop import track
+
+        tracked = track(desired, team, "px4")
+    report = verify(team, problem.scene, desired, tracked)
+    error = np.asarray(tracked.positions) - np.asarray(desired.motion.positions)
+    return TubeCheck(ok=bool(report.ok), linear=pred.linear, report=report, desired=desired,
+                     error=error)
+
+
+def tracker_losses(problem: Any, check: TubeCheck, model: Any) -> dict[str, np.ndarray]:
+    """What the tracker takes from each margin, at the desired trajectory's times.
+
+    Returns
+    -------
+    ``{"clearance", "shape", "lambda"}``, each shape ``(T,)`` and >= 0: the largest loss of
+    obstacle clearance over the drones (m, from the NLP's distance ``model``), of separation
+    (pairs the NLP constrains) and enclosure (m), and of lambda2 (of ``Q`` and, with interior
+    agents, ``Q_A``).
+    """
+    team = problem.team
+    des = check.desired
+    P = np.asarray(des.motion.positions)
+    Pt = P + check.error
+    dog, head = np.asarray(des.dog.position), np.asarray(des.dog.heading)
+    d0, _ = model.evaluate(P[..., :2])
+    d1, _ = model.evaluate(Pt[..., :2])
+    clearance = np.max(np.maximum(d0 - d1, 0.0), axis=1)
+    s0, pairs = pairwise_separations(P)
+    s1, _ = pairwise_separations(Pt)
+    # agents 2 and 3 are kept apart by lambda_min, not by a separation constraint
+    keep = ~((pairs[:, 0] == 1) & (pairs[:, 1] == 2))
+    shape = np.max(np.maximum(s0 - s1, 0.0)[:, keep], axis=1, initial=0.0)
+    shape = np.maximum(shape, enclosure_margin(P, dog) - enclosure_margin(Pt, dog))
+    lam = (strain_eigenvalues(jacobian_from_positions(team, P, dog, head))[1]
+           - strain_eigenvalues(jacobian_from_positions(team, Pt, dog, head))[1])
+    if team.interior:
+        from planner.verification.checks import (
+            _affine_jacobian_from_positions as affine_jacobian_from_positions,
+        )
+
+        lam = np.maximum(lam, strain_eigenvalues(affine_jacobian_from_positions(
+            team, P, dog, head))[1] - strain_eigenvalues(affine_jacobian_from_positions(
+                team, Pt, dog, head))[1])
+    return {"clearance": clearance, "shape": np.maximum(shape, 0.0),
+            "lambda": np.maximum(lam, 0.0)}
+
+
+def _at_points(t: np.ndarray, loss: np.ndarray, tp: np.ndarray, half: float) -> np.ndarray:
+    """Largest ``loss`` within ``half`` s of each point ``tp``, shape ``(P,)``."""
+    lo = np.searchsorted(t, tp - half, side="left")
+    hi = np.searchsorted(t, tp + half, side="right")
+    return np.array([float(np.max(loss[a:b])) if b > a else 0.0 for a, b in zip(lo, hi,
+                                                                               strict=True)])
+
+
+#: Kinds of tracked shortfall the tube answers, as the verification names them.
+_KINDS = ("clearance", "separation", "enclosure", "lambda2", "lambda2_affine")
+#: The tracker's error at a time depends on the accelerations of the seconds before it (the
+#: cascade's slowest pole is about -0.21 1/s, its oscillatory pair -0.64 +- 1.03j 1/s), s.
+_LOOKBACK_S = 3.0
+_LOOKAHEAD_S = 0.5
+#: Each pass limits the drones' acceleration near a predicted shortfall to this fraction of the
+#: largest the plan has there, and never below the floor (m/s^2).
+_ACCEL_FRACTION = 0.6
+_ACCEL_FLOOR = 0.05
+
+
+def tighten_tube(problem: Any, wk: Any, check: TubeCheck) -> bool:
+    """Where the predicted tracked flight falls short, limit the drones' acceleration (the
+    cause of the tracker's error: PX4's D term on the measured acceleration) over the seconds
+    before and during the shortfall, in place in ``wk.accel``; True when something changed.
+
+    The limit is a fraction of the largest acceleration the desired motion has there, so each
+    pass roughly scales the tracking error there by that fraction.
+    """
+    t = np.asarray(check.desired.t, float)
+    tp = problem.t_points
+    acc = np.max(np.hypot(check.desired.motion.accelerations[..., 0],
+                          check.desired.motion.accelerations[..., 1]), axis=1)     # (T,)
+    h = float(tp[1] - tp[0]) if tp.size > 1 else 0.0
+    window = np.zeros(tp.size, bool)
+    changed = False
+    for v in check.report.violations:
+        if v.trajectory != "tracked" or v.kind not in _KINDS:
+            continue
+        window |= (tp >= float(v.t_start) - _LOOKBACK_S) & (tp <= float(v.t_end) + _LOOKAHEAD_S)
+        # and the demand itself, where it fell short, by the shortfall: what the smoother
+        # plan still loses there
+        arr, slack = {"clearance": (wk.required, _SLACK_M), "separation": (wk.shape_margin,
+                      _SLACK_M), "enclosure": (wk.shape_margin, _SLACK_M)}.get(
+                          v.kind, (wk.lambda_margin, _SLACK_LAMBDA))
+        at = (tp >= float(v.t_start) - h) & (tp <= float(v.t_end) + h)
+        arr[at] += abs(float(v.limit) - float(v.value)) + slack
+        changed = changed or bool(at.any())
+    if not window.any():
+        return changed
+    near = (t >= tp[window].min()) & (t <= tp[window].max())
+    peak = float(np.max(acc[near])) if near.any() else 0.0
+    limit = max(_ACCEL_FLOOR, _ACCEL_FRACTION * peak)
+    lower = window & (wk.accel > limit + 1e-9)
+    wk.accel[lower] = limit
+    return changed or bool(lower.any())

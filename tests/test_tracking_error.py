@@ -1,0 +1,123 @@
+"""The PX4 cascade's tracking error predicted by its linear error dynamics, cross-checked
+against the simulated cascade; and the tracker tube of the NLP on a near-limit gap."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from environments.generators import narrow_gap
+from environments.registry import make
+from planner import pipeline
+from planner.model.formation import Team
+from planner.model.smoothing import desired_trajectory
+from planner.optimise.limits import narrowest_passable_width
+from planner.simulate.closed_loop import track
+from planner.simulate.px4 import PX4Cascade, PX4Gains
+from planner.simulate.tracking_error import (
+    error_bound,
+    error_system,
+    predict_tracking,
+    predicted_tracked,
+)
+from planner.verification.checks import verify
+
+#: The prediction is the cascade's own arithmetic rearranged: below the limits it matches the
+#: simulated flight to round-off (measured: 1e-10 m); this tolerance leaves room for nothing
+#: else.
+TOL_M = 1e-7
+
+
+def _paper(team: Team | None = None):
+    sc = make("paper-mixed-v0")
+    team = team or sc.team
+    desired = desired_trajectory(team, sc.baseline, sc.route, dt=0.02)
+    return sc, team, desired
+
+
+@pytest.mark.parametrize("gains", [PX4Gains(), PX4Gains(mpc_xy_p=1.4, mpc_xy_vel_d_acc=0.4,
+                                                        mpc_z_vel_d_acc=0.1)])
+def test_predicted_error_is_the_simulated_cascades(gains):
+    sc, team, desired = _paper()
+    flown = track(desired, team, PX4Cascade.for_team(team, gains))
+    pred = predict_tracking(team, sc.baseline, sc.route, float(desired.t[-1]), gains=gains)
+    assert pred.linear
+    simulated = flown.positions - flown.reference_positions
+    assert np.max(np.abs(simulated)) > 0.005  # there is an error to predict
+    np.testing.assert_allclose(pred.at(desired.t), simulated, atol=TOL_M, rtol=0.0)
+
+
+def test_the_predicted_flight_verifies_like_the_simulated_one():
+    sc, team, desired = _paper()
+    flown = track(desired, team, "px4")
+    pred = predict_tracking(team, sc.baseline, sc.route, float(desired.t[-1]))
+    a = verify(team, sc.scene, desired, flown)
+    b = verify(team, sc.scene, desired, predicted_tracked(desired, pred))
+    for name in ("min_separation_m", "min_lambda2", "min_enclosure_margin_m",
+                 "max_tracking_error_m"):
+        assert getattr(a, name) == pytest.approx(getattr(b, name), abs=TOL_M)
+
+
+def test_a_saturating_flight_is_flagged_not_predicted():
+    # the paper's contraction asks 0.2 m/s^2 of drones allowed only 0.05: the cascade saturates
+    team = Team(a_max=0.05)
+    sc, team, desired = _paper(team)
+    pred = predict_tracking(team, sc.baseline, sc.route, float(desired.t[-1]))
+    assert not pred.linear and pred.command > team.a_max
+
+
+def test_the_error_is_bounded_by_the_l1_norm_of_its_impulse_response():
+    # a smooth mission (the route ramps up from rest): the paper's full-speed start is a
+    # velocity step, for which the bound is valid but vacuous
+    sc = narrow_gap(width=2.2, offset=0.0, gap_length=0.5, route_length=7.5)
+    team, plan = sc.team, pipeline.plan(sc, "quintic").plan
+    pred = predict_tracking(team, plan, sc.route, float(sc.route.duration))
+    h = 0.01
+    m = desired_trajectory(team, plan, sc.route, dt=h).motion
+    P, V, A = (x[:, :, :2] for x in (m.positions, m.velocities, m.accelerations))
+    gains = error_bound(dt=h, horizon_s=120.0)
+    # largest magnitude of each input of the error dynamics along this trajectory
+    w = [np.max(np.abs(P[1:] - P[:-1] - h * V[:-1] - 0.5 * h * h * A[:-1])),
+         np.max(np.abs(V[1:] - V[:-1] - h * A[:-1])), np.max(np.abs(A[1:] - A[:-1])),
+         np.max(np.abs(A))]
+    bound = float(np.dot(gains, w))
+    assert np.max(np.abs(pred.error[..., :2])) <= bound
+    assert np.max(np.abs(pred.error[..., :2])) >= 0.2 * bound  # and not vacuous
+
+
+def test_error_system_steps_like_the_cascade():
+    """One step of the error dynamics against one call of PX4Cascade on a double integrator,
+    from an arbitrary error state (the analytic step of the module docstring)."""
+    g, h = PX4Gains(), 0.01
+    F, G = error_system(g, h)
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=4) * np.array([0.05, 0.05, 0.1, 0.02])
+    # reference: constant jerk, so the increments w are exact
+    p_r, v_r, a_r, j = 0.3, 0.2, 0.1, 0.05
+    p, v, a = p_r - x[0], v_r - x[1], a_r - x[2]
+    kp, kv, kd = g.mpc_xy_p, g.mpc_xy_vel_p_acc, g.mpc_xy_vel_d_acc
+    u = a_r + kv * (v_r + kp * (p_r - p) - v) + x[3] - kd * a
+    p1, v1 = p + v * h + 0.5 * u * h * h, v + u * h
+    i1 = x[3] + g.mpc_xy_vel_i_acc * h * (v_r + kp * (p_r - p) - v)
+    pr1 = p_r + v_r * h + 0.5 * a_r * h * h + j * h**3 / 6
+    vr1, ar1 = v_r + a_r * h + 0.5 * j * h * h, a_r + j * h
+    w = np.array([j * h**3 / 6, 0.5 * j * h * h, j * h, a_r])
+    np.testing.assert_allclose(F @ x + G @ w, [pr1 - p1, vr1 - v1, ar1 - u, i1], atol=1e-12)
+
+
+def test_a_near_limit_gap_passes_the_tracked_check_with_no_replan(tmp_path):
+    """A centred gap 1.05 x the team's limit: the NLP's plan met every limit and its PX4-tracked
+    flight fell short (separation, lambda2, enclosure) until the tracker tube; now the first
+    plan passes, and the tube says it had to act."""
+    team = Team()
+    width = 1.05 * narrowest_passable_width(team, 0.0).width_m
+    sc = narrow_gap(width=width, offset=0.0, gap_length=0.5, route_length=7.5)
+    out = pipeline.run(sc, tmp_path / "out", plots=False)
+    rep = out.report
+    assert out.status == "ok" and rep["replan_count"] == 0 and "replans" not in rep
+    tube = rep["plan"]["stats"]["tracker_tube"]
+    assert tube["predicted_ok"] and tube["linear_model"] and tube["passes"] >= 1
+    # the prediction the NLP accepted is the flight the pipeline verified
+    assert tube["predicted_min_separation_m"] == pytest.approx(rep["min_separation_m"],
+                                                               abs=1e-6)
+    assert tube["predicted_max_error_m"] == pytest.approx(rep["max_tracking_error_m"], abs=1e-6)
