@@ -11,7 +11,8 @@ side, walls 0.2-1.0 m thick; :func:`environments.generators.narrow_gap`), each r
 desired AND tracked verified, up to two re-plans) twice: with the tracker tube off
 (``-O nlp.tube_passes=0``, the behaviour before it) and on (the default). Per case and
 variant: the status, the re-plans report.json counts, and the time. Writes
-``DIR/first_try.json``; asserts nothing.
+``DIR/first_try.json`` as cases finish (a rerun into the same folder resumes); asserts
+nothing.
 """
 
 from __future__ import annotations
@@ -92,9 +93,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=1)
     args = ap.parse_args(argv)
     cases = make_gaps(args.cases, args.seed)
-    todo = [(c, v) for c in cases for v in VARIANTS]
-    recs: list[dict[str, Any]] = []
     args.out.mkdir(parents=True, exist_ok=True)
+    # a rerun into the same folder keeps the records already there (the run resumes)
+    done = args.out / "first_try.json"
+    recs: list[dict[str, Any]] = (json.loads(done.read_text(encoding="utf-8"))["cases"]
+                                  if done.exists() else [])
+    have = {(r["case"], r["variant"]) for r in recs}
+    todo = [(c, v) for c in cases for v in VARIANTS if (c["case"], v) not in have]
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         for rec in pool.map(run_gap, [c for c, _ in todo], [v for _, v in todo]):
             recs.append(rec)

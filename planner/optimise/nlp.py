@@ -166,7 +166,7 @@ class NLPOptions:
     verify: bool = True
     precheck: bool = True
     print_level: int = 0
-    tube_passes: int = 4
+    tube_passes: int = 6
 
     def __post_init__(self) -> None:
         if self.solver not in ("ipopt", "sqpmethod"):
@@ -1315,20 +1315,21 @@ class NLPPlanner:
                 check = tube.check_tracked(problem, plan, self.options.verify_dt)
                 stats["tube_time_s"] = stats.get("tube_time_s", 0.0) + time.perf_counter() - t_v
                 stats["tracker_tube"] = dict(check.describe(), passes=passes)
-                if check.ok or passes >= self.options.tube_passes \
-                        or not tube.tighten_tube(problem, wk, check):
+                if check.ok or passes >= self.options.tube_passes:
                     break
                 passes += 1
-                name = f"tube-{passes}"
+                r = tube.tube_pass(problem, wk, check, lambda name, s=sol: self.scp(
+                    wk, s.x, attempts, name, warm=s), f"tube-{passes}")
+                if r is None:
+                    break
             else:
                 if refinements >= self.options.max_refinements \
                         or not _tighten(problem, report, wk):
                     break
                 refinements += 1
-                name = f"refine-{refinements}"
-            r = self.scp(wk, sol.x, attempts, name, warm=sol)
-            if not r.success:
-                break
+                r = self.scp(wk, sol.x, attempts, f"refine-{refinements}", warm=sol)
+                if not r.success:
+                    break
             sol = r
             values, rates, accels = tr.unpack(sol.x, team.z_d)
         return best if best is not None else (sol, plan, values, report, False)

@@ -153,13 +153,18 @@ _ACCEL_FRACTION = 0.6
 _ACCEL_FLOOR = 0.05
 
 
-def tighten_tube(problem: Any, wk: Any, check: TubeCheck) -> bool:
-    """Where the predicted tracked flight falls short, limit the drones' acceleration (the
-    cause of the tracker's error: PX4's D term on the measured acceleration) over the seconds
-    before and during the shortfall, in place in ``wk.accel``; True when something changed.
+#: What a tube pass changes, tried in this order until the re-solved NLP converges.
+MODES = ("both", "accel", "margins")
 
-    The limit is a fraction of the largest acceleration the desired motion has there, so each
-    pass roughly scales the tracking error there by that fraction.
+
+def tighten_tube(problem: Any, wk: Any, check: TubeCheck, mode: str = "both") -> bool:
+    """Where the predicted tracked flight falls short, raise the demand that fell short by the
+    shortfall (``mode`` ``margins``) and/or limit the drones' acceleration (the cause of the
+    tracker's error: PX4's D term on the measured acceleration) over the seconds before and
+    during the shortfall (``accel``), in place in ``wk``; True when something changed.
+
+    The acceleration limit is a fraction of the largest acceleration the desired motion has
+    there, so each pass roughly scales the tracking error there by that fraction.
     """
     t = np.asarray(check.desired.t, float)
     tp = problem.t_points
@@ -177,10 +182,12 @@ def tighten_tube(problem: Any, wk: Any, check: TubeCheck) -> bool:
         arr, slack = {"clearance": (wk.required, _SLACK_M), "separation": (wk.shape_margin,
                       _SLACK_M), "enclosure": (wk.shape_margin, _SLACK_M)}.get(
                           v.kind, (wk.lambda_margin, _SLACK_LAMBDA))
+        if mode == "accel":
+            continue
         at = (tp >= float(v.t_start) - h) & (tp <= float(v.t_end) + h)
         arr[at] += abs(float(v.limit) - float(v.value)) + slack
         changed = changed or bool(at.any())
-    if not window.any():
+    if not window.any() or mode == "margins":
         return changed
     near = (t >= tp[window].min()) & (t <= tp[window].max())
     peak = float(np.max(acc[near])) if near.any() else 0.0
@@ -188,3 +195,19 @@ def tighten_tube(problem: Any, wk: Any, check: TubeCheck) -> bool:
     lower = window & (wk.accel > limit + 1e-9)
     wk.accel[lower] = limit
     return changed or bool(lower.any())
+
+
+def tube_pass(problem: Any, wk: Any, check: TubeCheck, solve: Any, name: str) -> Any:
+    """One pass of the tube: tighten ``wk`` (each of :data:`MODES` in turn, the workspace's
+    demands restored between them) and ``solve(name)``; the first converged solve, or
+    ``None`` (``wk`` then as it was)."""
+    saved = {k: getattr(wk, k).copy() for k in ("required", "shape_margin", "lambda_margin",
+                                                 "accel")}
+    for mode in MODES:
+        if tighten_tube(problem, wk, check, mode):
+            r = solve(f"{name}-{mode}")
+            if r.success:
+                return r
+        for k, arr in saved.items():
+            getattr(wk, k)[:] = arr
+    return None
