@@ -121,3 +121,12 @@ def test_a_near_limit_gap_passes_the_tracked_check_with_no_replan(tmp_path):
     assert tube["predicted_min_separation_m"] == pytest.approx(rep["min_separation_m"],
                                                                abs=1e-6)
     assert tube["predicted_max_error_m"] == pytest.approx(rep["max_tracking_error_m"], abs=1e-6)
+
+
+def test_tube_passes_is_checked():
+    from planner.errors import ConfigError
+    from planner.optimise.nlp import NLPOptions
+
+    with pytest.raises(ConfigError, match=r"nlp.tube_passes.*non-negative integer"):
+        NLPOptions(tube_passes=-1)
+    assert NLPOptions(tube_passes=0).tube_passes == 0
