@@ -781,12 +781,18 @@ def _route_map(scene: Any, team: Any, region: tuple, res: float, need: float,
     same = team_fp is dog_fp or team_fp.equals_exact(dog_fp, 0.0)
     team_field = dog_field if same else scene.distance_field(team.z_d, region, res,
                                                              band=team.r_drone)
-    ref_width = reference_shape_width(team, team.reference_design()[:4])
+    # The width at which the dog walks comfortably for the team: the reference shape's, or
+    # agent 1's reach (l1_0 ahead, in any direction the dog turns) on both sides, if larger.
+    comfort = max(reference_shape_width(team, team.reference_design()[:4]),
+                  2.0 * (float(team.l1_0) + team.min_obstacle_distance))
     margin = team.r_dog + res  # one cell of slack for the grid's discretisation
     free = dog_field.values >= margin
     width = np.where(team_field.values >= FAR, np.inf, 2.0 * team_field.values)
-    short = np.clip((ref_width - width) / ref_width, 0.0, 1.0)
-    cost = 1.0 + width_preference * short + narrow_penalty * (width < need)
+    short = np.clip((comfort - width) / comfort, 0.0, 1.0)
+    # Squared: the centre line of an aisle costs little more than its edge does, so the route
+    # keeps to the middle of passages and gives the corners of racks and walls a wide berth
+    # (walked close, a passage's offset needs a wider gap than the team's limit).
+    cost = 1.0 + width_preference * short ** 2 + narrow_penalty * (width < need)
     return _RouteMap(dog_field.xs, dog_field.ys, res, dog_field, team_field, free, cost, team,
                      team_fp)
 
@@ -903,7 +909,8 @@ def _end_poses(m: _RouteMap, end: np.ndarray, toward: np.ndarray, yaw: float | N
     fine.
 
     With ``yaw`` given (the goal's heading) that heading is used. Otherwise the heading along
-    the route is kept if the reference shape clears the obstacles there; else, among 72
+    the route is kept if the reference shape clears the obstacles there, and tried first if
+    agent 1 clears its approach (the others may take off or land in another shape); else, among 72
     headings whose approach the dog can walk, the ``n`` best: agent 1 (which no shape moves)
     clear along the approach first, then most room for the reference shape, then closest to
     the natural heading.
@@ -912,9 +919,20 @@ def _end_poses(m: _RouteMap, end: np.ndarray, toward: np.ndarray, yaw: float | N
     natural = math.atan2(*(sign * (toward - end))[::-1])
     if yaw is None and _reference_room(m, end, natural) >= 0.0:
         return [None]
-    reach = max(m.team.l1_0, m.team.l0) + 0.5
+    if yaw is None and _lead_room(m, m.samples(end, toward), natural) >= 0.0:
+        # Agent 1 clears the natural approach; the other drones are free to take off (land)
+        # in another shape (planner.optimise.ends), so the route keeps its own heading first.
+        return [None] + _turned_poses(m, end, natural, sign, n)
     if yaw is not None:
+        reach = max(m.team.l1_0, m.team.l0) + 0.5
         return [end + sign * reach * np.array([math.cos(yaw), math.sin(yaw)])]
+    return _turned_poses(m, end, natural, sign, n)
+
+
+def _turned_poses(m: _RouteMap, end: np.ndarray, natural: float, sign: float,
+                  n: int) -> list[np.ndarray | None]:
+    """The ``n`` best approach points of :func:`_end_poses` other than the natural one."""
+    reach = max(m.team.l1_0, m.team.l0) + 0.5
     scored = []
     for h in natural + np.linspace(0, 2 * math.pi, 72, endpoint=False):
         u = np.array([math.cos(h), math.sin(h)])
@@ -955,7 +973,7 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
                corner_radius: float | None = None, min_width: float | None = None,
                resolution: float | None = None,
                region: tuple[float, float, float, float] | None = None,
-               narrow_penalty: float = 50.0, width_preference: float = 2.0,
+               narrow_penalty: float = 50.0, width_preference: float = 10.0,
                require_passable: bool = True, corner_shape: str = "smooth",
                ramp_s: float = DEFAULT_RAMP_S) -> PlannedRoute:
     """Plan the dog's route from ``start`` to ``goal`` on the scene's map, for the team.
@@ -964,9 +982,10 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
        free for the dog when everything below ``2 DOG_HEIGHT`` (projected) is at least
        ``r_dog`` plus one cell away (the free space inflated by the dog's footprint).
     2. A* on the 8-connected free cells (memory: a few arrays the size of the grid). A cell
-       costs ``1`` plus ``width_preference`` times how far the local passage at the team's
-       altitude (twice the distance to the nearest obstacle within ``r_drone`` of ``z_d``)
-       falls short of the reference shape's width, plus ``narrow_penalty`` where it is
+       costs ``1`` plus ``width_preference`` times the square of the fraction by which the
+       local passage at the team's altitude (twice the distance to the nearest obstacle within
+       ``r_drone`` of ``z_d``) falls short of the width the team walks comfortably (the
+       reference shape's, or agent 1's reach on both sides), plus ``narrow_penalty`` where it is
        narrower than ``min_width``: wide corridors are preferred and gaps the team cannot pass
        are used only when there is no other way.
     3. The ends are planned for the team: where the reference shape would not clear the
