@@ -719,6 +719,7 @@ class _RouteMap:
     cost: np.ndarray
     team: Any
     footprint: Any
+    comfort: float = 0.0
 
     def cell(self, p: np.ndarray) -> tuple[int, int]:
         return (int(np.clip(round((p[0] - self.xs[0]) / self.res), 0, self.xs.size - 1)),
@@ -771,7 +772,6 @@ class _RouteMap:
 def _route_map(scene: Any, team: Any, region: tuple, res: float, need: float,
                narrow_penalty: float, width_preference: float) -> _RouteMap:
     """Fields and cell costs over ``region`` (see :func:`plan_route`, steps 1-2)."""
-    from environments.distance_field import FAR
     from planner.model.formation import reference_shape_width
 
     # The dog's body spans the ground to twice DOG_HEIGHT; the team's spheres r_drone about z_d.
@@ -787,14 +787,31 @@ def _route_map(scene: Any, team: Any, region: tuple, res: float, need: float,
                   2.0 * (float(team.l1_0) + team.min_obstacle_distance))
     margin = team.r_dog + res  # one cell of slack for the grid's discretisation
     free = dog_field.values >= margin
-    width = np.where(team_field.values >= FAR, np.inf, 2.0 * team_field.values)
-    short = np.clip((comfort - width) / comfort, 0.0, 1.0)
     # Squared: the centre line of an aisle costs little more than its edge does, so the route
     # keeps to the middle of passages and gives the corners of racks and walls a wide berth
     # (walked close, a passage's offset needs a wider gap than the team's limit).
-    cost = 1.0 + width_preference * short ** 2 + narrow_penalty * (width < need)
+    cost = _cell_cost(team_field, comfort, need, narrow_penalty, width_preference)
     return _RouteMap(dog_field.xs, dog_field.ys, res, dog_field, team_field, free, cost, team,
-                     team_fp)
+                     team_fp, comfort)
+
+
+#: Weights :func:`plan_route` tries, in order, when agent 1 cannot follow its first route.
+_OTHER_WIDTH_PREFERENCES = (3.0, 30.0)
+
+
+def _cell_cost(team_field: Any, comfort: float, need: float, narrow_penalty: float,
+               width_preference: float) -> np.ndarray:
+    from environments.distance_field import FAR
+
+    width = np.where(team_field.values >= FAR, np.inf, 2.0 * team_field.values)
+    short = np.clip((comfort - width) / comfort, 0.0, 1.0)
+    return 1.0 + width_preference * short ** 2 + narrow_penalty * (width < need)
+
+
+def _reweighted(m: _RouteMap, need: float, narrow_penalty: float,
+                width_preference: float) -> _RouteMap:
+    return dataclasses.replace(m, cost=_cell_cost(m.team_field, m.comfort, need,
+                                                  narrow_penalty, width_preference))
 
 
 #: The 8 grid moves (di, dj) and their lengths in cells.
@@ -1050,8 +1067,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     m = _route_map(scene, team, region, float(resolution), need, narrow_penalty,
                    width_preference)
     _check_ends(m, start, goal)
-    wp, route, tt, clear = _team_route(m, start, goal, yaw, (speed, corner_radius,
-                                                              corner_shape, ramp_s))
+    wp, route, tt, clear = _weighted_routes(m, start, goal, yaw, (
+        speed, corner_radius, corner_shape, ramp_s), (need, narrow_penalty, width_preference))
     st = route.sample(tt)
     along = m.team_field(st.position)
     k = int(np.argmin(along))
@@ -1071,11 +1088,30 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     return planned
 
 
+def _weighted_routes(m: _RouteMap, start: np.ndarray, goal: np.ndarray, yaw: float | None,
+                     walk: tuple, costs: tuple) -> tuple:
+    """:func:`_team_route` with the map's weights, then, while agent 1 cannot follow it, with
+    :data:`_OTHER_WIDTH_PREFERENCES`: a turn begun too early or too late at the end of a rack
+    may be one agent 1 can follow on a route that keeps more (or less) to the middle."""
+    need, narrow_penalty, width_preference = costs
+    wp, route, tt, clear, led = _team_route(m, start, goal, yaw, walk)
+    for weight in _OTHER_WIDTH_PREFERENCES:
+        if led:
+            break
+        if weight != width_preference:
+            other = _team_route(_reweighted(m, need, narrow_penalty, weight), start, goal, yaw,
+                                walk)
+            if other[4]:
+                wp, route, tt, clear, led = other
+    return wp, route, tt, clear
+
+
 def _team_route(m: _RouteMap, start: np.ndarray, goal: np.ndarray, yaw: float | None,
-                walk: tuple) -> tuple[np.ndarray, WaypointRoute, np.ndarray, np.ndarray]:
+                walk: tuple) -> tuple[np.ndarray, WaypointRoute, np.ndarray, np.ndarray, bool]:
     """The grid route, with its ends turned where the team needs it (see :func:`plan_route`,
     step 3): the first of the candidate departures and arrivals along which agent 1 clears
-    the obstacles, else the best-scored one (which the leader check then refuses)."""
+    the obstacles (flag True), else the best-scored one (False: the leader check then
+    refuses it)."""
     from planner.errors import InfeasibleError
 
     wp = _grid_path(m, start, goal)
@@ -1097,12 +1133,12 @@ def _team_route(m: _RouteMap, start: np.ndarray, goal: np.ndarray, yaw: float | 
             route, tt, clear = _rounded(m, path, *walk)
         except (ConfigError, InfeasibleError):
             continue  # e.g. an approach that doubles back on the path to it
-        first = first or (path, route, tt, clear)
+        first = first or (path, route, tt, clear, False)
         try:
             _leader_check(m, route, tt)
         except InfeasibleError:
             continue
-        return path, route, tt, clear
+        return path, route, tt, clear, True
     if first is None:
         raise InfeasibleError(f"no route for the dog from {start.tolist()} to "
                               f"{goal.tolist()} reaches the goal along a heading it can walk",
