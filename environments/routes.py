@@ -720,6 +720,7 @@ class _RouteMap:
     team: Any
     footprint: Any
     comfort: float = 0.0
+    score: Any = None
 
     def cell(self, p: np.ndarray) -> tuple[int, int]:
         return (int(np.clip(round((p[0] - self.xs[0]) / self.res), 0, self.xs.size - 1)),
@@ -792,11 +793,31 @@ def _route_map(scene: Any, team: Any, region: tuple, res: float, need: float,
     # (walked close, a passage's offset needs a wider gap than the team's limit).
     cost = _cell_cost(team_field, comfort, need, narrow_penalty, width_preference)
     return _RouteMap(dog_field.xs, dog_field.ys, res, dog_field, team_field, free, cost, team,
-                     team_fp, comfort)
+                     team_fp, comfort, _team_score(scene, team))
 
 
-#: Weights :func:`plan_route` tries, in order, when agent 1 cannot follow its first route.
-_OTHER_WIDTH_PREFERENCES = (3.0, 30.0)
+#: Weights :func:`plan_route` tries, in order, when the team cannot follow its first route.
+OTHER_WIDTH_PREFERENCES: tuple[float, ...] = (3.0, 30.0)
+#: Team spare along a route (m, :func:`_team_score`) at which the search for a route stops.
+_GOOD_TEAM_SPARE_M = 0.05
+#: Candidate routes scored per weight at most (each score is a shape search, about a second).
+_MAX_SCORED_ROUTES = 4
+
+
+def _team_score(scene: Any, team: Any) -> Any:
+    """``route -> spare``: the bottleneck spare, m, of the shapes linked along a route by
+    :func:`planner.optimise.shape_search.search_shapes` (samples 0.5 s apart): negative where
+    no sequence of team shapes within the speed limit clears the obstacles. None for teams with
+    interior agents (the search handles three drones only)."""
+    if team.interior:
+        return None
+    from planner.optimise.shape_search import search_shapes
+
+    def score(route: WaypointRoute) -> float:
+        t = np.linspace(0.0, route.duration, max(2, int(route.duration / 0.5) + 1))
+        return float(search_shapes(scene, route, team, t).bottleneck_m)
+
+    return score
 
 
 def _cell_cost(team_field: Any, comfort: float, need: float, narrow_penalty: float,
@@ -961,9 +982,16 @@ def _turned_poses(m: _RouteMap, end: np.ndarray, natural: float, sign: float,
                 continue
             scored.append(((min(_lead_room(m, m.samples(end, q), h), 0.0),
                             min(_reference_room(m, end, h), 0.0), -k,
-                            -abs(math.remainder(h - natural, 2 * math.pi))), q))
+                            -abs(math.remainder(h - natural, 2 * math.pi))), q, h))
     scored.sort(key=lambda item: item[0], reverse=True)
-    return [q for _, q in scored[:n]] or [None]
+    # Headings at least 10 degrees apart: near-copies of one approach would all fail the same
+    # way, and the candidates are there to be told apart by the team's spare along them.
+    picked: list[tuple[np.ndarray, float]] = []
+    for _, q, h in scored:
+        if len(picked) < n and all(abs(math.remainder(h - g, 2 * math.pi)) >= math.radians(10)
+                                   for _, g in picked):
+            picked.append((q, h))
+    return [q for q, _ in picked] or [None]
 
 
 def _leader_check(m: _RouteMap, route: WaypointRoute, tt: np.ndarray) -> None:
@@ -992,7 +1020,9 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
                region: tuple[float, float, float, float] | None = None,
                narrow_penalty: float = 50.0, width_preference: float = 10.0,
                require_passable: bool = True, corner_shape: str = "smooth",
-               ramp_s: float = DEFAULT_RAMP_S) -> PlannedRoute:
+               ramp_s: float = DEFAULT_RAMP_S,
+               other_width_preferences: tuple[float, ...] = OTHER_WIDTH_PREFERENCES
+               ) -> PlannedRoute:
     """Plan the dog's route from ``start`` to ``goal`` on the scene's map, for the team.
 
     1. A grid over ``region`` (default: the scene's flight volume) at ``resolution``; a cell is
@@ -1020,24 +1050,21 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
         A :class:`environments.scene.Scene`.
     start, goal
         ``(x, y)``, m; the goal may be ``(x, y, yaw)`` (rad: the dog's final heading, else free).
-    team
-        :class:`planner.model.formation.Team` (default team if None).
-    speed
-        Dog speed, m/s.
-    corner_radius
+    team, speed
+        :class:`planner.model.formation.Team` (default team if None); dog speed, m/s.
+    corner_radius, min_width
         Largest corner radius, m; None: :func:`team_turn_radius` (corners the team can fly
-        round within ``v_max``).
-    min_width
-        Passage width the team needs, m; default :func:`team_min_width`.
-    resolution
+        round within ``v_max``). Passage width the team needs, m; :func:`team_min_width`.
+    resolution, region
         Grid cell, m; None: the cell of the scene's occupancy grid (its fields are then exact
-        and fast, see :mod:`environments.distance_field`), else 0.1.
-    region
-        ``(xmin, ymin, xmax, ymax)``, m.
+        and fast, see :mod:`environments.distance_field`), else 0.1. ``(xmin, ymin, xmax,
+        ymax)``, m.
     narrow_penalty, width_preference
-        Cost weights (per metre of path), see above.
-    corner_shape
-        ``"smooth"`` or ``"arc"`` corners (see :class:`WaypointRoute`).
+        Cost weights (per metre of path), see above; ``corner_shape``: ``"smooth"`` or
+        ``"arc"`` corners (see :class:`WaypointRoute`).
+    other_width_preferences
+        Weights tried while agent 1 cannot follow the route or the team's spare along it is
+        short (:func:`_weighted_routes`); ``()``: the given weight only.
     ramp_s
         Time for the dog to reach ``speed`` from rest and to stop at the goal, s.
     require_passable
@@ -1060,15 +1087,15 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     need = team_min_width(team) if min_width is None else float(min_width)
     start, goal, yaw = _ends(start, goal)
     region = _region(scene, start, goal, region)
-    if resolution is None:
-        cells = [o.grid.info.resolution for o in scene.obstacles
-                 if getattr(o, "grid", None) is not None]
-        resolution = min(cells) if cells else 0.1
+    cells = [o.grid.info.resolution for o in scene.obstacles
+             if getattr(o, "grid", None) is not None]
+    resolution = resolution if resolution is not None else min(cells) if cells else 0.1
     m = _route_map(scene, team, region, float(resolution), need, narrow_penalty,
                    width_preference)
     _check_ends(m, start, goal)
     wp, route, tt, clear = _weighted_routes(m, start, goal, yaw, (
-        speed, corner_radius, corner_shape, ramp_s), (need, narrow_penalty, width_preference))
+        speed, corner_radius, corner_shape, ramp_s), (need, narrow_penalty, width_preference),
+        tuple(other_width_preferences))
     st = route.sample(tt)
     along = m.team_field(st.position)
     k = int(np.argmin(along))
@@ -1089,29 +1116,33 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
 
 
 def _weighted_routes(m: _RouteMap, start: np.ndarray, goal: np.ndarray, yaw: float | None,
-                     walk: tuple, costs: tuple) -> tuple:
-    """:func:`_team_route` with the map's weights, then, while agent 1 cannot follow it, with
-    :data:`_OTHER_WIDTH_PREFERENCES`: a turn begun too early or too late at the end of a rack
-    may be one agent 1 can follow on a route that keeps more (or less) to the middle."""
+                     walk: tuple, costs: tuple, others: tuple[float, ...]) -> tuple:
+    """:func:`_team_route` with the map's weights, then, while agent 1 cannot follow it or
+    the team's spare along it is short of :data:`_GOOD_TEAM_SPARE_M`, with
+    ``others`` (a turn begun too early or too late at the end of a rack
+    may be one the team can follow on a route that keeps more, or less, to the middle); the
+    route with the most spare wins."""
     need, narrow_penalty, width_preference = costs
-    wp, route, tt, clear, led = _team_route(m, start, goal, yaw, walk)
-    for weight in _OTHER_WIDTH_PREFERENCES:
-        if led:
+    best = _team_route(m, start, goal, yaw, walk)
+    for weight in others:
+        if best[4] and best[5] >= _GOOD_TEAM_SPARE_M:
             break
         if weight != width_preference:
             other = _team_route(_reweighted(m, need, narrow_penalty, weight), start, goal, yaw,
                                 walk)
-            if other[4]:
-                wp, route, tt, clear, led = other
-    return wp, route, tt, clear
+            if other[4] and (not best[4] or other[5] > best[5]):
+                best = other
+    return best[:4]
 
 
 def _team_route(m: _RouteMap, start: np.ndarray, goal: np.ndarray, yaw: float | None,
                 walk: tuple) -> tuple[np.ndarray, WaypointRoute, np.ndarray, np.ndarray, bool]:
     """The grid route, with its ends turned where the team needs it (see :func:`plan_route`,
-    step 3): the first of the candidate departures and arrivals along which agent 1 clears
-    the obstacles (flag True), else the best-scored one (False: the leader check then
-    refuses it)."""
+    step 3): of the candidate departures and arrivals along which agent 1 clears the
+    obstacles (flag True), the first whose team spare (``m.score``) reaches
+    :data:`_GOOD_TEAM_SPARE_M`, else the one with the most spare among the first
+    :data:`_MAX_SCORED_ROUTES`; when agent 1 clears none, the best-ranked one (False: the leader
+    check then refuses it). Returns ``(waypoints, route, t, dog clearance, flag, spare)``."""
     from planner.errors import InfeasibleError
 
     wp = _grid_path(m, start, goal)
@@ -1120,8 +1151,10 @@ def _team_route(m: _RouteMap, start: np.ndarray, goal: np.ndarray, yaw: float | 
     pairs = [(d, a) for d in departs for a in arrives]
     if yaw is None and not any(d is None and a is None for d, a in pairs):
         pairs.append((None, None))  # the plain route, refused below if agent 1 cannot pass
-    first = None
+    first, best, scored = None, None, 0
     for depart, arrive in pairs:
+        if scored >= _MAX_SCORED_ROUTES:
+            break
         try:
             if depart is None and arrive is None:
                 path = wp
@@ -1133,12 +1166,19 @@ def _team_route(m: _RouteMap, start: np.ndarray, goal: np.ndarray, yaw: float | 
             route, tt, clear = _rounded(m, path, *walk)
         except (ConfigError, InfeasibleError):
             continue  # e.g. an approach that doubles back on the path to it
-        first = first or (path, route, tt, clear, False)
+        first = first or (path, route, tt, clear, False, -math.inf)
         try:
             _leader_check(m, route, tt)
         except InfeasibleError:
             continue
-        return path, route, tt, clear, True
+        spare = math.inf if m.score is None else m.score(route)
+        scored += 1
+        if best is None or spare > best[5]:
+            best = (path, route, tt, clear, True, spare)
+        if spare >= _GOOD_TEAM_SPARE_M:
+            break
+    if best is not None:
+        return best
     if first is None:
         raise InfeasibleError(f"no route for the dog from {start.tolist()} to "
                               f"{goal.tolist()} reaches the goal along a heading it can walk",

@@ -197,7 +197,8 @@ def test_planner_prefers_the_wide_corridor():
     assert y.max() > 3.6  # went through the wide corridor
     # Without the preference the straight slot is shorter and is taken (and reported).
     direct = plan_route(scene, (0.0, 0.0), (10.0, 0.0), Team(), resolution=0.1,
-                        narrow_penalty=0.0, width_preference=0.0, require_passable=False)
+                        narrow_penalty=0.0, width_preference=0.0, require_passable=False,
+                        other_width_preferences=())
     assert not direct.passable and direct.length < pr.length
 
 
