@@ -982,7 +982,7 @@ class ClearanceModel:
             Drone positions, shape ``(P, N, 2)``, m.
         required
             Least distance of a drone centre from an obstacle as the field measures it, per
-            point, shape ``(P,)``, m.
+            point, shape ``(P,)``, or per point and drone, ``(P, N)``, m.
 
         Returns
         -------
@@ -993,7 +993,8 @@ class ClearanceModel:
         # The true field is 1-Lipschitz; interpolated gradients inside cells can be shorter
         # than 1 near ridges. Keep the direction, cap the length at 1.
         g = np.where(norm > 1.0, g / np.maximum(norm, 1e-12), g)
-        c0 = d - np.sum(g * xy, axis=-1) - np.asarray(required, float)[:, None]
+        req = np.asarray(required, float)
+        c0 = d - np.sum(g * xy, axis=-1) - (req[:, None] if req.ndim == 1 else req)
         return np.concatenate([c0[..., None], g], axis=-1)
 
 
@@ -1064,7 +1065,7 @@ class Workspace:
         """
         values = self.tr.point_values(x, self.problem.team.z_d)[0]
         xy = drone_xy(self.problem.team, values, self.dog)
-        cm = self.model.linearise(xy, self.required * scale)
+        cm = self.model.linearise(xy, self.drone_required(self.model.evaluate(xy)[0], scale))
         return self.tr.parameters(self.h, self.problem.team.reference_design(), self.dog,
                                   self.speed, self.accel, self.shape_margin, self.lambda_margin,
                                   cm, self.geofence)
@@ -1078,7 +1079,24 @@ class Workspace:
         if self.model.field is None:
             return 0.0
         d, _ = self.model.evaluate(drone_xy(self.problem.team, values, self.dog))
-        return float(max(0.0, np.max(self.required[:, None] - d)))
+        return float(max(0.0, np.max(self.drone_required(d) - d)))
+
+    def drone_required(self, d: np.ndarray, scale: float = 1.0) -> np.ndarray:
+        """Least field distance demanded of each drone's centre, m, shape ``(P, N)``.
+
+        ``d`` is the field's distance of each drone at the points, ``(P, N)``, m; ``scale``
+        the homotopy's relaxation. Agent 1 sits at ``(l1_0, 0)`` in the dog's frame, so no
+        design moves it across the plane: the route alone places it. Demanding of it a margin
+        the route does not give (a re-plan's grown ``clearance_margin`` at a sharp corner) only
+        keeps its slack above zero, and the obstacle model never settles. Its demand is
+        therefore what the route gives it, between the bare requirement
+        (``min_obstacle_distance``, below which no plan exists) and everyone's; the dense
+        verification still checks it like every drone.
+        """
+        req = np.repeat((self.required * scale)[:, None], d.shape[1], axis=1)
+        floor = self.problem.team.min_obstacle_distance * scale
+        req[:, 0] = np.minimum(req[:, 0], np.maximum(d[:, 0], floor))
+        return req
 
     def fix_knot(self, k: int, values: np.ndarray | None = None,
                  rates: np.ndarray | None = None, accels: np.ndarray | None = None) -> None:
