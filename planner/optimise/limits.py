@@ -49,6 +49,7 @@ __all__ = [
     "admissible_margin",
     "shape_width",
     "true_runs",
+    "leader_reason",
     "narrowest_passable_width",
     "fixed_theta_width",
     "widest_fitting_design",
@@ -974,3 +975,31 @@ def check_route_passable(scene: Any, route: Any, team: Team, **kwargs: Any) -> l
         if not p.passable:
             raise InfeasibleError(p.reason, location=(p.x, p.y))
     return passages
+
+
+def leader_reason(scene: Any, route: Any, team: Team, t0: float, tf: float,
+                  spacing: float = 0.05) -> str:
+    """Why agent 1 alone makes the route impassable, or ``""``.
+
+    Agent 1 sits at ``(l1_0, 0)`` in the dog's frame at the team's altitude, so the route alone
+    places it: where its sphere comes closer to an obstacle than ``team.clearance`` (exact
+    FCL distances, sampled every ``spacing`` s over ``[t0, tf]``), no team shape passes, and the
+    dense verification would refuse every plan. The reason names the place, the obstacle
+    clearance it gets and the one it needs.
+    """
+    if scene is None or scene.world.is_empty:
+        return ""
+    t = np.linspace(t0, tf, max(2, int(math.ceil((tf - t0) / spacing)) + 1))
+    st = route.sample(t)
+    c, s = np.cos(st.heading), np.sin(st.heading)
+    xyz = np.column_stack([st.position[:, 0] + team.l1_0 * c,
+                           st.position[:, 1] + team.l1_0 * s, np.full(t.size, team.z_d)])
+    clear = scene.clearance(xyz, team.r_drone)
+    k = int(np.argmin(clear))
+    if clear[k] >= team.clearance:
+        return ""
+    x, y = st.position[k]
+    return (f"at x = {x:.2f}, y = {y:.2f} m (t = {t[k]:.1f} s) agent 1 (the leader, "
+            f"{team.l1_0:.2f} m ahead of the dog along its heading, where no team shape moves it) "
+            f"passes {clear[k]:.3f} m from the obstacles at ({xyz[k, 0]:.2f}, {xyz[k, 1]:.2f}); "
+            f"needs {team.clearance:.2f} m: the route turns too tightly here for the leader")

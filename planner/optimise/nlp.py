@@ -1370,6 +1370,12 @@ class NLPPlanner:
         if self.options.precheck and blocked:
             worst = min(blocked, key=lambda p: p.width_m - p.required_m)
             return _refusal(problem, worst.reason, stats, t_all)
+        if self.options.precheck and not problem.free_altitude:
+            from planner.optimise.limits import leader_reason
+
+            why = leader_reason(problem.scene, problem.route, team, problem.t0, problem.tf)
+            if why:
+                return _refusal(problem, why, stats, t_all)
         t_b = time.perf_counter()
         field_ = self.distance_field(problem)
         model = ClearanceModel(field_)
