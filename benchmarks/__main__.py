@@ -57,6 +57,10 @@ def parser() -> argparse.ArgumentParser:
                     help="margins the fixed-theta baseline may try (quick 2, full 3)")
     ap.add_argument("--tracker", default="px4", choices=("px4", "mpc"))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--limits", default=None, choices=("route", "straight"),
+                    help="each width family's physical limit: route (bisected along its own "
+                    "route with the independent oracle, benchmarks/oracle.py; minutes per "
+                    "family) or straight (the straight-gap bound) (quick straight, full route)")
     ap.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     return ap
 
@@ -76,7 +80,9 @@ def main(argv: list[str] | None = None) -> int:
             job_timeout_s=d["job_timeout_s"] if args.job_timeout is None else args.job_timeout,
             tuning_trials=(d["tuning_trials"] if args.tuning_trials is None
                            else args.tuning_trials),
-            tracker=args.tracker, seed=args.seed)
+            tracker=args.tracker, seed=args.seed,
+            limits=("straight" if args.quick else "route") if args.limits is None
+            else args.limits)
     except InputError as exc:
         print(f"python -m benchmarks: {exc}", file=sys.stderr)
         return 2

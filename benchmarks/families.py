@@ -6,10 +6,14 @@ gap, the corridor's width, a slalom opening, the pillar forest's free channel); 
 maps the width of a case is the narrowest free width along its route, measured by
 :func:`planner.optimise.limits.route_width_profile`.
 
-Every family also has a physical limit: the narrowest straight gap the team can pass with the
-dog at the family's offset from the gap's centre line (:func:`planner.optimise.limits.
-narrowest_passable_width`). For bends, baffles, pillars and maps it is the straight-gap bound
-with the dog centred: a lower bound on what any planner can pass there.
+Every width family also has its own physical limit, computed along its own route: the
+narrowest value of its width parameter at which, at every point of the route, some admissible
+team shape clears the obstacles (:class:`LimitSpec`; the suite bisects over the width with the
+independent oracle, :mod:`benchmarks.oracle`, which shares no code with the planner). For a
+straight gap that is :func:`planner.optimise.limits.narrowest_passable_width` at the family's
+offset; at a bend it is what the bend allows (the leader, 1.25 m ahead of the dog, is what
+limits the corridor turn). The real maps have no width parameter: their limit stays the
+straight-gap bound with the dog centred, a lower bound on what any planner can pass there.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from planner.model.formation import Team
 __all__ = [
     "Case",
     "Family",
+    "LimitSpec",
     "FAMILY_NAMES",
     "SCALING_FAMILIES",
     "QUICK_FAMILIES",
@@ -87,6 +92,26 @@ class Case:
 
 
 @dataclass(frozen=True)
+class LimitSpec:
+    """How to compute a family's physical limit along its route.
+
+    Attributes
+    ----------
+    scenario
+        Registered scenario name whose generator the family sweeps.
+    width_param
+        The generator's keyword for the swept width, m.
+    variants
+        Other generator keywords, one mapping per variant (e.g. one per seed); the family's
+        limit is the largest of the variants' limits (the narrowest width every variant passes).
+    """
+
+    scenario: str
+    width_param: str
+    variants: tuple[dict[str, Any], ...] = ({},)
+
+
+@dataclass(frozen=True)
 class Family:
     """A named list of cases and how to plot it.
 
@@ -101,7 +126,10 @@ class Family:
     x_label
         Axis label of the swept variable (with unit).
     limit_offset_m
-        Offset used for the family's physical limit, m; ``None``: no limit (scaling families).
+        Offset of the straight-gap bound, m; ``None``: no limit (scaling families).
+    limit_spec
+        How the family's own limit is computed along its route; ``None``: the straight-gap
+        bound at ``limit_offset_m`` (the real maps).
     """
 
     name: str
@@ -109,6 +137,7 @@ class Family:
     cases: tuple[Case, ...]
     x_label: str = "passage width (m)"
     limit_offset_m: float | None = 0.0
+    limit_spec: LimitSpec | None = None
 
 
 def _grid(hi: float, lo: float, step: float) -> list[float]:
@@ -170,8 +199,9 @@ def _gap_family(name: str, offset: float, limit_m: float, quick: bool,
              width_m=w, offset_m=offset, x_value=w)
         for w in widths)
     where = "on the gap's centre line" if not offset else f"{offset:.1f} m off its centre line"
+    spec = LimitSpec("narrow-gap-v0", "width", ({"offset": offset, "gap_length": gap_length},))
     return Family(name=name, description=f"one gap in a wall, dog {where}", cases=cases,
-                  limit_offset_m=offset)
+                  limit_offset_m=offset, limit_spec=spec)
 
 
 def build_families(quick: bool, limits: dict[float, float],
@@ -213,20 +243,24 @@ def build_families(quick: bool, limits: dict[float, float],
         out.append(Family(
             name="corridor-turn", description="L-shaped corridor with a 90-degree turn",
             cases=tuple(Case("corridor-turn", f"w={w:.3f}", "corridor-turn-v0", {"width": w},
-                             width_m=w, x_value=w) for w in widths)))
+                             width_m=w, x_value=w) for w in widths),
+            limit_spec=LimitSpec("corridor-turn-v0", "width")))
     if "slalom" in want:
         widths = [2.2] if quick else [2.6, 2.2, 2.0, 1.9, 1.8, 1.7]
         out.append(Family(
             name="slalom", description="baffles from alternate walls; the dog weaves through",
             cases=tuple(Case("slalom", f"w={w:.3f}", "slalom-v0", {"passage": w}, width_m=w,
-                             x_value=w) for w in widths)))
+                             x_value=w) for w in widths),
+            limit_spec=LimitSpec("slalom-v0", "passage")))
     if "pillar-forest" in want:
         grid = [(1.9, 0)] if quick else [(c, s) for c in (2.2, 1.9, 1.7, 1.6) for s in (0, 1, 2)]
         out.append(Family(
             name="pillar-forest", description="seeded random pillars around a free channel",
             cases=tuple(Case("pillar-forest", f"w={c:.3f},seed={s}", "pillar-forest-v0",
                              {"channel": c, "seed": s}, width_m=c, x_value=c)
-                        for c, s in grid)))
+                        for c, s in grid),
+            limit_spec=LimitSpec("pillar-forest-v0", "channel",
+                                 tuple({"seed": s} for s in sorted({s for _, s in grid})))))
     for name, reg, pairs in (
             ("depot", "depot-v0", [None, ((28.5, 9.0), (2.0, 7.5))]),
             ("tb3-sandbox", "tb3-sandbox-v0", [None, ((2.0, -0.55), (-2.2, 0.0))])):

@@ -46,7 +46,13 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.families import FAMILY_NAMES, SCALING_FAMILIES, Family, build_families
+from benchmarks.families import (
+    FAMILY_NAMES,
+    SCALING_FAMILIES,
+    Family,
+    LimitSpec,
+    build_families,
+)
 from planner.errors import ConfigError
 
 __all__ = [
@@ -125,6 +131,11 @@ class SuiteConfig:
         ``px4`` or ``mpc`` (the simulated drones' controller).
     seed
         Seed of the tracker's disturbances and of OMPL.
+    limits
+        ``route``: each width family's physical limit along its own route, bisected with the
+        independent oracle (:func:`route_limit`, a few minutes per family); ``straight``: the
+        straight-gap bound at the family's offset for every family; ``None``: ``straight``
+        in quick mode, else ``route``.
     registry
         The planner registry (default :func:`planner.planners.builtin_registry`); pass one to
         run planners registered at run time. Not written to ``results.json``.
@@ -144,6 +155,7 @@ class SuiteConfig:
     tuning_trials: int = 3
     tracker: str = "px4"
     seed: int = 0
+    limits: str | None = None
     registry: Any = None
 
     def __post_init__(self) -> None:
@@ -184,6 +196,11 @@ class SuiteConfig:
                 if f not in known:
                     raise ConfigError(f"unknown family '{f}', expected some of "
                                       f"{', '.join(known)}", field="--families")
+        if self.limits is None:
+            object.__setattr__(self, "limits", "straight" if self.quick else "route")
+        if self.limits not in ("route", "straight"):
+            raise ConfigError(f"unknown limits '{self.limits}', expected route or straight",
+                              field="--limits")
         if self.tracker not in ("px4", "mpc"):
             raise ConfigError(f"unknown tracker '{self.tracker}', expected px4 or mpc",
                               field="--tracker")
@@ -527,23 +544,134 @@ def execute(jobs: Sequence[dict[str, Any]], config: SuiteConfig,
 # ----------------------------------------------------------------------------------------------
 # aggregation
 # ----------------------------------------------------------------------------------------------
-def family_limits(families: Sequence[Family]) -> dict[str, dict[str, float | None]]:
-    """Physical limit and the two baseline shape widths of each family, m."""
+#: Width resolution of a family's route limit, m.
+LIMIT_TOL_M = 0.005
+#: Route sampling of the oracle when it bisects a family's limit, s (the tightest samples are
+#: polished by SLSQP whatever the step).
+LIMIT_ORACLE_DT_S = 0.4
+
+
+def _oracle_at(spec: LimitSpec, variant: dict[str, Any], width: float, grid: Any,
+               settings: Any) -> dict[str, Any] | None:
+    """The oracle's summary of the route at ``width`` with ``pointwise`` (a shape clears the
+    obstacles at every sample and agent 1 is within ``v_max``) and ``linked`` (and a sequence
+    of them can be flown within ``v_max``: linked spare >= 0) added; ``None`` when the
+    generator refuses the width."""
+    from benchmarks.oracle import check_route
+    from environments.registry import builtin_registry
+
+    try:
+        scenario = builtin_registry().make(spec.scenario, **variant,
+                                           **{spec.width_param: width})
+    except ConfigError:
+        return None
+    verdict = check_route(scenario, settings, grid)
+    pointwise = verdict.pointwise_spare_m >= 0.0 and not verdict.lead_too_fast
+    return {**verdict.summary(), "pointwise": pointwise,
+            "linked": pointwise and verdict.linked_spare_m >= 0.0}
+
+
+def _bisect(test: Callable[[float], bool], lo: float, hi: float, tol: float) -> float:
+    """Smallest width in ``(lo, hi]`` passing ``test`` to ``tol`` (``test(hi)`` holds)."""
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        if test(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def route_limit(spec: LimitSpec, lo_m: float, hi_m: float, *, tol_m: float = LIMIT_TOL_M,
+                dt_s: float = LIMIT_ORACLE_DT_S) -> dict[str, Any]:
+    """A family's physical limit along its own route, by bisection with the oracle.
+
+    For each variant of ``spec``, the narrowest width in ``[lo_m, hi_m]`` at which the
+    independent oracle (:func:`benchmarks.oracle.check_route`: exact distances, its own
+    formation model, no planner code) finds a shape-by-shape feasible path: a sequence of
+    admissible grid shapes, flyable within ``v_max``, that clears the obstacles at every sample
+    of the route (linked spare >= 0). The oracle's grid makes that spare about 0.01 m
+    pessimistic, so this limit is an upper bound of the true one by about 0.02 m of width;
+    ``limit_pointwise_m`` is the narrowest width at which a shape (polished by SLSQP) exists at
+    every sample, ignoring how shapes link in time: a lower bound. The family's limit is the
+    largest over the variants.
+
+    Returns
+    -------
+    dict
+        ``limit_m`` (``None`` when even ``hi_m`` fails), ``limit_pointwise_m``,
+        ``limit_method``, ``limit_at_lo`` (``lo_m`` already passes: the limit is at most
+        ``lo_m``), ``limit_tightest_xy`` (where the binding variant is tightest at its limit).
+    """
+    from benchmarks.oracle import OracleSettings, ShapeGrid
+    from planner.model.formation import Team
+
+    settings = OracleSettings(dt_s=dt_s)
+    grid = ShapeGrid.build(Team(), settings)
+    out: dict[str, Any] = {"limit_m": None, "limit_pointwise_m": None,
+                           "limit_method": "oracle bisection along the route (benchmarks/"
+                           "oracle.py)", "limit_at_lo": False, "limit_tightest_xy": None}
+    for variant in spec.variants:
+        seen: dict[float, dict[str, Any] | None] = {}
+
+        def at(w: float, variant: dict[str, Any] = variant,
+               seen: dict[float, dict[str, Any] | None] = seen) -> dict[str, Any]:
+            if w not in seen:
+                seen[w] = _oracle_at(spec, variant, w, grid, settings)
+            return seen[w] or {"pointwise": False, "linked": False}
+
+        if not at(hi_m)["linked"]:
+            return {**out, "limit_m": None, "limit_pointwise_m": None}
+        at_lo = at(lo_m)["linked"]
+        pw = lo_m if at(lo_m)["pointwise"] else _bisect(lambda w: at(w)["pointwise"], lo_m,
+                                                         hi_m, tol_m)
+        # a linked path implies a shape at every sample: start from the widths already seen
+        top = min(w for w, r in seen.items() if r and r["linked"])
+        bottom = max([pw - tol_m] + [w for w, r in seen.items() if not (r and r["linked"])
+                                     and w < top])
+        lk = lo_m if at_lo else _bisect(lambda w: at(w)["linked"], bottom, top, tol_m)
+        if out["limit_m"] is None or lk > out["limit_m"]:
+            out.update(limit_m=float(lk), limit_at_lo=bool(at_lo),
+                       limit_tightest_xy=at(lk).get("tightest_xy"))
+        out["limit_pointwise_m"] = max(float(pw), out["limit_pointwise_m"] or 0.0)
+    return out
+
+
+def family_limits(families: Sequence[Family], method: str = "route"
+                  ) -> dict[str, dict[str, Any]]:
+    """Physical limit and the two baseline shape widths of each family, m.
+
+    ``method = "route"``: a family with a :class:`~benchmarks.families.LimitSpec` gets its own
+    limit along its route (:func:`route_limit`); the others (real maps) and every family with
+    ``method = "straight"`` get the straight-gap bound at their offset (``limit_method``
+    says which). ``straight_limit_m`` is the straight-gap bound in both cases.
+    """
     from planner.model.formation import Team
     from planner.optimise.baselines import PAPER_SHAPE
     from planner.optimise.limits import fixed_theta_width, narrowest_passable_width, shape_width
 
     team = Team()
-    out = {}
+    out: dict[str, dict[str, Any]] = {}
     for fam in families:
         off = fam.limit_offset_m
         if off is None:
-            out[fam.name] = {"limit_m": None, "fixed_theta_m": None, "paper_shape_m": None}
+            out[fam.name] = {"limit_m": None, "limit_method": None, "straight_limit_m": None,
+                             "fixed_theta_m": None, "paper_shape_m": None}
             continue
         paper = [PAPER_SHAPE[0], PAPER_SHAPE[1], team.theta2_0, team.theta3_0]
-        out[fam.name] = {"limit_m": narrowest_passable_width(team, off).width_m,
-                         "fixed_theta_m": fixed_theta_width(team, off).width_m,
-                         "paper_shape_m": shape_width(team, paper, off)}
+        straight = narrowest_passable_width(team, off).width_m
+        entry: dict[str, Any] = {"limit_m": straight, "limit_method": "straight-gap bound",
+                                 "straight_limit_m": straight,
+                                 "fixed_theta_m": fixed_theta_width(team, off).width_m,
+                                 "paper_shape_m": shape_width(team, paper, off)}
+        if method == "route" and fam.limit_spec is not None:
+            # a route at least as wide as the widest case, down to well below the straight
+            # bound (an off-centre dog can pass a little narrower than a centred one)
+            widths = [c.width_m for c in fam.cases if c.width_m is not None]
+            hi = max([3.0, *widths])
+            entry.update(route_limit(fam.limit_spec, 0.9 * narrowest_passable_width(team).width_m,
+                                     hi))
+        out[fam.name] = entry
     return out
 
 
@@ -582,7 +710,7 @@ def _planner_summary(runs: list[dict[str, Any]], limit: float | None) -> dict[st
 def aggregate(families: Sequence[Family], runs: Sequence[dict[str, Any]],
               config: SuiteConfig, *, elapsed_s: float | None = None) -> dict[str, Any]:
     """The ``results.json`` document."""
-    limits = family_limits(families)
+    limits = family_limits(families, config.limits)
     out: dict[str, Any] = {"families": {}}
     for fam in families:
         entry: dict[str, Any] = {"description": fam.description, "x_label": fam.x_label,
