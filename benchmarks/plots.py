@@ -45,10 +45,19 @@ def _close(fig: Any, path: Path) -> Path:
     return path
 
 
+def _limit_label(fam: dict[str, Any]) -> str:
+    """``physical limit along the route`` (the oracle's) or ``straight-gap bound``."""
+    method = str(fam.get("limit_method") or "")
+    return "physical limit along the route" if method.startswith("oracle") else \
+        "physical limit (straight-gap bound)"
+
+
 def _bounds(ax: Any, fam: dict[str, Any]) -> None:
-    for key, style, label in (("limit_m", "-", "physical limit"),
-                              ("fixed_theta_m", "--", "fixed-theta bound"),
-                              ("paper_shape_m", ":", "paper shape")):
+    keys = [("limit_m", "-", _limit_label(fam)), ("fixed_theta_m", "--", "fixed-theta bound"),
+            ("paper_shape_m", ":", "paper shape")]
+    if fam.get("straight_limit_m") and fam.get("straight_limit_m") != fam.get("limit_m"):
+        keys.append(("straight_limit_m", "-.", "straight-gap bound"))
+    for key, style, label in keys:
         v = fam.get(key)
         if v:
             ax.axvline(v, color="k", linestyle=style, linewidth=1.0, label=f"{label} {v:.3f} m")
@@ -127,7 +136,7 @@ def _narrowest_plot(results: dict[str, Any], folder: Path) -> Path | None:
                label=p)
     for j, f in enumerate(fams.values()):
         ax.hlines(f["limit_m"], j - 0.45, j + 0.45, colors="k", linewidth=1.5,
-                  label="physical limit" if j == 0 else None)
+                  label="physical limit (each family's own)" if j == 0 else None)
     ax.set_xticks(x, list(fams), rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("narrowest width passed (m)")
     lo = min(f["limit_m"] for f in fams.values())

@@ -771,15 +771,25 @@ def _cell(s: dict[str, Any]) -> str:
     return f"{np_:.2f}{ratio} {rate}"
 
 
+def _number(v: Any) -> str:
+    return f"{v:.3f}" if v else "-"
+
+
+def _limit_cell(f: dict[str, Any]) -> str:
+    """The family's limit, starred when computed along its own route."""
+    own = str(f.get("limit_method") or "").startswith("oracle")
+    return _number(f.get("limit_m")) + ("*" if own and f.get("limit_m") else "")
+
+
 def summary_table(results: dict[str, Any]) -> str:
     """Plain-text tables: narrowest passed (ratio to limit) and success rate; solve times."""
     fams = results["families"]
     planners = list(next(iter(fams.values()))["planners"]) if fams else []
-    head = ["family", "limit m"] + planners
+    head = ["family", "limit m", "straight m"] + planners
     rows = []
     for name, f in fams.items():
-        lim = f"{f['limit_m']:.3f}" if f.get("limit_m") else "-"
-        rows.append([name, lim] + [_cell(f["planners"][p]) for p in planners])
+        rows.append([name, _limit_cell(f), _number(f.get("straight_limit_m"))]
+                    + [_cell(f["planners"][p]) for p in planners])
     trows = []
     for name, f in fams.items():
         cells = []
@@ -798,8 +808,9 @@ def summary_table(results: dict[str, Any]) -> str:
         return "\n".join([line, sep] + ["  ".join(str(c).ljust(w[k]) for k, c in enumerate(r))
                                         for r in body])
 
-    text = ["Narrowest width passed, m (ratio to the physical limit), and success rate; "
-            "success = verified on the tracked trajectory",
+    text = ["Narrowest width passed, m (ratio to the family's physical limit), and success "
+            "rate; success = verified on the tracked trajectory; limit: * = the family's own "
+            "along its route (oracle bisection), else the straight-gap bound",
             fmt(head, rows), "", "Median solve time, s", fmt(["family"] + planners, trows)]
     if unsafe:
         text += ["", "Plans the planner called safe that failed the suite's verification: "
@@ -826,11 +837,10 @@ def markdown_table(results: dict[str, Any]) -> str:
         ratio = f" ({s['ratio_to_limit']:.2f})" if s["ratio_to_limit"] is not None else ""
         return f"{np_:.2f}{ratio}, {rate}"
 
-    lines = ["| family | limit (m) | " + " | ".join(planners) + " |",
-             "|---|---|" + "---|" * len(planners)]
+    lines = ["| family | limit (m) | straight gap (m) | " + " | ".join(planners) + " |",
+             "|---|---|---|" + "---|" * len(planners)]
     for name, f in fams.items():
-        lim = f"{f['limit_m']:.3f}" if f.get("limit_m") else "-"
-        lines.append(f"| {name} | {lim} | "
+        lines.append(f"| {name} | {_limit_cell(f)} | {_number(f.get('straight_limit_m'))} | "
                      + " | ".join(cell(f["planners"][p]) for p in planners) + " |")
     pairs = [(a, b) for a in ("nlp", "mpc") for b in ("paper", "ompl")
              if a in planners and b in planners]
