@@ -583,7 +583,7 @@ def _bisect(test: Callable[[float], bool], lo: float, hi: float, tol: float) -> 
 
 
 def route_limit(spec: LimitSpec, lo_m: float, hi_m: float, *, tol_m: float = LIMIT_TOL_M,
-                dt_s: float = LIMIT_ORACLE_DT_S) -> dict[str, Any]:
+                dt_s: float = LIMIT_ORACLE_DT_S, settings: Any = None) -> dict[str, Any]:
     """A family's physical limit along its own route, by bisection with the oracle.
 
     For each variant of ``spec``, the narrowest width in ``[lo_m, hi_m]`` at which the
@@ -594,7 +594,8 @@ def route_limit(spec: LimitSpec, lo_m: float, hi_m: float, *, tol_m: float = LIM
     pessimistic, so this limit is an upper bound of the true one by about 0.02 m of width;
     ``limit_pointwise_m`` is the narrowest width at which a shape (polished by SLSQP) exists at
     every sample, ignoring how shapes link in time: a lower bound. The family's limit is the
-    largest over the variants.
+    largest over the variants. ``settings`` (an :class:`benchmarks.oracle.OracleSettings`)
+    replaces the oracle's defaults with ``dt_s``.
 
     Returns
     -------
@@ -606,7 +607,7 @@ def route_limit(spec: LimitSpec, lo_m: float, hi_m: float, *, tol_m: float = LIM
     from benchmarks.oracle import OracleSettings, ShapeGrid
     from planner.model.formation import Team
 
-    settings = OracleSettings(dt_s=dt_s)
+    settings = OracleSettings(dt_s=dt_s) if settings is None else settings
     grid = ShapeGrid.build(Team(), settings)
     out: dict[str, Any] = {"limit_m": None, "limit_pointwise_m": None,
                            "limit_method": "oracle bisection along the route (benchmarks/"

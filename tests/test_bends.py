@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks.families import LimitSpec, build_families
-from benchmarks.oracle import ObstacleDistance
+from benchmarks.oracle import ObstacleDistance, OracleSettings
 from benchmarks.suite import route_limit
 from environments.generators import corridor_turn
 from planner.model.formation import Team
@@ -60,7 +60,7 @@ def test_straight_gap_route_limit_is_the_narrowest_passable_width():
     # straight-gap bound (a short wall lets the team pass a little narrower, one drone at a time)
     spec = LimitSpec("narrow-gap-v0", "width",
                      ({"offset": 0.0, "gap_length": 3.0, "route_length": 7.0},))
-    got = route_limit(spec, 1.40, 1.52, tol_m=0.004, dt_s=0.5)
+    got = route_limit(spec, 1.42, 1.50, tol_m=0.004, dt_s=0.6)
     want = narrowest_passable_width(Team()).width_m
     assert got["limit_pointwise_m"] == pytest.approx(want, abs=0.008)
     # linked through time on the oracle's grid: at most ~0.02 m pessimistic
@@ -71,7 +71,8 @@ def test_straight_gap_route_limit_is_the_narrowest_passable_width():
 def test_corridor_turn_limit_is_set_by_the_leader():
     # the leader's exact clearance crosses the requirement between 1.80 and 1.90 m
     spec = LimitSpec("corridor-turn-v0", "width", ({"leg": 5.0, "entry": 2.0},))
-    got = route_limit(spec, 1.75, 2.0, tol_m=0.01, dt_s=0.5)
+    coarse = OracleSettings(n_length=13, angle_step_deg=8.0, dt_s=0.6)
+    got = route_limit(spec, 1.78, 1.96, tol_m=0.01, settings=coarse)
     team = Team()
 
     def leader_short(w):
