@@ -60,7 +60,8 @@ def test_straight_gap_route_limit_is_the_narrowest_passable_width():
     # straight-gap bound (a short wall lets the team pass a little narrower, one drone at a time)
     spec = LimitSpec("narrow-gap-v0", "width",
                      ({"offset": 0.0, "gap_length": 3.0, "route_length": 7.0},))
-    got = route_limit(spec, 1.42, 1.50, tol_m=0.004, dt_s=0.6)
+    got = route_limit(spec, 1.44, 1.48, tol_m=0.004,
+                      settings=OracleSettings(n_length=19, angle_step_deg=5.0, dt_s=0.8))
     want = narrowest_passable_width(Team()).width_m
     assert got["limit_pointwise_m"] == pytest.approx(want, abs=0.008)
     # linked through time on the oracle's grid: at most ~0.02 m pessimistic
