@@ -4,6 +4,8 @@ Run from the repository root::
 
     python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--scheme rti|nlp]
         [--quick]
+    python -m benchmarks.bench_mpc --compare 2.3 2.0 --runs 20 --out bench-out
+
 
 One controller is built (its horizon NLP and distance field), then ``runs`` seeded closed loops
 are flown (as :func:`planner.optimise.mpc.closed_loop_trials` does): the dog walks with a smooth
@@ -105,6 +107,80 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     return summary, rows
 
 
+def _walked_gap_offset(width: float, seed: int) -> float:
+    """Largest |offset| from the gap's centre line, inside the wall, of the dog as
+    ``--disturbances dog --seed seed`` walks it on the centred gap of ``width``, m."""
+    from planner.pipeline import disturbances_for
+    from planner.simulate.closed_loop import walk_dog
+
+    scenario = narrow_gap(width=width)
+    return _gap_offset(walk_dog(scenario.route, disturbances_for("dog"), seed),
+                       scenario.metadata)
+
+
+def compare_one(width: float, seed: int, planner: str, options: dict[str, Any]) -> dict:
+    """One ``plan-from-map`` run (:func:`planner.pipeline.run`, no figures) of ``planner`` on
+    the centred gap of ``width`` with ``--disturbances dog --seed seed``: whether the tracked
+    flight held every constraint, and the MPC's step figures from ``report.json``."""
+    import tempfile
+
+    from planner.pipeline import run as run_pipeline
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = run_pipeline(narrow_gap(width=width), Path(tmp) / "plan", planner=planner,
+                           disturbances="dog", seed=seed, plots=False,
+                           planner_options=options or None)
+    report = out.report
+    stats = (report.get("plan") or {}).get("stats") or {}
+    row = {"width_m": width, "seed": seed, "planner": planner, "status": out.status,
+           "held": out.status == "ok", "reason": report.get("reason", ""),
+           "replans": len(report.get("replans") or ()), "wall_s": time.perf_counter() - t0,
+           "min_clearance_m": report.get("min_clearance_m")}
+    for key in ("median_step_s", "p99_step_s", "max_step_s", "late_steps", "fallback_steps",
+                "steps"):
+        if key in stats:
+            row[key] = stats[key]
+    return row
+
+
+def compare(widths: list[float], seeds: list[int], planners: list[str],
+            options: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """MPC against the open-loop NLP on centred gaps with the dog straying as
+    ``--disturbances dog`` makes it: per width and planner, the runs whose tracked flight
+    held every constraint, among all seeds and among the physically passable ones."""
+    from planner.model.formation import Team
+
+    rows = []
+    for width in widths:
+        for seed in seeds:
+            off = _walked_gap_offset(width, seed)
+            need = narrowest_passable_width(Team(), round(off, 3)).width_m
+            for planner in planners:
+                row = compare_one(width, seed, planner, options.get(planner, {}))
+                row.update(gap_offset_m=off, width_needed_m=need, physically_passable=need
+                           <= width)
+                rows.append(row)
+                print(f"{width:.2f} m seed {seed} {planner}: {row['status']} (dog off the "
+                      f"centre line by {off:.3f} m, needs {need:.3f} m; {row['wall_s']:.0f} s)"
+                      f" {row['reason'][:120]}", file=sys.stderr, flush=True)
+    summary: dict[str, Any] = {}
+    for width in widths:
+        for planner in planners:
+            mine = [r for r in rows if r["width_m"] == width and r["planner"] == planner]
+            ok = [r for r in mine if r["physically_passable"]]
+            entry = {"runs": len(mine), "held": sum(r["held"] for r in mine),
+                     "passable": len(ok), "passable_held": sum(r["held"] for r in ok)}
+            if planner == "mpc":
+                for key, agg in (("median_step_s", np.median), ("p99_step_s", np.max),
+                                 ("max_step_s", np.max), ("late_steps", np.sum),
+                                 ("fallback_steps", np.sum)):
+                    vals = [r[key] for r in mine if r.get(key) is not None]
+                    entry[key] = float(agg(vals)) if vals else None
+            summary[f"{width:g} m {planner}"] = entry
+    return {"summary": summary, "rows": rows}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="bench-out", help="output directory")
@@ -117,8 +193,29 @@ def main(argv: list[str] | None = None) -> int:
                     help="the warm step: IPOPT to convergence (nlp, the default) or one QP "
                          "(rti, experimental)")
     ap.add_argument("--quick", action="store_true", help="5 runs")
+    ap.add_argument("--compare", type=float, nargs="+", metavar="WIDTH", default=None,
+                    help="instead: plan-from-map's pipeline with --disturbances dog on centred "
+                         "gaps of these widths, --planner mpc against --planner nlp, seeds "
+                         "--seed .. --seed + --runs - 1; writes OUT/bench_mpc_compare.json")
+    ap.add_argument("--planners", nargs="+", default=["mpc", "nlp"],
+                    help="with --compare: the planners (default mpc nlp)")
     args = ap.parse_args(argv)
     from planner.model.formation import Team
+
+    if args.compare:
+        seeds = list(range(args.seed, args.seed + (5 if args.quick else max(1, args.runs))))
+        mpc_opts = {"mpc.scheme": args.scheme, "mpc.period_s": args.period}
+        result = compare(args.compare, seeds, args.planners, {"mpc": mpc_opts})
+        load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+        result.update(widths_m=args.compare, seeds=seeds, mpc_options=mpc_opts,
+                      machine={"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
+                               "python": platform.python_version()})
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench_mpc_compare.json").write_text(json.dumps(result, indent=2,
+                                                               default=float))
+        print(json.dumps(result["summary"], indent=1, default=float))
+        return 0
 
     width = args.width if args.width is not None else \
         round(narrowest_passable_width(Team()).width_m + 0.3, 3)

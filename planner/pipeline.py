@@ -350,7 +350,10 @@ def desired_trajectory(scenario: Any, result: PlanResult, dt: float = DESIRED_DT
         raise ConfigError(f"must be in (0, 0.05] s, got {dt!r}", field="dt")
     from planner.model.smoothing import desired_trajectory as _desired
 
-    return _desired(scenario.team, result.plan, scenario.route, dt=dt)
+    # a closed-loop plan (mpc) was made around the dog as it walked in its loop
+    loop = result.closed_loop
+    route = loop.route if loop is not None and loop.route is not None else scenario.route
+    return _desired(scenario.team, result.plan, route, dt=dt)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -582,6 +585,10 @@ def _plan_fly_verify(scenario: Any, planner: str, settings: PlannerSettings, reg
     """Plan; sample the plan; fly it; verify desired and tracked. Each failure is a status."""
     team = scenario.team
     say(f"planning with {planner}")
+    from planner.simulate.closed_loop import walk_dog
+
+    # a planner that closes its loop (mpc) re-plans from the dog as the tracker will walk it
+    settings = dataclasses.replace(settings, dog=walk_dog(scenario.route, disturbances, seed))
     try:
         result = timed("plan", lambda: plan(scenario, planner, progress=say, registry=registry,
                                             settings=settings))

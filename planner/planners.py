@@ -197,10 +197,16 @@ class PlannerSettings:
         ``limits``, ``weights``, ...), read-only; empty for planners without a problem.
     options
         The planner's own settings dataclass, or ``None``.
+    dog
+        The dog as it will actually walk (a route, e.g.
+        :func:`planner.simulate.closed_loop.walk_dog`), for planners that fly their own
+        closed loop and re-plan from the dog as measured (``mpc``); ``None``: as planned.
+        Open-loop planners plan for the scenario's route and ignore it.
     """
 
     problem: Mapping[str, Any] = field(default_factory=dict)
     options: Any = None
+    dog: Any = None
 
     def __post_init__(self) -> None:
         # copied, so the caller's mapping cannot change these settings afterwards

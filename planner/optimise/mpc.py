@@ -6,9 +6,9 @@ built once. Every control period it takes the dog's *measured* state, predicts t
 over the horizon (the planned route, shifted by the measured lateral offset and run at the
 measured speed), fixes the first knot at the formation's current state (value, rate and
 acceleration, so the commanded formation stays C2), re-linearises the obstacle model at the
-previous solution shifted in time, and solves the NLP with IPOPT (``scheme = "nlp"``, the
-default) or takes one real-time iteration (``scheme = "rti"``, experimental: one linearisation
-of the horizon NLP and one sparse QP solved by OSQP, warm-started). Every result is checked
+previous solution shifted in time, and takes one real-time iteration (``scheme = "rti"``, the
+default: one linearisation of the horizon NLP and one sparse QP solved by OSQP, warm-started)
+or solves the NLP with IPOPT (``scheme = "nlp"``). Every result is checked
 before it is flown (for the RTI the nonlinear constraints at the new iterate; for both the
 distance field against the required clearance, and the deadline); when a step fails the check,
 or takes longer than the control period allows, the team keeps flying the previous solution
@@ -99,11 +99,11 @@ class MPCSettings:
         Also start IPOPT from the previous step's multipliers (``warm_start_init_point``);
         otherwise only the primal solution is shifted.
     scheme
-        ``nlp`` (the default: each warm step runs IPOPT to convergence, at most ``max_iter``
-        iterations) or ``rti`` (experimental real-time iteration: each warm step linearises
-        the horizon NLP once at the shifted previous solution and solves one sparse QP with
-        OSQP, CasADi's ``sqpmethod`` capped at one iteration; see benchmarks/README.md for
-        why it is not the default yet). The cold first step is a full solve either way.
+        ``rti`` (the default, real-time iteration: each warm step linearises the horizon NLP
+        once at the shifted previous solution and solves one sparse QP with OSQP, set up
+        once and warm-started) or ``nlp`` (each warm step runs IPOPT to convergence, at most
+        ``max_iter`` iterations; several times slower per step). The cold first step is a
+        full solve either way.
     rti_violation_tol
         An RTI step is flown only if the nonlinear constraints hold at its solution to
         within this, in their scaled units (order one; for the distance-like ones, m).
@@ -116,7 +116,7 @@ class MPCSettings:
     lateral_lookahead_s: float = 1.0
     accept_tol: float = 0.01
     dual_warm_start: bool = True
-    scheme: str = "nlp"
+    scheme: str = "rti"
     rti_violation_tol: float = 1e-3
 
     def __post_init__(self) -> None:
@@ -475,28 +475,43 @@ class MPCController:
 
 
 class _RealTimeIteration:
-    """One SQP iteration of the horizon NLP: the NLP linearised once (the cost's Hessian, a
-    Gauss-Newton step) and one sparse QP solved by OSQP, through CasADi's ``sqpmethod`` with
-    ``max_iter`` 1, warm-started from the previous step's solution shifted in time. The
-    nonlinear constraints are evaluated at the result, independently of the solver, before
-    it may be flown.
+    """One SQP iteration of the horizon NLP: the NLP linearised once at the shifted previous
+    solution (the cost's own Hessian, a Gauss-Newton step: the cost is a sum of squares) and
+    one sparse QP in the step ``dx`` solved by OSQP, set up once and warm-started.
+
+    The linearisation is one CasADi function of the short horizon's SX graph, evaluated in
+    one call that returns the QP's matrices as their nonzeros in OSQP's (compressed column)
+    order, so a step packs nothing in Python. The nonlinear constraints are evaluated at the
+    result, independently of the QP, before it may be flown.
     """
 
     def __init__(self, tr: Any) -> None:
         import casadi as ca
+        import osqp
+        from scipy import sparse
 
-        # the horizon's own graph (short horizons are inlined as SX, cheap to evaluate)
-        nlp = tr._graph()
-        opts = {"print_time": False, "qpsol": "osqp", "max_iter": 1,
-                "print_header": False, "print_iteration": False, "print_status": False,
-                "error_on_fail": False, "convexify_strategy": "none",
-                "qpsol_options": {"osqp": {"verbose": False, "eps_abs": 1e-4, "eps_rel": 1e-4,
-                                           "max_iter": 1000, "polish": True},
-                                  "warm_start_primal": True,
-                                  "error_on_fail": False}}
+        nlp = tr.graph()
+        x, p, f, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
+        n = tr.n_x
+        # QP rows: the linearised constraints, then the variable bounds (an identity block)
+        A = ca.vertcat(ca.jacobian(g, x), ca.SX.eye(n))
+        P = ca.triu(ca.hessian(f, x)[0])
+        self._A_sp, self._P_sp = A.sparsity(), P.sparsity()
+        self.linearise = ca.Function(
+            "mpc_rti_qp", [x, p], [ca.gradient(f, x), g, ca.vertcat(*A.nonzeros()),
+                                   ca.vertcat(*P.nonzeros())])
+        self.constraints = ca.Function("mpc_g", [x, p], [g])
         self.tr = tr
-        self.solver = ca.nlpsol("mpc_rti", "sqpmethod", nlp, opts)
-        self.constraints = ca.Function("mpc_g", [nlp["x"], nlp["p"]], [nlp["g"]])
+        self._sparse = sparse
+        self._osqp = osqp
+        self._qp: Any = None
+
+    def _matrix(self, sp: Any, data: np.ndarray) -> Any:
+        colind, row = sp.get_ccs()
+        # a structural entry that is zero here must stay in the pattern later updates fill
+        data = np.where(data == 0.0, 1e-12, data)
+        return self._sparse.csc_matrix((data, np.asarray(row), np.asarray(colind)),
+                                       shape=(sp.size1(), sp.size2()))
 
     def step(self, wk: Any, x0: np.ndarray, warm: Any, settings: MPCSettings
              ) -> tuple[SolveResult, str]:
@@ -508,44 +523,52 @@ class _RealTimeIteration:
         ``settings.accept_tol``).
         """
         tr = self.tr
-        p = wk.params(x0)
-        args: dict[str, Any] = {"x0": x0, "p": p, "lbx": wk.lbx, "ubx": wk.ubx,
-                                "lbg": tr.lbg, "ubg": tr.ubg}
-        # No multipliers go in: the QP's Hessian is then the cost's (a sum of squares, so
-        # convex as it is; a regularised Hessian of the Lagrangian made steps several times
-        # shorter), and the constraints enter through their linearisation only.
         t = time.perf_counter()
-        try:
-            sol = self.solver(**args)
-            status = str(self.solver.stats().get("return_status", ""))
-        except RuntimeError as exc:
-            # OSQP refuses a QP whose KKT matrix it cannot factorise (osqp_update_P_A):
-            # that step is a solver failure, the previous plan is flown
-            sol = {"x": np.full(tr.n_x, np.nan), "lam_x": np.zeros(tr.n_x),
-                   "lam_g": np.zeros(tr.n_g), "f": math.nan}
-            status = f"qp-failed: {str(exc).splitlines()[-1]}"
-        x = np.asarray(sol["x"]).ravel()
+        p = wk.params(x0)
+        grad, g0, a_nz, p_nz = (np.asarray(v).ravel() for v in self.linearise(x0, p))
+        lo = np.r_[tr.lbg - g0, wk.lbx - x0]
+        up = np.r_[tr.ubg - g0, wk.ubx - x0]
+        if self._qp is None:
+            qp = self._osqp.OSQP()
+            qp.setup(self._matrix(self._P_sp, p_nz), grad, self._matrix(self._A_sp, a_nz),
+                     lo, up, warm_starting=True, polishing=False, eps_abs=_QP_EPS, eps_rel=_QP_EPS,
+                     max_iter=_QP_MAX_ITER, verbose=False)
+            self._qp = qp
+        else:
+            self._qp.update(Px=p_nz, Ax=a_nz, q=grad, l=lo, u=up)
+            # the linearisation point is the shifted previous solution: the step is small
+            self._qp.warm_start(x=np.zeros(tr.n_x))
+        res = self._qp.solve(raise_error=False)
+        status = str(res.info.status)
+        dx = res.x if res.x is not None else np.full(tr.n_x, np.nan)
+        x = np.asarray(x0, float) + np.asarray(dx, float)
         n0 = wk.knot_bounds(0).size
         x[:n0] = wk.knot_bounds(0)
-        # sqpmethod reports the iteration cap however its QP ended: an unsolved QP shows as
-        # a step outside the variable bounds (OSQP meets them to its tolerance when solved)
-        ok = status in _RTI_STATUSES and bool(np.all(np.isfinite(x))) and \
+        ok = status in _QP_SOLVED and bool(np.all(np.isfinite(x))) and \
             bool(np.all(x >= wk.lbx - 1e-3) and np.all(x <= wk.ubx + 1e-3))
         g = np.asarray(self.constraints(x, p)).ravel() if ok else np.full(tr.n_g, np.nan)
         viol = float(max(np.max(tr.lbg - g), np.max(g - tr.ubg), 0.0)) if ok else math.inf
         short = wk.clearance_shortfall(x) if ok else math.inf
-        res = SolveResult(x=x, lam_x=np.asarray(sol["lam_x"]).ravel(),
-                          lam_g=np.asarray(sol["lam_g"]).ravel(), f=float(sol["f"]), g=g,
-                          status=status, solved=ok and viol <= settings.rti_violation_tol,
-                          iterations=1, time_s=time.perf_counter() - t, max_violation=viol,
-                          model_agrees=short <= settings.accept_tol)
-        why = "solver" if not ok else "constraints" if not res.solved else \
-            "" if res.model_agrees else "model"
-        return res, why
+        y = np.asarray(res.y, float) if res.y is not None else np.zeros(tr.n_g + tr.n_x)
+        res_ = SolveResult(x=x, lam_x=y[tr.n_g:], lam_g=y[:tr.n_g],
+                           f=float(res.info.obj_val), g=g, status=status,
+                           solved=ok and viol <= settings.rti_violation_tol, iterations=1,
+                           time_s=time.perf_counter() - t, max_violation=viol,
+                           model_agrees=short <= settings.accept_tol)
+        why = "solver" if not ok else "constraints" if not res_.solved else \
+            "" if res_.model_agrees else "model"
+        return res_, why
 
 
-#: sqpmethod's statuses after one iteration that has taken its step.
-_RTI_STATUSES = ("Maximum_Iterations_Exceeded", "Solve_Succeeded")
+#: OSQP's statuses of a QP whose step may be taken: it is checked on the nonlinear model
+#: before it is flown, so an inexact step (iteration cap) costs at most a fallback.
+_QP_SOLVED = ("solved", "solved inaccurate", "maximum iterations reached")
+#: OSQP's tolerance and iteration cap per step: the step is checked against the nonlinear
+#: constraints to ``rti_violation_tol`` (1e-3) anyway, and on the 2.3 m gap with a straying dog
+#: 1e-3 / 100 iterations flew more steps than 1e-4 / 200 (18 against 38 fallbacks in 211
+#: steps), each in about half the time.
+_QP_EPS = 1e-3
+_QP_MAX_ITER = 100
 
 
 @dataclass(frozen=True)
@@ -663,14 +686,19 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
 def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     """The ``mpc`` planner of the registry (:mod:`planner.planners`): the controller run in
     closed loop along the scenario's route (:func:`simulate`), with ``settings.problem``
-    (the mission) and ``settings.options`` (:class:`MPCSettings`)."""
+    (the mission) and ``settings.options`` (:class:`MPCSettings`), against the dog as it
+    walks (``settings.dog``, e.g. the seeded walk of the flight's disturbances; ``None``:
+    the nominal route)."""
     problem = settings.problem_for(scenario)
     st = settings.options or MPCSettings()
     progress(f"receding-horizon MPC: {st.horizon_s:g} s horizon with knots every "
              f"{problem.knot_spacing:g} s, re-solved every {st.period_s:g} s over "
              f"[{problem.t0:.1f}, {problem.tf:.1f}] s")
     start = time.perf_counter()
-    result = simulate(problem, settings=st)
+    actual = getattr(settings, "dog", None)
+    if actual is not None:
+        progress("the loop re-plans from the dog as it walks (the flight's seeded deviation)")
+    result = simulate(problem, actual, settings=st)
     result.stats["wall_time_s"] = time.perf_counter() - start
     return result
 

@@ -491,6 +491,11 @@ class Transcription:
         self._nlp = {"x": x, "p": p, "f": J, "g": ca.vertcat(*eqs, g_pts)}
         return self._nlp
 
+    def graph(self) -> dict[str, Any]:
+        """The NLP ``{"x", "p", "f", "g"}`` as CasADi expressions, built on first use: SX for
+        a short horizon (the MPC's, which linearises it itself), else the mapped MX graph."""
+        return self._graph()
+
     def cache_key(self) -> dict[str, Any]:
         """Everything the generated solver code depends on (see
         :mod:`planner.optimise.solver_cache`): the structure, the solver and Hessian kind

@@ -37,13 +37,13 @@ import numpy as np
 from planner.errors import ConfigError, SolverError
 from planner.model.formation import Team, team_motion
 from planner.simulate.disturbances import Disturbances
-from planner.simulate.dog import PlannedDog
+from planner.simulate.dog import DeviatedRoute, PlannedDog
 from planner.simulate.drones import DoubleIntegrator, DroneState, ReferenceWindow
 from planner.simulate.osqp_tracker import OSQPTracker
 from planner.simulate.px4 import PX4Cascade
 from planner.validation import number as _number
 
-__all__ = ["TrackedTrajectory", "track", "check_plugins"]
+__all__ = ["TrackedTrajectory", "track", "walk_dog", "check_plugins"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,11 +247,9 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
     # the dog as flown and the reference around it
     dog_at, formation_at = _resamplers(desired)
     if dist.dog is not None:
-        own_seed = getattr(dist.dog, "seed", None)  # a wave draws nothing and has none
-        dog_rng = np.random.default_rng(own_seed) if own_seed is not None else rng
         route = getattr(desired, "route", None)
         nominal = route if route is not None else PlannedDog(dog_at, float(t_out[-1]))
-        dog = dist.dog.walk(nominal, dog_rng).sample(grid.t_ext)
+        dog = _walk(dist, _nominal_of(nominal, dist), rng).sample(grid.t_ext)
     else:
         dog = dog_at(grid.t_ext)
     ref = team_motion(team, formation_at(grid.t_ext), dog)
@@ -278,6 +276,47 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
                              controller=str(getattr(ctrl, "name", type(ctrl).__name__)),
                              step_times_s=np.asarray(step_times), reference_positions=Ro,
                              dt=grid.h, stats=_controller_stats(ctrl))
+
+
+def walk_dog(nominal: Any, disturbances: Disturbances | None, seed: int = 0) -> Any:
+    """The dog as :func:`track` walks it: ``nominal`` under ``disturbances.dog``, drawn from
+    the same seeded numbers (so a planner that closes its loop on the dog, the tracker and
+    the verification all see one walk).
+
+    Parameters
+    ----------
+    nominal
+        The planned route (a :class:`environments.routes.DogTrajectory`).
+    disturbances
+        The flight's disturbances; ``None`` or without a dog: the dog walks as planned.
+    seed
+        The seed :func:`track` is given (used when ``disturbances.seed`` is ``None``).
+
+    Returns
+    -------
+    planner.simulate.dog.DeviatedRoute or None
+        ``None`` when the disturbances do not move the dog.
+    """
+    if disturbances is None or disturbances.dog is None:
+        return None
+    rng = np.random.default_rng(disturbances.seed if disturbances.seed is not None else seed)
+    return _walk(disturbances, _nominal_of(nominal, disturbances), rng)
+
+
+def _nominal_of(route: Any, dist: Disturbances) -> Any:
+    """The planned route under ``route``: a route already walked by ``dist.dog`` (a plan made
+    in closed loop around the dog as walked, :func:`walk_dog`) is walked again from its
+    nominal, drawing the same numbers, rather than deviated twice."""
+    walked = isinstance(route, DeviatedRoute) and route.deviation == dist.dog
+    return route.nominal if walked else route
+
+
+def _walk(dist: Disturbances, nominal: Any, rng: np.random.Generator) -> Any:
+    """``nominal`` walked by ``dist.dog``; draws from ``rng`` unless the deviation has its
+    own seed (a wave draws nothing and has none)."""
+    own_seed = getattr(dist.dog, "seed", None)
+    dog_rng = np.random.default_rng(own_seed) if own_seed is not None else rng
+    return dist.dog.walk(nominal, dog_rng)
 
 
 @dataclass(frozen=True, eq=False)
