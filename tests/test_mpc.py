@@ -272,3 +272,65 @@ def _check_continuity(pb: PlanningProblem, route, res) -> None:
     for part in ("positions", "velocities", "accelerations"):
         np.testing.assert_allclose(getattr(m1, part), getattr(m0, part), atol=1e-8,
                                    err_msg=part)
+
+
+def test_the_loop_closes_on_the_dog_the_tracker_walks() -> None:
+    """``walk_dog`` is the walk ``track`` flies the drones around (same seeded numbers), and a
+    plan made around that walk (the MPC's) is not deviated a second time by the tracker."""
+    from planner.model.schedule import paper_hardware_schedule
+    from planner.model.smoothing import desired_trajectory
+    from planner.pipeline import disturbances_for
+    from planner.simulate.closed_loop import track, walk_dog
+
+    sc = narrow_gap(width=2.3, route_length=ROUTE_M)
+    dist = disturbances_for("dog")
+    plan = paper_hardware_schedule(sc.team, t_end=ROUTE_M / 0.3)
+    walked = walk_dog(sc.route, dist, seed=3)
+    assert walk_dog(sc.route, disturbances_for("none"), seed=3) is None
+    nominal = desired_trajectory(sc.team, plan, sc.route, t_end=ROUTE_M / 0.3)
+    flown = track(nominal, sc.team, "px4", dist, seed=3)
+    t = flown.t
+    np.testing.assert_allclose(flown.dog_position, walked.sample(t).position, atol=1e-12)
+    assert np.max(np.abs(flown.dog_position[:, 1])) > 0.02      # it did stray
+    around = desired_trajectory(sc.team, plan, walked, t_end=ROUTE_M / 0.3)
+    again = track(around, sc.team, "px4", dist, seed=3)
+    np.testing.assert_allclose(again.dog_position, flown.dog_position, atol=1e-12)
+    np.testing.assert_allclose(again.reference_positions, flown.reference_positions,
+                               atol=1e-9)
+    np.testing.assert_allclose(again.reference_positions, around.motion.positions, atol=1e-9)
+
+
+def test_worst_violation_is_the_one_missing_its_limit_by_most() -> None:
+    from planner.optimise.mpc import worst_violation
+    from planner.verification.checks import Violation
+
+    route = StraightRoute(length=6.0)
+    small = Violation("clearance", "desired", 4.0, ("q2",), (1.2, 0.5, 1.5), 0.09, 0.10, "",
+                      3.9, 4.1)
+    big = Violation("speed", "desired", 10.0, ("q1",), (3.0, 0.0, 1.5), 1.3, 1.0, "", 9.0,
+                    11.0)
+    report = dataclasses.make_dataclass("R", ["violations"])((small, big))
+    w = worst_violation(report, route)
+    assert w["name"] == "speed_q1" and w["upper"] and w["unit"] == "m/s"
+    assert w["violation"] == pytest.approx(0.3) and w["t"] == 10.0
+    dog = route.sample(np.array([10.0])).position[0]
+    assert (w["x"], w["y"]) == (pytest.approx(dog[0]), pytest.approx(dog[1]))
+    assert worst_violation(report.__class__(()), route) is None
+
+
+def test_the_mpc_planner_flies_against_the_dog_it_is_given() -> None:
+    """``PlannerSettings.dog`` is the dog the loop measures: the result's loop and the
+    pipeline's desired trajectory are around it, and the flown formation is verified there."""
+    from planner import pipeline
+    from planner.optimise.mpc import plan_scenario
+
+    sc = narrow_gap(width=2.3, route_length=ROUTE_M)
+    walked = WaveDeviation(lateral_m=0.2, speed_factor=1.1, period_s=8.0).walk(sc.route)
+    settings = dataclasses.replace(builtin_registry().settings("mpc"), dog=walked)
+    res = plan_scenario(sc, settings, progress=lambda _: None)
+    assert res.closed_loop.route is walked
+    assert res.success == res.closed_loop.report.ok and res.stats["scheme"] == "rti"
+    assert (res.worst_constraint is None) == res.success
+    desired = pipeline.desired_trajectory(sc, res)
+    t = desired.t[desired.t <= walked.duration]
+    np.testing.assert_allclose(desired.dog.position[:t.size], walked.sample(t).position)

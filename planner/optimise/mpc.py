@@ -59,6 +59,7 @@ __all__ = [
     "plan_scenario",
     "closed_loop_trials",
     "TrialSummary",
+    "worst_violation",
 ]
 
 
@@ -500,7 +501,7 @@ class _RealTimeIteration:
         self.linearise = ca.Function(
             "mpc_rti_qp", [x, p], [ca.gradient(f, x), g, ca.vertcat(*A.nonzeros()),
                                    ca.vertcat(*P.nonzeros())])
-        self.constraints = ca.Function("mpc_g", [x, p], [g])
+        self.constraints = ca.Function("mpc_g", [x, p], [f, g])
         self.tr = tr
         self._sparse = sparse
         self._osqp = osqp
@@ -546,12 +547,14 @@ class _RealTimeIteration:
         x[:n0] = wk.knot_bounds(0)
         ok = status in _QP_SOLVED and bool(np.all(np.isfinite(x))) and \
             bool(np.all(x >= wk.lbx - 1e-3) and np.all(x <= wk.ubx + 1e-3))
-        g = np.asarray(self.constraints(x, p)).ravel() if ok else np.full(tr.n_g, np.nan)
+        f, g = (math.nan, np.full(tr.n_g, np.nan)) if not ok else \
+            (float(v) if k == 0 else np.asarray(v).ravel()
+             for k, v in enumerate(self.constraints(x, p)))
         viol = float(max(np.max(tr.lbg - g), np.max(g - tr.ubg), 0.0)) if ok else math.inf
         short = wk.clearance_shortfall(x) if ok else math.inf
         y = np.asarray(res.y, float) if res.y is not None else np.zeros(tr.n_g + tr.n_x)
         res_ = SolveResult(x=x, lam_x=y[tr.n_g:], lam_g=y[:tr.n_g],
-                           f=float(res.info.obj_val), g=g, status=status,
+                           f=f, g=g, status=status,
                            solved=ok and viol <= settings.rti_violation_tol, iterations=1,
                            time_s=time.perf_counter() - t, max_violation=viol,
                            model_agrees=short <= settings.accept_tol)
@@ -675,12 +678,49 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
              "p99_step_s": float(np.percentile(warm, 99)) if warm.size else None,
              "max_step_s": float(np.max(warm)) if warm.size else None,
              "late_steps": int(sum(s.rejected_because == "late" for s in steps)),
+             # why the other fallbacks were not flown (the step's check failed)
+             "unsafe_steps": int(sum(s.rejected_because in ("solver", "constraints", "model")
+                                     for s in steps)),
+             "scheme": st.scheme,
              "period_s": float(st.period_s)}
     return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="mpc",
                       plan=executed, solve_time_s=float(times.sum()) + loop.build_time_s,
                       iterations=int(loop.iterations.sum()),
                       reason="" if ok else violations_reason(report, "the MPC's formation"),
-                      stats=stats, closed_loop=loop)
+                      stats=stats, closed_loop=loop,
+                      worst_constraint=None if ok else worst_violation(report, actual))
+
+
+#: Units of the verification's kinds, and the kinds whose limit is an upper one.
+_UNITS = {"clearance": "m", "separation": "m", "enclosure": "m", "geofence": "m",
+          "lambda2": "1", "lambda2_affine": "1", "speed": "m/s", "acceleration": "m/s^2",
+          "tracking": "m"}
+_UPPER = ("speed", "acceleration", "tracking")
+
+
+def worst_violation(report: Any, route: Any) -> dict[str, Any] | None:
+    """The flown formation's worst violated constraint, as
+    :attr:`planner.results.PlanResult.worst_constraint` has it (``{name, family, agents, t,
+    x, y, value, limit, unit, upper, violation}``; ``x, y`` the dog's position then, m).
+
+    The closed loop's verdict is the dense verification of what it flew, so its worst
+    constraint is the verification's violation that misses its limit by most (in the
+    limit's own units, as the NLP ranks its rows); ``None`` when nothing is violated.
+    """
+    violations = list(getattr(report, "violations", ()) or ())
+    if not violations:
+        return None
+
+    def excess(v: Any) -> float:
+        return float(v.value) - float(v.limit) if v.kind in _UPPER else \
+            float(v.limit) - float(v.value)
+
+    v = max(violations, key=excess)
+    dog = route.sample(np.array([float(v.t)])).position[0]
+    return {"name": "_".join((v.kind,) + tuple(v.agents)), "family": f"{v.trajectory} {v.kind}",
+            "agents": list(v.agents), "t": float(v.t), "x": float(dog[0]), "y": float(dog[1]),
+            "value": float(v.value), "limit": float(v.limit), "unit": _UNITS.get(v.kind, ""),
+            "upper": v.kind in _UPPER, "violation": excess(v)}
 
 
 def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
