@@ -145,13 +145,14 @@ def compare_one(width: float, seed: int, planner: str, options: dict[str, Any]) 
 
 
 def compare(widths: list[float], seeds: list[int], planners: list[str],
-            options: dict[str, dict[str, Any]]) -> dict[str, Any]:
+            options: dict[str, dict[str, Any]], save: Any = None) -> dict[str, Any]:
     """MPC against the open-loop NLP on centred gaps with the dog straying as
     ``--disturbances dog`` makes it: per width and planner, the runs whose tracked flight
-    held every constraint, among all seeds and among the physically passable ones."""
+    held every constraint, among all seeds and among the physically passable ones.
+    ``save(result)`` is called after every run (a long campaign keeps what it measured)."""
     from planner.model.formation import Team
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     for width in widths:
         for seed in seeds:
             off = _walked_gap_offset(width, seed)
@@ -164,6 +165,16 @@ def compare(widths: list[float], seeds: list[int], planners: list[str],
                 print(f"{width:.2f} m seed {seed} {planner}: {row['status']} (dog off the "
                       f"centre line by {off:.3f} m, needs {need:.3f} m; {row['wall_s']:.0f} s)"
                       f" {row['reason'][:120]}", file=sys.stderr, flush=True)
+                if save is not None:
+                    save(_compare_summary(rows, widths, planners))
+    return _compare_summary(rows, widths, planners)
+
+
+def _compare_summary(rows: list[dict[str, Any]], widths: list[float], planners: list[str]
+                     ) -> dict[str, Any]:
+    """Per width and planner: runs, held, physically passable, passable held, and the
+    MPC's step figures (median of the runs' medians; largest p99 and max; summed late and
+    fallback steps)."""
     summary: dict[str, Any] = {}
     for width in widths:
         for planner in planners:
@@ -189,9 +200,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--width", type=float, default=None,
                     help="gap width, m (default: the team's limit + 0.3 m)")
     ap.add_argument("--period", type=float, default=0.2, help="control period, s")
-    ap.add_argument("--scheme", default="nlp", choices=["nlp", "rti"],
-                    help="the warm step: IPOPT to convergence (nlp, the default) or one QP "
-                         "(rti, experimental)")
+    ap.add_argument("--scheme", default="rti", choices=["nlp", "rti"],
+                    help="the warm step: one QP (rti, the default) or IPOPT to convergence "
+                         "(nlp)")
     ap.add_argument("--quick", action="store_true", help="5 runs")
     ap.add_argument("--compare", type=float, nargs="+", metavar="WIDTH", default=None,
                     help="instead: plan-from-map's pipeline with --disturbances dog on centred "
@@ -205,15 +216,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.compare:
         seeds = list(range(args.seed, args.seed + (5 if args.quick else max(1, args.runs))))
         mpc_opts = {"mpc.scheme": args.scheme, "mpc.period_s": args.period}
-        result = compare(args.compare, seeds, args.planners, {"mpc": mpc_opts})
-        load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-        result.update(widths_m=args.compare, seeds=seeds, mpc_options=mpc_opts,
-                      machine={"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
-                               "python": platform.python_version()})
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "bench_mpc_compare.json").write_text(json.dumps(result, indent=2,
-                                                               default=float))
+
+        def save(result: dict[str, Any]) -> None:
+            load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+            result.update(widths_m=args.compare, seeds=seeds, mpc_options=mpc_opts,
+                          machine={"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
+                                   "python": platform.python_version()})
+            (out / "bench_mpc_compare.json").write_text(json.dumps(result, indent=2,
+                                                                   default=float))
+
+        result = compare(args.compare, seeds, args.planners, {"mpc": mpc_opts}, save)
+        save(result)
         print(json.dumps(result["summary"], indent=1, default=float))
         return 0
 
