@@ -240,7 +240,7 @@ _BUILTIN: tuple[PlannerSpec, ...] = (
                 "receding-horizon NLP run in closed loop along the route",
                 settings="planner.optimise.mpc:MPCSettings", uses_problem=True, replans=True,
                 problem_defaults={"problem.knot_spacing": 0.5, "problem.subsamples": 2,
-                                  "limits.clearance_margin": 0.01},
+                                  "limits.clearance_margin": 0.02},
                 # the loop runs over the whole route; each horizon is [0, mpc.horizon_s]
                 ignores=("problem.t0", "problem.tf"), requires=("casadi",)),
     PlannerSpec("ompl", "planner.optimise.sampling:plan_scenario",

@@ -75,10 +75,10 @@ def test_controller_rejects_a_horizon_of_fewer_than_two_knot_intervals() -> None
 
 def test_the_horizon_nlp_is_built_from_the_problem_it_is_given() -> None:
     """No setting overrides the mission: its knot spacing, subsamples and clearance margin
-    are the horizon NLP's (the mpc planner's defaults 0.5 s, 2, 0.01 m when none are given)."""
+    are the horizon NLP's (the mpc planner's defaults 0.5 s, 2, 0.02 m when none are given)."""
     default = MPCController(gap_problem(2.0), MPCSettings())
     assert default.horizon.knot_spacing == 0.5 and default.horizon.subsamples == 2
-    assert default.horizon.limits.clearance_margin == 0.01
+    assert default.horizon.limits.clearance_margin == 0.02
     assert default.tr.n_knots == 11  # 5 s / 0.5 s + 1
     mine = MPCController(gap_problem(2.0, **{"problem.knot_spacing": 1.0, "subsamples": 3,
                                             "limits.clearance_margin": 0.03}), MPCSettings())

@@ -179,9 +179,9 @@ def mixed():
 def test_mpc_defaults_are_its_problem_defaults_and_options_override_them(mixed):
     default = builtin_registry().settings("mpc").problem_for(mixed)
     assert (default.knot_spacing, default.subsamples, default.limits.clearance_margin) == \
-        (0.5, 2, 0.01)
+        (0.5, 2, 0.02)
     given = builtin_registry().settings("mpc", {"limits.margin": 0.02}).problem_for(mixed)
-    assert given.limits.margin == 0.02 and given.limits.clearance_margin == 0.01
+    assert given.limits.margin == 0.02 and given.limits.clearance_margin == 0.02
     nlp = builtin_registry().settings("nlp").problem_for(mixed)
     assert nlp.limits.clearance_margin == 0.005
 

@@ -231,8 +231,9 @@ class MPCController:
     problem
         The mission: scene, nominal route, team, limits, weights. The horizon NLP uses its
         ``knot_spacing``, ``subsamples`` and ``limits`` as they are (the ``mpc`` planner of
-        :mod:`planner.planners` defaults them to 0.5 s, 2 and ``clearance_margin`` 0.01 m, the
-        extra clearance absorbing prediction error between steps). The distance field is
+        :mod:`planner.planners` defaults them to 0.5 s, 2 and ``clearance_margin`` 0.02 m, the
+        extra clearance absorbing prediction error between steps and the dips between
+        constraint points that the dense verification sees). The distance field is
         built once over the nominal route's reach plus ``deviation_pad`` metres.
     settings
         Horizon, period and limits of the loop.
@@ -542,11 +543,15 @@ class _RealTimeIteration:
         res = self._qp.solve(raise_error=False)
         status = str(res.info.status)
         dx = res.x if res.x is not None else np.full(tr.n_x, np.nan)
-        x = np.asarray(x0, float) + np.asarray(dx, float)
+        # OSQP meets the variable bounds to its tolerance only: project onto them (a box),
+        # so the flown plan is inside them exactly; the nonlinear check then sees this x
+        x = np.clip(np.asarray(x0, float) + np.asarray(dx, float), wk.lbx, wk.ubx)
         n0 = wk.knot_bounds(0).size
         x[:n0] = wk.knot_bounds(0)
+        # an unsolved QP shows as a step far outside the variable bounds
+        step = np.asarray(x0, float) + np.asarray(dx, float)
         ok = status in _QP_SOLVED and bool(np.all(np.isfinite(x))) and \
-            bool(np.all(x >= wk.lbx - 1e-3) and np.all(x <= wk.ubx + 1e-3))
+            bool(np.all(step >= wk.lbx - 1e-3) and np.all(step <= wk.ubx + 1e-3))
         f, g = (math.nan, np.full(tr.n_g, np.nan)) if not ok else \
             (float(v) if k == 0 else np.asarray(v).ravel()
              for k, v in enumerate(self.constraints(x, p)))
