@@ -548,10 +548,9 @@ class _RealTimeIteration:
         x = np.clip(np.asarray(x0, float) + np.asarray(dx, float), wk.lbx, wk.ubx)
         n0 = wk.knot_bounds(0).size
         x[:n0] = wk.knot_bounds(0)
-        # an unsolved QP shows as a step far outside the variable bounds
-        step = np.asarray(x0, float) + np.asarray(dx, float)
-        ok = status in _QP_SOLVED and bool(np.all(np.isfinite(x))) and \
-            bool(np.all(step >= wk.lbx - 1e-3) and np.all(step <= wk.ubx + 1e-3))
+        # whatever the QP's accuracy (an iteration-capped QP included), the projected step is
+        # flown only if the nonlinear constraints and the distance field accept it below
+        ok = status in _QP_SOLVED and bool(np.all(np.isfinite(x)))
         f, g = (math.nan, np.full(tr.n_g, np.nan)) if not ok else \
             (float(v) if k == 0 else np.asarray(v).ravel()
              for k, v in enumerate(self.constraints(x, p)))
