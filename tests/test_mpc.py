@@ -221,7 +221,10 @@ def test_real_time_iterations_descend_towards_the_nlp_solution(wide_gap) -> None
     x0[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
     ref = ctl.tr.run(x0, wk.params(x0), wk.lbx, wk.ubx)
     assert ref.solved, ref.status
-    rti = _RealTimeIteration(ctl.tr)
+    # an accurate QP for the cross-check; the loop's own (1e-3) is held to rti_violation_tol
+    fast, _ = _RealTimeIteration(ctl.tr).step(wk, x0, None, ctl.settings)
+    assert fast.max_violation <= ctl.settings.rti_violation_tol
+    rti = _RealTimeIteration(ctl.tr, eps=1e-7, max_iter=20000)
     x, warm, costs = x0, None, []
     for _ in range(6):
         res, why = rti.step(wk, x, warm, ctl.settings)

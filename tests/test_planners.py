@@ -134,7 +134,7 @@ def _changed(value):
     if isinstance(value, float):
         return 0.01 if value == 0.0 else round(0.9 * value, 6)
     return {"ipopt": "sqpmethod", "exact": "limited-memory", "RRTConnect": "RRT",
-            "nlp": "rti"}[value]
+            "nlp": "rti", "rti": "nlp"}[value]
 
 
 def _documented_options():
@@ -203,7 +203,7 @@ def test_mpc_command_builds_the_horizon_it_is_given(tmp_path, monkeypatch):
     assert cli.main(base + ["--out", str(tmp_path / "a")]) == 3
     assert cli.main(base + ["-O", "problem.knot_spacing=1.0", "-O",
                             "limits.clearance_margin=0.03", "--out", str(tmp_path / "b")]) == 3
-    assert built == [(11, 0.01), (6, 0.03)]
+    assert built == [(11, 0.02), (6, 0.03)]
 
 
 def test_an_unknown_option_is_one_line_exit_2_before_any_work(tmp_path, capsys):

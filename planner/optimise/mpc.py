@@ -487,7 +487,9 @@ class _RealTimeIteration:
     result, independently of the QP, before it may be flown.
     """
 
-    def __init__(self, tr: Any) -> None:
+    def __init__(self, tr: Any, eps: float | None = None, max_iter: int | None = None) -> None:
+        """``eps``, ``max_iter``: OSQP's tolerance and iteration cap (default
+        :data:`_QP_EPS`, :data:`_QP_MAX_ITER`)."""
         import casadi as ca
         import osqp
         from scipy import sparse
@@ -507,6 +509,8 @@ class _RealTimeIteration:
         self._sparse = sparse
         self._osqp = osqp
         self._qp: Any = None
+        self._eps = _QP_EPS if eps is None else float(eps)
+        self._max_iter = _QP_MAX_ITER if max_iter is None else int(max_iter)
 
     def _matrix(self, sp: Any, data: np.ndarray) -> Any:
         colind, row = sp.get_ccs()
@@ -533,8 +537,8 @@ class _RealTimeIteration:
         if self._qp is None:
             qp = self._osqp.OSQP()
             qp.setup(self._matrix(self._P_sp, p_nz), grad, self._matrix(self._A_sp, a_nz),
-                     lo, up, warm_starting=True, polishing=False, eps_abs=_QP_EPS, eps_rel=_QP_EPS,
-                     max_iter=_QP_MAX_ITER, verbose=False)
+                     lo, up, warm_starting=True, polishing=False, eps_abs=self._eps,
+                     eps_rel=self._eps, max_iter=self._max_iter, verbose=False)
             self._qp = qp
         else:
             self._qp.update(Px=p_nz, Ax=a_nz, q=grad, l=lo, u=up)
@@ -742,7 +746,7 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     actual = getattr(settings, "dog", None)
     if actual is not None:
         progress("the loop re-plans from the dog as it walks (the flight's seeded deviation)")
-    result = simulate(problem, actual, settings=st)
+    result = simulate(problem, route=actual, settings=st)
     result.stats["wall_time_s"] = time.perf_counter() - start
     return result
 
