@@ -161,7 +161,9 @@ class MPCStep:
         ``rti_violation_tol``) | ``model`` (the distance field
         misses the required clearance by more than ``accept_tol`` at the solution; the previous
         plan flown on) | ``model-flown`` (the same, but the new solution misses it by less
-        than the previous plan does under the new prediction, so the new one is flown).
+        than the previous plan does under the new prediction, so the new one is flown) |
+        ``constraints-flown`` (an RTI step that breaks a nonlinear constraint, but less than
+        the previous plan does under the new prediction: flown, counted as a fallback).
     """
 
     t: float
@@ -387,7 +389,20 @@ class MPCController:
             old = self._current.sample(t + self._tau_points).values
             if wk.clearance_shortfall(res.x) < wk.shortfall_of(old):
                 why = "model-flown"
-        if accepted or why == "model-flown":
+        elif why == "constraints" and self._current is not None and \
+                self._rti_solver is not None:
+            # The same for an iteration-capped QP whose step breaks a nonlinear constraint:
+            # flown only if it breaks them less than the previous plan does under the new
+            # prediction, and misses the field's requirement no more than that plan does.
+            s = self._current.sample(t + self._tau_knots)
+            x_old = tr.pack(s.values, s.rates, s.accels, self.h)
+            x_old[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
+            old = self._current.sample(t + self._tau_points).values
+            if self._rti_solver.violation(x_old) > res.max_violation and \
+                    wk.clearance_shortfall(res.x) <= max(wk.shortfall_of(old),
+                                                         self.settings.accept_tol):
+                why = "constraints-flown"
+        if accepted or why in ("model-flown", "constraints-flown"):
             values, rates, accels = tr.unpack(res.x, self.team.z_d)
             self._current = _Segment(t + self._tau_knots, values, rates, accels)
             self._last = res
@@ -509,8 +524,16 @@ class _RealTimeIteration:
         self._sparse = sparse
         self._osqp = osqp
         self._qp: Any = None
+        self._p: Any = None
         self._eps = _QP_EPS if eps is None else float(eps)
         self._max_iter = _QP_MAX_ITER if max_iter is None else int(max_iter)
+
+    def violation(self, x: np.ndarray) -> float:
+        """Largest violation of the nonlinear constraints at ``x`` under the last step's
+        linearisation (its parameters), in their scaled units; 0 when all hold."""
+        _, g = self.constraints(x, self._p)
+        g = np.asarray(g).ravel()
+        return float(max(np.max(self.tr.lbg - g), np.max(g - self.tr.ubg), 0.0))
 
     def _matrix(self, sp: Any, data: np.ndarray) -> Any:
         colind, row = sp.get_ccs()
@@ -530,7 +553,7 @@ class _RealTimeIteration:
         """
         tr = self.tr
         t = time.perf_counter()
-        p = wk.params(x0)
+        p = self._p = wk.params(x0)
         grad, g0, a_nz, p_nz = (np.asarray(v).ravel() for v in self.linearise(x0, p))
         lo = np.r_[tr.lbg - g0, wk.lbx - x0]
         up = np.r_[tr.ubg - g0, wk.ubx - x0]
