@@ -482,7 +482,11 @@ class MPCController:
         the
         shape that clears the field wherever the reference shape would not."""
         route = _PredictedRoute(self, t, measured, self.settings.horizon_s)
-        pb = replace(self.horizon, route=route, initial=v0)
+        # the flown quintic may overshoot l0 between its knots by round-off; the guess only
+        # needs a start inside the problem's range
+        team = self.team
+        start = np.r_[np.clip(v0[:2], team.l_min, team.l0), v0[2:]]
+        pb = replace(self.horizon, route=route, initial=start)
         return initial_guess(pb, None, self.model, mode="narrowest")
 
     @property
