@@ -352,10 +352,13 @@ def test_mpc_planner_end_to_end(tmp_path):
     ``max_solve_s`` is raised so that a loaded test machine cannot turn late solves into
     fallbacks (the result would depend on the machine); the clearance margin (which the MPC's
     horizon NLP now uses: it no longer replaces it by a setting of its own) absorbs the
-    tracker's few millimetres of lag.
+    tracker's few millimetres of lag. At a 1 s period the IPOPT step (``scheme=nlp``) is the
+    one that fits: a real-time iteration is one QP per period, made for the 0.2 s loop
+    (tests/test_mpc.py flies it).
     """
     out = tmp_path / "mpc"
     code = cli.main(["paper-mixed-v0", "--planner", "mpc", "-O", "period_s=1.0",
+                     "-O", "mpc.scheme=nlp",
                      "-O", "max_solve_s=60", "-O", "limits.clearance_margin=0.03",
                      "--out", str(out), "--no-plots", "--quiet"])
     report = json.loads((out / "report.json").read_text())
