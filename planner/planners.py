@@ -197,10 +197,16 @@ class PlannerSettings:
         ``limits``, ``weights``, ...), read-only; empty for planners without a problem.
     options
         The planner's own settings dataclass, or ``None``.
+    dog
+        The dog as it will actually walk (a route, e.g.
+        :func:`planner.simulate.closed_loop.walk_dog`), for planners that fly their own
+        closed loop and re-plan from the dog as measured (``mpc``); ``None``: as planned.
+        Open-loop planners plan for the scenario's route and ignore it.
     """
 
     problem: Mapping[str, Any] = field(default_factory=dict)
     options: Any = None
+    dog: Any = None
 
     def __post_init__(self) -> None:
         # copied, so the caller's mapping cannot change these settings afterwards
@@ -234,7 +240,7 @@ _BUILTIN: tuple[PlannerSpec, ...] = (
                 "receding-horizon NLP run in closed loop along the route",
                 settings="planner.optimise.mpc:MPCSettings", uses_problem=True, replans=True,
                 problem_defaults={"problem.knot_spacing": 0.5, "problem.subsamples": 2,
-                                  "limits.clearance_margin": 0.01},
+                                  "limits.clearance_margin": 0.02},
                 # the loop runs over the whole route; each horizon is [0, mpc.horizon_s]
                 ignores=("problem.t0", "problem.tf"), requires=("casadi",)),
     PlannerSpec("ompl", "planner.optimise.sampling:plan_scenario",

@@ -134,7 +134,7 @@ def _changed(value):
     if isinstance(value, float):
         return 0.01 if value == 0.0 else round(0.9 * value, 6)
     return {"ipopt": "sqpmethod", "exact": "limited-memory", "RRTConnect": "RRT",
-            "nlp": "rti"}[value]
+            "nlp": "rti", "rti": "nlp"}[value]
 
 
 def _documented_options():
@@ -179,9 +179,9 @@ def mixed():
 def test_mpc_defaults_are_its_problem_defaults_and_options_override_them(mixed):
     default = builtin_registry().settings("mpc").problem_for(mixed)
     assert (default.knot_spacing, default.subsamples, default.limits.clearance_margin) == \
-        (0.5, 2, 0.01)
+        (0.5, 2, 0.02)
     given = builtin_registry().settings("mpc", {"limits.margin": 0.02}).problem_for(mixed)
-    assert given.limits.margin == 0.02 and given.limits.clearance_margin == 0.01
+    assert given.limits.margin == 0.02 and given.limits.clearance_margin == 0.02
     nlp = builtin_registry().settings("nlp").problem_for(mixed)
     assert nlp.limits.clearance_margin == 0.005
 
@@ -203,7 +203,7 @@ def test_mpc_command_builds_the_horizon_it_is_given(tmp_path, monkeypatch):
     assert cli.main(base + ["--out", str(tmp_path / "a")]) == 3
     assert cli.main(base + ["-O", "problem.knot_spacing=1.0", "-O",
                             "limits.clearance_margin=0.03", "--out", str(tmp_path / "b")]) == 3
-    assert built == [(11, 0.01), (6, 0.03)]
+    assert built == [(11, 0.02), (6, 0.03)]
 
 
 def test_an_unknown_option_is_one_line_exit_2_before_any_work(tmp_path, capsys):

@@ -6,9 +6,9 @@ built once. Every control period it takes the dog's *measured* state, predicts t
 over the horizon (the planned route, shifted by the measured lateral offset and run at the
 measured speed), fixes the first knot at the formation's current state (value, rate and
 acceleration, so the commanded formation stays C2), re-linearises the obstacle model at the
-previous solution shifted in time, and solves the NLP with IPOPT (``scheme = "nlp"``, the
-default) or takes one real-time iteration (``scheme = "rti"``, experimental: one linearisation
-of the horizon NLP and one sparse QP solved by OSQP, warm-started). Every result is checked
+previous solution shifted in time, and takes one real-time iteration (``scheme = "rti"``, the
+default: one linearisation of the horizon NLP and one sparse QP solved by OSQP, warm-started)
+or solves the NLP with IPOPT (``scheme = "nlp"``). Every result is checked
 before it is flown (for the RTI the nonlinear constraints at the new iterate; for both the
 distance field against the required clearance, and the deadline); when a step fails the check,
 or takes longer than the control period allows, the team keeps flying the previous solution
@@ -59,6 +59,7 @@ __all__ = [
     "plan_scenario",
     "closed_loop_trials",
     "TrialSummary",
+    "worst_violation",
 ]
 
 
@@ -99,11 +100,11 @@ class MPCSettings:
         Also start IPOPT from the previous step's multipliers (``warm_start_init_point``);
         otherwise only the primal solution is shifted.
     scheme
-        ``nlp`` (the default: each warm step runs IPOPT to convergence, at most ``max_iter``
-        iterations) or ``rti`` (experimental real-time iteration: each warm step linearises
-        the horizon NLP once at the shifted previous solution and solves one sparse QP with
-        OSQP, CasADi's ``sqpmethod`` capped at one iteration; see benchmarks/README.md for
-        why it is not the default yet). The cold first step is a full solve either way.
+        ``rti`` (the default, real-time iteration: each warm step linearises the horizon NLP
+        once at the shifted previous solution and solves one sparse QP with OSQP, set up
+        once and warm-started) or ``nlp`` (each warm step runs IPOPT to convergence, at most
+        ``max_iter`` iterations; several times slower per step). The cold first step is a
+        full solve either way.
     rti_violation_tol
         An RTI step is flown only if the nonlinear constraints hold at its solution to
         within this, in their scaled units (order one; for the distance-like ones, m).
@@ -116,7 +117,7 @@ class MPCSettings:
     lateral_lookahead_s: float = 1.0
     accept_tol: float = 0.01
     dual_warm_start: bool = True
-    scheme: str = "nlp"
+    scheme: str = "rti"
     rti_violation_tol: float = 1e-3
 
     def __post_init__(self) -> None:
@@ -160,7 +161,9 @@ class MPCStep:
         ``rti_violation_tol``) | ``model`` (the distance field
         misses the required clearance by more than ``accept_tol`` at the solution; the previous
         plan flown on) | ``model-flown`` (the same, but the new solution misses it by less
-        than the previous plan does under the new prediction, so the new one is flown).
+        than the previous plan does under the new prediction, so the new one is flown) |
+        ``constraints-flown`` (an RTI step that breaks a nonlinear constraint, but less than
+        the previous plan does under the new prediction: flown, counted as a fallback).
     """
 
     t: float
@@ -230,8 +233,9 @@ class MPCController:
     problem
         The mission: scene, nominal route, team, limits, weights. The horizon NLP uses its
         ``knot_spacing``, ``subsamples`` and ``limits`` as they are (the ``mpc`` planner of
-        :mod:`planner.planners` defaults them to 0.5 s, 2 and ``clearance_margin`` 0.01 m, the
-        extra clearance absorbing prediction error between steps). The distance field is
+        :mod:`planner.planners` defaults them to 0.5 s, 2 and ``clearance_margin`` 0.02 m, the
+        extra clearance absorbing prediction error between steps and the dips between
+        constraint points that the dense verification sees). The distance field is
         built once over the nominal route's reach plus ``deviation_pad`` metres.
     settings
         Horizon, period and limits of the loop.
@@ -385,7 +389,20 @@ class MPCController:
             old = self._current.sample(t + self._tau_points).values
             if wk.clearance_shortfall(res.x) < wk.shortfall_of(old):
                 why = "model-flown"
-        if accepted or why == "model-flown":
+        elif why == "constraints" and self._current is not None and \
+                self._rti_solver is not None:
+            # The same for an iteration-capped QP whose step breaks a nonlinear constraint:
+            # flown only if it breaks them less than the previous plan does under the new
+            # prediction, and misses the field's requirement no more than that plan does.
+            s = self._current.sample(t + self._tau_knots)
+            x_old = tr.pack(s.values, s.rates, s.accels, self.h)
+            x_old[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
+            old = self._current.sample(t + self._tau_points).values
+            if self._rti_solver.violation(x_old) > res.max_violation and \
+                    wk.clearance_shortfall(res.x) <= max(wk.shortfall_of(old),
+                                                         self.settings.accept_tol):
+                why = "constraints-flown"
+        if accepted or why in ("model-flown", "constraints-flown"):
             values, rates, accels = tr.unpack(res.x, self.team.z_d)
             self._current = _Segment(t + self._tau_knots, values, rates, accels)
             self._last = res
@@ -465,7 +482,11 @@ class MPCController:
         the
         shape that clears the field wherever the reference shape would not."""
         route = _PredictedRoute(self, t, measured, self.settings.horizon_s)
-        pb = replace(self.horizon, route=route, initial=v0)
+        # the flown quintic may overshoot l0 between its knots by round-off; the guess only
+        # needs a start inside the problem's range
+        team = self.team
+        start = np.r_[np.clip(v0[:2], team.l_min, team.l0), v0[2:]]
+        pb = replace(self.horizon, route=route, initial=start)
         return initial_guess(pb, None, self.model, mode="narrowest")
 
     @property
@@ -475,28 +496,55 @@ class MPCController:
 
 
 class _RealTimeIteration:
-    """One SQP iteration of the horizon NLP: the NLP linearised once (the cost's Hessian, a
-    Gauss-Newton step) and one sparse QP solved by OSQP, through CasADi's ``sqpmethod`` with
-    ``max_iter`` 1, warm-started from the previous step's solution shifted in time. The
-    nonlinear constraints are evaluated at the result, independently of the solver, before
-    it may be flown.
+    """One SQP iteration of the horizon NLP: the NLP linearised once at the shifted previous
+    solution (the cost's own Hessian, a Gauss-Newton step: the cost is a sum of squares) and
+    one sparse QP in the step ``dx`` solved by OSQP, set up once and warm-started.
+
+    The linearisation is one CasADi function of the short horizon's SX graph, evaluated in
+    one call that returns the QP's matrices as their nonzeros in OSQP's (compressed column)
+    order, so a step packs nothing in Python. The nonlinear constraints are evaluated at the
+    result, independently of the QP, before it may be flown.
     """
 
-    def __init__(self, tr: Any) -> None:
+    def __init__(self, tr: Any, eps: float | None = None, max_iter: int | None = None) -> None:
+        """``eps``, ``max_iter``: OSQP's tolerance and iteration cap (default
+        :data:`_QP_EPS`, :data:`_QP_MAX_ITER`)."""
         import casadi as ca
+        import osqp
+        from scipy import sparse
 
-        # the horizon's own graph (short horizons are inlined as SX, cheap to evaluate)
-        nlp = tr._graph()
-        opts = {"print_time": False, "qpsol": "osqp", "max_iter": 1,
-                "print_header": False, "print_iteration": False, "print_status": False,
-                "error_on_fail": False, "convexify_strategy": "none",
-                "qpsol_options": {"osqp": {"verbose": False, "eps_abs": 1e-4, "eps_rel": 1e-4,
-                                           "max_iter": 1000, "polish": True},
-                                  "warm_start_primal": True,
-                                  "error_on_fail": False}}
+        nlp = tr.graph()
+        x, p, f, g = nlp["x"], nlp["p"], nlp["f"], nlp["g"]
+        n = tr.n_x
+        # QP rows: the linearised constraints, then the variable bounds (an identity block)
+        A = ca.vertcat(ca.jacobian(g, x), ca.SX.eye(n))
+        P = ca.triu(ca.hessian(f, x)[0])
+        self._A_sp, self._P_sp = A.sparsity(), P.sparsity()
+        self.linearise = ca.Function(
+            "mpc_rti_qp", [x, p], [ca.gradient(f, x), g, ca.vertcat(*A.nonzeros()),
+                                   ca.vertcat(*P.nonzeros())])
+        self.constraints = ca.Function("mpc_g", [x, p], [f, g])
         self.tr = tr
-        self.solver = ca.nlpsol("mpc_rti", "sqpmethod", nlp, opts)
-        self.constraints = ca.Function("mpc_g", [nlp["x"], nlp["p"]], [nlp["g"]])
+        self._sparse = sparse
+        self._osqp = osqp
+        self._qp: Any = None
+        self._p: Any = None
+        self._eps = _QP_EPS if eps is None else float(eps)
+        self._max_iter = _QP_MAX_ITER if max_iter is None else int(max_iter)
+
+    def violation(self, x: np.ndarray) -> float:
+        """Largest violation of the nonlinear constraints at ``x`` under the last step's
+        linearisation (its parameters), in their scaled units; 0 when all hold."""
+        _, g = self.constraints(x, self._p)
+        g = np.asarray(g).ravel()
+        return float(max(np.max(self.tr.lbg - g), np.max(g - self.tr.ubg), 0.0))
+
+    def _matrix(self, sp: Any, data: np.ndarray) -> Any:
+        colind, row = sp.get_ccs()
+        # a structural entry that is zero here must stay in the pattern later updates fill
+        data = np.where(data == 0.0, 1e-12, data)
+        return self._sparse.csc_matrix((data, np.asarray(row), np.asarray(colind)),
+                                       shape=(sp.size1(), sp.size2()))
 
     def step(self, wk: Any, x0: np.ndarray, warm: Any, settings: MPCSettings
              ) -> tuple[SolveResult, str]:
@@ -508,44 +556,57 @@ class _RealTimeIteration:
         ``settings.accept_tol``).
         """
         tr = self.tr
-        p = wk.params(x0)
-        args: dict[str, Any] = {"x0": x0, "p": p, "lbx": wk.lbx, "ubx": wk.ubx,
-                                "lbg": tr.lbg, "ubg": tr.ubg}
-        # No multipliers go in: the QP's Hessian is then the cost's (a sum of squares, so
-        # convex as it is; a regularised Hessian of the Lagrangian made steps several times
-        # shorter), and the constraints enter through their linearisation only.
         t = time.perf_counter()
-        try:
-            sol = self.solver(**args)
-            status = str(self.solver.stats().get("return_status", ""))
-        except RuntimeError as exc:
-            # OSQP refuses a QP whose KKT matrix it cannot factorise (osqp_update_P_A):
-            # that step is a solver failure, the previous plan is flown
-            sol = {"x": np.full(tr.n_x, np.nan), "lam_x": np.zeros(tr.n_x),
-                   "lam_g": np.zeros(tr.n_g), "f": math.nan}
-            status = f"qp-failed: {str(exc).splitlines()[-1]}"
-        x = np.asarray(sol["x"]).ravel()
+        p = self._p = wk.params(x0)
+        grad, g0, a_nz, p_nz = (np.asarray(v).ravel() for v in self.linearise(x0, p))
+        lo = np.r_[tr.lbg - g0, wk.lbx - x0]
+        up = np.r_[tr.ubg - g0, wk.ubx - x0]
+        if self._qp is None:
+            qp = self._osqp.OSQP()
+            qp.setup(self._matrix(self._P_sp, p_nz), grad, self._matrix(self._A_sp, a_nz),
+                     lo, up, warm_starting=True, polishing=False, eps_abs=self._eps,
+                     eps_rel=self._eps, max_iter=self._max_iter, verbose=False)
+            self._qp = qp
+        else:
+            self._qp.update(Px=p_nz, Ax=a_nz, q=grad, l=lo, u=up)
+            # the linearisation point is the shifted previous solution: the step is small
+            self._qp.warm_start(x=np.zeros(tr.n_x))
+        res = self._qp.solve(raise_error=False)
+        status = str(res.info.status)
+        dx = res.x if res.x is not None else np.full(tr.n_x, np.nan)
+        # OSQP meets the variable bounds to its tolerance only: project onto them (a box),
+        # so the flown plan is inside them exactly; the nonlinear check then sees this x
+        x = np.clip(np.asarray(x0, float) + np.asarray(dx, float), wk.lbx, wk.ubx)
         n0 = wk.knot_bounds(0).size
         x[:n0] = wk.knot_bounds(0)
-        # sqpmethod reports the iteration cap however its QP ended: an unsolved QP shows as
-        # a step outside the variable bounds (OSQP meets them to its tolerance when solved)
-        ok = status in _RTI_STATUSES and bool(np.all(np.isfinite(x))) and \
-            bool(np.all(x >= wk.lbx - 1e-3) and np.all(x <= wk.ubx + 1e-3))
-        g = np.asarray(self.constraints(x, p)).ravel() if ok else np.full(tr.n_g, np.nan)
+        # whatever the QP's accuracy (an iteration-capped QP included), the projected step is
+        # flown only if the nonlinear constraints and the distance field accept it below
+        ok = status in _QP_SOLVED and bool(np.all(np.isfinite(x)))
+        f, g = (math.nan, np.full(tr.n_g, np.nan)) if not ok else \
+            (float(v) if k == 0 else np.asarray(v).ravel()
+             for k, v in enumerate(self.constraints(x, p)))
         viol = float(max(np.max(tr.lbg - g), np.max(g - tr.ubg), 0.0)) if ok else math.inf
         short = wk.clearance_shortfall(x) if ok else math.inf
-        res = SolveResult(x=x, lam_x=np.asarray(sol["lam_x"]).ravel(),
-                          lam_g=np.asarray(sol["lam_g"]).ravel(), f=float(sol["f"]), g=g,
-                          status=status, solved=ok and viol <= settings.rti_violation_tol,
-                          iterations=1, time_s=time.perf_counter() - t, max_violation=viol,
-                          model_agrees=short <= settings.accept_tol)
-        why = "solver" if not ok else "constraints" if not res.solved else \
-            "" if res.model_agrees else "model"
-        return res, why
+        y = np.asarray(res.y, float) if res.y is not None else np.zeros(tr.n_g + tr.n_x)
+        res_ = SolveResult(x=x, lam_x=y[tr.n_g:], lam_g=y[:tr.n_g],
+                           f=f, g=g, status=status,
+                           solved=ok and viol <= settings.rti_violation_tol, iterations=1,
+                           time_s=time.perf_counter() - t, max_violation=viol,
+                           model_agrees=short <= settings.accept_tol)
+        why = "solver" if not ok else "constraints" if not res_.solved else \
+            "" if res_.model_agrees else "model"
+        return res_, why
 
 
-#: sqpmethod's statuses after one iteration that has taken its step.
-_RTI_STATUSES = ("Maximum_Iterations_Exceeded", "Solve_Succeeded")
+#: OSQP's statuses of a QP whose step may be taken: it is checked on the nonlinear model
+#: before it is flown, so an inexact step (iteration cap) costs at most a fallback.
+_QP_SOLVED = ("solved", "solved inaccurate", "maximum iterations reached")
+#: OSQP's tolerance and iteration cap per step: the step is checked against the nonlinear
+#: constraints to ``rti_violation_tol`` (1e-3) anyway, and on the 2.3 m gap with a straying dog
+#: 1e-3 / 100 iterations flew more steps than 1e-4 / 200 (18 against 38 fallbacks in 211
+#: steps), each in about half the time.
+_QP_EPS = 1e-3
+_QP_MAX_ITER = 100
 
 
 @dataclass(frozen=True)
@@ -652,25 +713,67 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
              "p99_step_s": float(np.percentile(warm, 99)) if warm.size else None,
              "max_step_s": float(np.max(warm)) if warm.size else None,
              "late_steps": int(sum(s.rejected_because == "late" for s in steps)),
+             # why the other fallbacks were not flown (the step's check failed)
+             "unsafe_steps": int(sum(s.rejected_because in ("solver", "constraints", "model")
+                                     for s in steps)),
+             "scheme": st.scheme,
              "period_s": float(st.period_s)}
     return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="mpc",
                       plan=executed, solve_time_s=float(times.sum()) + loop.build_time_s,
                       iterations=int(loop.iterations.sum()),
                       reason="" if ok else violations_reason(report, "the MPC's formation"),
-                      stats=stats, closed_loop=loop)
+                      stats=stats, closed_loop=loop,
+                      worst_constraint=None if ok else worst_violation(report, actual))
+
+
+#: Units of the verification's kinds, and the kinds whose limit is an upper one.
+_UNITS = {"clearance": "m", "separation": "m", "enclosure": "m", "geofence": "m",
+          "lambda2": "1", "lambda2_affine": "1", "speed": "m/s", "acceleration": "m/s^2",
+          "tracking": "m"}
+_UPPER = ("speed", "acceleration", "tracking")
+
+
+def worst_violation(report: Any, route: Any) -> dict[str, Any] | None:
+    """The flown formation's worst violated constraint, as
+    :attr:`planner.results.PlanResult.worst_constraint` has it (``{name, family, agents, t,
+    x, y, value, limit, unit, upper, violation}``; ``x, y`` the dog's position then, m).
+
+    The closed loop's verdict is the dense verification of what it flew, so its worst
+    constraint is the verification's violation that misses its limit by most (in the
+    limit's own units, as the NLP ranks its rows); ``None`` when nothing is violated.
+    """
+    violations = list(getattr(report, "violations", ()) or ())
+    if not violations:
+        return None
+
+    def excess(v: Any) -> float:
+        return float(v.value) - float(v.limit) if v.kind in _UPPER else \
+            float(v.limit) - float(v.value)
+
+    v = max(violations, key=excess)
+    dog = route.sample(np.array([float(v.t)])).position[0]
+    return {"name": "_".join((v.kind,) + tuple(v.agents)), "family": f"{v.trajectory} {v.kind}",
+            "agents": list(v.agents), "t": float(v.t), "x": float(dog[0]), "y": float(dog[1]),
+            "value": float(v.value), "limit": float(v.limit), "unit": _UNITS.get(v.kind, ""),
+            "upper": v.kind in _UPPER, "violation": excess(v)}
 
 
 def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     """The ``mpc`` planner of the registry (:mod:`planner.planners`): the controller run in
     closed loop along the scenario's route (:func:`simulate`), with ``settings.problem``
-    (the mission) and ``settings.options`` (:class:`MPCSettings`)."""
+    (the mission) and ``settings.options`` (:class:`MPCSettings`), against the dog as it
+    walks (``settings.dog``, e.g. the seeded walk of the flight's disturbances; ``None``:
+    the nominal route)."""
     problem = settings.problem_for(scenario)
     st = settings.options or MPCSettings()
     progress(f"receding-horizon MPC: {st.horizon_s:g} s horizon with knots every "
              f"{problem.knot_spacing:g} s, re-solved every {st.period_s:g} s over "
              f"[{problem.t0:.1f}, {problem.tf:.1f}] s")
     start = time.perf_counter()
-    result = simulate(problem, settings=st)
+    actual = getattr(settings, "dog", None)
+    if actual is not None:
+        progress("the loop re-plans from the dog as it walks (the flight's seeded deviation)")
+    result = simulate(problem, route=actual, settings=st)
     result.stats["wall_time_s"] = time.perf_counter() - start
     return result
 
