@@ -131,6 +131,23 @@ def test_missing_compiler_falls_back_with_a_warning(tmp_path: Path) -> None:
     assert not (tmp_path / "cache").exists()
 
 
+def test_each_fallback_warns_and_the_module_keeps_no_registry(tmp_path: Path) -> None:
+    """Every fallback is a plain warnings.warn (the CLI dedupes the lines it prints): two
+    calls warn twice under "always", and solver_cache holds no __warningregistry__ of its own."""
+    import warnings
+
+    from planner.optimise import solver_cache
+
+    c = cache(tmp_path, compiler=str(tmp_path / "no-such-cc"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in range(2):
+            assert c.library({"kind": "toy", "twice": str(tmp_path)}, Toy().generate) is None
+    assert [w.category for w in caught] == [SolverCacheWarning, SolverCacheWarning]
+    assert all("no C compiler" in str(w.message) for w in caught)
+    assert "__warningregistry__" not in vars(solver_cache)
+
+
 def test_switched_off_and_folder_from_environment(tmp_path: Path) -> None:
     env = {ENV_SWITCH: "off", "XDG_CACHE_HOME": str(tmp_path)}
     c = SolverCache.from_environment(env)

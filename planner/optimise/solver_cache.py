@@ -72,11 +72,8 @@ def default_cache_dir(environ: Mapping[str, str] | None = None) -> Path:
 
 
 def _warn(message: str) -> None:
-    """One line on stderr (once per message and process, as :mod:`warnings` filters)."""
-    module = sys.modules[__name__]
-    registry = module.__dict__.setdefault("__warningregistry__", {})
-    warnings.warn_explicit(message, SolverCacheWarning, filename="solver cache", lineno=0,
-                           module=__name__, registry=registry)
+    """One warning line (the CLI shows each distinct message once)."""
+    warnings.warn(message, SolverCacheWarning, stacklevel=3)
 
 
 @dataclass(frozen=True)
