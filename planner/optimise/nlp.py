@@ -99,6 +99,7 @@ __all__ = [
     "solve",
     "hermite_basis",
     "hermite_jerk_basis",
+    "knot_bucket",
     "initial_guess",
     "dog_parameters",
     "plan_scenario",
@@ -357,7 +358,7 @@ class Transcription:
 
     def __init__(self, team: Team, n_knots: int, subsamples: int, n_design: int, limits: Any,
                  weights: Any, options: NLPOptions, fence: bool = True,
-                 cache: Any | None = None) -> None:
+                 cache: Any | None = None, padded: Transcription | None = None) -> None:
         t_build = time.perf_counter()
         self.team = team
         self.fence = bool(fence)
@@ -384,7 +385,10 @@ class Transcription:
         self.n_eq = 3 * nd * S
         self.n_g = self.n_eq + K * len(self.g_names) + S * len(self.g_names_inner)
         self.n_x = 3 * nd * P + self.n_slack
-        self.n_p = 1 + 5 + 6 + P * self.n_point_par
+        # then the cost's quadrature weight of every point and the jerk weight of every
+        # segment (1 for a plan's own points; 0 for the knots that pad a plan to a larger
+        # compiled knot count, see _KnotPadding)
+        self.n_p = 1 + 5 + 6 + P * self.n_point_par + P + (K - 1)
         self.lbg = np.zeros(self.n_g)
         self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.n_g - self.n_eq, np.inf)]
         self._opts = _solver_options(options)
@@ -393,7 +397,10 @@ class Transcription:
         self._library: Any = None
         self._warm_solver: Any = None
         self._g_fn: Any = None
-        self.solver = self._nlpsol("formation_nlp", self._opts)
+        self._padding = None if padded is None else _KnotPadding(self, padded)
+        # padded: solved by the larger transcription (built and compiled once per bucket)
+        self.solver = padded.solver if padded is not None else \
+            self._nlpsol("formation_nlp", self._opts)
         self.lbx, self.ubx = self._variable_bounds()
         self.build_time_s = time.perf_counter() - t_build
 
@@ -450,7 +457,9 @@ class Transcription:
         x = sym("x", self.n_x)
         p = sym("p", self.n_p)
         h, ref, geo = p[0], p[1:6], p[6:12]
-        pts = ca.reshape(p[12:], self.n_point_par, P)
+        n_pp = 12 + P * self.n_point_par
+        pts = ca.reshape(p[12:n_pp], self.n_point_par, P)
+        w_pts, w_seg = p[n_pp:n_pp + P], p[n_pp + P:]
         slack = ca.reshape(x[m * (K + S):], N, P)
         knots = ca.reshape(x[:m * K], m, K)
         kn_pts = [int(i) for i in np.flatnonzero(self.point_knot >= 0)]
@@ -482,11 +491,9 @@ class Transcription:
                         range(K * n_k + s * n_i, K * n_k + (s + 1) * n_i))
         g_pts = ca.vertcat(*parts)[rows]
         allp = cols[:, order]
-        wgt = np.full(P, 1.0)
-        wgt[[0, -1]] = 0.5
         J = (h / ns) * ca.mtimes(fn["stage"].map(P)(allp[:nd, :], allp[nd:2 * nd, :],
-                                                     allp[2 * nd:, :], ref), ca.DM(wgt))
-        J = J + self._jerk_cost(knots, h)
+                                                     allp[2 * nd:, :], ref), w_pts)
+        J = J + self._jerk_cost(knots, h, w_seg)
         J = J + _SLACK_WEIGHT * ca.sum1(ca.vec(slack))
         self._nlp = {"x": x, "p": p, "f": J, "g": ca.vertcat(*eqs, g_pts)}
         return self._nlp
@@ -524,7 +531,15 @@ class Transcription:
     @property
     def compiled(self) -> bool:
         """Whether the solver runs compiled code from the cache (else the in-memory graph)."""
+        if self._padding is not None:
+            return self._padding.inner.compiled
         return bool(self._library)
+
+    @property
+    def solved_knots(self) -> int:
+        """Knot count of the solver that runs (larger than :attr:`n_knots` when the plan is
+        padded to a compiled knot-count bucket, see :func:`knot_bucket`)."""
+        return self.n_knots if self._padding is None else self._padding.inner.n_knots
 
     def _nlpsol(self, name: str, opts: dict[str, Any]) -> Any:
         """The solver: loaded from the compiled cache where it can be, else built in memory."""
@@ -535,10 +550,10 @@ class Transcription:
         return ca.nlpsol(name, self.options.solver, self._graph(), opts)
 
     # -- graph pieces --------------------------------------------------------------------------
-    def _jerk_cost(self, knots: ca.SX, h: ca.SX) -> ca.SX:
+    def _jerk_cost(self, knots: ca.SX, h: ca.SX, w_seg: ca.SX) -> ca.SX:
         """``weights.jerk`` times the integral of the squared jerk over every segment (the
-        jerk of a quintic is a quadratic in tau, so 3-point Gauss quadrature is exact): no
-        wiggles between points."""
+        jerk of a quintic is a quadratic in tau, so 3-point Gauss quadrature is exact), each
+        segment weighted by ``w_seg`` (shape ``(K - 1,)``): no wiggles between points."""
         nd = self.n_design
         gauss = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
         gw = np.array([5.0, 8.0, 5.0]) / 18.0
@@ -549,7 +564,7 @@ class Transcription:
         for j in range(3):
             jerk = (d3[j, 0] * q0 / h**3 + d3[j, 1] * r0 / h**2 + d3[j, 2] * a0 / h
                     + d3[j, 3] * q1 / h**3 + d3[j, 4] * r1 / h**2 + d3[j, 5] * a1 / h)
-            J = J + self.weights.jerk * gw[j] * h * ca.sumsqr(jerk)
+            J = J + self.weights.jerk * gw[j] * h * ca.mtimes(ca.sum1(jerk * jerk), w_seg)
         return J
 
     def _point_constraints(self, q: ca.SX, r: ca.SX, a: ca.SX, dog: ca.SX, geo: ca.SX,
@@ -680,8 +695,10 @@ class Transcription:
         if per_point.shape != (P, self.n_point_par):
             raise ConfigError(f"expected per-point data of shape ({P}, {self.n_point_par}), "
                               f"got {per_point.shape}", field="nlp.parameters")
+        w_pts = np.ones(P)
+        w_pts[[0, -1]] = 0.5  # the trapezoidal rule over the points
         return np.r_[h, np.asarray(reference, float).reshape(5), np.asarray(geofence, float),
-                     per_point.ravel()]
+                     per_point.ravel(), w_pts, np.ones(self.n_knots - 1)]
 
     def pack(self, values: np.ndarray, rates: np.ndarray, accels: np.ndarray,
              h: float) -> np.ndarray:
@@ -756,6 +773,8 @@ class Transcription:
     def warm_solver(self) -> Any:
         """The same NLP with IPOPT set to start from given multipliers (built on first use;
         the SQP method always uses what it is given)."""
+        if self._padding is not None:
+            return self._padding.inner.warm_solver()
         if self.options.solver != "ipopt":
             return self.solver
         if self._warm_solver is None:
@@ -767,13 +786,20 @@ class Transcription:
         return self._warm_solver
 
     def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-            lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None) -> SolveResult:
+            lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None, *,
+            lbg: np.ndarray | None = None, ubg: np.ndarray | None = None) -> SolveResult:
         """One call of the solver; returns the solution, multipliers and statistics.
 
-        With multipliers given, the warm-started variant (:meth:`warm_solver`) is used.
+        With multipliers given, the warm-started variant (:meth:`warm_solver`) is used. A
+        padded transcription solves through its larger one and returns this one's vectors.
+        ``lbg``/``ubg`` replace the constraint bounds (the padding's inactive rows).
         """
-        args: dict[str, Any] = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": self.lbg,
-                                "ubg": self.ubg}
+        if self._padding is not None:
+            return self._padding.run(x0, p, lbx, ubx, lam_x0, lam_g0)
+        lbg = self.lbg if lbg is None else lbg
+        ubg = self.ubg if ubg is None else ubg
+        args: dict[str, Any] = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg,
+                                "ubg": ubg}
         solver = self.solver
         if lam_x0 is not None and lam_g0 is not None:
             args["lam_x0"] = lam_x0
@@ -785,7 +811,7 @@ class Transcription:
         st = solver.stats()
         status = str(st.get("return_status", ""))
         g = np.asarray(sol["g"]).ravel()
-        viol = float(max(0.0, np.max(self.lbg - g), np.max(g - self.ubg))) if g.size else 0.0
+        viol = _violation(g, lbg, ubg)
         return SolveResult(x=np.asarray(sol["x"]).ravel(),
                            lam_x=np.asarray(sol["lam_x"]).ravel(),
                            lam_g=np.asarray(sol["lam_g"]).ravel(), f=float(sol["f"]), g=g,
@@ -793,6 +819,98 @@ class Transcription:
                            solved=bool(st.get("success", False)) or status in CONVERGED_STATUSES,
                            iterations=int(st.get("iter_count", 0)), time_s=wall,
                            max_violation=viol)
+
+
+def _violation(g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> float:
+    """Largest violation of ``lbg <= g <= ubg`` (0 when met; rows with infinite bounds on
+    both sides are never violated)."""
+    if not g.size:
+        return 0.0
+    with np.errstate(invalid="ignore"):
+        return float(max(0.0, np.nanmax(lbg - g), np.nanmax(g - ubg)))
+
+
+def knot_bucket(n_knots: int, per_doubling: int) -> int:
+    """The knot count a plan of ``n_knots`` knots is solved with: the least count of the form
+    ``2^e + j 2^e / per_doubling`` (``j`` = 0 .. per_doubling - 1) that is ``>= n_knots``.
+
+    So mission lengths reuse one compiled solver per bucket (``per_doubling`` buckets between
+    each power of two and the next), at most ``1 / per_doubling`` more knots than needed.
+    Counts up to ``per_doubling``, and ``per_doubling <= 0``, are their own bucket.
+    """
+    n, per = int(n_knots), int(per_doubling)
+    if per <= 0 or n <= per:
+        return n
+    base = 1 << (n.bit_length() - 1)  # 2^e <= n < 2^(e+1)
+    step = max(1, base // per)
+    return base + -(-(n - base) // step) * step
+
+
+class _KnotPadding:
+    """Solves a transcription of ``K`` knots with a compiled one of ``Kb > K`` knots.
+
+    The first ``K`` knots, the points inside their intervals and their slacks are the plan's
+    own; the extra knots hold the plan's last design values at rest (fixed by their bounds),
+    the points inside the extra intervals are free (only the lifting equalities tie them),
+    their slacks are fixed at zero, their constraints have infinite bounds on both sides, and
+    their cost weights are zero. So the larger NLP is the plan's NLP plus variables that do
+    not touch it: the same optimum (tests/test_knot_buckets.py compares them).
+    """
+
+    def __init__(self, outer: Transcription, inner: Transcription) -> None:
+        if (inner.subsamples, inner.n_design, inner.team.n_agents) != \
+                (outer.subsamples, outer.n_design, outer.team.n_agents) \
+                or inner.n_knots < outer.n_knots:
+            raise ConfigError("a padded transcription needs the same structure and at least "
+                              "as many knots", field="nlp.padded")
+        self.outer, self.inner = outer, inner
+        m, N = 3 * outer.n_design, outer.team.n_agents
+        K, S, P = outer.n_knots, outer.n_points - outer.n_knots, outer.n_points
+        Kb, Sb = inner.n_knots, inner.n_points - inner.n_knots
+        #: where the outer decision vector sits in the inner one
+        self.x_idx = np.r_[np.arange(m * K), m * Kb + np.arange(m * S),
+                           m * (Kb + Sb) + np.arange(N * P)]
+        self.knots = np.arange(m * K, m * Kb)            # extra knots (fixed)
+        self.subs = m * Kb + np.arange(m * S, m * Sb)    # extra inner points (free)
+        self.slacks = np.arange(m * (Kb + Sb) + N * P, inner.n_x)  # extra slacks (zero)
+        n_pts = outer.n_g - outer.n_eq
+        self.g_idx = np.r_[np.arange(outer.n_eq), inner.n_eq + np.arange(n_pts)]
+        self.lbg, self.ubg = inner.lbg.copy(), inner.ubg.copy()
+        extra_rows = np.arange(inner.n_eq + n_pts, inner.n_g)
+        self.lbg[extra_rows], self.ubg[extra_rows] = -np.inf, np.inf
+        self.lbg[self.g_idx], self.ubg[self.g_idx] = outer.lbg, outer.ubg
+
+    def params(self, p: np.ndarray) -> np.ndarray:
+        """Inner parameters: the outer's, the last point's data repeated at the extra points
+        (never active), zero cost weights there."""
+        o, i = self.outer, self.inner
+        n_pp = 12 + o.n_points * o.n_point_par
+        per = np.asarray(p[12:n_pp], float).reshape(o.n_points, o.n_point_par)
+        per = np.vstack([per, np.tile(per[-1], (i.n_points - o.n_points, 1))])
+        w_pts = np.r_[p[n_pp:n_pp + o.n_points], np.zeros(i.n_points - o.n_points)]
+        w_seg = np.r_[p[n_pp + o.n_points:], np.zeros(i.n_knots - o.n_knots)]
+        return np.r_[p[:12], per.ravel(), w_pts, w_seg]
+
+    def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
+            lam_x0: np.ndarray | None, lam_g0: np.ndarray | None) -> SolveResult:
+        o, i, m = self.outer, self.inner, 3 * self.outer.n_design
+        last = np.asarray(x0, float)[m * (o.n_knots - 1):m * o.n_knots].copy()
+        last[m // 3:] = 0.0  # the extra knots rest in the plan's last shape
+        fill = np.tile(last, i.n_knots - o.n_knots)
+        xi = np.zeros(i.n_x)
+        lo, hi = np.zeros(i.n_x), np.zeros(i.n_x)
+        xi[self.x_idx], lo[self.x_idx], hi[self.x_idx] = x0, lbx, ubx
+        xi[self.knots] = lo[self.knots] = hi[self.knots] = fill
+        xi[self.subs] = np.tile(last, self.subs.size // m)
+        lo[self.subs], hi[self.subs] = -np.inf, np.inf
+        lam = (None, None)
+        if lam_x0 is not None and lam_g0 is not None:
+            lam = (np.zeros(i.n_x), np.zeros(i.n_g))
+            lam[0][self.x_idx], lam[1][self.g_idx] = lam_x0, lam_g0
+        r = i.run(xi, self.params(p), lo, hi, *lam, lbg=self.lbg, ubg=self.ubg)
+        g = r.g[self.g_idx]
+        return replace(r, x=r.x[self.x_idx], lam_x=r.lam_x[self.x_idx],
+                       lam_g=r.lam_g[self.g_idx], g=g, max_violation=_violation(g, o.lbg, o.ubg))
 
 
 def _solver_options(options: NLPOptions) -> dict[str, Any]:
@@ -1125,6 +1243,13 @@ class NLPPlanner:
     solver_cache
         Where compiled solvers are kept (:mod:`planner.optimise.solver_cache`); ``None``
         builds every solver in memory.
+    knot_buckets
+        Knot-count buckets per doubling (:func:`knot_bucket`): a plan is solved by the
+        solver of its bucket, padded with knots that do not touch it, so a new mission length
+        reuses a compiled solver instead of compiling its own. ``None`` (default): 8 per
+        doubling where solvers are compiled (at most 12.5 % more knots), exact knot counts
+        where they are built in memory (nothing to reuse there) or inlined; ``0``: never;
+        a positive number: always, with that many.
     """
 
     options: NLPOptions = field(default_factory=NLPOptions)
@@ -1133,6 +1258,7 @@ class NLPPlanner:
     scp_tol: float = 0.002
     scp_gain: float = 0.02
     solver_cache: SolverCache | None = field(default_factory=SolverCache.from_environment)
+    knot_buckets: int | None = None
     _cache: dict[_Structure, Transcription] = field(default_factory=dict, repr=False)
 
     # -- pieces that MPC reuses ------------------------------------------------------------------
@@ -1152,15 +1278,36 @@ class NLPPlanner:
                          subsamples=problem.subsamples, n_design=problem.n_design,
                          limits=problem.limits, weights=problem.weights, options=self.options,
                          fence=_geofence(problem.scene)[0] > -_FAR)
+        bucket = knot_bucket(problem.n_knots, self._buckets_per_doubling(problem))
+        inner = None
+        if bucket != problem.n_knots:
+            inner = self._cached(replace(key, n_knots=bucket), None)
+        return self._cached(key, inner)
+
+    def _cached(self, key: _Structure, padded: Transcription | None) -> Transcription:
+        """The transcription of ``key`` from the instance's cache, built on a miss (solved
+        through ``padded`` when given, which then holds the compiled solver)."""
         hit = self._cache.pop(key, None)
-        if hit is None:
-            hit = Transcription(problem.team, problem.n_knots, problem.subsamples,
-                                problem.n_design, problem.limits, problem.weights, self.options,
-                                key.fence, cache=self.solver_cache)
+        if hit is None or (padded is not None and (hit._padding is None
+                                                   or hit._padding.inner is not padded)):
+            hit = Transcription(key.team, key.n_knots, key.subsamples, key.n_design,
+                                key.limits, key.weights, self.options, key.fence,
+                                cache=self.solver_cache if padded is None else None,
+                                padded=padded)
         self._cache[key] = hit
         while len(self._cache) > self.max_cached:
             self._cache.pop(next(iter(self._cache)))
         return hit
+
+    def _buckets_per_doubling(self, problem: PlanningProblem) -> int:
+        """Knot buckets per doubling for ``problem`` (see ``knot_buckets``; 0: exact)."""
+        if self.knot_buckets is not None:
+            return int(self.knot_buckets)
+        cache = self.solver_cache
+        inlined = problem.t_points.size <= _INLINE_POINTS
+        if inlined or cache is None or not cache.enabled or cache.compiler_command() is None:
+            return 0
+        return 8
 
     def work(self, problem: PlanningProblem, tr: Transcription, model: ClearanceModel,
              dog: Any | None = None) -> Workspace:
