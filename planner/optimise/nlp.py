@@ -46,7 +46,11 @@ derivatives and generated C code hold each per-point function once: inlining eve
 took 2.5 s of ``nlpsol`` creation per process and 28 MB of C for the 40 s plan, the mapped
 graph 0.6 s and 10 MB. Short horizons (the MPC's) stay inlined, where that is faster. With a C
 compiler the solver's functions are compiled once per machine and structure and loaded from the
-cache in milliseconds (:mod:`planner.optimise.solver_cache`).
+cache in milliseconds (:mod:`planner.optimise.solver_cache`). The knot count is part of that
+structure, so compiled solvers come in knot-count buckets (:func:`knot_bucket`, 8 per doubling):
+a plan of ``K`` knots is solved by its bucket's solver, padded with knots that rest in the last
+shape, whose constraints are inactive and whose cost weights (parameters of the graph) are zero
+(:class:`_KnotPadding`), so a new mission length reuses a compiled solver.
 
 The loop. A plan is a success only when :func:`planner.verification.checks.verify_desired` passes
 on the
