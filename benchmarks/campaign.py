@@ -108,9 +108,21 @@ def _one(case: Any, out: Path, timeout: float) -> dict[str, Any]:
 
 
 def run_campaign(out: Path, counts: dict[str, int], seed: int, jobs: int = 2,
-                 timeout: float = 300.0, say: Any = print) -> list[dict[str, Any]]:
-    """Write every case, run the missing ones ``jobs`` at a time, return all records."""
+                 timeout: float = 300.0, say: Any = print,
+                 only: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Write every case, run the missing ones ``jobs`` at a time, return all records.
+
+    ``only``: case ids (``gap-027``) to keep of the ``counts`` cases; an id not among them is
+    a ``ConfigError``.
+    """
     cases = make_cases(counts, seed)
+    if only:
+        known = {c.case_id for c in cases}
+        unknown = [c for c in only if c not in known]
+        if unknown:
+            raise ConfigError(f"no case {', '.join(unknown)} among the {len(cases)} cases of "
+                              "--families/--cases", field="--cases-only")
+        cases = [c for c in cases if c.case_id in set(only)]
     for c in cases:
         write_case(c, out / "scenes")
     todo = [c for c in cases if not (out / "cases" / f"{c.case_id}.json").exists()]
@@ -341,6 +353,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help=f"comma-separated subset of {', '.join(CAMPAIGN_FAMILIES)}")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--timeout", type=float, default=300.0, metavar="S")
+    p.add_argument("--cases-only", default=None, metavar="IDS",
+                   help="comma-separated case ids (e.g. gap-027,slalom-000) to run of the "
+                        "--families/--cases selection")
     p.add_argument("--summarise-only", action="store_true",
                    help="summarise the cases already finished under DIR, run nothing")
     p.add_argument("--run-one", default=None, help=argparse.SUPPRESS)
@@ -353,6 +368,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         Path(args.result).parent.mkdir(parents=True, exist_ok=True)
         Path(args.result).write_text(json.dumps(rec, indent=1, default=str), encoding="utf-8")
         return 0
+    only = [c.strip() for c in args.cases_only.split(",") if c.strip()] if args.cases_only else None
     try:
         counts = _counts(args.cases, args.families)
     except InputError as exc:
@@ -367,7 +383,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         recs.sort(key=lambda r: (order.get(r["family"], 99), r["case_id"]))
         recs = _judge_unjudged(out, recs)
     else:
-        recs = run_campaign(out, counts, args.seed, args.jobs, args.timeout)
+        try:
+            recs = run_campaign(out, counts, args.seed, args.jobs, args.timeout, only=only)
+        except InputError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     meta = {"command": "python -m benchmarks.campaign " + " ".join(
         a for a in (argv if argv is not None else sys.argv[1:])),
         "seed": args.seed, "counts": counts, "commit": _commit(), "jobs": args.jobs,

@@ -88,6 +88,7 @@ from planner.model.formation import (
 from planner.optimise.problem import PlanningProblem
 from planner.optimise.solver_cache import SolverCache
 from planner.results import PlanResult
+from planner.validation import number
 
 __all__ = [
     "NLPOptions",
@@ -122,6 +123,10 @@ _SLACK_WEIGHT = 1.0e3
 _FAR = 1.0e4
 #: Up to this many constraint points the graph is inlined as SX, beyond it mapped as MX.
 _INLINE_POINTS = 60
+#: A point is tight (:attr:`NLPOptions.steady_accel`) where a drone of the first solution is
+#: within this of its required clearance, m; the shape is held steady this long either side, s.
+_STEADY_SPARE_M = 0.03
+_STEADY_WINDOW_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -155,6 +160,13 @@ class NLPOptions:
         predicted to fall short, is solved again with the demands raised by what the tracker
         loses (:mod:`planner.optimise.tube`); 0 switches the tracker tube off. Only the
         NLP's parameters change, not its structure.
+    steady_accel
+        Where the first solution leaves a drone within ``_STEADY_SPARE_M`` of its required
+        clearance (and ``_STEADY_WINDOW_S`` either side), the drones' horizontal acceleration
+        is then bounded by what the dog's own motion needs of a rigid team plus this, m/s^2,
+        and the NLP solved again (kept only if it solves). A tracker lags a shape that still
+        changes in a tight passage (PX4's cascade by about 0.1 s^2 times the acceleration);
+        a shape held steady there is flown as planned. 0 switches it off.
     """
 
     solver: str = "ipopt"
@@ -167,6 +179,7 @@ class NLPOptions:
     precheck: bool = True
     print_level: int = 0
     tube_passes: int = 6
+    steady_accel: float = 0.08
 
     def __post_init__(self) -> None:
         if self.solver not in ("ipopt", "sqpmethod"):
@@ -187,6 +200,7 @@ class NLPOptions:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or v <= 0.0:
                 raise ConfigError(f"must be a positive number, got {v!r}", field=f"nlp.{name}")
+        number("nlp.steady_accel", self.steady_accel, nonnegative=True, unit="m/s^2")
         if self.verify_dt > 0.02:
             raise ConfigError(f"must be <= 0.02 s (dense verification), got {self.verify_dt!r}",
                               field="nlp.verify_dt")
@@ -1290,6 +1304,34 @@ class NLPPlanner:
                 return r
         return None
 
+    def _steady(self, wk: Workspace, sol: SolveResult, attempts: list[_Attempt],
+                stats: dict[str, Any]) -> SolveResult:
+        """The first solution re-solved with the shape held steady where it is tight (see
+        :attr:`NLPOptions.steady_accel`); ``sol`` itself where nothing is tight or the
+        re-solve fails (the acceleration limits are then restored)."""
+        a_low = self.options.steady_accel
+        if a_low <= 0.0 or wk.model.field is None:
+            return sol
+        team, tp = wk.problem.team, wk.problem.t_points
+        d, _ = wk.model.evaluate(self._xy(wk, sol.x))
+        tight = tp[np.min(d, axis=1) - wk.required <= _STEADY_SPARE_M]
+        if not tight.size:
+            return sol
+        near = np.min(np.abs(tp[:, None] - tight[None, :]), axis=1) <= _STEADY_WINDOW_S
+        # a rigid team's acceleration in G: the dog's own, its turning's centripetal and
+        # angular terms at the team's reach; only the shape's own change is held down
+        reach = max(team.l1_0, team.l0)
+        rigid = np.linalg.norm(wk.dog[:, 6:8], axis=1) \
+            + (np.abs(wk.dog[:, 9]) + wk.dog[:, 8] ** 2) * reach
+        saved = wk.accel.copy()
+        wk.accel[near] = np.minimum(wk.accel[near], rigid[near] + a_low)
+        r = self.scp(wk, sol.x, attempts, "steady", warm=sol)
+        stats["steady"] = {"points": int(near.sum()), "solved": bool(r.success)}
+        if r.success:
+            return r
+        wk.accel[:] = saved
+        return sol
+
     @staticmethod
     def _ends(problem: PlanningProblem, field_: Any, stats: dict[str, Any]) -> Any:
         """:func:`planner.optimise.ends.choose_ends`, timed and described in ``stats``."""
@@ -1411,6 +1453,7 @@ class NLPPlanner:
                           knots=np.zeros((0, 5)), worst_constraint=worst.to_dict(),
                           reason=_no_convergence_reason(attempts, worst))
 
+        sol = self._steady(wk, sol, attempts, stats)
         values, rates, accels = tr.unpack(sol.x, team.z_d)
         stats.update(ends.describe(values[-1]))
         sol, plan, values, report, verified = self._refine(problem, wk, sol, attempts, stats)
