@@ -1287,10 +1287,16 @@ class NLPPlanner:
         modes = ["fit", "narrowest"]
         if ends is not None and ends.path is not None:
             modes.insert(0 if ends.start_chosen or ends.end_chosen else 2, "search")
+        tried: list[np.ndarray] = []
         for mode in modes:
             guess = search_guess(problem, ends) if mode == "search" else \
                 initial_guess(problem, passages, model, mode=mode)
             x0 = wk.tr.pack(*guess, wk.h)
+            # the same start would only repeat the same solves (fit = narrowest where the
+            # fitting shape is the narrowest one)
+            if any(np.allclose(x0, x) for x in tried):
+                continue
+            tried.append(x0)
             r = self.scp(wk, x0, attempts, f"guess-{mode}")
             if r.success:
                 return r
