@@ -78,3 +78,13 @@ def test_slalom_through_two_baffles_plans_and_flies(tmp_path):
     reach = max(abs(p[1]) for p in Team().reference_positions()) + Team().r_drone
     assert 2 * reach + 2 * Team().clearance > passage
     assert report["min_clearance_m"] < 0.5
+
+
+def test_campaign_cases_only_refuses_an_id_outside_the_selection(tmp_path, capsys):
+    from benchmarks.campaign import main
+
+    assert main(["--out", str(tmp_path), "--families", "slalom", "--cases", "2",
+                 "--cases-only", "slalom-001,slalom-005"]) == 2
+    err = capsys.readouterr().err
+    assert "--cases-only" in err and "slalom-005" in err and "slalom-001" not in err
+    assert not (tmp_path / "cases").exists()

@@ -53,6 +53,10 @@ on the
 plan sampled every ``verify_dt`` (swept FCL clearance, separation, lambda2, enclosure, limits).
 Where it fails, the clearance, speed, acceleration, shape or lambda margin demanded near the
 failure is raised and the NLP is solved again from the previous solution, without rebuilding it.
+Before that check, where the first solution is tight (a drone within a few centimetres of its
+required clearance), the drones' accelerations there are held down to what a rigid team needs
+and the NLP solved again (:attr:`NLPOptions.steady_accel`): a tracker flies a shape that is
+steady in the passage much closer to plan than one that still changes there.
 Before any solve, the narrow places on the route are compared with the team's narrowest passable
 width (:mod:`planner.optimise.limits`), so a passage the team cannot pass is refused at once, with
 its
