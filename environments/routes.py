@@ -14,12 +14,13 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from environments.route_timing import ProfiledProgress, SpeedLimits, attached_motion, speed_cap
 from planner.errors import ConfigError, SceneError
 from planner.model.quintic import smoothstep_derivatives, smoothstep_integral
 from planner.validation import number
 
 __all__ = ["DogState", "DogTrajectory", "StraightRoute", "WaypointRoute", "CsvRoute",
-           "PlannedRoute", "plan_route", "team_min_width", "team_turn_radius",
+           "PlannedRoute", "SpeedLimits", "plan_route", "team_min_width", "team_turn_radius",
            "DEFAULT_CORNER_RADIUS", "DEFAULT_RAMP_S", "DOG_HEIGHT"]
 
 #: Default radius of the arcs that round a waypoint route's corners, m.
@@ -240,7 +241,11 @@ class _SmoothTurn:
 
 @dataclass(frozen=True, eq=False)
 class WaypointRoute:
-    """Straight segments through waypoints with rounded corners, at a constant cruise speed.
+    """Straight segments through waypoints with rounded corners, at a cruise speed.
+
+    With ``speed_limits`` the dog slows where the corners would swing the points attached to
+    it (the drones) past those limits (:mod:`environments.route_timing`); without, it walks
+    the whole route at ``speed`` between the ramps.
 
     Corners (``corner_shape``):
 
@@ -270,6 +275,10 @@ class WaypointRoute:
         ``"smooth"`` or ``"arc"``.
     ramp_s
         Time to reach ``speed`` from rest and to stop at the last waypoint, s, >= 0.
+    speed_limits
+        Limits on the points rigidly attached to the dog
+        (:meth:`environments.route_timing.SpeedLimits.for_team`); ``None``: constant speed
+        (the paper's timing).
     corner_tolerance
         How far the rounded route may pass from an interior waypoint, m, > 0; ``None``: the
         larger of 0.5 m and ``0.6 corner_radius``, which every turn of up to 90 degrees keeps (a
@@ -293,7 +302,9 @@ class WaypointRoute:
     corner_shape: str = "smooth"
     ramp_s: float = DEFAULT_RAMP_S
     corner_tolerance: float | None = None
+    speed_limits: SpeedLimits | None = None
     _pieces: tuple = ()
+    _progress: ProfiledProgress | None = None
 
     def __post_init__(self) -> None:
         wp = np.asarray(self.waypoints, dtype=float)
@@ -320,6 +331,13 @@ class WaypointRoute:
         object.__setattr__(self, "_pieces", self._build(wp, float(self.corner_radius),
                                                         self.corner_shape))
         self._check_corners()
+        object.__setattr__(self, "_progress", None)
+        if self.speed_limits is not None:
+            if not isinstance(self.speed_limits, SpeedLimits):
+                raise ConfigError(f"expected SpeedLimits or None, got "
+                                  f"{type(self.speed_limits).__name__}",
+                                  field="route.speed_limits")
+            self._profile()
 
     @staticmethod
     def _build(wp: np.ndarray, radius: float, shape: str) -> tuple:
@@ -441,17 +459,60 @@ class WaypointRoute:
 
     @property
     def duration(self) -> float:
+        if self._progress is not None:
+            return self._progress.duration
         return _ramp_duration(self.speed, self.length, self.t_start, self.ramp_s)
 
-    def sample(self, t: np.ndarray) -> DogState:
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        s, v, dv = _walk_progress(t, self.speed, self.length, self.t_start, self.ramp_s)
+    def _walk(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``s, s', s''`` at ``t``: the plain ramp-cruise-ramp law, or its profile."""
+        if self._progress is not None:
+            return self._progress(t)
+        return _walk_progress(t, self.speed, self.length, self.t_start, self.ramp_s)
+
+    def _profile(self) -> None:
+        """Cap the speed along the path for ``speed_limits`` (:mod:`environments.
+        route_timing`), tightening the fraction until the points keep it when sampled."""
+        from scipy.interpolate import PchipInterpolator
+
+        lim = self.speed_limits
+        length = self.length
+        n = max(3, int(math.ceil(length / 0.01)) + 1)
+        s = np.linspace(0.0, length, n)
+        _, _, kappa, dkappa = self._geometry(s)
+        ramp = min(float(self.ramp_s), length / self.speed)
+        tau_end = length / self.speed + ramp
+        offsets = np.asarray(lim.offsets, float)
+        for _ in range(4):
+            cap = speed_cap(s, kappa, dkappa, float(self.speed), lim)
+            if np.all(cap >= self.speed):
+                object.__setattr__(self, "_progress", None)
+                return
+            spline = PchipInterpolator(s, cap)
+            slope = spline.derivative()
+            progress = ProfiledProgress(
+                cap=lambda x, f=spline, df=slope: (f(np.clip(x, 0.0, length)),
+                                                    df(np.clip(x, 0.0, length))),
+                walk=lambda tau, r=ramp: _walk_progress(
+                    tau, self.speed, length, 0.0, r),
+                speed=float(self.speed), tau_end=tau_end, t_start=float(self.t_start))
+            object.__setattr__(self, "_progress", progress)
+            tt = np.linspace(0.0, self.duration, max(2, int(self.duration / 0.02)))
+            v, a = attached_motion(self.sample(tt), offsets)
+            worst = max(float(np.max(v)) / (lim.fraction * lim.v_max),
+                        float(np.max(a)) / (lim.fraction * lim.a_max))
+            if worst <= 1.0:
+                return
+            lim = lim.scaled(0.97 / worst)
+
+    def _geometry(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Position ``(K, 2)``, heading, curvature (1/m) and its rate along the path (1/m^2)
+        at arc lengths ``s`` (m)."""
         starts = np.array([p[0] for p in self._pieces])
         idx = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(self._pieces) - 1)
-        pos = np.zeros((t.size, 2))
-        head = np.zeros(t.size)
-        kappa = np.zeros(t.size)       # curvature, 1/m
-        dkappa = np.zeros(t.size)      # its derivative along the path, 1/m^2
+        pos = np.zeros((s.size, 2))
+        head = np.zeros(s.size)
+        kappa = np.zeros(s.size)       # curvature, 1/m
+        dkappa = np.zeros(s.size)      # its derivative along the path, 1/m^2
         for k, (s0, _, kind, data) in enumerate(self._pieces):
             m = idx == k
             if not m.any():
@@ -473,6 +534,12 @@ class WaypointRoute:
                 head[m] = data.heading(ds)
                 kappa[m] = data.curvature(ds)
                 dkappa[m] = data.curvature_rate(ds)
+        return pos, head, kappa, dkappa
+
+    def sample(self, t: np.ndarray) -> DogState:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        s, v, dv = self._walk(t)
+        pos, head, kappa, dkappa = self._geometry(s)
         # Along a path walked at the varying speed v = s': theta0' = v kappa,
         # theta0'' = v' kappa + v^2 kappa_s, d'' = v' t + v theta0' n.
         rate = v * kappa
@@ -1021,8 +1088,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
                narrow_penalty: float = 50.0, width_preference: float = 10.0,
                require_passable: bool = True, corner_shape: str = "smooth",
                ramp_s: float = DEFAULT_RAMP_S,
-               other_width_preferences: tuple[float, ...] = OTHER_WIDTH_PREFERENCES
-               ) -> PlannedRoute:
+               other_width_preferences: tuple[float, ...] = OTHER_WIDTH_PREFERENCES,
+               speed_profile: bool = True) -> PlannedRoute:
     """Plan the dog's route from ``start`` to ``goal`` on the scene's map, for the team.
 
     1. A grid over ``region`` (default: the scene's flight volume) at ``resolution``; a cell is
@@ -1067,6 +1134,10 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
         short (:func:`_weighted_routes`); ``()``: the given weight only.
     ramp_s
         Time for the dog to reach ``speed`` from rest and to stop at the goal, s.
+    speed_profile
+        Slow the dog where a corner would swing the team's reference shape (agent 1 included)
+        past a safe fraction of ``v_max`` / ``a_max``
+        (:meth:`environments.route_timing.SpeedLimits.for_team`); False: constant speed.
     require_passable
         Raise :class:`planner.errors.InfeasibleError` when the best route passes a gap narrower
         than ``min_width``; otherwise return it with ``passable == False``.
@@ -1093,8 +1164,10 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     m = _route_map(scene, team, region, float(resolution), need, narrow_penalty,
                    width_preference)
     _check_ends(m, start, goal)
+    limits = SpeedLimits.for_team(team) if speed_profile else None
     wp, route, tt, clear = _weighted_routes(m, start, goal, yaw, (
-        speed, corner_radius, corner_shape, ramp_s), (need, narrow_penalty, width_preference),
+        speed, corner_radius, corner_shape, ramp_s, limits),
+        (need, narrow_penalty, width_preference),
         tuple(other_width_preferences))
     st = route.sample(tt)
     along = m.team_field(st.position)
@@ -1223,7 +1296,8 @@ def _region(scene: Any, start: np.ndarray, goal: np.ndarray, region: Any) -> tup
 
 
 def _rounded(m: _RouteMap, wp: np.ndarray, speed: float, corner_radius: float | None,
-             corner_shape: str, ramp_s: float) -> tuple[WaypointRoute, np.ndarray, np.ndarray]:
+             corner_shape: str, ramp_s: float, limits: SpeedLimits | None = None
+             ) -> tuple[WaypointRoute, np.ndarray, np.ndarray]:
     """The route with rounded corners, halving the radius until the dog keeps its clearance;
     with its sample times and the dog's clearance at them."""
     team = m.team
@@ -1233,7 +1307,7 @@ def _rounded(m: _RouteMap, wp: np.ndarray, speed: float, corner_radius: float | 
         # No corner tolerance: these waypoints are the planner's own, and the rounded path
         # itself is what the clearance and leader checks judge.
         route = WaypointRoute(wp, speed=speed, corner_radius=radius, corner_shape=corner_shape,
-                              ramp_s=ramp_s, corner_tolerance=math.inf)
+                              ramp_s=ramp_s, corner_tolerance=math.inf, speed_limits=limits)
         tt = np.linspace(0.0, route.duration, max(2, int(route.length / (0.25 * m.res)) + 1))
         clear = m.dog_clear(route.sample(tt).position)
         if np.all(clear >= team.r_dog) or radius < 1e-3:

@@ -190,7 +190,7 @@ _REQUIRED = MappingProxyType({
     "occupancy_grid": ("file",),
 })
 _QUADRUPED_KEYS = ("waypoints", "trajectory", "start", "goal", "speed", "corner_radius",
-                   "corner_shape", "corner_tolerance", "ramp")
+                   "corner_shape", "corner_tolerance", "ramp", "speed_profile")
 #: The dog's walking speed when the scene gives none, m/s (DESIGN.md section 2).
 DEFAULT_DOG_SPEED = 0.3
 #: Wall height of a bare ROS map, m.
@@ -410,6 +410,11 @@ def _route_from_spec(spec: dict, scene: Scene, team: Any, *, file: str | None, b
     # Seconds the dog takes to reach its speed from rest and to stop (0: starts at full speed).
     ramp = number(f"{field}.ramp", spec.get("ramp", routes.DEFAULT_RAMP_S), nonnegative=True,
                   unit="s", file=file, error=SceneError)
+    # Slow for corners that would swing the drones past their limits (false: constant speed).
+    profile = spec.get("speed_profile", True)
+    if not isinstance(profile, bool):
+        raise SceneError(f"expected true or false, got {profile!r}", file=file,
+                         field=f"{field}.speed_profile")
     if "corner_tolerance" in spec and not has_wp:
         raise SceneError("corner_tolerance applies to waypoints only (a planned route's corners "
                          "are checked on the rounded path itself)", file=file,
@@ -425,7 +430,9 @@ def _route_from_spec(spec: dict, scene: Scene, team: Any, *, file: str | None, b
                                    unit="m", file=file, error=SceneError)
             return routes.WaypointRoute(wp, speed=speed, corner_radius=corner,
                                         corner_shape=shape, ramp_s=ramp,
-                                        corner_tolerance=tolerance)
+                                        corner_tolerance=tolerance,
+                                        speed_limits=routes.SpeedLimits.for_team(team)
+                                        if profile else None)
         if has_traj:
             if "ramp" in spec:
                 raise SceneError("ramp does not apply to a trajectory file (its times do)",
@@ -433,6 +440,9 @@ def _route_from_spec(spec: dict, scene: Scene, team: Any, *, file: str | None, b
             if "speed" in spec:
                 raise SceneError("speed does not apply to a trajectory file (its times do)",
                                  file=file, field=f"{field}.speed")
+            if "speed_profile" in spec:
+                raise SceneError("speed_profile does not apply to a trajectory file (its times "
+                                 "do)", file=file, field=f"{field}.speed_profile")
             path = _resolve(base_dir, spec["trajectory"], file=file,
                             field=f"{field}.trajectory")
             return routes.CsvRoute.from_file(path)
@@ -448,7 +458,7 @@ def _route_from_spec(spec: dict, scene: Scene, team: Any, *, file: str | None, b
                     speed_field=f"{field}.speed")
         _check_route_grid(scene, start, goal[:2], file=file, field=f"{field}.start")
         return routes.plan_route(scene, start, goal, team, speed=speed, corner_radius=corner,
-                                 corner_shape=shape, ramp_s=ramp)
+                                 corner_shape=shape, ramp_s=ramp, speed_profile=profile)
     except SceneError as exc:
         if exc.file is None:
             fld = exc.field if exc.field and exc.field.startswith(field) else \
