@@ -192,9 +192,9 @@ class ProfiledProgress:
 
     Parameters
     ----------
-    cap
-        The speed cap as a function of arc length: ``s (K,) -> (cap, dcap/ds)``, m/s and 1/s,
-        ``0 < cap <= speed``.
+    cap, cap_rate
+        The speed cap as a function of arc length, ``s (K,) -> cap`` (m/s, ``0 < cap <=
+        speed``), and its derivative ``dcap/ds`` (1/s), on the plain law's range of ``S``.
     walk
         The plain law ``tau (K,) -> (S, S', S'')`` (ramp, cruise at ``speed``, ramp), m, m/s,
         m/s^2, defined on ``[0, tau_end]``.
@@ -202,7 +202,8 @@ class ProfiledProgress:
         Cruise speed (m/s), the plain law's duration (s), and the time the dog starts, s.
     """
 
-    cap: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+    cap: Callable[[np.ndarray], np.ndarray]
+    cap_rate: Callable[[np.ndarray], np.ndarray]
     walk: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
     speed: float
     tau_end: float
@@ -229,7 +230,7 @@ class ProfiledProgress:
     def _rate(self, tau: np.ndarray) -> tuple[np.ndarray, ...]:
         """``g = cap(S) / speed`` and ``dg/ds`` at ``tau``, with ``S, S', S''``."""
         S, dS, ddS = self.walk(tau)
-        c, dc = self.cap(S)
+        c, dc = self.cap(S), self.cap_rate(S)
         return c / self.speed, dc / self.speed, S, dS, ddS
 
     def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

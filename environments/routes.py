@@ -7,6 +7,7 @@ Every route implements :class:`DogTrajectory`: ``sample(t)`` returns a :class:`D
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import os
 from dataclasses import dataclass
@@ -487,13 +488,12 @@ class WaypointRoute:
             if np.all(cap >= self.speed):
                 object.__setattr__(self, "_progress", None)
                 return
-            spline = PchipInterpolator(s, cap)
-            slope = spline.derivative()
+            spline = PchipInterpolator(s, cap)  # C1 and never above the data it joins
+            # (module-level callables only: the route pickles for worker processes)
             progress = ProfiledProgress(
-                cap=lambda x, f=spline, df=slope: (f(np.clip(x, 0.0, length)),
-                                                    df(np.clip(x, 0.0, length))),
-                walk=lambda tau, r=ramp: _walk_progress(
-                    tau, self.speed, length, 0.0, r),
+                cap=spline, cap_rate=spline.derivative(),
+                walk=functools.partial(_walk_progress, speed=float(self.speed), length=length,
+                                       t_start=0.0, ramp_s=ramp),
                 speed=float(self.speed), tau_end=tau_end, t_start=float(self.t_start))
             object.__setattr__(self, "_progress", progress)
             tt = np.linspace(0.0, self.duration, max(2, int(self.duration / 0.02)))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 
 import numpy as np
 import pytest
@@ -92,6 +93,9 @@ def test_profiled_derivatives_match_finite_differences(ramp_s):
     end = route.sample(np.array([route.duration, route.duration + 5.0]))
     np.testing.assert_allclose(end.position, np.tile(_SHARP[-1], (2, 1)), atol=1e-6)
     assert np.all(np.abs(end.velocity) < 1e-9)
+    # it pickles (worker processes) and walks the same after
+    again = pickle.loads(pickle.dumps(route)).sample(t)
+    np.testing.assert_array_equal(again.acceleration, mid.acceleration)
 
 
 def test_the_ramps_are_kept_and_straight_routes_keep_their_timing():
