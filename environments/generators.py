@@ -16,7 +16,7 @@ import numpy as np
 
 from environments.collision import extrude_polygon
 from environments.obstacles import Box, Cylinder, Prism
-from environments.routes import StraightRoute, WaypointRoute
+from environments.routes import SpeedLimits, StraightRoute, WaypointRoute
 from environments.scenario import Scenario
 from environments.scene import Bounds, Scene
 from planner.errors import ConfigError
@@ -188,7 +188,8 @@ def slalom(n_baffles: int = 3, spacing: float = 4.0, corridor_width: float = 5.0
     bounds = Bounds(lower=(x_lo, -0.5 * cw, 0.0), upper=(x_hi, 0.5 * cw, CEILING))
     name = "slalom-v0"
     scene = Scene(name=name, source=name, obstacles=tuple(obstacles), bounds=bounds)
-    route = WaypointRoute(np.asarray(waypoints), speed=speed, corner_radius=corner_radius)
+    route = WaypointRoute(np.asarray(waypoints), speed=speed, corner_radius=corner_radius,
+                          speed_limits=SpeedLimits.for_team(team))
     meta = {"n_baffles": n_baffles, "spacing": spacing, "corridor_width": cw,
             "passage": passage, "thickness": thickness, "speed": speed,
             "corner_radius": corner_radius, "baffle_x": xs, "opening_centre_y": centres}
@@ -234,7 +235,7 @@ def corridor_turn(width: float = 2.0, leg: float = 8.0, entry: float = 3.0,
     name = "corridor-turn-v0"
     scene = Scene(name=name, source=name, obstacles=(inner, outer), bounds=bounds)
     route = WaypointRoute(np.array([[0.0, 0.0], [leg, 0.0], [leg, leg]]), speed=speed,
-                          corner_radius=hw)
+                          corner_radius=hw, speed_limits=SpeedLimits.for_team(team))
     meta = {"width": width, "leg": leg, "entry": entry, "wall": wall, "speed": speed,
             "corner": (leg, 0.0)}
     return Scenario(name=name, scene=scene, route=route, team=team,

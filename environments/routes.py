@@ -1087,9 +1087,9 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
                region: tuple[float, float, float, float] | None = None,
                narrow_penalty: float = 50.0, width_preference: float = 10.0,
                require_passable: bool = True, corner_shape: str = "smooth",
-               ramp_s: float = DEFAULT_RAMP_S,
-               other_width_preferences: tuple[float, ...] = OTHER_WIDTH_PREFERENCES,
-               speed_profile: bool = True) -> PlannedRoute:
+               ramp_s: float = DEFAULT_RAMP_S, speed_profile: bool = True,
+               other_width_preferences: tuple[float, ...] = OTHER_WIDTH_PREFERENCES
+               ) -> PlannedRoute:
     """Plan the dog's route from ``start`` to ``goal`` on the scene's map, for the team.
 
     1. A grid over ``region`` (default: the scene's flight volume) at ``resolution``; a cell is
@@ -1132,12 +1132,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     other_width_preferences
         Weights tried while agent 1 cannot follow the route or the team's spare along it is
         short (:func:`_weighted_routes`); ``()``: the given weight only.
-    ramp_s
-        Time for the dog to reach ``speed`` from rest and to stop at the goal, s.
-    speed_profile
-        Slow the dog where a corner would swing the team's reference shape (agent 1 included)
-        past a safe fraction of ``v_max`` / ``a_max``
-        (:meth:`environments.route_timing.SpeedLimits.for_team`); False: constant speed.
+    ramp_s, speed_profile
+        Seconds to reach ``speed`` and to stop; slow at corners (:mod:`.route_timing`) or not.
     require_passable
         Raise :class:`planner.errors.InfeasibleError` when the best route passes a gap narrower
         than ``min_width``; otherwise return it with ``passable == False``.
@@ -1164,9 +1160,8 @@ def plan_route(scene: Any, start: Any, goal: Any, team: Any = None, *, speed: fl
     m = _route_map(scene, team, region, float(resolution), need, narrow_penalty,
                    width_preference)
     _check_ends(m, start, goal)
-    limits = SpeedLimits.for_team(team) if speed_profile else None
     wp, route, tt, clear = _weighted_routes(m, start, goal, yaw, (
-        speed, corner_radius, corner_shape, ramp_s, limits),
+        speed, corner_radius, corner_shape, ramp_s, speed_profile),
         (need, narrow_penalty, width_preference),
         tuple(other_width_preferences))
     st = route.sample(tt)
@@ -1296,11 +1291,12 @@ def _region(scene: Any, start: np.ndarray, goal: np.ndarray, region: Any) -> tup
 
 
 def _rounded(m: _RouteMap, wp: np.ndarray, speed: float, corner_radius: float | None,
-             corner_shape: str, ramp_s: float, limits: SpeedLimits | None = None
+             corner_shape: str, ramp_s: float, speed_profile: bool = False
              ) -> tuple[WaypointRoute, np.ndarray, np.ndarray]:
     """The route with rounded corners, halving the radius until the dog keeps its clearance;
     with its sample times and the dog's clearance at them."""
     team = m.team
+    limits = SpeedLimits.for_team(team) if speed_profile else None
     radius = team_turn_radius(team, speed) if corner_radius is None else float(corner_radius)
     radius = min(radius, 1e3)
     for _ in range(6):
