@@ -97,3 +97,37 @@ def test_a_pinned_final_shape_is_validated():
         PlanningProblem(route=route, final=[1.0, 1.0, 4.0, 2.0, 1.5])
     pb = PlanningProblem(route=route, final=[1.0, 1.0, 2.0, 4.0, 1.5])
     assert not pb.initial_pinned and pb.final[2] == 2.0
+
+
+def test_a_pinned_final_shape_that_collides_is_exit_3_naming_it(tmp_path):
+    # the straight corridor's route ends between the walls, where the reference does not fit
+    ref = Team().reference_design()
+    out = tmp_path / "out"
+    outcome = planner.run(_straight(tmp_path), out, plots=False,
+                          planner_options={"problem.final": [float(v) for v in ref]})
+    assert outcome.exit_code == 3
+    reason = json.loads((out / "report.json").read_text(encoding="utf-8"))["reason"]
+    assert reason.startswith("the pinned end shape problem.final = (1.25, 1.25, 2.09"), reason
+    assert "collides at x = " in reason and "with obstacles[" in reason and "needed" in reason
+
+
+def test_a_pinned_final_shape_that_fits_is_where_the_flight_ends(tmp_path):
+    # the L corridor ends in the open: a contracted, turned end shape the user pins is kept
+    leg = 4.0
+    scene = _scene(tmp_path, [[0.0, 0.0], [leg, 0.0], [leg, leg + 3.0]],
+                   [[1.0, 0.0], [leg, 0.0], [leg, 3.5]], 2.0,
+                   (0.0, -1.3, leg + 1.3, leg - 2.0), (-2.6, -3.8, leg + 3.8, leg + 2.6),
+                   corner_radius=1.0)
+    final = [1.0, 1.1, 2.2, 4.0, Team().z_d]
+    out = tmp_path / "out"
+    outcome = planner.run(scene, out, plots=False, planner_options={"problem.final": final})
+    assert outcome.exit_code == 0, outcome.report.get("reason")
+    report = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    end = report["plan"]["end_shape"]
+    assert end["pinned"] and not end["chosen"]
+    got = [end["design"][k] for k in ("l2", "l3", "theta2", "theta3")]
+    np.testing.assert_allclose(got, final[:4], atol=1e-6)
+    # and the flown plan really ends in it: the last row of formation.csv
+    rows = np.genfromtxt(out / "formation.csv", delimiter=",", names=True)
+    last = [float(rows[k][-1]) for k in ("l2", "l3", "theta2", "theta3")]
+    np.testing.assert_allclose(last, final[:4], atol=1e-6)
