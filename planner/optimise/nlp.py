@@ -1118,7 +1118,8 @@ class ClearanceModel:
         out = self._interp(xy.reshape(-1, 2)).reshape(*xy.shape[:-1], 3)
         return out[..., 0], out[..., 1:]
 
-    def linearise(self, xy: np.ndarray, required: np.ndarray) -> np.ndarray:
+    def linearise(self, xy: np.ndarray, required: np.ndarray,
+                  at: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """``(c0, cx, cy)`` of ``d(x0) + grad . (x - x0) - required >= 0`` at each point.
 
         Parameters
@@ -1128,12 +1129,15 @@ class ClearanceModel:
         required
             Least distance of a drone centre from an obstacle as the field measures it, per
             point, shape ``(P,)``, or per point and drone, ``(P, N)``, m.
+        at
+            :meth:`evaluate` of ``xy`` when the caller has it already (the demand may depend
+            on it), so the field is not interpolated twice.
 
         Returns
         -------
         Shape ``(P, N, 3)``.
         """
-        d, g = self.evaluate(xy)
+        d, g = self.evaluate(xy) if at is None else at
         norm = np.linalg.norm(g, axis=-1, keepdims=True)
         # The true field is 1-Lipschitz; interpolated gradients inside cells can be shorter
         # than 1 near ridges. Keep the direction, cap the length at 1.
@@ -1210,7 +1214,8 @@ class Workspace:
         """
         values = self.tr.point_values(x, self.problem.team.z_d)[0]
         xy = drone_xy(self.problem.team, values, self.dog)
-        cm = self.model.linearise(xy, self.drone_required(self.model.evaluate(xy)[0], scale))
+        d, g = self.model.evaluate(xy)
+        cm = self.model.linearise(xy, self.drone_required(d, scale), at=(d, g))
         return self.tr.parameters(self.h, self.problem.team.reference_design(), self.dog,
                                   self.speed, self.accel, self.shape_margin, self.lambda_margin,
                                   cm, self.geofence)
