@@ -34,6 +34,15 @@ def _straight(tmp_path: Path) -> Path:
                   (-3.0, -1.3, 7.0, 1.3), (-3.0, -1.8, 7.0, 1.8))
 
 
+def _l_corridor(tmp_path: Path) -> Path:
+    # a 2.0 m L corridor entered from inside, left into the open past its mouth
+    leg = 4.0
+    return _scene(tmp_path, [[0.0, 0.0], [leg, 0.0], [leg, leg + 3.0]],
+                  [[1.0, 0.0], [leg, 0.0], [leg, 3.5]], 2.0,
+                  (0.0, -1.3, leg + 1.3, leg - 2.0), (-2.6, -3.8, leg + 3.8, leg + 2.6),
+                  corner_radius=1.0)
+
+
 def _reference_misses_the_walls_by(width: float) -> float:
     """How far the reference shape's widest drones reach beyond a corridor of ``width``, m."""
     team = Team()
@@ -62,11 +71,7 @@ def test_route_starting_inside_a_2m_corridor_is_planned_with_a_chosen_start(tmp_
 
 
 def test_l_corridor_entered_from_inside_is_planned(tmp_path):
-    leg = 4.0
-    scene = _scene(tmp_path, [[0.0, 0.0], [leg, 0.0], [leg, leg + 3.0]],
-                   [[1.0, 0.0], [leg, 0.0], [leg, 3.5]], 2.0,
-                   (0.0, -1.3, leg + 1.3, leg - 2.0), (-2.6, -3.8, leg + 3.8, leg + 2.6),
-                   corner_radius=1.0)
+    scene = _l_corridor(tmp_path)
     out = tmp_path / "out"
     report = _ok_with_chosen_start(out, planner.run(scene, out, plots=False))
     # it ends in the open, past the corridor's mouth: the reference shape fits there
@@ -113,11 +118,7 @@ def test_a_pinned_final_shape_that_collides_is_exit_3_naming_it(tmp_path):
 
 def test_a_pinned_final_shape_that_fits_is_where_the_flight_ends(tmp_path):
     # the L corridor ends in the open: a contracted, turned end shape the user pins is kept
-    leg = 4.0
-    scene = _scene(tmp_path, [[0.0, 0.0], [leg, 0.0], [leg, leg + 3.0]],
-                   [[1.0, 0.0], [leg, 0.0], [leg, 3.5]], 2.0,
-                   (0.0, -1.3, leg + 1.3, leg - 2.0), (-2.6, -3.8, leg + 3.8, leg + 2.6),
-                   corner_radius=1.0)
+    scene = _l_corridor(tmp_path)
     final = [1.0, 1.1, 2.2, 4.0, Team().z_d]
     out = tmp_path / "out"
     outcome = planner.run(scene, out, plots=False, planner_options={"problem.final": final})
