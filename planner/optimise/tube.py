@@ -6,10 +6,11 @@ the tracked flight fell short near the limit and the pipeline had to re-plan. He
 the NLP's plan has passed the dense check of its desired motion, its tracked flight is
 predicted (exactly, by the cascade's linear error dynamics, while no limit of the cascade
 acts; by the simulated cascade itself otherwise) and checked with the same dense
-verification. Where the predicted flight falls short, or anywhere the prediction says the
-tracker gives away margin, the NLP's per-point demands are raised by what the tracker loses
-there (obstacle clearance, separation, enclosure, lambda2, each from the predicted positions),
-plus a little slack, and the NLP is solved again. Only parameters of the NLP change (no
+verification. Where the predicted flight falls short, the drones' acceleration over the
+seconds before and during the shortfall is limited (PX4's D term acts on the measured
+acceleration, so that is what the tracker lags by) and the demand that fell short (obstacle
+clearance, separation, enclosure, lambda2) is raised there by the shortfall plus a little
+slack, and the NLP is solved again. Only parameters of the NLP change (no
 rebuild). The pipeline still flies and verifies the plan for real; this only makes the first
 plan the one that passes.
 """
@@ -21,14 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.model.formation import (
-    enclosure_margin,
-    jacobian_from_positions,
-    pairwise_separations,
-    strain_eigenvalues,
-)
-
-__all__ = ["TubeCheck", "check_tracked", "tracker_losses", "tighten_tube"]
+__all__ = ["TubeCheck", "check_tracked", "tighten_tube", "tube_pass", "MODES"]
 
 #: Slack added to each loss when the demand is raised (m for distances, 1 for lambda): the
 #: re-solved plan moves a little and its own tracking error with it.
@@ -93,52 +87,6 @@ def check_tracked(problem: Any, plan: Any, dt: float = 0.02) -> TubeCheck:
     error = np.asarray(tracked.positions) - np.asarray(desired.motion.positions)
     return TubeCheck(ok=bool(report.ok), linear=pred.linear, report=report, desired=desired,
                      error=error)
-
-
-def tracker_losses(problem: Any, check: TubeCheck, model: Any) -> dict[str, np.ndarray]:
-    """What the tracker takes from each margin, at the desired trajectory's times.
-
-    Returns
-    -------
-    ``{"clearance", "shape", "lambda"}``, each shape ``(T,)`` and >= 0: the largest loss of
-    obstacle clearance over the drones (m, from the NLP's distance ``model``), of separation
-    (pairs the NLP constrains) and enclosure (m), and of lambda2 (of ``Q`` and, with interior
-    agents, ``Q_A``).
-    """
-    team = problem.team
-    des = check.desired
-    P = np.asarray(des.motion.positions)
-    Pt = P + check.error
-    dog, head = np.asarray(des.dog.position), np.asarray(des.dog.heading)
-    d0, _ = model.evaluate(P[..., :2])
-    d1, _ = model.evaluate(Pt[..., :2])
-    clearance = np.max(np.maximum(d0 - d1, 0.0), axis=1)
-    s0, pairs = pairwise_separations(P)
-    s1, _ = pairwise_separations(Pt)
-    # agents 2 and 3 are kept apart by lambda_min, not by a separation constraint
-    keep = ~((pairs[:, 0] == 1) & (pairs[:, 1] == 2))
-    shape = np.max(np.maximum(s0 - s1, 0.0)[:, keep], axis=1, initial=0.0)
-    shape = np.maximum(shape, enclosure_margin(P, dog) - enclosure_margin(Pt, dog))
-    lam = (strain_eigenvalues(jacobian_from_positions(team, P, dog, head))[1]
-           - strain_eigenvalues(jacobian_from_positions(team, Pt, dog, head))[1])
-    if team.interior:
-        from planner.verification.checks import (
-            _affine_jacobian_from_positions as affine_jacobian_from_positions,
-        )
-
-        lam = np.maximum(lam, strain_eigenvalues(affine_jacobian_from_positions(
-            team, P, dog, head))[1] - strain_eigenvalues(affine_jacobian_from_positions(
-                team, Pt, dog, head))[1])
-    return {"clearance": clearance, "shape": np.maximum(shape, 0.0),
-            "lambda": np.maximum(lam, 0.0)}
-
-
-def _at_points(t: np.ndarray, loss: np.ndarray, tp: np.ndarray, half: float) -> np.ndarray:
-    """Largest ``loss`` within ``half`` s of each point ``tp``, shape ``(P,)``."""
-    lo = np.searchsorted(t, tp - half, side="left")
-    hi = np.searchsorted(t, tp + half, side="right")
-    return np.array([float(np.max(loss[a:b])) if b > a else 0.0 for a, b in zip(lo, hi,
-                                                                               strict=True)])
 
 
 #: Kinds of tracked shortfall the tube answers, as the verification names them.
