@@ -39,7 +39,6 @@ from planner.model.formation import Team, team_motion
 from planner.simulate.disturbances import Disturbances
 from planner.simulate.dog import DeviatedRoute, PlannedDog
 from planner.simulate.drones import DoubleIntegrator, DroneState, ReferenceWindow
-from planner.simulate.osqp_tracker import OSQPTracker
 from planner.simulate.px4 import PX4Cascade
 from planner.validation import number as _number
 
@@ -100,6 +99,9 @@ def _make_controller(controller: Any, team: Team) -> Any:
         if controller == "px4":
             return PX4Cascade.for_team(team)
         if controller == "mpc":
+            # OSQP and its code generator load only for the runs that track with it
+            from planner.simulate.osqp_tracker import OSQPTracker
+
             return OSQPTracker.for_team(team)
         raise ConfigError(f"unknown controller '{controller}', expected px4 or mpc (or a "
                           "Controller instance)", field="tracker")
@@ -203,7 +205,7 @@ def track(desired: Any, team: Team, controller: Any = "px4", disturbances: Distu
         The team (limits and geometry).
     controller
         ``"px4"`` (:class:`PX4Cascade` with the team's limits), ``"mpc"``
-        (:class:`OSQPTracker`) or any :class:`Controller`.
+        (:class:`planner.simulate.osqp_tracker.OSQPTracker`) or any :class:`Controller`.
     disturbances
         Seeded wind, measurement noise, delay and the dog's deviation; ``None`` for none.
     dt

@@ -32,7 +32,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter, ss2tf
 
 from planner.errors import ConfigError
 from planner.model.formation import Team, team_motion
@@ -114,20 +113,36 @@ class TrackingPrediction:
             (t.size,) + self.error.shape[1:])
 
 
+def _markov(F: np.ndarray, G: np.ndarray, n: int) -> np.ndarray:
+    """Impulse response of ``x' = F x + G w`` from rest: ``M[k] = F^(k-1) G``, ``M[0] = 0``.
+
+    Shape ``(n, 4, 4)``. Built by doubling (``M[m+1:2m+1] = F^m M[1:m+1]``), a dozen batched
+    products rather than ``n`` small ones.
+    """
+    M = np.zeros((max(n, 1), 4, 4))
+    if n > 1:
+        M[1] = G
+    m, Fm = 1, F.copy()                               # M[1:m+1] filled, Fm = F^m
+    while m + 1 < n:
+        k = min(m, n - 1 - m)
+        M[m + 1:m + 1 + k] = Fm @ M[1:1 + k]
+        m, Fm = m + k, Fm @ Fm
+    return M[:n]
+
+
 def _filter(F: np.ndarray, G: np.ndarray, w: np.ndarray) -> np.ndarray:
     """State response of ``x' = F x + G w`` from rest; ``w`` shape ``(T, 4, C)`` -> ``(T, 4, C)``.
 
-    Each state is a sum of four SISO filters (``scipy.signal.lfilter``, one per input), one
-    sample of delay from input to state.
+    The convolution of the inputs with the impulse response (:func:`_markov`; one sample of
+    delay from input to state), by FFT: the recursion is a 4-state LTI filter, and the
+    transform makes it a few vectorised products instead of a Python loop over ``T`` steps.
     """
-    out = np.zeros(w.shape)
-    for j in range(4):
-        if not np.any(w[:, j]):
-            continue
-        num, den = ss2tf(F, G, np.eye(4), np.zeros((4, 4)), input=j)
-        for i in range(4):
-            out[:, i] += lfilter(num[i], den, w[:, j], axis=0)
-    return out
+    T = w.shape[0]
+    M = _markov(F, G, T)
+    size = 1 << int(np.ceil(np.log2(2 * T)))
+    Mf = np.fft.rfft(M, size, axis=0)                 # (f, 4, 4)
+    Wf = np.fft.rfft(w, size, axis=0)                 # (f, 4, C)
+    return np.fft.irfft(Mf @ Wf, size, axis=0)[:T]
 
 
 def predict_tracking(team: Team, plan: object, route: object, t_end: float, *,
@@ -223,10 +238,5 @@ def error_bound(gains: PX4Gains | None = None, dt: float = 0.01, horizon_s: floa
     h = _number("tracking_error.dt", dt, positive=True, unit="s")
     F, G = error_system(g, h, vertical)
     n = int(np.ceil(horizon_s / h))
-    out = np.zeros(4)
-    for j in range(4):
-        num, den = ss2tf(F, G, np.eye(4)[:1], np.zeros((1, 4)), input=j)
-        imp = np.zeros(n)
-        imp[0] = 1.0
-        out[j] = float(np.sum(np.abs(lfilter(num[0], den, imp))))
-    return out
+    # the l1 norm of e_p's response to a unit impulse on each input
+    return np.abs(_markov(F, G, n + 1)[1:, 0, :]).sum(axis=0)
