@@ -21,6 +21,9 @@ from planner.optimise.mpc import (
     ExecutedPlan,
     MPCController,
     MPCSettings,
+    _Evaluator,
+    _GridClearanceModel,
+    _PredictedRoute,
     _RealTimeIteration,
     _Segment,
     closed_loop_trials,
@@ -162,6 +165,129 @@ def test_prediction_follows_the_route_with_the_measured_offset_and_speed(wide_ga
     np.testing.assert_allclose(p.position[:, 0], np.minimum(0.36 * (5.0 + tau), ROUTE_M),
                                atol=0.03)
     np.testing.assert_allclose(p.velocity[0], [0.36, 0.0], atol=1e-3)
+
+
+def test_one_prediction_serves_the_points_and_the_passage_guess(wide_gap) -> None:
+    """A step predicts the dog once (on the passage guess's grid) and reads the horizon's
+    constraint points off it: every sample equals a fresh prediction at the same times, on
+    the grid and off it."""
+    pb, ctl = wide_gap
+    ctl.reset()
+    dev = WaveDeviation(lateral_m=0.2, speed_factor=1.2, period_s=8.0).walk(pb.route)
+    meas = dev.sample(np.array([5.0]))
+    # the projection on the route searches near the previous one (the loop's last step): a
+    # first prediction settles it, as the steps before t = 5 s would have
+    ctl.predict(5.0, meas)
+    pred = _PredictedRoute(ctl, 5.0, meas, ctl.settings.horizon_s)
+    grid = np.arange(0.0, ctl.settings.horizon_s + 1e-9, 0.05)
+    for tau in (ctl._tau_points, grid, np.array([0.013, 1.37, 4.99])):
+        got, fresh = pred.sample(tau), ctl.predict(5.0, meas, tau)
+        for name in ("t", "position", "velocity", "acceleration", "heading", "heading_rate",
+                     "heading_accel"):
+            np.testing.assert_allclose(getattr(got, name), getattr(fresh, name), atol=1e-9,
+                                       err_msg=name)
+    # the dog strays: the prediction is not the nominal route, so the rows really were read
+    assert np.max(np.abs(pred.sample(ctl._tau_points).position[:, 1])) > 0.05
+
+
+def test_the_controllers_field_model_is_the_nlps_interpolation(wide_gap) -> None:
+    """The controller's array-indexed field model against the NLP's SciPy-interpolated one
+    on the same field: distances, gradients and linearisations agree inside the grid and in
+    the linear extrapolation outside it."""
+    from planner.optimise.nlp import ClearanceModel
+
+    _, ctl = wide_gap
+    fast = ctl.model
+    assert isinstance(fast, _GridClearanceModel)
+    ref = ClearanceModel(fast.field)
+    xs, ys = np.asarray(fast.field.xs), np.asarray(fast.field.ys)
+    rng = np.random.default_rng(4)
+    xy = np.stack([rng.uniform(xs[0] - 1.0, xs[-1] + 1.0, (30, 3)),
+                   rng.uniform(ys[0] - 1.0, ys[-1] + 1.0, (30, 3))], axis=-1)
+    xy[0, :] = [[xs[0], ys[0]], [xs[-1], ys[-1]], [xs[7], ys[3]]]  # nodes and corners
+    (d, g), (d_ref, g_ref) = fast.evaluate(xy), ref.evaluate(xy)
+    assert d.shape == (30, 3) and g.shape == (30, 3, 2)
+    np.testing.assert_allclose(d, d_ref, atol=1e-9)
+    np.testing.assert_allclose(g, g_ref, atol=1e-9)
+    req = np.full(30, 0.5)
+    np.testing.assert_allclose(fast.linearise(xy, req), ref.linearise(xy, req), atol=1e-9)
+    assert np.ptp(d) > 0.5  # the points see walls and open space
+    free = _GridClearanceModel(None)
+    np.testing.assert_array_equal(free.evaluate(xy)[0], ClearanceModel(None).evaluate(xy)[0])
+
+
+def test_buffered_casadi_calls_equal_plain_calls() -> None:
+    """:class:`_Evaluator` returns what the plain CasADi function does, every output dense
+    (a structural zero included) and a fresh array that a later call does not overwrite."""
+    import casadi as ca
+
+    x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 2)
+    g = ca.vertcat(x[0] * p[0], ca.SX(1, 1), ca.sin(x[1]) + p[1] * x[2] ** 2)
+    jac = ca.jacobian(g, x)
+    outs = [g, ca.vertcat(*jac.nonzeros()), ca.sumsqr(x) * p[1]]
+    ev = _Evaluator("t", [x, p], outs)
+    plain = ca.Function("plain", [x, p], [ca.densify(o) for o in outs])
+    rng = np.random.default_rng(0)
+    first = None
+    for _ in range(3):
+        xv, pv = rng.normal(size=3), rng.normal(size=2)
+        got = ev(xv, pv)
+        want = [np.asarray(v).ravel() for v in plain(xv, pv)]
+        assert [a.shape for a in got] == [(3,), (jac.nnz(),), (1,)]
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-14)
+        if first is None:
+            first, kept = got, [a.copy() for a in got]
+    for a, b in zip(first, kept, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_segment_is_the_quintic_through_its_knot_data() -> None:
+    """A flown segment is the C2 quintic through the knots' values, rates and
+    accelerations, as :meth:`SmoothedPlan.from_knots` builds it from the same data."""
+    from planner.model.smoothing import SmoothedPlan
+
+    rng = np.random.default_rng(1)
+    tk = np.array([2.0, 2.5, 3.0, 3.5])
+    v, r, a = (rng.normal(size=(4, 5)) for _ in range(3))
+    seg = _Segment(tk, v, r, a)
+    ref = SmoothedPlan.from_knots(tk, v, rates=r, accels=a)
+    t = np.linspace(1.5, 4.0, 57)
+    got, want = seg.sample(t), ref.sample(t)
+    for name in ("values", "rates", "accels"):
+        np.testing.assert_allclose(getattr(got, name), getattr(want, name), atol=1e-12)
+    np.testing.assert_allclose(seg.sample(tk).rates, r, atol=1e-12)
+    assert (seg.t0, seg.tf) == (2.0, 3.5)
+
+
+def test_a_step_defers_garbage_collection_and_restores_the_callers_setting(wide_gap) -> None:
+    """The step runs with the collector off (a full collection would make it late) and
+    leaves it as the caller had it; the real-time iteration is built with the controller,
+    not in the first warm step."""
+    import gc
+
+    pb, ctl = wide_gap
+    assert isinstance(ctl._rti_solver, _RealTimeIteration)
+    ctl.reset()
+    seen, after = [], []
+    inner = ctl._step
+
+    def spy(*args):
+        seen.append(gc.isenabled())
+        return inner(*args)
+
+    ctl._step = spy
+    try:
+        for k, enabled in enumerate((True, False, True)):
+            (gc.enable if enabled else gc.disable)()
+            ctl.step(0.2 * k, pb.route.sample(np.array([0.2 * k])))
+            after.append(gc.isenabled())
+    finally:
+        gc.enable()
+        del ctl._step
+    assert seen == [False, False, False]
+    assert after == [True, False, True]
+    assert len(ctl.steps) == 3
 
 
 def test_executed_plan_flies_each_segment_from_its_start() -> None:

@@ -27,6 +27,7 @@ constraint.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -184,7 +185,9 @@ class _Segment:
 
         self.t0 = float(t_knots[0])
         self.tf = float(t_knots[-1])
-        self.plan = SmoothedPlan.from_knots(t_knots, values, rates=rates, accels=accels)
+        # every rate and acceleration is given: the constructor's quintics, without the spline
+        # from_knots would fit only to choose the missing ones
+        self.plan = SmoothedPlan(np.asarray(t_knots, float), values, rates, accels)
 
     def sample(self, t: np.ndarray) -> FormationSample:
         return self.plan.sample(np.asarray(t, float))
@@ -262,7 +265,11 @@ class MPCController:
         region = route_region(problem)
         region = (region[0] - deviation_pad, region[1] - deviation_pad,
                   region[2] + deviation_pad, region[3] + deviation_pad)
-        self.model = ClearanceModel(self._planner.distance_field(problem, region))
+        self.model = _GridClearanceModel(self._planner.distance_field(problem, region))
+        # the real-time iteration's QP functions are part of the build, not of the first
+        # warm step (deriving them took 0.3-0.9 s: the one late step of every run's process)
+        self._rti_solver: _RealTimeIteration | None = \
+            _RealTimeIteration(self.tr) if st.scheme == "rti" else None
         self.build_time_s = time.perf_counter() - t_b
         self.h = float(self.horizon.t_knots[1] - self.horizon.t_knots[0])
         self._tau_knots = self.horizon.t_knots - self.horizon.t0
@@ -274,7 +281,6 @@ class MPCController:
         self._current: _Segment | None = None
         self._pending: _Segment | None = None
         self._last: Any = None
-        self._rti_solver: _RealTimeIteration | None = None
         self.steps: list[MPCStep] = []
 
     # -- prediction ------------------------------------------------------------------------------
@@ -359,9 +365,23 @@ class MPCController:
         MPCStep
             What happened; :attr:`current` is the plan to fly from ``t`` on.
         """
+        # A collection of the interpreter's oldest generation takes 50-80 ms of CPU here (the
+        # horizon NLP's graphs): it is deferred to between steps, where the controller idles,
+        # so it cannot make a step late; the caller's setting is restored.
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            return self._step(t, measured, state)
+        finally:
+            if collecting:
+                gc.enable()
+
+    def _step(self, t: float, measured: DogState, state: FormationSample | None) -> MPCStep:
         t_start = time.perf_counter()
         tr = self.tr
-        wk = self._work(t, self.predict(t, measured))
+        # one prediction serves the horizon's points and the passage guess
+        predicted = _PredictedRoute(self, t, measured, self.settings.horizon_s)
+        wk = self._work(t, predicted.sample(self._tau_points))
         v0, r0, a0 = self._start_state(t, state)
         wk.fix_knot(0, v0, r0, a0)
         cold = self._current is None
@@ -372,7 +392,7 @@ class MPCController:
             res = self._planner.scp(wk, x0, attempts, "mpc-cold", iterations=8)
             why = "" if res.success else "model" if res.solved else "solver"
         else:
-            x0 = self._warm_point(t, measured, v0, wk)
+            x0 = self._warm_point(t, predicted, v0, wk)
             warm = self._last if self.settings.dual_warm_start else None
             if self.settings.scheme == "rti":
                 res, why = self._rti(wk, x0, warm, attempts, t_start)
@@ -425,13 +445,14 @@ class MPCController:
         self.steps.append(rec)
         return rec
 
-    def _warm_point(self, t: float, measured: DogState, v0: np.ndarray, wk: Any) -> np.ndarray:
+    def _warm_point(self, t: float, predicted: _PredictedRoute, v0: np.ndarray, wk: Any
+                    ) -> np.ndarray:
         """The previous step's solution shifted to ``t`` (the flown plan, or the last real-time
         iterate not flown), deformed where the passage guess is, its first knot pinned."""
         src = self._pending if self._pending is not None else self._current
         s = src.sample(t + self._tau_knots)
         values, rates, accels = _deform_where_blocked(
-            (s.values, s.rates, s.accels), self._passage_guess(t, measured, v0),
+            (s.values, s.rates, s.accels), self._passage_guess(predicted, v0),
             self.team.reference_design())
         x0 = self.tr.pack(values, rates, accels, self.h)
         x0[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
@@ -476,12 +497,11 @@ class MPCController:
         s = self._current.sample(np.array([t]))
         return s.values[0], s.rates[0], s.accels[0]
 
-    def _passage_guess(self, t: float, measured: DogState, v0: np.ndarray
+    def _passage_guess(self, route: _PredictedRoute, v0: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:func:`planner.optimise.nlp.initial_guess` over the horizon along the predicted route:
         the
         shape that clears the field wherever the reference shape would not."""
-        route = _PredictedRoute(self, t, measured, self.settings.horizon_s)
         # the flown quintic may overshoot l0 between its knots by round-off; the guess only
         # needs a start inside the problem's range
         team = self.team
@@ -493,6 +513,44 @@ class MPCController:
     def current(self) -> _Segment | None:
         """The solution being flown (sample it at any t inside the horizon)."""
         return self._current
+
+
+class _GridClearanceModel(ClearanceModel):
+    """:class:`planner.optimise.nlp.ClearanceModel` evaluated by plain array indexing.
+
+    The same bilinear interpolation of the same node data (distance and its gradient) on the
+    same grid, extrapolated linearly outside it as the base class's interpolator is, without
+    its per-call overhead: the controller evaluates the field four or five times a step on a
+    few hundred points (the linearisation, the field check, the passage guess), where
+    SciPy's set-up costs more than the arithmetic.
+    """
+
+    def __init__(self, field_: Any) -> None:
+        super().__init__(field_)
+        if field_ is None:
+            return
+        xs, ys = (np.asarray(g, float) for g in self._interp.grid)
+        v = np.asarray(self._interp.values, float)  # (nx, ny, 3) node data
+        v00, v10, v01, v11 = v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]
+        # per cell, the bilinear form a + b tx + c ty + d tx ty of each of the three
+        self._cells = np.stack([v00, v10 - v00, v01 - v00, v11 - v10 - v01 + v00],
+                               axis=2).reshape(-1, 4, 3)
+        self._xs, self._ys = xs, ys
+
+    def evaluate(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xy = np.asarray(xy, float)
+        if self.field is None:
+            return super().evaluate(xy)
+        pts = xy.reshape(-1, 2)
+        xs, ys = self._xs, self._ys
+        i = np.clip(np.searchsorted(xs, pts[:, 0]) - 1, 0, xs.size - 2)
+        j = np.clip(np.searchsorted(ys, pts[:, 1]) - 1, 0, ys.size - 2)
+        tx = ((pts[:, 0] - xs[i]) / (xs[i + 1] - xs[i]))[:, None]
+        ty = ((pts[:, 1] - ys[j]) / (ys[j + 1] - ys[j]))[:, None]
+        c = self._cells[i * (ys.size - 1) + j]
+        out = (c[:, 0] + tx * (c[:, 1] + ty * c[:, 3]) + ty * c[:, 2]).reshape(
+            *xy.shape[:-1], 3)
+        return out[..., 0], out[..., 1:]
 
 
 class _RealTimeIteration:
@@ -520,15 +578,15 @@ class _RealTimeIteration:
         A = ca.vertcat(ca.jacobian(g, x), ca.SX.eye(n))
         P = ca.triu(ca.hessian(f, x)[0])
         self._A_sp, self._P_sp = A.sparsity(), P.sparsity()
-        self.linearise = ca.Function(
-            "mpc_rti_qp", [x, p], [ca.gradient(f, x), g, ca.vertcat(*A.nonzeros()),
-                                   ca.vertcat(*P.nonzeros())])
-        self.constraints = ca.Function("mpc_g", [x, p], [f, g])
+        self.linearise = _Evaluator("mpc_rti_qp", [x, p], [
+            ca.gradient(f, x), g, ca.vertcat(*A.nonzeros()), ca.vertcat(*P.nonzeros())])
+        self.constraints = _Evaluator("mpc_g", [x, p], [f, g])
         self.tr = tr
         self._sparse = sparse
         self._osqp = osqp
         self._qp: Any = None
         self._p: Any = None
+        self._p_nz: np.ndarray | None = None
         self._eps = _QP_EPS if eps is None else float(eps)
         self._max_iter = _QP_MAX_ITER if max_iter is None else int(max_iter)
 
@@ -536,7 +594,6 @@ class _RealTimeIteration:
         """Largest violation of the nonlinear constraints at ``x`` under the last step's
         linearisation (its parameters), in their scaled units; 0 when all hold."""
         _, g = self.constraints(x, self._p)
-        g = np.asarray(g).ravel()
         return float(max(np.max(self.tr.lbg - g), np.max(g - self.tr.ubg), 0.0))
 
     def _matrix(self, sp: Any, data: np.ndarray) -> Any:
@@ -558,19 +615,23 @@ class _RealTimeIteration:
         tr = self.tr
         t = time.perf_counter()
         p = self._p = wk.params(x0)
-        grad, g0, a_nz, p_nz = (np.asarray(v).ravel() for v in self.linearise(x0, p))
+        grad, g0, a_nz, p_nz = self.linearise(x0, p)
         lo = np.r_[tr.lbg - g0, wk.lbx - x0]
         up = np.r_[tr.ubg - g0, wk.ubx - x0]
         if self._qp is None:
             qp = self._osqp.OSQP()
             qp.setup(self._matrix(self._P_sp, p_nz), grad, self._matrix(self._A_sp, a_nz),
-                     lo, up, warm_starting=True, polishing=False, eps_abs=self._eps,
-                     eps_rel=self._eps, max_iter=self._max_iter, verbose=False)
+                     lo, up, warm_starting=True, eps_abs=self._eps, eps_rel=self._eps,
+                     max_iter=self._max_iter, verbose=False, **_QP_SETTINGS)
             self._qp = qp
         else:
-            self._qp.update(Px=p_nz, Ax=a_nz, q=grad, l=lo, u=up)
+            # the cost's Hessian is constant where the cost is quadratic: pass it only when
+            # it changed (OSQP then re-scales and re-factors nothing more than the rows)
+            changed = {} if np.array_equal(p_nz, self._p_nz) else {"Px": p_nz}
+            self._qp.update(Ax=a_nz, q=grad, l=lo, u=up, **changed)
             # the linearisation point is the shifted previous solution: the step is small
             self._qp.warm_start(x=np.zeros(tr.n_x))
+        self._p_nz = p_nz
         res = self._qp.solve(raise_error=False)
         status = str(res.info.status)
         dx = res.x if res.x is not None else np.full(tr.n_x, np.nan)
@@ -582,9 +643,8 @@ class _RealTimeIteration:
         # whatever the QP's accuracy (an iteration-capped QP included), the projected step is
         # flown only if the nonlinear constraints and the distance field accept it below
         ok = status in _QP_SOLVED and bool(np.all(np.isfinite(x)))
-        f, g = (math.nan, np.full(tr.n_g, np.nan)) if not ok else \
-            (float(v) if k == 0 else np.asarray(v).ravel()
-             for k, v in enumerate(self.constraints(x, p)))
+        f, g = (math.nan, np.full(tr.n_g, np.nan)) if not ok else self.constraints(x, p)
+        f = float(np.asarray(f).reshape(-1)[0]) if ok else f
         viol = float(max(np.max(tr.lbg - g), np.max(g - tr.ubg), 0.0)) if ok else math.inf
         short = wk.clearance_shortfall(x) if ok else math.inf
         y = np.asarray(res.y, float) if res.y is not None else np.zeros(tr.n_g + tr.n_x)
@@ -607,19 +667,75 @@ _QP_SOLVED = ("solved", "solved inaccurate", "maximum iterations reached")
 #: steps), each in about half the time.
 _QP_EPS = 1e-3
 _QP_MAX_ITER = 100
+#: OSQP's other settings. Termination is checked every 5 iterations, not every 25: most warm
+#: steps converge in the first 5, and a step that converges between two checks stops there
+#: (3 closed loops on the 1.758 m gap: mean 48 -> 32 iterations, 47 -> 37 rejected QPs).
+#: Termination is OSQP's primal and dual residual test without its duality-gap test (OSQP
+#: 1.0's addition): the iterate's accuracy that matters is the nonlinear check's, made
+#: independently of the QP on every step (iterations at the cap 25 % -> 11 %, rejected QPs
+#: 37 -> 24). Polishing off: it runs only on a converged QP and did not change the fallbacks.
+_QP_SETTINGS = {"check_termination": 5, "check_dualgap": False, "polishing": False}
 
 
-@dataclass(frozen=True)
+class _Evaluator:
+    """A CasADi function of SX expressions called through its buffer interface: inputs copied
+    into and outputs read from arrays allocated once (every output densified), which spares
+    the per-call conversions of CasADi's matrix type (about 1 ms a step on the 40 s narrow
+    gap's horizon).
+
+    Calling it with dense arrays returns a list of fresh 1-D arrays, one per output.
+    """
+
+    def __init__(self, name: str, inputs: list[Any], outputs: list[Any]) -> None:
+        import casadi as ca
+
+        self.function = fn = ca.Function(name, inputs, [ca.densify(o) for o in outputs])
+        self._in = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self._out = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._buf, self._eval = fn.buffer()
+        for i, a in enumerate(self._in):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._out):
+            self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, *args: Any) -> list[np.ndarray]:
+        for a, v in zip(self._in, args, strict=True):
+            a[:] = np.asarray(v, float).reshape(-1)
+        self._eval()
+        return [o.copy() for o in self._out]
+
+
+#: Spacing of the times :func:`planner.optimise.nlp.initial_guess` samples the route at, s
+#: (its ``np.arange(t0, tf + 1e-9, 0.05)``); :class:`_PredictedRoute` predicts there once.
+_GUESS_DT = 0.05
+
+
 class _PredictedRoute:
-    """The controller's prediction from one measurement as a route over ``[0, duration]``."""
+    """The controller's prediction from one measurement as a route over ``[0, duration]``.
 
-    controller: MPCController
-    t: float
-    measured: DogState
-    duration: float
+    The prediction is made once, on the grid the passage guess samples (every
+    :data:`_GUESS_DT` s); samples at grid times (the horizon's constraint points among them)
+    are its rows, any other time is predicted afresh. Each predicted time depends on that
+    time alone, so both give the same states.
+    """
+
+    def __init__(self, controller: MPCController, t: float, measured: DogState,
+                 duration: float) -> None:
+        self.controller, self.t, self.measured = controller, float(t), measured
+        self.duration = float(duration)
+        self._grid = np.arange(0.0, self.duration + 1e-9, _GUESS_DT)
+        self._on_grid = controller.predict(self.t, measured, self._grid)
 
     def sample(self, tau: Any) -> DogState:
-        return self.controller.predict(self.t, self.measured, np.atleast_1d(tau))
+        tau = np.atleast_1d(np.asarray(tau, float))
+        k = np.rint(tau / _GUESS_DT).astype(int)
+        if tau.size and k.min() >= 0 and k.max() < self._grid.size and \
+                np.all(np.abs(self._grid[k] - tau) <= 1e-12):
+            g = self._on_grid
+            return DogState(t=self.t + tau, position=g.position[k], velocity=g.velocity[k],
+                            acceleration=g.acceleration[k], heading=g.heading[k],
+                            heading_rate=g.heading_rate[k], heading_accel=g.heading_accel[k])
+        return self.controller.predict(self.t, self.measured, tau)
 
 
 def _deform_where_blocked(warm: tuple[np.ndarray, ...], guess: tuple[np.ndarray, ...],
