@@ -16,9 +16,9 @@ team's narrowest passable width plus 0.3 m. Because a dog far off the centre lin
 than the centred limit, each run is also classed as *physically passable* or not: the dog's
 offset when it is in the gap is compared with the narrowest width for that offset
 (:func:`planner.optimise.limits.narrowest_passable_width`). Writes ``OUT/bench_mpc.json`` (counts;
-step
-times median / p99 / max over the warm-started steps, the cold first step of each run apart;
-fallbacks) and ``OUT/bench_mpc.csv`` (one row per run). Asserts nothing.
+step times median / p99 / max over the warm-started steps, wall and processor time, the cold
+first step of each run apart; fallbacks) and ``OUT/bench_mpc.csv`` (one row per run). Asserts
+nothing.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     t0 = time.perf_counter()
     controller = MPCController(problem, settings)
     build = time.perf_counter() - t0
-    rows, all_steps, cold = [], [], []
+    rows, all_steps, all_cpu, cold = [], [], [], []
     for s in range(seed, seed + runs):
         route = DeviatedRoute.random(problem.route, s)
         off = _gap_offset(route, scenario.metadata)
@@ -70,6 +70,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         st = loop.solve_times_s
         # the first step of a run is the cold start (several linearisations from a guess)
         all_steps.append(st[1:])
+        all_cpu.append(np.array([step.cpu_time_s for step in controller.steps[1:]]))
         cold.append(float(st[0]))
         why: dict[str, int] = {}
         for step in controller.steps:
@@ -86,6 +87,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
               f"{need:.3f} m; {loop.fallbacks} fallbacks; {wall:.1f} s)", file=sys.stderr,
               flush=True)
     steps = np.concatenate(all_steps)
+    cpu = np.concatenate(all_cpu)
     passable = [r for r in rows if r["physically_passable"]]
     load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     summary = {
@@ -96,6 +98,9 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         "passable_runs_ok": int(sum(r["ok"] for r in passable)),
         "step_median_s": float(np.median(steps)), "step_p99_s": float(np.percentile(steps, 99)),
         "step_max_s": float(np.max(steps)), "steps": int(steps.size),
+        # processor time of the same steps: what the step costs whatever else the machine runs
+        "step_cpu_median_s": float(np.median(cpu)),
+        "step_cpu_p99_s": float(np.percentile(cpu, 99)), "step_cpu_max_s": float(np.max(cpu)),
         "late_steps": int(np.sum(steps > settings.max_solve_s)),
         "cold_start_median_s": float(np.median(cold)), "cold_start_max_s": float(np.max(cold)),
         "fallback_steps": int(sum(r["fallbacks"] for r in rows)),

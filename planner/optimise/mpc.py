@@ -165,6 +165,9 @@ class MPCStep:
         than the previous plan does under the new prediction, so the new one is flown) |
         ``constraints-flown`` (an RTI step that breaks a nonlinear constraint, but less than
         the previous plan does under the new prediction: flown, counted as a fallback).
+    cpu_time_s
+        Processor time of the step, s (the wall time less what other processes took while
+        it waited for a core: the figure to compare across differently loaded runs).
     """
 
     t: float
@@ -173,6 +176,7 @@ class MPCStep:
     status: str
     accepted: bool
     rejected_because: str = ""
+    cpu_time_s: float = 0.0
 
 
 class _Segment:
@@ -377,7 +381,7 @@ class MPCController:
                 gc.enable()
 
     def _step(self, t: float, measured: DogState, state: FormationSample | None) -> MPCStep:
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.process_time()
         tr = self.tr
         # one prediction serves the horizon's points and the passage guess
         predicted = _PredictedRoute(self, t, measured, self.settings.horizon_s)
@@ -399,6 +403,7 @@ class MPCController:
             else:
                 res, why = self._nlp(wk, x0, warm, attempts, t_start)
         wall = time.perf_counter() - t_start
+        cpu = time.process_time() - cpu_start
         if wall > self.settings.max_solve_s and not cold:
             why = "late"
         accepted = why == ""
@@ -441,7 +446,8 @@ class MPCController:
             self._last = res
         rec = MPCStep(t=float(t), solve_time_s=wall,
                       iterations=int(sum(a.iterations for a in attempts)),
-                      status=res.status, accepted=accepted, rejected_because=why)
+                      status=res.status, accepted=accepted, rejected_because=why,
+                      cpu_time_s=cpu)
         self.steps.append(rec)
         return rec
 
