@@ -19,6 +19,7 @@ Only three-drone teams (the shapes of interior agents are not separable on the g
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -88,47 +89,138 @@ class ShapePath:
     reason: str = ""
 
 
-def _grid(team: Any, settings: ShapeSearchSettings) -> tuple[np.ndarray, ...]:
+@dataclass(frozen=True)
+class _Grid:
+    """The admissible shapes of a team on the search grid (read-only arrays).
+
+    Attributes
+    ----------
+    lengths
+        Grid values of ``l2`` and ``l3``, m, ``(nL,)``.
+    th2, th3
+        Grid values of ``theta2`` and ``theta3``, rad, ``(n2,)`` and ``(n3,)``, trimmed to
+        the span where some shape is admissible.
+    ok
+        Which shapes meet the model's constraints, ``(nL, n2, nL, n3)`` over
+        ``(l2, theta2, l3, theta3)``.
+    blocked
+        ``+inf`` where ``ok``, ``-inf`` elsewhere: a spare ``min``-ed with it is masked.
+    dev
+        Squared deviation from the reference shape where ``ok``, ``+inf`` elsewhere.
+    """
+
+    lengths: np.ndarray
+    th2: np.ndarray
+    th3: np.ndarray
+    ok: np.ndarray
+    blocked: np.ndarray
+    dev: np.ndarray
+
+
+@functools.lru_cache(maxsize=16)
+def _grid(team: Any, settings: ShapeSearchSettings) -> _Grid:
+    """The grid of ``team`` (built once per team and settings: it does not depend on the
+    scene, and route scoring searches many routes with the same team)."""
     from planner.optimise.limits import admissible_margin
 
     lengths = np.linspace(team.l_min, team.l0, settings.n_length)
     step = math.radians(settings.angle_step_deg)
     th = np.arange(0.5 * step, 2.0 * math.pi, step)
-    L2, T2, L3, T3 = np.meshgrid(lengths, th, lengths, th, indexing="ij")
-    ok = (admissible_margin(team, np.column_stack([L2.ravel(), L3.ravel(), T2.ravel(),
-                                                   T3.ravel()])) >= 0.0).reshape(L2.shape)
+    # The dog lies inside the team's triangle, r_dog >= 0 from the edges 1-2 and 3-1 with
+    # drone 1 at (l1_0 > 0, 0): drone 2 is on its left (y2 >= 0) and drone 3 on its right
+    # (y3 <= 0). Only those angles are scored (a quarter of the grid); the rest are not
+    # admissible and stay False.
+    c2 = np.nonzero(np.sin(th) >= 0.0)[0]
+    c3 = np.nonzero(np.sin(th) <= 0.0)[0]
+    L2, T2, L3, T3 = np.meshgrid(lengths, th[c2], lengths, th[c3], indexing="ij")
+    sub = (admissible_margin(team, np.column_stack([L2.ravel(), L3.ravel(), T2.ravel(),
+                                                    T3.ravel()])) >= 0.0).reshape(L2.shape)
+    ok = np.zeros((lengths.size, th.size, lengths.size, th.size), bool)
+    ok[np.ix_(np.arange(lengths.size), c2, np.arange(lengths.size), c3)] = sub
     k2 = np.nonzero(ok.any(axis=(0, 2, 3)))[0]
     k3 = np.nonzero(ok.any(axis=(0, 1, 2)))[0]
     if not k2.size:
         raise ConfigError("no shape of this team meets the model's constraints", field="team")
-    ok = ok[:, k2[0]:k2[-1] + 1][:, :, :, k3[0]:k3[-1] + 1]
-    return lengths, th[k2[0]:k2[-1] + 1], th[k3[0]:k3[-1] + 1], ok
+    ok = np.ascontiguousarray(ok[:, k2[0]:k2[-1] + 1][:, :, :, k3[0]:k3[-1] + 1])
+    th2, th3 = th[k2[0]:k2[-1] + 1], th[k3[0]:k3[-1] + 1]
+    dev = ((lengths[:, None, None, None] - team.l0) ** 2 + (lengths[None, None, :, None]
+                                                             - team.l0) ** 2
+           + (th2[None, :, None, None] - team.theta2_0) ** 2
+           + (th3[None, None, None, :] - team.theta3_0) ** 2)
+    grid = _Grid(lengths, th2, th3, ok, np.where(ok, np.inf, -np.inf), np.where(ok, dev, np.inf))
+    for a in (grid.lengths, grid.th2, grid.th3, grid.ok, grid.blocked, grid.dev):
+        a.flags.writeable = False
+    return grid
 
 
-def _spares(team: Any, field: Any, grid: tuple, p: np.ndarray, heading: float) -> np.ndarray:
-    """Spare of every grid shape with the dog at ``p`` facing ``heading``, m, 4-D."""
-    lengths, th2, th3, ok = grid
-    c, s = math.cos(heading), math.sin(heading)
+def _drone_spares(team: Any, field: Any, grid: _Grid,
+                  state: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Spare of drones 2 and 3 at every sample and grid value, m, drone 1's folded into
+    drone 2's: ``(T, nL, n2)`` and ``(T, nL, n3)``.
+
+    A shape's spare is the least of its drones' (drone ``i`` depends on ``(l_i, theta_i)``
+    only), so the 4-D spares are ``min(a2[:, :, None, None], a3[None, None])`` masked by
+    ``ok``; the field is read once for all samples.
+    """
     need = team.r_drone + team.clearance
+    L = grid.lengths[:, None]
+    local = [np.array([[team.l1_0, 0.0]]),
+             np.stack([L * np.cos(grid.th2), L * np.sin(grid.th2)], -1).reshape(-1, 2),
+             np.stack([L * np.cos(grid.th3), L * np.sin(grid.th3)], -1).reshape(-1, 2)]
+    loc = np.concatenate(local)
+    c = np.array([math.cos(h) for h in state.heading.tolist()])[:, None]
+    s = np.array([math.sin(h) for h in state.heading.tolist()])[:, None]
+    p = state.position
+    xy = np.stack([p[:, 0:1] + (c * loc[:, 0] - s * loc[:, 1]),
+                   p[:, 1:2] + (s * loc[:, 0] + c * loc[:, 1])], -1)
+    spare = (field(xy.reshape(-1, 2)) - field.error_bound - need).reshape(xy.shape[:2])
+    n2 = local[1].shape[0]
+    a2 = np.minimum(spare[:, 1:1 + n2], spare[:, :1]).reshape(-1, *L.shape[:1], grid.th2.size)
+    a3 = spare[:, 1 + n2:].reshape(-1, L.shape[0], grid.th3.size)
+    return a2, a3
 
-    def spare(local: np.ndarray) -> np.ndarray:
-        xy = p[None, :] + np.column_stack([c * local[:, 0] - s * local[:, 1],
-                                           s * local[:, 0] + c * local[:, 1]])
-        return field(xy) - field.error_bound - need
 
-    L = lengths[:, None]
-    a1 = float(spare(np.array([[team.l1_0, 0.0]]))[0])
-    a2 = spare(np.stack([L * np.cos(th2), L * np.sin(th2)], -1).reshape(-1, 2)).reshape(
-        L.size, -1)
-    a3 = spare(np.stack([L * np.cos(th3), L * np.sin(th3)], -1).reshape(-1, 2)).reshape(
-        L.size, -1)
-    out = np.minimum(np.minimum(a2[:, :, None, None], a3[None, None, :, :]), a1)
-    return np.where(ok, out, -np.inf)
+def _spread(a: np.ndarray, r: int, op: Any, work: tuple[np.ndarray, ...],
+            out: np.ndarray) -> np.ndarray:
+    """``op`` (np.maximum/np.minimum) over the ``(2r + 1)^4`` box around every cell, clipped
+    at the grid's edges, into ``out``: ``r`` passes of a size-3 max/min filter with
+    ``mode="nearest"``.
+
+    A box is a product of intervals, so the filter runs axis by axis: along the first axis,
+    the windows ``[i, i + r]`` are grown by doubling and ``[i - r, i + r]`` is the union of
+    two of them (``[0, i + r]`` near the start); then the axes are rotated (the next one
+    first) so that every shift moves whole contiguous blocks. ``work`` holds three flat
+    buffers of ``a.size`` (reused: fresh arrays of this size cost more than the arithmetic).
+    """
+    buf_x, buf_f, buf_g = work
+    cur = a
+    rotate = (*range(1, a.ndim), 0)
+    for ax in range(a.ndim):
+        shape = cur.shape
+        n = shape[0]
+        rr = min(r, n - 1)
+        f, g = buf_f.reshape(shape), buf_g.reshape(shape)
+        if rr > 0:
+            op(cur[:n - 1], cur[1:], out=f[:n - 1])
+            f[n - 1] = cur[n - 1]
+            w = 2
+            while w < rr + 1:
+                d = min(w, rr + 1 - w)
+                op(f[:n - d], f[d:], out=f[:n - d])
+                w += d
+            op(f[rr:], f[:n - rr], out=g[rr:])
+            op(f[:rr], f[:1], out=g[:rr])
+        else:
+            np.copyto(g, cur)
+        rotated = shape[1:] + shape[:1]
+        cur = (out if ax == a.ndim - 1 else buf_x).reshape(rotated)
+        np.copyto(cur, g.transpose(rotate))
+    return out
 
 
-def _moves(team: Any, grid: tuple, state: Any, dt: float) -> np.ndarray:
+def _moves(team: Any, grid: _Grid, state: Any, dt: float) -> np.ndarray:
     """Grid steps a drone may take between consecutive samples within ``v_max``."""
-    lengths, th2 = grid[0], grid[1]
+    lengths, th2 = grid.lengths, grid.th2
     cell = math.hypot(lengths[1] - lengths[0], team.l0 * (th2[1] - th2[0]))
     dd = np.hypot(*np.diff(state.position, axis=0).T)
     dh = np.abs(np.diff(state.heading))
@@ -145,6 +237,55 @@ def _neighbourhood(a: np.ndarray, idx: tuple[int, ...], reduce: Any,
     return tuple(int(s.start + j) for s, j in zip(sl, k, strict=True))
 
 
+def _bottleneck(grid: _Grid, a2: np.ndarray, a3: np.ndarray,
+                steps: np.ndarray) -> tuple[float, np.ndarray]:
+    """First pass: the largest bottleneck spare of a linked sequence, m, and each sample's
+    best spare, m, ``(T,)``."""
+    best = np.empty(a2.shape[0])
+    work = tuple(np.empty(grid.ok.size) for _ in range(3))
+    value, s, spread = (np.empty(grid.ok.shape) for _ in range(3))
+    for k in range(a2.shape[0]):
+        np.minimum(a2[k][:, :, None, None], a3[k][None, None], out=s)
+        np.minimum(s, grid.blocked, out=s)
+        best[k] = s.max()
+        if k == 0:
+            value[...] = s
+            continue
+        if steps[k - 1] > 0:
+            value, spread = _spread(value, int(steps[k - 1]), np.maximum, work, spread), value
+        np.minimum(value, s, out=value)
+    return float(np.max(value)), best
+
+
+def _closest(grid: _Grid, a2: np.ndarray, a3: np.ndarray, steps: np.ndarray,
+             keep: float) -> list[tuple[int, ...]]:
+    """Second pass: among linked sequences that keep ``keep`` m of spare at every sample, the
+    grid indices of the one closest to the reference shape."""
+    acc: list[np.ndarray] = []
+    work = tuple(np.empty(grid.ok.size) for _ in range(3))
+    for k in range(a2.shape[0]):
+        pen2 = np.where(a2[k] >= keep, 0.0, np.inf)[:, :, None, None]
+        pen3 = np.where(a3[k] >= keep, 0.0, np.inf)[None, None]
+        cost = np.empty(grid.ok.shape)
+        if acc and steps[k - 1] > 0:
+            np.add(_spread(acc[-1], int(steps[k - 1]), np.minimum, work, cost), grid.dev,
+                   out=cost)
+        elif acc:
+            np.add(acc[-1], grid.dev, out=cost)
+        else:
+            cost[...] = grid.dev
+        cost += pen2
+        cost += pen3
+        acc.append(cost)
+    idx = np.unravel_index(int(np.argmin(acc[-1])), acc[-1].shape)
+    path = [idx]
+    for k in range(len(acc) - 1, 0, -1):
+        if steps[k - 1] > 0:
+            idx = _neighbourhood(acc[k - 1], idx, np.argmin, int(steps[k - 1]))
+        path.append(idx)
+    return path[::-1]
+
+
 def search_shapes(scene: Any, route: Any, team: Any, t: np.ndarray,
                   settings: ShapeSearchSettings = ShapeSearchSettings()) -> ShapePath:
     """Admissible shapes along ``route`` at times ``t`` (s, ``(K,)``), linked (see module).
@@ -154,8 +295,6 @@ def search_shapes(scene: Any, route: Any, team: Any, t: np.ndarray,
     ConfigError
         For a team with interior agents or with no admissible shape at all.
     """
-    from scipy.ndimage import maximum_filter, minimum_filter
-
     if team.interior:
         raise ConfigError("the shape search handles three-drone teams only",
                           field="team.interior")
@@ -163,40 +302,17 @@ def search_shapes(scene: Any, route: Any, team: Any, t: np.ndarray,
     grid = _grid(team, settings)
     field = scene.distance_field(team.z_d, None, settings.field_resolution_m, band=team.r_drone)
     state = route.sample(t)
-    moves = _moves(team, grid, state, float(np.mean(np.diff(t))) if t.size > 1 else 1.0)
-    spares = [_spares(team, field, grid, state.position[k], float(state.heading[k]))
-              for k in range(t.size)]
-    best = np.array([float(np.max(s)) for s in spares])
-    value = spares[0]
-    for k in range(1, t.size):
-        for _ in range(min(int(moves[k - 1]), 3)):
-            value = maximum_filter(value, size=3, mode="nearest")
-        value = np.minimum(value, spares[k])
-    bottleneck = float(np.max(value))
+    steps = np.minimum(_moves(team, grid, state, float(np.mean(np.diff(t)))
+                              if t.size > 1 else 1.0), 3)
+    a2, a3 = _drone_spares(team, field, grid, state)
+    bottleneck, best = _bottleneck(grid, a2, a3, steps)
     worst = int(np.argmin(best))
     loc = (float(state.position[worst, 0]), float(state.position[worst, 1]))
-    keep = min(bottleneck, settings.target_margin_m)
-    lengths, th2, th3, _ = grid
-    dev = ((lengths[:, None, None, None] - team.l0) ** 2 + (lengths[None, None, :, None]
-                                                             - team.l0) ** 2
-           + (th2[None, :, None, None] - team.theta2_0) ** 2
-           + (th3[None, None, None, :] - team.theta3_0) ** 2)
-    costs = [np.where(s >= keep, dev, np.inf) for s in spares]
-    acc = [costs[0]]
-    for k in range(1, t.size):
-        prev = acc[-1]
-        for _ in range(min(int(moves[k - 1]), 3)):
-            prev = minimum_filter(prev, size=3, mode="nearest")
-        acc.append(costs[k] + prev)
-    idx = np.unravel_index(int(np.argmin(acc[-1])), acc[-1].shape)
-    path = [idx]
-    for k in range(t.size - 1, 0, -1):
-        if moves[k - 1] > 0:
-            idx = _neighbourhood(acc[k - 1], idx, np.argmin, min(int(moves[k - 1]), 3))
-        path.append(idx)
-    path = path[::-1]
+    path = _closest(grid, a2, a3, steps, min(bottleneck, settings.target_margin_m))
+    lengths, th2, th3 = grid.lengths, grid.th2, grid.th3
     designs = np.array([[lengths[i], lengths[j], th2[a], th3[b]] for i, a, j, b in path])
-    spare = np.array([spares[k][path[k]] for k in range(t.size)])
+    spare = np.array([min(a2[k, i, a], a3[k, j, b]) if grid.ok[i, a, j, b] else -np.inf
+                      for k, (i, a, j, b) in enumerate(path)])
     ok = bottleneck >= 0.0 and bool(np.all(np.isfinite(spare)))
     reason = "" if ok else (
         f"at x = {loc[0]:.2f}, y = {loc[1]:.2f} m (t = {t[worst]:.1f} s) no team shape "
