@@ -18,7 +18,14 @@ import pytest
 from environments.generators import corridor_turn, narrow_gap, paper_mixed, slalom
 from planner.model.formation import Team
 from planner.optimise.limits import admissible_margin
-from planner.optimise.shape_search import ShapeSearchSettings, _grid, _moves, _spread, search_shapes
+from planner.optimise.shape_search import (
+    ShapeSearchSettings,
+    _grid,
+    _moves,
+    _spread,
+    search_shapes,
+    shape_bottleneck,
+)
 
 
 def _reference_grid(team, settings):
@@ -168,3 +175,12 @@ def test_fast_search_matches_the_reference(name) -> None:
         np.testing.assert_allclose(path.best_spare_m, best, rtol=0.0, atol=0.0)
         assert path.bottleneck_m == bottleneck
         assert path.success == (bottleneck >= 0.0 and bool(np.all(np.isfinite(spare))))
+
+
+def test_bottleneck_alone_is_the_search_s() -> None:
+    sc = corridor_turn()
+    t = np.linspace(0.0, sc.route.duration, 40)
+    for settings in (ShapeSearchSettings(), ShapeSearchSettings(n_length=4,
+                                                                angle_step_deg=30.0)):
+        full = search_shapes(sc.scene, sc.route, sc.team, t, settings)
+        assert shape_bottleneck(sc.scene, sc.route, sc.team, t, settings) == full.bottleneck_m

@@ -14,6 +14,15 @@ reference shape (sum of squared deviations). That path is shape by shape feasibl
 as the NLP's initial guess. When ``B < 0`` no shape sequence clears the obstacles: the result
 names the sample where the best grid shape falls shortest, and by how much.
 
+How it is computed: a shape's spare is the least of its drones', and drone ``i`` depends on
+``(l_i, theta_i)`` only, so the field is read once for drones 2 and 3 on their 2-D grids at all
+samples, and the 4-D spares are formed from them one sample at a time. The linking step (a
+drone moves at most ``r`` grid steps in each coordinate) is a max (min) filter over a box,
+run axis by axis in NumPy. The grid of admissible shapes depends on the team only and is
+built once per team (:func:`shape_bottleneck` and :func:`search_shapes` on many routes share
+it). ``tests/test_shape_search_reference.py`` checks all this against the search as first
+written.
+
 Only three-drone teams (the shapes of interior agents are not separable on the grid).
 """
 
@@ -29,7 +38,7 @@ import numpy as np
 from planner.errors import ConfigError
 from planner.validation import number
 
-__all__ = ["ShapeSearchSettings", "ShapePath", "search_shapes"]
+__all__ = ["ShapeSearchSettings", "ShapePath", "search_shapes", "shape_bottleneck"]
 
 
 @dataclass(frozen=True)
@@ -286,6 +295,37 @@ def _closest(grid: _Grid, a2: np.ndarray, a3: np.ndarray, steps: np.ndarray,
     return path[::-1]
 
 
+def _samples(scene: Any, route: Any, team: Any, t: np.ndarray,
+             settings: ShapeSearchSettings) -> tuple[_Grid, Any, np.ndarray, np.ndarray,
+                                                      np.ndarray]:
+    """The grid, the dog's states at ``t``, the grid steps allowed between samples and the
+    drones' spares (:func:`_drone_spares`)."""
+    if team.interior:
+        raise ConfigError("the shape search handles three-drone teams only",
+                          field="team.interior")
+    grid = _grid(team, settings)
+    field = scene.distance_field(team.z_d, None, settings.field_resolution_m, band=team.r_drone)
+    state = route.sample(t)
+    steps = np.minimum(_moves(team, grid, state, float(np.mean(np.diff(t)))
+                              if t.size > 1 else 1.0), 3)
+    a2, a3 = _drone_spares(team, field, grid, state)
+    return grid, state, steps, a2, a3
+
+
+def shape_bottleneck(scene: Any, route: Any, team: Any, t: np.ndarray,
+                     settings: ShapeSearchSettings = ShapeSearchSettings()) -> float:
+    """:func:`search_shapes`'s ``bottleneck_m`` alone (its first pass), m: for scoring
+    routes, which need no path.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`search_shapes`.
+    """
+    grid, _, steps, a2, a3 = _samples(scene, route, team, np.asarray(t, float), settings)
+    return _bottleneck(grid, a2, a3, steps)[0]
+
+
 def search_shapes(scene: Any, route: Any, team: Any, t: np.ndarray,
                   settings: ShapeSearchSettings = ShapeSearchSettings()) -> ShapePath:
     """Admissible shapes along ``route`` at times ``t`` (s, ``(K,)``), linked (see module).
@@ -295,16 +335,8 @@ def search_shapes(scene: Any, route: Any, team: Any, t: np.ndarray,
     ConfigError
         For a team with interior agents or with no admissible shape at all.
     """
-    if team.interior:
-        raise ConfigError("the shape search handles three-drone teams only",
-                          field="team.interior")
     t = np.asarray(t, float)
-    grid = _grid(team, settings)
-    field = scene.distance_field(team.z_d, None, settings.field_resolution_m, band=team.r_drone)
-    state = route.sample(t)
-    steps = np.minimum(_moves(team, grid, state, float(np.mean(np.diff(t)))
-                              if t.size > 1 else 1.0), 3)
-    a2, a3 = _drone_spares(team, field, grid, state)
+    grid, state, steps, a2, a3 = _samples(scene, route, team, t, settings)
     bottleneck, best = _bottleneck(grid, a2, a3, steps)
     worst = int(np.argmin(best))
     loc = (float(state.position[worst, 0]), float(state.position[worst, 1]))
