@@ -55,9 +55,11 @@ ENV_DIR = "QFP_CACHE_DIR"
 ENV_SWITCH = "QFP_SOLVER_CACHE"
 #: Folder name under the XDG cache home.
 _APP = "quadruped-formation-planner"
-#: Flags the library is compiled with (measured on the 40 s narrow-gap NLP, 10 MB of C, 2
-#: shared cores: -O0 14 s, -O1 40 s, -O2 90 s of gcc; see benchmarks/bench_speed.py).
-DEFAULT_FLAGS = ("-O0",)
+#: Flags the library is compiled with. -O1 costs a longer compile once per problem structure
+#: (paper-mixed-v0: 6.7 s at -O0, 19.5 s at -O1) and makes every warm solve faster (IPOPT's
+#: Hessian and Jacobian calls: paper-mixed 1.05 -> 0.74 s, narrow-gap 2.2 -> 1.6 s per plan;
+#: benchmarks/README.md, "Compiler flags").
+DEFAULT_FLAGS = ("-O1",)
 #: Longest a compile may take, s.
 _COMPILE_TIMEOUT_S = 900.0
 
