@@ -235,6 +235,23 @@ def test_below_the_limit_is_refused_with_a_located_reason(planner: NLPPlanner) -
     assert res.iterations == 0  # refused before any solve
 
 
+def test_shape_search_runs_only_when_the_nlps_own_starts_fail(planner: NLPPlanner) -> None:
+    # both ends fit and the first start solves: the search is never run
+    ok = planner.solve(gap_problem(1.8)[0])
+    assert ok.success and ok.stats["shape_searched"] is False
+    # without the passage pre-check a gap 20 cm below the limit reaches the solver; once its
+    # own starts fail, the deferred search runs and its refusal (a shortfall larger than its
+    # grid can explain) is the located reason
+    limit = narrowest_passable_width(Team()).width_m
+    pb, _ = gap_problem(round(limit - 0.2, 2))
+    res = NLPPlanner(NLPOptions(precheck=False)).solve(pb)
+    assert not res.success and res.status == "infeasible" and res.plan is None
+    assert res.stats["shape_searched"] is True and res.iterations > 0
+    assert "no team shape clears the obstacles" in res.reason
+    assert re.search(r"x = (3\.[5-9]\d*|4\.[0-4]\d*)", res.reason), res.reason
+    assert "shortfall" in res.reason
+
+
 def independent_check(pb: PlanningProblem, plan, meta: dict) -> dict[str, float]:
     """Every constraint recomputed from the plan with NumPy and exact wall geometry."""
     team = pb.team

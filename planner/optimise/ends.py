@@ -14,7 +14,7 @@ drone ``r_drone + clearance + clearance_margin`` from the obstacles.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -42,6 +42,9 @@ class EndShapes:
         :class:`planner.optimise.shape_search.ShapePath`), or ``None`` where not searched.
     reason
         Empty when a plan may be sought; else where and why none exists (exit 3).
+    searched
+        Whether the shape search ran (``False`` where both ends fit and it was left for
+        when the NLP's own starts fail: ``path`` and ``reason`` are then not known yet).
     """
 
     start: np.ndarray
@@ -51,6 +54,7 @@ class EndShapes:
     start_pinned: bool = False
     path: Any = None
     reason: str = ""
+    searched: bool = True
 
     def describe(self, end_values: np.ndarray | None = None) -> dict[str, Any]:
         """``report.json``'s ``plan.start_shape`` and ``plan.end_shape``.
@@ -119,7 +123,7 @@ def _grid_slack(team: Any, settings: Any) -> float:
     return 0.5 * float(np.hypot(dl, team.l0 * np.radians(settings.angle_step_deg)))
 
 
-def choose_ends(problem: Any, field: Any) -> EndShapes:
+def choose_ends(problem: Any, field: Any, *, search: bool = True) -> EndShapes:
     """The start and end shapes of ``problem`` in the distance field ``field`` (see module).
 
     Parameters
@@ -128,6 +132,9 @@ def choose_ends(problem: Any, field: Any) -> EndShapes:
         A :class:`planner.optimise.problem.PlanningProblem`.
     field
         The NLP's distance field (``None`` in free space).
+    search
+        ``False``: where the reference shape fits at both ends, do not run the shape search
+        (``searched`` False); call again with ``True`` for its path or its refusal.
     """
     from planner.optimise.shape_search import ShapeSearchSettings, search_shapes
 
@@ -152,6 +159,8 @@ def choose_ends(problem: Any, field: Any) -> EndShapes:
     fit_end = final is not None or _spare(problem, field, ref_end, problem.tf)[0] >= 0
     if team.interior:
         return trivial
+    if not search and fit_start and fit_end:
+        return replace(trivial, searched=False)
     settings = ShapeSearchSettings()
     path = search_shapes(problem.scene, problem.route, team, problem.t_knots, settings)
     if not path.success and float(np.min(path.best_spare_m)) < -_grid_slack(team, settings):

@@ -60,7 +60,13 @@ failure is raised and the NLP is solved again from the previous solution, withou
 Before that check, where the first solution is tight (a drone within a few centimetres of its
 required clearance), the drones' accelerations there are held down to what a rigid team needs
 and the NLP solved again (:attr:`NLPOptions.steady_accel`): a tracker flies a shape that is
-steady in the passage much closer to plan than one that still changes there.
+steady in the passage much closer to plan than one that still changes there. Because that stage
+re-linearises anyway, the first solution stops at its first solve that clears the field (where
+nothing is tight, the steady stage finishes its passes instead); this saved a third of the
+IPOPT iterations on narrow-gap-v0 (82 -> 53) for a 3 % higher cost. The shape search
+(:mod:`planner.optimise.ends`) runs first only where the reference shape does not fit at an end;
+elsewhere only once the NLP's own starts have failed, for its path as a further start or its
+located refusal.
 Before any solve, the narrow places on the route are compared with the team's narrowest passable
 width (:mod:`planner.optimise.limits`), so a passage the team cannot pass is refused at once, with
 its
@@ -1383,8 +1389,12 @@ class NLPPlanner:
 
     def scp(self, wk: Workspace, x0: np.ndarray, attempts: list[_Attempt], name: str, *,
             scale: float = 1.0, warm: SolveResult | None = None,
-            iterations: int | None = None) -> SolveResult:
+            iterations: int | None = None, until_feasible: bool = False) -> SolveResult:
         """Solve with the obstacle model re-linearised until it agrees with the field.
+
+        With ``until_feasible`` the first solve that clears the field (within ``scp_tol``) is
+        returned without the passes that would only lower the cost: for a start that a later
+        stage solves again from.
 
         Returns the last solve (``success`` False if a solve failed or the model did not
         converge within ``iterations``; ``model_agrees`` says which).
@@ -1411,7 +1421,7 @@ class NLPPlanner:
             prev_f = res.f
             # in free space the model is exact: nothing to re-linearise
             if short <= self.scp_tol and (moved <= 10.0 * self.scp_tol or small_gain
-                                          or wk.model.field is None):
+                                          or wk.model.field is None or until_feasible):
                 return replace(res, model_agrees=True)
             if it >= 2 and short > self.scp_tol and moved <= 10.0 * self.scp_tol:
                 break  # stalled with a shortfall: the model agrees, the shape cannot fit
@@ -1441,19 +1451,33 @@ class NLPPlanner:
         return passages
 
     def _first_solution(self, problem: PlanningProblem, wk: Workspace, passages: list[Any],
-                        model: ClearanceModel, attempts: list[_Attempt],
-                        ends: Any = None) -> SolveResult | None:
+                        model: ClearanceModel, attempts: list[_Attempt], ends: Any,
+                        stats: dict[str, Any]) -> tuple[SolveResult | None, Any]:
         """A first solution that meets the obstacle model, from the guess that fits the
         passages, else the narrowest, else the shape search's path (first where the plan
         starts or ends in a chosen shape); each directly, else by a homotopy on the clearance
-        (solved relaxed, then tightened back to the requirement). ``None`` if none solves."""
+        (solved relaxed, then tightened back to the requirement).
+
+        Where the shape search was left out (both ends fit), it runs only when the first two
+        starts fail. Returns the solution (``None`` if none solves) and the end shapes, whose
+        ``reason`` is then the search's refusal if it found none.
+        """
         from planner.optimise.ends import search_guess
 
-        modes = ["fit", "narrowest"]
-        if ends is not None and ends.path is not None:
-            modes.insert(0 if ends.start_chosen or ends.end_chosen else 2, "search")
         tried: list[np.ndarray] = []
+        # the steady stage solves again from this start where the shape is tight, and
+        # :meth:`_steady` finishes the passes where it is not
+        early = self._steadies(wk)
+        modes = ["fit", "narrowest", "search"]
+        if ends.path is not None and (ends.start_chosen or ends.end_chosen):
+            modes = ["search", "fit", "narrowest"]
         for mode in modes:
+            if mode == "search" and not ends.searched:
+                ends = self._ends(problem, model.field, stats, search=True)
+                if ends.reason:
+                    return None, ends
+            if mode == "search" and ends.path is None:
+                continue
             guess = search_guess(problem, ends) if mode == "search" else \
                 initial_guess(problem, passages, model, mode=mode)
             x0 = wk.tr.pack(*guess, wk.h)
@@ -1462,32 +1486,41 @@ class NLPPlanner:
             if any(np.allclose(x0, x) for x in tried):
                 continue
             tried.append(x0)
-            r = self.scp(wk, x0, attempts, f"guess-{mode}")
+            r = self.scp(wk, x0, attempts, f"guess-{mode}", until_feasible=early)
             if r.success:
-                return r
+                return r, ends
             x_h = x0
             for frac in (0.5, 0.8, 1.0):
-                r = self.scp(wk, x_h, attempts, f"homotopy-{mode}-{frac:.1f}", scale=frac)
+                r = self.scp(wk, x_h, attempts, f"homotopy-{mode}-{frac:.1f}", scale=frac,
+                             until_feasible=early)
                 if not r.success:
                     break
                 x_h = r.x
             else:
-                return r
-        return None
+                return r, ends
+        return None, ends
+
+    def _steadies(self, wk: Workspace) -> bool:
+        """Whether :meth:`_steady` solves the first solution again (obstacles and a steady
+        acceleration limit)."""
+        return self.options.steady_accel > 0.0 and wk.model.field is not None
 
     def _steady(self, wk: Workspace, sol: SolveResult, attempts: list[_Attempt],
                 stats: dict[str, Any]) -> SolveResult:
         """The first solution re-solved with the shape held steady where it is tight (see
-        :attr:`NLPOptions.steady_accel`); ``sol`` itself where nothing is tight or the
-        re-solve fails (the acceleration limits are then restored)."""
+        :attr:`NLPOptions.steady_accel`). Where nothing is tight or that re-solve fails (the
+        acceleration limits are then restored), the first solution's remaining passes (it
+        stopped at its first feasible one), or ``sol`` itself if they fail."""
         a_low = self.options.steady_accel
-        if a_low <= 0.0 or wk.model.field is None:
+        if not self._steadies(wk):
             return sol
         team, tp = wk.problem.team, wk.problem.t_points
         d, _ = wk.model.evaluate(self._xy(wk, sol.x))
         tight = tp[np.min(d, axis=1) - wk.required <= _STEADY_SPARE_M]
         if not tight.size:
-            return sol
+            # the first solution stopped at its first feasible pass: finish its passes
+            r = self.scp(wk, sol.x, attempts, "polish", warm=sol)
+            return r if r.success else sol
         near = np.min(np.abs(tp[:, None] - tight[None, :]), axis=1) <= _STEADY_WINDOW_S
         # a rigid team's acceleration in G: the dog's own, its turning's centripetal and
         # angular terms at the team's reach; only the shape's own change is held down
@@ -1501,16 +1534,21 @@ class NLPPlanner:
         if r.success:
             return r
         wk.accel[:] = saved
-        return sol
+        r = self.scp(wk, sol.x, attempts, "polish", warm=sol)
+        return r if r.success else sol
 
     @staticmethod
-    def _ends(problem: PlanningProblem, field_: Any, stats: dict[str, Any]) -> Any:
-        """:func:`planner.optimise.ends.choose_ends`, timed and described in ``stats``."""
+    def _ends(problem: PlanningProblem, field_: Any, stats: dict[str, Any], *,
+              search: bool = False) -> Any:
+        """:func:`planner.optimise.ends.choose_ends`, timed and described in ``stats``
+        (``shape_search_time_s`` adds up both calls where the search ran later)."""
         from planner.optimise.ends import choose_ends
 
         t_s = time.perf_counter()
-        ends = choose_ends(problem, field_)
-        stats["shape_search_time_s"] = time.perf_counter() - t_s
+        ends = choose_ends(problem, field_, search=search)
+        stats["shape_search_time_s"] = stats.get("shape_search_time_s", 0.0) \
+            + time.perf_counter() - t_s
+        stats["shape_searched"] = ends.searched
         stats.update(ends.describe())
         return ends
 
@@ -1608,7 +1646,7 @@ class NLPPlanner:
         wk.fix_knot(-1, ends.end, np.zeros(5), np.zeros(5))
         attempts: list[_Attempt] = []
 
-        sol = self._first_solution(problem, wk, passages, model, attempts, ends)
+        sol, ends = self._first_solution(problem, wk, passages, model, attempts, ends, stats)
 
         def finish(**kw: Any) -> PlanResult:
             stats["attempts"] = [a.__dict__ for a in attempts]
@@ -1618,6 +1656,10 @@ class NLPPlanner:
                               iterations=int(sum(a.iterations for a in attempts)), stats=stats,
                               **kw)
 
+        if ends.reason:
+            # the shape search, run once the NLP's own starts failed, found no shapes
+            return finish(success=False, status="infeasible", plan=None,
+                          knots=np.zeros((0, 5)), reason=ends.reason)
         if sol is None:
             worst = _worst_of(wk)
             return finish(success=False, status="infeasible", plan=None,
