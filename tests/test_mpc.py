@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -64,6 +66,7 @@ def wide_gap() -> tuple[PlanningProblem, MPCController]:
     ({"accept_tol": 0.0}, "mpc.accept_tol: must be a positive number"),
     ({"scheme": "fast"}, "mpc.scheme: unknown scheme 'fast', expected rti or nlp"),
     ({"rti_violation_tol": -1e-3}, "mpc.rti_violation_tol: must be a positive number"),
+    ({"rti_iterations": 0}, "mpc.rti_iterations: expected a positive integer"),
 ])
 def test_settings_reject_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -258,6 +261,38 @@ def test_a_segment_is_the_quintic_through_its_knot_data() -> None:
         np.testing.assert_allclose(getattr(got, name), getattr(want, name), atol=1e-12)
     np.testing.assert_allclose(seg.sample(tk).rates, r, atol=1e-12)
     assert (seg.t0, seg.tf) == (2.0, 3.5)
+
+
+@pytest.mark.parametrize(("verdicts", "settings", "calls", "why"), [
+    (["", "constraints"], {}, 1, ""),                      # passes at once: flown
+    (["constraints", "model", ""], {}, 3, ""),             # iterated until one passes
+    (["constraints"] * 9, {}, 4, "constraints"),           # rti_iterations = 4 by default
+    (["constraints"] * 9, {"rti_iterations": 1}, 1, "constraints"),
+    (["constraints", "solver", ""], {}, 2, "solver"),      # a failed QP ends the step
+    (["model", ""], {"max_solve_s": 1e-9}, 1, "model"),    # no budget left for another
+])
+def test_real_time_iterations_repeat_while_the_step_fails_its_check(
+        wide_gap, verdicts, settings, calls, why) -> None:
+    _, ctl = wide_gap
+    seen = []
+
+    class Scripted:
+        def step(self, wk, x, warm, st):
+            seen.append(x)
+            return SimpleNamespace(x=np.full(3, float(len(seen)))), verdicts[len(seen) - 1]
+
+    saved = ctl._rti_solver, ctl.settings
+    ctl._rti_solver = Scripted()
+    ctl.settings = dataclasses.replace(ctl.settings, **settings)
+    try:
+        attempts: list = []
+        res, got = ctl._rti(None, np.zeros(3), None, attempts, time.perf_counter())
+    finally:
+        ctl._rti_solver, ctl.settings = saved
+    assert (len(seen), got, len(attempts)) == (calls, why, calls)
+    # each iteration starts from the previous one's result
+    assert [float(x[0]) for x in seen[1:]] == list(range(1, calls))
+    assert float(res.x[0]) == calls
 
 
 def test_a_step_defers_garbage_collection_and_restores_the_callers_setting(wide_gap) -> None:

@@ -109,6 +109,10 @@ class MPCSettings:
     rti_violation_tol
         An RTI step is flown only if the nonlinear constraints hold at its solution to
         within this, in their scaled units (order one; for the distance-like ones, m).
+    rti_iterations
+        Most real-time iterations in one step: the first, and more from its result while
+        the step fails its check, each begun only within the first tenth of ``max_solve_s``
+        (a step that passes is flown at once; an iteration costs a few milliseconds).
     """
 
     horizon_s: float = 5.0
@@ -120,6 +124,7 @@ class MPCSettings:
     dual_warm_start: bool = True
     scheme: str = "rti"
     rti_violation_tol: float = 1e-3
+    rti_iterations: int = 4
 
     def __post_init__(self) -> None:
         if self.scheme not in SCHEMES:
@@ -135,9 +140,11 @@ class MPCSettings:
         if self.period_s > self.horizon_s / 2.0:
             raise ConfigError(f"must be at most half the horizon, got {self.period_s!r} s",
                               field="mpc.period_s")
-        v = self.max_iter
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ConfigError(f"expected a positive integer, got {v!r}", field="mpc.max_iter")
+        for name in ("max_iter", "rti_iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ConfigError(f"expected a positive integer, got {v!r}",
+                                  field=f"mpc.{name}")
 
 
 @dataclass(frozen=True)
@@ -479,16 +486,18 @@ class MPCController:
 
     def _rti(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any], t_start: float
              ) -> tuple[Any, str]:
-        """One real-time iteration (a second from its result if the first is rejected and a
-        quarter of the time budget is left); returns the result and the reason to reject it
+        """Real-time iterations, each from the last one's result, until one passes its check,
+        the QP fails, ``settings.rti_iterations`` are done or :data:`_RTI_REPEAT_BUDGET` of
+        the time budget is spent; returns the last result and the reason to reject it
         (``""`` to fly it)."""
         if self._rti_solver is None:
             self._rti_solver = _RealTimeIteration(self.tr)
-        res, why = self._rti_solver.step(wk, x0, warm, self.settings)
+        st = self.settings
+        res, why = self._rti_solver.step(wk, x0, warm, st)
         attempts.append(res)
-        if why and why != "solver" and time.perf_counter() - t_start < \
-                0.25 * self.settings.max_solve_s:
-            res, why = self._rti_solver.step(wk, res.x, res, self.settings)
+        while why and why != "solver" and len(attempts) < st.rti_iterations and \
+                time.perf_counter() - t_start < _RTI_REPEAT_BUDGET * st.max_solve_s:
+            res, why = self._rti_solver.step(wk, res.x, res, st)
             attempts.append(res)
         return res, why
 
@@ -673,6 +682,12 @@ _QP_SOLVED = ("solved", "solved inaccurate", "maximum iterations reached")
 #: steps), each in about half the time.
 _QP_EPS = 1e-3
 _QP_MAX_ITER = 100
+#: Share of ``max_solve_s`` within which a rejected real-time iteration is followed by another
+#: (:attr:`MPCSettings.rti_iterations`). 20 seeded runs of the 2.0 m gap, dog straying
+#: (``bench_mpc --compare 2.0 --planners mpc``): a second iteration within 25 % (the rule
+#: before) 18 held, 86 fallback steps; up to four within 5 % 19 held, 74; within 10 % 20
+#: held, 50 (worst run's p99 step 22 ms); within 25 % 20 held, 50 (25 ms).
+_RTI_REPEAT_BUDGET = 0.1
 #: OSQP's other settings. Termination is checked every 5 iterations, not every 25: most warm
 #: steps converge in the first 5, and a step that converges between two checks stops there
 #: (3 closed loops on the 1.758 m gap: mean 48 -> 32 iterations, 47 -> 37 rejected QPs).
