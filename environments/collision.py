@@ -70,15 +70,21 @@ def _rot_z(yaw: float) -> np.ndarray:
 
 
 def _rotation_z_to(u: np.ndarray) -> np.ndarray:
-    """Rotation matrix sending the z axis onto the unit vector ``u`` (Rodrigues)."""
-    z = np.array([0.0, 0.0, 1.0])
-    v = np.cross(z, u)
-    s = float(np.linalg.norm(v))
-    c = float(u[2])
-    if s < 1e-12:
-        return np.eye(3) if c > 0.0 else np.diag([1.0, -1.0, -1.0])
-    vx = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return np.eye(3) + vx + vx @ vx * ((1.0 - c) / (s * s))
+    """Rotation matrix sending the z axis onto the unit vector ``u``.
+
+    Rodrigues' formula about ``v = z x u = (-u_y, u_x, 0)``, ``I + [v]x + [v]x^2 (1 - c) / s^2``
+    with ``c = u_z`` and ``s = |v|``, written out in scalars: it runs once per swept segment of
+    every check, where NumPy's small-array calls cost more than the arithmetic. (``(1 - c) /
+    s^2`` and not the equal ``1 / (1 + c)``, which loses its digits as ``u`` nears ``-z``.)
+    """
+    ux, uy, uz = float(u[0]), float(u[1]), float(u[2])
+    s2 = ux * ux + uy * uy
+    if s2 < 1e-24:
+        return np.eye(3) if uz > 0.0 else np.diag([1.0, -1.0, -1.0])
+    k = (1.0 - uz) / s2
+    return np.array([[1.0 - k * ux * ux, -k * ux * uy, ux],
+                     [-k * ux * uy, 1.0 - k * uy * uy, uy],
+                     [-ux, -uy, uz]])
 
 
 # ----------------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ from environments.collision import (
     CylinderSolid,
     MeshSolid,
     PrismSolid,
+    _rotation_z_to,
 )
 from planner.errors import SceneError
 
@@ -183,3 +184,17 @@ def test_yawed_boxes_match_analytic_distance(cx, cy, yaw, sx, sy, sz, px, py, pz
     p = np.array([[px, py, pz]])
     exact = box_sdf(p, (cx, cy, 1.0), (sx, sy, sz), yaw) - r
     assert w.distance(p, r).distance[0] == pytest.approx(exact[0], abs=1e-6)
+
+
+def test_capsule_rotation_is_proper_and_sends_z_to_its_axis():
+    """The swept check's capsule pose: a rotation (orthonormal, det +1) taking the capsule's
+    z axis onto the segment's direction, for random directions and those at or near +-z."""
+    rng = np.random.default_rng(7)
+    u = rng.normal(size=(300, 3))
+    u = np.vstack([u, [[0, 0, 1], [0, 0, -1], [1e-13, 0, 1], [0, 1e-7, -1], [1, 0, 0]]])
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    for d in u:
+        R = _rotation_z_to(d)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(R @ [0.0, 0.0, 1.0], d, atol=1e-12)
