@@ -235,6 +235,25 @@ def test_below_the_limit_is_refused_with_a_located_reason(planner: NLPPlanner) -
     assert res.iterations == 0  # refused before any solve
 
 
+def test_a_start_that_clears_the_field_stops_at_its_first_solve(planner: NLPPlanner) -> None:
+    """``until_feasible``: the first solve that clears the field is returned (one solve, the
+    field met within scp_tol); without it the passes go on and can only lower the cost."""
+    pb, _ = gap_problem(1.6)
+    tr = planner.transcription(pb)
+    model = ClearanceModel(planner.distance_field(pb))
+    runs = {}
+    for early in (True, False):
+        wk = planner.work(pb, tr, model)
+        wk.fix_knot(0, pb.initial, np.zeros(5), np.zeros(5))
+        x0 = tr.pack(*initial_guess(pb, None, model, mode="fit"), wk.h)
+        attempts: list = []
+        r = planner.scp(wk, x0, attempts, "t", until_feasible=early)
+        assert r.success and wk.clearance_shortfall(r.x) <= planner.scp_tol
+        runs[early] = (len(attempts), r.f)
+    assert runs[True][0] == 1 and runs[False][0] > 1
+    assert runs[False][1] <= runs[True][1] + 1e-9
+
+
 def test_shape_search_runs_only_when_the_nlps_own_starts_fail(planner: NLPPlanner) -> None:
     # both ends fit and the first start solves: the search is never run
     ok = planner.solve(gap_problem(1.8)[0])
