@@ -42,6 +42,10 @@ FAR = 1.0e3
 _EPS = 1.0e-6
 
 
+#: Side of the cells that share one candidate list of boundary segments, m.
+_CELL_M = 0.4
+
+
 def signed_distance_2d(geometry: Any, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Exact signed distance from points to a planar shapely geometry (negative inside).
 
@@ -62,8 +66,7 @@ def signed_distance_2d(geometry: Any, x: np.ndarray, y: np.ndarray) -> np.ndarra
     y = np.asarray(y, dtype=float)
     if geometry is None or geometry.is_empty:
         return np.full(x.shape, FAR)
-    # The distance to the boundary is the unsigned distance both inside and outside; an
-    # STRtree of the boundary's segments makes the nearest query logarithmic in their number.
+    # The distance to the boundary is the unsigned distance both inside and outside.
     coords = []
     for ring in shapely.get_parts(shapely.boundary(shapely.get_parts(geometry))):
         for line in shapely.get_parts(ring):
@@ -71,12 +74,56 @@ def signed_distance_2d(geometry: Any, x: np.ndarray, y: np.ndarray) -> np.ndarra
             if len(c) >= 2:
                 coords.append(np.stack([c[:-1], c[1:]], axis=1))
     seg = np.concatenate(coords, axis=0)
-    tree = shapely.STRtree(shapely.linestrings(seg))
-    pts = shapely.points(np.column_stack([x.ravel(), y.ravel()]))
-    _, dist = tree.query_nearest(pts, return_distance=True, all_matches=False)
+    dist = _boundary_distance(seg, x.ravel(), y.ravel())
     shapely.prepare(geometry)
     inside = shapely.contains_xy(geometry, x.ravel(), y.ravel())
     return np.where(inside, -dist, dist).reshape(x.shape)
+
+
+def _boundary_distance(seg: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """Exact distance from points ``(px, py)`` (shape ``(n,)``, m) to the nearest of the
+    segments ``seg`` (shape ``(m, 2, 2)``: ends, xy).
+
+    The points are binned into cells of side ``_CELL_M``; a cell's centre ``c`` gets its exact
+    distance ``d_c`` from an STRtree of the segments, and since the distance is 1-Lipschitz
+    the nearest segment of any point ``p`` of the cell (``|p - c| <= r``, the half-diagonal)
+    lies within ``d_c + 2 r`` of ``c``. Only those candidates are measured, in NumPy. (An
+    STRtree nearest query per point, the first way this was written, spent most of its time on
+    points far from every segment: 0.45 s for the 44,625 nodes of pillar-forest-v0.)
+    """
+    import shapely
+
+    tree = shapely.STRtree(shapely.linestrings(seg))
+    x0, y0 = float(px.min()), float(py.min())
+    ix = np.floor((px - x0) / _CELL_M).astype(np.int64)
+    iy = np.floor((py - y0) / _CELL_M).astype(np.int64)
+    key = ix * (int(iy.max()) + 1) + iy
+    order = np.argsort(key, kind="stable")
+    cells, first = np.unique(key[order], return_index=True)
+    bounds = np.r_[first, order.size]
+    cx = x0 + (cells // (int(iy.max()) + 1) + 0.5) * _CELL_M
+    cy = y0 + (cells % (int(iy.max()) + 1) + 0.5) * _CELL_M
+    centres = shapely.points(np.column_stack([cx, cy]))
+    which, d_c = tree.query_nearest(centres, return_distance=True, all_matches=False)
+    reach = np.empty(cells.size)
+    reach[which[0]] = d_c
+    reach += math.sqrt(2.0) * _CELL_M + 1e-9  # 2 r, and round-off
+    pairs = tree.query(centres, predicate="dwithin", distance=reach)
+    pairs = pairs[:, np.argsort(pairs[0], kind="stable")]
+    split = np.searchsorted(pairs[0], np.arange(cells.size + 1))
+    ax, ay = seg[:, 0, 0], seg[:, 0, 1]
+    dx, dy = seg[:, 1, 0] - ax, seg[:, 1, 1] - ay
+    len2 = dx * dx + dy * dy
+    inv = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0.0)
+    out = np.empty(px.size)
+    for j in range(cells.size):
+        pts = order[bounds[j]:bounds[j + 1]]
+        cand = pairs[1, split[j]:split[j + 1]]
+        qx, qy = px[pts, None] - ax[cand], py[pts, None] - ay[cand]
+        t = np.clip((qx * dx[cand] + qy * dy[cand]) * inv[cand], 0.0, 1.0)
+        ex, ey = qx - t * dx[cand], qy - t * dy[cand]
+        out[pts] = np.sqrt(np.min(ex * ex + ey * ey, axis=1))
+    return out
 
 
 @dataclass(frozen=True, eq=False)

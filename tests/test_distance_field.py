@@ -79,6 +79,40 @@ def test_signed_distance_2d_exact_and_empty():
     assert np.all(signed_distance_2d(shapely.Polygon(), np.zeros(3), np.zeros(3)) == FAR)
 
 
+@pytest.mark.parametrize("case", ["pillars", "rings", "scattered"])
+def test_signed_distance_2d_matches_geos_brute_force(case):
+    """The cell-pruned distance against GEOS's distance to the whole boundary (every segment
+    measured), on the pillar forest's cross-section at flight height, random polygons with
+    holes, and scattered points far outside, on edges and at vertices."""
+    rng = np.random.default_rng(3)
+    if case == "pillars":
+        geom = make("pillar-forest-v0").scene.footprint(1.5)
+        x, y = np.meshgrid(np.linspace(-2.0, 24.0, 160), np.linspace(-4.0, 4.0, 70))
+    else:
+        polys = []
+        for _ in range(12):
+            c = rng.uniform(-6.0, 6.0, 2)
+            outer = shapely.Point(c).buffer(rng.uniform(0.3, 1.2),
+                                            quad_segs=int(rng.integers(1, 9)))
+            polys.append(outer.difference(shapely.Point(c).buffer(0.15)) if case == "rings"
+                         else outer)
+        geom = shapely.union_all(polys)
+        if case == "rings":
+            x, y = np.meshgrid(np.linspace(-8.0, 8.0, 90), np.linspace(-8.0, 8.0, 90))
+        else:
+            ring = shapely.get_coordinates(shapely.boundary(geom))
+            far = rng.uniform(-60.0, 60.0, (200, 2))
+            mid = 0.5 * (ring[:-1] + ring[1:])[:100]
+            pts = np.vstack([far, ring[:100], mid, [[1e3, -1e3]]])
+            x, y = pts[:, 0], pts[:, 1]
+    got = signed_distance_2d(geom, x, y)
+    pts = shapely.points(np.column_stack([np.ravel(x), np.ravel(y)]))
+    ref = shapely.distance(shapely.boundary(geom), pts)
+    ref = np.where(shapely.contains_xy(geom, np.ravel(x), np.ravel(y)), -ref, ref)
+    assert got.shape == np.shape(x)
+    np.testing.assert_allclose(got.ravel(), ref, rtol=0.0, atol=1e-12)
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(xs=np.arange(3.0), ys=np.arange(5.0), values=np.zeros((3, 5))), "at least 4"),
     (dict(xs=np.array([0, 1, 3, 4.0]), ys=np.arange(5.0), values=np.zeros((4, 5))),
