@@ -97,12 +97,13 @@ def _boundary_distance(seg: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.nd
     x0, y0 = float(px.min()), float(py.min())
     ix = np.floor((px - x0) / _CELL_M).astype(np.int64)
     iy = np.floor((py - y0) / _CELL_M).astype(np.int64)
-    key = ix * (int(iy.max()) + 1) + iy
+    ny = int(iy.max()) + 1
+    key = ix * ny + iy
     order = np.argsort(key, kind="stable")
     cells, first = np.unique(key[order], return_index=True)
     bounds = np.r_[first, order.size]
-    cx = x0 + (cells // (int(iy.max()) + 1) + 0.5) * _CELL_M
-    cy = y0 + (cells % (int(iy.max()) + 1) + 0.5) * _CELL_M
+    cx = x0 + (cells // ny + 0.5) * _CELL_M
+    cy = y0 + (cells % ny + 0.5) * _CELL_M
     centres = shapely.points(np.column_stack([cx, cy]))
     which, d_c = tree.query_nearest(centres, return_distance=True, all_matches=False)
     reach = np.empty(cells.size)

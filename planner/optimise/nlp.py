@@ -1517,23 +1517,21 @@ class NLPPlanner:
         team, tp = wk.problem.team, wk.problem.t_points
         d, _ = wk.model.evaluate(self._xy(wk, sol.x))
         tight = tp[np.min(d, axis=1) - wk.required <= _STEADY_SPARE_M]
-        if not tight.size:
-            # the first solution stopped at its first feasible pass: finish its passes
-            r = self.scp(wk, sol.x, attempts, "polish", warm=sol)
-            return r if r.success else sol
-        near = np.min(np.abs(tp[:, None] - tight[None, :]), axis=1) <= _STEADY_WINDOW_S
-        # a rigid team's acceleration in G: the dog's own, its turning's centripetal and
-        # angular terms at the team's reach; only the shape's own change is held down
-        reach = max(team.l1_0, team.l0)
-        rigid = np.linalg.norm(wk.dog[:, 6:8], axis=1) \
-            + (np.abs(wk.dog[:, 9]) + wk.dog[:, 8] ** 2) * reach
-        saved = wk.accel.copy()
-        wk.accel[near] = np.minimum(wk.accel[near], rigid[near] + a_low)
-        r = self.scp(wk, sol.x, attempts, "steady", warm=sol)
-        stats["steady"] = {"points": int(near.sum()), "solved": bool(r.success)}
-        if r.success:
-            return r
-        wk.accel[:] = saved
+        if tight.size:
+            near = np.min(np.abs(tp[:, None] - tight[None, :]), axis=1) <= _STEADY_WINDOW_S
+            # a rigid team's acceleration in G: the dog's own, its turning's centripetal and
+            # angular terms at the team's reach; only the shape's own change is held down
+            reach = max(team.l1_0, team.l0)
+            rigid = np.linalg.norm(wk.dog[:, 6:8], axis=1) \
+                + (np.abs(wk.dog[:, 9]) + wk.dog[:, 8] ** 2) * reach
+            saved = wk.accel.copy()
+            wk.accel[near] = np.minimum(wk.accel[near], rigid[near] + a_low)
+            r = self.scp(wk, sol.x, attempts, "steady", warm=sol)
+            stats["steady"] = {"points": int(near.sum()), "solved": bool(r.success)}
+            if r.success:
+                return r
+            wk.accel[:] = saved
+        # the first solution stopped at its first feasible pass: finish its passes
         r = self.scp(wk, sol.x, attempts, "polish", warm=sol)
         return r if r.success else sol
 
