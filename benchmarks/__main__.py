@@ -1,4 +1,5 @@
-"""``python -m benchmarks [--quick] --out DIR [--dask tcp://...] [--workers N]``.
+"""``python -m benchmarks [--quick] --out DIR [--dask tcp://...] [--workers N]``, or
+``python -m benchmarks --resummarise DIR`` to recompute a finished run's tables.
 
 Runs the suite (see :mod:`benchmarks.suite`), writes ``DIR/results.json``, one CSV per family
 and PNG figures, and prints the summary table. It asserts nothing: a planner's failures are
@@ -33,7 +34,10 @@ def parser() -> argparse.ArgumentParser:
                     "fixed-theta schedule, the NLP, the MPC and an OMPL peer, each verified on "
                     "the tracked trajectory, against the physical limit.")
     ap.add_argument("--quick", action="store_true", help="CI-sized sweeps (a few minutes)")
-    ap.add_argument("--out", required=True, help="output folder (created)")
+    ap.add_argument("--out", help="output folder (created); required unless --resummarise")
+    ap.add_argument("--resummarise", metavar="DIR", default=None,
+                    help="only recompute the tables of a finished run in DIR from its "
+                         "results.json (rewrites results.json and summary.md) and print them")
     ap.add_argument("--dask", metavar="ADDRESS", default=None,
                     help="run on an existing Dask scheduler, e.g. tcp://SCHEDULER-HOST:8786")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
@@ -66,8 +70,26 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    from benchmarks.suite import DEFAULT_PLANNERS, SuiteConfig, run_suite, summary_table
+    ap = parser()
+    args = ap.parse_args(argv)
+    from benchmarks.suite import (
+        DEFAULT_PLANNERS,
+        SuiteConfig,
+        resummarise,
+        run_suite,
+        summary_table,
+    )
+
+    if args.resummarise is not None:
+        try:
+            results = resummarise(args.resummarise)
+        except InputError as exc:
+            print(f"python -m benchmarks: {exc}", file=sys.stderr)
+            return 2
+        print(summary_table(results))
+        return 0
+    if args.out is None:
+        ap.error("--out is required (or --resummarise DIR)")
 
     d = QUICK_DEFAULTS if args.quick else FULL_DEFAULTS
     try:

@@ -53,7 +53,7 @@ from benchmarks.families import (
     LimitSpec,
     build_families,
 )
-from planner.errors import ConfigError
+from planner.errors import ConfigError, InputError
 
 __all__ = [
     "DEFAULT_PLANNERS",
@@ -67,6 +67,8 @@ __all__ = [
     "write_results",
     "summary_table",
     "markdown_table",
+    "paired_solve_times",
+    "resummarise",
     "run_suite",
 ]
 
@@ -708,6 +710,64 @@ def _planner_summary(runs: list[dict[str, Any]], limit: float | None) -> dict[st
     return summary
 
 
+#: The (planner, peer) pairs whose solve times the tables compare.
+_PAIRS = (("nlp", "paper"), ("nlp", "ompl"), ("mpc", "paper"), ("mpc", "ompl"))
+
+
+def paired_solve_times(runs_a: Sequence[dict[str, Any]], runs_b: Sequence[dict[str, Any]]
+                       ) -> dict[str, Any]:
+    """Solve times of two planners over the cases both passed (``success``), s.
+
+    A planner's median over all its cases counts a failure at whatever it cost: OMPL's
+    failures run to its time budget and the NLP's refusals take milliseconds, so the ratio of
+    those medians says little about either planner's speed where both work. This compares
+    the two on the same cases: ``n`` cases, each planner's median over them and ``ratio``
+    (first over second; ``None`` when no case was passed by both).
+    """
+    ok_b = {r["case_id"]: r["solve_time_s"] for r in runs_b
+            if r["success"] and r["solve_time_s"] is not None}
+    both = [(r["solve_time_s"], ok_b[r["case_id"]]) for r in runs_a
+            if r["success"] and r["solve_time_s"] is not None and r["case_id"] in ok_b]
+    if not both:
+        return {"n": 0, "median_a_s": None, "median_b_s": None, "ratio": None}
+    a = float(statistics.median(t for t, _ in both))
+    b = float(statistics.median(t for _, t in both))
+    return {"n": len(both), "median_a_s": a, "median_b_s": b,
+            "ratio": (a / b) if b > 0 else None}
+
+
+def paired_entries(family: dict[str, Any]) -> dict[str, Any]:
+    """:func:`paired_solve_times` of every pair in :data:`_PAIRS` that ``family`` (a
+    ``results.json`` family entry, with its planners' runs) has."""
+    pl = family["planners"]
+    return {f"{a}/{b}": paired_solve_times(pl[a]["runs"], pl[b]["runs"])
+            for a, b in _PAIRS if a in pl and b in pl}
+
+
+def write_summary(results: dict[str, Any], out: str | os.PathLike) -> Path:
+    """``summary.md`` (the plain-text and Markdown tables) in ``out``; returns its path."""
+    path = Path(out) / "summary.md"
+    path.write_text(summary_table(results) + "\n\n" + markdown_table(results) + "\n",
+                    encoding="utf-8")
+    return path
+
+
+def resummarise(folder: str | os.PathLike) -> dict[str, Any]:
+    """Recompute the derived tables of a finished run from its ``results.json`` (the paired
+    solve times of runs written before they existed) and rewrite it and ``summary.md``; the
+    runs themselves are not touched."""
+    path = Path(folder) / "results.json"
+    try:
+        results = json.loads(path.read_text(encoding="utf-8"))
+        for fam in results["families"].values():
+            fam["paired"] = paired_entries(fam)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"not a suite results file ({exc})", file=path) from exc
+    write_results(results, folder)
+    write_summary(results, folder)
+    return results
+
+
 def aggregate(families: Sequence[Family], runs: Sequence[dict[str, Any]],
               config: SuiteConfig, *, elapsed_s: float | None = None) -> dict[str, Any]:
     """The ``results.json`` document."""
@@ -719,6 +779,7 @@ def aggregate(families: Sequence[Family], runs: Sequence[dict[str, Any]],
         for p in config.planners:
             mine = [r for r in runs if r["family"] == fam.name and r["planner"] == p]
             entry["planners"][p] = _planner_summary(mine, limits[fam.name]["limit_m"])
+        entry["paired"] = paired_entries(entry)
         out["families"][fam.name] = entry
     out["config"] = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)
                      if f.name != "registry"}
@@ -813,6 +874,12 @@ def summary_table(results: dict[str, Any]) -> str:
             "rate; success = verified on the tracked trajectory; limit: * = the family's own "
             "along its route (oracle bisection), else the straight-gap bound",
             fmt(head, rows), "", "Median solve time, s", fmt(["family"] + planners, trows)]
+    keys = [k for k in (f"{a}/{b}" for a, b in _PAIRS)
+            if any(k in f.get("paired", {}) for f in fams.values())]
+    if keys:
+        prows = [[name] + [_paired_cell(f, k) for k in keys] for name, f in fams.items()]
+        text += ["", "Solve-time ratio over the cases both planners passed (number of cases)",
+                 fmt(["family"] + keys, prows)]
     if unsafe:
         text += ["", "Plans the planner called safe that failed the suite's verification: "
                  + ", ".join(f"{p} on {n} x{k}" for n, p, k in unsafe)]
@@ -843,19 +910,29 @@ def markdown_table(results: dict[str, Any]) -> str:
     for name, f in fams.items():
         lines.append(f"| {name} | {_limit_cell(f)} | {_number(f.get('straight_limit_m'))} | "
                      + " | ".join(cell(f["planners"][p]) for p in planners) + " |")
-    pairs = [(a, b) for a in ("nlp", "mpc") for b in ("paper", "ompl")
-             if a in planners and b in planners]
-    lines += ["", "| family | " + " | ".join(f"{p} (s)" for p in planners) + " | "
-              + " | ".join(f"{a}/{b}" for a, b in pairs) + " |",
+    pairs = [f"{a}/{b}" for a, b in _PAIRS if a in planners and b in planners]
+    lines += ["", "Median solve time over all cases, s (a failure counts at what it cost), and "
+              "the ratio of two planners' medians over the cases both passed (number of "
+              "those cases in brackets)", "",
+              "| family | " + " | ".join(f"{p} (s)" for p in planners) + " | "
+              + " | ".join(f"{k}, both passed" for k in pairs) + " |",
               "|---|" + "---|" * (len(planners) + len(pairs))]
     for name, f in fams.items():
         med = {p: (f["planners"][p]["median_solve_s"] if f["planners"][p]["available"]
                    else None) for p in planners}
         cells = ["-" if med[p] is None else f"{med[p]:.2f}" for p in planners]
-        ratios = ["-" if not (med[a] and med[b]) else f"{med[a] / med[b]:.1f}"
-                  for a, b in pairs]
-        lines.append(f"| {name} | " + " | ".join(cells + ratios) + " |")
+        lines.append(f"| {name} | " + " | ".join(cells + [_paired_cell(f, k) for k in pairs])
+                     + " |")
     return "\n".join(lines)
+
+
+def _paired_cell(family: dict[str, Any], key: str) -> str:
+    """``ratio (n)`` of a family's paired solve times, ``-`` where no case was passed by
+    both (or the results predate the pairing)."""
+    pr = family.get("paired", {}).get(key)
+    if not pr or pr["ratio"] is None:
+        return "-"
+    return f"{pr['ratio']:.2f} ({pr['n']})"
 
 
 def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None,
@@ -885,6 +962,5 @@ def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None
         write_plots(results, config.out)
     results["elapsed_s"] = time.perf_counter() - t0
     write_results(results, config.out)
-    summary = (summary_table(results) + "\n\n" + markdown_table(results) + "\n")
-    (Path(config.out) / "summary.md").write_text(summary, encoding="utf-8")
+    write_summary(results, config.out)
     return results

@@ -78,6 +78,49 @@ def test_planner_summary_counts_only_verified_successes():
     assert u["available"] is False and u["success_rate"] is None and u["n_runs"] == 0
 
 
+def test_paired_solve_times_compare_only_cases_both_passed():
+    # OMPL's failures run to its budget and the NLP's refusals are instant: the all-case
+    # medians would say the NLP is faster (1.0 vs 5.0 s), the shared successes say 2x slower
+    nlp = [_run("nlp", 2.0, True, solve=2.0), _run("nlp", 1.8, True, solve=4.0),
+           _run("nlp", 1.6, True, solve=3.0), _run("nlp", 1.4, False, solve=0.01),
+           _run("nlp", 1.3, False, solve=0.01)]
+    ompl = [_run("ompl", 2.0, True, solve=1.0), _run("ompl", 1.8, True, solve=2.0),
+            _run("ompl", 1.6, False, solve=5.0), _run("ompl", 1.4, False, solve=5.0),
+            _run("ompl", 1.3, False, solve=5.0)]
+    pr = suite.paired_solve_times(nlp, ompl)
+    assert pr["n"] == 2
+    assert pr["median_a_s"] == pytest.approx(3.0) and pr["median_b_s"] == pytest.approx(1.5)
+    assert pr["ratio"] == pytest.approx(2.0)
+    assert suite._planner_summary(nlp, 1.25)["median_solve_s"] \
+        < suite._planner_summary(ompl, 1.25)["median_solve_s"]
+    assert suite.paired_solve_times(nlp[3:], ompl)["ratio"] is None
+
+
+def test_resummarise_adds_the_pairs_to_a_finished_run(tmp_path, capsys):
+    runs = [_run("nlp", 2.0, True, solve=2.0), _run("ompl", 2.0, True, solve=4.0)]
+    fam = {"planners": {p: dict(suite._planner_summary([r for r in runs if r["planner"] == p],
+                                                      1.25), runs=[r for r in runs
+                                                                   if r["planner"] == p])
+                        for p in ("nlp", "ompl")}, "limit_m": 1.25}
+    (tmp_path / "results.json").write_text(json.dumps({"families": {"f": fam}}))
+    assert bench_main(["--resummarise", str(tmp_path)]) == 0
+    done = json.loads((tmp_path / "results.json").read_text())
+    assert done["families"]["f"]["paired"]["nlp/ompl"]["ratio"] == pytest.approx(0.5)
+    assert "0.50 (1)" in (tmp_path / "summary.md").read_text()
+    assert "0.50 (1)" in capsys.readouterr().out
+    (tmp_path / "results.json").write_text("{}")
+    assert bench_main(["--resummarise", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "results.json" in err and "not a suite results file" in err
+
+
+def test_cli_needs_an_output_folder(capsys):
+    with pytest.raises(SystemExit) as exc:
+        bench_main([])
+    assert exc.value.code == 2
+    assert "--out is required" in capsys.readouterr().err
+
+
 def _job(planner="paper", width=3.0, **extra):
     return {"id": f"t/w={width}/{planner}", "family": "narrow-gap-centred",
             "case_id": f"w={width}", "scenario": "narrow-gap-v0",
