@@ -29,9 +29,11 @@ from planner.optimise.nlp import (
     ClearanceModel,
     NLPOptions,
     NLPPlanner,
+    Transcription,
     hermite_basis,
     hermite_jerk_basis,
     initial_guess,
+    knots_by_need,
     solve,
 )
 from planner.optimise.problem import CostWeights, Limits, PlanningProblem
@@ -113,6 +115,11 @@ ROUTE = StraightRoute(length=3.0, ramp_s=0.0)
     ({"limits": {}}, "expected Limits"),
     ({"weights": 1.0}, "expected CostWeights"),
     ({"free_altitude": True, "initial": [1.25, 1.25, 2.0, 4.0, 5.0]}, "outside \\[z_min"),
+    ({"knot_times": [0.0]}, "problem.knot_times: expected at least two finite times"),
+    ({"knot_times": [0.0, 5.0, 4.0, 10.0]}, "problem.knot_times: must be strictly increasing"),
+    ({"knot_times": [0.5, 10.0]}, r"must run from t0 = 0 s to tf = 10 s, got 0.5 \.\. 10 s"),
+    ({"knot_times": [0.0, 10.0]}, "knots more than 5 s apart"),
+    ({"knot_times": "soon"}, "problem.knot_times: expected a sequence of times"),
 ])
 def test_problem_rejects_bad_fields(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -150,6 +157,8 @@ def test_problem_rejects_non_route() -> None:
     (NLPOptions, {"max_refinements": -1}, "non-negative integer"),
     (NLPOptions, {"verify_dt": 0.05}, "must be <= 0.02 s"),
     (NLPOptions, {"tol": 0.0}, "nlp.tol: must be a positive number"),
+    (NLPOptions, {"open_spacing": 6.0}, "nlp.open_spacing: must be <= 5 s"),
+    (NLPOptions, {"open_clearance": -0.1}, "nlp.open_clearance: must be >= 0"),
 ])
 def test_settings_reject_bad_values(cls: type, kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -166,6 +175,93 @@ def test_grid_and_guess_shapes() -> None:
     np.testing.assert_allclose(v, np.tile(pb.team.reference_design(), (26, 1)))
     with pytest.raises(ConfigError, match="initial_guess.mode: unknown mode"):
         initial_guess(pb, mode="best")
+
+
+def test_explicit_knot_times_set_the_grid_and_its_points() -> None:
+    pb = PlanningProblem(route=ROUTE, knot_times=[0.0, 0.5, 1.0, 4.0, 7.0, 10.0], subsamples=3)
+    assert pb.n_knots == 6
+    np.testing.assert_allclose(pb.knot_intervals, [0.5, 0.5, 3.0, 3.0, 3.0])
+    np.testing.assert_allclose(pb.t_points[:7], [0.0, 1 / 6, 1 / 3, 0.5, 2 / 3, 5 / 6, 1.0])
+    np.testing.assert_allclose(pb.t_points[7:], [2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0])
+
+
+def test_lifted_points_reproduce_a_quintic_on_uneven_knots() -> None:
+    """A quintic in t is its own quintic Hermite interpolant on any knots: the points packed
+    between uneven knots, and the graph's lifting equalities with each interval's own h, are
+    exact for it (analytic values, rates and accelerations at the knots)."""
+    pb = PlanningProblem(route=ROUTE, knot_times=[0.0, 0.4, 1.9, 2.2, 6.0, 10.0])
+    tr = Transcription(pb.team, pb.n_knots, pb.subsamples, 4, pb.limits, pb.weights,
+                       NLPOptions(), cache=None)
+    c = np.array([1.0, 0.3, -0.05, 0.004, -2e-4, 4e-6])
+    poly = np.polynomial.Polynomial(c)
+
+    def design(t: np.ndarray, der: int) -> np.ndarray:
+        out = np.zeros((t.size, 5))
+        out[:, :4] = poly.deriv(der)(t)[:, None] * np.array([1.0, 0.5, 0.2, 0.1])
+        return out
+
+    tk, tp = pb.t_knots, pb.t_points
+    x = tr.pack(design(tk, 0), design(tk, 1), design(tk, 2), pb.knot_intervals)
+    q, r, a = tr.point_values(x, pb.team.z_d)
+    np.testing.assert_allclose(q[:, :4], design(tp, 0)[:, :4], atol=1e-12)
+    np.testing.assert_allclose(r[:, :4], design(tp, 1)[:, :4], atol=1e-12)
+    np.testing.assert_allclose(a[:, :4], design(tp, 2)[:, :4], atol=1e-12)
+    P, N = tp.size, pb.team.n_agents
+    p = tr.parameters(pb.knot_intervals, pb.team.reference_design(),
+                      np.zeros((P, 10)) + [0, 0, 1, 0, 0, 0, 0, 0, 0, 0], np.ones(P),
+                      np.ones(P), np.zeros(P), np.zeros(P), np.zeros((P, N, 3)),
+                      np.r_[-1e3, -1e3, 0.0, 1e3, 1e3, 10.0])
+    lifting = np.asarray(tr.constraint_function()(x, p)).ravel()[:tr.n_eq]
+    assert np.max(np.abs(lifting)) < 1e-12
+    # the uniform spacing is a wrong one here: the same points then miss the lifting
+    p_uniform = p.copy()
+    p_uniform[-(pb.n_knots - 1):] = 2.0
+    assert np.max(np.abs(np.asarray(tr.constraint_function()(x, p_uniform)).ravel()
+                         [:tr.n_eq])) > 1e-3
+
+
+def test_knots_by_need_are_dense_near_the_gap_and_sparse_in_the_open() -> None:
+    sc = narrow_gap(width=1.6, route_length=30.0)
+    pb = PlanningProblem.from_scenario(sc)
+    model = ClearanceModel(NLPPlanner(NLPOptions()).distance_field(pb))
+    tk = knots_by_need(pb, model, 1.5, 0.3)
+    grid = pb.t_knots
+    assert tk[0] == grid[0] and tk[-1] == grid[-1] and np.all(np.diff(tk) > 0)
+    assert np.max(np.diff(tk)) <= 1.5 + 1e-9
+    assert tk.size < 0.8 * grid.size
+    # where the reference shape comes near the walls (the oracle here: the analytic box
+    # distance, not the field), every knot of the uniform grid within the pad is kept
+    ts = np.arange(pb.t0, pb.tf, 0.05)
+    from planner.optimise.nlp import dog_parameters, drone_xy
+
+    xy = drone_xy(pb.team, np.tile(pb.team.reference_design(), (ts.size, 1)),
+                  dog_parameters(pb.route.sample(ts)))
+    near = ts[np.min(box_distance(xy, sc.metadata), axis=1) < 0.5]
+    assert near.size
+    must = grid[(grid >= near.min() - 1.0) & (grid <= near.max() + 1.0)]
+    assert np.all(np.min(np.abs(must[:, None] - tk[None, :]), axis=1) < 1e-9)
+    # no sparse spacing asked for, or one no wider than the grid's: the uniform grid
+    np.testing.assert_array_equal(knots_by_need(pb, model, 0.0, 0.3), grid)
+    np.testing.assert_array_equal(knots_by_need(pb, model, pb.knot_spacing, 0.3), grid)
+
+
+def test_knots_by_need_plan_matches_the_uniform_plan() -> None:
+    """A gap at 1.1 x the limit on a 30 s route: the plan on knots by need passes the dense
+    verification like the uniform one, with fewer knots and a cost within 3 %."""
+    sc = narrow_gap(width=1.6, route_length=30.0)
+    pb = PlanningProblem.from_scenario(sc)
+    by_need = NLPPlanner(NLPOptions()).solve(pb)
+    uniform = NLPPlanner(NLPOptions(open_spacing=0.0)).solve(pb)
+    assert by_need.success and uniform.success
+    assert by_need.stats["knots"] < uniform.stats["knots"] == pb.n_knots
+    assert by_need.stats["uniform_knots"] == pb.n_knots and "uniform_knots" not in uniform.stats
+    assert by_need.t_knots.size == by_need.stats["knots"]
+    assert by_need.stats["objective"] == pytest.approx(uniform.stats["objective"], rel=0.03)
+    ts = np.arange(pb.t0, pb.tf, 0.01)
+    for res in (by_need, uniform):
+        motion = team_motion(pb.team, res.plan.sample(ts), pb.route.sample(ts))
+        d = box_distance(motion.positions[..., :2], sc.metadata)
+        assert d.min() >= pb.team.min_obstacle_distance - 1e-3
 
 
 def test_narrowest_guess_fits_the_offset_passage_not_its_mirror() -> None:
@@ -221,7 +317,10 @@ def test_free_space_keeps_the_reference_shape(planner: NLPPlanner) -> None:
     assert dev.max() < 0.02
     assert np.median(dev[:, :2]) < 0.01
     assert dev[:, 2:4].max() < 1e-4  # no rotation beyond the solver tolerance
-    assert res.knots.shape == (pb.n_knots, 5) and res.t_knots.shape == (pb.n_knots,)
+    # knots by need: the plan's own grid, from t0 to tf, no more knots than the uniform one
+    K = res.t_knots.size
+    assert res.knots.shape == (K, 5) and 2 <= K <= pb.n_knots
+    assert res.t_knots[0] == pb.t0 and res.t_knots[-1] == pb.tf
 
 
 def test_below_the_limit_is_refused_with_a_located_reason(planner: NLPPlanner) -> None:

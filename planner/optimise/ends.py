@@ -186,9 +186,8 @@ def search_guess(problem: Any, ends: EndShapes) -> tuple[np.ndarray, np.ndarray,
     values[0] = ends.start
     if ends.end is not None:
         values[-1] = ends.end
-    h = float(problem.t_knots[1] - problem.t_knots[0])
-    rates = np.gradient(values, h, axis=0)
-    accels = np.gradient(rates, h, axis=0)
+    rates = np.gradient(values, problem.t_knots, axis=0)
+    accels = np.gradient(rates, problem.t_knots, axis=0)
     rates[[0, -1]] = 0.0
     accels[[0, -1]] = 0.0
     return values, rates, accels

@@ -131,6 +131,8 @@ _N_DOG = 10
 #: enclosure/separation margin (m), extra lambda_min margin (1). Then three numbers per drone
 #: for the obstacle model.
 _N_TUNE = 4
+#: Parameters before the per-point data: the reference design (5) and the flight volume (6).
+_P_HEAD = 11
 #: Penalty on the clearance slacks, 1/m (per metre of shortfall summed over points): far above
 #: any deformation cost, so slack is only used where no feasible shape exists yet.
 _SLACK_WEIGHT = 1.0e3
@@ -142,6 +144,11 @@ _INLINE_POINTS = 60
 #: within this of its required clearance, m; the shape is held steady this long either side, s.
 _STEADY_SPARE_M = 0.03
 _STEADY_WINDOW_S = 1.0
+#: The route is "busy" (dense knots) where the dog turns faster than this, rad/s, or its
+#: heading rate or speed changes faster than this, rad/s^2 or m/s^2; knots stay dense this long
+#: either side of every busy or near-obstacle time, s (room for the shape to change).
+_BUSY_RATE = 0.02
+_DENSE_PAD_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -182,6 +189,14 @@ class NLPOptions:
         and the NLP solved again (kept only if it solves). A tracker lags a shape that still
         changes in a tight passage (PX4's cascade by about 0.1 s^2 times the acceleration);
         a shape held steady there is flown as planned. 0 switches it off.
+    open_spacing
+        Knot spacing, s, where the route is open (see :func:`knots_by_need`): far from every
+        obstacle the team keeps its shape and the dog neither turns nor speeds up, so knots
+        there only cost solver time. 0 (or anything not above ``problem.knot_spacing``)
+        keeps the uniform grid. At most 5 s.
+    open_clearance
+        How much farther than the team's reach plus its required clearance the dog must be
+        from every obstacle for the route to count as open there, m.
     """
 
     solver: str = "ipopt"
@@ -195,6 +210,8 @@ class NLPOptions:
     print_level: int = 0
     tube_passes: int = 6
     steady_accel: float = 0.08
+    open_spacing: float = 1.5
+    open_clearance: float = 0.3
 
     def __post_init__(self) -> None:
         if self.solver not in ("ipopt", "sqpmethod"):
@@ -216,6 +233,11 @@ class NLPOptions:
                     or v <= 0.0:
                 raise ConfigError(f"must be a positive number, got {v!r}", field=f"nlp.{name}")
         number("nlp.steady_accel", self.steady_accel, nonnegative=True, unit="m/s^2")
+        number("nlp.open_spacing", self.open_spacing, nonnegative=True, unit="s")
+        number("nlp.open_clearance", self.open_clearance, nonnegative=True, unit="m")
+        if self.open_spacing > 5.0:
+            raise ConfigError(f"must be <= 5 s, got {self.open_spacing!r}",
+                              field="nlp.open_spacing")
         if self.verify_dt > 0.02:
             raise ConfigError(f"must be <= 0.02 s (dense verification), got {self.verify_dt!r}",
                               field="nlp.verify_dt")
@@ -361,11 +383,13 @@ class Transcription:
     Hermite segment through linear equality constraints (lifting them keeps every nonlinear
     constraint a function of one point's numbers, so derivatives stay small and cheap).
 
-    Parameters ``p``: the knot spacing ``h`` (s), the reference design (5), the flight volume
-    (6), then per constraint point the dog's data (:func:`dog_parameters`), three tunables (speed
+    Parameters ``p``: the reference design (5), the flight volume (6), then per constraint
+    point the dog's data (:func:`dog_parameters`), three tunables (speed
     limit, m/s; acceleration limit, m/s^2; extra enclosure and separation margin, m) and, per
     drone, the local model of its obstacle clearance ``c0 + cx x + cy y >= 0`` (m, 1, 1):
-    the signed distance field linearised at the previous iterate, less the required distance.
+    the signed distance field linearised at the previous iterate, less the required distance;
+    then each point's quadrature weight of the cost (s), each interval's jerk weight and each
+    interval's length ``h`` (s), so one build serves any knot times.
     The model is refreshed between solves (sequential convex programming): a distance to a
     convex obstacle lies above its tangent plane, so the model is conservative where one
     obstacle is near, and the plan is verified densely against the real geometry anyway.
@@ -413,10 +437,10 @@ class Transcription:
         self.n_eq = 3 * nd * S
         self.n_g = self.n_eq + K * len(self.g_names) + S * len(self.g_names_inner)
         self.n_x = 3 * nd * P + self.n_slack
-        # then the cost's quadrature weight of every point and the jerk weight of every
-        # segment (1 for a plan's own points; 0 for the knots that pad a plan to a larger
-        # compiled knot count, see _KnotPadding)
-        self.n_p = 1 + 5 + 6 + P * self.n_point_par + P + (K - 1)
+        # then the cost's quadrature weight of every point (s) and the jerk weight of every
+        # segment (0 for the knots that pad a plan to a larger compiled knot count, see
+        # _KnotPadding), then every segment's length
+        self.n_p = _P_HEAD + P * self.n_point_par + P + 2 * (K - 1)
         self.lbg = np.zeros(self.n_g)
         self.ubg = np.r_[np.zeros(self.n_eq), np.full(self.n_g - self.n_eq, np.inf)]
         self._opts = _solver_options(options)
@@ -484,10 +508,11 @@ class Transcription:
         sym = ca.SX.sym if P <= _INLINE_POINTS else ca.MX.sym
         x = sym("x", self.n_x)
         p = sym("p", self.n_p)
-        h, ref, geo = p[0], p[1:6], p[6:12]
-        n_pp = 12 + P * self.n_point_par
-        pts = ca.reshape(p[12:n_pp], self.n_point_par, P)
-        w_pts, w_seg = p[n_pp:n_pp + P], p[n_pp + P:]
+        ref, geo = p[0:5], p[5:_P_HEAD]
+        n_pp = _P_HEAD + P * self.n_point_par
+        pts = ca.reshape(p[_P_HEAD:n_pp], self.n_point_par, P)
+        w_pts, w_seg = p[n_pp:n_pp + P], p[n_pp + P:n_pp + P + K - 1]
+        h = p[n_pp + P + K - 1:]
         slack = ca.reshape(x[m * (K + S):], N, P)
         knots = ca.reshape(x[:m * K], m, K)
         kn_pts = [int(i) for i in np.flatnonzero(self.point_knot >= 0)]
@@ -503,7 +528,7 @@ class Transcription:
             seg = [int(k) for k in inner // ns]
             B, dB, ddB = hermite_basis((inner % ns) / ns)
             lifted = fn["lift"].map(S)(knots[:, seg], knots[:, [k + 1 for k in seg]],
-                                       ca.DM(np.hstack([B, dB, ddB]).T), h)
+                                       ca.DM(np.hstack([B, dB, ddB]).T), h[seg].T)
             eqs = [ca.vec(subs - lifted)]
             g_i = fn["inner_g"].map(S)(subs[:nd, :], subs[nd:2 * nd, :], subs[2 * nd:, :],
                                       pts[:, in_pts], geo, slack[:, in_pts])
@@ -519,8 +544,8 @@ class Transcription:
                         range(K * n_k + s * n_i, K * n_k + (s + 1) * n_i))
         g_pts = ca.vertcat(*parts)[rows]
         allp = cols[:, order]
-        J = (h / ns) * ca.mtimes(fn["stage"].map(P)(allp[:nd, :], allp[nd:2 * nd, :],
-                                                     allp[2 * nd:, :], ref), w_pts)
+        J = ca.mtimes(fn["stage"].map(P)(allp[:nd, :], allp[nd:2 * nd, :], allp[2 * nd:, :],
+                                         ref), w_pts)
         J = J + self._jerk_cost(knots, h, w_seg)
         J = J + _SLACK_WEIGHT * ca.sum1(ca.vec(slack))
         self._nlp = {"x": x, "p": p, "f": J, "g": ca.vertcat(*eqs, g_pts)}
@@ -586,8 +611,11 @@ class Transcription:
     def _jerk_cost(self, knots: ca.SX, h: ca.SX, w_seg: ca.SX) -> ca.SX:
         """``weights.jerk`` times the integral of the squared jerk over every segment (the
         jerk of a quintic is a quadratic in tau, so 3-point Gauss quadrature is exact), each
-        segment weighted by ``w_seg`` (shape ``(K - 1,)``): no wiggles between points."""
+        segment of length ``h`` weighted by ``w_seg`` (both shape ``(K - 1,)``): no wiggles
+        between points."""
         nd = self.n_design
+        h_row = h.T
+        h = ca.repmat(h_row, nd, 1)
         gauss = 0.5 + 0.5 * np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
         gw = np.array([5.0, 8.0, 5.0]) / 18.0
         d3 = hermite_jerk_basis(gauss)
@@ -597,7 +625,7 @@ class Transcription:
         for j in range(3):
             jerk = (d3[j, 0] * q0 / h**3 + d3[j, 1] * r0 / h**2 + d3[j, 2] * a0 / h
                     + d3[j, 3] * q1 / h**3 + d3[j, 4] * r1 / h**2 + d3[j, 5] * a1 / h)
-            J = J + self.weights.jerk * gw[j] * h * ca.mtimes(ca.sum1(jerk * jerk), w_seg)
+            J = J + self.weights.jerk * gw[j] * ca.mtimes(ca.sum1(jerk * jerk) * h_row, w_seg)
         return J
 
     def _point_constraints(self, q: ca.SX, r: ca.SX, a: ca.SX, dog: ca.SX, geo: ca.SX,
@@ -700,7 +728,7 @@ class Transcription:
                 np.r_[np.tile(hi, n_pts), np.full(n_sl, np.inf)])
 
     # -- packing -------------------------------------------------------------------------------
-    def parameters(self, h: float, reference: np.ndarray, dog: np.ndarray, speed: np.ndarray,
+    def parameters(self, h: Any, reference: np.ndarray, dog: np.ndarray, speed: np.ndarray,
                    accel: np.ndarray, shape_margin: np.ndarray, lambda_margin: np.ndarray,
                    clearance_model: np.ndarray, geofence: np.ndarray) -> np.ndarray:
         """The parameter vector, shape ``(n_p,)``.
@@ -708,7 +736,7 @@ class Transcription:
         Parameters
         ----------
         h
-            Knot spacing, s.
+            Knot interval lengths, s, shape ``(K - 1,)``, or one spacing for all.
         reference
             Reference design, shape ``(5,)``.
         dog
@@ -728,19 +756,29 @@ class Transcription:
         if per_point.shape != (P, self.n_point_par):
             raise ConfigError(f"expected per-point data of shape ({P}, {self.n_point_par}), "
                               f"got {per_point.shape}", field="nlp.parameters")
-        w_pts = np.ones(P)
-        w_pts[[0, -1]] = 0.5  # the trapezoidal rule over the points
-        return np.r_[h, np.asarray(reference, float).reshape(5), np.asarray(geofence, float),
-                     per_point.ravel(), w_pts, np.ones(self.n_knots - 1)]
+        hs = self._intervals(h)
+        # the trapezoidal rule over the points
+        dt = np.repeat(hs / self.subsamples, self.subsamples)
+        w_pts = 0.5 * (np.r_[0.0, dt] + np.r_[dt, 0.0])
+        return np.r_[np.asarray(reference, float).reshape(5), np.asarray(geofence, float),
+                     per_point.ravel(), w_pts, np.ones(self.n_knots - 1), hs]
+
+    def _intervals(self, h: Any) -> np.ndarray:
+        """``h`` as the ``K - 1`` interval lengths, s (one number: the same for all)."""
+        hs = np.broadcast_to(np.asarray(h, float), (self.n_knots - 1,)).astype(float)
+        if not np.all(np.isfinite(hs)) or np.any(hs <= 0.0):
+            raise ConfigError(f"knot intervals must be positive, got {h!r}", field="nlp.h")
+        return hs
 
     def pack(self, values: np.ndarray, rates: np.ndarray, accels: np.ndarray,
-             h: float) -> np.ndarray:
+             h: Any) -> np.ndarray:
         """Decision vector from knot arrays of shape ``(K, 5)`` each (points inside the
-        intervals filled in from the Hermite segments with spacing ``h``, s)."""
+        intervals filled in from the Hermite segments of lengths ``h``, s, shape ``(K - 1,)``
+        or one number)."""
         nd = self.n_design
         kn = np.hstack([values[:, :nd], rates[:, :nd], accels[:, :nd]])
-        q, r, a = _hermite_points(values[:, :nd], rates[:, :nd], accels[:, :nd], h,
-                                  self.subsamples)
+        q, r, a = _hermite_points(values[:, :nd], rates[:, :nd], accels[:, :nd],
+                                  self._intervals(h), self.subsamples)
         inner = self.point_sub >= 0
         sub = np.hstack([q[inner], r[inner], a[inner]])
         return np.r_[kn.ravel(), sub.ravel(), np.zeros(self.n_slack)]
@@ -917,12 +955,15 @@ class _KnotPadding:
         """Inner parameters: the outer's, the last point's data repeated at the extra points
         (never active), zero cost weights there."""
         o, i = self.outer, self.inner
-        n_pp = 12 + o.n_points * o.n_point_par
-        per = np.asarray(p[12:n_pp], float).reshape(o.n_points, o.n_point_par)
+        n_pp = _P_HEAD + o.n_points * o.n_point_par
+        per = np.asarray(p[_P_HEAD:n_pp], float).reshape(o.n_points, o.n_point_par)
         per = np.vstack([per, np.tile(per[-1], (i.n_points - o.n_points, 1))])
         w_pts = np.r_[p[n_pp:n_pp + o.n_points], np.zeros(i.n_points - o.n_points)]
-        w_seg = np.r_[p[n_pp + o.n_points:], np.zeros(i.n_knots - o.n_knots)]
-        return np.r_[p[:12], per.ravel(), w_pts, w_seg]
+        n_seg = n_pp + o.n_points + o.n_knots - 1
+        w_seg = np.r_[p[n_pp + o.n_points:n_seg], np.zeros(i.n_knots - o.n_knots)]
+        hs = np.asarray(p[n_seg:], float)
+        hs = np.r_[hs, np.full(i.n_knots - o.n_knots, hs[-1])]
+        return np.r_[p[:_P_HEAD], per.ravel(), w_pts, w_seg, hs]
 
     def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
             lam_x0: np.ndarray | None, lam_g0: np.ndarray | None) -> SolveResult:
@@ -970,14 +1011,16 @@ def _solver_options(options: NLPOptions) -> dict[str, Any]:
     return opts
 
 
-def _hermite_points(values: np.ndarray, rates: np.ndarray, accels: np.ndarray, h: float,
+def _hermite_points(values: np.ndarray, rates: np.ndarray, accels: np.ndarray, h: np.ndarray,
                     ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Values, rates and accelerations at all ``(K - 1) ns + 1`` points of quintic Hermite
-    segments through knot data of shape ``(K, n)``; each output ``(P, n)``."""
+    segments of lengths ``h`` (s, shape ``(K - 1,)``) through knot data of shape ``(K, n)``;
+    each output ``(P, n)``."""
     K = values.shape[0]
     P = (K - 1) * ns + 1
     seg = np.minimum(np.arange(P) // ns, K - 2)
     tau = np.arange(P) / ns - seg
+    h = np.asarray(h, float)[seg][:, None]
     B, dB, ddB = hermite_basis(tau)
     data = [values[seg], h * rates[seg], h * h * accels[seg], values[seg + 1],
             h * rates[seg + 1], h * h * accels[seg + 1]]
@@ -1075,12 +1118,73 @@ def initial_guess(problem: PlanningProblem, passages: list[Any] | None = None,
     # start at the problem's initial shape, blending into the guess over the first seconds
     w0 = quintic.smoothstep(1.0 - (t - t[0]) / 2.0)
     values = w0[:, None] * init[None, :] + (1.0 - w0[:, None]) * values
-    h = t[1] - t[0]
-    rates = np.gradient(values, h, axis=0)
-    accels = np.gradient(rates, h, axis=0)
+    rates = np.gradient(values, t, axis=0)
+    accels = np.gradient(rates, t, axis=0)
     rates[[0, -1]] = 0.0
     accels[[0, -1]] = 0.0
     return values, rates, accels
+
+
+def knots_by_need(problem: PlanningProblem, model: ClearanceModel | None,
+                  open_spacing: float, open_clearance: float) -> np.ndarray:
+    """Knot times dense where the route needs them and sparse where it is open, s.
+
+    The route is *open* at a time when every drone of the team in its reference shape (the
+    shape a plan keeps wherever it fits: its cost pulls it there) is farther from every
+    obstacle than its required clearance, the field's error bound and ``open_clearance``
+    together, and the dog neither turns nor changes speed (:data:`_BUSY_RATE`). Within
+    :data:`_DENSE_PAD_S` of a time that is not open the uniform grid at
+    ``problem.knot_spacing`` is kept; each stretch of the grid between two kept knots is
+    spanned instead by the fewest equal intervals no longer than ``open_spacing``.
+
+    Parameters
+    ----------
+    problem
+        The problem (its uniform grid, route, team and limits).
+    model
+        The clearance model of the scene's distance field; ``None`` in free space.
+    open_spacing
+        Largest knot interval in open stretches, s; not above ``problem.knot_spacing``: the
+        uniform grid is returned.
+    open_clearance
+        Extra distance to every obstacle the dog needs for open, m.
+
+    Returns
+    -------
+    Shape ``(K',)``, from ``t0`` to ``tf``; a subset of the uniform grid plus the open
+    stretches' knots.
+    """
+    grid = problem.t_knots
+    if open_spacing <= problem.knot_spacing or grid.size < 3:
+        return grid
+    team, lim = problem.team, problem.limits
+    ts = np.arange(problem.t0, problem.tf + 1e-9, 0.05)
+    dog = dog_parameters(problem.route.sample(ts))
+    busy = (np.abs(dog[:, 8]) > _BUSY_RATE) | (np.abs(dog[:, 9]) > _BUSY_RATE) \
+        | (np.hypot(dog[:, 6], dog[:, 7]) > _BUSY_RATE)
+    if model is not None and model.field is not None:
+        need = team.min_obstacle_distance + lim.clearance_margin + model.error_bound \
+            + open_clearance
+        shape = np.tile(team.reference_design(), (ts.size, 1))
+        d, _ = model.evaluate(drone_xy(team, shape, dog))
+        busy |= np.min(d, axis=1) < need
+    if not busy.any():
+        dense = np.zeros(grid.size, bool)
+    else:
+        t_busy = ts[busy]
+        j = np.clip(np.searchsorted(t_busy, grid), 1, t_busy.size - 1)
+        gap = np.minimum(np.abs(grid - t_busy[j - 1]), np.abs(grid - t_busy[j])) \
+            if t_busy.size > 1 else np.abs(grid - t_busy[0])
+        dense = gap <= _DENSE_PAD_S
+    dense[[0, -1]] = True
+    kept = np.flatnonzero(dense)
+    out = [grid[kept[0]]]
+    for a, b in zip(kept[:-1], kept[1:], strict=True):
+        if b - a > 1:  # an open stretch between two kept knots
+            n = int(math.ceil((grid[b] - grid[a]) / open_spacing - 1e-9))
+            out.extend(np.linspace(grid[a], grid[b], n + 1)[1:-1])
+        out.append(grid[b])
+    return np.asarray(out)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1200,7 +1304,8 @@ class Workspace:
     problem: PlanningProblem
     tr: Transcription
     model: ClearanceModel
-    h: float
+    #: Knot interval lengths, s, shape ``(K - 1,)``.
+    h: np.ndarray
     dog: np.ndarray
     geofence: np.ndarray
     required: np.ndarray
@@ -1379,7 +1484,7 @@ class NLPPlanner:
         P = tp.size
         lbx, ubx = tr.lbx.copy(), tr.ubx.copy()
         return Workspace(problem=problem, tr=tr, model=model,
-                     h=float(problem.t_knots[1] - problem.t_knots[0]),
+                     h=problem.knot_intervals,
                      dog=dog_parameters(dog), geofence=_geofence(problem.scene),
                      required=np.full(P, team.min_obstacle_distance + lim.clearance_margin),
                      speed=np.full(P, team.v_max * lim.speed_fraction),
@@ -1629,6 +1734,13 @@ class NLPPlanner:
         field_ = self.distance_field(problem)
         model = ClearanceModel(field_)
         stats["field_time_s"] = time.perf_counter() - t_b
+        if problem.knot_times is None:
+            knots = knots_by_need(problem, model, self.options.open_spacing,
+                                  self.options.open_clearance)
+            if knots.size < problem.n_knots:
+                stats["uniform_knots"] = problem.n_knots
+                problem = replace(problem, knot_times=tuple(knots))
+        stats["knots"] = problem.n_knots
         t_b = time.perf_counter()
         tr = self.transcription(problem)
         stats["build_time_s"] = time.perf_counter() - t_b
@@ -1738,8 +1850,7 @@ def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:
     Each violation's interval ``[t_start, t_end]``, widened by one knot spacing, gets more
     clearance, a lower speed or acceleration limit, or a larger shape margin, as its kind says.
     """
-    tp = problem.t_points
-    h = problem.knot_spacing
+    tp, tk = problem.t_points, problem.t_knots
     team = problem.team
     steps = {"clearance": (wk.required, 0.03), "geofence": (wk.required, 0.0),
              "speed": (wk.speed, -0.03 * team.v_max),
@@ -1752,6 +1863,10 @@ def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:
         if arr is None or step == 0.0:
             continue
         deficit = abs(float(v.limit) - float(v.value)) if v.kind == "clearance" else 0.0
+        # one knot interval either side (the local one, where the knots are spaced by need)
+        seg = np.clip(np.searchsorted(tk, [float(v.t_start), float(v.t_end)]) - 1, 0,
+                      tk.size - 2)
+        h = float(np.max(np.diff(tk)[seg]))
         near = (tp >= float(v.t_start) - h) & (tp <= float(v.t_end) + h)
         arr[near] += step + math.copysign(deficit, step)
         changed = changed or bool(near.any())

@@ -152,6 +152,11 @@ class PlanningProblem:
         Cost weights.
     field_resolution
         Cell size of the distance field the NLP uses, m, in (0, 0.5].
+    knot_times
+        Explicit knot times, s, strictly increasing from ``t0`` to ``tf``, shape ``(K,)``;
+        ``None`` (default): the uniform grid at ``knot_spacing``. The NLP places its own where
+        the route needs them (dense near obstacles and manoeuvres, sparse in open space:
+        :func:`planner.optimise.nlp.knots_by_need`) unless they are given here.
     """
 
     route: Any
@@ -168,6 +173,7 @@ class PlanningProblem:
     limits: Limits = field(default_factory=Limits)
     weights: CostWeights = field(default_factory=CostWeights)
     field_resolution: float = 0.05
+    knot_times: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if not (hasattr(self.route, "sample") and hasattr(self.route, "duration")):
@@ -192,6 +198,8 @@ class PlanningProblem:
         if h > 5.0:
             raise ConfigError(f"must be <= 5 s, got {h!r}", field="problem.knot_spacing")
         object.__setattr__(self, "knot_spacing", h)
+        if self.knot_times is not None:
+            object.__setattr__(self, "knot_times", self._checked_knot_times(self.knot_times))
         if isinstance(self.subsamples, bool) or not isinstance(self.subsamples,
                                                                (int, np.integer)):
             raise ConfigError(f"expected an integer, got {self.subsamples!r}",
@@ -251,6 +259,25 @@ class PlanningProblem:
                 f"{limits.memory_bytes / 2**30:.1f} GiB): use a larger spacing",
                 field="problem.knot_spacing")
 
+    def _checked_knot_times(self, times: Any) -> tuple[float, ...]:
+        try:
+            t = np.asarray(times, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(f"expected a sequence of times in s, got {times!r}",
+                              field="problem.knot_times") from None
+        if t.ndim != 1 or t.size < 2 or not np.all(np.isfinite(t)):
+            raise ConfigError(f"expected at least two finite times in s, got {times!r}",
+                              field="problem.knot_times")
+        if np.any(np.diff(t) <= 0.0):
+            raise ConfigError("must be strictly increasing", field="problem.knot_times")
+        if abs(t[0] - self.t0) > 1e-9 or abs(t[-1] - self.tf) > 1e-9:
+            raise ConfigError(f"must run from t0 = {self.t0:g} s to tf = {self.tf:g} s, got "
+                              f"{t[0]:g} .. {t[-1]:g} s", field="problem.knot_times")
+        if np.max(np.diff(t)) > 5.0:
+            raise ConfigError("knots more than 5 s apart", field="problem.knot_times")
+        t[0], t[-1] = self.t0, self.tf
+        return tuple(float(v) for v in t)
+
     # -- the grid ------------------------------------------------------------------------------
     @property
     def horizon(self) -> float:
@@ -260,20 +287,32 @@ class PlanningProblem:
     @property
     def n_knots(self) -> int:
         """Number of knots ``K`` (>= 2)."""
+        if self.knot_times is not None:
+            return len(self.knot_times)
         return max(2, int(math.ceil(self.horizon / self.knot_spacing - 1e-9)) + 1)
 
     @property
     def t_knots(self) -> np.ndarray:
         """Knot times, s, shape ``(K,)``."""
+        if self.knot_times is not None:
+            return np.array(self.knot_times)
         return np.linspace(self.t0, self.tf, self.n_knots)
 
     @property
+    def knot_intervals(self) -> np.ndarray:
+        """Length of each knot interval, s, shape ``(K - 1,)``."""
+        return np.diff(self.t_knots)
+
+    @property
     def t_points(self) -> np.ndarray:
-        """Times where the NLP imposes every constraint, s.
+        """Times where the NLP imposes every constraint, s: the knots and ``subsamples - 1``
+        evenly spaced points inside each interval.
 
         Shape ``((K - 1) * subsamples + 1,)``.
         """
-        return np.linspace(self.t0, self.tf, (self.n_knots - 1) * self.subsamples + 1)
+        tk, ns = self.t_knots, int(self.subsamples)
+        inner = tk[:-1, None] + np.diff(tk)[:, None] * (np.arange(ns) / ns)[None, :]
+        return np.r_[inner.ravel(), tk[-1]]
 
     @property
     def n_design(self) -> int:
