@@ -164,6 +164,55 @@ def test_clear_removes_every_entry(tmp_path: Path) -> None:
     assert c.info()["entries"] == [] and c.clear() == 0
 
 
+def test_stored_value_miss_hit_damage_and_switch(tmp_path: Path) -> None:
+    c = cache(tmp_path)
+    calls: list[int] = []
+
+    def compute() -> dict:
+        calls.append(1)
+        return {"x": 1.5}
+
+    def get(cc: SolverCache = c, key: dict = KEY) -> dict:
+        return cc.value(key, compute, encode=dict, decode=lambda d: {"x": float(d["x"])})
+
+    assert get() == {"x": 1.5} and len(calls) == 1  # miss: computed and stored
+    assert get() == {"x": 1.5} and len(calls) == 1  # hit: read back
+    assert get(key={**KEY, "n": 3}) == {"x": 1.5} and len(calls) == 2  # another key
+    (stored,) = [f for f in (tmp_path / "cache" / "values").glob("*.json")
+                 if json.loads(f.read_text())["key"]["key"] == KEY]
+    for damage in ("{not json", json.dumps({"key": {"other": 1}, "value": {"x": 9.0}}),
+                   json.dumps({"key": json.loads(stored.read_text())["key"], "value": {}})):
+        stored.write_text(damage)  # unreadable, foreign key, undecodable value
+        n = len(calls)
+        assert get() == {"x": 1.5} and len(calls) == n + 1
+        assert json.loads(stored.read_text())["value"] == {"x": 1.5}  # replaced
+    off = SolverCache(root=tmp_path / "cache", enabled=False)
+    n = len(calls)
+    assert get(off) == {"x": 1.5} and len(calls) == n + 1  # switched off: always computed
+    assert c.info()["values"] == 2 and "2 stored values" in c.describe()
+    assert c.clear() >= 2 and c.info()["values"] == 0
+
+
+def test_narrowest_width_is_kept_on_disk_and_read_back_equal(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from planner.model.formation import Team
+    from planner.optimise import limits
+
+    monkeypatch.setenv(ENV_SWITCH, "on")
+    monkeypatch.setenv(ENV_DIR, str(tmp_path / "c"))
+    team = Team(d_sep=0.75)  # not a team another test has cached in this process
+    limits._cached.cache_clear()
+    first = limits.narrowest_passable_width(team, 0.1)
+    assert len(list((tmp_path / "c" / "values").glob("*.json"))) == 1
+    limits._cached.cache_clear()
+    monkeypatch.setattr(limits, "_solve", lambda *a: pytest.fail("solved again"))
+    again = limits.narrowest_passable_width(team, 0.1)
+    limits._cached.cache_clear()
+    assert again.width_m == first.width_m and again.dog_offset_m == first.dog_offset_m
+    np.testing.assert_array_equal(again.design, first.design)
+    assert not again.design.flags.writeable
+
+
 def test_cli_cache_info_and_clear(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(ENV_SWITCH, "on")
     cmd = [sys.executable, "-m", "planner", "--cache-dir", str(tmp_path / "c")]

@@ -19,9 +19,11 @@ passage's length or bends), but no shape can get through a narrower straight gap
 from __future__ import annotations
 
 import functools
+import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -536,7 +538,39 @@ def _solve(team: Team, offset: float, fixed_theta: bool,
 
 @functools.lru_cache(maxsize=1024)
 def _cached(team: Team, offset_mm: int, fixed_theta: bool, method: str) -> PassableWidth | None:
-    return _solve(team, offset_mm * 1e-3, fixed_theta, method)
+    # kept on disk too: every run with a passage needs it, and it depends only on the team
+    # and this code (planner.optimise.solver_cache, "values")
+    from planner.model import formation
+    from planner.optimise.solver_cache import SolverCache
+
+    sources = [hashlib.sha256(Path(f).read_bytes()).hexdigest()
+               for f in (__file__, formation.__file__)]
+    key = {"kind": "narrowest_passable_width", "team": repr(team), "offset_mm": offset_mm,
+           "fixed_theta": fixed_theta, "method": method, "sources": sources}
+    return SolverCache.from_environment().value(
+        key, lambda: _solve(team, offset_mm * 1e-3, fixed_theta, method),
+        encode=_width_to_json, decode=_width_from_json)
+
+
+def _width_to_json(w: PassableWidth | None) -> Any:
+    if w is None:
+        return None
+    return {"width_m": w.width_m, "design": [float(v) for v in w.design],
+            "lateral_offset_m": w.lateral_offset_m, "dog_offset_m": w.dog_offset_m,
+            "fixed_theta": w.fixed_theta}
+
+
+def _width_from_json(data: Any) -> PassableWidth | None:
+    if data is None:
+        return None
+    design = np.asarray(data["design"], float)
+    if design.shape != (4,) or not np.all(np.isfinite(design)):
+        raise ValueError("a stored width needs four finite design values")
+    design.setflags(write=False)
+    return PassableWidth(width_m=float(data["width_m"]), design=design,
+                         lateral_offset_m=float(data["lateral_offset_m"]),
+                         dog_offset_m=float(data["dog_offset_m"]),
+                         fixed_theta=bool(data["fixed_theta"]))
 
 
 def _narrowest(team: Team, offset: float, fixed_theta: bool, method: str) -> PassableWidth:

@@ -682,8 +682,11 @@ class Transcription:
             vly = vdy + vy + om * x
             alx = adx + ax - 2.0 * om * vy - dom * y - om * om * x
             aly = ady + ay + 2.0 * om * vx + dom * x - om * om * y
-            add(1.0 - (vlx * vlx + vly * vly) / (vmax * vmax), f"speed_q{i + 1}")
-            add(1.0 - (alx * alx + aly * aly) / (amax * amax), f"accel_q{i + 1}")
+            # scaled by the team's own limits, not the point's (which the steady stage lowers
+            # to a tenth): the curvature of the constraint, and with it the Hessian its
+            # multiplier adds, stays bounded however low the point's limit is
+            add((vmax * vmax - vlx * vlx - vly * vly) / team.v_max**2, f"speed_q{i + 1}")
+            add((amax * amax - alx * alx - aly * aly) / team.a_max**2, f"accel_q{i + 1}")
             if self.fence:
                 add(gx - geo[0] - rad, f"fence_xmin_q{i + 1}")
                 add(geo[3] - rad - gx, f"fence_xmax_q{i + 1}")

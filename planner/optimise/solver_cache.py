@@ -21,6 +21,12 @@ finished library and then the manifest into place with atomic renames; libraries
 their content, so a process never sees a file being replaced under it. A lock file serialises
 builders of the same key (the second waits and then finds the entry built).
 
+Small results that, like the solvers, depend only on the team and the code (the narrowest
+passable width of :mod:`planner.optimise.limits`, a local solve per team and offset that every
+run with a passage needs) are kept beside them as ``values/<key>.json`` (:meth:`SolverCache.value`):
+the key's fields and the value; a file that does not parse or whose fields differ is computed
+again and replaced (written to a temporary file and renamed).
+
 Without a C compiler (``CC`` unset and no ``cc``/``gcc`` on the path, or ``CC`` naming a program
 that does not exist), with an unwritable cache folder or a failed compile, :meth:`library`
 returns ``None`` and the caller builds its solver in memory; one warning line says so.
@@ -224,6 +230,47 @@ class SolverCache:
             self._drop_stale(digest, lib)
         return lib
 
+    def value(self, key: Mapping[str, Any], compute: Callable[[], Any], *,
+              encode: Callable[[Any], Any], decode: Callable[[Any], Any]) -> Any:
+        """A small computed value kept under ``key``: read from the cache, else ``compute()``d
+        and stored.
+
+        Parameters
+        ----------
+        key
+            JSON-serialisable description of everything the value depends on (with the
+            CasADi version added).
+        compute
+            Computes the value on a miss.
+        encode, decode
+            Turn the value into JSON data and back; a ``decode`` that raises ``ValueError``,
+            ``KeyError`` or ``TypeError`` (a damaged file) counts as a miss.
+        """
+        if not self.enabled:
+            return compute()
+        import casadi
+
+        full = json.loads(json.dumps({"key": dict(key), "casadi": casadi.__version__},
+                                     sort_keys=True, default=str))
+        digest = hashlib.sha256(json.dumps(full, sort_keys=True).encode()).hexdigest()
+        path = self.root / "values" / f"{digest}.json"
+        try:
+            entry = json.loads(path.read_text())
+            if entry.get("key") == full:
+                return decode(entry["value"])
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            pass
+        value = compute()
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".value-", suffix=".json")
+            with os.fdopen(fd, "w") as fh:
+                json.dump({"key": full, "value": encode(value)}, fh)
+            os.replace(tmp, path)
+        except OSError:
+            pass  # an unwritable cache only costs the computation next time
+        return value
+
     def _drop_stale(self, digest: str, keep: Path) -> None:
         """Remove libraries of this key that the manifest no longer names."""
         for old in self._folder().glob(f"{digest}-*.so"):
@@ -249,10 +296,12 @@ class SolverCache:
             except (OSError, ValueError, KeyError, TypeError):
                 entries.append({"entry": manifest.stem[:16], "intact": False})
         command = self.compiler_command()
+        values = sorted((self.root / "values").glob("*.json"))
         return {"folder": str(self.root), "enabled": self.enabled,
                 "compiler": None if command is None else " ".join(command),
                 "flags": list(self.flags), "entries": entries,
-                "bytes": int(sum(int(e.get("bytes", 0)) for e in entries))}
+                "bytes": int(sum(int(e.get("bytes", 0)) for e in entries)),
+                "values": len(values)}
 
     def describe(self) -> str:
         """:meth:`info` as lines of text for a terminal."""
@@ -260,7 +309,8 @@ class SolverCache:
         lines = [f"solver cache: {i['folder']} ({'on' if i['enabled'] else 'off'}, "
                  f"compiler {i['compiler'] or 'none'} {' '.join(i['flags'])})",
                  f"  {len(i['entries'])} entr{'y' if len(i['entries']) == 1 else 'ies'}, "
-                 f"{i['bytes'] / 1e6:.1f} MB"]
+                 f"{i['bytes'] / 1e6:.1f} MB; {i['values']} stored "
+                 f"value{'' if i['values'] == 1 else 's'}"]
         for e in i["entries"]:
             lines.append(f"  {e['entry']}  {e.get('kind') or '?'}  knots {e.get('n_knots')}  "
                          f"subsamples {e.get('subsamples')}  casadi {e.get('casadi')}  "
@@ -269,17 +319,17 @@ class SolverCache:
         return "\n".join(lines) + "\n"
 
     def clear(self) -> int:
-        """Remove every entry; returns how many files were removed."""
+        """Remove every entry and stored value; returns how many files were removed."""
         n = 0
-        folder = self._folder()
-        if not folder.is_dir():
-            return 0
-        for path in folder.iterdir():
-            if path.is_dir():
-                shutil.rmtree(path, ignore_errors=True)
-            else:
-                path.unlink(missing_ok=True)
-            n += 1
+        for folder in (self._folder(), self.root / "values"):
+            if not folder.is_dir():
+                continue
+            for path in folder.iterdir():
+                if path.is_dir():
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    path.unlink(missing_ok=True)
+                n += 1
         return n
 
 
