@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import re
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -218,6 +219,15 @@ def test_lifted_points_reproduce_a_quintic_on_uneven_knots() -> None:
     p_uniform[-(pb.n_knots - 1):] = 2.0
     assert np.max(np.abs(np.asarray(tr.constraint_function()(x, p_uniform)).ravel()
                          [:tr.n_eq])) > 1e-3
+    # the cost with only the jerk weight: the integral of the squared jerk, exactly
+    jerk_only = CostWeights(length=0.0, spread=0.0, rotation=0.0, rate=0.0, accel=0.0,
+                            jerk=1.0)
+    tj = Transcription(pb.team, pb.n_knots, pb.subsamples, 4, pb.limits, jerk_only,
+                       NLPOptions(), cache=None)
+    nlp = tj.graph()
+    f = float(ca.Function("f", [nlp["x"], nlp["p"]], [nlp["f"]])(x, p))
+    sq = poly.deriv(3) ** 2 * float(np.sum(np.array([1.0, 0.5, 0.2, 0.1]) ** 2))
+    assert f == pytest.approx(sq.integ()(pb.tf) - sq.integ()(pb.t0), rel=1e-10)
 
 
 def test_knots_by_need_are_dense_near_the_gap_and_sparse_in_the_open() -> None:

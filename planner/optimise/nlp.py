@@ -195,8 +195,8 @@ class NLPOptions:
         there only cost solver time. 0 (or anything not above ``problem.knot_spacing``)
         keeps the uniform grid. At most 5 s.
     open_clearance
-        How much farther than the team's reach plus its required clearance the dog must be
-        from every obstacle for the route to count as open there, m.
+        How much more than its required clearance every drone of the team in its reference
+        shape must keep from the obstacles for the route to count as open there, m.
     """
 
     solver: str = "ipopt"
