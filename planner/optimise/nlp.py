@@ -682,11 +682,15 @@ class Transcription:
             vly = vdy + vy + om * x
             alx = adx + ax - 2.0 * om * vy - dom * y - om * om * x
             aly = ady + ay + 2.0 * om * vx + dom * x - om * om * y
-            # scaled by the team's own limits, not the point's (which the steady stage lowers
-            # to a tenth): the curvature of the constraint, and with it the Hessian its
-            # multiplier adds, stays bounded however low the point's limit is
-            add((vmax * vmax - vlx * vlx - vly * vly) / team.v_max**2, f"speed_q{i + 1}")
-            add((amax * amax - alx * alx - aly * aly) / team.a_max**2, f"accel_q{i + 1}")
+            # 1 - |v|^2 / vmax^2 where the point's limit is the usual one, but never divided
+            # by less than half the team's limit: the steady stage lowers a point's limit to
+            # a tenth, and the constraint's curvature (with the Hessian its multiplier adds)
+            # would grow a hundredfold; a warm-started re-solve then wandered for 80 IPOPT
+            # iterations. The scale is a parameter, so the constraint stays smooth.
+            v_scale = ca.fmax(vmax, 0.5 * team.v_max)
+            a_scale = ca.fmax(amax, 0.5 * team.a_max)
+            add((vmax * vmax - vlx * vlx - vly * vly) / (v_scale * v_scale), f"speed_q{i + 1}")
+            add((amax * amax - alx * alx - aly * aly) / (a_scale * a_scale), f"accel_q{i + 1}")
             if self.fence:
                 add(gx - geo[0] - rad, f"fence_xmin_q{i + 1}")
                 add(geo[3] - rad - gx, f"fence_xmax_q{i + 1}")
