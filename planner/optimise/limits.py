@@ -19,11 +19,9 @@ passage's length or bends), but no shape can get through a narrower straight gap
 from __future__ import annotations
 
 import functools
-import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -541,12 +539,11 @@ def _cached(team: Team, offset_mm: int, fixed_theta: bool, method: str) -> Passa
     # kept on disk too: every run with a passage needs it, and it depends only on the team
     # and this code (planner.optimise.solver_cache, "values")
     from planner.model import formation
-    from planner.optimise.solver_cache import SolverCache
+    from planner.optimise.solver_cache import SolverCache, source_digests
 
-    sources = [hashlib.sha256(Path(f).read_bytes()).hexdigest()
-               for f in (__file__, formation.__file__)]
     key = {"kind": "narrowest_passable_width", "team": repr(team), "offset_mm": offset_mm,
-           "fixed_theta": fixed_theta, "method": method, "sources": sources}
+           "fixed_theta": fixed_theta, "method": method,
+           "sources": source_digests(__file__, formation.__file__)}
     return SolverCache.from_environment().value(
         key, lambda: _solve(team, offset_mm * 1e-3, fixed_theta, method),
         encode=_width_to_json, decode=_width_from_json)

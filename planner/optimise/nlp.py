@@ -79,7 +79,6 @@ altitude, so it cannot yet plan over a low obstacle (the 3-D FCL verification st
 
 from __future__ import annotations
 
-import hashlib
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -563,8 +562,8 @@ class Transcription:
         source of the modules that write the graph (this one, the formation model and the
         quintic segment), so any edit of them compiles anew."""
         from planner.model import formation
+        from planner.optimise.solver_cache import source_digests
 
-        sources = [Path(__file__), Path(formation.__file__), Path(quintic.__file__)]
         return {"kind": "formation_nlp", "team": repr(self.team), "n_knots": self.n_knots,
                 "subsamples": self.subsamples, "n_design": self.n_design,
                 # the only limits the graph reads: the margins are parameters and the bounds
@@ -574,7 +573,7 @@ class Transcription:
                 "weights": repr(self.weights),
                 "fence": self.fence, "solver": self.options.solver,
                 "hessian": self.options.hessian,
-                "sources": [hashlib.sha256(f.read_bytes()).hexdigest() for f in sources]}
+                "sources": source_digests(__file__, formation.__file__, quintic.__file__)}
 
     def _generate(self, directory: Path, name: str) -> Path:
         """Write the C code of the solver's functions to ``directory/name.c``."""
@@ -1154,7 +1153,7 @@ def knots_by_need(problem: PlanningProblem, model: ClearanceModel | None,
         Largest knot interval in open stretches, s; not above ``problem.knot_spacing``: the
         uniform grid is returned.
     open_clearance
-        Extra distance to every obstacle the dog needs for open, m.
+        Extra distance to every obstacle the reference shape's drones need for open, m.
 
     Returns
     -------
@@ -1175,14 +1174,7 @@ def knots_by_need(problem: PlanningProblem, model: ClearanceModel | None,
         shape = np.tile(team.reference_design(), (ts.size, 1))
         d, _ = model.evaluate(drone_xy(team, shape, dog))
         busy |= np.min(d, axis=1) < need
-    if not busy.any():
-        dense = np.zeros(grid.size, bool)
-    else:
-        t_busy = ts[busy]
-        j = np.clip(np.searchsorted(t_busy, grid), 1, t_busy.size - 1)
-        gap = np.minimum(np.abs(grid - t_busy[j - 1]), np.abs(grid - t_busy[j])) \
-            if t_busy.size > 1 else np.abs(grid - t_busy[0])
-        dense = gap <= _DENSE_PAD_S
+    dense = _distance_to(grid, ts[busy]) <= _DENSE_PAD_S
     dense[[0, -1]] = True
     kept = np.flatnonzero(dense)
     out = [grid[kept[0]]]
@@ -1192,6 +1184,17 @@ def knots_by_need(problem: PlanningProblem, model: ClearanceModel | None,
             out.extend(np.linspace(grid[a], grid[b], n + 1)[1:-1])
         out.append(grid[b])
     return np.asarray(out)
+
+
+def _distance_to(times: np.ndarray, marks: np.ndarray) -> np.ndarray:
+    """Distance from each of ``times`` to the nearest of the increasing ``marks``, s
+    (infinite where there are none), shape of ``times``."""
+    if not marks.size:
+        return np.full(times.shape, np.inf)
+    j = np.searchsorted(marks, times)
+    before = marks[np.maximum(j - 1, 0)]
+    after = marks[np.minimum(j, marks.size - 1)]
+    return np.minimum(np.abs(times - before), np.abs(times - after))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1630,7 +1633,7 @@ class NLPPlanner:
         d, _ = wk.model.evaluate(self._xy(wk, sol.x))
         tight = tp[np.min(d, axis=1) - wk.required <= _STEADY_SPARE_M]
         if tight.size:
-            near = np.min(np.abs(tp[:, None] - tight[None, :]), axis=1) <= _STEADY_WINDOW_S
+            near = _distance_to(tp, tight) <= _STEADY_WINDOW_S
             # a rigid team's acceleration in G: the dog's own, its turning's centripetal and
             # angular terms at the team's reach; only the shape's own change is held down
             reach = max(team.l1_0, team.l0)
@@ -1854,7 +1857,7 @@ def _verify(problem: PlanningProblem, plan: Any, dt: float) -> Any:
 def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:
     """Raise the demands near each violation (in place); True when something changed.
 
-    Each violation's interval ``[t_start, t_end]``, widened by one knot spacing, gets more
+    Each violation's interval ``[t_start, t_end]``, widened by the knot interval there, gets more
     clearance, a lower speed or acceleration limit, or a larger shape margin, as its kind says.
     """
     tp, tk = problem.t_points, problem.t_knots

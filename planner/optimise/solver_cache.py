@@ -144,8 +144,7 @@ class SolverCache:
                 "compiler": [os.path.realpath(command[0]), *command[1:]],
                 "compiler_stat": [st.st_size, st.st_mtime_ns], "flags": list(self.flags),
                 "platform": sys.platform}
-        text = json.dumps(full, sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest(), json.loads(text)
+        return _keyed(full)
 
     # -- lookup and build ------------------------------------------------------------------------
     def library(self, key: Mapping[str, Any],
@@ -250,9 +249,7 @@ class SolverCache:
             return compute()
         import casadi
 
-        full = json.loads(json.dumps({"key": dict(key), "casadi": casadi.__version__},
-                                     sort_keys=True, default=str))
-        digest = hashlib.sha256(json.dumps(full, sort_keys=True).encode()).hexdigest()
+        digest, full = _keyed({"key": dict(key), "casadi": casadi.__version__})
         path = self.root / "values" / f"{digest}.json"
         try:
             entry = json.loads(path.read_text())
@@ -351,6 +348,18 @@ def cache_folder(path: str | os.PathLike | None) -> Iterator[SolverCache]:
                 os.environ.pop(ENV_DIR, None)
             else:
                 os.environ[ENV_DIR] = old
+
+
+def source_digests(*files: str | os.PathLike) -> list[str]:
+    """SHA-256 (hex) of each source file, for a key that changes with the code it names."""
+    return [_sha256(Path(f)) for f in files]
+
+
+def _keyed(full: Mapping[str, Any]) -> tuple[str, dict]:
+    """SHA-256 (hex) of a key's canonical JSON, and the key as JSON reads it back (what a
+    stored manifest is compared with)."""
+    text = json.dumps(full, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest(), json.loads(text)
 
 
 def _sha256(path: Path) -> str:
