@@ -49,7 +49,8 @@ def _pair(pb: PlanningProblem, per: int) -> tuple:
     # solved tightly: the free end shape sits on its l <= l0 bound, which an interior point
     # method reaches only as its tolerance shrinks (the two differ by 1e-5 in l at tol 1e-9,
     # 2e-7 at 1e-11; at the default 1e-4 by what that tolerance allows)
-    opts = NLPOptions(tol=1e-11, open_spacing=0.0)  # the uniform grid: pb's own knots
+    # (the first solve too: a loose start lets the two stop at different points)
+    opts = NLPOptions(tol=1e-11, start_tol=1e-11, open_spacing=0.0)  # pb's own knots
     exact = NLPPlanner(opts, solver_cache=None, knot_buckets=0)
     padded = NLPPlanner(opts, solver_cache=None, knot_buckets=per)
     tr = padded.transcription(pb)

@@ -24,7 +24,6 @@ from planner.optimise.mpc import (
     MPCController,
     MPCSettings,
     _Evaluator,
-    _GridClearanceModel,
     _PredictedRoute,
     _RealTimeIteration,
     _Segment,
@@ -191,32 +190,6 @@ def test_one_prediction_serves_the_points_and_the_passage_guess(wide_gap) -> Non
                                        err_msg=name)
     # the dog strays: the prediction is not the nominal route, so the rows really were read
     assert np.max(np.abs(pred.sample(ctl._tau_points).position[:, 1])) > 0.05
-
-
-def test_the_controllers_field_model_is_the_nlps_interpolation(wide_gap) -> None:
-    """The controller's array-indexed field model against the NLP's SciPy-interpolated one
-    on the same field: distances, gradients and linearisations agree inside the grid and in
-    the linear extrapolation outside it."""
-    from planner.optimise.nlp import ClearanceModel
-
-    _, ctl = wide_gap
-    fast = ctl.model
-    assert isinstance(fast, _GridClearanceModel)
-    ref = ClearanceModel(fast.field)
-    xs, ys = np.asarray(fast.field.xs), np.asarray(fast.field.ys)
-    rng = np.random.default_rng(4)
-    xy = np.stack([rng.uniform(xs[0] - 1.0, xs[-1] + 1.0, (30, 3)),
-                   rng.uniform(ys[0] - 1.0, ys[-1] + 1.0, (30, 3))], axis=-1)
-    xy[0, :] = [[xs[0], ys[0]], [xs[-1], ys[-1]], [xs[7], ys[3]]]  # nodes and corners
-    (d, g), (d_ref, g_ref) = fast.evaluate(xy), ref.evaluate(xy)
-    assert d.shape == (30, 3) and g.shape == (30, 3, 2)
-    np.testing.assert_allclose(d, d_ref, atol=1e-9)
-    np.testing.assert_allclose(g, g_ref, atol=1e-9)
-    req = np.full(30, 0.5)
-    np.testing.assert_allclose(fast.linearise(xy, req), ref.linearise(xy, req), atol=1e-9)
-    assert np.ptp(d) > 0.5  # the points see walls and open space
-    free = _GridClearanceModel(None)
-    np.testing.assert_array_equal(free.evaluate(xy)[0], ClearanceModel(None).evaluate(xy)[0])
 
 
 def test_buffered_casadi_calls_equal_plain_calls() -> None:

@@ -158,6 +158,7 @@ def test_problem_rejects_non_route() -> None:
     (NLPOptions, {"max_refinements": -1}, "non-negative integer"),
     (NLPOptions, {"verify_dt": 0.05}, "must be <= 0.02 s"),
     (NLPOptions, {"tol": 0.0}, "nlp.tol: must be a positive number"),
+    (NLPOptions, {"start_tol": float("inf")}, "nlp.start_tol: must be a positive number"),
     (NLPOptions, {"open_spacing": 6.0}, "nlp.open_spacing: must be <= 5 s"),
     (NLPOptions, {"open_clearance": -0.1}, "nlp.open_clearance: must be >= 0"),
 ])
@@ -274,6 +275,44 @@ def test_knots_by_need_plan_matches_the_uniform_plan() -> None:
         assert d.min() >= pb.team.min_obstacle_distance - 1e-3
 
 
+def test_a_loose_first_solve_gives_the_plan_of_a_tight_one() -> None:
+    """The first solve that the steady stage solves again from, at ``start_tol`` 1e-2 against
+    the full tolerance: it stops earlier, still feasible to 1e-6, and the re-solve ends at
+    the same plan (verdict, cost within 1 %, the walls' exact distance kept)."""
+    pb, meta = gap_problem(1.6)
+    loose = NLPPlanner(NLPOptions()).solve(pb)
+    tight = NLPPlanner(NLPOptions(start_tol=NLPOptions().tol)).solve(pb)
+    assert loose.success and tight.success
+    first = [r.stats["attempts"][0] for r in (loose, tight)]
+    assert [a["name"] for a in first] == ["guess-fit-1"] * 2
+    assert first[0]["iterations"] < first[1]["iterations"]
+    assert max(a["max_violation"] for a in first) <= 1e-6
+    assert loose.stats["attempts"][1]["name"].startswith("steady")  # it was solved again
+    assert loose.stats["objective"] == pytest.approx(tight.stats["objective"], rel=0.01)
+    ts = np.arange(pb.t0, pb.tf, 0.01)
+    motion = team_motion(pb.team, loose.plan.sample(ts), pb.route.sample(ts))
+    d = box_distance(motion.positions[..., :2], meta)
+    assert d.min() >= pb.team.min_obstacle_distance - 1e-3
+
+
+def test_transcriptions_of_one_planner_share_their_point_functions() -> None:
+    """Two knot counts of one planner share the per-point functions (built once); a
+    transcription built on its own evaluates the same constraints at the same point."""
+    pl = NLPPlanner(NLPOptions(), solver_cache=None, knot_buckets=0)
+    a = pl.transcription(PlanningProblem(route=ROUTE, knot_spacing=0.5))
+    b = pl.transcription(PlanningProblem(route=ROUTE, knot_spacing=0.4))
+    assert a.n_knots != b.n_knots
+    assert a._fn is b._fn and a.g_names == b.g_names
+    alone = Transcription(a.team, a.n_knots, a.subsamples, a.n_design, a.limits, a.weights,
+                          a.options, a.fence)
+    assert alone._fn is not a._fn and alone.g_names == a.g_names
+    rng = np.random.default_rng(3)
+    args = [rng.normal(size=f.size1_in(i)) for f in (a._fn["point_g"],)
+            for i in range(f.n_in())]
+    np.testing.assert_array_equal(np.asarray(alone._fn["point_g"](*args)),
+                                  np.asarray(a._fn["point_g"](*args)))
+
+
 def test_narrowest_guess_fits_the_offset_passage_not_its_mirror() -> None:
     # The dog walks 0.15 m off the gap's centre line: the "narrowest" guess must take the
     # shape for that side (offset = (right - left) / 2), which clears both walls, and not the
@@ -312,6 +351,33 @@ def test_clearance_model_is_tangent_to_the_field() -> None:
     np.testing.assert_allclose(d, box_distance(xy, meta), atol=0.01)
 
 
+
+
+def test_clearance_model_is_scipys_bilinear_interpolation_with_extrapolation() -> None:
+    """The model's array-indexed interpolation against SciPy's RegularGridInterpolator of the
+    same node data (distance and its central-difference gradient): equal inside the grid, at
+    its nodes and corners, and in the linear extrapolation beyond it."""
+    from scipy.interpolate import RegularGridInterpolator
+
+    pb, _ = gap_problem(1.6)
+    field = pb.scene.distance_field(pb.team.z_d, region=(3.0, -3.0, 9.0, 3.0), resolution=0.05)
+    xs, ys, v = np.asarray(field.xs), np.asarray(field.ys), np.asarray(field.values)
+    gx, gy = np.gradient(v, xs, ys, edge_order=2)
+    ref = RegularGridInterpolator((xs, ys), np.stack([v, gx, gy], axis=-1), method="linear",
+                                  bounds_error=False, fill_value=None)
+    rng = np.random.default_rng(4)
+    xy = np.stack([rng.uniform(xs[0] - 1.0, xs[-1] + 1.0, (30, 3)),
+                   rng.uniform(ys[0] - 1.0, ys[-1] + 1.0, (30, 3))], axis=-1)
+    xy[0, :] = [[xs[0], ys[0]], [xs[-1], ys[-1]], [xs[7], ys[3]]]  # corners and a node
+    d, g = ClearanceModel(field).evaluate(xy)
+    want = ref(xy.reshape(-1, 2)).reshape(30, 3, 3)
+    assert d.shape == (30, 3) and g.shape == (30, 3, 2)
+    np.testing.assert_allclose(d, want[..., 0], atol=1e-9)
+    np.testing.assert_allclose(g, want[..., 1:], atol=1e-9)
+    outside = (xy[..., 0] < xs[0]) | (xy[..., 0] > xs[-1]) | (xy[..., 1] < ys[0]) \
+        | (xy[..., 1] > ys[-1])
+    assert outside.sum() >= 5 and (~outside).sum() >= 5  # both regimes are exercised
+    assert np.ptp(d) > 0.5  # the points see walls and open space
 # ----------------------------------------------------------------------------------------------
 # plans
 # ----------------------------------------------------------------------------------------------

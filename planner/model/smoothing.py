@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from scipy.interpolate import CubicSpline, PchipInterpolator
 
 from planner.errors import ConfigError
 from planner.model.formation import (
@@ -157,14 +156,19 @@ class SmoothedPlan:
         if method not in ("spline", "pchip", "zero"):
             raise ConfigError(f"unknown method '{method}', expected spline, pchip or zero",
                               field="smoothing.method")
-        if method == "zero":
+        if (rates is not None and accels is not None) or method == "zero":
+            # given derivatives need no fit (and a plain run no SciPy import, 0.7 s)
             auto_r, auto_a = np.zeros_like(vals), np.zeros_like(vals)
         elif method == "spline":
+            from scipy.interpolate import CubicSpline
+
             cs = CubicSpline(t, vals, axis=0, bc_type="clamped")
             auto_r, auto_a = cs(t, 1), cs(t, 2)
             auto_r[[0, -1]] = 0.0  # clamped already; drop the round-off
             auto_a[[0, -1]] = 0.0
         else:
+            from scipy.interpolate import PchipInterpolator
+
             pc = PchipInterpolator(t, vals, axis=0)
             auto_r = pc(t, 1)
             # PCHIP is only C1: its second derivative jumps at knots; take the mean of both

@@ -276,7 +276,7 @@ class MPCController:
         region = route_region(problem)
         region = (region[0] - deviation_pad, region[1] - deviation_pad,
                   region[2] + deviation_pad, region[3] + deviation_pad)
-        self.model = _GridClearanceModel(self._planner.distance_field(problem, region))
+        self.model = ClearanceModel(self._planner.distance_field(problem, region))
         # the real-time iteration's QP functions are part of the build, not of the first
         # warm step (deriving them took 0.3-0.9 s: the one late step of every run's process)
         self._rti_solver: _RealTimeIteration | None = \
@@ -528,44 +528,6 @@ class MPCController:
     def current(self) -> _Segment | None:
         """The solution being flown (sample it at any t inside the horizon)."""
         return self._current
-
-
-class _GridClearanceModel(ClearanceModel):
-    """:class:`planner.optimise.nlp.ClearanceModel` evaluated by plain array indexing.
-
-    The same bilinear interpolation of the same node data (distance and its gradient) on the
-    same grid, extrapolated linearly outside it as the base class's interpolator is, without
-    its per-call overhead: the controller evaluates the field four or five times a step on a
-    few hundred points (the linearisation, the field check, the passage guess), where
-    SciPy's set-up costs more than the arithmetic.
-    """
-
-    def __init__(self, field_: Any) -> None:
-        super().__init__(field_)
-        if field_ is None:
-            return
-        xs, ys = (np.asarray(g, float) for g in self._interp.grid)
-        v = np.asarray(self._interp.values, float)  # (nx, ny, 3) node data
-        v00, v10, v01, v11 = v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]
-        # per cell, the bilinear form a + b tx + c ty + d tx ty of each of the three
-        self._cells = np.stack([v00, v10 - v00, v01 - v00, v11 - v10 - v01 + v00],
-                               axis=2).reshape(-1, 4, 3)
-        self._xs, self._ys = xs, ys
-
-    def evaluate(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        xy = np.asarray(xy, float)
-        if self.field is None:
-            return super().evaluate(xy)
-        pts = xy.reshape(-1, 2)
-        xs, ys = self._xs, self._ys
-        i = np.clip(np.searchsorted(xs, pts[:, 0]) - 1, 0, xs.size - 2)
-        j = np.clip(np.searchsorted(ys, pts[:, 1]) - 1, 0, ys.size - 2)
-        tx = ((pts[:, 0] - xs[i]) / (xs[i + 1] - xs[i]))[:, None]
-        ty = ((pts[:, 1] - ys[j]) / (ys[j + 1] - ys[j]))[:, None]
-        c = self._cells[i * (ys.size - 1) + j]
-        out = (c[:, 0] + tx * (c[:, 1] + ty * c[:, 3]) + ty * c[:, 2]).reshape(
-            *xy.shape[:-1], 3)
-        return out[..., 0], out[..., 1:]
 
 
 class _RealTimeIteration:

@@ -165,6 +165,13 @@ class NLPOptions:
     tol
         Optimality tolerance (IPOPT ``tol``; ``acceptable_tol`` is ten times it). Constraint
         violation is always held to 1e-6 (``constr_viol_tol``).
+    start_tol
+        Optimality tolerance of a first solve that a later stage solves again from (the
+        start of the steady stage, see ``steady_accel``): IPOPT's ``tol`` and
+        ``compl_inf_tol``, ``acceptable_tol`` ten times and ``dual_inf_tol`` a thousand
+        times it. Its constraints are held to 1e-6 as every solve's; only its optimality is
+        left to the re-solve, which starts from its multipliers (a fifth fewer iterations in
+        all on the suite's gap, corridor and pillar cases, the same plans).
     max_refinements
         How many times the NLP is tightened and re-solved where the dense check fails.
     verify_dt
@@ -202,6 +209,7 @@ class NLPOptions:
     hessian: str = "exact"
     max_iter: int = 500
     tol: float = 1e-4
+    start_tol: float = 1e-2
     max_refinements: int = 4
     verify_dt: float = 0.02
     verify: bool = True
@@ -226,7 +234,7 @@ class NLPOptions:
                                   field=f"nlp.{name}")
         if self.max_iter < 1:
             raise ConfigError(f"must be >= 1, got {self.max_iter!r}", field="nlp.max_iter")
-        for name in ("tol", "verify_dt"):
+        for name in ("tol", "start_tol", "verify_dt"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
                     or v <= 0.0:
@@ -405,11 +413,21 @@ class Transcription:
     fence
         Whether the graph has the flight volume's walls in x and y (a scene without bounds
         needs none, and they would only cost time).
+    cache
+        The :class:`planner.optimise.solver_cache.SolverCache` to load the compiled solver
+        from (and store it in), or ``None`` to build it in memory.
+    padded
+        A transcription of the same structure with more knots that solves this one's NLP
+        (see :class:`_KnotPadding`).
+    pieces
+        A dict in which transcriptions share their per-point functions (keyed by what they
+        depend on: team, limits, weights, design count, fence), or ``None``.
     """
 
     def __init__(self, team: Team, n_knots: int, subsamples: int, n_design: int, limits: Any,
                  weights: Any, options: NLPOptions, fence: bool = True,
-                 cache: Any | None = None, padded: Transcription | None = None) -> None:
+                 cache: Any | None = None, padded: Transcription | None = None,
+                 pieces: dict[Any, Any] | None = None) -> None:
         t_build = time.perf_counter()
         self.team = team
         self.fence = bool(fence)
@@ -428,7 +446,15 @@ class Transcription:
         self.point_sub = np.full(P, -1)
         self.point_knot[::ns] = np.arange(K)
         self.point_sub[self.point_knot < 0] = np.arange(S)
-        self._fn = self._point_functions()
+        # the per-point functions do not depend on the knot count: a plan padded to a larger
+        # bucket, and every later plan of the process, share them (0.05 s each to build)
+        key = (team, limits, weights, nd, self.fence)
+        shared = None if pieces is None else pieces.get(key)
+        if shared is None:
+            shared = (self._point_functions(), self.g_names, self.g_names_inner)
+            if pieces is not None:
+                pieces[key] = shared
+        self._fn, self.g_names, self.g_names_inner = shared
         # Slack of each drone's clearance at each point (elastic constraint, L1 penalty): a
         # start inside an obstacle or a stale obstacle model never makes the NLP infeasible,
         # and a plan only counts once every slack is zero (see NLPPlanner.scp).
@@ -447,6 +473,7 @@ class Transcription:
         self._nlp: dict[str, Any] | None = None
         self._library: Any = None
         self._warm_solver: Any = None
+        self._start_solver: Any = None
         self._g_fn: Any = None
         self._padding = None if padded is None else _KnotPadding(self, padded)
         # padded: solved by the larger transcription (built and compiled once per bucket)
@@ -862,22 +889,40 @@ class Transcription:
             self._warm_solver = self._nlpsol("formation_nlp_warm", opts)
         return self._warm_solver
 
+    def start_solver(self) -> Any:
+        """The same NLP with IPOPT's optimality tolerances at ``options.start_tol``, for a
+        first solve that a later stage solves again from (built on first use; the SQP
+        method is not changed)."""
+        if self._padding is not None:
+            return self._padding.inner.start_solver()
+        if self.options.solver != "ipopt":
+            return self.solver
+        if self._start_solver is None:
+            tol = float(self.options.start_tol)
+            opts = dict(self._opts)
+            opts["ipopt"] = dict(opts["ipopt"], tol=tol, acceptable_tol=10.0 * tol,
+                                 compl_inf_tol=tol, dual_inf_tol=1.0e3 * tol)
+            self._start_solver = self._nlpsol("formation_nlp_start", opts)
+        return self._start_solver
+
     def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
             lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None, *,
-            lbg: np.ndarray | None = None, ubg: np.ndarray | None = None) -> SolveResult:
+            lbg: np.ndarray | None = None, ubg: np.ndarray | None = None,
+            start: bool = False) -> SolveResult:
         """One call of the solver; returns the solution, multipliers and statistics.
 
-        With multipliers given, the warm-started variant (:meth:`warm_solver`) is used. A
-        padded transcription solves through its larger one and returns this one's vectors.
+        With multipliers given, the warm-started variant (:meth:`warm_solver`) is used;
+        without them and with ``start``, the one of looser optimality (:meth:`start_solver`).
+        A padded transcription solves through its larger one and returns this one's vectors.
         ``lbg``/``ubg`` replace the constraint bounds (the padding's inactive rows).
         """
         if self._padding is not None:
-            return self._padding.run(x0, p, lbx, ubx, lam_x0, lam_g0)
+            return self._padding.run(x0, p, lbx, ubx, lam_x0, lam_g0, start=start)
         lbg = self.lbg if lbg is None else lbg
         ubg = self.ubg if ubg is None else ubg
         args: dict[str, Any] = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg,
                                 "ubg": ubg}
-        solver = self.solver
+        solver = self.start_solver() if start else self.solver
         if lam_x0 is not None and lam_g0 is not None:
             args["lam_x0"] = lam_x0
             args["lam_g0"] = lam_g0
@@ -972,7 +1017,8 @@ class _KnotPadding:
         return np.r_[p[:_P_HEAD], per.ravel(), w_pts, w_seg, hs]
 
     def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
-            lam_x0: np.ndarray | None, lam_g0: np.ndarray | None) -> SolveResult:
+            lam_x0: np.ndarray | None, lam_g0: np.ndarray | None, *,
+            start: bool = False) -> SolveResult:
         o, i, m = self.outer, self.inner, 3 * self.outer.n_design
         last = np.asarray(x0, float)[m * (o.n_knots - 1):m * o.n_knots].copy()
         last[m // 3:] = 0.0  # the extra knots rest in the plan's last shape
@@ -987,7 +1033,7 @@ class _KnotPadding:
         if lam_x0 is not None and lam_g0 is not None:
             lam = (np.zeros(i.n_x), np.zeros(i.n_g))
             lam[0][self.x_idx], lam[1][self.g_idx] = lam_x0, lam_g0
-        r = i.run(xi, self.params(p), lo, hi, *lam, lbg=self.lbg, ubg=self.ubg)
+        r = i.run(xi, self.params(p), lo, hi, *lam, lbg=self.lbg, ubg=self.ubg, start=start)
         g = r.g[self.g_idx]
         return replace(r, x=r.x[self.x_idx], lam_x=r.lam_x[self.x_idx],
                        lam_g=r.lam_g[self.g_idx], g=g, max_violation=_violation(g, o.lbg, o.ubg))
@@ -1217,13 +1263,14 @@ class ClearanceModel:
         self.field = field_
         if field_ is None:
             return
-        from scipy.interpolate import RegularGridInterpolator
-
         xs, ys, v = np.asarray(field_.xs), np.asarray(field_.ys), np.asarray(field_.values)
         gx, gy = np.gradient(v, xs, ys, edge_order=2)
-        stack = np.stack([v, gx, gy], axis=-1)
-        self._interp = RegularGridInterpolator((xs, ys), stack, method="linear",
-                                               bounds_error=False, fill_value=None)
+        n = np.stack([v, gx, gy], axis=-1)  # (nx, ny, 3) node data
+        n00, n10, n01, n11 = n[:-1, :-1], n[1:, :-1], n[:-1, 1:], n[1:, 1:]
+        # per cell, the bilinear form a + b tx + c ty + d tx ty of each of the three
+        self._cells = np.stack([n00, n10 - n00, n01 - n00, n11 - n10 - n01 + n00],
+                               axis=2).reshape(-1, 4, 3)
+        self._xs, self._ys = xs, ys
         self.error_bound = float(getattr(field_, "error_bound", 0.0))
 
     def evaluate(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1235,7 +1282,19 @@ class ClearanceModel:
         xy = np.asarray(xy, float)
         if self.field is None:
             return np.full(xy.shape[:-1], 1.0e3), np.zeros(xy.shape)
-        out = self._interp(xy.reshape(-1, 2)).reshape(*xy.shape[:-1], 3)
+        # Plain array indexing rather than SciPy's RegularGridInterpolator (the same
+        # numbers): its import is 0.7 s of a plain run and its set-up per call costs more
+        # than the arithmetic on the few hundred points the SCP and the MPC evaluate.
+        pts = xy.reshape(-1, 2)
+        xs, ys = self._xs, self._ys
+        i = np.clip(np.searchsorted(xs, pts[:, 0]) - 1, 0, xs.size - 2)
+        j = np.clip(np.searchsorted(ys, pts[:, 1]) - 1, 0, ys.size - 2)
+        # beyond the grid tx, ty leave [0, 1]: the edge cell's form is extended linearly
+        tx = ((pts[:, 0] - xs[i]) / (xs[i + 1] - xs[i]))[:, None]
+        ty = ((pts[:, 1] - ys[j]) / (ys[j + 1] - ys[j]))[:, None]
+        c = self._cells[i * (ys.size - 1) + j]
+        out = (c[:, 0] + tx * (c[:, 1] + ty * c[:, 3]) + ty * c[:, 2]).reshape(
+            *xy.shape[:-1], 3)
         return out[..., 0], out[..., 1:]
 
     def linearise(self, xy: np.ndarray, required: np.ndarray,
@@ -1431,6 +1490,7 @@ class NLPPlanner:
     solver_cache: SolverCache | None = field(default_factory=SolverCache.from_environment)
     knot_buckets: int | None = None
     _cache: dict[_Structure, Transcription] = field(default_factory=dict, repr=False)
+    _pieces: dict[Any, Any] = field(default_factory=dict, repr=False)
 
     # -- pieces that MPC reuses ------------------------------------------------------------------
     def distance_field(self, problem: PlanningProblem, region: tuple[float, ...] | None = None
@@ -1464,10 +1524,12 @@ class NLPPlanner:
             hit = Transcription(key.team, key.n_knots, key.subsamples, key.n_design,
                                 key.limits, key.weights, self.options, key.fence,
                                 cache=self.solver_cache if padded is None else None,
-                                padded=padded)
+                                padded=padded, pieces=self._pieces)
         self._cache[key] = hit
         while len(self._cache) > self.max_cached:
             self._cache.pop(next(iter(self._cache)))
+        while len(self._pieces) > self.max_cached:
+            self._pieces.pop(next(iter(self._pieces)))
         return hit
 
     def _buckets_per_doubling(self, problem: PlanningProblem) -> int:
@@ -1520,9 +1582,10 @@ class NLPPlanner:
         prev_f = math.inf
         for it in range(max(1, n)):
             xy_before = self._xy(wk, x)
+            # a start that a later stage solves again needs feasibility, not optimality
             res = wk.tr.run(x, wk.params(x, scale), wk.lbx, wk.ubx,
                             None if warm is None else warm.lam_x,
-                            None if warm is None else warm.lam_g)
+                            None if warm is None else warm.lam_g, start=until_feasible)
             wk.iterates.append(res.x)
             short = wk.clearance_shortfall(res.x) if scale >= 1.0 else 0.0
             moved = float(np.max(np.linalg.norm(self._xy(wk, res.x) - xy_before, axis=-1)))
