@@ -364,3 +364,69 @@ def test_fast_clearance_profile_agrees_with_sweeping_every_segment():
     relevant = brute <= max(limit, brute.min())
     np.testing.assert_allclose(fast[relevant], brute[relevant], atol=1e-12)
     assert np.all(fast <= brute + 1e-12)                 # elsewhere a lower bound
+
+
+@pytest.mark.parametrize("width", [1.8, 3.0])
+def test_clearance_profile_without_the_exact_minimum_keeps_every_violation_exact(width):
+    """``exact_minimum=False`` against sweeping every segment: exact wherever a segment is
+    below the limit (the same violations), a lower bound at or above the limit elsewhere,
+    and fewer FCL queries than the exact minimum needs where the team keeps clear."""
+    from environments.generators import narrow_gap
+    from planner.model.schedule import paper_mixed_schedule
+    from planner.verification.checks import _clearance_profile
+
+    sc = narrow_gap(width=width)
+    team = sc.team
+    des = desired_trajectory(team, paper_mixed_schedule(team, t_end=sc.route.duration),
+                             sc.route)
+    P = des.positions[(des.t >= 14.0) & (des.t <= 24.0)]          # through the gap
+    world, limit = sc.scene.world, team.clearance
+    brute = np.stack([world.path_clearance(P[:, i], team.r_drone) for i in range(3)], -1)
+
+    class Counting:
+        def __init__(self) -> None:
+            self.points = 0
+
+        def distance(self, pts, radius):
+            self.points += len(pts)
+            return world.distance(pts, radius)
+
+        def swept_distance(self, a, b, radius):
+            self.points += len(a)
+            return world.swept_distance(a, b, radius)
+
+    exact_w, loose_w = Counting(), Counting()
+    exact, _, _ = _clearance_profile(exact_w, P, team.r_drone, limit, 0.02)
+    loose, _, _ = _clearance_profile(loose_w, P, team.r_drone, limit, 0.02,
+                                     exact_minimum=False)
+    np.testing.assert_array_equal(loose < limit, brute < limit)
+    below = brute < limit
+    np.testing.assert_allclose(loose[below], brute[below], atol=1e-12)
+    assert np.all(loose <= brute + 1e-12)                        # a lower bound everywhere
+    assert np.all(loose[~below] >= limit - 1e-12)                # and at or above the limit
+    if width == 1.8:
+        assert below.any()                                       # violations to find
+    else:
+        assert not below.any() and brute.min() > limit + 0.1     # keeps clear
+        assert loose_w.points < 0.5 * exact_w.points
+        assert exact.min() == pytest.approx(brute.min(), abs=1e-12)
+
+
+def test_verify_without_the_exact_minimum_gives_the_same_verdict_and_violations():
+    from environments.generators import narrow_gap
+    from planner.model.schedule import paper_mixed_schedule
+
+    for width in (1.8, 3.0):
+        sc = narrow_gap(width=width)
+        des = desired_trajectory(sc.team, paper_mixed_schedule(sc.team, t_end=sc.route.duration),
+                                 sc.route)
+        tr = track(des, sc.team, "px4")
+        a = verify(sc.team, sc.scene, des, tr)
+        b = verify(sc.team, sc.scene, des, tr, exact_minimum=False)
+        assert a.ok == b.ok and a.ok == (width == 3.0)
+        assert [v.message for v in a.violations] == [v.message for v in b.violations]
+        assert b.min_clearance_m <= a.min_clearance_m + 1e-12
+        if a.min_clearance_m < sc.team.clearance:
+            assert b.min_clearance_m == pytest.approx(a.min_clearance_m, abs=1e-12)
+        assert a.checked["exact_min_clearance"] and not b.checked["exact_min_clearance"]
+        assert (a.min_separation_m, a.min_lambda2) == (b.min_separation_m, b.min_lambda2)

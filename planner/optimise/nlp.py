@@ -1853,6 +1853,12 @@ class NLPPlanner:
         values, rates, accels = tr.unpack(sol.x, team.z_d)
         stats.update(ends.describe(values[-1]))
         sol, plan, values, report, verified = self._refine(problem, wk, sol, attempts, stats)
+        if verified:
+            # the loop's checks bound the smallest clearance from below where it is clear of
+            # the limit; the summary a user reads has it exactly
+            t_v = time.perf_counter()
+            report = _verify(problem, plan, self.options.verify_dt, exact_minimum=True)
+            stats["verify_time_s"] = stats.get("verify_time_s", 0.0) + time.perf_counter() - t_v
 
         stats["return_status"] = sol.status
         stats["objective"] = sol.f
@@ -1909,12 +1915,15 @@ def _smoothed(t_knots: np.ndarray, values: np.ndarray, rates: np.ndarray,
     return SmoothedPlan.from_knots(t_knots, values, rates=rates, accels=accels)
 
 
-def _verify(problem: PlanningProblem, plan: Any, dt: float) -> Any:
+def _verify(problem: PlanningProblem, plan: Any, dt: float, exact_minimum: bool = False
+            ) -> Any:
+    """The dense check of ``plan``'s desired motion: in the loop only its verdict and
+    violations (exact either way), the smallest clearance exactly for the result's stats."""
     from planner.model.smoothing import desired_trajectory
     from planner.verification.checks import verify_desired
 
     desired = desired_trajectory(problem.team, plan, problem.route, dt=dt)
-    return verify_desired(problem.team, problem.scene, desired)
+    return verify_desired(problem.team, problem.scene, desired, exact_minimum=exact_minimum)
 
 
 def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:

@@ -56,7 +56,8 @@ class TubeCheck:
     error: np.ndarray
 
     def describe(self) -> dict[str, Any]:
-        """JSON summary for the plan's stats."""
+        """JSON summary for the plan's stats (the smallest clearance exact where it is below
+        the limit, else a lower bound at or above it: see ``verify``'s ``exact_minimum``)."""
         r = self.report
         return {"predicted_ok": bool(self.ok), "linear_model": bool(self.linear),
                 "predicted_max_error_m": float(np.max(np.linalg.norm(self.error, axis=-1))),
@@ -83,7 +84,8 @@ def check_tracked(problem: Any, plan: Any, dt: float = 0.02) -> TubeCheck:
         from planner.simulate.closed_loop import track
 
         tracked = track(desired, team, "px4")
-    report = verify(team, problem.scene, desired, tracked)
+    # the verdict and the violations are all the tube needs (exact either way)
+    report = verify(team, problem.scene, desired, tracked, exact_minimum=False)
     error = np.asarray(tracked.positions) - np.asarray(desired.motion.positions)
     return TubeCheck(ok=bool(report.ok), linear=pred.linear, report=report, desired=desired,
                      error=error)

@@ -314,7 +314,8 @@ COARSE_PASS_S = 0.2
 
 
 def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
-                       dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       dt: float, exact_minimum: bool = True
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Swept clearance of every segment, exact wherever it can matter.
 
     Point distances are computed exactly at every ``COARSE_PASS_S`` and bounded in between
@@ -322,6 +323,9 @@ def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
     are evaluated exactly (FCL point distances, swept capsules) only where their lower bound
     is below ``reach = max(limit, smallest exact distance)``. Everything else provably stays
     above both the limit and the minimum, so the minimum and every violation are exact.
+    Without ``exact_minimum``, ``reach = limit``: every violation is still exact, and the
+    minimum is exact where it is below the limit, else a lower bound at or above it (a
+    trajectory that keeps well clear, as along a corridor's walls, then needs few queries).
 
     Returns
     -------
@@ -363,7 +367,7 @@ def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
     lower = np.where(exact, d, lower)
 
     def reach() -> float:
-        return max(limit, float(np.min(d[exact])))
+        return max(limit, float(np.min(d[exact]))) if exact_minimum else limit
 
     evaluate(lower < reach())
     lower = np.where(exact, d, lower)
@@ -383,11 +387,12 @@ def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
 
 
 def _check_clearance(col: _Collector, team: Team, world: Any, traj: str, t: np.ndarray,
-                     P: np.ndarray, tol: float) -> None:
+                     P: np.ndarray, tol: float, exact_minimum: bool = True) -> None:
     T, N, _ = P.shape
     limit = team.clearance
     dt = float(np.median(np.diff(t))) if T > 1 else VERIFY_SAMPLE_SPACING_S
-    swept, near_end, obstacle = _clearance_profile(world, P, team.r_drone, limit - tol, dt)
+    swept, near_end, obstacle = _clearance_profile(world, P, team.r_drone, limit - tol, dt,
+                                                   exact_minimum)
     for i in range(N):
         k_end = np.arange(T - 1) + near_end[:, i]
         where_t = t[k_end]
@@ -517,7 +522,7 @@ def _world(scene: Any) -> Any:
 
 def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds: Any = None,
            tolerance: float = DEFAULT_TOLERANCE,
-           tracking_tolerance_m: float | None = None) -> Report:
+           tracking_tolerance_m: float | None = None, exact_minimum: bool = True) -> Report:
     """Check the desired (and tracked) motion densely and say whether it is safe.
 
     Parameters
@@ -541,6 +546,11 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
         Slack on every limit (round-off of plans made exactly at a limit), limit's units.
     tracking_tolerance_m
         If given, a tracking error above it is a violation, m.
+    exact_minimum
+        Compute the smallest obstacle clearance exactly (default). ``False`` is for a
+        caller that needs only the verdict and the violations (an optimiser's loop): both
+        stay exact, and ``min_clearance_m`` is exact where it is below the limit, else a
+        lower bound at or above it, for far fewer FCL queries along clear stretches.
 
     Returns
     -------
@@ -560,7 +570,7 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
     samples = {}
     for label, t, P, dog, heading in trajs:
         if world is not None:
-            _check_clearance(col, team, world, label, t, P, tol)
+            _check_clearance(col, team, world, label, t, P, tol, exact_minimum)
         _check_separation(col, team, label, t, P, tol)
         _check_shape(col, team, label, t, P, dog, heading, tol)
         if box is not None:
@@ -582,6 +592,7 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
     checked = {"trajectories": list(samples), "samples": samples,
                "max_spacing_s": float(max(np.max(np.diff(t)) for _, t, *_ in trajs)),
                "obstacles": world is not None, "geofence": box is not None,
+               "exact_min_clearance": bool(exact_minimum),
                "limits": {"clearance_m": team.clearance, "r_drone_m": team.r_drone,
                           "d_sep_m": team.d_sep, "lambda_min": team.lambda_min,
                           "r_dog_m": team.r_dog, "v_max_mps": team.v_max,
@@ -673,10 +684,11 @@ def _velocity_steps(team: Team, names: tuple[str, ...], t: np.ndarray,
 
 
 def verify_desired(team: Team, scene: Any, desired: Any, *, bounds: Any = None,
-                   tolerance: float = DEFAULT_TOLERANCE) -> Report:
+                   tolerance: float = DEFAULT_TOLERANCE, exact_minimum: bool = True) -> Report:
     """The checks of :func:`verify` on the desired motion only (the optimiser's loop).
 
     Each violation carries its interval (``t_start``, ``t_end``), the agents and the place, so
     a caller can tighten its problem there; :meth:`Report.violations_of` filters by kind.
     """
-    return verify(team, scene, desired, None, bounds=bounds, tolerance=tolerance)
+    return verify(team, scene, desired, None, bounds=bounds, tolerance=tolerance,
+                  exact_minimum=exact_minimum)
