@@ -170,8 +170,8 @@ class NLPOptions:
         start of the steady stage, see ``steady_accel``): IPOPT's ``tol`` and
         ``compl_inf_tol``, ``acceptable_tol`` ten times and ``dual_inf_tol`` a thousand
         times it. Its constraints are held to 1e-6 as every solve's; only its optimality is
-        left to the re-solve, which starts from its multipliers (a fifth fewer iterations in
-        all on the suite's gap, corridor and pillar cases, the same plans).
+        left to the re-solve, which starts from its multipliers (benchmarks/README.md gives
+        the iterations it saves and how little the plans' costs move).
     max_refinements
         How many times the NLP is tightened and re-solved where the dense check fails.
     verify_dt
