@@ -293,6 +293,13 @@ def test_a_loose_first_solve_gives_the_plan_of_a_tight_one() -> None:
     motion = team_motion(pb.team, loose.plan.sample(ts), pb.route.sample(ts))
     d = box_distance(motion.positions[..., :2], meta)
     assert d.min() >= pb.team.min_obstacle_distance - 1e-3
+    # the summary's smallest clearance is the exact one, though the loop's checks bound it
+    from planner.model.smoothing import desired_trajectory
+    from planner.verification.checks import verify_desired
+
+    exact = verify_desired(pb.team, pb.scene, desired_trajectory(pb.team, loose.plan, pb.route))
+    assert loose.stats["verification"]["min_clearance_m"] == pytest.approx(
+        exact.min_clearance_m, abs=1e-12)
 
 
 def test_transcriptions_of_one_planner_share_their_point_functions() -> None:
@@ -351,8 +358,6 @@ def test_clearance_model_is_tangent_to_the_field() -> None:
     np.testing.assert_allclose(d, box_distance(xy, meta), atol=0.01)
 
 
-
-
 def test_clearance_model_is_scipys_bilinear_interpolation_with_extrapolation() -> None:
     """The model's array-indexed interpolation against SciPy's RegularGridInterpolator of the
     same node data (distance and its central-difference gradient): equal inside the grid, at
@@ -378,6 +383,8 @@ def test_clearance_model_is_scipys_bilinear_interpolation_with_extrapolation() -
         | (xy[..., 1] > ys[-1])
     assert outside.sum() >= 5 and (~outside).sum() >= 5  # both regimes are exercised
     assert np.ptp(d) > 0.5  # the points see walls and open space
+
+
 # ----------------------------------------------------------------------------------------------
 # plans
 # ----------------------------------------------------------------------------------------------

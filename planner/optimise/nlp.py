@@ -1853,9 +1853,10 @@ class NLPPlanner:
         values, rates, accels = tr.unpack(sol.x, team.z_d)
         stats.update(ends.describe(values[-1]))
         sol, plan, values, report, verified = self._refine(problem, wk, sol, attempts, stats)
-        if verified:
+        if verified and report.checked.get("obstacles"):
             # the loop's checks bound the smallest clearance from below where it is clear of
-            # the limit; the summary a user reads has it exactly
+            # the limit; the summary a user reads has it exactly (without obstacles the two
+            # checks are the same)
             t_v = time.perf_counter()
             report = _verify(problem, plan, self.options.verify_dt, exact_minimum=True)
             stats["verify_time_s"] = stats.get("verify_time_s", 0.0) + time.perf_counter() - t_v
