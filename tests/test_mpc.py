@@ -236,23 +236,27 @@ def test_a_segment_is_the_quintic_through_its_knot_data() -> None:
     assert (seg.t0, seg.tf) == (2.0, 3.5)
 
 
-@pytest.mark.parametrize(("verdicts", "settings", "calls", "why"), [
-    (["", "constraints"], {}, 1, ""),                      # passes at once: flown
-    (["constraints", "model", ""], {}, 3, ""),             # iterated until one passes
-    (["constraints"] * 9, {}, 4, "constraints"),           # rti_iterations = 4 by default
-    (["constraints"] * 9, {"rti_iterations": 1}, 1, "constraints"),
-    (["constraints", "solver", ""], {}, 2, "solver"),      # a failed QP ends the step
-    (["model", ""], {"max_solve_s": 1e-9}, 1, "model"),    # no budget left for another
+@pytest.mark.parametrize(("verdicts", "settings", "cost", "calls", "why"), [
+    (["", "constraints"], {}, 1e-3, 1, ""),                     # passes at once: flown
+    (["constraints", "model", ""], {}, 1e-3, 3, ""),            # iterated until one passes
+    (["constraints"] * 9, {}, 1e-3, 4, "constraints"),          # rti_iterations = 4 default
+    (["constraints"] * 9, {"rti_iterations": 1}, 1e-3, 1, "constraints"),
+    (["constraints", "solver", ""], {}, 1e-3, 2, "solver"),     # a failed QP ends the step
+    (["model", ""], {"max_solve_s": 1e-9}, 0.0, 1, "model"),    # no budget left for another
+    # another would end past a tenth of the 0.2 s budget at the last one's cost (25 ms)
+    (["model", ""], {"max_solve_s": 0.2}, 0.025, 1, "model"),
+    (["model", ""], {"max_solve_s": 0.2}, 0.015, 2, ""),
 ])
 def test_real_time_iterations_repeat_while_the_step_fails_its_check(
-        wide_gap, verdicts, settings, calls, why) -> None:
+        wide_gap, verdicts, settings, cost, calls, why) -> None:
     _, ctl = wide_gap
     seen = []
 
     class Scripted:
         def step(self, wk, x, warm, st):
             seen.append(x)
-            return SimpleNamespace(x=np.full(3, float(len(seen)))), verdicts[len(seen) - 1]
+            return SimpleNamespace(x=np.full(3, float(len(seen))), time_s=cost), \
+                verdicts[len(seen) - 1]
 
     saved = ctl._rti_solver, ctl.settings
     ctl._rti_solver = Scripted()

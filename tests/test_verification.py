@@ -430,3 +430,31 @@ def test_verify_without_the_exact_minimum_gives_the_same_verdict_and_violations(
             assert b.min_clearance_m == pytest.approx(a.min_clearance_m, abs=1e-12)
         assert a.checked["exact_min_clearance"] and not b.checked["exact_min_clearance"]
         assert (a.min_separation_m, a.min_lambda2) == (b.min_separation_m, b.min_lambda2)
+
+
+def test_verify_with_the_desired_motion_left_out_checks_the_tracked_flight_alone():
+    """check_desired=False (the tracker tube's check): the tracked flight's violations and
+    figures exactly, none of the desired motion's."""
+    from environments.generators import narrow_gap
+    from planner.model.schedule import paper_mixed_schedule
+
+    sc = narrow_gap(width=1.8)
+    des = desired_trajectory(sc.team, paper_mixed_schedule(sc.team, t_end=sc.route.duration),
+                             sc.route)
+    tr = track(des, sc.team, "px4")
+    both = verify(sc.team, sc.scene, des, tr)
+    alone = verify(sc.team, sc.scene, des, tr, check_desired=False)
+    tracked = [v.message for v in both.violations if v.trajectory == "tracked"]
+    assert tracked and len(tracked) < len(both.violations)       # both fail at this width
+    assert [v.message for v in alone.violations] == tracked
+    assert not alone.ok and alone.checked["trajectories"] == ["tracked"]
+    assert alone.max_speed_mps is None and alone.max_accel_mps2 is None
+    assert alone.max_tracking_error_m == pytest.approx(both.max_tracking_error_m, abs=1e-12)
+    sep = pairwise_separations(tr.positions)[0].min()
+    assert sep - 1e-3 <= alone.min_separation_m <= sep + 1e-12
+    lam = strain_eigenvalues(jacobian_from_positions(sc.team, tr.positions, tr.dog_position,
+                                                     tr.dog_heading))[1].min()
+    assert alone.min_lambda2 == pytest.approx(lam, abs=1e-12)
+    json.dumps(alone.to_dict(), allow_nan=False)
+    with pytest.raises(ConfigError, match=r"verify.check_desired.*no tracked"):
+        verify(sc.team, sc.scene, des, check_desired=False)

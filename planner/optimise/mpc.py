@@ -111,7 +111,8 @@ class MPCSettings:
         within this, in their scaled units (order one; for the distance-like ones, m).
     rti_iterations
         Most real-time iterations in one step: the first, and more from its result while
-        the step fails its check, each begun only within the first tenth of ``max_solve_s``
+        the step fails its check, each begun only if it should end (at the cost of the
+        last) within the first tenth of ``max_solve_s``
         (a step that passes is flown at once; an iteration costs a few milliseconds).
     """
 
@@ -487,16 +488,19 @@ class MPCController:
     def _rti(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any], t_start: float
              ) -> tuple[Any, str]:
         """Real-time iterations, each from the last one's result, until one passes its check,
-        the QP fails, ``settings.rti_iterations`` are done or :data:`_RTI_REPEAT_BUDGET` of
-        the time budget is spent; returns the last result and the reason to reject it
-        (``""`` to fly it)."""
+        the QP fails, ``settings.rti_iterations`` are done or another would end past
+        :data:`_RTI_REPEAT_BUDGET` of the time budget (at the last one's cost); returns the
+        last result and the reason to reject it (``""`` to fly it)."""
         if self._rti_solver is None:
             self._rti_solver = _RealTimeIteration(self.tr)
         st = self.settings
         res, why = self._rti_solver.step(wk, x0, warm, st)
         attempts.append(res)
+        # the next iteration costs about what the last one did: it is begun only if it
+        # should end within the budget, so a step's tail is bounded, not only its start
         while why and why != "solver" and len(attempts) < st.rti_iterations and \
-                time.perf_counter() - t_start < _RTI_REPEAT_BUDGET * st.max_solve_s:
+                time.perf_counter() - t_start + res.time_s <= \
+                _RTI_REPEAT_BUDGET * st.max_solve_s:
             res, why = self._rti_solver.step(wk, res.x, res, st)
             attempts.append(res)
         return res, why
@@ -648,7 +652,11 @@ _QP_MAX_ITER = 100
 #: (:attr:`MPCSettings.rti_iterations`). 20 seeded runs of the 2.0 m gap, dog straying
 #: (``bench_mpc --compare 2.0 --planners mpc``): a second iteration within 25 % (the rule
 #: before) 18 held, 86 fallback steps; up to four within 5 % 19 held, 74; within 10 % 20
-#: held, 50 (worst run's p99 step 22 ms); within 25 % 20 held, 50 (25 ms).
+#: held, 50 (worst run's p99 step 22 ms); within 25 % 20 held, 50 (25 ms). An iteration is
+#: begun only if it should *end* within it (at the last one's cost) rather than begin: the
+#: tail steps are the three- and four-iteration ones the field keeps rejecting; in one session,
+#: ``bench_mpc --runs 100`` p99 18.3 / 17.8 ms against 19.4 / 21.6 ms (interleaved), 78 of 81
+#: held either way.
 _RTI_REPEAT_BUDGET = 0.1
 #: OSQP's other settings. Termination is checked every 5 iterations, not every 25: most warm
 #: steps converge in the first 5, and a step that converges between two checks stops there

@@ -42,7 +42,7 @@ class TubeCheck:
         The prediction is the cascade's linear model (no limit acts); else the cascade was
         simulated.
     report
-        The verification report of desired and predicted tracked motion.
+        The verification report of the predicted tracked motion (and the tracking error).
     desired
         The desired trajectory checked (:func:`planner.model.smoothing.desired_trajectory`).
     error
@@ -70,7 +70,8 @@ class TubeCheck:
 
 def check_tracked(problem: Any, plan: Any, dt: float = 0.02) -> TubeCheck:
     """Predict the PX4-tracked flight of ``plan`` (default cascade, the team's limits) and
-    verify it densely with the desired motion."""
+    verify it densely (its desired motion is the caller's to verify: :meth:`NLPPlanner._refine`
+    checks it first)."""
     from planner.model.smoothing import desired_trajectory
     from planner.simulate.tracking_error import predict_tracking, predicted_tracked
     from planner.verification.checks import verify
@@ -84,8 +85,10 @@ def check_tracked(problem: Any, plan: Any, dt: float = 0.02) -> TubeCheck:
         from planner.simulate.closed_loop import track
 
         tracked = track(desired, team, "px4")
-    # the verdict and the violations are all the tube needs (exact either way)
-    report = verify(team, problem.scene, desired, tracked, exact_minimum=False)
+    # the verdict and the violations are all the tube needs (exact either way); the caller
+    # has just verified the desired motion, so only the predicted flight is checked
+    report = verify(team, problem.scene, desired, tracked, exact_minimum=False,
+                    check_desired=False)
     error = np.asarray(tracked.positions) - np.asarray(desired.motion.positions)
     return TubeCheck(ok=bool(report.ok), linear=pred.linear, report=report, desired=desired,
                      error=error)

@@ -166,7 +166,8 @@ class Report:
         Smallest distance of a drone centre inside the flight volume (negative outside), m;
         ``None`` without a volume.
     max_speed_mps, max_accel_mps2
-        Largest horizontal speed and acceleration of the desired motion, m/s and m/s^2.
+        Largest horizontal speed and acceleration of the desired motion, m/s and m/s^2;
+        ``None`` where the desired motion was not checked (``check_desired=False``).
     max_tracking_error_m
         Largest distance of a tracked drone from its reference, m; ``None`` without tracked.
     where
@@ -190,8 +191,8 @@ class Report:
     max_tracking_error_m: float | None
     min_lambda2_affine: float | None = None
     min_geofence_margin_m: float | None = None
-    max_speed_mps: float = 0.0
-    max_accel_mps2: float = 0.0
+    max_speed_mps: float | None = 0.0
+    max_accel_mps2: float | None = 0.0
     where: dict[str, Extremum] = field(default_factory=dict)
     violations: tuple[Violation, ...] = ()
     checked: dict[str, Any] = field(default_factory=dict)
@@ -522,7 +523,8 @@ def _world(scene: Any) -> Any:
 
 def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds: Any = None,
            tolerance: float = DEFAULT_TOLERANCE,
-           tracking_tolerance_m: float | None = None, exact_minimum: bool = True) -> Report:
+           tracking_tolerance_m: float | None = None, exact_minimum: bool = True,
+           check_desired: bool = True) -> Report:
     """Check the desired (and tracked) motion densely and say whether it is safe.
 
     Parameters
@@ -551,6 +553,11 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
         caller that needs only the verdict and the violations (an optimiser's loop): both
         stay exact, and ``min_clearance_m`` is exact where it is below the limit, else a
         lower bound at or above it, for far fewer FCL queries along clear stretches.
+    check_desired
+        Check the desired motion too (default). ``False`` checks the tracked motion and the
+        tracking error only, for a caller that has just verified the same desired motion
+        (the tracker tube): the report's extremes are then the tracked flight's, and its
+        speed and acceleration ``None``. Needs ``tracked``.
 
     Returns
     -------
@@ -562,6 +569,9 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
         Samples too far apart, bad bounds, mismatched shapes.
     """
     tol = _number("verify.tolerance", tolerance, nonnegative=True)
+    if not check_desired and tracked is None:
+        raise ConfigError("nothing to check: the desired motion left out and no tracked one "
+                          "given", field="verify.check_desired")
     desired = _dense_desired(team, desired)
     world = _world(scene)
     box = _bounds_arrays(bounds if bounds is not None else getattr(scene, "bounds", None))
@@ -569,6 +579,8 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
     trajs = _trajectories(team, desired, tracked)
     samples = {}
     for label, t, P, dog, heading in trajs:
+        if label == "desired" and not check_desired:
+            continue
         if world is not None:
             _check_clearance(col, team, world, label, t, P, tol, exact_minimum)
         _check_separation(col, team, label, t, P, tol)
@@ -576,12 +588,13 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
         if box is not None:
             _check_geofence(col, label, t, P, box, tol)
         samples[label] = int(t.size)
-    _check_limits(col, team, "desired", trajs[0][1], trajs[0][2],
-                  np.asarray(desired.motion.velocities), np.asarray(desired.motion.accelerations),
-                  tol)
-
-    warnings = _velocity_steps(team, col.names, trajs[0][1],
-                               np.asarray(desired.motion.velocities))
+    warnings: list[str] = []
+    if check_desired:
+        _check_limits(col, team, "desired", trajs[0][1], trajs[0][2],
+                      np.asarray(desired.motion.velocities),
+                      np.asarray(desired.motion.accelerations), tol)
+        warnings = _velocity_steps(team, col.names, trajs[0][1],
+                                   np.asarray(desired.motion.velocities))
     max_err = None
     if tracked is not None:
         max_err = _check_tracking(col, desired, tracked, trajs[1][1], trajs[1][2], tol,
@@ -590,7 +603,8 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
     b = col.best
     violations = sorted(col.violations, key=lambda v: (v.t_start, v.kind, v.agents))
     checked = {"trajectories": list(samples), "samples": samples,
-               "max_spacing_s": float(max(np.max(np.diff(t)) for _, t, *_ in trajs)),
+               "max_spacing_s": float(max(np.max(np.diff(t)) for label, t, *_ in trajs
+                                        if label in samples)),
                "obstacles": world is not None, "geofence": box is not None,
                "exact_min_clearance": bool(exact_minimum),
                "limits": {"clearance_m": team.clearance, "r_drone_m": team.r_drone,
@@ -602,8 +616,8 @@ def verify(team: Team, scene: Any, desired: Any, tracked: Any = None, *, bounds:
                   min_separation_m=b["separation"], min_lambda2=b["lambda2"],
                   min_enclosure_margin_m=b["enclosure"], max_tracking_error_m=max_err,
                   min_lambda2_affine=b.get("lambda2_affine"),
-                  min_geofence_margin_m=b.get("geofence"), max_speed_mps=b["speed"],
-                  max_accel_mps2=b["acceleration"], where=dict(col.where),
+                  min_geofence_margin_m=b.get("geofence"), max_speed_mps=b.get("speed"),
+                  max_accel_mps2=b.get("acceleration"), where=dict(col.where),
                   violations=tuple(violations), checked=checked, warnings=tuple(warnings))
 
 
