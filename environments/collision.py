@@ -51,6 +51,8 @@ __all__ = [
 
 #: Spacing, m, of the exact point samples along a segment whose capsule touches an obstacle.
 SWEEP_STEP = 0.005
+#: Most point-cylinder pairs evaluated at once by the planar bound (memory, not accuracy).
+_PLANAR_BLOCK = 1 << 20
 
 
 def _as_points(points: Any, name: str = "centers") -> np.ndarray:
@@ -174,6 +176,17 @@ class BoxSolid:
                              wl[:, 2]]) + np.asarray(self.center)
         w[~inside] = np.nan
         return inside, depth, w
+
+    def outline(self) -> Any:
+        """The box's footprint in the xy plane: a shapely ``Polygon``, m."""
+        import shapely
+
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        hx, hy = 0.5 * self.size[0], 0.5 * self.size[1]
+        q = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+        return shapely.Polygon(np.column_stack([c * q[:, 0] - s * q[:, 1],
+                                                s * q[:, 0] + c * q[:, 1]])
+                               + np.asarray(self.center[:2]))
 
     @property
     def aabb(self) -> tuple[np.ndarray, np.ndarray]:
@@ -333,6 +346,10 @@ class PrismSolid:
             w[idx] = wi
         return inside, depth, w
 
+    def outline(self) -> Any:
+        """The prism's footprint in the xy plane: its polygon, m."""
+        return self.polygon
+
     @property
     def aabb(self) -> tuple[np.ndarray, np.ndarray]:
         x0, y0, x1, y1 = self.polygon.bounds
@@ -378,10 +395,47 @@ class MeshSolid:
                 w[idx] = near
         return inside, depth, w
 
+    def outline(self) -> Any:
+        """The mesh's footprint in the xy plane: the union of its faces projected (a closed
+        surface's faces cover what it encloses), else their convex hull (a superset), m."""
+        import shapely
+
+        tri = np.asarray(self.mesh.vertices, float)[np.asarray(self.mesh.faces)][:, :, :2]
+        area = 0.5 * np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+                            - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0]))
+        polys = shapely.polygons(tri[area > 1e-12])
+        try:
+            out = shapely.union_all(polys)
+        except shapely.errors.GEOSException:
+            out = None
+        if out is None or out.is_empty or not out.is_valid:
+            out = shapely.MultiPoint(tri.reshape(-1, 2)).convex_hull
+        return out
+
     @property
     def aabb(self) -> tuple[np.ndarray, np.ndarray]:
         b = self.mesh.bounds
         return np.asarray(b[0], float), np.asarray(b[1], float)
+
+
+def _circle_distance(a: np.ndarray, b: np.ndarray, centers: np.ndarray,
+                     radii: np.ndarray) -> np.ndarray:
+    """Planar distance from segments ``a``-``b`` (each ``(K, 2)``, m; points where they are
+    equal) to the nearest of the discs ``centers`` (``(M, 2)``), ``radii`` (``(M,)``), m,
+    0 where a segment meets one; shape ``(K,)``."""
+    out = np.full(a.shape[0], np.inf)
+    u = b - a
+    uu = np.einsum("ij,ij->i", u, u)
+    inv = np.divide(1.0, uu, out=np.zeros_like(uu), where=uu > 0.0)
+    block = max(1, _PLANAR_BLOCK // max(1, centers.shape[0]))
+    for k in range(0, a.shape[0], block):
+        s = slice(k, k + block)
+        w = centers[None, :, :] - a[s, None, :]                              # (k, M, 2)
+        t = np.clip(np.einsum("kmj,kj->km", w, u[s]) * inv[s, None], 0.0, 1.0)
+        e = w - t[..., None] * u[s, None, :]
+        d = np.sqrt(np.einsum("kmj,kmj->km", e, e)) - radii[None, :]
+        out[s] = np.maximum(np.min(d, axis=1), 0.0)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -467,6 +521,10 @@ class CollisionWorld:
         else:
             self._lo = np.zeros((0, 3))
             self._hi = np.zeros((0, 3))
+        # the planar bound's outlines (built on first use) and its trees, one per set of
+        # solids at the queried altitudes
+        self._outlines: list[Any] | None = None
+        self._trees: dict[bytes, Any] = {}
 
     # -- basic properties ----------------------------------------------------------------------
     @property
@@ -561,6 +619,90 @@ class CollisionWorld:
                 wit[k] = P[k]
         return DistanceResult(distance=dist - radius, witness=wit,
                               obstacle=np.where(solid >= 0, self.owners[np.maximum(solid, 0)], -1))
+
+    def planar_lower_bounds(self, path: np.ndarray, radius: float = 0.0,
+                            within: float = math.inf
+                            ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Lower bounds of :meth:`distance` at samples of paths and of :meth:`swept_distance`
+        between consecutive samples, from the solids' outlines in the plane (GEOS).
+
+        Projecting onto the plane shortens no distance, so the planar distance from a point
+        (a segment) to the outlines of the solids that share the paths' altitudes, and the
+        vertical gap to every other solid, bound its distance in space from below. For the
+        boxes, cylinders and prisms scenes are made of, at an altitude inside them the bound
+        is the distance itself (cylinders' circles in closed form, every other outline with
+        GEOS). Where a point or a segment is over an outline the bound is ``-inf`` (none).
+
+        Parameters
+        ----------
+        path
+            Sphere centres, shape ``(T, N, 3)``, m (``N`` paths of ``T`` samples).
+        radius
+            Sphere radius, m, >= 0.
+        within
+            The bounds are exact up to this (m, from the sphere's surface); beyond it they are
+            ``within`` or more (GEOS then stops searching there: far cheaper among many
+            obstacles, as an occupancy grid's boxes).
+
+        Returns
+        -------
+        ``(points (T, N), segments (T - 1, N))``, m; ``+inf`` in an empty world; ``None`` when
+        a solid has no planar outline (a solid type other than this module's).
+        """
+        import shapely
+
+        P = np.asarray(path, float)
+        T, N = P.shape[:2]
+        if self.is_empty:
+            return np.full((T, N), np.inf), np.full((max(T - 1, 0), N), np.inf)
+        circle = np.array([isinstance(s, CylinderSolid) for s in self.solids])
+        if self._outlines is None:
+            self._outlines = [None if c else getattr(s, "outline", lambda: None)()
+                              for s, c in zip(self.solids, circle, strict=True)]
+        if any(o is None and not c for o, c in zip(self._outlines, circle, strict=True)):
+            return None
+        z_lo, z_hi = float(np.min(P[..., 2])), float(np.max(P[..., 2]))
+        gap = np.maximum(self._lo[:, 2] - z_hi, z_lo - self._hi[:, 2])  # (S,) > 0: apart
+        level = gap <= 0.0
+        # every sample is at least the nearest vertical gap from the solids apart from them
+        floor = float(np.min(gap[~level])) if (~level).any() else np.inf
+        xy = P[..., :2]
+        a, b = xy[:-1].reshape(-1, 2), xy[1:].reshape(-1, 2)       # segments, (T-1) N
+        xy = xy.reshape(-1, 2)
+        r = float(radius)
+        cap = min(floor, float(within) + r)  # nothing nearer than this is known: a bound
+        near = np.full(xy.shape[0], cap)
+        sweep = np.full(a.shape[0], cap)
+        search = {} if math.isinf(cap) else {"max_distance": cap}
+        polygons = level & ~circle
+        if polygons.any():
+            key = np.packbits(polygons).tobytes()
+            tree = self._trees.get(key)
+            if tree is None:
+                tree = self._trees[key] = shapely.STRtree(
+                    [o for o, keep in zip(self._outlines, polygons, strict=True) if keep])
+            idx, dist = tree.query_nearest(shapely.points(xy), return_distance=True,
+                                           all_matches=False, **search)
+            near[idx[0]] = np.minimum(near[idx[0]], dist)
+            moving = np.any(a != b, axis=1)
+            if moving.any():
+                lines = shapely.linestrings(np.stack([a[moving], b[moving]], axis=1))
+                idx, dist = tree.query_nearest(lines, return_distance=True, all_matches=False,
+                                               **search)
+                rows = np.nonzero(moving)[0][idx[0]]
+                sweep[rows] = np.minimum(sweep[rows], dist)
+            still = np.nonzero(~moving)[0]
+            sweep[still] = np.minimum(sweep[still], near[still])
+        if (level & circle).any():
+            cyl = [self.solids[j] for j in np.nonzero(level & circle)[0]]
+            centers = np.array([s.center[:2] for s in cyl])                  # (M, 2)
+            radii = np.array([s.radius for s in cyl])
+            near = np.minimum(near, _circle_distance(xy, xy, centers, radii))
+            sweep = np.minimum(sweep, _circle_distance(a, b, centers, radii))
+        pts, segs = near.reshape(T, N), sweep.reshape(max(T - 1, 0), N)
+        pts = np.where(pts > 0.0, pts - r, -np.inf)
+        segs = np.where(segs > 0.0, segs - r, -np.inf)
+        return pts, segs
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance of points (radius 0) to the nearest obstacle, m, shape ``(K,)``."""

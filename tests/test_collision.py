@@ -198,3 +198,64 @@ def test_capsule_rotation_is_proper_and_sends_z_to_its_axis():
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
         assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
         np.testing.assert_allclose(R @ [0.0, 0.0, 1.0], d, atol=1e-12)
+
+
+def _mixed_world():
+    """A yawed box, a cylinder, an L-shaped prism, a concave mesh (an extruded U) and a low
+    box the drones fly over."""
+    from environments.collision import extrude_polygon
+
+    u = extrude_polygon(shapely.Polygon([(0, 0), (3, 0), (3, 2), (2, 2), (2, 1), (1, 1),
+                                         (1, 2), (0, 2)]), 2.5)
+    u.apply_translation([8.0, -3.0, 0.0])
+    return CollisionWorld([
+        BoxSolid((1.0, 0.0, 1.5), (2.0, 1.0, 3.0), 0.3),
+        CylinderSolid((5.0, 0.5, 1.0), 0.5, 2.0),
+        PrismSolid(shapely.Polygon([(0, 3), (4, 3), (4, 4), (1, 4), (1, 6), (0, 6)]), 0.0,
+                   2.2),
+        MeshSolid(u),
+        BoxSolid((5.0, -3.0, 0.2), (1.5, 1.5, 0.4)),
+    ])
+
+
+@pytest.mark.parametrize("altitudes", [(0.8, 1.4), (1.0, 1.0), (2.7, 3.4)])
+def test_planar_lower_bounds_never_exceed_the_fcl_distances(altitudes):
+    """Outlines in the plane bound FCL's point and swept distances from below, for every
+    solid type, at altitudes inside the solids and above some of them; inside an outline the
+    bound is -inf. Beside vertical walls at their altitude the bound is the distance."""
+    w = _mixed_world()
+    rng = np.random.default_rng(7)
+    T, N, r = 120, 4, 0.1
+    xy = np.cumsum(rng.normal(0.0, 0.15, (T, N, 2)), axis=0) + rng.uniform(
+        [-1.0, -4.0], [11.0, 7.0], (1, N, 2))
+    z = rng.uniform(*altitudes, (T, N, 1))
+    P = np.concatenate([xy, z], axis=-1)
+    pts, segs = w.planar_lower_bounds(P, r)
+    assert pts.shape == (T, N) and segs.shape == (T - 1, N)
+    exact = w.distance(P.reshape(-1, 3), r).distance.reshape(T, N)
+    swept = np.stack([w.path_clearance(P[:, i], r) for i in range(N)], -1)
+    assert np.all(pts <= exact + 1e-9)
+    assert np.all(segs <= swept + 2e-5)          # FCL's capsule distance is GJK's (2e-5 m)
+    assert np.all(np.isneginf(pts[exact < -r]))  # inside a solid: no bound
+    assert np.isfinite(pts).sum() > T * N // 2 and np.all(segs <= np.minimum(pts[:-1], pts[1:]))
+    # beside the walls of a box-only world, inside its height: the bound is the distance
+    boxes = CollisionWorld([BoxSolid((1.0, 0.0, 1.5), (2.0, 1.0, 3.0), 0.3),
+                            BoxSolid((4.0, 2.0, 1.5), (1.0, 3.0, 3.0))])
+    P2 = P.copy()
+    P2[..., 2] = 1.2
+    tight, _ = boxes.planar_lower_bounds(P2, r)
+    dist = boxes.distance(P2.reshape(-1, 3), r).distance.reshape(T, N)
+    clear = np.isfinite(tight)
+    assert clear.sum() > T * N // 2
+    np.testing.assert_allclose(tight[clear], dist[clear], atol=1e-9)
+
+
+def test_planar_lower_bounds_of_solids_apart_in_altitude_is_the_gap():
+    w = CollisionWorld([BoxSolid((0.0, 0.0, 0.2), (1.0, 1.0, 0.4))])     # top at 0.4 m
+    P = np.array([[[0.0, 0.0, 1.4]], [[3.0, 0.0, 1.5]]])                  # (2, 1, 3)
+    pts, segs = w.planar_lower_bounds(P, 0.1)
+    np.testing.assert_allclose(pts[:, 0], [0.9, 0.9], atol=1e-12)     # 1.4 - 0.4 - 0.1
+    np.testing.assert_allclose(segs[:, 0], [0.9], atol=1e-12)
+    assert np.all(pts[:, 0] <= w.distance(P[:, 0], 0.1).distance + 1e-12)
+    empty = CollisionWorld([]).planar_lower_bounds(P, 0.1)
+    assert np.all(np.isinf(empty[0])) and empty[1].shape == (1, 1)

@@ -458,3 +458,51 @@ def test_verify_with_the_desired_motion_left_out_checks_the_tracked_flight_alone
     json.dumps(alone.to_dict(), allow_nan=False)
     with pytest.raises(ConfigError, match=r"verify.check_desired.*no tracked"):
         verify(sc.team, sc.scene, des, check_desired=False)
+
+
+class _WithoutOutlines:
+    """A collision world seen without its planar bounds (the coarse pass's path)."""
+
+    def __init__(self, world):
+        self._world = world
+
+    def distance(self, *a):
+        return self._world.distance(*a)
+
+    def swept_distance(self, *a):
+        return self._world.swept_distance(*a)
+
+
+@pytest.mark.parametrize(("scenario", "kw"), [("narrow-gap-v0", {"width": 1.8}),
+                                              ("narrow-gap-v0", {"width": 3.0}),
+                                              ("corridor-turn-v0", {"width": 1.9}),
+                                              ("pillar-forest-v0", {"channel": 1.6}),
+                                              ("depot-v0", {})])
+def test_clearance_profile_from_the_outlines_agrees_with_the_coarse_pass(scenario, kw):
+    """The outlines' bounds and the coarse pass's bounds prune differently; both give the
+    same violations and (exact mode) the same smallest clearance, on the paper schedule's
+    flight through a gap (violations; and wide, its smallest clearance far past the limit,
+    where the outlines are searched again), a corridor's bend, a pillar forest and a map's
+    occupancy-grid boxes."""
+    from planner.model.schedule import paper_mixed_schedule
+    from planner.verification.checks import _clearance_profile
+
+    sc = make(scenario, **kw)
+    team = sc.team
+    des = desired_trajectory(team, paper_mixed_schedule(team, t_end=sc.route.duration),
+                             sc.route)
+    P, world, limit = des.positions, sc.scene.world, team.clearance
+    for exact_minimum in (True, False):
+        a, _, _ = _clearance_profile(world, P, team.r_drone, limit, 0.02, exact_minimum)
+        b, _, _ = _clearance_profile(_WithoutOutlines(world), P, team.r_drone, limit, 0.02,
+                                     exact_minimum)
+        np.testing.assert_array_equal(a < limit, b < limit)
+        low = (a < limit) | (b < limit)
+        np.testing.assert_allclose(a[low], b[low], atol=1e-12)
+        if exact_minimum:
+            assert a.min() == pytest.approx(b.min(), abs=1e-12)
+            if kw.get("width") == 3.0:
+                assert a.min() > limit + 0.1               # the search past the first one
+        else:
+            assert min(a.min(), b.min()) >= limit or a.min() == pytest.approx(b.min(),
+                                                                             abs=1e-12)

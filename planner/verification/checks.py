@@ -312,6 +312,8 @@ class _Collector:
 # ----------------------------------------------------------------------------------------------
 #: Spacing of the first, coarse pass of point distances in the clearance check, s.
 COARSE_PASS_S = 0.2
+#: How far past the limit the outlines' bounds are searched without the exact minimum, m.
+_PLANAR_SPARE_M = 0.05
 
 
 def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
@@ -319,11 +321,15 @@ def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Swept clearance of every segment, exact wherever it can matter.
 
-    Point distances are computed exactly at every ``COARSE_PASS_S`` and bounded in between
-    (a distance changes by at most the path length travelled); samples, and then segments,
-    are evaluated exactly (FCL point distances, swept capsules) only where their lower bound
-    is below ``reach = max(limit, smallest exact distance)``. Everything else provably stays
-    above both the limit and the minimum, so the minimum and every violation are exact.
+    Every sample and segment gets a lower bound: from the obstacles' outlines in the plane
+    where the world has them (:meth:`environments.collision.CollisionWorld.
+    planar_lower_bounds`: the distance itself beside vertical walls, so a plan that keeps
+    clear needs almost no FCL query), else from exact point distances at every
+    ``COARSE_PASS_S`` (a distance changes by at most the path length travelled). Samples, and
+    then segments, are evaluated exactly (FCL point distances, swept capsules) only where
+    their lower bound is below ``reach = max(limit, smallest exact distance)``. Everything
+    else provably stays above both the limit and the minimum, so the minimum and every
+    violation are exact.
     Without ``exact_minimum``, ``reach = limit``: every violation is still exact, and the
     minimum is exact where it is below the limit, else a lower bound at or above it (a
     trajectory that keeps well clear, as along a corridor's walls, then needs few queries).
@@ -351,7 +357,39 @@ def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
             obst[kk, ii] = res.obstacle
             exact[kk, ii] = True
 
+    def reach() -> float:
+        if exact_minimum and exact.any():
+            return max(limit, float(np.min(d[exact])))
+        return limit
+
     step = np.linalg.norm(np.diff(P, axis=0), axis=-1)                   # (T-1, N)
+    planar = getattr(world, "planar_lower_bounds", None)
+    # the bounds are searched only a little past the limit (among many obstacles the
+    # searches stop there); an exact minimum above that searches again up to it
+    within = limit + _PLANAR_SPARE_M
+    bounds = planar(P, radius, within) if planar is not None else None
+    if bounds is not None:
+        # the outlines' bounds, less a millimetre of slack against FCL's own tolerance (more
+        # exact queries near the threshold, never a missed one)
+        lower, seg_planar = bounds[0] - 1e-3, bounds[1] - 1e-3
+        evaluate(lower < limit)
+        if exact_minimum:
+            # from the sample that can be nearest, every sample that can be below the
+            # smallest exact distance so far, until none is left
+            if not exact.any():
+                k, i = np.unravel_index(int(np.argmin(lower)), lower.shape)
+                one = np.zeros((T, N), bool)
+                one[k, i] = True
+                evaluate(one)
+            if reach() + 1e-3 >= within:
+                within = reach() + _PLANAR_SPARE_M
+                bounds = planar(P, radius, within)
+                lower, seg_planar = bounds[0] - 1e-3, bounds[1] - 1e-3
+            while np.any((lower < reach()) & ~exact):
+                evaluate(lower < reach())
+        lower = np.where(exact, d, lower)
+        return _swept_profile(world, P, radius, step, lower, seg_planar, reach(), evaluate,
+                              exact, d, obst)
     arc = np.vstack([np.zeros((1, N)), np.cumsum(step, axis=0)])          # (T, N)
     stride = max(1, int(round(COARSE_PASS_S / max(dt, 1e-9))))
     coarse = np.zeros(T, bool)
@@ -366,20 +404,28 @@ def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
     # FCL's own tolerance (more exact queries near the threshold, never a missed one)
     lower = np.maximum(d[left] - (arc - arc[left]), d[right] - (arc[right] - arc)) - 1e-3
     lower = np.where(exact, d, lower)
-
-    def reach() -> float:
-        return max(limit, float(np.min(d[exact]))) if exact_minimum else limit
-
     evaluate(lower < reach())
     lower = np.where(exact, d, lower)
-    seg_lower = np.minimum(lower[:-1], lower[1:]) - 0.5 * step
-    cand = seg_lower <= reach()
+    return _swept_profile(world, P, radius, step, lower, np.full(step.shape, -np.inf),
+                          reach(), evaluate, exact, d, obst)
+
+
+def _swept_profile(world: Any, P: np.ndarray, radius: float, step: np.ndarray,
+                   lower: np.ndarray, seg_bound: np.ndarray, reach: float, evaluate: Any,
+                   exact: np.ndarray, d: np.ndarray, obst: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The segments' part of :func:`_clearance_profile`: each segment's bound is the larger
+    of ``seg_bound`` (shape ``(T-1, N)``, m) and its ends' ``lower`` (``(T, N)``) less half
+    its length; swept exactly (FCL capsules) wherever that is at most ``reach``."""
+    T, N = lower.shape
+    seg_lower = np.maximum(seg_bound, np.minimum(lower[:-1], lower[1:]) - 0.5 * step)
+    cand = seg_lower <= reach
     both = np.zeros((T, N), bool)
     both[:-1] |= cand
     both[1:] |= cand
     evaluate(both)
     lower = np.where(exact, d, lower)
-    swept = np.minimum(lower[:-1], lower[1:]) - 0.5 * step
+    swept = np.maximum(seg_bound, np.minimum(lower[:-1], lower[1:]) - 0.5 * step)
     if np.any(cand):
         kk, ii = np.nonzero(cand)
         swept[kk, ii] = world.swept_distance(P[kk, ii], P[kk + 1, ii], radius)
