@@ -620,23 +620,23 @@ class CollisionWorld:
         return DistanceResult(distance=dist - radius, witness=wit,
                               obstacle=np.where(solid >= 0, self.owners[np.maximum(solid, 0)], -1))
 
-    def planar_lower_bounds(self, path: np.ndarray, radius: float = 0.0,
-                            within: float = math.inf
-                            ) -> tuple[np.ndarray, np.ndarray] | None:
-        """Lower bounds of :meth:`distance` at samples of paths and of :meth:`swept_distance`
-        between consecutive samples, from the solids' outlines in the plane (GEOS).
+    def planar_lower_bounds(self, p0: np.ndarray, p1: np.ndarray | None = None,
+                            radius: float = 0.0, within: float = math.inf) -> np.ndarray | None:
+        """Lower bounds of :meth:`distance` at points ``p0`` or, with ``p1``, of
+        :meth:`swept_distance` along the segments ``p0[k]``-``p1[k]``, from the solids'
+        outlines in the plane.
 
         Projecting onto the plane shortens no distance, so the planar distance from a point
-        (a segment) to the outlines of the solids that share the paths' altitudes, and the
-        vertical gap to every other solid, bound its distance in space from below. For the
-        boxes, cylinders and prisms scenes are made of, at an altitude inside them the bound
-        is the distance itself (cylinders' circles in closed form, every other outline with
-        GEOS). Where a point or a segment is over an outline the bound is ``-inf`` (none).
+        (a segment) to the outlines of the solids that share its altitudes, and the vertical
+        gap to every other solid, bound its distance in space from below. For the boxes,
+        cylinders and prisms scenes are made of, at an altitude inside them the bound is the
+        distance itself (cylinders' circles in closed form, every other outline with GEOS).
+        Where a point or a segment is over an outline the bound is ``-inf`` (none).
 
         Parameters
         ----------
-        path
-            Sphere centres, shape ``(T, N, 3)``, m (``N`` paths of ``T`` samples).
+        p0, p1
+            Sphere centres, shape ``(K, 3)``, m; ``p1`` the segments' other ends.
         radius
             Sphere radius, m, >= 0.
         within
@@ -646,34 +646,33 @@ class CollisionWorld:
 
         Returns
         -------
-        ``(points (T, N), segments (T - 1, N))``, m; ``+inf`` in an empty world; ``None`` when
-        a solid has no planar outline (a solid type other than this module's).
+        Shape ``(K,)``, m; ``+inf`` in an empty world; ``None`` when a solid has no planar
+        outline (a solid type other than this module's).
         """
         import shapely
 
-        P = np.asarray(path, float)
-        T, N = P.shape[:2]
+        A = np.asarray(p0, float).reshape(-1, 3)
+        B = A if p1 is None else np.asarray(p1, float).reshape(-1, 3)
+        K = A.shape[0]
         if self.is_empty:
-            return np.full((T, N), np.inf), np.full((max(T - 1, 0), N), np.inf)
+            return np.full(K, np.inf)
         circle = np.array([isinstance(s, CylinderSolid) for s in self.solids])
         if self._outlines is None:
             self._outlines = [None if c else getattr(s, "outline", lambda: None)()
                               for s, c in zip(self.solids, circle, strict=True)]
         if any(o is None and not c for o, c in zip(self._outlines, circle, strict=True)):
             return None
-        z_lo, z_hi = float(np.min(P[..., 2])), float(np.max(P[..., 2]))
-        gap = np.maximum(self._lo[:, 2] - z_hi, z_lo - self._hi[:, 2])  # (S,) > 0: apart
+        if K == 0:
+            return np.zeros(0)
+        z = np.r_[A[:, 2], B[:, 2]]
+        gap = np.maximum(self._lo[:, 2] - z.max(), z.min() - self._hi[:, 2])  # > 0: apart
         level = gap <= 0.0
-        # every sample is at least the nearest vertical gap from the solids apart from them
+        # every point is at least the nearest vertical gap from the solids apart from them
         floor = float(np.min(gap[~level])) if (~level).any() else np.inf
-        xy = P[..., :2]
-        a, b = xy[:-1].reshape(-1, 2), xy[1:].reshape(-1, 2)       # segments, (T-1) N
-        xy = xy.reshape(-1, 2)
         r = float(radius)
         cap = min(floor, float(within) + r)  # nothing nearer than this is known: a bound
-        near = np.full(xy.shape[0], cap)
-        sweep = np.full(a.shape[0], cap)
-        search = {} if math.isinf(cap) else {"max_distance": cap}
+        out = np.full(K, cap)
+        a, b = A[:, :2], B[:, :2]
         polygons = level & ~circle
         if polygons.any():
             key = np.packbits(polygons).tobytes()
@@ -681,28 +680,21 @@ class CollisionWorld:
             if tree is None:
                 tree = self._trees[key] = shapely.STRtree(
                     [o for o, keep in zip(self._outlines, polygons, strict=True) if keep])
-            idx, dist = tree.query_nearest(shapely.points(xy), return_distance=True,
-                                           all_matches=False, **search)
-            near[idx[0]] = np.minimum(near[idx[0]], dist)
             moving = np.any(a != b, axis=1)
+            geoms = np.empty(K, dtype=object)
+            geoms[~moving] = shapely.points(a[~moving])
             if moving.any():
-                lines = shapely.linestrings(np.stack([a[moving], b[moving]], axis=1))
-                idx, dist = tree.query_nearest(lines, return_distance=True, all_matches=False,
-                                               **search)
-                rows = np.nonzero(moving)[0][idx[0]]
-                sweep[rows] = np.minimum(sweep[rows], dist)
-            still = np.nonzero(~moving)[0]
-            sweep[still] = np.minimum(sweep[still], near[still])
+                geoms[moving] = shapely.linestrings(np.stack([a[moving], b[moving]], axis=1))
+            search = {} if math.isinf(cap) else {"max_distance": cap}
+            idx, dist = tree.query_nearest(geoms, return_distance=True, all_matches=False,
+                                           **search)
+            out[idx[0]] = np.minimum(out[idx[0]], dist)
         if (level & circle).any():
             cyl = [self.solids[j] for j in np.nonzero(level & circle)[0]]
             centers = np.array([s.center[:2] for s in cyl])                  # (M, 2)
             radii = np.array([s.radius for s in cyl])
-            near = np.minimum(near, _circle_distance(xy, xy, centers, radii))
-            sweep = np.minimum(sweep, _circle_distance(a, b, centers, radii))
-        pts, segs = near.reshape(T, N), sweep.reshape(max(T - 1, 0), N)
-        pts = np.where(pts > 0.0, pts - r, -np.inf)
-        segs = np.where(segs > 0.0, segs - r, -np.inf)
-        return pts, segs
+            out = np.minimum(out, _circle_distance(a, b, centers, radii))
+        return np.where(out > 0.0, out - r, -np.inf)
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance of points (radius 0) to the nearest obstacle, m, shape ``(K,)``."""

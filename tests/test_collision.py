@@ -230,8 +230,8 @@ def test_planar_lower_bounds_never_exceed_the_fcl_distances(altitudes):
         [-1.0, -4.0], [11.0, 7.0], (1, N, 2))
     z = rng.uniform(*altitudes, (T, N, 1))
     P = np.concatenate([xy, z], axis=-1)
-    pts, segs = w.planar_lower_bounds(P, r)
-    assert pts.shape == (T, N) and segs.shape == (T - 1, N)
+    pts = w.planar_lower_bounds(P.reshape(-1, 3), None, r).reshape(T, N)
+    segs = w.planar_lower_bounds(P[:-1].reshape(-1, 3), P[1:].reshape(-1, 3), r).reshape(T - 1, N)
     exact = w.distance(P.reshape(-1, 3), r).distance.reshape(T, N)
     swept = np.stack([w.path_clearance(P[:, i], r) for i in range(N)], -1)
     assert np.all(pts <= exact + 1e-9)
@@ -243,19 +243,25 @@ def test_planar_lower_bounds_never_exceed_the_fcl_distances(altitudes):
                             BoxSolid((4.0, 2.0, 1.5), (1.0, 3.0, 3.0))])
     P2 = P.copy()
     P2[..., 2] = 1.2
-    tight, _ = boxes.planar_lower_bounds(P2, r)
+    tight = boxes.planar_lower_bounds(P2.reshape(-1, 3), None, r).reshape(T, N)
     dist = boxes.distance(P2.reshape(-1, 3), r).distance.reshape(T, N)
     clear = np.isfinite(tight)
     assert clear.sum() > T * N // 2
     np.testing.assert_allclose(tight[clear], dist[clear], atol=1e-9)
+    # searched only up to 0.3 m: exact below it, 0.3 m (a bound) beyond
+    near = boxes.planar_lower_bounds(P2.reshape(-1, 3), None, r, within=0.3).reshape(T, N)
+    below = clear & (dist < 0.3)
+    assert below.any() and (clear & ~below).any()
+    np.testing.assert_allclose(near[below], dist[below], atol=1e-9)
+    np.testing.assert_allclose(near[clear & ~below], 0.3, atol=1e-9)
 
 
 def test_planar_lower_bounds_of_solids_apart_in_altitude_is_the_gap():
     w = CollisionWorld([BoxSolid((0.0, 0.0, 0.2), (1.0, 1.0, 0.4))])     # top at 0.4 m
-    P = np.array([[[0.0, 0.0, 1.4]], [[3.0, 0.0, 1.5]]])                  # (2, 1, 3)
-    pts, segs = w.planar_lower_bounds(P, 0.1)
-    np.testing.assert_allclose(pts[:, 0], [0.9, 0.9], atol=1e-12)     # 1.4 - 0.4 - 0.1
-    np.testing.assert_allclose(segs[:, 0], [0.9], atol=1e-12)
-    assert np.all(pts[:, 0] <= w.distance(P[:, 0], 0.1).distance + 1e-12)
-    empty = CollisionWorld([]).planar_lower_bounds(P, 0.1)
-    assert np.all(np.isinf(empty[0])) and empty[1].shape == (1, 1)
+    P = np.array([[0.0, 0.0, 1.4], [3.0, 0.0, 1.5]])
+    pts = w.planar_lower_bounds(P, None, 0.1)
+    np.testing.assert_allclose(pts, [0.9, 0.9], atol=1e-12)            # 1.4 - 0.4 - 0.1
+    np.testing.assert_allclose(w.planar_lower_bounds(P[:1], P[1:], 0.1), [0.9], atol=1e-12)
+    assert np.all(pts <= w.distance(P, 0.1).distance + 1e-12)
+    empty = CollisionWorld([]).planar_lower_bounds(P, None, 0.1)
+    assert empty.shape == (2,) and np.all(np.isinf(empty))

@@ -364,32 +364,14 @@ def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
 
     step = np.linalg.norm(np.diff(P, axis=0), axis=-1)                   # (T-1, N)
     planar = getattr(world, "planar_lower_bounds", None)
-    # the bounds are searched only a little past the limit (among many obstacles the
-    # searches stop there); an exact minimum above that searches again up to it
-    within = limit + _PLANAR_SPARE_M
-    bounds = planar(P, radius, within) if planar is not None else None
-    if bounds is not None:
-        # the outlines' bounds, less a millimetre of slack against FCL's own tolerance (more
-        # exact queries near the threshold, never a missed one)
-        lower, seg_planar = bounds[0] - 1e-3, bounds[1] - 1e-3
-        evaluate(lower < limit)
-        if exact_minimum:
-            # from the sample that can be nearest, every sample that can be below the
-            # smallest exact distance so far, until none is left
-            if not exact.any():
-                k, i = np.unravel_index(int(np.argmin(lower)), lower.shape)
-                one = np.zeros((T, N), bool)
-                one[k, i] = True
-                evaluate(one)
-            if reach() + 1e-3 >= within:
-                within = reach() + _PLANAR_SPARE_M
-                bounds = planar(P, radius, within)
-                lower, seg_planar = bounds[0] - 1e-3, bounds[1] - 1e-3
-            while np.any((lower < reach()) & ~exact):
-                evaluate(lower < reach())
-        lower = np.where(exact, d, lower)
-        return _swept_profile(world, P, radius, step, lower, seg_planar, reach(), evaluate,
-                              exact, d, obst)
+    if planar is not None:
+        found = _outline_bounds(planar, P, radius, limit, exact_minimum, evaluate, exact,
+                                reach)
+        if found is not None:
+            lower, segments = found
+            lower = np.where(exact, d, lower)
+            return _swept_profile(world, P, radius, step, lower, reach(), evaluate, exact, d,
+                                  obst, segments)
     arc = np.vstack([np.zeros((1, N)), np.cumsum(step, axis=0)])          # (T, N)
     stride = max(1, int(round(COARSE_PASS_S / max(dt, 1e-9))))
     coarse = np.zeros(T, bool)
@@ -406,26 +388,77 @@ def _clearance_profile(world: Any, P: np.ndarray, radius: float, limit: float,
     lower = np.where(exact, d, lower)
     evaluate(lower < reach())
     lower = np.where(exact, d, lower)
-    return _swept_profile(world, P, radius, step, lower, np.full(step.shape, -np.inf),
-                          reach(), evaluate, exact, d, obst)
+    return _swept_profile(world, P, radius, step, lower, reach(), evaluate, exact, d, obst)
+
+
+def _outline_bounds(planar: Any, P: np.ndarray, radius: float, limit: float,
+                    exact_minimum: bool, evaluate: Any, exact: np.ndarray, reach: Any
+                    ) -> tuple[np.ndarray, Any] | None:
+    """:func:`_clearance_profile`'s samples bounded by the world's planar outlines
+    (``planar``, :meth:`environments.collision.CollisionWorld.planar_lower_bounds`) and
+    evaluated exactly where they can be below ``reach()``; returns the samples' bounds
+    ``(T, N)`` and the segments' bound function for :func:`_swept_profile`, or ``None`` when
+    the world has no outlines."""
+    T, N, _ = P.shape
+    # the bounds are searched only a little past the limit (among many obstacles the
+    # searches stop there); an exact minimum above that searches again up to it
+    within = limit + _PLANAR_SPARE_M
+
+    def outlines(within: float) -> np.ndarray | None:
+        # less a millimetre of slack against FCL's own tolerance (more exact queries near
+        # the threshold, never a missed one)
+        b = planar(P.reshape(-1, 3), None, radius, within)
+        return None if b is None else b.reshape(T, N) - 1e-3
+
+    def segments(kk: np.ndarray, ii: np.ndarray, reach: float) -> np.ndarray:
+        return planar(P[kk, ii], P[kk + 1, ii], radius, reach + _PLANAR_SPARE_M) - 1e-3
+
+    lower = outlines(within)
+    if lower is None:
+        return None
+    evaluate(lower < limit)
+    if exact_minimum:
+        # from the sample that can be nearest, every sample that can be below the smallest
+        # exact distance so far, until none is left
+        if not exact.any():
+            if float(np.min(lower)) >= within - 1e-3 - 1e-9:
+                # every sample is past the search: the nearest one is found with the bounds
+                # searched without end
+                within = math.inf
+                lower = outlines(within)
+            k, i = np.unravel_index(int(np.argmin(lower)), lower.shape)
+            one = np.zeros((T, N), bool)
+            one[k, i] = True
+            evaluate(one)
+        if reach() + 1e-3 >= within:
+            within = reach() + _PLANAR_SPARE_M
+            lower = outlines(within)
+        while np.any((lower < reach()) & ~exact):
+            evaluate(lower < reach())
+    return lower, segments
 
 
 def _swept_profile(world: Any, P: np.ndarray, radius: float, step: np.ndarray,
-                   lower: np.ndarray, seg_bound: np.ndarray, reach: float, evaluate: Any,
-                   exact: np.ndarray, d: np.ndarray, obst: np.ndarray
+                   lower: np.ndarray, reach: float, evaluate: Any, exact: np.ndarray,
+                   d: np.ndarray, obst: np.ndarray, segments: Any = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The segments' part of :func:`_clearance_profile`: each segment's bound is the larger
-    of ``seg_bound`` (shape ``(T-1, N)``, m) and its ends' ``lower`` (``(T, N)``) less half
-    its length; swept exactly (FCL capsules) wherever that is at most ``reach``."""
+    """The segments' part of :func:`_clearance_profile`: a segment's bound is its ends'
+    ``lower`` (``(T, N)``, m) less half its length, raised where that is at most ``reach`` by
+    ``segments(kk, ii, reach)`` (the outlines' bounds of those segments) when given; swept
+    exactly (FCL capsules) wherever it stays at most ``reach``."""
     T, N = lower.shape
-    seg_lower = np.maximum(seg_bound, np.minimum(lower[:-1], lower[1:]) - 0.5 * step)
+    seg_lower = np.minimum(lower[:-1], lower[1:]) - 0.5 * step
+    if segments is not None:
+        kk, ii = np.nonzero(seg_lower <= reach)
+        if kk.size:
+            seg_lower[kk, ii] = np.maximum(seg_lower[kk, ii], segments(kk, ii, reach))
     cand = seg_lower <= reach
     both = np.zeros((T, N), bool)
     both[:-1] |= cand
     both[1:] |= cand
     evaluate(both)
     lower = np.where(exact, d, lower)
-    swept = np.maximum(seg_bound, np.minimum(lower[:-1], lower[1:]) - 0.5 * step)
+    swept = np.maximum(seg_lower, np.minimum(lower[:-1], lower[1:]) - 0.5 * step)
     if np.any(cand):
         kk, ii = np.nonzero(cand)
         swept[kk, ii] = world.swept_distance(P[kk, ii], P[kk + 1, ii], radius)
