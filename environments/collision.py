@@ -521,9 +521,16 @@ class CollisionWorld:
         else:
             self._lo = np.zeros((0, 3))
             self._hi = np.zeros((0, 3))
-        # the planar bound's outlines (built on first use) and its trees, one per set of
-        # solids at the queried altitudes
+        # the planar bound: cylinders in closed form (their circles here), every other
+        # solid's outline built on first use (None where a solid has none), and the outlines'
+        # trees, one per set of solids at the queried altitudes
+        self._circle = np.array([isinstance(s, CylinderSolid) for s in self.solids], bool)
+        self._circle_xy = np.array([s.center[:2] if c else (0.0, 0.0) for s, c in
+                                    zip(self.solids, self._circle, strict=True)]).reshape(-1, 2)
+        self._circle_r = np.array([s.radius if c else 0.0 for s, c in
+                                   zip(self.solids, self._circle, strict=True)])
         self._outlines: list[Any] | None = None
+        self._outlined = False
         self._trees: dict[bytes, Any] = {}
 
     # -- basic properties ----------------------------------------------------------------------
@@ -656,11 +663,13 @@ class CollisionWorld:
         K = A.shape[0]
         if self.is_empty:
             return np.full(K, np.inf)
-        circle = np.array([isinstance(s, CylinderSolid) for s in self.solids])
+        circle = self._circle
         if self._outlines is None:
             self._outlines = [None if c else getattr(s, "outline", lambda: None)()
                               for s, c in zip(self.solids, circle, strict=True)]
-        if any(o is None and not c for o, c in zip(self._outlines, circle, strict=True)):
+            self._outlined = not any(o is None and not c for o, c in
+                                     zip(self._outlines, circle, strict=True))
+        if not self._outlined:
             return None
         if K == 0:
             return np.zeros(0)
@@ -689,11 +698,10 @@ class CollisionWorld:
             idx, dist = tree.query_nearest(geoms, return_distance=True, all_matches=False,
                                            **search)
             out[idx[0]] = np.minimum(out[idx[0]], dist)
-        if (level & circle).any():
-            cyl = [self.solids[j] for j in np.nonzero(level & circle)[0]]
-            centers = np.array([s.center[:2] for s in cyl])                  # (M, 2)
-            radii = np.array([s.radius for s in cyl])
-            out = np.minimum(out, _circle_distance(a, b, centers, radii))
+        discs = level & circle
+        if discs.any():
+            out = np.minimum(out, _circle_distance(a, b, self._circle_xy[discs],
+                                                   self._circle_r[discs]))
         return np.where(out > 0.0, out - r, -np.inf)
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:

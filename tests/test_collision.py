@@ -265,3 +265,35 @@ def test_planar_lower_bounds_of_solids_apart_in_altitude_is_the_gap():
     assert np.all(pts <= w.distance(P, 0.1).distance + 1e-12)
     empty = CollisionWorld([]).planar_lower_bounds(P, None, 0.1)
     assert empty.shape == (2,) and np.all(np.isinf(empty))
+
+
+def test_planar_lower_bounds_are_none_for_a_solid_without_an_outline():
+    """A solid type of a user's (no ``outline``): no planar bound, so the clearance check
+    falls back to its coarse FCL pass and gives the same profile."""
+    from planner.verification.checks import _clearance_profile
+
+    class Plain:
+        def __init__(self, box):
+            self._box = box
+
+        def fcl_geometry(self):
+            return self._box.fcl_geometry()
+
+        def interior(self, points):
+            return self._box.interior(points)
+
+        @property
+        def aabb(self):
+            return self._box.aabb
+
+    box = BoxSolid((1.0, 0.0, 1.5), (2.0, 1.0, 3.0), 0.3)
+    plain = CollisionWorld([Plain(box)])
+    assert plain.planar_lower_bounds(np.zeros((3, 3)), None, 0.1) is None
+    t = np.linspace(0.0, 4.0, 201)
+    P = np.stack([np.column_stack([t - 1.0, np.full_like(t, y), np.full_like(t, 1.0)])
+                  for y in (-0.9, 0.8)], axis=1)                           # (201, 2, 3)
+    a, _, _ = _clearance_profile(plain, P, 0.1, 0.1, 0.02)
+    b, _, _ = _clearance_profile(CollisionWorld([box]), P, 0.1, 0.1, 0.02)
+    assert a.min() < 0.1
+    np.testing.assert_array_equal(a < 0.1, b < 0.1)
+    assert a.min() == pytest.approx(b.min(), abs=1e-12)
