@@ -242,7 +242,8 @@ _BUILTIN: tuple[PlannerSpec, ...] = (
                 problem_defaults={"problem.knot_spacing": 0.5, "problem.subsamples": 2,
                                   "limits.clearance_margin": 0.02},
                 # the loop runs over the whole route; each horizon is [0, mpc.horizon_s]
-                ignores=("problem.t0", "problem.tf"), requires=("casadi",)),
+                # and pins only its first knot, so it cannot honour a pinned end shape
+                ignores=("problem.t0", "problem.tf", "problem.final"), requires=("casadi",)),
     PlannerSpec("ompl", "planner.optimise.sampling:plan_scenario",
                 "sampling-based peer: OMPL over progress and the design variables",
                 settings="planner.optimise.sampling:OMPLSettings", requires=("ompl",)),

@@ -78,6 +78,13 @@ def test_controller_rejects_a_horizon_of_fewer_than_two_knot_intervals() -> None
         MPCController(gap_problem(2.0, knot_spacing=3.0), MPCSettings(horizon_s=5.0))
 
 
+def test_controller_rejects_a_pinned_end_shape() -> None:
+    """Each horizon pins only its first knot: a mission's pinned end shape would be ignored."""
+    problem = dataclasses.replace(gap_problem(2.0), final=np.array([1.2, 1.2, 2.0, 4.3, 1.0]))
+    with pytest.raises(ConfigError, match=r"problem.final: the MPC does not pin the end shape"):
+        MPCController(problem, MPCSettings())
+
+
 def test_the_horizon_nlp_is_built_from_the_problem_it_is_given() -> None:
     """No setting overrides the mission: its knot spacing, subsamples and clearance margin
     are the horizon NLP's (the mpc planner's defaults 0.5 s, 2, 0.02 m when none are given)."""

@@ -105,7 +105,8 @@ def test_options_the_nlp_does_not_own_are_refused(options, match):
         builtin_registry().settings("nlp", options)
 
 
-@pytest.mark.parametrize("key", ["problem.tf", "tf", "t0", "nlp.max_iter", "ompl.seed"])
+@pytest.mark.parametrize("key", ["problem.tf", "tf", "t0", "nlp.max_iter", "ompl.seed",
+                                 "problem.final", "final"])
 def test_options_the_mpc_would_ignore_are_refused(key):
     with pytest.raises(ConfigError, match=f"the mpc planner does not use '{key}'"):
         builtin_registry().settings("mpc", {key: 1})

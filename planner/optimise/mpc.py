@@ -267,6 +267,11 @@ class MPCController:
         self.mission = problem
         self.team = problem.team
         self._planner = NLPPlanner(opts, scp_iterations=1, scp_tol=st.accept_tol)
+        if problem.final is not None:
+            # every horizon pins only its first knot (the flown state); a shape pinned at the
+            # mission's end would be silently ignored
+            raise ConfigError("the MPC does not pin the end shape; leave it unset or plan "
+                              "with the nlp planner", field="problem.final")
         if problem.knot_spacing > 0.5 * st.horizon_s:
             raise ConfigError(f"need at least 2 intervals in the MPC's horizon, got "
                               f"knot_spacing {problem.knot_spacing} s for horizon "
