@@ -283,6 +283,9 @@ class MPCController:
         region = (region[0] - deviation_pad, region[1] - deviation_pad,
                   region[2] + deviation_pad, region[3] + deviation_pad)
         self.model = ClearanceModel(self._planner.distance_field(problem, region))
+        # the mission's passages, once: the horizon's guess takes the shape that fits each
+        # one's sides where the predicted route comes near it (see _passage_guess)
+        self._passages = _mission_passages(problem)
         # the real-time iteration's QP functions are part of the build, not of the first
         # warm step (deriving them took 0.3-0.9 s: the one late step of every run's process)
         self._rti_solver: _RealTimeIteration | None = \
@@ -524,14 +527,23 @@ class MPCController:
     def _passage_guess(self, route: _PredictedRoute, v0: np.ndarray
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:func:`planner.optimise.nlp.initial_guess` over the horizon along the predicted route:
-        the
-        shape that clears the field wherever the reference shape would not."""
+        the shape that clears the field wherever the reference shape would not.
+
+        As in the NLP's first guess, that is the shape closest to the reference that fits the
+        sides of the passage the predicted route comes near (``mode = "fit"``), else (no
+        passage near, or that shape does not clear the field around the predicted dog) the
+        narrowest one. The narrowest shape alone left an offset gap's team symmetric and at
+        its separation limit, where the NLP chooses an asymmetric shape with room to spare
+        (narrow-gap-v0 1.84 m, offset 0.2 m: q2-q3 0.77 m planned, 0.73 m flown by PX4,
+        against 0.98 m with the fitting shape).
+        """
         # the flown quintic may overshoot l0 between its knots by round-off; the guess only
         # needs a start inside the problem's range
         team = self.team
         start = np.r_[np.clip(v0[:2], team.l_min, team.l0), v0[2:]]
         pb = replace(self.horizon, route=route, initial=start)
-        return initial_guess(pb, None, self.model, mode="narrowest")
+        near = route.passages_near(self._passages)
+        return initial_guess(pb, near, self.model, mode="fit" if near else "narrowest")
 
     @property
     def current(self) -> _Segment | None:
@@ -704,6 +716,24 @@ class _Evaluator:
 #: Spacing of the times :func:`planner.optimise.nlp.initial_guess` samples the route at, s
 #: (its ``np.arange(t0, tf + 1e-9, 0.05)``); :class:`_PredictedRoute` predicts there once.
 _GUESS_DT = 0.05
+#: How near the predicted route must come to a mission passage for the horizon's guess to fit
+#: that passage's sides, m (the dog strays up to about 0.3 m; farther, the passage is not on
+#: this prediction's path).
+_PASSAGE_NEAR_M = 0.5
+
+
+def _mission_passages(problem: PlanningProblem) -> list[Any]:
+    """:func:`planner.optimise.limits.route_passages` of the mission's nominal route (none in
+    free space), each one's fitting shape found now: it is cached per team and sides, and a
+    first search in a step took 50-60 ms."""
+    if problem.scene is None:
+        return []
+    from planner.optimise.limits import route_passages, widest_fitting_design
+
+    passages = list(route_passages(problem.scene, problem.route, problem.team))
+    for p in passages:
+        widest_fitting_design(problem.team, p.left_m, p.right_m, fixed_theta=False)
+    return passages
 
 
 class _PredictedRoute:
@@ -721,6 +751,21 @@ class _PredictedRoute:
         self.duration = float(duration)
         self._grid = np.arange(0.0, self.duration + 1e-9, _GUESS_DT)
         self._on_grid = controller.predict(self.t, measured, self._grid)
+
+    def passages_near(self, passages: list[Any]) -> list[Any]:
+        """The mission's ``passages`` the predicted route comes within
+        :data:`_PASSAGE_NEAR_M` of, each timed (``t``) at the prediction's nearest sample,
+        s from now (the predicted dog may run late, early or beside the planned route)."""
+        out = []
+        if not passages:
+            return out
+        xy = np.asarray(self._on_grid.position, float)[:, :2]
+        for p in passages:
+            d = np.hypot(xy[:, 0] - p.x, xy[:, 1] - p.y)
+            j = int(np.argmin(d))
+            if d[j] <= _PASSAGE_NEAR_M:
+                out.append(replace(p, t=float(self._grid[j])))
+        return out
 
     def sample(self, tau: Any) -> DogState:
         tau = np.atleast_1d(np.asarray(tau, float))
