@@ -17,7 +17,7 @@ from environments.generators import narrow_gap
 from environments.routes import StraightRoute
 from planner.errors import ConfigError
 from planner.model.formation import Team, enclosure_margin, team_motion
-from planner.optimise.limits import narrowest_passable_width
+from planner.optimise.limits import narrowest_passable_width, widest_fitting_design
 from planner.optimise.mpc import (
     DeviatedRoute,
     ExecutedPlan,
@@ -197,6 +197,40 @@ def test_one_prediction_serves_the_points_and_the_passage_guess(wide_gap) -> Non
                                        err_msg=name)
     # the dog strays: the prediction is not the nominal route, so the rows really were read
     assert np.max(np.abs(pred.sample(ctl._tau_points).position[:, 1])) > 0.05
+
+
+def test_the_passage_guess_takes_the_shape_of_the_passage_the_prediction_comes_near() -> None:
+    """The sides of the mission passage the predicted route comes near (timed where the
+    prediction passes it) choose the horizon's guess, as in the NLP's first guess: in a gap
+    0.2 m off the dog's line, where the shape that fits between the sides does not clear the
+    wall's faces, the narrowest shape for that offset, not the centred one. A passage beyond
+    the horizon is not near."""
+    settings = builtin_registry().settings("mpc", {})
+    sc = narrow_gap(width=1.9, offset=0.2, route_length=ROUTE_M)
+    pb = settings.problem_for(dataclasses.replace(
+        sc, route=dataclasses.replace(sc.route, ramp_s=0.0)))
+    ctl = MPCController(pb, MPCSettings(max_solve_s=math.inf))
+    (gap,) = [p for p in ctl._passages if abs(p.x - 0.5 * ROUTE_M) < 0.3]
+    far = pb.route.sample(np.array([0.0]))
+    ctl.predict(0.0, far)
+    assert _PredictedRoute(ctl, 0.0, far, ctl.settings.horizon_s).passages_near([gap]) == []
+    t = gap.t - 2.0
+    meas = pb.route.sample(np.array([t]))
+    ctl.predict(t, meas)
+    pred = _PredictedRoute(ctl, t, meas, ctl.settings.horizon_s)
+    (near,) = pred.passages_near(ctl._passages)
+    assert near.t == pytest.approx(2.0, abs=0.05)
+    assert (near.left_m, near.right_m) == (gap.left_m, gap.right_m)
+    values = ctl._passage_guess(pred, pb.team.reference_design())[0]
+    k = int(np.argmin(np.abs(ctl._tau_knots - near.t)))
+    offset = 0.5 * (gap.right_m - gap.left_m)
+    assert offset == pytest.approx(0.2, abs=0.01)
+    fit = widest_fitting_design(pb.team, gap.left_m, gap.right_m, fixed_theta=False)
+    assert np.max(np.abs(values[k, :4] - fit)) > 0.1
+    shape = np.asarray(narrowest_passable_width(pb.team, offset).design)[:4]
+    np.testing.assert_allclose(values[k, :4], shape, atol=1e-9)
+    centred = np.asarray(narrowest_passable_width(pb.team, 0.0).design)[:4]
+    assert abs(shape[1] - shape[0]) > 0.2 and np.max(np.abs(shape - centred)) > 0.2
 
 
 def test_buffered_casadi_calls_equal_plain_calls() -> None:

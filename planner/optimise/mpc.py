@@ -529,13 +529,14 @@ class MPCController:
         """:func:`planner.optimise.nlp.initial_guess` over the horizon along the predicted route:
         the shape that clears the field wherever the reference shape would not.
 
-        As in the NLP's first guess, that is the shape closest to the reference that fits the
-        sides of the passage the predicted route comes near (``mode = "fit"``), else (no
-        passage near, or that shape does not clear the field around the predicted dog) the
-        narrowest one. The narrowest shape alone left an offset gap's team symmetric and at
-        its separation limit, where the NLP chooses an asymmetric shape with room to spare
-        (narrow-gap-v0 1.84 m, offset 0.2 m: q2-q3 0.77 m planned, 0.73 m flown by PX4,
-        against 0.98 m with the fitting shape).
+        As in the NLP's first guess, the sides of the mission passage the predicted route
+        comes near choose that shape: the one closest to the reference that fits between them
+        where it clears the field around the predicted dog (``mode = "fit"``), else the
+        narrowest shape for the dog's offset from the passage's centre line. Without the
+        passage the narrowest shape was the centred one, which left an offset gap's team
+        symmetric and at its separation limit (narrow-gap-v0 1.84 m, offset 0.2 m: q2-q3
+        0.77 m planned, 0.73 m flown by PX4 against 0.758 m required; 0.98 m planned with the
+        offset's shape).
         """
         # the flown quintic may overshoot l0 between its knots by round-off; the guess only
         # needs a start inside the problem's range
