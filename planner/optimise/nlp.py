@@ -37,9 +37,11 @@ obstacles (a distance to a convex set lies above its tangent planes).
 
 Solver: IPOPT with MUMPS and the exact Hessian is the default; L-BFGS needs far more
 iterations, and the SQP method is not competitive here (with osqp the QP update failed,
-``osqp_update_P_A``). ``fatrop`` needs a stage-wise layout that the lifted points and the
-shared parameters do not have. The measured figures are in ``benchmarks/README.md``
-("Solver variants of the NLP"), from ``benchmarks/bench_nlp.py``.
+``osqp_update_P_A``). ``fatrop``, on the same NLP written stage-wise (the inner points
+eliminated, ``benchmarks/bench_fatrop.py``), spends less time in its linear algebra per
+iteration than IPOPT with MUMPS but needs more iterations, and is slower overall. The measured
+figures are in ``benchmarks/README.md`` ("Solver variants of the NLP"), from
+``benchmarks/bench_nlp.py`` and ``benchmarks/bench_fatrop.py``.
 
 Building. The graph maps small per-point SX functions over the points (an MX graph), so its
 derivatives and generated C code hold each per-point function once: inlining every point as SX
@@ -883,9 +885,15 @@ class Transcription:
             return self.solver
         if self._warm_solver is None:
             opts = dict(self._opts)
+            # A re-solve changes the demands (raised margins, held accelerations, a new
+            # obstacle model), so the old solution sits on bounds that now bind elsewhere:
+            # pushed 1e-4 into the interior rather than 1e-6 it needed a third fewer
+            # iterations over 39 suite cases (3,762 -> 2,530, most in the tracker tube's
+            # passes near the limit, 859 -> 377 at 1.56 m and 0.1 m offset); the same 30
+            # cases verified, objectives within 0.07 (median 0.2 %).
             opts["ipopt"] = dict(opts["ipopt"], warm_start_init_point="yes",
-                                 warm_start_bound_push=1e-6, warm_start_mult_bound_push=1e-6,
-                                 warm_start_slack_bound_push=1e-6, mu_init=1e-4)
+                                 warm_start_bound_push=1e-4, warm_start_mult_bound_push=1e-6,
+                                 warm_start_slack_bound_push=1e-4, mu_init=1e-4)
             self._warm_solver = self._nlpsol("formation_nlp_warm", opts)
         return self._warm_solver
 
