@@ -14,15 +14,15 @@ controls, the inner points eliminated (each one the interval's Hermite interpola
 bounds general constraints). The per-point constraint and cost functions are the
 transcription's own.
 
-Each NLP plan of ``narrow-gap-v0`` at the given widths is made once by the planner; every call
-of its solver is recorded (start, parameters, bounds) and solved again three ways: by the
-planner's own solver (IPOPT, compiled where a C compiler is present), and on the stage-wise
-layout by FATROP and by IPOPT, both with the layout's functions in memory so that the two differ
-only in the method and its linear algebra. All three start cold from the recorded start (no
-multipliers) at the planner's optimality tolerance. Writes ``OUT/bench_fatrop.json`` and
-``OUT/bench_fatrop.csv`` (one row per solve and solver: iterations, wall time, the time inside
-the solver, i.e. less CasADi's function evaluations, and FATROP's own linear-algebra time);
-asserts nothing.
+Each NLP plan of ``narrow-gap-v0`` at the given widths is made twice by the planner (the first
+builds its solver); every call of its solver in the second is recorded (start, parameters,
+bounds) and solved again three ways: by the planner's own solver (IPOPT, compiled where a C
+compiler is present), and on the stage-wise layout by FATROP and by IPOPT, both with the
+layout's functions in memory so that the two differ only in the method and its linear algebra.
+All three start cold from the recorded start (no multipliers) at the planner's optimality
+tolerance. Writes ``OUT/bench_fatrop.json`` and ``OUT/bench_fatrop.csv`` (one row per solve and
+solver: iterations, wall time, the time inside the solver, i.e. less CasADi's function
+evaluations, and FATROP's own linear-algebra time); asserts nothing.
 """
 
 from __future__ import annotations
