@@ -168,13 +168,15 @@ def _record(planner: NLPPlanner, problem: PlanningProblem) -> list[tuple[Transcr
 def run(widths: list[float], offset: float) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Record and re-solve every solve of the plans; returns the summary and the rows."""
     rows: list[dict[str, Any]] = []
-    built: dict[int, tuple[Any, Any, np.ndarray, np.ndarray, np.ndarray]] = {}
+    # keyed by the transcription itself, which keeps it alive: an id() of one freed with its
+    # width's planner could name the next width's transcription of another structure
+    built: dict[Transcription, tuple[Any, Any, np.ndarray, np.ndarray, np.ndarray]] = {}
     for width in widths:
         scenario = make("narrow-gap-v0", width=width, offset=offset, gap_length=1.0)
         problem = PlanningProblem.from_scenario(scenario)
         planner = NLPPlanner()
         for call, (tr, a) in enumerate(_record(planner, problem)):
-            if id(tr) not in built:
+            if tr not in built:
                 nlp, eq, lbg, ubg = stagewise_nlp(tr)
                 ip = dict(_solver_options(tr.options)["ipopt"], print_level=0)
                 fatrop = ca.nlpsol("stagewise_fatrop", "fatrop", nlp, {
@@ -182,8 +184,8 @@ def run(widths: list[float], offset: float) -> tuple[dict[str, Any], list[dict[s
                     "fatrop": {"tol": ip["tol"], "max_iter": ip["max_iter"], "print_level": 0}})
                 ipopt = ca.nlpsol("stagewise_ipopt", "ipopt", nlp,
                                   {"print_time": False, "ipopt": ip})
-                built[id(tr)] = (fatrop, ipopt, lbg, ubg, stagewise_index(tr))
-            fatrop, ipopt, lbg, ubg, idx = built[id(tr)]
+                built[tr] = (fatrop, ipopt, lbg, ubg, stagewise_index(tr))
+            fatrop, ipopt, lbg, ubg, idx = built[tr]
             own = tr.run(a["x0"], a["p"], a["lbx"], a["ubx"])
             base = {"width_m": width, "offset_m": offset, "call": call, "knots": tr.n_knots,
                     "points": tr.n_points}
