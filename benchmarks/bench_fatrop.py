@@ -28,16 +28,15 @@ evaluations, and FATROP's own linear-algebra time); asserts nothing.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
+from benchmarks.records import write_summary_and_rows
 from environments.registry import make
 from planner.optimise.nlp import (
     _P_HEAD,
@@ -231,13 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     widths = [float(w) for w in args.widths.split(",") if w]
     summary, rows = run(widths, args.offset)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_fatrop.json").write_text(json.dumps(summary, indent=2, default=float))
-    with open(out / "bench_fatrop.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_summary_and_rows(args.out, "bench_fatrop", summary, rows)
     print(json.dumps(summary, indent=1, default=float))
     return 0
 

@@ -24,7 +24,6 @@ nothing.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import platform
@@ -35,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.records import write_summary_and_rows
 from environments.generators import narrow_gap
 from planner.optimise.limits import narrowest_passable_width
 from planner.optimise.mpc import DeviatedRoute, MPCController, MPCSettings, simulate
@@ -242,13 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = 5 if args.quick else max(1, args.runs)
     summary, rows = run(width, runs, args.seed, MPCSettings(period_s=args.period,
                                                                   scheme=args.scheme))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_mpc.json").write_text(json.dumps(summary, indent=2, default=float))
-    with open(out / "bench_mpc.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_summary_and_rows(args.out, "bench_mpc", summary, rows)
     print(json.dumps({k: v for k, v in summary.items() if k not in ("settings", "machine")},
                      indent=1, default=float))
     return 0

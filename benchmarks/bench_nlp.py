@@ -19,17 +19,16 @@ recorded with the figures.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import platform
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from benchmarks.records import write_summary_and_rows
 from environments.generators import narrow_gap
 from planner.optimise.limits import narrowest_passable_width
 from planner.optimise.nlp import NLPOptions, NLPPlanner
@@ -128,13 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         if v not in VARIANTS:
             ap.error(f"unknown variant '{v}'; known: {', '.join(VARIANTS)}")
     summary, rows = run(args.width, repeats, variants)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_nlp.json").write_text(json.dumps(summary, indent=2, default=float))
-    with open(out / "bench_nlp.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_summary_and_rows(args.out, "bench_nlp", summary, rows)
     print(json.dumps({k: summary[k] for k in ("width_m", "quintic_baseline", "variants",
                                               "fastest_verified_variant")}, indent=1,
                      default=float))

@@ -230,3 +230,24 @@ def test_quick_subset_through_a_local_dask_cluster(tmp_path):
     table = suite.summary_table(results)
     assert "2.00 (1.37) 50%" in table
     assert math.isfinite(results["elapsed_s"])
+
+
+def test_a_micro_benchmark_writes_its_summary_and_one_csv_row_per_call(tmp_path):
+    """benchmarks.records: the JSON reads back as the summary (NumPy numbers as floats), the
+    CSV has the first row's columns and every row, and the folder is created."""
+    import csv
+
+    from benchmarks.records import write_summary_and_rows
+
+    summary = {"solvers": {"a": {"time_s": np.float64(1.5), "iterations": 3}}}
+    rows = [{"call": 0, "time_s": 0.25, "status": "ok"},
+            {"call": 1, "time_s": 0.5, "status": "failed"}]
+    out = write_summary_and_rows(tmp_path / "new" / "dir", "bench_x", summary, rows)
+    assert out == tmp_path / "new" / "dir"
+    assert json.loads((out / "bench_x.json").read_text()) == \
+        {"solvers": {"a": {"time_s": 1.5, "iterations": 3}}}
+    with open(out / "bench_x.csv", newline="") as fh:
+        back = list(csv.DictReader(fh))
+    assert [list(r) for r in back] == [["call", "time_s", "status"]] * 2
+    assert [(r["call"], r["time_s"], r["status"]) for r in back] == \
+        [("0", "0.25", "ok"), ("1", "0.5", "failed")]
