@@ -66,6 +66,7 @@ def wide_gap() -> tuple[PlanningProblem, MPCController]:
     ({"scheme": "fast"}, "mpc.scheme: unknown scheme 'fast', expected rti or nlp"),
     ({"rti_violation_tol": -1e-3}, "mpc.rti_violation_tol: must be a positive number"),
     ({"rti_iterations": 0}, "mpc.rti_iterations: expected a positive integer"),
+    ({"tube_passes": -1}, "mpc.tube_passes: expected an integer >= 0"),
 ])
 def test_settings_reject_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -516,3 +517,35 @@ def test_the_mpc_planner_flies_against_the_dog_it_is_given() -> None:
     desired = pipeline.desired_trajectory(sc, res)
     t = desired.t[desired.t <= walked.duration]
     np.testing.assert_allclose(desired.dog.position[:t.size], walked.sample(t).position)
+
+
+def test_the_rehearsal_grows_a_tracker_tube_that_the_tracked_flight_needs() -> None:
+    """Near the limit (1.52 m against 1.458 m) the loop compresses late and PX4 flies it
+    centimetres behind; the rehearsal's tube raises the demand and limits the acceleration
+    where the predicted tracked flight fell short, and its last loop's predicted flight falls
+    short by less, its desired formation still verified."""
+    from planner.optimise import tube
+    from planner.optimise.mpc import rehearse
+
+    pb = gap_problem(1.52)
+    # no deadline, so the real-time iterations per step do not depend on the machine's load
+    bare = MPCController(pb, MPCSettings(max_solve_s=math.inf, tube_passes=0))
+    first = rehearse(pb, bare)
+    assert first.success and "tracker_tube" not in first.stats and not bare.tube.active
+    before = tube.check_tracked(pb, first.plan)
+    assert not before.ok                                  # the tracked flight falls short
+
+    ctl = MPCController(pb, MPCSettings(max_solve_s=math.inf, tube_passes=3))
+    res = rehearse(pb, ctl)
+    assert res.success and ctl.tube.active
+    stats = res.stats["tracker_tube"]
+    assert stats["passes"] >= 1 and stats["loops"] >= stats["passes"] + 1
+    after = tube.check_tracked(pb, res.plan)
+    assert stats["predicted_min_lambda2"] == pytest.approx(after.report.min_lambda2, abs=1e-9)
+    assert after.report.min_lambda2 >= before.report.min_lambda2 + 0.005
+    assert after.report.min_separation_m >= before.report.min_separation_m + 0.01
+    # the tube acts around the gap only: the first seconds of the route are left alone
+    early = ctl.tube.t <= 2.0
+    assert not np.any(ctl.tube.shape_margin[early]) and np.all(np.isinf(ctl.tube.accel[early]))
+    # the result's solve time counts every loop the rehearsal ran
+    assert res.solve_time_s > first.solve_time_s

@@ -23,6 +23,16 @@ densely (:func:`planner.verification.checks.verify_desired`), returning a
 :class:`planner.results.PlanResult` whose ``closed_loop`` holds the loop's record;
 :func:`closed_loop_trials` runs N seeded simulations and counts the runs that hold every
 constraint.
+
+The tracker's lag. A horizon that meets its limits with millimetres to spare is flown by the
+PX4 cascade a few centimetres behind wherever the drones accelerate, and the MPC compresses
+late (it sees a passage only when the passage enters its horizon), so near the limit the
+tracked flight fell short where the desired one did not. :func:`rehearse` runs the loop on the
+nominal route before the mission, predicts that flight's PX4-tracked error
+(:func:`planner.optimise.tube.check_tracked`) and, where it falls short, raises the demand and
+limits the drones' acceleration along the route there (:class:`planner.optimise.tube.RouteTube`,
+the NLP's tracker tube keyed by route time) and rehearses again; every horizon of the real loop
+then demands what the tube holds at the route times its predicted dog reaches.
 """
 
 from __future__ import annotations
@@ -47,6 +57,7 @@ from planner.optimise.nlp import (
     route_region,
 )
 from planner.optimise.problem import PlanningProblem
+from planner.optimise.tube import RouteTube
 from planner.results import ClosedLoop, PlanResult
 from planner.simulate.dog import DeviatedRoute
 
@@ -57,6 +68,7 @@ __all__ = [
     "DeviatedRoute",
     "ExecutedPlan",
     "simulate",
+    "rehearse",
     "plan_scenario",
     "closed_loop_trials",
     "TrialSummary",
@@ -114,6 +126,10 @@ class MPCSettings:
         the step fails its check, each begun only if it should end (at the cost of the
         last) within the first tenth of ``max_solve_s``
         (a step that passes is flown at once; an iteration costs a few milliseconds).
+    tube_passes
+        Most rehearsals of the loop on the nominal route that grow the tracker tube
+        (:func:`rehearse`) after the first, the ``mpc`` planner's; 0 rehearses nothing and
+        the loop flies without a tube.
     """
 
     horizon_s: float = 5.0
@@ -126,6 +142,7 @@ class MPCSettings:
     scheme: str = "rti"
     rti_violation_tol: float = 1e-3
     rti_iterations: int = 4
+    tube_passes: int = 3
 
     def __post_init__(self) -> None:
         if self.scheme not in SCHEMES:
@@ -141,11 +158,12 @@ class MPCSettings:
         if self.period_s > self.horizon_s / 2.0:
             raise ConfigError(f"must be at most half the horizon, got {self.period_s!r} s",
                               field="mpc.period_s")
-        for name in ("max_iter", "rti_iterations"):
+        for name in ("max_iter", "rti_iterations", "tube_passes"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"expected a positive integer, got {v!r}",
-                                  field=f"mpc.{name}")
+            low = 0 if name == "tube_passes" else 1
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+                what = "a positive integer" if low else "an integer >= 0"
+                raise ConfigError(f"expected {what}, got {v!r}", field=f"mpc.{name}")
 
 
 @dataclass(frozen=True)
@@ -298,10 +316,15 @@ class MPCController:
                                     max(200, int(problem.route.duration / 0.05) + 1))
         self._route_s = problem.route.sample(self._route_t)
         self._s_guess = 0.0
+        # (route time now, s; the rate the dog runs along the route) of the last prediction
+        self._projection = (0.0, 1.0)
         self._current: _Segment | None = None
         self._pending: _Segment | None = None
         self._last: Any = None
         self.steps: list[MPCStep] = []
+        #: The tracker tube along the nominal route (empty until :func:`rehearse` grows it;
+        #: kept by :meth:`reset`).
+        self.tube = RouteTube(problem.t_points)
 
     # -- prediction ------------------------------------------------------------------------------
     def predict(self, t: float, measured: DogState, tau: np.ndarray | None = None) -> DogState:
@@ -337,6 +360,7 @@ class MPCController:
         v_route = float(np.linalg.norm(rs.velocity[k]))
         along = float(tangent @ vel)
         ratio = 1.0 if v_route < 1e-6 else float(np.clip(along / v_route, 0.3, 2.0))
+        self._projection = (s_now, ratio)
         s = s_now + ratio * tau_all
         nom = self.mission.route.sample(s)
         n = np.stack([-np.sin(nom.heading), np.cos(nom.heading)], -1)
@@ -402,6 +426,7 @@ class MPCController:
         # one prediction serves the horizon's points and the passage guess
         predicted = _PredictedRoute(self, t, measured, self.settings.horizon_s)
         wk = self._work(t, predicted.sample(self._tau_points))
+        self.tube.apply(wk, predicted.route_time(self._tau_points))
         v0, r0, a0 = self._start_state(t, state)
         wk.fix_knot(0, v0, r0, a0)
         cold = self._current is None
@@ -752,6 +777,11 @@ class _PredictedRoute:
         self.duration = float(duration)
         self._grid = np.arange(0.0, self.duration + 1e-9, _GUESS_DT)
         self._on_grid = controller.predict(self.t, measured, self._grid)
+        self._s0, self._ratio = controller._projection
+
+    def route_time(self, tau: Any) -> np.ndarray:
+        """Time along the nominal route of the predicted dog ``tau`` s from now, s."""
+        return self._s0 + self._ratio * np.asarray(tau, float)
 
     def passages_near(self, passages: list[Any]) -> list[Any]:
         """The mission's ``passages`` the predicted route comes within
@@ -884,6 +914,62 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
                       worst_constraint=None if ok else worst_violation(report, actual))
 
 
+def rehearse(problem: PlanningProblem, controller: MPCController | None = None,
+             settings: MPCSettings | None = None, verify_dt: float = 0.02) -> PlanResult:
+    """Run the loop on the nominal route and grow the controller's tracker tube until the
+    loop's predicted PX4-tracked flight keeps every limit.
+
+    After each loop whose desired formation passed the dense check, its tracked flight is
+    predicted (:func:`planner.optimise.tube.check_tracked`); where it falls short the tube
+    (:attr:`MPCController.tube`) is tightened there, each of
+    :data:`planner.optimise.tube.MODES` in turn until a loop with it still passes the dense
+    check of its desired formation (a raised demand can leave a narrow passage no horizon
+    that meets it; the tube is put back between modes), at most ``settings.tube_passes``
+    times. Only the dog's planned route is used: a deviating dog meets the tube the
+    rehearsal left.
+
+    Returns
+    -------
+    PlanResult
+        The last loop whose desired formation passed (else the first loop), as
+        :func:`simulate` returns it, with ``stats["tracker_tube"]`` (the prediction of its
+        tracked flight, the passes and loops run) and ``stats["tube_time_s"]`` (the loops
+        after the first and the predictions, s); ``solve_time_s`` counts every loop.
+    """
+    from planner.optimise import tube
+
+    if controller is None:
+        controller = MPCController(problem, settings)
+    passes = controller.settings.tube_passes
+    result = simulate(problem, controller=controller, verify_dt=verify_dt)
+    t_tube = time.perf_counter()
+    spent = result.solve_time_s
+    n, loops, check = 0, 1, None
+    while result.success and passes > 0:
+        check = tube.check_tracked(problem, result.plan, verify_dt)
+        if check.ok or n >= passes:
+            break
+        saved = controller.tube.state()
+        better = None
+        for mode in tube.MODES:
+            if not tube.tighten_tube(problem, controller.tube, check, mode):
+                continue
+            loops += 1
+            trial = simulate(problem, controller=controller, verify_dt=verify_dt)
+            spent += trial.solve_time_s
+            if trial.success:
+                better = trial
+                break
+            controller.tube.restore(saved)
+        if better is None:
+            break
+        result, n = better, n + 1
+    if check is not None:
+        result.stats["tracker_tube"] = dict(check.describe(), passes=n, loops=loops)
+        result.stats["tube_time_s"] = time.perf_counter() - t_tube
+    return replace(result, solve_time_s=float(spent))
+
+
 #: Units of the verification's kinds, and the kinds whose limit is an upper one.
 _UNITS = {"clearance": "m", "separation": "m", "enclosure": "m", "geofence": "m",
           "lambda2": "1", "lambda2_affine": "1", "speed": "m/s", "acceleration": "m/s^2",
@@ -921,7 +1007,9 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     closed loop along the scenario's route (:func:`simulate`), with ``settings.problem``
     (the mission) and ``settings.options`` (:class:`MPCSettings`), against the dog as it
     walks (``settings.dog``, e.g. the seeded walk of the flight's disturbances; ``None``:
-    the nominal route)."""
+    the nominal route). With ``tube_passes`` the loop is first rehearsed on the nominal route
+    (:func:`rehearse`), and the mission flown with the tracker tube that left; on the nominal
+    route the rehearsal's last loop is the result."""
     problem = settings.problem_for(scenario)
     st = settings.options or MPCSettings()
     progress(f"receding-horizon MPC: {st.horizon_s:g} s horizon with knots every "
@@ -931,7 +1019,20 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     actual = getattr(settings, "dog", None)
     if actual is not None:
         progress("the loop re-plans from the dog as it walks (the flight's seeded deviation)")
-    result = simulate(problem, route=actual, settings=st)
+    controller = MPCController(problem, st)
+    if st.tube_passes > 0:
+        progress("rehearsing the loop on the planned route for the tracker tube")
+        result = rehearse(problem, controller)
+        if actual is not None:
+            rehearsal = result
+            result = simulate(problem, route=actual, controller=controller)
+            result = replace(result, solve_time_s=result.solve_time_s + rehearsal.solve_time_s)
+            if "tracker_tube" in rehearsal.stats:
+                # what the rehearsal on the planned route found, not this walk's prediction
+                result.stats["tracker_tube"] = dict(rehearsal.stats["tracker_tube"],
+                                                    rehearsal=True)
+    else:
+        result = simulate(problem, route=actual, controller=controller)
     result.stats["wall_time_s"] = time.perf_counter() - start
     return result
 

@@ -13,6 +13,12 @@ clearance, separation, enclosure, lambda2) is raised there by the shortfall plus
 slack, and the NLP is solved again. Only parameters of the NLP change (no
 rebuild). The pipeline still flies and verifies the plan for real; this only makes the first
 plan the one that passes.
+
+The MPC has no single plan to re-solve: its horizons are solved one after another as the dog
+walks. :class:`RouteTube` holds the same raised demands and acceleration limits keyed by the
+time along the nominal route, found by rehearsing the closed loop on that route
+(:func:`planner.optimise.mpc.rehearse`); each horizon then demands them at the route times its
+predicted dog reaches.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TubeCheck", "check_tracked", "tighten_tube", "tube_pass", "MODES"]
+__all__ = ["TubeCheck", "check_tracked", "tighten_tube", "tube_pass", "MODES", "RouteTube"]
 
 #: Slack added to each loss when the demand is raised (m for distances, 1 for lambda): the
 #: re-solved plan moves a little and its own tracking error with it.
@@ -164,3 +170,59 @@ def tube_pass(problem: Any, wk: Any, check: TubeCheck, solve: Any, name: str) ->
         for k, arr in saved.items():
             getattr(wk, k)[:] = arr
     return None
+
+
+class RouteTube:
+    """Raised demands and acceleration limits along a mission's nominal route, for the MPC.
+
+    The arrays are over the mission's constraint points ``t`` (route time, s) and have the
+    names :func:`tighten_tube` raises in a workspace, so a predicted tracked shortfall of a
+    rehearsal of the whole closed loop tightens them the way it tightens the NLP's. Here
+    ``required``, ``shape_margin`` and ``lambda_margin`` are what is added to a horizon's own
+    demands (m, m, 1) and ``accel`` the limit on the drones' acceleration (m/s^2, ``inf``: none).
+
+    Parameters
+    ----------
+    t
+        The mission's constraint points, s, shape ``(P,)``, increasing.
+    """
+
+    _FIELDS = ("required", "shape_margin", "lambda_margin", "accel")
+
+    def __init__(self, t: np.ndarray) -> None:
+        self.t = np.asarray(t, float)
+        P = self.t.size
+        self.required = np.zeros(P)
+        self.shape_margin = np.zeros(P)
+        self.lambda_margin = np.zeros(P)
+        self.accel = np.full(P, np.inf)
+
+    @property
+    def active(self) -> bool:
+        """Whether anything is raised or limited."""
+        return bool(np.any(self.required) or np.any(self.shape_margin)
+                    or np.any(self.lambda_margin) or np.isfinite(self.accel).any())
+
+    def state(self) -> dict[str, np.ndarray]:
+        """A copy of the arrays (for :meth:`restore`)."""
+        return {k: getattr(self, k).copy() for k in self._FIELDS}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Put back the arrays of :meth:`state`."""
+        for k in self._FIELDS:
+            getattr(self, k)[:] = state[k]
+
+    def apply(self, wk: Any, route_t: np.ndarray) -> None:
+        """Raise ``wk``'s demands, in place, at points whose predicted dog is at route times
+        ``route_t`` (s, shape ``(P_h,)``, the horizon's points): each gets what the nearest
+        mission points on either side have, the larger (a raise covers the whole gap between
+        two mission points it touches, as in :func:`tighten_tube`)."""
+        if not self.active:
+            return
+        s = np.clip(np.asarray(route_t, float), self.t[0], self.t[-1])
+        hi = np.clip(np.searchsorted(self.t, s), 0, self.t.size - 1)
+        lo = np.clip(hi - 1, 0, self.t.size - 1)
+        for k in ("required", "shape_margin", "lambda_margin"):
+            a = getattr(self, k)
+            getattr(wk, k)[:] += np.maximum(a[lo], a[hi])
+        wk.accel[:] = np.minimum(wk.accel, np.minimum(self.accel[lo], self.accel[hi]))
