@@ -3,11 +3,13 @@
 Run from the repository root::
 
     python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--scheme rti|nlp]
-        [--quick]
+        [--no-guide] [--quick]
     python -m benchmarks.bench_mpc --compare 2.3 2.0 --runs 20 --out bench-out
 
 
-One controller is built (its horizon NLP and distance field), then ``runs`` seeded closed loops
+One controller is built (its horizon NLP and distance field, and, as the ``mpc`` planner has it,
+the mission's NLP plan that guides its warm steps; ``--no-guide`` leaves it out), then ``runs``
+seeded closed loops
 are flown (as :func:`planner.optimise.mpc.closed_loop_trials` does): the dog walks with a smooth
 lateral
 offset of up to 0.3 m and a speed off by up to 30 %, the MPC re-plans every control period, and
@@ -37,7 +39,7 @@ import numpy as np
 from benchmarks.records import write_summary_and_rows
 from environments.generators import narrow_gap
 from planner.optimise.limits import narrowest_passable_width
-from planner.optimise.mpc import DeviatedRoute, MPCController, MPCSettings, simulate
+from planner.optimise.mpc import DeviatedRoute, MPCController, MPCSettings, mission_guide, simulate
 from planner.planners import builtin_registry
 
 
@@ -55,8 +57,10 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     # the mission as the mpc planner builds it (its problem defaults)
     problem = builtin_registry().settings("mpc").problem_for(scenario)
     team = scenario.team
+    # the mission's NLP plan guides the warm steps, as the mpc planner's loop has it
+    guide, guide_s = mission_guide(scenario) if settings.guide else (None, 0.0)
     t0 = time.perf_counter()
-    controller = MPCController(problem, settings)
+    controller = MPCController(problem, settings, guide=guide)
     build = time.perf_counter() - t0
     rows, all_steps, all_cpu, cold = [], [], [], []
     for s in range(seed, seed + runs):
@@ -104,7 +108,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         "late_steps": int(np.sum(steps > settings.max_solve_s)),
         "cold_start_median_s": float(np.median(cold)), "cold_start_max_s": float(np.max(cold)),
         "fallback_steps": int(sum(r["fallbacks"] for r in rows)),
-        "build_time_s": build,
+        "build_time_s": build, "guided": guide is not None, "guide_time_s": guide_s,
         "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
         "machine": {"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
                     "python": platform.python_version()},
@@ -208,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scheme", default="rti", choices=["nlp", "rti"],
                     help="the warm step: one QP (rti, the default) or IPOPT to convergence "
                          "(nlp)")
+    ap.add_argument("--no-guide", action="store_true",
+                    help="no mission plan guiding the warm steps (mpc.guide=false)")
     ap.add_argument("--quick", action="store_true", help="5 runs")
     ap.add_argument("--compare", type=float, nargs="+", metavar="WIDTH", default=None,
                     help="instead: plan-from-map's pipeline with --disturbances dog on centred "
@@ -241,7 +247,8 @@ def main(argv: list[str] | None = None) -> int:
         round(narrowest_passable_width(Team()).width_m + 0.3, 3)
     runs = 5 if args.quick else max(1, args.runs)
     summary, rows = run(width, runs, args.seed, MPCSettings(period_s=args.period,
-                                                                  scheme=args.scheme))
+                                                            scheme=args.scheme,
+                                                            guide=not args.no_guide))
     write_summary_and_rows(args.out, "bench_mpc", summary, rows)
     print(json.dumps({k: v for k, v in summary.items() if k not in ("settings", "machine")},
                      indent=1, default=float))

@@ -549,3 +549,68 @@ def test_the_rehearsal_grows_a_tracker_tube_that_the_tracked_flight_needs() -> N
     assert not np.any(ctl.tube.shape_margin[early]) and np.all(np.isinf(ctl.tube.accel[early]))
     # the result's solve time counts every loop the rehearsal ran
     assert res.solve_time_s > first.solve_time_s
+
+
+def test_the_guide_starts_a_warm_step_where_the_dog_keeps_to_its_route() -> None:
+    """The guide, sampled at the route times the predicted dog reaches (its rates scaled by the
+    dog's pace), is the warm start with weight 1 on the route, falls linearly with the
+    predicted dog's distance from it and is left out beyond ``guide_blend_m``."""
+    from planner.model.schedule import paper_hardware_schedule
+
+    pb = gap_problem(2.0)
+    guide = paper_hardware_schedule(pb.team, t_end=ROUTE_M / 0.3)
+    ctl = MPCController(pb, MPCSettings(max_solve_s=math.inf, guide_blend_m=0.1), guide=guide)
+    t = 8.0
+    on = pb.route.sample(np.array([t]))
+    weight, (values, rates, accels) = ctl._guide_start(_PredictedRoute(ctl, t, on, 5.0))
+    assert weight == pytest.approx(1.0, abs=1e-9)
+    s = guide.sample(t + ctl._tau_knots)
+    np.testing.assert_allclose(values, s.values, atol=1e-9)
+    np.testing.assert_allclose(rates, s.rates, atol=1e-9)
+    # 4 cm beside the route (the dog walking straight on: no sideways rate), 1.2x its pace
+    beside = dataclasses.replace(on, position=on.position + np.array([[0.0, 0.04]]),
+                                 velocity=1.2 * on.velocity)
+    pred = _PredictedRoute(ctl, t, beside, 5.0)
+    weight, (values, rates, accels) = ctl._guide_start(pred)
+    assert weight == pytest.approx(0.6, abs=1e-6)
+    s = guide.sample(pred.route_time(ctl._tau_knots))
+    np.testing.assert_allclose(pred.route_time(ctl._tau_knots), t + 1.2 * ctl._tau_knots,
+                               atol=0.05)
+    np.testing.assert_allclose(values, s.values, atol=1e-9)
+    np.testing.assert_allclose(rates, 1.2 * s.rates, atol=1e-9)
+    np.testing.assert_allclose(accels, 1.44 * s.accels, atol=1e-9)
+    far = dataclasses.replace(on, position=on.position + np.array([[0.0, 0.15]]))
+    assert ctl._guide_start(_PredictedRoute(ctl, t, far, 5.0)) == (0.0, None)
+    assert MPCController(pb, MPCSettings())._guide_start(
+        _PredictedRoute(ctl, t, on, 5.0)) == (0.0, None)
+
+
+def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
+    """1.78 m with the dog 0.2 m off the gap's centre line (1.03 x the limit): the NLP's plan
+    flies; the MPC guided by it and with its tracker tube flies too (PX4-tracked flight
+    verified), where the loop alone compresses in its last two seconds and PX4's flight falls
+    short."""
+    from planner import pipeline
+    from planner.optimise.mpc import plan_scenario
+
+    sc = narrow_gap(width=1.78, offset=0.2)
+    base = builtin_registry().settings("mpc")
+
+    def fly(**options: object) -> tuple[object, object]:
+        # no deadline: the real-time iterations per step do not depend on the machine's load
+        settings = dataclasses.replace(base, options=MPCSettings(max_solve_s=math.inf,
+                                                                 **options))
+        res = plan_scenario(sc, settings, progress=lambda _: None)
+        assert res.success                                   # the desired formation verified
+        desired = pipeline.desired_trajectory(sc, res)
+        tracked = pipeline.track(desired, sc.team, "px4", seed=0)
+        return res, pipeline.verify(sc.team, sc.scene, desired, tracked)
+
+    res, report = fly()
+    assert res.stats["guided"] and report.ok, report.violations[:3]
+    # compressed well before the gap (x = 6 m, reached at about 20 s), as the NLP is
+    early = res.plan.sample(np.array([18.0])).values[0]
+    assert early[0] < 0.8
+    alone, report = fly(guide=False, tube_passes=0)
+    assert not alone.stats["guided"] and not report.ok
+    assert alone.plan.sample(np.array([18.0])).values[0, 0] > 0.95

@@ -33,6 +33,14 @@ nominal route before the mission, predicts that flight's PX4-tracked error
 limits the drones' acceleration along the route there (:class:`planner.optimise.tube.RouteTube`,
 the NLP's tracker tube keyed by route time) and rehearses again; every horizon of the real loop
 then demands what the tube holds at the route times its predicted dog reaches.
+
+The mission plan as a guide. Even with the tube, a horizon that sees a passage only when it
+enters compresses in its last seconds. The ``mpc`` planner therefore plans the mission once with
+the NLP (:func:`mission_guide`) and every warm step starts from that plan, sampled at the route
+times the predicted dog reaches, where the predicted dog keeps to its route: blended with the
+shifted previous solution by a weight that falls from 1 to 0 as the predicted dog's distance
+from the route grows to ``MPCSettings.guide_blend_m``, so a dog that strays leaves the horizon
+its own solution, and the start never jumps between the two.
 """
 
 from __future__ import annotations
@@ -69,6 +77,7 @@ __all__ = [
     "ExecutedPlan",
     "simulate",
     "rehearse",
+    "mission_guide",
     "plan_scenario",
     "closed_loop_trials",
     "TrialSummary",
@@ -130,6 +139,13 @@ class MPCSettings:
         Most rehearsals of the loop on the nominal route that grow the tracker tube
         (:func:`rehearse`) after the first, the ``mpc`` planner's; 0 rehearses nothing and
         the loop flies without a tube.
+    guide
+        Whether the ``mpc`` planner plans the mission with the NLP first and starts every
+        warm step from that plan where the predicted dog keeps to its route
+        (:func:`mission_guide`).
+    guide_blend_m
+        The guide's weight in a warm step's start falls linearly from 1 to 0 as the predicted
+        dog's largest distance from its route over the horizon grows to this, m.
     """
 
     horizon_s: float = 5.0
@@ -143,13 +159,17 @@ class MPCSettings:
     rti_violation_tol: float = 1e-3
     rti_iterations: int = 4
     tube_passes: int = 3
+    guide: bool = True
+    guide_blend_m: float = 0.1
 
     def __post_init__(self) -> None:
         if self.scheme not in SCHEMES:
             raise ConfigError(f"unknown scheme {self.scheme!r}, expected rti or nlp",
                               field="mpc.scheme")
+        if not isinstance(self.guide, (bool, np.bool_)):
+            raise ConfigError(f"expected true or false, got {self.guide!r}", field="mpc.guide")
         for name in ("horizon_s", "period_s", "max_solve_s", "lateral_lookahead_s",
-                     "accept_tol", "rti_violation_tol"):
+                     "accept_tol", "rti_violation_tol", "guide_blend_m"):
             object.__setattr__(self, name, _positive(f"mpc.{name}", getattr(self, name),
                                                      allow_inf=name == "max_solve_s"))
         if not 1.0 <= self.horizon_s <= 20.0:
@@ -276,10 +296,15 @@ class MPCController:
         Solver options (``max_iter`` is taken from the settings).
     deviation_pad
         How far the dog may stray from its nominal route and still be inside the field, m.
+    guide
+        A plan of the whole mission (``sample(t)`` of route time, e.g. the NLP's,
+        :func:`mission_guide`) that warm steps start from where the predicted dog keeps to its
+        route (see ``MPCSettings.guide_blend_m``); ``None``: none.
     """
 
     def __init__(self, problem: PlanningProblem, settings: MPCSettings | None = None,
-                 options: NLPOptions | None = None, deviation_pad: float = 1.0) -> None:
+                 options: NLPOptions | None = None, deviation_pad: float = 1.0,
+                 guide: Any | None = None) -> None:
         self.settings = st = settings or MPCSettings()
         opts = replace(options or NLPOptions(), max_iter=st.max_iter, max_refinements=0)
         self.mission = problem
@@ -325,6 +350,7 @@ class MPCController:
         #: The tracker tube along the nominal route (empty until :func:`rehearse` grows it;
         #: kept by :meth:`reset`).
         self.tube = RouteTube(problem.t_points)
+        self.guide = guide
 
     # -- prediction ------------------------------------------------------------------------------
     def predict(self, t: float, measured: DogState, tau: np.ndarray | None = None) -> DogState:
@@ -502,8 +528,32 @@ class MPCController:
             (s.values, s.rates, s.accels), self._passage_guess(predicted, v0),
             self.team.reference_design())
         x0 = self.tr.pack(values, rates, accels, self.h)
+        weight, guided = self._guide_start(predicted)
+        if guided is not None:
+            x0 = weight * self.tr.pack(*guided, self.h) + (1.0 - weight) * x0
         x0[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
         return x0
+
+    def _guide_start(self, predicted: _PredictedRoute
+                     ) -> tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
+        """The guide's weight and its values, rates and accelerations at the horizon's knots
+        (sampled at the route times the predicted dog reaches, the rates scaled by the dog's
+        pace along the route), or ``(0, None)`` without a guide or off the route."""
+        if self.guide is None:
+            return 0.0, None
+        route = self.mission.route
+        ts = predicted.route_time(self._tau_knots)
+        pred = np.asarray(predicted.sample(self._tau_knots).position, float)[:, :2]
+        nominal = np.asarray(route.sample(np.clip(ts, 0.0, float(route.duration))).position,
+                             float)[:, :2]
+        off = float(np.max(np.linalg.norm(pred - nominal, axis=1)))
+        weight = float(np.clip(1.0 - off / self.settings.guide_blend_m, 0.0, 1.0))
+        if weight <= 0.0:
+            return 0.0, None
+        s = self.guide.sample(ts)
+        pace = predicted.pace
+        return weight, (np.asarray(s.values, float), np.asarray(s.rates, float) * pace,
+                        np.asarray(s.accels, float) * pace ** 2)
 
     def _nlp(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any], t_start: float
              ) -> tuple[Any, str]:
@@ -783,6 +833,11 @@ class _PredictedRoute:
         """Time along the nominal route of the predicted dog ``tau`` s from now, s."""
         return self._s0 + self._ratio * np.asarray(tau, float)
 
+    @property
+    def pace(self) -> float:
+        """Route seconds the predicted dog covers per second."""
+        return float(self._ratio)
+
     def passages_near(self, passages: list[Any]) -> list[Any]:
         """The mission's ``passages`` the predicted route comes within
         :data:`_PASSAGE_NEAR_M` of, each timed (``t``) at the prediction's nearest sample,
@@ -914,6 +969,21 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
                       worst_constraint=None if ok else worst_violation(report, actual))
 
 
+def mission_guide(scenario: Any) -> tuple[Any | None, float]:
+    """The NLP's plan of the scenario's mission (its own problem defaults), for
+    :class:`MPCController`'s ``guide``; ``(None, s)`` when the NLP finds no verified plan.
+
+    Returns
+    -------
+    The plan (or ``None``) and the time the NLP took, s.
+    """
+    from planner.optimise.nlp import solve as nlp_solve
+
+    t0 = time.perf_counter()
+    result = nlp_solve(PlanningProblem.from_scenario(scenario))
+    return (result.plan if result.success else None), time.perf_counter() - t0
+
+
 def rehearse(problem: PlanningProblem, controller: MPCController | None = None,
              settings: MPCSettings | None = None, verify_dt: float = 0.02) -> PlanResult:
     """Run the loop on the nominal route and grow the controller's tracker tube until the
@@ -1009,7 +1079,9 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     walks (``settings.dog``, e.g. the seeded walk of the flight's disturbances; ``None``:
     the nominal route). With ``tube_passes`` the loop is first rehearsed on the nominal route
     (:func:`rehearse`), and the mission flown with the tracker tube that left; on the nominal
-    route the rehearsal's last loop is the result."""
+    route the rehearsal's last loop is the result. With ``guide`` the NLP's plan of the
+    mission (:func:`mission_guide`) guides every warm step (its time is in
+    ``solve_time_s``; ``stats["guided"]`` says whether there was one)."""
     problem = settings.problem_for(scenario)
     st = settings.options or MPCSettings()
     progress(f"receding-horizon MPC: {st.horizon_s:g} s horizon with knots every "
@@ -1019,7 +1091,11 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     actual = getattr(settings, "dog", None)
     if actual is not None:
         progress("the loop re-plans from the dog as it walks (the flight's seeded deviation)")
-    controller = MPCController(problem, st)
+    guide, guide_s = None, 0.0
+    if st.guide:
+        progress("planning the mission with the NLP for the loop's guide")
+        guide, guide_s = mission_guide(scenario)
+    controller = MPCController(problem, st, guide=guide)
     if st.tube_passes > 0:
         progress("rehearsing the loop on the planned route for the tracker tube")
         result = rehearse(problem, controller)
@@ -1033,7 +1109,9 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
                                                     rehearsal=True)
     else:
         result = simulate(problem, route=actual, controller=controller)
-    result.stats["wall_time_s"] = time.perf_counter() - start
+    result = replace(result, solve_time_s=result.solve_time_s + guide_s)
+    result.stats.update(guided=guide is not None, guide_time_s=guide_s,
+                        wall_time_s=time.perf_counter() - start)
     return result
 
 
