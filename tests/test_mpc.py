@@ -67,6 +67,8 @@ def wide_gap() -> tuple[PlanningProblem, MPCController]:
     ({"rti_violation_tol": -1e-3}, "mpc.rti_violation_tol: must be a positive number"),
     ({"rti_iterations": 0}, "mpc.rti_iterations: expected a positive integer"),
     ({"tube_passes": -1}, "mpc.tube_passes: expected an integer >= 0"),
+    ({"guide": "yes"}, "mpc.guide: expected true or false, got 'yes'"),
+    ({"guide_blend_m": 0.0}, "mpc.guide_blend_m: must be a positive number"),
 ])
 def test_settings_reject_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
