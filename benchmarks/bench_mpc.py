@@ -3,13 +3,13 @@
 Run from the repository root::
 
     python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--scheme rti|nlp]
-        [--no-guide] [--quick]
+        [--guide] [--quick]
     python -m benchmarks.bench_mpc --compare 2.3 2.0 --runs 20 --out bench-out
 
 
-One controller is built (its horizon NLP and distance field, and, as the ``mpc`` planner has it,
-the mission's NLP plan that guides its warm steps; ``--no-guide`` leaves it out), then ``runs``
-seeded closed loops
+One controller is built (its horizon NLP and distance field; with ``--guide`` also the
+mission's NLP plan that guides its warm steps, as ``mpc.guide=true`` has the planner do), then
+``runs`` seeded closed loops
 are flown (as :func:`planner.optimise.mpc.closed_loop_trials` does): the dog walks with a smooth
 lateral
 offset of up to 0.3 m and a speed off by up to 30 %, the MPC re-plans every control period, and
@@ -57,7 +57,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     # the mission as the mpc planner builds it (its problem defaults)
     problem = builtin_registry().settings("mpc").problem_for(scenario)
     team = scenario.team
-    # the mission's NLP plan guides the warm steps, as the mpc planner's loop has it
+    # with mpc.guide the mission's NLP plan guides the warm steps, as in the mpc planner
     guide, guide_s = mission_guide(scenario) if settings.guide else (None, 0.0)
     t0 = time.perf_counter()
     controller = MPCController(problem, settings, guide=guide)
@@ -212,8 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scheme", default="rti", choices=["nlp", "rti"],
                     help="the warm step: one QP (rti, the default) or IPOPT to convergence "
                          "(nlp)")
-    ap.add_argument("--no-guide", action="store_true",
-                    help="no mission plan guiding the warm steps (mpc.guide=false)")
+    ap.add_argument("--guide", action="store_true",
+                    help="the mission's NLP plan guides the warm steps (mpc.guide=true)")
     ap.add_argument("--quick", action="store_true", help="5 runs")
     ap.add_argument("--compare", type=float, nargs="+", metavar="WIDTH", default=None,
                     help="instead: plan-from-map's pipeline with --disturbances dog on centred "
@@ -248,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = 5 if args.quick else max(1, args.runs)
     summary, rows = run(width, runs, args.seed, MPCSettings(period_s=args.period,
                                                             scheme=args.scheme,
-                                                            guide=not args.no_guide))
+                                                            guide=args.guide))
     write_summary_and_rows(args.out, "bench_mpc", summary, rows)
     print(json.dumps({k: v for k, v in summary.items() if k not in ("settings", "machine")},
                      indent=1, default=float))

@@ -589,9 +589,9 @@ def test_the_guide_starts_a_warm_step_where_the_dog_keeps_to_its_route() -> None
 
 def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
     """1.78 m with the dog 0.2 m off the gap's centre line (1.03 x the limit): the NLP's plan
-    flies; the MPC guided by it and with its tracker tube flies too (PX4-tracked flight
-    verified), where the loop alone compresses in its last two seconds and PX4's flight falls
-    short."""
+    flies; the MPC guided by it (``mpc.guide``) and with its tracker tube flies too (PX4-tracked
+    flight verified), where the loop alone compresses in its last two seconds and PX4's flight
+    falls short."""
     from planner import pipeline
     from planner.optimise.mpc import plan_scenario
 
@@ -608,7 +608,7 @@ def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
         tracked = pipeline.track(desired, sc.team, "px4", seed=0)
         return res, pipeline.verify(sc.team, sc.scene, desired, tracked)
 
-    res, report = fly()
+    res, report = fly(guide=True)
     assert res.stats["guided"] and report.ok, report.violations[:3]
     # compressed well before the gap (x = 6 m, reached at about 20 s), as the NLP is
     early = res.plan.sample(np.array([18.0])).values[0]

@@ -34,9 +34,10 @@ limits the drones' acceleration along the route there (:class:`planner.optimise.
 the NLP's tracker tube keyed by route time) and rehearses again; every horizon of the real loop
 then demands what the tube holds at the route times its predicted dog reaches.
 
-The mission plan as a guide. Even with the tube, a horizon that sees a passage only when it
-enters compresses in its last seconds. The ``mpc`` planner therefore plans the mission once with
-the NLP (:func:`mission_guide`) and every warm step starts from that plan, sampled at the route
+The mission plan as a guide (``MPCSettings.guide``, off by default). Even with the tube, a
+horizon that sees a passage only when it enters compresses in its last seconds. With the guide
+the ``mpc`` planner plans the mission once with the NLP (:func:`mission_guide`) and every warm
+step starts from that plan, sampled at the route
 times the predicted dog reaches, where the predicted dog keeps to its route: blended with the
 shifted previous solution by a weight that falls from 1 to 0 as the predicted dog's distance
 from the route grows to ``MPCSettings.guide_blend_m``, so a dog that strays leaves the horizon
@@ -142,7 +143,10 @@ class MPCSettings:
     guide
         Whether the ``mpc`` planner plans the mission with the NLP first and starts every
         warm step from that plan where the predicted dog keeps to its route
-        (:func:`mission_guide`).
+        (:func:`mission_guide`). Off by default: it lets the loop pass the narrowest gaps
+        the NLP passes with the dog on its route, but with the dog straying as
+        ``--disturbances dog`` walks it the blended starts gave the flown formation
+        accelerations of 2-4 m/s^2 (26 of 40 runs held against 40 of 40 unguided).
     guide_blend_m
         The guide's weight in a warm step's start falls linearly from 1 to 0 as the predicted
         dog's largest distance from its route over the horizon grows to this, m.
@@ -159,7 +163,7 @@ class MPCSettings:
     rti_violation_tol: float = 1e-3
     rti_iterations: int = 4
     tube_passes: int = 3
-    guide: bool = True
+    guide: bool = False
     guide_blend_m: float = 0.1
 
     def __post_init__(self) -> None:
