@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from planner.optimise.tube import RouteTube, tighten_tube
+from planner.optimise.tube import RouteTube, tighten_tube, tube_pass
 
 
 def _workspace(n: int) -> SimpleNamespace:
@@ -64,10 +64,18 @@ def test_a_shortfall_raises_the_demand_and_limits_acceleration_only_near_it() ->
     np.testing.assert_allclose(wk.accel, [1.94, 0.6, 0.6, 0.6, 1.94], atol=1e-12)
     np.testing.assert_allclose(wk.required, 0.12, atol=1e-12)
 
-    # a state taken before a second tightening puts the first one back
-    saved = tube.state()
-    tighten_tube(problem, tube, _check(5.0, "lambda2", 0.33, 0.35, 1.0), "margins")
-    assert tube.lambda_margin.max() == pytest.approx(0.02 + 0.003)
-    tube.restore(saved)
+    # a second pass whose every solve fails (the rehearsal's loop) puts the first one back
+    seen = []
+
+    def failing(name: str) -> SimpleNamespace:
+        seen.append((name, tube.lambda_margin.max()))
+        return SimpleNamespace(success=False)
+
+    assert tube_pass(problem, tube, _check(5.0, "lambda2", 0.33, 0.35, 1.0), failing,
+                     "tube-2") is None
+    assert [n for n, _ in seen] == ["tube-2-both", "tube-2-accel", "tube-2-margins"]
+    assert dict(seen)["tube-2-margins"] == pytest.approx(0.02 + 0.003)
     np.testing.assert_array_equal(tube.lambda_margin, 0.0)
     np.testing.assert_allclose(tube.shape_margin[near], raised, atol=1e-12)
+    np.testing.assert_allclose(tube.accel[window], 0.6, atol=1e-12)
+    assert np.all(np.isinf(tube.accel[~window]))

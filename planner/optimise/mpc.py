@@ -1015,32 +1015,28 @@ def rehearse(problem: PlanningProblem, controller: MPCController | None = None,
     if controller is None:
         controller = MPCController(problem, settings)
     passes = controller.settings.tube_passes
-    result = simulate(problem, controller=controller, verify_dt=verify_dt)
+    first = result = simulate(problem, controller=controller, verify_dt=verify_dt)
     t_tube = time.perf_counter()
-    spent = result.solve_time_s
-    n, loops, check = 0, 1, None
+    trials: list[PlanResult] = []
+
+    def rehearsal(_name: str) -> PlanResult:
+        trials.append(simulate(problem, controller=controller, verify_dt=verify_dt))
+        return trials[-1]
+
+    n, check = 0, None
     while result.success and passes > 0:
         check = tube.check_tracked(problem, result.plan, verify_dt)
         if check.ok or n >= passes:
             break
-        saved = controller.tube.state()
-        better = None
-        for mode in tube.MODES:
-            if not tube.tighten_tube(problem, controller.tube, check, mode):
-                continue
-            loops += 1
-            trial = simulate(problem, controller=controller, verify_dt=verify_dt)
-            spent += trial.solve_time_s
-            if trial.success:
-                better = trial
-                break
-            controller.tube.restore(saved)
+        # the NLP tube's pass: each mode in turn, the tube put back when its loop fails
+        better = tube.tube_pass(problem, controller.tube, check, rehearsal, f"tube-{n + 1}")
         if better is None:
             break
         result, n = better, n + 1
     if check is not None:
-        result.stats["tracker_tube"] = dict(check.describe(), passes=n, loops=loops)
+        result.stats["tracker_tube"] = dict(check.describe(), passes=n, loops=1 + len(trials))
         result.stats["tube_time_s"] = time.perf_counter() - t_tube
+    spent = first.solve_time_s + sum(r.solve_time_s for r in trials)
     return replace(result, solve_time_s=float(spent))
 
 

@@ -177,7 +177,8 @@ class RouteTube:
 
     The arrays are over the mission's constraint points ``t`` (route time, s) and have the
     names :func:`tighten_tube` raises in a workspace, so a predicted tracked shortfall of a
-    rehearsal of the whole closed loop tightens them the way it tightens the NLP's. Here
+    rehearsal of the whole closed loop tightens them, through :func:`tube_pass`, the way it
+    tightens the NLP's. Here
     ``required``, ``shape_margin`` and ``lambda_margin`` are what is added to a horizon's own
     demands (m, m, 1) and ``accel`` the limit on the drones' acceleration (m/s^2, ``inf``: none).
 
@@ -186,8 +187,6 @@ class RouteTube:
     t
         The mission's constraint points, s, shape ``(P,)``, increasing.
     """
-
-    _FIELDS = ("required", "shape_margin", "lambda_margin", "accel")
 
     def __init__(self, t: np.ndarray) -> None:
         self.t = np.asarray(t, float)
@@ -202,15 +201,6 @@ class RouteTube:
         """Whether anything is raised or limited."""
         return bool(np.any(self.required) or np.any(self.shape_margin)
                     or np.any(self.lambda_margin) or np.isfinite(self.accel).any())
-
-    def state(self) -> dict[str, np.ndarray]:
-        """A copy of the arrays (for :meth:`restore`)."""
-        return {k: getattr(self, k).copy() for k in self._FIELDS}
-
-    def restore(self, state: dict[str, np.ndarray]) -> None:
-        """Put back the arrays of :meth:`state`."""
-        for k in self._FIELDS:
-            getattr(self, k)[:] = state[k]
 
     def apply(self, wk: Any, route_t: np.ndarray) -> None:
         """Raise ``wk``'s demands, in place, at points whose predicted dog is at route times
