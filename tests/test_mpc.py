@@ -521,6 +521,23 @@ def test_the_mpc_planner_flies_against_the_dog_it_is_given() -> None:
     np.testing.assert_allclose(desired.dog.position[:t.size], walked.sample(t).position)
 
 
+def test_the_mpc_planner_refuses_a_gap_below_the_limit_as_the_nlp_does() -> None:
+    """Below the team's narrowest passable width no loop runs: the MPC refuses with the NLP's
+    located reason (the gap's place and width, the team's need), not with the first constraint
+    a loop would break there."""
+    from planner.optimise.mpc import plan_scenario
+
+    limit = narrowest_passable_width(Team()).width_m
+    sc = narrow_gap(width=round(limit - 0.06, 2), route_length=ROUTE_M)
+    registry = builtin_registry()
+    res = plan_scenario(sc, registry.settings("mpc"), progress=lambda _: None)
+    assert not res.success and res.status == "infeasible" and res.plan is None
+    assert res.closed_loop is None and res.iterations == 0 and res.stats["refused"]
+    assert "1.40 m wide" in res.reason and f"needs at least {limit:.2f} m" in res.reason
+    nlp = registry.plan("nlp", sc)
+    assert nlp.status == "infeasible" and nlp.reason == res.reason
+
+
 def test_the_rehearsal_grows_a_tracker_tube_that_the_tracked_flight_needs() -> None:
     """Near the limit (1.52 m against 1.458 m) the loop compresses late and PX4 flies it
     centimetres behind; the rehearsal's tube raises the demand and limits the acceleration

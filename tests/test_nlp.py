@@ -161,6 +161,14 @@ def test_problem_rejects_non_route() -> None:
     (NLPOptions, {"start_tol": float("inf")}, "nlp.start_tol: must be a positive number"),
     (NLPOptions, {"open_spacing": 6.0}, "nlp.open_spacing: must be <= 5 s"),
     (NLPOptions, {"open_clearance": -0.1}, "nlp.open_clearance: must be >= 0"),
+    (NLPOptions, {"ipopt": ["linear_solver"]}, "nlp.ipopt: expected a mapping"),
+    (NLPOptions, {"ipopt": {"tol": 1e-6}}, "nlp.ipopt: 'tol' has its own option: nlp.tol"),
+    (NLPOptions, {"ipopt": {"mu_init": True}}, "takes a string or a finite number"),
+    (NLPOptions, {"ipopt": {"no_such_option": 1}},
+     "nlp.ipopt: IPOPT refused .*No such IPOPT option: no_such_option"),
+    (NLPOptions, {"ipopt": {"linear_solver": "nonsense"}}, "nlp.ipopt: IPOPT refused"),
+    (NLPOptions, {"ipopt": {"mumps_pivot_order": 5}, "solver": "sqpmethod"},
+     "IPOPT options need nlp.solver ipopt"),
 ])
 def test_settings_reject_bad_values(cls: type, kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -434,6 +442,28 @@ def test_a_start_that_clears_the_field_stops_at_its_first_solve(planner: NLPPlan
         runs[early] = (len(attempts), r.f)
     assert runs[True][0] == 1 and runs[False][0] > 1
     assert runs[False][1] <= runs[True][1] + 1e-9
+
+
+def test_ipopt_options_reach_every_solve(planner: NLPPlanner) -> None:
+    """``nlp.ipopt`` is applied last to the loose first solve, the plain one and the
+    warm-started one: a wall-time limit of a nanosecond stops each of them, where the default
+    options solve the same start."""
+    pb, _ = gap_problem(1.8)
+    limited = NLPPlanner(NLPOptions(ipopt={"max_wall_time": 1e-9}))
+    for pl, expect in ((planner, "Solve_Succeeded"), (limited, "Maximum_WallTime_Exceeded")):
+        tr = pl.transcription(pb)
+        model = ClearanceModel(pl.distance_field(pb))
+        wk = pl.work(pb, tr, model)
+        wk.fix_knot(0, pb.initial, np.zeros(5), np.zeros(5))
+        x0 = tr.pack(*initial_guess(pb, None, model, mode="fit"), wk.h)
+        p = wk.params(x0, 1.0)
+        first = tr.run(x0, p, wk.lbx, wk.ubx, start=True)
+        assert first.status == expect
+        if pl is limited:
+            assert tr.run(x0, p, wk.lbx, wk.ubx).status == expect
+            warm = tr.run(x0, p, wk.lbx, wk.ubx, np.zeros(tr.n_x), np.zeros(tr.n_g))
+            assert warm.status == expect and warm.iterations == 0
+    assert limited.options.ipopt == (("max_wall_time", 1e-9),)
 
 
 def test_shape_search_runs_only_when_the_nlps_own_starts_fail(planner: NLPPlanner) -> None:

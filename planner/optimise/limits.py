@@ -1034,3 +1034,22 @@ def leader_reason(scene: Any, route: Any, team: Team, t0: float, tf: float,
             f"{team.l1_0:.2f} m ahead of the dog along its heading, where no team shape moves it) "
             f"passes {clear[k]:.3f} m from the obstacles at ({xyz[k, 0]:.2f}, {xyz[k, 1]:.2f}); "
             f"needs {team.clearance:.2f} m: the route turns too tightly here for the leader")
+
+
+def mission_refusal(problem: Any, passages: list[Passage] | None = None) -> str:
+    """Why no plan of ``problem`` (a :class:`planner.optimise.problem.PlanningProblem`) can
+    exist, or ``""``: its narrowest impassable passage within 5 s of the planned interval
+    (:func:`route_passages`; ``passages`` when already found), else the leader's route
+    (:func:`leader_reason`, where the altitude is not free). The NLP and the MPC refuse with
+    it before any solve, so both name the same place and cause."""
+    if problem.scene is None:
+        return ""
+    if passages is None:
+        passages = [p for p in route_passages(problem.scene, problem.route, problem.team)
+                    if problem.t0 - 5.0 <= p.t <= problem.tf + 5.0]
+    blocked = [p for p in passages if not p.passable]
+    if blocked:
+        return min(blocked, key=lambda p: p.width_m - p.required_m).reason
+    if problem.free_altitude:
+        return ""
+    return leader_reason(problem.scene, problem.route, problem.team, problem.t0, problem.tf)

@@ -1082,12 +1082,22 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     route the rehearsal's last loop is the result. With ``guide`` the NLP's plan of the
     mission (:func:`mission_guide`) guides every warm step (its time is in
     ``solve_time_s``; ``stats["guided"]`` says whether there was one)."""
+    from planner.optimise.limits import mission_refusal
+
     problem = settings.problem_for(scenario)
     st = settings.options or MPCSettings()
+    start = time.perf_counter()
+    # the NLP's refusal, before any loop: a passage narrower than the team can pass is named
+    # with its width and the team's need, not as the first constraint the loop breaks there
+    why = mission_refusal(problem)
+    if why:
+        return PlanResult(success=False, status="infeasible", planner="mpc", plan=None,
+                          t_knots=problem.t_knots, knots=np.zeros((0, 5)), solve_time_s=0.0,
+                          iterations=0, reason=why,
+                          stats={"refused": True, "wall_time_s": time.perf_counter() - start})
     progress(f"receding-horizon MPC: {st.horizon_s:g} s horizon with knots every "
              f"{problem.knot_spacing:g} s, re-solved every {st.period_s:g} s over "
              f"[{problem.t0:.1f}, {problem.tf:.1f}] s")
-    start = time.perf_counter()
     actual = getattr(settings, "dog", None)
     if actual is not None:
         progress("the loop re-plans from the dog as it walks (the flight's seeded deviation)")

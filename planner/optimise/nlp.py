@@ -81,8 +81,12 @@ altitude, so it cannot yet plan over a low obstacle (the 3-D FCL verification st
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -205,6 +209,15 @@ class NLPOptions:
     open_clearance
         How much more than its required clearance every drone of the team in its reference
         shape must keep from the obstacles for the route to count as open there, m.
+    ipopt
+        More IPOPT options by IPOPT's own names, applied last to every solve (they replace the
+        planner's own of the same name), e.g. ``{"linear_solver": "ma27", "hsllib":
+        "libhsl.so"}`` where HSL is installed (MUMPS is the only linear solver CasADi's wheel
+        brings; ``python -m benchmarks.bench_ipopt`` measures a set of options on suite
+        cases). Given as a mapping, kept as sorted ``(name, value)`` pairs. Checked on
+        construction with a one-variable problem: an unknown name, a bad value or a linear
+        solver whose library does not load is a :class:`ConfigError`. The tolerances, the
+        iteration limit, the print level and the Hessian have their own fields.
     """
 
     solver: str = "ipopt"
@@ -221,6 +234,7 @@ class NLPOptions:
     steady_accel: float = 0.08
     open_spacing: float = 1.5
     open_clearance: float = 0.3
+    ipopt: Any = ()
 
     def __post_init__(self) -> None:
         if self.solver not in ("ipopt", "sqpmethod"):
@@ -250,6 +264,77 @@ class NLPOptions:
         if self.verify_dt > 0.02:
             raise ConfigError(f"must be <= 0.02 s (dense verification), got {self.verify_dt!r}",
                               field="nlp.verify_dt")
+        object.__setattr__(self, "ipopt", _ipopt_extra(self.ipopt, self.solver))
+
+
+#: IPOPT options that have their own :class:`NLPOptions` field.
+_IPOPT_OWN = {"tol": "tol", "acceptable_tol": "tol", "max_iter": "max_iter",
+              "print_level": "print_level", "hessian_approximation": "hessian"}
+
+
+def _ipopt_extra(given: Any, solver: str) -> tuple[tuple[str, Any], ...]:
+    """:attr:`NLPOptions.ipopt` as sorted ``(name, value)`` pairs, checked by IPOPT itself
+    on a one-variable problem; a :class:`ConfigError` naming ``nlp.ipopt`` otherwise."""
+    if given is None:
+        return ()
+    try:
+        pairs = sorted(dict(given).items())
+    except (TypeError, ValueError):
+        raise ConfigError(f"expected a mapping of IPOPT option names to values, got {given!r}",
+                          field="nlp.ipopt") from None
+    if pairs and solver != "ipopt":
+        raise ConfigError(f"IPOPT options need nlp.solver ipopt, not {solver}",
+                          field="nlp.ipopt")
+    for name, value in pairs:
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"expected an IPOPT option name, got {name!r}", field="nlp.ipopt")
+        if name in _IPOPT_OWN:
+            raise ConfigError(f"'{name}' has its own option: nlp.{_IPOPT_OWN[name]}",
+                              field="nlp.ipopt")
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)) \
+                or (isinstance(value, float) and not math.isfinite(value)):
+            raise ConfigError(f"IPOPT option '{name}' takes a string or a finite number, got "
+                              f"{value!r}", field="nlp.ipopt")
+    if pairs:
+        _check_ipopt(dict(pairs))
+    return tuple(pairs)
+
+
+def _check_ipopt(extra: dict[str, Any]) -> None:
+    """Solve ``min x^2`` with IPOPT and ``extra``: a :class:`ConfigError` when IPOPT refuses
+    a name or a value, or cannot load what they ask for (a linear solver's library). IPOPT's
+    own listing of an option's valid values, printed to the C-level stdout, is kept out of the
+    user's terminal."""
+    x = ca.SX.sym("x")
+    opts = {"print_time": False, "ipopt": dict(extra, print_level=0, sb="yes")}
+    try:
+        with _c_stdout_silenced():
+            solver = ca.nlpsol("ipopt_check", "ipopt", {"x": x, "f": x * x}, opts)
+            solver(x0=1.0)
+    except RuntimeError as exc:
+        why = str(exc).strip().splitlines()[-1].split(": ", 1)[-1]
+        raise ConfigError(f"IPOPT refused {extra}: {why}", field="nlp.ipopt") from None
+    status = str(solver.stats().get("return_status", ""))
+    if status == "Invalid_Option":
+        raise ConfigError(f"IPOPT could not use {extra}: most often a linear solver whose "
+                          "library did not load (ma27 needs HSL's libhsl; see hsllib)",
+                          field="nlp.ipopt")
+
+
+@contextlib.contextmanager
+def _c_stdout_silenced() -> Iterator[None]:
+    """File descriptor 1 sent to the null device for the block (C libraries print there)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            try:
+                yield
+            finally:
+                os.dup2(saved, 1)
+    finally:
+        os.close(saved)
 
 
 @dataclass(frozen=True)
@@ -893,7 +978,8 @@ class Transcription:
             # cases verified, objectives within 0.07 (median 0.2 %).
             opts["ipopt"] = dict(opts["ipopt"], warm_start_init_point="yes",
                                  warm_start_bound_push=1e-4, warm_start_mult_bound_push=1e-6,
-                                 warm_start_slack_bound_push=1e-4, mu_init=1e-4)
+                                 warm_start_slack_bound_push=1e-4, mu_init=1e-4,
+                                 **dict(self.options.ipopt))
             self._warm_solver = self._nlpsol("formation_nlp_warm", opts)
         return self._warm_solver
 
@@ -908,8 +994,14 @@ class Transcription:
         if self._start_solver is None:
             tol = float(self.options.start_tol)
             opts = dict(self._opts)
+            # Without IPOPT's gradient-based scaling (computed at the guess): the rows are
+            # unit-free by construction. Over 15 suite cases the first solves took 246
+            # iterations against 319, every plan was faster and still verified, the final
+            # objectives within -1.2 to +2.7 % (median +0.4 %). The warm re-solves keep the
+            # scaling: without it too they took 12 % more iterations.
             opts["ipopt"] = dict(opts["ipopt"], tol=tol, acceptable_tol=10.0 * tol,
-                                 compl_inf_tol=tol, dual_inf_tol=1.0e3 * tol)
+                                 compl_inf_tol=tol, dual_inf_tol=1.0e3 * tol,
+                                 **dict({"nlp_scaling_method": "none"}, **dict(self.options.ipopt)))
             self._start_solver = self._nlpsol("formation_nlp_start", opts)
         return self._start_solver
 
@@ -1057,7 +1149,7 @@ def _solver_options(options: NLPOptions) -> dict[str, Any]:
               "mu_strategy": "adaptive"}
         if options.hessian == "limited-memory":
             ip["hessian_approximation"] = "limited-memory"
-        opts["ipopt"] = ip
+        opts["ipopt"] = dict(ip, **dict(options.ipopt))
     else:
         # qrqp (CasADi's own active-set QP solver): osqp's in-place matrix update failed
         # on this problem's changing Hessian sparsity (osqp_update_P_A)
@@ -1801,14 +1893,10 @@ class NLPPlanner:
         team = problem.team
         stats: dict[str, Any] = {"solver": self.options.solver, "hessian": self.options.hessian}
         passages = self._passages(problem, stats)
-        blocked = [p for p in passages if not p.passable]
-        if self.options.precheck and blocked:
-            worst = min(blocked, key=lambda p: p.width_m - p.required_m)
-            return _refusal(problem, worst.reason, stats, t_all)
-        if self.options.precheck and not problem.free_altitude:
-            from planner.optimise.limits import leader_reason
+        if self.options.precheck:
+            from planner.optimise.limits import mission_refusal
 
-            why = leader_reason(problem.scene, problem.route, team, problem.t0, problem.tf)
+            why = mission_refusal(problem, passages)
             if why:
                 return _refusal(problem, why, stats, t_all)
         t_b = time.perf_counter()
