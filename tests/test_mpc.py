@@ -538,13 +538,16 @@ def test_the_mpc_planner_refuses_a_gap_below_the_limit_as_the_nlp_does() -> None
     assert nlp.status == "infeasible" and nlp.reason == res.reason
 
 
-def test_the_rehearsal_grows_a_tracker_tube_that_the_tracked_flight_needs() -> None:
+def test_the_rehearsal_keeps_the_loop_whose_tracked_flight_falls_short_least() -> None:
     """Near the limit (1.52 m against 1.458 m) the loop compresses late and PX4 flies it
-    centimetres behind; the rehearsal's tube raises the demand and limits the acceleration
-    where the predicted tracked flight fell short, and its last loop's predicted flight falls
-    short by less, its desired formation still verified."""
+    centimetres behind; the rehearsal tightens its tube where the predicted tracked flight
+    fell short and keeps, of the loops whose desired formation verified, the one whose
+    predicted flight misses its limits by least, with the tube it was flown with. Here the
+    first pass's loop flies 32 fallback steps against 2 and predicts lambda2 0.27 against 0.34
+    (the tube's hard demands leave the real-time QP no solution near the gap): the first loop
+    is kept and the tube is put back empty."""
     from planner.optimise import tube
-    from planner.optimise.mpc import rehearse
+    from planner.optimise.mpc import _tracked_shortfall, rehearse
 
     pb = gap_problem(1.52)
     # no deadline, so the real-time iterations per step do not depend on the machine's load
@@ -556,16 +559,16 @@ def test_the_rehearsal_grows_a_tracker_tube_that_the_tracked_flight_needs() -> N
 
     ctl = MPCController(pb, MPCSettings(max_solve_s=math.inf, tube_passes=3))
     res = rehearse(pb, ctl)
-    assert res.success and ctl.tube.active
     stats = res.stats["tracker_tube"]
-    assert stats["passes"] >= 1 and stats["loops"] >= stats["passes"] + 1
+    assert res.success and stats["passes"] >= 1 and stats["loops"] >= stats["passes"] + 1
     after = tube.check_tracked(pb, res.plan)
     assert stats["predicted_min_lambda2"] == pytest.approx(after.report.min_lambda2, abs=1e-9)
-    assert after.report.min_lambda2 >= before.report.min_lambda2 + 0.005
-    assert after.report.min_separation_m >= before.report.min_separation_m + 0.01
-    # the tube acts around the gap only: the first seconds of the route are left alone
-    early = ctl.tube.t <= 2.0
-    assert not np.any(ctl.tube.shape_margin[early]) and np.all(np.isinf(ctl.tube.accel[early]))
+    assert _tracked_shortfall(after) <= _tracked_shortfall(before) + 1e-12
+    # the tube is the kept loop's: empty when the first loop is kept
+    assert ctl.tube.active == (stats["kept_pass"] > 0)
+    if ctl.tube.active:  # the tube acts around the gap only
+        early = ctl.tube.t <= 2.0
+        assert not np.any(ctl.tube.shape_margin[early]) and np.all(np.isinf(ctl.tube.accel[early]))
     # the result's solve time counts every loop the rehearsal ran
     assert res.solve_time_s > first.solve_time_s
 

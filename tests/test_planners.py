@@ -134,6 +134,8 @@ def _changed(value):
         return value + 1
     if isinstance(value, float):
         return 0.01 if value == 0.0 else round(0.9 * value, 6)
+    if value == ():  # nlp.ipopt: IPOPT's own options, kept as sorted (name, value) pairs
+        return {"mu_oracle": "probing"}
     return {"ipopt": "sqpmethod", "exact": "limited-memory", "RRTConnect": "RRT",
             "nlp": "rti", "rti": "nlp"}[value]
 
@@ -168,7 +170,8 @@ def test_every_option_lands_in_the_dataclass_that_owns_it(planner, group, field_
             getattr(builtin_registry().settings(planner).problem_for(mixed), group),
             **{field_: value})
     else:
-        assert getattr(settings.options, field_) == value
+        got = getattr(settings.options, field_)
+        assert (dict(got) if isinstance(value, dict) else got) == value
         assert settings.options != builtin_registry().settings(planner).options
 
 

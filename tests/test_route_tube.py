@@ -79,3 +79,36 @@ def test_a_shortfall_raises_the_demand_and_limits_acceleration_only_near_it() ->
     np.testing.assert_allclose(tube.shape_margin[near], raised, atol=1e-12)
     np.testing.assert_allclose(tube.accel[window], 0.6, atol=1e-12)
     assert np.all(np.isinf(tube.accel[~window]))
+
+
+def test_a_snapshot_puts_the_tube_back_as_it_was() -> None:
+    problem = SimpleNamespace(t_points=np.arange(0.0, 30.0 + 1e-9, 0.25))
+    tube = RouteTube(problem.t_points)
+    empty = tube.snapshot()
+    assert tighten_tube(problem, tube, _check(20.0, "lambda2", 0.32, 0.35, 1.0))
+    raised = tube.snapshot()
+    assert tube.active and np.isfinite(raised["accel"]).any()
+    tube.restore(empty)
+    assert not tube.active
+    tube.restore(raised)
+    for k, a in raised.items():
+        np.testing.assert_array_equal(getattr(tube, k), a)
+    raised["lambda_margin"][:] = 9.0  # a snapshot is a copy, not a view
+    assert np.max(tube.lambda_margin) < 9.0
+
+
+def test_a_predicted_flight_is_ranked_by_its_worst_relative_shortfall() -> None:
+    from planner.optimise.mpc import _tracked_shortfall
+
+    def check(*violations: tuple[str, float, float]) -> SimpleNamespace:
+        return SimpleNamespace(report=SimpleNamespace(violations=[
+            SimpleNamespace(trajectory=traj, value=value, limit=limit)
+            for traj, value, limit in violations]))
+
+    assert _tracked_shortfall(check()) == 0.0
+    # lambda2 0.315 against 0.35 (10 %) is worse than separation 0.72 against 0.75 m (4 %)
+    assert _tracked_shortfall(check(("tracked", 0.315, 0.35), ("tracked", 0.72, 0.75))) == \
+        pytest.approx(0.1)
+    # the desired motion's own violations are not the tracker's
+    assert _tracked_shortfall(check(("desired", 0.0, 0.35), ("tracked", 0.72, 0.75))) == \
+        pytest.approx(0.04)

@@ -999,15 +999,19 @@ def rehearse(problem: PlanningProblem, controller: MPCController | None = None,
     :data:`planner.optimise.tube.MODES` in turn until a loop with it still passes the dense
     check of its desired formation (a raised demand can leave a narrow passage no horizon
     that meets it; the tube is put back between modes), at most ``settings.tube_passes``
-    times. Only the dog's planned route is used: a deviating dog meets the tube the
+    times. The loop whose predicted tracked flight misses its limits by least is kept, with
+    the tube it was flown with: a pass can make it worse (its hard demands can leave the
+    real-time QP no solution at steps near the passage, and the loop then flies more
+    fallbacks). Only the dog's planned route is used: a deviating dog meets the tube the
     rehearsal left.
 
     Returns
     -------
     PlanResult
-        The last loop whose desired formation passed (else the first loop), as
+        That loop (the first loop where none passed its dense check), as
         :func:`simulate` returns it, with ``stats["tracker_tube"]`` (the prediction of its
-        tracked flight, the passes and loops run) and ``stats["tube_time_s"]`` (the loops
+        tracked flight, the passes and loops run, and ``kept_pass``: after which pass the kept
+        loop was flown, 0 for the first loop) and ``stats["tube_time_s"]`` (the loops
         after the first and the predictions, s); ``solve_time_s`` counts every loop.
     """
     from planner.optimise import tube
@@ -1024,8 +1028,15 @@ def rehearse(problem: PlanningProblem, controller: MPCController | None = None,
         return trials[-1]
 
     n, check = 0, None
+    # a pass's loop can predict a worse tracked flight than the loop before it (the loop is
+    # closed: a raised demand moves every later step): the best verified loop is kept, and
+    # the tube it was flown with
+    best: tuple[float, PlanResult, Any, dict[str, np.ndarray], int] | None = None
     while result.success and passes > 0:
         check = tube.check_tracked(problem, result.plan, verify_dt)
+        score = _tracked_shortfall(check)
+        if best is None or score < best[0]:
+            best = (score, result, check, controller.tube.snapshot(), n)
         if check.ok or n >= passes:
             break
         # the NLP tube's pass: each mode in turn, the tube put back when its loop fails
@@ -1033,11 +1044,27 @@ def rehearse(problem: PlanningProblem, controller: MPCController | None = None,
         if better is None:
             break
         result, n = better, n + 1
+    kept_pass = 0
+    if best is not None:
+        _, result, check, kept, kept_pass = best
+        controller.tube.restore(kept)
     if check is not None:
-        result.stats["tracker_tube"] = dict(check.describe(), passes=n, loops=1 + len(trials))
+        result.stats["tracker_tube"] = dict(check.describe(), passes=n, loops=1 + len(trials),
+                                            kept_pass=kept_pass)
         result.stats["tube_time_s"] = time.perf_counter() - t_tube
     spent = first.solve_time_s + sum(r.solve_time_s for r in trials)
     return replace(result, solve_time_s=float(spent))
+
+
+def _tracked_shortfall(check: Any) -> float:
+    """How far a predicted tracked flight misses its limits: the largest violation relative
+    to its limit (0 when it passes), so loops are ranked across kinds and units."""
+    worst = 0.0
+    for v in check.report.violations:
+        if v.trajectory == "tracked":
+            worst = max(worst, abs(float(v.limit) - float(v.value))
+                        / max(abs(float(v.limit)), 1e-9))
+    return worst
 
 
 #: Units of the verification's kinds, and the kinds whose limit is an upper one.

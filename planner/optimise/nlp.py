@@ -1146,7 +1146,12 @@ def _solver_options(options: NLPOptions) -> dict[str, Any]:
         ip = {"print_level": int(options.print_level), "sb": "yes", "tol": options.tol,
               "acceptable_tol": 10.0 * options.tol, "constr_viol_tol": 1e-6,
               "max_iter": int(options.max_iter), "linear_solver": "mumps",
-              "mu_strategy": "adaptive"}
+              "mu_strategy": "adaptive",
+              # no iterative refinement unless a solve's residual asks for it: a MUMPS
+              # back-solve costs about what its factorisation does here; over 15 suite cases
+              # the same iterations (653 against 658) and costs, each planning call a median
+              # 0.93 x as long (benchmarks/results/ipopt/5f3d29b/README.md)
+              "min_refinement_steps": 0}
         if options.hessian == "limited-memory":
             ip["hessian_approximation"] = "limited-memory"
         opts["ipopt"] = dict(ip, **dict(options.ipopt))

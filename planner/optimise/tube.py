@@ -196,6 +196,18 @@ class RouteTube:
         self.lambda_margin = np.zeros(P)
         self.accel = np.full(P, np.inf)
 
+    #: The arrays a pass tightens.
+    FIELDS = ("required", "shape_margin", "lambda_margin", "accel")
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Copies of the tube's arrays (:attr:`FIELDS`), for :meth:`restore`."""
+        return {k: getattr(self, k).copy() for k in self.FIELDS}
+
+    def restore(self, saved: dict[str, np.ndarray]) -> None:
+        """Put back the arrays of a :meth:`snapshot`, in place."""
+        for k in self.FIELDS:
+            getattr(self, k)[:] = saved[k]
+
     @property
     def active(self) -> bool:
         """Whether anything is raised or limited."""
