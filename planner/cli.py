@@ -403,15 +403,30 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 class _InterruptWatch:
     """SIGINT raises KeyboardInterrupt as usual and is remembered in :attr:`seen`; the previous
-    handler is restored on exit (``main`` may be called from a program of its own)."""
+    handler is restored on exit (``main`` may be called from a program of its own).
+
+    A Ctrl-C that lands while Python runs a finalizer (``__del__``, a weakref callback) raises
+    there, where Python prints it as an ignored exception and goes on: the watch's
+    ``sys.unraisablehook`` keeps that traceback off the terminal and delivers the interrupt
+    again to the main thread, so the run stops as for any other Ctrl-C."""
 
     def __init__(self) -> None:
         self.seen = False
         self._old: Any = None
+        self._old_hook: Any = None
 
     def _handler(self, signum: int, frame: Any) -> None:
         self.seen = True
+        if _inside(frame, _InterruptWatch._unraisable.__code__):
+            _redeliver()  # still inside the hook: raising here would be swallowed again
+            return
         raise KeyboardInterrupt
+
+    def _unraisable(self, unraisable: Any) -> None:
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) and self._old is not None:
+            _redeliver()
+            return
+        self._old_hook(unraisable)
 
     def __enter__(self) -> _InterruptWatch:
         import signal
@@ -419,6 +434,8 @@ class _InterruptWatch:
 
         if threading.current_thread() is threading.main_thread():
             self._old = signal.signal(signal.SIGINT, self._handler)
+            self._old_hook = sys.unraisablehook
+            sys.unraisablehook = self._unraisable
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -426,6 +443,30 @@ class _InterruptWatch:
 
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
+            sys.unraisablehook = self._old_hook
+            self._old = None
+
+
+def _inside(frame: Any, code: Any) -> bool:
+    """Whether ``frame`` or a frame that called it runs ``code``."""
+    while frame is not None:
+        if frame.f_code is code:
+            return True
+        frame = frame.f_back
+    return False
+
+
+def _redeliver() -> None:
+    """SIGINT to the main thread again, 10 ms from now and from another thread, so that it
+    arrives once the current finalizer or hook has returned (from the main thread itself it
+    would arrive at once, inside them)."""
+    import _thread
+
+    def later() -> None:
+        time.sleep(0.01)
+        _thread.interrupt_main()
+
+    _thread.start_new_thread(later, ())
 
 
 def _interrupted(out_dir: str | None) -> int:
