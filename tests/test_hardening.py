@@ -419,52 +419,43 @@ def test_ctrl_c_after_the_plan_is_in_place_exits_with_its_code(tmp_path, capsys,
     assert json.loads((out / "report.json").read_text())["status"] == "ok"
 
 
+def _interrupted_while_importing(tmp_path, setup: str, trigger: str) -> None:
+    """A child runs the command and does ``trigger`` (after ``setup``) when planner.pipeline
+    is imported; it must exit 130 with the one line and write nothing."""
+    code = textwrap.dedent("""
+        import os, signal, sys, builtins
+        {setup}
+        real = builtins.__import__
+        def slow(name, *a, **k):
+            if name == "planner" and a and a[2] and "pipeline" in a[2]:
+                {trigger}
+            return real(name, *a, **k)
+        builtins.__import__ = slow
+        from planner import cli
+        sys.exit(cli.main(sys.argv[1:]))
+    """).format(setup=setup.replace("\n", "\n        "), trigger=trigger)
+    proc = subprocess.run([sys.executable, "-c", code, str(_scene_file(tmp_path, BASE)),
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr.splitlines() == ["plan-from-map: interrupted; nothing written"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.yaml"]
+
+
 def test_ctrl_c_inside_a_finalizer_still_stops_the_run(tmp_path):
     """SIGINT handled while a ``__del__`` runs raises there, where Python prints it as an
     ignored exception and goes on: the run must stop all the same, with the one line."""
-    code = textwrap.dedent("""
-        import os, signal, sys, builtins
+    _interrupted_while_importing(tmp_path, textwrap.dedent("""\
         class Finalized:
             def __del__(self):
                 os.kill(os.getpid(), signal.SIGINT)
                 for _ in range(1000):  # the handler runs, and raises, inside __del__
-                    pass
-        real = builtins.__import__
-        def slow(name, *a, **k):
-            if name == "planner" and a and a[2] and "pipeline" in a[2]:
-                Finalized()  # collected at once
-            return real(name, *a, **k)
-        builtins.__import__ = slow
-        from planner import cli
-        sys.exit(cli.main(sys.argv[1:]))
-    """)
-    proc = subprocess.run([sys.executable, "-c", code, str(_scene_file(tmp_path, BASE)),
-                           "--out", str(tmp_path / "out")], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 130, proc.stderr
-    assert proc.stderr.splitlines() == ["plan-from-map: interrupted; nothing written"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.yaml"]
+                    pass"""), "Finalized()  # collected at once")
 
 
 def test_ctrl_c_during_the_imports_gives_no_traceback(tmp_path):
     """SIGINT while planner.pipeline and its libraries import (a child that waits for it)."""
-    code = textwrap.dedent("""
-        import os, signal, sys, builtins
-        real = builtins.__import__
-        def slow(name, *a, **k):
-            if name == "planner" and a and a[2] and "pipeline" in a[2]:
-                os.kill(os.getpid(), signal.SIGINT)
-            return real(name, *a, **k)
-        builtins.__import__ = slow
-        from planner import cli
-        sys.exit(cli.main(sys.argv[1:]))
-    """)
-    proc = subprocess.run([sys.executable, "-c", code, str(_scene_file(tmp_path, BASE)),
-                           "--out", str(tmp_path / "out")], capture_output=True, text=True,
-                          timeout=120)
-    assert proc.returncode == 130, proc.stderr
-    assert proc.stderr.splitlines() == ["plan-from-map: interrupted; nothing written"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.yaml"]
+    _interrupted_while_importing(tmp_path, "", "os.kill(os.getpid(), signal.SIGINT)")
 
 
 def test_the_command_never_deletes_its_scene_inside_the_output_folder(tmp_path, capsys):
