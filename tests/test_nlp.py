@@ -466,6 +466,15 @@ def test_ipopt_options_reach_every_solve(planner: NLPPlanner) -> None:
     assert limited.options.ipopt == (("max_wall_time", 1e-9),)
 
 
+def test_ipopt_options_may_name_what_a_stage_sets() -> None:
+    """The loose first solve sets ``nlp_scaling_method`` and the warm one ``mu_init``: the
+    user's own values of them replace the stage's, not clash with it."""
+    pb, _ = gap_problem(1.8)
+    pl = NLPPlanner(NLPOptions(ipopt={"mu_init": 1e-3, "nlp_scaling_method": "gradient-based"}))
+    tr = pl.transcription(pb)
+    assert tr.start_solver() is not None and tr.warm_solver() is not None
+
+
 def test_shape_search_runs_only_when_the_nlps_own_starts_fail(planner: NLPPlanner) -> None:
     # both ends fit and the first start solves: the search is never run
     ok = planner.solve(gap_problem(1.8)[0])

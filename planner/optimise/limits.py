@@ -1036,18 +1036,25 @@ def leader_reason(scene: Any, route: Any, team: Team, t0: float, tf: float,
             f"needs {team.clearance:.2f} m: the route turns too tightly here for the leader")
 
 
+def mission_passages(problem: Any, passages: list[Passage] | None = None) -> list[Passage]:
+    """The passages of ``problem``'s route (:func:`route_passages`, or ``passages`` when already
+    found for it) within 5 s of its planned interval; none in free space."""
+    if problem.scene is None:
+        return []
+    if passages is None:
+        passages = route_passages(problem.scene, problem.route, problem.team)
+    return [p for p in passages if problem.t0 - 5.0 <= p.t <= problem.tf + 5.0]
+
+
 def mission_refusal(problem: Any, passages: list[Passage] | None = None) -> str:
     """Why no plan of ``problem`` (a :class:`planner.optimise.problem.PlanningProblem`) can
-    exist, or ``""``: its narrowest impassable passage within 5 s of the planned interval
-    (:func:`route_passages`; ``passages`` when already found), else the leader's route
-    (:func:`leader_reason`, where the altitude is not free). The NLP and the MPC refuse with
-    it before any solve, so both name the same place and cause."""
+    exist, or ``""``: its narrowest impassable passage (:func:`mission_passages` of
+    ``passages``), else the leader's route (:func:`leader_reason`, where the altitude is not
+    free). The NLP and the MPC refuse with it before any solve, so both name the same place
+    and cause."""
     if problem.scene is None:
         return ""
-    if passages is None:
-        passages = [p for p in route_passages(problem.scene, problem.route, problem.team)
-                    if problem.t0 - 5.0 <= p.t <= problem.tf + 5.0]
-    blocked = [p for p in passages if not p.passable]
+    blocked = [p for p in mission_passages(problem, passages) if not p.passable]
     if blocked:
         return min(blocked, key=lambda p: p.width_m - p.required_m).reason
     if problem.free_altitude:

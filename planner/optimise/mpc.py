@@ -304,11 +304,14 @@ class MPCController:
         A plan of the whole mission (``sample(t)`` of route time, e.g. the NLP's,
         :func:`mission_guide`) that warm steps start from where the predicted dog keeps to its
         route (see ``MPCSettings.guide_blend_m``); ``None``: none.
+    passages
+        The passages of the mission's route (:func:`planner.optimise.limits.route_passages`)
+        when already found; ``None``: found here.
     """
 
     def __init__(self, problem: PlanningProblem, settings: MPCSettings | None = None,
                  options: NLPOptions | None = None, deviation_pad: float = 1.0,
-                 guide: Any | None = None) -> None:
+                 guide: Any | None = None, passages: list[Any] | None = None) -> None:
         self.settings = st = settings or MPCSettings()
         opts = replace(options or NLPOptions(), max_iter=st.max_iter, max_refinements=0)
         self.mission = problem
@@ -332,7 +335,7 @@ class MPCController:
         self.model = ClearanceModel(self._planner.distance_field(problem, region))
         # the mission's passages, once: the horizon's guess takes the shape that fits each
         # one's sides where the predicted route comes near it (see _passage_guess)
-        self._passages = _mission_passages(problem)
+        self._passages = _mission_passages(problem, passages)
         # the real-time iteration's QP functions are part of the build, not of the first
         # warm step (deriving them took 0.3-0.9 s: the one late step of every run's process)
         self._rti_solver: _RealTimeIteration | None = \
@@ -802,15 +805,17 @@ _GUESS_DT = 0.05
 _PASSAGE_NEAR_M = 0.5
 
 
-def _mission_passages(problem: PlanningProblem) -> list[Any]:
+def _mission_passages(problem: PlanningProblem, passages: list[Any] | None = None
+                      ) -> list[Any]:
     """:func:`planner.optimise.limits.route_passages` of the mission's nominal route (none in
-    free space), each one's fitting shape found now: it is cached per team and sides, and a
-    first search in a step took 50-60 ms."""
+    free space; ``passages`` when already found for it), each one's fitting shape found now:
+    it is cached per team and sides, and a first search in a step took 50-60 ms."""
     if problem.scene is None:
         return []
     from planner.optimise.limits import route_passages, widest_fitting_design
 
-    passages = list(route_passages(problem.scene, problem.route, problem.team))
+    passages = list(route_passages(problem.scene, problem.route, problem.team)
+                    if passages is None else passages)
     for p in passages:
         widest_fitting_design(problem.team, p.left_m, p.right_m, fixed_theta=False)
     return passages
@@ -1109,14 +1114,17 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     route the rehearsal's last loop is the result. With ``guide`` the NLP's plan of the
     mission (:func:`mission_guide`) guides every warm step (its time is in
     ``solve_time_s``; ``stats["guided"]`` says whether there was one)."""
-    from planner.optimise.limits import mission_refusal
+    from planner.optimise.limits import mission_refusal, route_passages
 
     problem = settings.problem_for(scenario)
     st = settings.options or MPCSettings()
     start = time.perf_counter()
     # the NLP's refusal, before any loop: a passage narrower than the team can pass is named
-    # with its width and the team's need, not as the first constraint the loop breaks there
-    why = mission_refusal(problem)
+    # with its width and the team's need, not as the first constraint the loop breaks there;
+    # the controller's passage guess reads the same passages
+    passages = [] if problem.scene is None else \
+        route_passages(problem.scene, problem.route, problem.team)
+    why = mission_refusal(problem, passages)
     if why:
         return PlanResult(success=False, status="infeasible", planner="mpc", plan=None,
                           t_knots=problem.t_knots, knots=np.zeros((0, 5)), solve_time_s=0.0,
@@ -1132,7 +1140,7 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     if st.guide:
         progress("planning the mission with the NLP for the loop's guide")
         guide, guide_s = mission_guide(scenario)
-    controller = MPCController(problem, st, guide=guide)
+    controller = MPCController(problem, st, guide=guide, passages=passages)
     if st.tube_passes > 0:
         progress("rehearsing the loop on the planned route for the tracker tube")
         result = rehearse(problem, controller)

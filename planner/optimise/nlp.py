@@ -969,17 +969,16 @@ class Transcription:
         if self.options.solver != "ipopt":
             return self.solver
         if self._warm_solver is None:
-            opts = dict(self._opts)
             # A re-solve changes the demands (raised margins, held accelerations, a new
             # obstacle model), so the old solution sits on bounds that now bind elsewhere:
             # pushed 1e-4 into the interior rather than 1e-6 it needed a third fewer
             # iterations over 39 suite cases (3,762 -> 2,530, most in the tracker tube's
             # passes near the limit, 859 -> 377 at 1.56 m and 0.1 m offset); the same 30
             # cases verified, objectives within 0.07 (median 0.2 %).
-            opts["ipopt"] = dict(opts["ipopt"], warm_start_init_point="yes",
-                                 warm_start_bound_push=1e-4, warm_start_mult_bound_push=1e-6,
-                                 warm_start_slack_bound_push=1e-4, mu_init=1e-4,
-                                 **dict(self.options.ipopt))
+            opts = self._stage_options(warm_start_init_point="yes",
+                                       warm_start_bound_push=1e-4,
+                                       warm_start_mult_bound_push=1e-6,
+                                       warm_start_slack_bound_push=1e-4, mu_init=1e-4)
             self._warm_solver = self._nlpsol("formation_nlp_warm", opts)
         return self._warm_solver
 
@@ -993,17 +992,22 @@ class Transcription:
             return self.solver
         if self._start_solver is None:
             tol = float(self.options.start_tol)
-            opts = dict(self._opts)
             # Without IPOPT's gradient-based scaling (computed at the guess): the rows are
             # unit-free by construction. Over 15 suite cases the first solves took 246
             # iterations against 319, every plan was faster and still verified, the final
             # objectives within -1.2 to +2.7 % (median +0.4 %). The warm re-solves keep the
             # scaling: without it too they took 12 % more iterations.
-            opts["ipopt"] = dict(opts["ipopt"], tol=tol, acceptable_tol=10.0 * tol,
-                                 compl_inf_tol=tol, dual_inf_tol=1.0e3 * tol,
-                                 **dict({"nlp_scaling_method": "none"}, **dict(self.options.ipopt)))
+            opts = self._stage_options(tol=tol, acceptable_tol=10.0 * tol, compl_inf_tol=tol,
+                                       dual_inf_tol=1.0e3 * tol, nlp_scaling_method="none")
             self._start_solver = self._nlpsol("formation_nlp_start", opts)
         return self._start_solver
+
+    def _stage_options(self, **stage: Any) -> dict[str, Any]:
+        """The solver's options with IPOPT's changed by ``stage``, then by ``nlp.ipopt`` (the
+        user's options come last in every solve)."""
+        ipopt = dict(self._opts["ipopt"], **stage)
+        ipopt.update(self.options.ipopt)
+        return dict(self._opts, ipopt=ipopt)
 
     def run(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray,
             lam_x0: np.ndarray | None = None, lam_g0: np.ndarray | None = None, *,
@@ -1722,11 +1726,10 @@ class NLPPlanner:
         narrowest passable width), recorded in ``stats``; none in free space."""
         if problem.scene is None:
             return []
-        from planner.optimise.limits import route_passages
+        from planner.optimise.limits import mission_passages
 
         t_pre = time.perf_counter()
-        passages = [p for p in route_passages(problem.scene, problem.route, problem.team)
-                    if problem.t0 - 5.0 <= p.t <= problem.tf + 5.0]
+        passages = mission_passages(problem)
         stats["precheck_time_s"] = time.perf_counter() - t_pre
         stats["passages"] = [{"t": p.t, "x": p.x, "y": p.y, "width_m": p.width_m,
                               "required_m": p.required_m, "passable": p.passable}

@@ -114,6 +114,8 @@ _ACCEL_FLOOR = 0.05
 
 #: What a tube pass changes, tried in this order until the re-solved NLP converges.
 MODES = ("both", "accel", "margins")
+#: The arrays a pass tightens, in a workspace and in a :class:`RouteTube` alike.
+TUBE_FIELDS = ("required", "shape_margin", "lambda_margin", "accel")
 
 
 def tighten_tube(problem: Any, wk: Any, check: TubeCheck, mode: str = "both") -> bool:
@@ -160,8 +162,7 @@ def tube_pass(problem: Any, wk: Any, check: TubeCheck, solve: Any, name: str) ->
     """One pass of the tube: tighten ``wk`` (each of :data:`MODES` in turn, the workspace's
     demands restored between them) and ``solve(name)``; the first converged solve, or
     ``None`` (``wk`` then as it was)."""
-    saved = {k: getattr(wk, k).copy() for k in ("required", "shape_margin", "lambda_margin",
-                                                 "accel")}
+    saved = {k: getattr(wk, k).copy() for k in TUBE_FIELDS}
     for mode in MODES:
         if tighten_tube(problem, wk, check, mode):
             r = solve(f"{name}-{mode}")
@@ -196,16 +197,13 @@ class RouteTube:
         self.lambda_margin = np.zeros(P)
         self.accel = np.full(P, np.inf)
 
-    #: The arrays a pass tightens.
-    FIELDS = ("required", "shape_margin", "lambda_margin", "accel")
-
     def snapshot(self) -> dict[str, np.ndarray]:
-        """Copies of the tube's arrays (:attr:`FIELDS`), for :meth:`restore`."""
-        return {k: getattr(self, k).copy() for k in self.FIELDS}
+        """Copies of the tube's arrays (:data:`TUBE_FIELDS`), for :meth:`restore`."""
+        return {k: getattr(self, k).copy() for k in TUBE_FIELDS}
 
     def restore(self, saved: dict[str, np.ndarray]) -> None:
         """Put back the arrays of a :meth:`snapshot`, in place."""
-        for k in self.FIELDS:
+        for k in TUBE_FIELDS:
             getattr(self, k)[:] = saved[k]
 
     @property
