@@ -53,12 +53,13 @@ from benchmarks.families import (
     LimitSpec,
     build_families,
 )
-from planner.errors import ConfigError, InputError
+from planner.errors import ConfigError, InputError, PlannerError
 
 __all__ = [
     "DEFAULT_PLANNERS",
     "SuiteConfig",
     "planner_availability",
+    "preload",
     "make_jobs",
     "run_job",
     "run_job_guarded",
@@ -223,6 +224,41 @@ def _registry(registry: Any = None) -> Any:
 def planner_availability(name: str, registry: Any = None) -> str | None:
     """``None`` when planner ``name`` can run in this build, else why not (one line)."""
     return _registry(registry).availability(name)
+
+
+#: Modules the pipeline and the planners import on first use, besides each planner's own
+#: module and its ``requires``. :func:`preload` imports them before any plan is timed: the
+#: first plan in a process otherwise counts Python's imports as planning time (OMPL's path
+#: imported SciPy's interpolate on its first smoothing, 0.4-0.8 s of its 0.7-1.1 s on the
+#: 2.1 m gap, against 0.3 s for every later plan). ``tests/test_benchmarks.py`` checks that a
+#: preloaded process imports nothing more while it plans.
+PRELOAD_MODULES = (
+    "planner.pipeline", "scipy.interpolate", "shapely", "environments.distance_field",
+    "planner.model.smoothing", "planner.verification.checks", "planner.simulate.closed_loop",
+    "planner.simulate.tracking_error", "planner.optimise.ends",
+    "planner.optimise.shape_search", "planner.optimise.tube",
+)
+
+
+def preload(planners: Sequence[str], registry: Any = None) -> None:
+    """Import what the pipeline and each available planner of ``planners`` import on first
+    use (:data:`PRELOAD_MODULES`, the planner's module and its ``requires``), so that a
+    timed plan measures planning; a planner that cannot run is left to its job to report."""
+    import importlib
+
+    reg = _registry(registry)
+    for name in PRELOAD_MODULES:
+        importlib.import_module(name)
+    for name in dict.fromkeys(planners):
+        try:
+            if reg.availability(name) is not None:
+                continue
+            reg.resolve(name)
+            requires = reg.spec(name).requires
+        except (ConfigError, PlannerError):
+            continue  # its job records why it cannot run
+        for module in requires:
+            importlib.import_module(module)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -422,6 +458,7 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     try:
         from environments.registry import builtin_registry
 
+        preload([planner], job.get("registry"))  # free where the suite's process did it
         scenario = builtin_registry().make(job["scenario"], **job["params"])
         if rec["width_m"] is None:
             rec["width_m"] = _measured_width(scenario)
@@ -515,6 +552,9 @@ def execute(jobs: Sequence[dict[str, Any]], config: SuiteConfig,
     out: list[dict[str, Any]] = []
     log_dir = os.path.join(config.out, "logs")
     os.makedirs(log_dir, exist_ok=True)
+    if not config.dask:
+        # once here, so that every forked job starts with the imports done
+        preload([j["planner"] for j in jobs], config.registry)
 
     def done(rec: dict[str, Any]) -> None:
         out.append(rec)

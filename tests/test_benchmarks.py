@@ -129,6 +129,38 @@ def _job(planner="paper", width=3.0, **extra):
             "ompl_budget_s": 1.0, "tracker": "px4", "seed": 0, **extra}
 
 
+_PLANS_AFTER_PRELOAD = """
+import json, sys
+from benchmarks import suite
+from environments.registry import make
+suite.preload(["nlp", "ompl"])
+scenario = make("narrow-gap-v0", width=2.4, route_length=12.0)
+imported = {}
+for planner in ("nlp", "ompl"):
+    before = set(sys.modules)
+    result = suite._plan_once(planner, scenario, {"planner": planner, "ompl_budget_s": 1.0,
+                                                         "seed": 0})
+    imported[planner] = [result.success, sorted(set(sys.modules) - before)]
+print(json.dumps(imported))
+"""
+
+
+def test_a_preloaded_process_imports_nothing_while_it_plans(tmp_path):
+    # the suite times each job's first plan in a fresh process: an import on first use
+    # (SciPy's interpolate on OMPL's path was one) would count as planning time
+    pytest.importorskip("ompl")
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, QFP_SOLVER_CACHE="off")  # the in-memory build: no compile here
+    proc = subprocess.run([sys.executable, "-c", _PLANS_AFTER_PRELOAD], capture_output=True,
+                          text=True, env=env, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    imported = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert imported == {"nlp": [True, []], "ompl": [True, []]}
+
+
 def test_paper_schedule_in_a_wide_gap_is_a_verified_success():
     rec = suite.run_job(_job("paper", 3.0))
     assert rec["status"] == "ok" and rec["success"]
