@@ -316,6 +316,32 @@ def test_real_time_iterations_repeat_while_the_step_fails_its_check(
     assert float(res.x[0]) == calls
 
 
+def test_a_step_flown_though_it_breaks_a_constraint_must_keep_the_limits_densely(
+        wide_gap) -> None:
+    """An RTI step that breaks a constraint at the horizon's points is flown only if it keeps
+    the drones' speed and acceleration within the team's limits between them too: at the
+    1.78 m gap 0.2 m off centre such steps flew 2.8-3.0 m/s^2 against 2.0."""
+    pb, ctl = wide_gap
+    ctl.reset()
+    team, tr = pb.team, ctl.tr
+    meas = pb.route.sample(np.array([2.0]))
+    pred = _PredictedRoute(ctl, 2.0, meas, ctl.settings.horizon_s)
+    K = tr.n_knots
+    rest = np.tile(team.reference_design(), (K, 1))
+    held = tr.pack(rest, np.zeros((K, 5)), np.zeros((K, 5)), ctl.h)
+    assert ctl._within_limits(held, 2.0, pred)
+    # the same shape, its arms accelerating at 5 m/s^2 at one knot in the middle
+    accels = np.zeros((K, 5))
+    accels[K // 2, 0] = 5.0
+    jolt = tr.pack(rest, np.zeros((K, 5)), accels, ctl.h)
+    tau = np.arange(0.0, ctl.settings.horizon_s + 1e-9, 0.02)
+    values, rates, acc = tr.unpack(jolt, team.z_d)
+    a = team_motion(team, _Segment(2.0 + ctl._tau_knots, values, rates, acc).sample(2.0 + tau),
+                    pred.sample(tau)).accelerations
+    assert np.max(np.hypot(a[..., 0], a[..., 1])) > team.a_max
+    assert not ctl._within_limits(jolt, 2.0, pred)
+
+
 def test_a_step_defers_garbage_collection_and_restores_the_callers_setting(wide_gap) -> None:
     """The step runs with the collector off (a full collection would make it late) and
     leaves it as the caller had it; the real-time iteration is built with the controller,

@@ -56,7 +56,7 @@ import numpy as np
 
 from environments.routes import DogState
 from planner.errors import ConfigError
-from planner.model.formation import FormationSample
+from planner.model.formation import FormationSample, team_motion
 from planner.optimise.nlp import (
     ClearanceModel,
     NLPOptions,
@@ -88,6 +88,10 @@ __all__ = [
 
 #: The warm step's schemes (see :attr:`MPCSettings.scheme`).
 SCHEMES = ("rti", "nlp")
+#: Sample spacing of the dense check of a step's speeds and accelerations before it is flown
+#: although it breaks a constraint (:meth:`MPCController._within_limits`), s: the dense
+#: verification's own.
+_LIMITS_DT_S = 0.02
 
 
 def _positive(name: str, value: Any, allow_inf: bool = False) -> float:
@@ -214,7 +218,9 @@ class MPCStep:
         plan flown on) | ``model-flown`` (the same, but the new solution misses it by less
         than the previous plan does under the new prediction, so the new one is flown) |
         ``constraints-flown`` (an RTI step that breaks a nonlinear constraint, but less than
-        the previous plan does under the new prediction: flown, counted as a fallback).
+        the previous plan does under the new prediction, and keeps every drone's speed and
+        acceleration within the team's limits densely over the horizon: flown, counted as a
+        fallback).
     cpu_time_s
         Processor time of the step, s (the wall time less what other processes took while
         it waited for a core: the figure to compare across differently loaded runs).
@@ -344,6 +350,7 @@ class MPCController:
         self.h = float(self.horizon.t_knots[1] - self.horizon.t_knots[0])
         self._tau_knots = self.horizon.t_knots - self.horizon.t0
         self._tau_points = self.horizon.t_points - self.horizon.t0
+        self._tau_dense = np.arange(0.0, st.horizon_s + 1e-9, _LIMITS_DT_S)
         self._route_t = np.linspace(0.0, float(problem.route.duration),
                                     max(200, int(problem.route.duration / 0.05) + 1))
         self._route_s = problem.route.sample(self._route_t)
@@ -499,7 +506,8 @@ class MPCController:
             old = self._current.sample(t + self._tau_points).values
             if self._rti_solver.violation(x_old) > res.max_violation and \
                     wk.clearance_shortfall(res.x) <= max(wk.shortfall_of(old),
-                                                         self.settings.accept_tol):
+                                                         self.settings.accept_tol) and \
+                    self._within_limits(res.x, t, predicted):
                 why = "constraints-flown"
         if accepted or why in ("model-flown", "constraints-flown"):
             values, rates, accels = tr.unpack(res.x, self.team.z_d)
@@ -524,6 +532,19 @@ class MPCController:
                       cpu_time_s=cpu)
         self.steps.append(rec)
         return rec
+
+    def _within_limits(self, x: np.ndarray, t: float, predicted: _PredictedRoute) -> bool:
+        """Whether the horizon's plan ``x`` keeps every drone's horizontal speed and
+        acceleration within the team's limits densely (every :data:`_LIMITS_DT_S` over the
+        horizon, around the predicted dog): the dense verification's limits, for a step
+        flown although it breaks a constraint at the horizon's points."""
+        tau = self._tau_dense
+        values, rates, accels = self.tr.unpack(x, self.team.z_d)
+        seg = _Segment(t + self._tau_knots, values, rates, accels)
+        motion = team_motion(self.team, seg.sample(t + tau), predicted.sample(tau))
+        v, a = np.asarray(motion.velocities), np.asarray(motion.accelerations)
+        return bool(np.max(np.hypot(v[..., 0], v[..., 1])) <= self.team.v_max
+                    and np.max(np.hypot(a[..., 0], a[..., 1])) <= self.team.a_max)
 
     def _warm_point(self, t: float, predicted: _PredictedRoute, v0: np.ndarray, wk: Any
                     ) -> np.ndarray:
