@@ -216,7 +216,8 @@ class MPCStep:
         ``rti_violation_tol``) | ``model`` (the distance field
         misses the required clearance by more than ``accept_tol`` at the solution; the previous
         plan flown on) | ``model-flown`` (the same, but the new solution misses it by less
-        than the previous plan does under the new prediction, so the new one is flown) |
+        than the previous plan does under the new prediction and keeps the team's speed and
+        acceleration limits densely, as below, so the new one is flown) |
         ``constraints-flown`` (an RTI step that breaks a nonlinear constraint, but less than
         the previous plan does under the new prediction, and keeps every drone's speed and
         acceleration within the team's limits densely over the horizon: flown, counted as a
@@ -493,7 +494,8 @@ class MPCController:
             # misses it by less (the previous plan was made for an older prediction and may
             # be the worse of the two); the step still counts as a fallback.
             old = self._current.sample(t + self._tau_points).values
-            if wk.clearance_shortfall(res.x) < wk.shortfall_of(old):
+            if wk.clearance_shortfall(res.x) < wk.shortfall_of(old) and \
+                    self._within_limits(res.x, t, predicted):
                 why = "model-flown"
         elif why == "constraints" and self._current is not None and \
                 self._rti_solver is not None:
@@ -537,7 +539,8 @@ class MPCController:
         """Whether the horizon's plan ``x`` keeps every drone's horizontal speed and
         acceleration within the team's limits densely (every :data:`_LIMITS_DT_S` over the
         horizon, around the predicted dog): the dense verification's limits, for a step
-        flown although it breaks a constraint at the horizon's points."""
+        flown although it failed its check (``model-flown``, ``constraints-flown``). About
+        1.5 ms, so the steps that pass their check are not checked again here."""
         tau = self._tau_dense
         values, rates, accels = self.tr.unpack(x, self.team.z_d)
         seg = _Segment(t + self._tau_knots, values, rates, accels)
