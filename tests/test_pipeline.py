@@ -245,6 +245,21 @@ def test_import_planner_is_light():
         planner.nope  # noqa: B018
 
 
+def test_the_pipeline_imports_no_exporter_until_one_is_asked_for():
+    """A run that exports nothing does not import rosbags, the MCAP writer or the exporters
+    (about 60 ms of every plan-from-map); asking for one imports it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, planner.pipeline; loaded = lambda: sorted(m for m in sys.modules "
+            "if m.startswith(('rosbags', 'mcap', 'planner.io.export.'))); print(loaded()); "
+            "from planner.io.export import export_px4; print(export_px4.__module__ in loaded())")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, cwd=Path(__file__).resolve().parent.parent)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines() == ["[]", "True"]
+
+
 def test_a_diverged_simulation_is_reported_as_failed(tmp_path, monkeypatch):
     import planner.simulate.closed_loop
     from planner.errors import SolverError

@@ -27,12 +27,6 @@ from pathlib import Path
 from typing import Any
 
 from planner.errors import ConfigError, InputError
-from planner.io.export._input import as_export_trajectory
-from planner.io.export.crazyswarm import export_crazyswarm, fit_crazyswarm
-from planner.io.export.foxglove import export_foxglove
-from planner.io.export.frames import LocalOrigin
-from planner.io.export.local import LabVolume, LocalExportResult, export_local
-from planner.io.export.px4 import export_px4, px4_setpoints
 
 __all__ = [
     "FORMATS",
@@ -49,6 +43,28 @@ __all__ = [
     "px4_setpoints",
 ]
 
+#: Where each public name lives. The exporters are imported on first use (PEP 562), so that
+#: ``planner.pipeline``, which reads :data:`FORMATS`, does not import rosbags, the MCAP writer
+#: and the rest for a run that exports nothing (about 60 ms of every ``plan-from-map``).
+_LAZY = {"LabVolume": "local", "LocalExportResult": "local", "export_local": "local",
+         "LocalOrigin": "frames", "export_crazyswarm": "crazyswarm",
+         "fit_crazyswarm": "crazyswarm", "export_foxglove": "foxglove", "export_px4": "px4",
+         "px4_setpoints": "px4"}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    return getattr(importlib.import_module(f"{__name__}.{module}"), name)
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
 #: Format names accepted by :func:`export_all`, ``planner.run`` and ``--export``, in the order
 #: they run (the one list of them; ``planner.pipeline.EXPORTS`` is this tuple).
 FORMATS: tuple[str, ...] = ("px4", "crazyswarm", "local", "foxglove")
@@ -58,6 +74,11 @@ _CONTEXT = ("desired", "out_dir", "team", "scene", "tracked")
 
 
 def _exporters() -> dict[str, Callable[..., Any]]:
+    from planner.io.export.crazyswarm import export_crazyswarm
+    from planner.io.export.foxglove import export_foxglove
+    from planner.io.export.local import export_local
+    from planner.io.export.px4 import export_px4
+
     return {"px4": export_px4, "crazyswarm": export_crazyswarm, "local": export_local,
             "foxglove": export_foxglove}
 
@@ -171,6 +192,9 @@ def export_all(desired: Any, out_dir: str | Path,
     InputError
         Unknown format (naming ``option_name``), unknown option, bad trajectory or option value.
     """
+    from planner.io.export._input import as_export_trajectory
+    from planner.io.export.local import LocalExportResult
+
     fmts = parse_formats(formats, option=option_name)
     opts = _check_options(options, fmts)
     as_export_trajectory(desired)  # fail on a bad trajectory before creating anything
