@@ -230,10 +230,11 @@ def planner_availability(name: str, registry: Any = None) -> str | None:
 #: module and its ``requires``. :func:`preload` imports them before any plan is timed: the
 #: first plan in a process otherwise counts Python's imports as planning time (OMPL's path
 #: imported SciPy's interpolate on its first smoothing, 0.4-0.8 s of its 0.7-1.1 s on the
-#: 2.1 m gap, against 0.3 s for every later plan). ``tests/test_benchmarks.py`` checks that a
-#: preloaded process imports nothing more while it plans.
+#: 2.1 m gap, against 0.3 s for every later plan; on scenes of meshes, such as the corridor
+#: turn, every job's plan imported trimesh, about 0.6 s). ``tests/test_benchmarks.py`` checks
+#: that a preloaded process imports nothing more while it plans.
 PRELOAD_MODULES = (
-    "planner.pipeline", "scipy.interpolate", "shapely", "environments.distance_field",
+    "planner.pipeline", "scipy.interpolate", "shapely", "trimesh", "environments.distance_field",
     "planner.model.smoothing", "planner.verification.checks", "planner.simulate.closed_loop",
     "planner.simulate.tracking_error", "planner.optimise.ends",
     "planner.optimise.shape_search", "planner.optimise.tube",

@@ -134,13 +134,17 @@ import json, sys
 from benchmarks import suite
 from environments.registry import make
 suite.preload(["nlp", "ompl"])
-scenario = make("narrow-gap-v0", width=2.4, route_length=12.0)
 imported = {}
-for planner in ("nlp", "ompl"):
-    before = set(sys.modules)
-    result = suite._plan_once(planner, scenario, {"planner": planner, "ompl_budget_s": 1.0,
-                                                         "seed": 0})
-    imported[planner] = [result.success, sorted(set(sys.modules) - before)]
+# a box scene and one of meshes (the corridor's walls: trimesh), each planner first on one
+for name, kw, planners in (("narrow-gap-v0", {"width": 2.4, "route_length": 12.0},
+                            ("nlp", "ompl")),
+                           ("corridor-turn-v0", {"width": 2.6}, ("ompl", "nlp"))):
+    scenario = make(name, **kw)
+    for planner in planners:
+        before = set(sys.modules)
+        result = suite._plan_once(planner, scenario, {"planner": planner, "seed": 0,
+                                                      "ompl_budget_s": 5.0})
+        imported[f"{name} {planner}"] = [result.success, sorted(set(sys.modules) - before)]
 print(json.dumps(imported))
 """
 
@@ -158,7 +162,8 @@ def test_a_preloaded_process_imports_nothing_while_it_plans(tmp_path):
                           text=True, env=env, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     imported = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert imported == {"nlp": [True, []], "ompl": [True, []]}
+    assert imported == {f"{name} {planner}": [True, []] for name in ("narrow-gap-v0",
+                        "corridor-turn-v0") for planner in ("nlp", "ompl")}
 
 
 def test_paper_schedule_in_a_wide_gap_is_a_verified_success():
