@@ -89,7 +89,7 @@ __all__ = [
 #: The warm step's schemes (see :attr:`MPCSettings.scheme`).
 SCHEMES = ("rti", "nlp")
 #: Sample spacing of the dense check of a step's speeds and accelerations before it is flown
-#: although it breaks a constraint (:meth:`MPCController._within_limits`), s: the dense
+#: although it failed its own check (:meth:`MPCController._within_limits`), s: the dense
 #: verification's own.
 _LIMITS_DT_S = 0.02
 

@@ -45,7 +45,7 @@ __all__ = [
 
 #: Where each public name lives. The exporters are imported on first use (PEP 562), so that
 #: ``planner.pipeline``, which reads :data:`FORMATS`, does not import rosbags, the MCAP writer
-#: and the rest for a run that exports nothing (about 60 ms of every ``plan-from-map``).
+#: and the rest for a run that exports nothing (about 0.2 s of every ``plan-from-map``).
 _LAZY = {"LabVolume": "local", "LocalExportResult": "local", "export_local": "local",
          "LocalOrigin": "frames", "export_crazyswarm": "crazyswarm",
          "fit_crazyswarm": "crazyswarm", "export_foxglove": "foxglove", "export_px4": "px4",
