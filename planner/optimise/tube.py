@@ -162,15 +162,25 @@ def tube_pass(problem: Any, wk: Any, check: TubeCheck, solve: Any, name: str) ->
     """One pass of the tube: tighten ``wk`` (each of :data:`MODES` in turn, the workspace's
     demands restored between them) and ``solve(name)``; the first converged solve, or
     ``None`` (``wk`` then as it was)."""
-    saved = {k: getattr(wk, k).copy() for k in TUBE_FIELDS}
+    saved = _snapshot(wk)
     for mode in MODES:
         if tighten_tube(problem, wk, check, mode):
             r = solve(f"{name}-{mode}")
             if r.success:
                 return r
-        for k, arr in saved.items():
-            getattr(wk, k)[:] = arr
+        _restore(wk, saved)
     return None
+
+
+def _snapshot(holder: Any) -> dict[str, np.ndarray]:
+    """Copies of the :data:`TUBE_FIELDS` arrays of a workspace or a :class:`RouteTube`."""
+    return {k: getattr(holder, k).copy() for k in TUBE_FIELDS}
+
+
+def _restore(holder: Any, saved: dict[str, np.ndarray]) -> None:
+    """Put back the arrays of a :func:`_snapshot` into ``holder``, in place."""
+    for k in TUBE_FIELDS:
+        getattr(holder, k)[:] = saved[k]
 
 
 class RouteTube:
@@ -199,12 +209,11 @@ class RouteTube:
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """Copies of the tube's arrays (:data:`TUBE_FIELDS`), for :meth:`restore`."""
-        return {k: getattr(self, k).copy() for k in TUBE_FIELDS}
+        return _snapshot(self)
 
     def restore(self, saved: dict[str, np.ndarray]) -> None:
         """Put back the arrays of a :meth:`snapshot`, in place."""
-        for k in TUBE_FIELDS:
-            getattr(self, k)[:] = saved[k]
+        _restore(self, saved)
 
     @property
     def active(self) -> bool:
