@@ -100,15 +100,17 @@ def test_a_snapshot_puts_the_tube_back_as_it_was() -> None:
 def test_a_predicted_flight_is_ranked_by_its_worst_relative_shortfall() -> None:
     from planner.optimise.mpc import _tracked_shortfall
 
-    def check(*violations: tuple[str, float, float]) -> SimpleNamespace:
+    def check(*violations: tuple[str, str, float, float]) -> SimpleNamespace:
         return SimpleNamespace(report=SimpleNamespace(violations=[
-            SimpleNamespace(trajectory=traj, value=value, limit=limit)
-            for traj, value, limit in violations]))
+            SimpleNamespace(trajectory=traj, kind=kind, value=value, limit=limit)
+            for traj, kind, value, limit in violations]))
 
     assert _tracked_shortfall(check()) == 0.0
     # lambda2 0.315 against 0.35 (10 %) is worse than separation 0.72 against 0.75 m (4 %)
-    assert _tracked_shortfall(check(("tracked", 0.315, 0.35), ("tracked", 0.72, 0.75))) == \
+    assert _tracked_shortfall(check(("tracked", "lambda2", 0.315, 0.35),
+                                    ("tracked", "separation", 0.72, 0.75))) == \
         pytest.approx(0.1)
     # the desired motion's own violations are not the tracker's
-    assert _tracked_shortfall(check(("desired", 0.0, 0.35), ("tracked", 0.72, 0.75))) == \
+    assert _tracked_shortfall(check(("desired", "lambda2", 0.0, 0.35),
+                                    ("tracked", "separation", 0.72, 0.75))) == \
         pytest.approx(0.04)

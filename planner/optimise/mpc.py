@@ -88,10 +88,6 @@ __all__ = [
 
 #: The warm step's schemes (see :attr:`MPCSettings.scheme`).
 SCHEMES = ("rti", "nlp")
-#: Sample spacing of the dense check of a step's speeds and accelerations before it is flown
-#: although it failed its own check (:meth:`MPCController._within_limits`), s: the dense
-#: verification's own.
-_LIMITS_DT_S = 0.02
 
 
 def _positive(name: str, value: Any, allow_inf: bool = False) -> float:
@@ -351,7 +347,11 @@ class MPCController:
         self.h = float(self.horizon.t_knots[1] - self.horizon.t_knots[0])
         self._tau_knots = self.horizon.t_knots - self.horizon.t0
         self._tau_points = self.horizon.t_points - self.horizon.t0
-        self._tau_dense = np.arange(0.0, st.horizon_s + 1e-9, _LIMITS_DT_S)
+        from planner.model.smoothing import VERIFY_SAMPLE_SPACING_S
+
+        # the dense verification's own spacing, for the check of a step flown although it
+        # failed its own check (_within_limits)
+        self._tau_dense = np.arange(0.0, st.horizon_s + 1e-9, VERIFY_SAMPLE_SPACING_S)
         self._route_t = np.linspace(0.0, float(problem.route.duration),
                                     max(200, int(problem.route.duration / 0.05) + 1))
         self._route_s = problem.route.sample(self._route_t)
@@ -537,8 +537,9 @@ class MPCController:
 
     def _within_limits(self, x: np.ndarray, t: float, predicted: _PredictedRoute) -> bool:
         """Whether the horizon's plan ``x`` keeps every drone's horizontal speed and
-        acceleration within the team's limits densely (every :data:`_LIMITS_DT_S` over the
-        horizon, around the predicted dog): the dense verification's limits, for a step
+        acceleration within the team's limits densely (every
+        :data:`planner.model.smoothing.VERIFY_SAMPLE_SPACING_S` over the horizon, around the
+        predicted dog): the dense verification's limits, for a step
         flown although it failed its check (``model-flown``, ``constraints-flown``). About
         1.5 ms, so the steps that pass their check are not checked again here."""
         tau = self._tau_dense
@@ -1088,12 +1089,8 @@ def rehearse(problem: PlanningProblem, controller: MPCController | None = None,
 def _tracked_shortfall(check: Any) -> float:
     """How far a predicted tracked flight misses its limits: the largest violation relative
     to its limit (0 when it passes), so loops are ranked across kinds and units."""
-    worst = 0.0
-    for v in check.report.violations:
-        if v.trajectory == "tracked":
-            worst = max(worst, abs(float(v.limit) - float(v.value))
-                        / max(abs(float(v.limit)), 1e-9))
-    return worst
+    return max((_excess(v) / max(abs(float(v.limit)), 1e-9) for v in check.report.violations
+                if v.trajectory == "tracked"), default=0.0)
 
 
 #: Units of the verification's kinds, and the kinds whose limit is an upper one.
@@ -1115,17 +1112,18 @@ def worst_violation(report: Any, route: Any) -> dict[str, Any] | None:
     violations = list(getattr(report, "violations", ()) or ())
     if not violations:
         return None
-
-    def excess(v: Any) -> float:
-        return float(v.value) - float(v.limit) if v.kind in _UPPER else \
-            float(v.limit) - float(v.value)
-
-    v = max(violations, key=excess)
+    v = max(violations, key=_excess)
     dog = route.sample(np.array([float(v.t)])).position[0]
     return {"name": "_".join((v.kind,) + tuple(v.agents)), "family": f"{v.trajectory} {v.kind}",
             "agents": list(v.agents), "t": float(v.t), "x": float(dog[0]), "y": float(dog[1]),
             "value": float(v.value), "limit": float(v.limit), "unit": _UNITS.get(v.kind, ""),
-            "upper": v.kind in _UPPER, "violation": excess(v)}
+            "upper": v.kind in _UPPER, "violation": _excess(v)}
+
+
+def _excess(v: Any) -> float:
+    """By how much a verification violation misses its limit, in the limit's units (> 0)."""
+    return float(v.value) - float(v.limit) if v.kind in _UPPER else \
+        float(v.limit) - float(v.value)
 
 
 def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
