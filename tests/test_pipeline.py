@@ -225,18 +225,24 @@ def test_disturbances_by_name():
         pipeline.disturbances_for("storm")
 
 
-def test_import_planner_is_light():
-    """The public names resolve lazily: importing the package loads no heavy library."""
+def _fresh_python(code: str) -> list[str]:
+    """The lines ``code`` prints in a fresh interpreter at the repository root (it must exit
+    0): what it imports is then its own doing, not the test session's."""
     import subprocess
     import sys
 
-    code = ("import sys, planner; heavy = [m for m in ('casadi', 'matplotlib', 'fcl', "
-            "'trimesh', 'osqp') if m in sys.modules]; print(heavy); "
-            "print(planner.run.__module__, planner.export_px4.__module__)")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120, cwd=Path(__file__).resolve().parent.parent)
     assert run.returncode == 0, run.stderr
-    lines = run.stdout.splitlines()
+    return run.stdout.splitlines()
+
+
+def test_import_planner_is_light():
+    """The public names resolve lazily: importing the package loads no heavy library."""
+    lines = _fresh_python(
+        "import sys, planner; heavy = [m for m in ('casadi', 'matplotlib', 'fcl', "
+        "'trimesh', 'osqp') if m in sys.modules]; print(heavy); "
+        "print(planner.run.__module__, planner.export_px4.__module__)")
     assert lines[0] == "[]"
     assert lines[1] == "planner.pipeline planner.io.export.px4"
     with pytest.raises(AttributeError, match="module 'planner' has no attribute 'nope'"):
@@ -247,17 +253,12 @@ def test_import_planner_is_light():
 
 def test_the_pipeline_imports_no_exporter_until_one_is_asked_for():
     """A run that exports nothing does not import rosbags, the MCAP writer or the exporters
-    (about 60 ms of every plan-from-map); asking for one imports it."""
-    import subprocess
-    import sys
-
-    code = ("import sys, planner.pipeline; loaded = lambda: sorted(m for m in sys.modules "
-            "if m.startswith(('rosbags', 'mcap', 'planner.io.export.'))); print(loaded()); "
-            "from planner.io.export import export_px4; print(export_px4.__module__ in loaded())")
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120, cwd=Path(__file__).resolve().parent.parent)
-    assert run.returncode == 0, run.stderr
-    assert run.stdout.splitlines() == ["[]", "True"]
+    (about 0.2 s of every plan-from-map); asking for one imports it."""
+    assert _fresh_python(
+        "import sys, planner.pipeline; loaded = lambda: sorted(m for m in sys.modules "
+        "if m.startswith(('rosbags', 'mcap', 'planner.io.export.'))); print(loaded()); "
+        "from planner.io.export import export_px4; print(export_px4.__module__ in loaded())"
+    ) == ["[]", "True"]
 
 
 def test_a_diverged_simulation_is_reported_as_failed(tmp_path, monkeypatch):
