@@ -25,8 +25,6 @@ on a shared machine, read as ratios within one run.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
@@ -34,7 +32,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from benchmarks.records import write_summary_and_rows
+from benchmarks.records import machine, write_summary_and_rows
 from planner.errors import ConfigError
 
 #: The cases: registered scenario, its keyword arguments (widths in m).
@@ -193,10 +191,7 @@ def _summary(rows: list[dict[str, Any]], names: list[str], rounds: int) -> dict[
             "cost_change_min": min(costs) if costs else None,
             "cost_change_max": max(costs) if costs else None,
         }
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    return {"rounds": rounds, "cases": cases, "variants": out,
-            "machine": {"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
-                        "python": platform.python_version()}}
+    return {"rounds": rounds, "cases": cases, "variants": out, "machine": machine()}
 
 
 def plot(summary: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> Path:

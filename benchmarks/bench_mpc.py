@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -36,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.records import write_summary_and_rows
+from benchmarks.records import machine, write_summary_and_rows
 from environments.generators import narrow_gap
 from planner.optimise.limits import narrowest_passable_width
 from planner.optimise.mpc import DeviatedRoute, MPCController, MPCSettings, mission_guide, simulate
@@ -93,7 +91,6 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     steps = np.concatenate(all_steps)
     cpu = np.concatenate(all_cpu)
     passable = [r for r in rows if r["physically_passable"]]
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     summary = {
         "scenario": scenario.name, "width_m": width,
         "limit_width_m": narrowest_passable_width(team).width_m, "runs": runs,
@@ -110,8 +107,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         "fallback_steps": int(sum(r["fallbacks"] for r in rows)),
         "build_time_s": build, "guided": guide is not None, "guide_time_s": guide_s,
         "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
-        "machine": {"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
-                    "python": platform.python_version()},
+        "machine": machine(),
     }
     return summary, rows
 
@@ -231,10 +227,8 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
 
         def save(result: dict[str, Any]) -> None:
-            load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
             result.update(widths_m=args.compare, seeds=seeds, mpc_options=mpc_opts,
-                          machine={"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
-                                   "python": platform.python_version()})
+                          machine=machine())
             (out / "bench_mpc_compare.json").write_text(json.dumps(result, indent=2,
                                                                    default=float))
 

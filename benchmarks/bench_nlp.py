@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
 import time
@@ -28,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.records import write_summary_and_rows
+from benchmarks.records import machine, write_summary_and_rows
 from environments.generators import narrow_gap
 from planner.optimise.limits import narrowest_passable_width
 from planner.optimise.nlp import NLPOptions, NLPPlanner
@@ -42,9 +41,7 @@ VARIANTS: dict[str, NLPOptions] = {
 
 
 def _machine() -> dict[str, Any]:
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    return {"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
-            "python": platform.python_version(), "platform": platform.platform()}
+    return dict(machine(), platform=platform.platform())
 
 
 def _baseline(scenario: Any) -> dict[str, Any]:

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -39,6 +38,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from benchmarks.records import machine
 
 #: Scenes timed in part 1 (registered names).
 SCENES = ("paper-mixed-v0", "narrow-gap-v0")
@@ -314,11 +315,8 @@ def main(argv: list[str] | None = None) -> int:
         scaling(LENGTHS_S[:3], DRONES[:2]) if args.quick else scaling()
     summary = summarise(rows)
     limits = limits_speed(repeats) if args.limits else {}
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     result = {"started": started, "summary": summary, "runs": rows, "scaling": scale,
-              "limits": limits,
-              "machine": {"cpus": os.cpu_count(), "load_avg_1_5_15": list(load),
-                          "python": platform.python_version()}}
+              "limits": limits, "machine": machine()}
     (out / "bench_speed.json").write_text(json.dumps(result, indent=1, default=float))
     figure(summary, scale, out / "bench_speed.png")
     print(json.dumps({"summary": summary, "limits": limits.get("summary", {})}, indent=1,
