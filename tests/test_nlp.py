@@ -473,6 +473,9 @@ def test_ipopt_options_may_name_what_a_stage_sets() -> None:
     pl = NLPPlanner(NLPOptions(ipopt={"mu_init": 1e-3, "nlp_scaling_method": "gradient-based"}))
     tr = pl.transcription(pb)
     assert tr.start_solver() is not None and tr.warm_solver() is not None
+    # the user's values are the ones the stages' solvers are built with
+    start = tr._stage_options(nlp_scaling_method="none", mu_init=1e-4)["ipopt"]
+    assert (start["nlp_scaling_method"], start["mu_init"]) == ("gradient-based", 1e-3)
 
 
 def test_shape_search_runs_only_when_the_nlps_own_starts_fail(planner: NLPPlanner) -> None:
