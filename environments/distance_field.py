@@ -32,7 +32,7 @@ import numpy as np
 from planner.errors import SceneError
 from planner.validation import number
 
-__all__ = ["DistanceField2D", "signed_distance_2d", "FAR"]
+__all__ = ["DistanceField2D", "signed_distance_2d", "boundary_segments", "FAR"]
 
 #: Value of the field where there is no obstacle in the plane at all, m.
 FAR = 1.0e3
@@ -67,17 +67,21 @@ def signed_distance_2d(geometry: Any, x: np.ndarray, y: np.ndarray) -> np.ndarra
     if geometry is None or geometry.is_empty:
         return np.full(x.shape, FAR)
     # The distance to the boundary is the unsigned distance both inside and outside.
-    coords = []
-    for ring in shapely.get_parts(shapely.boundary(shapely.get_parts(geometry))):
-        for line in shapely.get_parts(ring):
-            c = shapely.get_coordinates(line)
-            if len(c) >= 2:
-                coords.append(np.stack([c[:-1], c[1:]], axis=1))
-    seg = np.concatenate(coords, axis=0)
-    dist = _boundary_distance(seg, x.ravel(), y.ravel())
+    dist = _boundary_distance(boundary_segments(geometry), x.ravel(), y.ravel())
     shapely.prepare(geometry)
     inside = shapely.contains_xy(geometry, x.ravel(), y.ravel())
     return np.where(inside, -dist, dist).reshape(x.shape)
+
+
+def boundary_segments(geometry: Any) -> np.ndarray:
+    """The straight segments of a non-empty polygonal shapely geometry's boundary (every ring
+    of every part), m, shape ``(m, 2, 2)``: the two ends, then x and y."""
+    import shapely
+
+    parts = [shapely.get_coordinates(line)
+             for ring in shapely.get_parts(shapely.boundary(shapely.get_parts(geometry)))
+             for line in shapely.get_parts(ring)]
+    return np.concatenate([np.stack([c[:-1], c[1:]], axis=1) for c in parts if len(c) >= 2])
 
 
 def _boundary_distance(seg: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:

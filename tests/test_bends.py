@@ -25,8 +25,14 @@ def _leader_clearance(scenario, t):
 
 
 @pytest.mark.parametrize("width, refused", [(1.8, True), (1.9, False)])
-def test_leader_reason_agrees_with_the_oracles_distances(width, refused):
+@pytest.mark.parametrize("outlines", [True, False])
+def test_leader_reason_agrees_with_the_oracles_distances(width, refused, outlines, monkeypatch):
+    """With the planar outlines' bounds (FCL only near the walls) and without them (FCL at
+    every sample), the same verdict and place."""
     sc = corridor_turn(width=width)
+    if not outlines:
+        monkeypatch.setattr(type(sc.scene.world), "planar_lower_bounds",
+                            lambda self, *a, **k: None)
     t = np.arange(0.0, sc.route.duration, 0.05)
     exact = float(np.min(_leader_clearance(sc, t)))
     assert (exact < sc.team.clearance) == refused

@@ -287,3 +287,45 @@ def test_true_runs_are_the_maximal_runs_of_true():
     assert true_runs(np.array([False, False])) == []
     assert true_runs(np.array([True])) == [(0, 0)]
     assert true_runs(np.array([1, 1, 0, 1, 0, 0, 1, 1, 1], bool)) == [(0, 1), (3, 3), (6, 8)]
+
+
+def _ray_distances_by_geos(footprint, points, normals, reach):
+    """Distance along each ray to the footprint by GEOS's own intersection of the ray with
+    the whole footprint (no index, no NumPy geometry): the reference."""
+    import shapely
+
+    rays = shapely.linestrings(np.stack([points, points + reach * normals], axis=1))
+    hits = shapely.intersection(rays, footprint)
+    dist = shapely.distance(shapely.points(points), hits)
+    return np.minimum(np.where(shapely.is_empty(hits), reach, dist), reach)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_side_distances_agree_with_geos_intersections(seed):
+    """Random boxes, rotated polygons and a holed room; rays from random points (some inside
+    an obstacle, some on an edge) in random and axis-aligned directions, so rays run along
+    edges too."""
+    from shapely import affinity
+    from shapely.geometry import Polygon
+
+    from planner.optimise.limits import _side_distances
+
+    rng = np.random.default_rng(seed)
+    parts = [affinity.rotate(box(*c, *(c + rng.uniform(0.2, 1.5, 2))), rng.uniform(0, 90))
+             for c in rng.uniform(-4.0, 4.0, (12, 2))]
+    room = Polygon([(-6, -6), (6, -6), (6, 6), (-6, 6)],
+                   holes=[[(-5.5, -5.5), (5.5, -5.5), (5.5, 5.5), (-5.5, 5.5)]])
+    footprint = unary_union([*parts, room, box(-1.0, 1.0, 0.0, 2.0)])
+    n = 400
+    points = rng.uniform(-5.8, 5.8, (n, 2))
+    points[:20] = np.column_stack([rng.uniform(-1.0, 0.0, 20), np.full(20, 1.0)])  # on an edge
+    heading = rng.uniform(0.0, 2.0 * math.pi, n)
+    heading[::4] = rng.integers(0, 4, heading[::4].size) * 0.5 * math.pi
+    normals = np.column_stack([np.cos(heading), np.sin(heading)])
+    points[20:40] = np.column_stack([rng.uniform(-3.0, 3.0, 20), np.full(20, 1.0)])
+    normals[20:40] = [1.0, 0.0]  # along the box's bottom edge, from either side of it
+    for reach in (0.5, 3.0):
+        got = _side_distances(footprint, points, normals, reach)
+        want = _ray_distances_by_geos(footprint, points, normals, reach)
+        np.testing.assert_allclose(got, want, atol=1e-9)
+        assert np.all(got[:20] == 0.0) and np.any((got > 0.0) & (got < reach))

@@ -781,18 +781,40 @@ def _route_samples(route: Any, spacing: float) -> tuple[np.ndarray, Any, np.ndar
 
 def _side_distances(footprint: Any, points: np.ndarray, normals: np.ndarray,
                     reach: float) -> np.ndarray:
-    """Distance along each ray ``point + r normal`` (``0 <= r <= reach``) to the footprint."""
+    """Distance along each ray ``point + r normal`` (``0 <= r <= reach``) to the footprint.
+
+    Exact: 0 where the point is in (or on) the footprint, else the nearest crossing of the
+    ray with a segment of the footprint's boundary, found among the segments an STRtree
+    gives for the ray and solved in NumPy; ``reach`` where the ray meets none. (GEOS's
+    intersection of each ray with the whole footprint, the first way this was written, took
+    80 ms for the 800 rays of one side of the depot's route.)
+    """
     import shapely
+
+    from environments.distance_field import boundary_segments
 
     if footprint is None or footprint.is_empty:
         return np.full(len(points), reach)
-    ends = points + reach * normals
-    rays = shapely.linestrings(np.stack([points, ends], axis=1))
-    starts = shapely.points(points)
-    hits = shapely.intersection(rays, footprint)
-    dist = shapely.distance(starts, hits)
-    dist = np.where(shapely.is_empty(hits) | ~np.isfinite(dist), reach, dist)
-    return np.minimum(np.asarray(dist, dtype=float), reach)
+    points = np.asarray(points, float)
+    normals = np.asarray(normals, float)
+    seg = boundary_segments(footprint)
+    rays = shapely.linestrings(np.stack([points, points + reach * normals], axis=1))
+    ray, k = shapely.STRtree(shapely.linestrings(seg)).query(rays, predicate="intersects")
+    p, n = points[ray], normals[ray]
+    a, d = seg[k, 0], seg[k, 1] - seg[k, 0]
+    ap = a - p
+    denom = n[:, 0] * d[:, 1] - n[:, 1] * d[:, 0]
+    crossing = np.abs(denom) > 1e-12 * np.hypot(d[:, 0], d[:, 1])
+    safe = np.where(crossing, denom, 1.0)
+    r = (ap[:, 0] * d[:, 1] - ap[:, 1] * d[:, 0]) / safe
+    # a segment along the ray (GEOS says they meet): its nearer end, or the point itself
+    along = np.minimum(np.einsum("ij,ij->i", ap, n), np.einsum("ij,ij->i", ap + d, n))
+    r = np.clip(np.where(crossing, r, np.maximum(along, 0.0)), 0.0, reach)
+    dist = np.full(len(points), float(reach))
+    np.minimum.at(dist, ray, r)
+    shapely.prepare(footprint)
+    inside = shapely.intersects_xy(footprint, points[:, 0], points[:, 1])
+    return np.where(inside, 0.0, dist)
 
 
 def _bounds_polygon(scene: Any) -> Any:
@@ -1014,9 +1036,10 @@ def leader_reason(scene: Any, route: Any, team: Team, t0: float, tf: float,
 
     Agent 1 sits at ``(l1_0, 0)`` in the dog's frame at the team's altitude, so the route alone
     places it: where its sphere comes closer to an obstacle than ``team.clearance`` (exact
-    FCL distances, sampled every ``spacing`` s over ``[t0, tf]``), no team shape passes, and the
-    dense verification would refuse every plan. The reason names the place, the obstacle
-    clearance it gets and the one it needs.
+    FCL distances, sampled every ``spacing`` s over ``[t0, tf]``, queried only where the
+    obstacles' planar outlines bound the distance below ``team.clearance``), no team shape
+    passes, and the dense verification would refuse every plan. The reason names the place,
+    the obstacle clearance it gets and the one it needs.
     """
     if scene is None or scene.world.is_empty:
         return ""
@@ -1025,7 +1048,17 @@ def leader_reason(scene: Any, route: Any, team: Team, t0: float, tf: float,
     c, s = np.cos(st.heading), np.sin(st.heading)
     xyz = np.column_stack([st.position[:, 0] + team.l1_0 * c,
                            st.position[:, 1] + team.l1_0 * s, np.full(t.size, team.z_d)])
-    clear = scene.clearance(xyz, team.r_drone)
+    # FCL only where the obstacles' planar outlines do not already keep the leader clear:
+    # along a map's route almost nowhere (0.15 s of FCL queries on the depot's)
+    planar = getattr(scene.world, "planar_lower_bounds", None)
+    # (beyond ``within`` a bound is ``within`` to round-off: searched a millimetre further)
+    lower = None if planar is None else planar(xyz, radius=team.r_drone,
+                                               within=team.clearance + 1e-3)
+    near = np.ones(t.size, bool) if lower is None else lower < team.clearance
+    if not near.any():
+        return ""
+    clear = np.full(t.size, np.inf)
+    clear[near] = scene.clearance(xyz[near], team.r_drone)
     k = int(np.argmin(clear))
     if clear[k] >= team.clearance:
         return ""
