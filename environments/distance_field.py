@@ -43,7 +43,7 @@ _EPS = 1.0e-6
 
 
 #: Side of the cells that share one candidate list of boundary segments, m.
-_CELL_M = 0.4
+_CELL_M = 0.6
 
 
 def signed_distance_2d(geometry: Any, x: np.ndarray, y: np.ndarray) -> np.ndarray:

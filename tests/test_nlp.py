@@ -301,7 +301,7 @@ def test_a_loose_first_solve_gives_the_plan_of_a_tight_one() -> None:
     motion = team_motion(pb.team, loose.plan.sample(ts), pb.route.sample(ts))
     d = box_distance(motion.positions[..., :2], meta)
     assert d.min() >= pb.team.min_obstacle_distance - 1e-3
-    # the summary's smallest clearance is the exact one, though the loop's checks bound it
+    # the summary's smallest clearance is the exact one (the loop's one check of the plan)
     from planner.model.smoothing import desired_trajectory
     from planner.verification.checks import verify_desired
 

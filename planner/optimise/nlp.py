@@ -1957,13 +1957,6 @@ class NLPPlanner:
         values, rates, accels = tr.unpack(sol.x, team.z_d)
         stats.update(ends.describe(values[-1]))
         sol, plan, values, report, verified = self._refine(problem, wk, sol, attempts, stats)
-        if verified and report.checked.get("obstacles"):
-            # the loop's checks bound the smallest clearance from below where it is clear of
-            # the limit; the summary a user reads has it exactly (without obstacles the two
-            # checks are the same)
-            t_v = time.perf_counter()
-            report = _verify(problem, plan, self.options.verify_dt, exact_minimum=True)
-            stats["verify_time_s"] = stats.get("verify_time_s", 0.0) + time.perf_counter() - t_v
 
         stats["return_status"] = sol.status
         stats["objective"] = sol.f
@@ -2020,15 +2013,17 @@ def _smoothed(t_knots: np.ndarray, values: np.ndarray, rates: np.ndarray,
     return SmoothedPlan.from_knots(t_knots, values, rates=rates, accels=accels)
 
 
-def _verify(problem: PlanningProblem, plan: Any, dt: float, exact_minimum: bool = False
-            ) -> Any:
-    """The dense check of ``plan``'s desired motion: in the loop only its verdict and
-    violations (exact either way), the smallest clearance exactly for the result's stats."""
+def _verify(problem: PlanningProblem, plan: Any, dt: float) -> Any:
+    """The dense check of ``plan``'s desired motion, its smallest clearance exact (for the
+    result's stats). Checked once per plan of the loop: its report is the result's. (A
+    bound of the clearance where it is clear of the limit, then a second, exact check of the
+    kept plan, cost 11 + 12 ms on the 2.1 m gap and 34 + 45 ms on the depot's route, against
+    12 and 45 ms for one exact check.)"""
     from planner.model.smoothing import desired_trajectory
     from planner.verification.checks import verify_desired
 
     desired = desired_trajectory(problem.team, plan, problem.route, dt=dt)
-    return verify_desired(problem.team, problem.scene, desired, exact_minimum=exact_minimum)
+    return verify_desired(problem.team, problem.scene, desired, exact_minimum=True)
 
 
 def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:
