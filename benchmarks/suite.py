@@ -61,6 +61,7 @@ __all__ = [
     "planner_availability",
     "preload",
     "make_jobs",
+    "job_order",
     "run_job",
     "run_job_guarded",
     "execute",
@@ -543,13 +544,28 @@ def _expected_cost(job: dict[str, Any]) -> float:
     return {"nlp": 4.0, "mpc": 3.0, "ompl": 2.0}.get(job["planner"], 1.0)
 
 
+def job_order(jobs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The order the jobs run in: case by case (in the order given), and within a case the
+    costly planners first.
+
+    A case's planners run one after another, so the ratio of two planners' times on it
+    compares runs seconds apart, not runs at the two ends of the suite on a machine whose
+    speed moves while it runs (the pillar forest's NLP plans took 1.5-2.3 s in a headline run
+    that ran every NLP job first, then every MPC job, then OMPL's, and 0.9-1.6 s in a run of
+    their own minutes later). Within a case the costly planner first, so with several workers
+    a case's short jobs fill the gaps.
+    """
+    cases: dict[tuple[str, str], int] = {}
+    for job in jobs:
+        cases.setdefault((job["family"], job["case_id"]), len(cases))
+    return sorted(jobs, key=lambda j: (cases[(j["family"], j["case_id"])], -_expected_cost(j)))
+
+
 def execute(jobs: Sequence[dict[str, Any]], config: SuiteConfig,
             progress: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
     """Run the jobs in parallel (local processes or Dask) and return their records."""
     say = progress or (lambda _msg: None)
-    # The costly planners first, so the last jobs to finish are short ones.
-    order = sorted(range(len(jobs)), key=lambda k: -_expected_cost(jobs[k]))
-    ordered = [jobs[k] for k in order]
+    ordered = job_order(jobs)
     out: list[dict[str, Any]] = []
     log_dir = os.path.join(config.out, "logs")
     os.makedirs(log_dir, exist_ok=True)

@@ -230,6 +230,21 @@ def test_config_is_validated(kwargs, match):
         suite.SuiteConfig(**kwargs)
 
 
+def test_jobs_run_case_by_case_with_the_costly_planner_first():
+    """A case's planners run back to back (their ratio then compares neighbours in time),
+    cases in the order the families give them, within a case NLP, MPC, OMPL, the schedules."""
+    families = build_families(True, LIMITS, only=["narrow-gap-centred", "pillar-forest"])
+    config = suite.SuiteConfig(planners=("paper", "ompl", "nlp", "fixed-theta", "mpc"))
+    jobs = suite.make_jobs(families, config)
+    ordered = suite.job_order(jobs)
+    assert sorted(j["id"] for j in ordered) == sorted(j["id"] for j in jobs)
+    cases = [(j["family"], j["case_id"]) for j in jobs[::5]]
+    assert [(j["family"], j["case_id"]) for j in ordered] == [c for c in cases for _ in range(5)]
+    assert len(cases) >= 2
+    for k in range(len(cases)):
+        assert [j["planner"] for j in ordered[5 * k:5 * k + 3]] == ["nlp", "mpc", "ompl"]
+
+
 def test_cli_rejects_bad_options_with_exit_code_2(tmp_path, capsys):
     assert bench_main(["--out", str(tmp_path), "--planners", "paper,bogus"]) == 2
     err = capsys.readouterr().err
