@@ -910,8 +910,9 @@ def route_width_profile(scene: Any, route: Any, team: Team, *, z: float | None =
         footprint = walls if footprint is None or footprint.is_empty else footprint.union(walls)
     th = st.heading
     left_n = np.stack([-np.sin(th), np.cos(th)], axis=1)
-    left = _side_distances(footprint, st.position, left_n, reach)
-    right = _side_distances(footprint, st.position, -left_n, reach)
+    # both sides' rays in one call: one segment tree and one inside test serve them
+    left, right = np.split(_side_distances(footprint, np.vstack([st.position, st.position]),
+                                           np.vstack([left_n, -left_n]), reach), 2)
     return WidthProfile(t=ts, s=s, position=st.position, heading=th, left=left, right=right,
                         reach_m=reach)
 
@@ -1049,12 +1050,15 @@ def leader_reason(scene: Any, route: Any, team: Team, t0: float, tf: float,
     xyz = np.column_stack([st.position[:, 0] + team.l1_0 * c,
                            st.position[:, 1] + team.l1_0 * s, np.full(t.size, team.z_d)])
     # FCL only where the obstacles' planar outlines do not already keep the leader clear:
-    # along a map's route almost nowhere (0.15 s of FCL queries on the depot's)
+    # along a map's route almost nowhere (0.15 s of FCL queries on the depot's). As in the
+    # verification's own use of them (planner.verification.checks._outline_bounds), the
+    # bounds lose a millimetre against FCL's tolerance, so a leader at the limit is always
+    # measured by FCL, and are searched a little past the limit (beyond ``within`` a bound is
+    # ``within`` to round-off).
     planar = getattr(scene.world, "planar_lower_bounds", None)
-    # (beyond ``within`` a bound is ``within`` to round-off: searched a millimetre further)
     lower = None if planar is None else planar(xyz, radius=team.r_drone,
-                                               within=team.clearance + 1e-3)
-    near = np.ones(t.size, bool) if lower is None else lower < team.clearance
+                                               within=team.clearance + 0.05)
+    near = np.ones(t.size, bool) if lower is None else lower - 1e-3 < team.clearance
     if not near.any():
         return ""
     clear = np.full(t.size, np.inf)
