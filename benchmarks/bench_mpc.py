@@ -3,12 +3,13 @@
 Run from the repository root::
 
     python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--scheme rti|nlp]
-        [--guide] [--quick]
+        [--guide | --no-guide] [--quick]
     python -m benchmarks.bench_mpc --compare 2.3 2.0 --runs 20 --out bench-out
 
 
 One controller is built (its horizon NLP and distance field; with ``--guide`` also the
-mission's NLP plan that guides its warm steps, as ``mpc.guide=true`` has the planner do), then
+mission's NLP plan that guides its warm steps, as the planner's default ``mpc.guide`` has it do;
+``--no-guide`` leaves it out), then
 ``runs`` seeded closed loops
 are flown (as :func:`planner.optimise.mpc.closed_loop_trials` does): the dog walks with a smooth
 lateral
@@ -208,8 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scheme", default="rti", choices=["nlp", "rti"],
                     help="the warm step: one QP (rti, the default) or IPOPT to convergence "
                          "(nlp)")
-    ap.add_argument("--guide", action="store_true",
-                    help="the mission's NLP plan guides the warm steps (mpc.guide=true)")
+    ap.add_argument("--guide", action=argparse.BooleanOptionalAction,
+                    default=MPCSettings().guide,
+                    help="the mission's NLP plan guides the warm steps (mpc.guide, the "
+                         "planner's default); --no-guide: the loop alone")
     ap.add_argument("--quick", action="store_true", help="5 runs")
     ap.add_argument("--compare", type=float, nargs="+", metavar="WIDTH", default=None,
                     help="instead: plan-from-map's pipeline with --disturbances dog on centred "
@@ -222,7 +225,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.compare:
         seeds = list(range(args.seed, args.seed + (5 if args.quick else max(1, args.runs))))
-        mpc_opts = {"mpc.scheme": args.scheme, "mpc.period_s": args.period}
+        mpc_opts = {"mpc.scheme": args.scheme, "mpc.period_s": args.period,
+                    "mpc.guide": args.guide}
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
 

@@ -16,7 +16,7 @@ import pytest
 from environments.generators import narrow_gap
 from environments.routes import StraightRoute
 from planner.errors import ConfigError
-from planner.model.formation import Team, enclosure_margin, team_motion
+from planner.model.formation import FormationSample, Team, enclosure_margin, team_motion
 from planner.optimise.limits import narrowest_passable_width, widest_fitting_design
 from planner.optimise.mpc import (
     DeviatedRoute,
@@ -631,6 +631,48 @@ def test_the_guide_starts_a_warm_step_where_the_dog_keeps_to_its_route() -> None
     assert ctl._guide_start(_PredictedRoute(ctl, t, far, 5.0)) == (0.0, None)
     assert MPCController(pb, MPCSettings())._guide_start(
         _PredictedRoute(ctl, t, on, 5.0)) == (0.0, None)
+
+
+class _SwingingGuide:
+    """A guide whose theta2 swings by 0.3 rad at 4 rad/s (angular accelerations of 4.8 rad/s^2,
+    drone accelerations of about 6 m/s^2 at the team's reach): a start the team cannot fly."""
+
+    def __init__(self, team: Team) -> None:
+        self.ref = np.asarray(team.reference_design(), float)
+
+    def sample(self, t: np.ndarray) -> FormationSample:
+        t = np.atleast_1d(np.asarray(t, float))
+        values = np.tile(self.ref, (t.size, 1))
+        rates, accels = np.zeros_like(values), np.zeros_like(values)
+        values[:, 2] += 0.3 * np.sin(4.0 * t)
+        rates[:, 2] = 1.2 * np.cos(4.0 * t)
+        accels[:, 2] = -4.8 * np.sin(4.0 * t)
+        return FormationSample(t=t, values=values, rates=rates, accels=accels)
+
+
+def test_a_guided_step_past_the_teams_limits_is_solved_again_without_the_guide() -> None:
+    """A warm step solved from a guide's start that leaves the team's speed and acceleration
+    limits (densely, with 10 % to spare) is solved again from the shifted previous solution
+    (``MPCStep.guide == "refused"``), so the loop's flown formation keeps them; the steps
+    from the guide are counted in the stats."""
+    pb = gap_problem(2.0)
+    ctl = MPCController(pb, MPCSettings(max_solve_s=math.inf), guide=_SwingingGuide(pb.team))
+    t = 8.0
+    on = pb.route.sample(np.array([t]))
+    pred = _PredictedRoute(ctl, t, on, 5.0)
+    weight, guided = ctl._guide_start(pred)
+    assert weight == pytest.approx(1.0, abs=1e-9)
+    # the guide's own start breaks the team's limits: the test's premise
+    assert not ctl._within_limits(ctl.tr.pack(*guided, ctl.h), t, pred)
+    res = simulate(pb, controller=ctl)
+    kinds = {s.guide for s in ctl.steps[1:]}
+    assert "refused" in kinds, kinds
+    assert res.success, res.reason
+    motion = res.closed_loop.report
+    assert motion.max_accel_mps2 <= pb.team.a_max
+    assert res.stats["guide_refused_steps"] == sum(s.guide == "refused" for s in ctl.steps)
+    assert res.stats["guide_refused_steps"] + res.stats["guided_steps"] == \
+        sum(bool(s.guide) for s in ctl.steps)
 
 
 def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:

@@ -143,10 +143,13 @@ class MPCSettings:
     guide
         Whether the ``mpc`` planner plans the mission with the NLP first and starts every
         warm step from that plan where the predicted dog keeps to its route
-        (:func:`mission_guide`). Off by default: it lets the loop pass the narrowest gaps
-        the NLP passes with the dog on its route, but with the dog straying as
-        ``--disturbances dog`` walks it the blended starts gave the flown formation
-        accelerations of 2-4 m/s^2 (26 of 40 runs held against 40 of 40 unguided).
+        (:func:`mission_guide`; none where the NLP finds no verified plan). It lets the
+        loop pass the narrowest gaps the NLP passes with the dog on its route. A step whose
+        guided start leaves it past the team's speed or acceleration limits (densely, with
+        10 % to spare) is solved again from the shifted previous solution
+        (:attr:`MPCStep.guide`): without that, the blended starts of a dog straying as
+        ``--disturbances dog`` walks it gave the flown formation accelerations past the
+        limit (10 of 16 runs held, against 16 of 16 with it and 15 of 16 unguided).
     guide_blend_m
         The guide's weight in a warm step's start falls linearly from 1 to 0 as the predicted
         dog's largest distance from its route over the horizon grows to this, m.
@@ -163,7 +166,7 @@ class MPCSettings:
     rti_violation_tol: float = 1e-3
     rti_iterations: int = 4
     tube_passes: int = 3
-    guide: bool = False
+    guide: bool = True
     guide_blend_m: float = 0.1
 
     def __post_init__(self) -> None:
@@ -221,6 +224,12 @@ class MPCStep:
     cpu_time_s
         Processor time of the step, s (the wall time less what other processes took while
         it waited for a core: the figure to compare across differently loaded runs).
+    guide
+        ``""`` without a guide's start (no guide, the cold step, or the predicted dog off
+        the route), ``guided`` (the step was solved from the start blended with the guide)
+        or ``refused`` (that step failed its check or left the team's speed and
+        acceleration limits with too little room, and was solved again from the shifted
+        previous solution).
     """
 
     t: float
@@ -230,6 +239,7 @@ class MPCStep:
     accepted: bool
     rejected_because: str = ""
     cpu_time_s: float = 0.0
+    guide: str = ""
 
 
 class _Segment:
@@ -472,18 +482,27 @@ class MPCController:
         wk.fix_knot(0, v0, r0, a0)
         cold = self._current is None
         attempts: list[Any] = []
+        guide = ""
         if cold:
             pb = replace(self.horizon, initial=v0)
             x0 = tr.pack(*_shift_guess(initial_guess(pb, None, None), v0, r0, a0), self.h)
             res = self._planner.scp(wk, x0, attempts, "mpc-cold", iterations=8)
             why = "" if res.success else "model" if res.solved else "solver"
         else:
-            x0 = self._warm_point(t, predicted, v0, wk)
+            x0, x_guided = self._warm_point(t, predicted, v0, wk)
             warm = self._last if self.settings.dual_warm_start else None
-            if self.settings.scheme == "rti":
-                res, why = self._rti(wk, x0, warm, attempts, t_start)
-            else:
-                res, why = self._nlp(wk, x0, warm, attempts, t_start)
+            res, why = self._warm_solve(wk, x0 if x_guided is None else x_guided, warm,
+                                        attempts, t_start)
+            guide = "" if x_guided is None else "guided"
+            if guide and (why or not self._within_limits(res.x, t, predicted,
+                                                         share=_GUIDED_LIMIT_SHARE)):
+                # The guide's start is the NLP's plan for the dog on its route. Where the dog
+                # has strayed part-way, the blend can bend the horizon's first interval
+                # sharply: accelerations past the team's limit between the constraint points,
+                # and the flown dog is not the predicted one. Such a step is solved again from
+                # the shifted previous solution.
+                guide = "refused"
+                res, why = self._warm_solve(wk, x0, warm, attempts, t_start)
         wall = time.perf_counter() - t_start
         cpu = time.process_time() - cpu_start
         if wall > self.settings.max_solve_s and not cold:
@@ -531,11 +550,12 @@ class MPCController:
         rec = MPCStep(t=float(t), solve_time_s=wall,
                       iterations=int(sum(a.iterations for a in attempts)),
                       status=res.status, accepted=accepted, rejected_because=why,
-                      cpu_time_s=cpu)
+                      cpu_time_s=cpu, guide=guide)
         self.steps.append(rec)
         return rec
 
-    def _within_limits(self, x: np.ndarray, t: float, predicted: _PredictedRoute) -> bool:
+    def _within_limits(self, x: np.ndarray, t: float, predicted: _PredictedRoute,
+                       share: float = 1.0) -> bool:
         """Whether the horizon's plan ``x`` keeps every drone's horizontal speed and
         acceleration within the team's limits densely (every
         :data:`planner.model.smoothing.VERIFY_SAMPLE_SPACING_S` over the horizon, around the
@@ -547,24 +567,36 @@ class MPCController:
         seg = _Segment(t + self._tau_knots, values, rates, accels)
         motion = team_motion(self.team, seg.sample(t + tau), predicted.sample(tau))
         v, a = np.asarray(motion.velocities), np.asarray(motion.accelerations)
-        return bool(np.max(np.hypot(v[..., 0], v[..., 1])) <= self.team.v_max
-                    and np.max(np.hypot(a[..., 0], a[..., 1])) <= self.team.a_max)
+        return bool(np.max(np.hypot(v[..., 0], v[..., 1])) <= share * self.team.v_max
+                    and np.max(np.hypot(a[..., 0], a[..., 1])) <= share * self.team.a_max)
 
     def _warm_point(self, t: float, predicted: _PredictedRoute, v0: np.ndarray, wk: Any
-                    ) -> np.ndarray:
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
         """The previous step's solution shifted to ``t`` (the flown plan, or the last real-time
-        iterate not flown), deformed where the passage guess is, its first knot pinned."""
+        iterate not flown), deformed where the passage guess is, and the same blended with
+        the guide (:meth:`_guide_start`; ``None`` without one or off the route), each with
+        its first knot pinned."""
         src = self._pending if self._pending is not None else self._current
         s = src.sample(t + self._tau_knots)
         values, rates, accels = _deform_where_blocked(
             (s.values, s.rates, s.accels), self._passage_guess(predicted, v0),
             self.team.reference_design())
         x0 = self.tr.pack(values, rates, accels, self.h)
+        pinned = wk.knot_bounds(0)
+        x0[:pinned.size] = pinned
         weight, guided = self._guide_start(predicted)
-        if guided is not None:
-            x0 = weight * self.tr.pack(*guided, self.h) + (1.0 - weight) * x0
-        x0[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
-        return x0
+        if guided is None:
+            return x0, None
+        x_guided = weight * self.tr.pack(*guided, self.h) + (1.0 - weight) * x0
+        x_guided[:pinned.size] = pinned
+        return x0, x_guided
+
+    def _warm_solve(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any],
+                    t_start: float) -> tuple[Any, str]:
+        """A warm step from ``x0`` by the settings' scheme (:meth:`_rti` or :meth:`_nlp`)."""
+        if self.settings.scheme == "rti":
+            return self._rti(wk, x0, warm, attempts, t_start)
+        return self._nlp(wk, x0, warm, attempts, t_start)
 
     def _guide_start(self, predicted: _PredictedRoute
                      ) -> tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
@@ -783,6 +815,12 @@ _QP_MAX_ITER = 100
 #: ``bench_mpc --runs 100`` p99 18.3 / 17.8 ms against 19.4 / 21.6 ms (interleaved), 78 of 81
 #: held either way.
 _RTI_REPEAT_BUDGET = 0.1
+#: Share of the team's speed and acceleration limits a step solved from the guide's start
+#: may use over its horizon, densely, around the predicted dog (else it is solved again from
+#: the shifted previous solution): the walked dog is not the predicted one, and with the
+#: full limits the flown formation of ``bench_mpc --compare 2.3 2.0 --runs 8 --guide``
+#: accelerated at 2.07-2.23 m/s^2 against 2.0 in 3 of 16 runs (0 with 0.9).
+_GUIDED_LIMIT_SHARE = 0.9
 #: OSQP's other settings. Termination is checked every 5 iterations, not every 25: most warm
 #: steps converge in the first 5, and a step that converges between two checks stops there
 #: (3 closed loops on the 1.758 m gap: mean 48 -> 32 iterations, 47 -> 37 rejected QPs).
@@ -993,6 +1031,9 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
              # why the other fallbacks were not flown (the step's check failed)
              "unsafe_steps": int(sum(s.rejected_because in ("solver", "constraints", "model")
                                      for s in steps)),
+             # steps solved from the guide's start, and those solved again without it
+             "guided_steps": int(sum(s.guide == "guided" for s in steps)),
+             "guide_refused_steps": int(sum(s.guide == "refused" for s in steps)),
              "scheme": st.scheme,
              "period_s": float(st.period_s)}
     return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="mpc",
