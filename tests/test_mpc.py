@@ -633,6 +633,25 @@ def test_the_guide_starts_a_warm_step_where_the_dog_keeps_to_its_route() -> None
         _PredictedRoute(ctl, t, on, 5.0)) == (0.0, None)
 
 
+def test_a_step_past_the_limits_between_its_points_is_not_flown(wide_gap) -> None:
+    """A warm step whose horizon leaves the team's speed or acceleration limits between the
+    constraint points (the dense check, here made to fail) is a fallback (``limits``): the
+    previous plan flies on, and the stats count it as unsafe."""
+    pb, ctl = wide_gap
+    ctl.reset()
+    ctl.step(0.0, pb.route.sample(np.array([0.0])))
+    before = ctl.current
+    ctl._within_limits = lambda *args, **kwargs: False
+    try:
+        rec = ctl.step(0.2, pb.route.sample(np.array([0.2])))
+    finally:
+        del ctl._within_limits
+    assert not rec.accepted and rec.rejected_because == "limits"
+    assert ctl.current is before
+    rec = ctl.step(0.4, pb.route.sample(np.array([0.4])))
+    assert rec.accepted and ctl.current is not before
+
+
 class _SwingingGuide:
     """A guide whose theta2 swings by 0.3 rad at 4 rad/s (angular accelerations of 4.8 rad/s^2,
     drone accelerations of about 6 m/s^2 at the team's reach): a start the team cannot fly."""

@@ -220,7 +220,9 @@ class MPCStep:
         ``constraints-flown`` (an RTI step that breaks a nonlinear constraint, but less than
         the previous plan does under the new prediction, and keeps every drone's speed and
         acceleration within the team's limits densely over the horizon: flown, counted as a
-        fallback).
+        fallback) | ``limits`` (a step that passed its check at the constraint points but
+        leaves the team's speed or acceleration limits between them, densely over the
+        horizon around the predicted dog).
     cpu_time_s
         Processor time of the step, s (the wall time less what other processes took while
         it waited for a core: the figure to compare across differently loaded runs).
@@ -503,6 +505,10 @@ class MPCController:
                 # the shifted previous solution.
                 guide = "refused"
                 res, why = self._warm_solve(wk, x0, warm, attempts, t_start)
+                if not why and not self._within_limits(res.x, t, predicted):
+                    why = "limits"
+            elif not guide and not why and not self._within_limits(res.x, t, predicted):
+                why = "limits"
         wall = time.perf_counter() - t_start
         cpu = time.process_time() - cpu_start
         if wall > self.settings.max_solve_s and not cold:
@@ -557,11 +563,11 @@ class MPCController:
     def _within_limits(self, x: np.ndarray, t: float, predicted: _PredictedRoute,
                        share: float = 1.0) -> bool:
         """Whether the horizon's plan ``x`` keeps every drone's horizontal speed and
-        acceleration within the team's limits densely (every
+        acceleration within ``share`` of the team's limits densely (every
         :data:`planner.model.smoothing.VERIFY_SAMPLE_SPACING_S` over the horizon, around the
-        predicted dog): the dense verification's limits, for a step
-        flown although it failed its check (``model-flown``, ``constraints-flown``). About
-        1.5 ms, so the steps that pass their check are not checked again here."""
+        predicted dog): the dense verification's limits, which the constraints meet only at
+        their points. Every warm step is checked (``limits``), and a step flown although it
+        failed its check (``model-flown``, ``constraints-flown``); about 1.5 ms."""
         tau = self._tau_dense
         values, rates, accels = self.tr.unpack(x, self.team.z_d)
         seg = _Segment(t + self._tau_knots, values, rates, accels)
@@ -1029,7 +1035,8 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
              "max_step_s": float(np.max(warm)) if warm.size else None,
              "late_steps": int(sum(s.rejected_because == "late" for s in steps)),
              # why the other fallbacks were not flown (the step's check failed)
-             "unsafe_steps": int(sum(s.rejected_because in ("solver", "constraints", "model")
+             "unsafe_steps": int(sum(s.rejected_because in ("solver", "constraints", "model",
+                                                         "limits")
                                      for s in steps)),
              # steps solved from the guide's start, and those solved again without it
              "guided_steps": int(sum(s.guide == "guided" for s in steps)),
