@@ -652,6 +652,22 @@ def test_a_step_past_the_limits_between_its_points_is_not_flown(wide_gap) -> Non
     assert rec.accepted and ctl.current is not before
 
 
+def test_hermite_sampling_matrices_sample_the_smoothed_plan() -> None:
+    """The matrices of the dense check give the values, rates and accelerations that
+    :class:`SmoothedPlan` gives for the same knots (uneven knots, random data) to 1e-10."""
+    from planner.model.smoothing import SmoothedPlan
+    from planner.optimise.mpc import hermite_sampling_matrices
+
+    rng = np.random.default_rng(3)
+    t_knots = np.cumsum(np.r_[0.0, rng.uniform(0.2, 0.8, 9)])
+    values, rates, accels = (rng.normal(size=(10, 5)) for _ in range(3))
+    t = np.linspace(t_knots[0], t_knots[-1], 173)
+    want = SmoothedPlan(t_knots, values, rates, accels).sample(t)
+    got = [m @ np.vstack([values, rates, accels]) for m in hermite_sampling_matrices(t_knots, t)]
+    for g, w in zip(got, (want.values, want.rates, want.accels), strict=True):
+        np.testing.assert_allclose(g, w, rtol=0.0, atol=1e-10 * max(1.0, np.abs(w).max()))
+
+
 class _SwingingGuide:
     """A guide whose theta2 swings by 0.3 rad at 4 rad/s (angular accelerations of 4.8 rad/s^2,
     drone accelerations of about 6 m/s^2 at the team's reach): a start the team cannot fly."""

@@ -244,6 +244,43 @@ class MPCStep:
     guide: str = ""
 
 
+def hermite_sampling_matrices(t_knots: np.ndarray, t: np.ndarray
+                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The quintic Hermite segments through knots at ``t_knots`` sampled at ``t``, as matrices.
+
+    Parameters
+    ----------
+    t_knots
+        Knot times, s, shape ``(K,)``, increasing.
+    t
+        Sample times within ``[t_knots[0], t_knots[-1]]``, s, shape ``(T,)``.
+
+    Returns
+    -------
+    Three matrices of shape ``(T, 3 K)`` that take the knots' values, rates and accelerations
+    stacked, shape ``(3 K, n)``, to the values, rates and accelerations at ``t`` (what
+    :class:`planner.model.smoothing.SmoothedPlan` gives for the same knots).
+    """
+    from planner.model.quintic import hermite_basis
+
+    t_knots, t = np.asarray(t_knots, float), np.asarray(t, float)
+    K, T = t_knots.size, t.size
+    seg = np.clip(np.searchsorted(t_knots, t, side="right") - 1, 0, K - 2)
+    h = t_knots[seg + 1] - t_knots[seg]
+    s = np.clip((t - t_knots[seg]) / h, 0.0, 1.0)
+    rows = np.arange(T)
+    # the basis acts on (p0, h v0, h^2 a0, p1, h v1, h^2 a1): which stacked row, and its scale
+    ends = ((0, 0, 1.0), (1, 0, h), (2, 0, h * h), (0, 1, 1.0), (1, 1, h), (2, 1, h * h))
+    maps = []
+    for d in range(3):
+        basis = hermite_basis(s, d) / h[:, None] ** d
+        m = np.zeros((T, 3 * K))
+        for j, (part, end, scale) in enumerate(ends):
+            np.add.at(m, (rows, part * K + seg + end), basis[:, j] * scale)
+        maps.append(m)
+    return maps[0], maps[1], maps[2]
+
+
 class _Segment:
     """One accepted solution: knot data at absolute times, evaluated as quintic Hermite
     segments (held at its last knot after the horizon)."""
@@ -361,9 +398,10 @@ class MPCController:
         self._tau_points = self.horizon.t_points - self.horizon.t0
         from planner.model.smoothing import VERIFY_SAMPLE_SPACING_S
 
-        # the dense verification's own spacing, for the check of a step flown although it
-        # failed its own check (_within_limits)
+        # the dense verification's own spacing, for the dense check of every warm step
+        # (_within_limits), and the horizon's quintics sampled there as matrices
         self._tau_dense = np.arange(0.0, st.horizon_s + 1e-9, VERIFY_SAMPLE_SPACING_S)
+        self._dense_maps = hermite_sampling_matrices(self._tau_knots, self._tau_dense)
         self._route_t = np.linspace(0.0, float(problem.route.duration),
                                     max(200, int(problem.route.duration / 0.05) + 1))
         self._route_s = problem.route.sample(self._route_t)
@@ -569,9 +607,11 @@ class MPCController:
         their points. Every warm step is checked (``limits``), and a step flown although it
         failed its check (``model-flown``, ``constraints-flown``); about 1.5 ms."""
         tau = self._tau_dense
-        values, rates, accels = self.tr.unpack(x, self.team.z_d)
-        seg = _Segment(t + self._tau_knots, values, rates, accels)
-        motion = team_motion(self.team, seg.sample(t + tau), predicted.sample(tau))
+        knots = np.vstack(self.tr.unpack(x, self.team.z_d))
+        values, rates, accels = (m @ knots for m in self._dense_maps)
+        motion = team_motion(self.team, FormationSample(t=t + tau, values=values, rates=rates,
+                                                        accels=accels),
+                             predicted.dense_sample(tau))
         v, a = np.asarray(motion.velocities), np.asarray(motion.accelerations)
         return bool(np.max(np.hypot(v[..., 0], v[..., 1])) <= share * self.team.v_max
                     and np.max(np.hypot(a[..., 0], a[..., 1])) <= share * self.team.a_max)
@@ -906,6 +946,14 @@ class _PredictedRoute:
         self._grid = np.arange(0.0, self.duration + 1e-9, _GUESS_DT)
         self._on_grid = controller.predict(self.t, measured, self._grid)
         self._s0, self._ratio = controller._projection
+        self._dense: DogState | None = None
+
+    def dense_sample(self, tau: np.ndarray) -> DogState:
+        """:meth:`sample` at the controller's dense check times ``tau`` (always the same
+        array), made once per prediction: a step checks up to three plans against it."""
+        if self._dense is None:
+            self._dense = self.sample(tau)
+        return self._dense
 
     def route_time(self, tau: Any) -> np.ndarray:
         """Time along the nominal route of the predicted dog ``tau`` s from now, s."""
