@@ -149,7 +149,9 @@ class MPCSettings:
         10 % to spare) is solved again from the shifted previous solution
         (:attr:`MPCStep.guide`): without that, the blended starts of a dog straying as
         ``--disturbances dog`` walks it gave the flown formation accelerations past the
-        limit (10 of 16 runs held, against 16 of 16 with it and 15 of 16 unguided).
+        limit (``bench_mpc --compare 2.3 2.0``: 10 of 16 runs held). With it and the dense
+        check of every warm step (``limits``), 39 of 40 (unguided 40, the open-loop NLP 38;
+        ``benchmarks/results/mpc/4003fd9/``).
     guide_blend_m
         The guide's weight in a warm step's start falls linearly from 1 to 0 as the predicted
         dog's largest distance from its route over the horizon grows to this, m.
@@ -605,7 +607,7 @@ class MPCController:
         :data:`planner.model.smoothing.VERIFY_SAMPLE_SPACING_S` over the horizon, around the
         predicted dog): the dense verification's limits, which the constraints meet only at
         their points. Every warm step is checked (``limits``), and a step flown although it
-        failed its check (``model-flown``, ``constraints-flown``); about 1.5 ms."""
+        failed its check (``model-flown``, ``constraints-flown``); about 0.6 ms."""
         tau = self._tau_dense
         knots = np.vstack(self.tr.unpack(x, self.team.z_d))
         values, rates, accels = (m @ knots for m in self._dense_maps)
