@@ -16,9 +16,14 @@ lateral
 offset of up to 0.3 m and a speed off by up to 30 %, the MPC re-plans every control period, and
 each run's flown formation is verified densely around the actual dog. The default width is the
 team's narrowest passable width plus 0.3 m. Because a dog far off the centre line needs a wider gap
-than the centred limit, each run is also classed as *physically passable* or not: the dog's
-offset when it is in the gap is compared with the narrowest width for that offset
-(:func:`planner.optimise.limits.narrowest_passable_width`). Writes ``OUT/bench_mpc.json`` (counts;
+than the centred limit, each run's walked route is classed by the independent oracle
+(:func:`benchmarks.oracle.check_route`, which shares no code with the planner): *feasible* (a
+sequence of admissible shapes within the drones' speed limit keeps 2 cm to spare all along),
+*infeasible* (no admissible shape at some instant) or *marginal* (neither shown); the MPC's
+target counts the feasible runs. The planner's own long-gap model (the dog's largest offset
+inside the wall against :func:`planner.optimise.limits.narrowest_passable_width` for that
+offset, the class these figures used before) is kept as ``gap_model_passable``: it calls runs
+impassable that the team passes by straddling a short wall. Writes ``OUT/bench_mpc.json`` (counts;
 step times median / p99 / max over the warm-started steps, wall and processor time, the cold
 first step of each run apart; fallbacks) and ``OUT/bench_mpc.csv`` (one row per run). Asserts
 nothing.
@@ -31,10 +36,12 @@ import json
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
+from benchmarks.oracle import ShapeGrid, check_route
 from benchmarks.records import machine, write_summary_and_rows
 from environments.generators import narrow_gap
 from planner.optimise.limits import narrowest_passable_width
@@ -51,6 +58,34 @@ def _gap_offset(route: DeviatedRoute, meta: dict[str, Any]) -> float:
     return float(np.max(np.abs(p[inside, 1] - meta["gap_centre_y"]))) if inside.any() else 0.0
 
 
+def oracle_class(scenario: Any, route: Any, grid: ShapeGrid) -> dict[str, Any]:
+    """The oracle's verdict on the dog walking ``route`` through ``scenario``'s scene:
+    ``oracle_verdict`` (``feasible``, ``marginal`` or ``infeasible``) and its pointwise and
+    linked spares, m (:class:`benchmarks.oracle.RouteVerdict`)."""
+    walked = SimpleNamespace(scene=scenario.scene, route=route, team=scenario.team)
+    v = check_route(walked, grid=grid)
+    return {"oracle_verdict": v.verdict, "oracle_pointwise_spare_m": v.pointwise_spare_m,
+            "oracle_linked_spare_m": v.linked_spare_m}
+
+
+def held_by_class(rows: list[dict[str, Any]], held: str) -> dict[str, int]:
+    """How many runs of each oracle class there are and how many held (``row[held]``); also
+    the long-gap model's class. A held run the oracle calls infeasible contradicts the
+    oracle or the verification, and is printed."""
+    out: dict[str, int] = {}
+    for verdict in ("feasible", "marginal", "infeasible"):
+        mine = [r for r in rows if r["oracle_verdict"] == verdict]
+        out[f"runs_oracle_{verdict}"] = len(mine)
+        out[f"oracle_{verdict}_runs_ok"] = int(sum(bool(r[held]) for r in mine))
+    model = [r for r in rows if r["gap_model_passable"]]
+    out["runs_gap_model_passable"] = len(model)
+    out["gap_model_passable_runs_ok"] = int(sum(bool(r[held]) for r in model))
+    if out["oracle_infeasible_runs_ok"]:
+        print(f"WARNING: {out['oracle_infeasible_runs_ok']} run(s) held that the oracle calls "
+              "infeasible: the oracle or the verification is wrong", file=sys.stderr)
+    return out
+
+
 def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict, list[dict]]:
     scenario = narrow_gap(width=width)
     # the mission as the mpc planner builds it (its problem defaults)
@@ -61,6 +96,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     t0 = time.perf_counter()
     controller = MPCController(problem, settings, guide=guide)
     build = time.perf_counter() - t0
+    grid = ShapeGrid.build(team)
     rows, all_steps, all_cpu, cold = [], [], [], []
     for s in range(seed, seed + runs):
         route = DeviatedRoute.random(problem.route, s)
@@ -81,23 +117,22 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
                 why[step.rejected_because] = why.get(step.rejected_because, 0) + 1
         rows.append({"seed": s, "lateral_m": route.deviation.lateral_m,
                      "speed_factor": route.deviation.speed_factor, "gap_offset_m": off,
-                     "width_needed_m": need, "physically_passable": need <= width,
-                     "ok": res.success, "steps": int(st.size), "fallbacks": loop.fallbacks,
+                     "width_needed_m": need, "gap_model_passable": need <= width,
+                     **oracle_class(scenario, route, grid), "ok": res.success,
+                     "steps": int(st.size), "fallbacks": loop.fallbacks,
                      "rejected": json.dumps(why), "step_median_s": float(np.median(st)),
                      "step_max_s": float(np.max(st)), "wall_s": wall,
                      "first_violation": "" if res.success else loop.report.violations[0].message})
-        print(f"seed {s}: {'ok' if res.success else 'FAILED'} (gap offset {off:.3f} m needs "
+        print(f"seed {s}: {'ok' if res.success else 'FAILED'} (oracle: "
+              f"{rows[-1]['oracle_verdict']}; gap offset {off:.3f} m, long-gap model needs "
               f"{need:.3f} m; {loop.fallbacks} fallbacks; {wall:.1f} s)", file=sys.stderr,
               flush=True)
     steps = np.concatenate(all_steps)
     cpu = np.concatenate(all_cpu)
-    passable = [r for r in rows if r["physically_passable"]]
     summary = {
         "scenario": scenario.name, "width_m": width,
         "limit_width_m": narrowest_passable_width(team).width_m, "runs": runs,
-        "runs_ok": int(sum(r["ok"] for r in rows)),
-        "runs_physically_passable": len(passable),
-        "passable_runs_ok": int(sum(r["ok"] for r in passable)),
+        "runs_ok": int(sum(r["ok"] for r in rows)), **held_by_class(rows, "ok"),
         "step_median_s": float(np.median(steps)), "step_p99_s": float(np.percentile(steps, 99)),
         "step_max_s": float(np.max(steps)), "steps": int(steps.size),
         # processor time of the same steps: what the step costs whatever else the machine runs
@@ -113,15 +148,14 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     return summary, rows
 
 
-def _walked_gap_offset(width: float, seed: int) -> float:
-    """Largest |offset| from the gap's centre line, inside the wall, of the dog as
-    ``--disturbances dog --seed seed`` walks it on the centred gap of ``width``, m."""
+def _walked_dog(width: float, seed: int) -> tuple[Any, Any]:
+    """The centred gap of ``width`` and the dog as ``--disturbances dog --seed seed`` walks
+    it there."""
     from planner.pipeline import disturbances_for
     from planner.simulate.closed_loop import walk_dog
 
     scenario = narrow_gap(width=width)
-    return _gap_offset(walk_dog(scenario.route, disturbances_for("dog"), seed),
-                       scenario.metadata)
+    return scenario, walk_dog(scenario.route, disturbances_for("dog"), seed)
 
 
 def compare_one(width: float, seed: int, planner: str, options: dict[str, Any]) -> dict:
@@ -154,22 +188,27 @@ def compare(widths: list[float], seeds: list[int], planners: list[str],
             options: dict[str, dict[str, Any]], save: Any = None) -> dict[str, Any]:
     """MPC against the open-loop NLP on centred gaps with the dog straying as
     ``--disturbances dog`` makes it: per width and planner, the runs whose tracked flight
-    held every constraint, among all seeds and among the physically passable ones.
-    ``save(result)`` is called after every run (a long campaign keeps what it measured)."""
-    from planner.model.formation import Team
-
+    held every constraint, among all seeds and per class of the oracle on the walked dog
+    (:func:`oracle_class`). ``save(result)`` is called after every run (a long campaign keeps
+    what it measured)."""
     rows: list[dict[str, Any]] = []
+    grid = None
     for width in widths:
         for seed in seeds:
-            off = _walked_gap_offset(width, seed)
-            need = narrowest_passable_width(Team(), round(off, 3)).width_m
+            scenario, walked = _walked_dog(width, seed)
+            grid = grid or ShapeGrid.build(scenario.team)
+            off = _gap_offset(walked, scenario.metadata)
+            need = narrowest_passable_width(scenario.team, round(off, 3)).width_m
+            judged = {"gap_offset_m": off, "width_needed_m": need,
+                      "gap_model_passable": need <= width,
+                      **oracle_class(scenario, walked, grid)}
             for planner in planners:
                 row = compare_one(width, seed, planner, options.get(planner, {}))
-                row.update(gap_offset_m=off, width_needed_m=need, physically_passable=need
-                           <= width)
+                row.update(judged)
                 rows.append(row)
-                print(f"{width:.2f} m seed {seed} {planner}: {row['status']} (dog off the "
-                      f"centre line by {off:.3f} m, needs {need:.3f} m; {row['wall_s']:.0f} s)"
+                print(f"{width:.2f} m seed {seed} {planner}: {row['status']} (oracle: "
+                      f"{row['oracle_verdict']}; dog off the centre line by {off:.3f} m, "
+                      f"long-gap model needs {need:.3f} m; {row['wall_s']:.0f} s)"
                       f" {row['reason'][:120]}", file=sys.stderr, flush=True)
                 if save is not None:
                     save(_compare_summary(rows, widths, planners))
@@ -178,16 +217,15 @@ def compare(widths: list[float], seeds: list[int], planners: list[str],
 
 def _compare_summary(rows: list[dict[str, Any]], widths: list[float], planners: list[str]
                      ) -> dict[str, Any]:
-    """Per width and planner: runs, held, physically passable, passable held, and the
-    MPC's step figures (median of the runs' medians; largest p99 and max; summed late and
-    fallback steps)."""
+    """Per width and planner: runs, held, runs and held per oracle class (:func:`held_by_class`),
+    and the MPC's step figures (median of the runs' medians; largest p99 and max; summed late
+    and fallback steps)."""
     summary: dict[str, Any] = {}
     for width in widths:
         for planner in planners:
             mine = [r for r in rows if r["width_m"] == width and r["planner"] == planner]
-            ok = [r for r in mine if r["physically_passable"]]
             entry = {"runs": len(mine), "held": sum(r["held"] for r in mine),
-                     "passable": len(ok), "passable_held": sum(r["held"] for r in ok)}
+                     **held_by_class(mine, "held")}
             if planner == "mpc":
                 for key, agg in (("median_step_s", np.median), ("p99_step_s", np.max),
                                  ("max_step_s", np.max), ("late_steps", np.sum),
@@ -221,7 +259,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--planners", nargs="+", default=["mpc", "nlp"],
                     help="with --compare: the planners (default mpc nlp)")
     args = ap.parse_args(argv)
-    from planner.model.formation import Team
 
     if args.compare:
         seeds = list(range(args.seed, args.seed + (5 if args.quick else max(1, args.runs))))
@@ -242,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     width = args.width if args.width is not None else \
-        round(narrowest_passable_width(Team()).width_m + 0.3, 3)
+        round(narrowest_passable_width(narrow_gap().team).width_m + 0.3, 3)
     runs = 5 if args.quick else max(1, args.runs)
     summary, rows = run(width, runs, args.seed, MPCSettings(period_s=args.period,
                                                             scheme=args.scheme,

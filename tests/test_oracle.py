@@ -22,6 +22,7 @@ from environments.scenario import Scenario
 from environments.scene import Bounds, Scene
 from planner.errors import ConfigError
 from planner.model.formation import Team
+from planner.optimise.limits import narrowest_passable_width
 
 COARSE = OracleSettings(n_length=15, angle_step_deg=6.0, dt_s=0.4, polish_points=2)
 
@@ -143,3 +144,25 @@ def test_geofence_counts_as_spare(grid: ShapeGrid) -> None:
     # No drone reaches further than l0 to the side, and agent 3 must be at least r_dog below
     # the dog's line to enclose it.
     assert 3.0 - Team().l0 - 1e-6 <= spare <= 3.0 - Team().r_dog
+
+
+def test_a_short_wall_is_straddled_where_the_long_gap_model_finds_none(grid: ShapeGrid) -> None:
+    # The planner's long-gap model: with the dog 0.16 m off the centre line of a gap, the team
+    # needs 1.654 m (narrowest_passable_width). In a 4 m wall the oracle agrees, its best spare
+    # (1.60 - 1.654) / 2 < 0. In the 1 m wall of narrow-gap-v0 the dog 0.3 m into the gap is
+    # enclosed by a shape whose drones are outside the gap (two behind the wall, the leader
+    # beyond it): a flight there is not impossible, as bench_mpc once counted it.
+    need = narrowest_passable_width(Team(), 0.16).width_m
+    assert need == pytest.approx(1.654, abs=2e-3)
+    long_wall = narrow_gap(width=1.6, gap_length=4.0)
+    spare, _ = best_shape_at(grid, ObstacleDistance(long_wall.scene, long_wall.team.z_d),
+                             long_wall.scene.bounds, (6.0, 0.16), 0.0)
+    assert spare == pytest.approx((1.6 - need) / 2.0, abs=2e-3)
+    short_wall = narrow_gap(width=1.6, gap_length=1.0)
+    spare, design = best_shape_at(grid, ObstacleDistance(short_wall.scene, short_wall.team.z_d),
+                                  short_wall.scene.bounds, (5.8, 0.16), 0.0)
+    assert spare > 0.3
+    team = Team()
+    behind = [l * math.cos(th) for l, th in ((design[0], design[2]), (design[1], design[3]))]
+    assert max(5.8 + b for b in behind) < 5.5 - team.min_obstacle_distance
+    assert 5.8 + team.l1_0 > 6.5 + team.min_obstacle_distance
