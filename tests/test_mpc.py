@@ -739,3 +739,41 @@ def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
     alone, report = fly(guide=False, tube_passes=0)
     assert not alone.stats["guided"] and not report.ok
     assert alone.plan.sample(np.array([18.0])).values[0, 0] > 0.95
+
+
+def test_a_start_past_a_bound_at_the_pinned_point_leaves_the_qp_solvable(wide_gap) -> None:
+    """The horizon's first point is pinned to the flown state and the measured dog: its rows
+    of g are what they are. A start past one of their bounds (here drone 2's speed, 0.985 m/s
+    against the horizon's 0.97 v_max) used to make the QP primal infeasible, a ``solver``
+    fallback, however the rest of the horizon could recover. The QP now keeps those rows
+    where they are: the step solves, keeps the pinned knot, and every other point holds."""
+    from planner.optimise.constraint_index import ConstraintIndex
+    from planner.optimise.nlp import ClearanceModel, initial_guess
+
+    pb, ctl = wide_gap
+    ctl.reset()
+    dog = ctl.predict(2.0, pb.route.sample(np.array([2.0])))
+    wk = ctl._planner.work(ctl.horizon, ctl.tr, ClearanceModel(None), dog=dog)
+    v0 = np.asarray(pb.initial, float)
+    # l2 shrinking at 0.8 m/s with theta2 = 120 deg and the dog at 0.3 m/s along x: drone 2
+    # moves at |(0.3 + 0.5 * 0.8, -0.866 * 0.8)| = 0.985 m/s
+    wk.fix_knot(0, v0, np.r_[-0.8, 0.0, 0.0, 0.0, 0.0], np.zeros(5))
+    x0 = ctl.tr.pack(*initial_guess(ctl.horizon, None, None), ctl.h)
+    x0[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
+    index = ConstraintIndex.from_transcription(ctl.tr)
+    row = int(np.flatnonzero((index.g_point == 0) & (index.g_name == "speed_q2"))[0])
+    rti = _RealTimeIteration(ctl.tr, eps=1e-6, max_iter=20000)
+    _, g0 = rti.constraints(x0, wk.params(x0))
+    assert g0[row] < ctl.tr.lbg[row] - 1e-2  # the premise: the start is past the bound
+    res, why = rti.step(wk, x0, None, ctl.settings)
+    assert why == "" and res.status in ("solved", "solved inaccurate"), (why, res.status)
+    np.testing.assert_array_equal(res.x[:wk.knot_bounds(0).size], wk.knot_bounds(0))
+    free = index.g_point > 0
+    assert np.all(res.g[free] <= ctl.tr.ubg[free] + ctl.settings.rti_violation_tol)
+    assert np.all(res.g[free] >= ctl.tr.lbg[free] - ctl.settings.rti_violation_tol)
+    assert res.g[row] == pytest.approx(g0[row], abs=1e-9)  # the pinned row cannot move
+    # without keeping the pinned rows the same QP has no solution
+    plain = _RealTimeIteration(ctl.tr, eps=1e-6, max_iter=20000)
+    plain._pinned_rows = np.zeros_like(plain._pinned_rows)
+    _, why_plain = plain.step(wk, x0, None, ctl.settings)
+    assert why_plain == "solver"

@@ -615,8 +615,11 @@ class MPCController:
                                                         accels=accels),
                              predicted.dense_sample(tau))
         v, a = np.asarray(motion.velocities), np.asarray(motion.accelerations)
-        return bool(np.max(np.hypot(v[..., 0], v[..., 1])) <= share * self.team.v_max
-                    and np.max(np.hypot(a[..., 0], a[..., 1])) <= share * self.team.a_max)
+        speed, accel = np.hypot(v[..., 0], v[..., 1]), np.hypot(a[..., 0], a[..., 1])
+        # the start (tau = 0) is pinned to the flown state, the same for every plan: one that
+        # starts past a limit passes if it goes no further past it than the start is
+        return bool(np.max(speed) <= max(share * self.team.v_max, float(np.max(speed[0])))
+                    and np.max(accel) <= max(share * self.team.a_max, float(np.max(accel[0]))))
 
     def _warm_point(self, t: float, predicted: _PredictedRoute, v0: np.ndarray, wk: Any
                     ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -768,6 +771,16 @@ class _RealTimeIteration:
             ca.gradient(f, x), g, ca.vertcat(*A.nonzeros()), ca.vertcat(*P.nonzeros())])
         self.constraints = _Evaluator("mpc_g", [x, p], [f, g])
         self.tr = tr
+        # The rows of g at the horizon's first point depend on its knot, pinned to the flown
+        # state, and on the measured dog: no step can change them. Where the dog has strayed
+        # they can start past their bounds (the enclosure, lambda, speed: every "solver"
+        # fallback of 6 marginal bench_mpc runs), which left the QP infeasible however the
+        # rest of the horizon recovered; the QP keeps them where they are instead, and the
+        # nonlinear check judges the points a step can change.
+        from planner.optimise.constraint_index import ConstraintIndex
+
+        self._pinned_rows = ConstraintIndex.from_transcription(tr).g_point == 0
+        self._free_rows = ~self._pinned_rows
         self._sparse = sparse
         self._osqp = osqp
         self._qp: Any = None
@@ -780,7 +793,13 @@ class _RealTimeIteration:
         """Largest violation of the nonlinear constraints at ``x`` under the last step's
         linearisation (its parameters), in their scaled units; 0 when all hold."""
         _, g = self.constraints(x, self._p)
-        return float(max(np.max(self.tr.lbg - g), np.max(g - self.tr.ubg), 0.0))
+        return self._violation(g)
+
+    def _violation(self, g: np.ndarray) -> float:
+        """Largest violation of ``g``'s rows a step can change (not the pinned first point's),
+        in their scaled units; 0 when all hold."""
+        free, tr = self._free_rows, self.tr
+        return float(max(np.max(tr.lbg[free] - g[free]), np.max(g[free] - tr.ubg[free]), 0.0))
 
     def _matrix(self, sp: Any, data: np.ndarray) -> Any:
         colind, row = sp.get_ccs()
@@ -802,8 +821,11 @@ class _RealTimeIteration:
         t = time.perf_counter()
         p = self._p = wk.params(x0)
         grad, g0, a_nz, p_nz = self.linearise(x0, p)
-        lo = np.r_[tr.lbg - g0, wk.lbx - x0]
-        up = np.r_[tr.ubg - g0, wk.ubx - x0]
+        lo_g, up_g = tr.lbg - g0, tr.ubg - g0
+        pin = self._pinned_rows
+        lo_g[pin], up_g[pin] = np.minimum(lo_g[pin], 0.0), np.maximum(up_g[pin], 0.0)
+        lo = np.r_[lo_g, wk.lbx - x0]
+        up = np.r_[up_g, wk.ubx - x0]
         if self._qp is None:
             qp = self._osqp.OSQP()
             qp.setup(self._matrix(self._P_sp, p_nz), grad, self._matrix(self._A_sp, a_nz),
@@ -831,7 +853,7 @@ class _RealTimeIteration:
         ok = status in _QP_SOLVED and bool(np.all(np.isfinite(x)))
         f, g = (math.nan, np.full(tr.n_g, np.nan)) if not ok else self.constraints(x, p)
         f = float(np.asarray(f).reshape(-1)[0]) if ok else f
-        viol = float(max(np.max(tr.lbg - g), np.max(g - tr.ubg), 0.0)) if ok else math.inf
+        viol = self._violation(g) if ok else math.inf
         short = wk.clearance_shortfall(x) if ok else math.inf
         y = np.asarray(res.y, float) if res.y is not None else np.zeros(tr.n_g + tr.n_x)
         res_ = SolveResult(x=x, lam_x=y[tr.n_g:], lam_g=y[:tr.n_g],
