@@ -192,11 +192,10 @@ def compare(widths: list[float], seeds: list[int], planners: list[str],
     (:func:`oracle_class`). ``save(result)`` is called after every run (a long campaign keeps
     what it measured)."""
     rows: list[dict[str, Any]] = []
-    grid = None
+    grid = ShapeGrid.build(narrow_gap().team)
     for width in widths:
         for seed in seeds:
             scenario, walked = _walked_dog(width, seed)
-            grid = grid or ShapeGrid.build(scenario.team)
             off = _gap_offset(walked, scenario.metadata)
             need = narrowest_passable_width(scenario.team, round(off, 3)).width_m
             judged = {"gap_offset_m": off, "width_needed_m": need,

@@ -616,10 +616,12 @@ class MPCController:
                              predicted.dense_sample(tau))
         v, a = np.asarray(motion.velocities), np.asarray(motion.accelerations)
         speed, accel = np.hypot(v[..., 0], v[..., 1]), np.hypot(a[..., 0], a[..., 1])
-        # the start (tau = 0) is pinned to the flown state, the same for every plan: one that
-        # starts past a limit passes if it goes no further past it than the start is
-        return bool(np.max(speed) <= max(share * self.team.v_max, float(np.max(speed[0])))
-                    and np.max(accel) <= max(share * self.team.a_max, float(np.max(accel[0]))))
+        # the start (tau = 0) is pinned to the flown state, the same for every plan: a drone
+        # that starts past a limit passes if it goes no further past it than it starts; each
+        # drone is held to its own start, shape (T, N)
+        return bool(np.all(speed.max(axis=0) <= np.maximum(share * self.team.v_max, speed[0]))
+                    and np.all(accel.max(axis=0) <= np.maximum(share * self.team.a_max,
+                                                               accel[0])))
 
     def _warm_point(self, t: float, predicted: _PredictedRoute, v0: np.ndarray, wk: Any
                     ) -> tuple[np.ndarray, np.ndarray | None]:
