@@ -69,6 +69,10 @@ def wide_gap() -> tuple[PlanningProblem, MPCController]:
     ({"tube_passes": -1}, "mpc.tube_passes: expected an integer >= 0"),
     ({"guide": "yes"}, "mpc.guide: expected true or false, got 'yes'"),
     ({"guide_blend_m": 0.0}, "mpc.guide_blend_m: must be a positive number"),
+    ({"speed_margin_window_s": -1.0},
+     "mpc.speed_margin_window_s: expected a finite number >= 0, got -1.0"),
+    ({"speed_margin_window_s": math.inf}, "mpc.speed_margin_window_s: expected a finite"),
+    ({"speed_margin_window_s": True}, "mpc.speed_margin_window_s: expected a finite"),
 ])
 def test_settings_reject_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -777,3 +781,45 @@ def test_a_start_past_a_bound_at_the_pinned_point_leaves_the_qp_solvable(wide_ga
     plain._pinned_rows = np.zeros_like(plain._pinned_rows)
     _, why_plain = plain.step(wk, x0, None, ctl.settings)
     assert why_plain == "solver"
+
+
+def test_the_horizon_keeps_a_speed_margin_for_the_dogs_prediction_error(wide_gap) -> None:
+    """A dog measured walking faster than the previous step predicted: the next steps keep
+    the horizon's speed bound lower by the error that made in a drone's speed (the flown
+    formation's drone velocities are the planned ones shifted by the dog's velocity error,
+    so at most that error), until the window of exact predictions has passed; with no window
+    there is no margin."""
+    pb, ctl = wide_gap
+    ctl.reset()
+    route = pb.route
+    seen: list = []
+    build = ctl._work
+    ctl._work = lambda t, dog: seen.append(build(t, dog)) or seen[-1]
+    try:
+        ctl.step(0.0, route.sample(np.array([0.0])))
+        rec = ctl.step(0.2, route.sample(np.array([0.2])))
+        bound = pb.team.v_max * pb.limits.speed_fraction
+        assert rec.speed_margin == pytest.approx(0.0, abs=1e-9)
+        np.testing.assert_allclose(seen[-1].speed, bound, rtol=1e-12)
+        meas = route.sample(np.array([0.4]))
+        fast = dataclasses.replace(meas, velocity=1.2 * meas.velocity)
+        rec = ctl.step(0.4, fast)
+        dv = 0.2 * float(np.linalg.norm(meas.velocity[0]))
+        assert 0.8 * dv <= rec.speed_margin <= dv + 1e-9
+        np.testing.assert_allclose(seen[-1].speed, bound - rec.speed_margin, rtol=1e-12)
+        # back on the route: the prediction made from the fast dog errs once more, then the
+        # predictions are exact and the margin lapses when its window has passed them
+        t, margins = 0.6, {}
+        while t < 3.0:
+            margins[round(t, 1)] = ctl.step(t, route.sample(np.array([t]))).speed_margin
+            t += 0.2
+        window = ctl.settings.speed_margin_window_s
+        assert all(m > 0.5 * dv for k, m in margins.items() if k <= 0.6 + window - 0.1)
+        assert margins[2.8] == pytest.approx(0.0, abs=1e-9)
+        ctl.settings = dataclasses.replace(ctl.settings, speed_margin_window_s=0.0)
+        try:
+            assert ctl.step(3.0, fast).speed_margin == 0.0
+        finally:
+            ctl.settings = dataclasses.replace(ctl.settings, speed_margin_window_s=window)
+    finally:
+        del ctl._work

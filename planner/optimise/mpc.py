@@ -155,6 +155,18 @@ class MPCSettings:
     guide_blend_m
         The guide's weight in a warm step's start falls linearly from 1 to 0 as the predicted
         dog's largest distance from its route over the horizon grows to this, m.
+    speed_margin_window_s
+        The horizon's speed bound, and the dense check's, are lowered by the largest error
+        the dog's prediction made in a drone's speed over the last this many seconds, s
+        (each step compares the flown formation at its time around the dog the previous
+        step predicted and around the dog measured now; :attr:`MPCStep.speed_margin`).
+        The flown formation's speed is the planned one around the walked dog, so a plan
+        that keeps the limit only around the predicted dog leaves it by that error; 0: no
+        margin. ``bench_mpc --compare 2.3 2.0 --runs 20 --planners mpc``, with and without
+        it side by side: 40 of 40 tracked flights held against 39 (the miss, 2.0 m seed 14,
+        flew 1.005 m/s, the prediction 0.03-0.05 m/s off the walked dog's drone speeds at
+        18.2-18.8 s); ``bench_mpc --runs 100``: the same runs held, 669 fallback steps
+        against 652, about 0.3 ms a step.
     """
 
     horizon_s: float = 5.0
@@ -170,6 +182,7 @@ class MPCSettings:
     tube_passes: int = 3
     guide: bool = True
     guide_blend_m: float = 0.1
+    speed_margin_window_s: float = 2.0
 
     def __post_init__(self) -> None:
         if self.scheme not in SCHEMES:
@@ -193,6 +206,12 @@ class MPCSettings:
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 what = "a positive integer" if low else "an integer >= 0"
                 raise ConfigError(f"expected {what}, got {v!r}", field=f"mpc.{name}")
+        w = self.speed_margin_window_s
+        if isinstance(w, bool) or not isinstance(w, (int, float, np.integer, np.floating)) \
+                or not 0.0 <= float(w) < math.inf:
+            raise ConfigError(f"expected a finite number >= 0, got {w!r}",
+                              field="mpc.speed_margin_window_s")
+        object.__setattr__(self, "speed_margin_window_s", float(w))
 
 
 @dataclass(frozen=True)
@@ -234,6 +253,9 @@ class MPCStep:
         or ``refused`` (that step failed its check or left the team's speed and
         acceleration limits with too little room, and was solved again from the shifted
         previous solution).
+    speed_margin
+        How far below the team's speed limit the step kept the horizon (and its dense
+        check) for the dog's prediction error, m/s (``MPCSettings.speed_margin_window_s``).
     """
 
     t: float
@@ -244,6 +266,7 @@ class MPCStep:
     rejected_because: str = ""
     cpu_time_s: float = 0.0
     guide: str = ""
+    speed_margin: float = 0.0
 
 
 def hermite_sampling_matrices(t_knots: np.ndarray, t: np.ndarray
@@ -413,6 +436,10 @@ class MPCController:
         self._current: _Segment | None = None
         self._pending: _Segment | None = None
         self._last: Any = None
+        # the last step's prediction, and (time, s; error, m/s) of the drone speeds it made
+        self._predicted: _PredictedRoute | None = None
+        self._speed_errors: list[tuple[float, float]] = []
+        self._speed_margin = 0.0
         self.steps: list[MPCStep] = []
         #: The tracker tube along the nominal route (empty until :func:`rehearse` grows it;
         #: kept by :meth:`reset`).
@@ -477,6 +504,9 @@ class MPCController:
         self._current = None
         self._pending = None
         self._last = None
+        self._predicted = None
+        self._speed_errors = []
+        self._speed_margin = 0.0
         self.steps = []
 
     def _work(self, t: float, dog: DogState) -> Any:
@@ -521,6 +551,10 @@ class MPCController:
         wk = self._work(t, predicted.sample(self._tau_points))
         self.tube.apply(wk, predicted.route_time(self._tau_points))
         v0, r0, a0 = self._start_state(t, state)
+        margin = self._speed_margin = self._prediction_speed_margin(t, measured, v0, r0, a0)
+        self._predicted = predicted
+        if margin > 0.0:
+            wk.speed[:] = np.maximum(wk.speed - margin, _SPEED_FLOOR * self.team.v_max)
         wk.fix_knot(0, v0, r0, a0)
         cold = self._current is None
         attempts: list[Any] = []
@@ -596,9 +630,32 @@ class MPCController:
         rec = MPCStep(t=float(t), solve_time_s=wall,
                       iterations=int(sum(a.iterations for a in attempts)),
                       status=res.status, accepted=accepted, rejected_because=why,
-                      cpu_time_s=cpu, guide=guide)
+                      cpu_time_s=cpu, guide=guide, speed_margin=margin)
         self.steps.append(rec)
         return rec
+
+    def _prediction_speed_margin(self, t: float, measured: DogState, v0: np.ndarray,
+                                 r0: np.ndarray, a0: np.ndarray) -> float:
+        """The largest error in a drone's speed that the dog's prediction made over the last
+        ``settings.speed_margin_window_s``, m/s, this step's included: the formation flown at
+        ``t`` (values ``v0``, rates ``r0``, accelerations ``a0``) around the dog the previous
+        step predicted for ``t`` and around the dog measured at ``t``."""
+        window = self.settings.speed_margin_window_s
+        if window <= 0.0 or self._predicted is None:
+            return 0.0
+        # one call of two samples: the same formation around the predicted and measured dog
+        two = np.array([t, t])
+        flown = FormationSample(t=two, values=np.tile(v0, (2, 1)), rates=np.tile(r0, (2, 1)),
+                                accels=np.tile(a0, (2, 1)))
+        pred = self._predicted.sample(np.array([t - self._predicted.t]))
+        dogs = DogState(t=two, **{k: np.concatenate([np.asarray(getattr(pred, k), float),
+                                                     np.asarray(getattr(measured, k), float)])
+                                  for k in _DOG_FIELDS})
+        v = np.asarray(team_motion(self.team, flown, dogs).velocities)
+        speed = np.hypot(v[..., 0], v[..., 1])
+        self._speed_errors.append((t, float(np.max(np.abs(speed[1] - speed[0])))))
+        self._speed_errors = [e for e in self._speed_errors if e[0] > t - window - 1e-9]
+        return max(e for _, e in self._speed_errors)
 
     def _within_limits(self, x: np.ndarray, t: float, predicted: _PredictedRoute,
                        share: float = 1.0) -> bool:
@@ -619,7 +676,9 @@ class MPCController:
         # the start (tau = 0) is pinned to the flown state, the same for every plan: a drone
         # that starts past a limit passes if it goes no further past it than it starts; each
         # drone is held to its own start, shape (T, N)
-        return bool(np.all(speed.max(axis=0) <= np.maximum(share * self.team.v_max, speed[0]))
+        v_lim = max(share * self.team.v_max - self._speed_margin,
+                    _SPEED_FLOOR * self.team.v_max)
+        return bool(np.all(speed.max(axis=0) <= np.maximum(v_lim, speed[0]))
                     and np.all(accel.max(axis=0) <= np.maximum(share * self.team.a_max,
                                                                accel[0])))
 
@@ -893,6 +952,14 @@ _RTI_REPEAT_BUDGET = 0.1
 #: full limits the flown formation of ``bench_mpc --compare 2.3 2.0 --runs 8 --guide``
 #: accelerated at 2.07-2.23 m/s^2 against 2.0 in 3 of 16 runs (0 with 0.9).
 _GUIDED_LIMIT_SHARE = 0.9
+
+#: A dog state's arrays, one row per sample.
+_DOG_FIELDS = ("position", "velocity", "acceleration", "heading", "heading_rate",
+               "heading_accel")
+
+#: The lowest speed bound the prediction's margin leaves the horizon, as a share of the
+#: team's limit (a dog measured far off its prediction does not stop the team).
+_SPEED_FLOOR = 0.5
 #: OSQP's other settings. Termination is checked every 5 iterations, not every 25: most warm
 #: steps converge in the first 5, and a step that converges between two checks stops there
 #: (3 closed loops on the 1.758 m gap: mean 48 -> 32 iterations, 47 -> 37 rejected QPs).
@@ -1115,6 +1182,8 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
              # steps solved from the guide's start, and those solved again without it
              "guided_steps": int(sum(s.guide == "guided" for s in steps)),
              "guide_refused_steps": int(sum(s.guide == "refused" for s in steps)),
+             # the largest speed margin a step kept for the dog's prediction error, m/s
+             "max_speed_margin_mps": float(max((s.speed_margin for s in steps), default=0.0)),
              "scheme": st.scheme,
              "period_s": float(st.period_s)}
     return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="mpc",
