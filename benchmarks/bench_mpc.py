@@ -9,12 +9,16 @@ Run from the repository root::
 
 One controller is built (its horizon NLP and distance field; with ``--guide`` also the
 mission's NLP plan that guides its warm steps, as the planner's default ``mpc.guide`` has it do;
-``--no-guide`` leaves it out), then
+``--no-guide`` leaves it out), its tracker tube rehearsed once on the nominal route as the
+``mpc`` planner does (``mpc.tube_passes``; ``-O mpc.tube_passes=0`` leaves it out), then
 ``runs`` seeded closed loops
 are flown (as :func:`planner.optimise.mpc.closed_loop_trials` does): the dog walks with a smooth
 lateral
 offset of up to 0.3 m and a speed off by up to 30 %, the MPC re-plans every control period, and
-each run's flown formation is verified densely around the actual dog. The default width is the
+each run's formation is flown by the default tracker (the PX4-style cascade) around the actual
+dog and verified densely, desired and tracked motion, as ``plan-from-map`` judges a flight: a
+run *held* when both kept every constraint (``tracked_ok``; ``ok`` is the desired formation
+alone, the figure these runs counted before 2026-12-24). The default width is the
 team's narrowest passable width plus 0.3 m. Because a dog far off the centre line needs a wider gap
 than the centred limit, each run's walked route is classed by the independent oracle
 (:func:`benchmarks.oracle.check_route`, which shares no code with the planner): *feasible* (a
@@ -35,6 +39,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -44,8 +49,17 @@ import numpy as np
 from benchmarks.oracle import ShapeGrid, check_route
 from benchmarks.records import machine, write_summary_and_rows
 from environments.generators import narrow_gap
+from planner.cli import parse_options
+from planner.errors import ConfigError, InputError
 from planner.optimise.limits import narrowest_passable_width
-from planner.optimise.mpc import DeviatedRoute, MPCController, MPCSettings, mission_guide, simulate
+from planner.optimise.mpc import (
+    DeviatedRoute,
+    MPCController,
+    MPCSettings,
+    mission_guide,
+    rehearse,
+    simulate,
+)
 from planner.planners import builtin_registry
 
 
@@ -66,6 +80,19 @@ def oracle_class(scenario: Any, route: Any, grid: ShapeGrid) -> dict[str, Any]:
     v = check_route(walked, grid=grid)
     return {"oracle_verdict": v.verdict, "oracle_pointwise_spare_m": v.pointwise_spare_m,
             "oracle_linked_spare_m": v.linked_spare_m}
+
+
+def tracked_verdict(scenario: Any, result: Any) -> tuple[bool, str]:
+    """Whether the loop's formation, flown by the default tracker (the PX4-style cascade,
+    no other disturbance) around the dog as it walked, keeps every constraint in its desired
+    and its tracked motion (:func:`planner.pipeline.verify`, as ``plan-from-map`` judges a
+    flight); and the first violation (``""`` when it held)."""
+    from planner import pipeline
+
+    desired = pipeline.desired_trajectory(scenario, result)
+    tracked = pipeline.track(desired, scenario.team)
+    report = pipeline.verify(scenario.team, scenario.scene, desired, tracked)
+    return bool(report.ok), "" if report.ok else report.violations[0].message
 
 
 def held_by_class(rows: list[dict[str, Any]], held: str) -> dict[str, int]:
@@ -96,6 +123,12 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     t0 = time.perf_counter()
     controller = MPCController(problem, settings, guide=guide)
     build = time.perf_counter() - t0
+    # the tracker tube, as the mpc planner grows it: rehearsed once on the nominal route,
+    # kept by every loop after it
+    t0 = time.perf_counter()
+    tube = rehearse(problem, controller).stats.get("tracker_tube") \
+        if settings.tube_passes > 0 else None
+    rehearsal_s = time.perf_counter() - t0
     grid = ShapeGrid.build(team)
     rows, all_steps, all_cpu, cold = [], [], [], []
     for s in range(seed, seed + runs):
@@ -105,6 +138,8 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         t0 = time.perf_counter()
         res = simulate(problem, route, controller=controller)
         wall = time.perf_counter() - t0
+        tracked_ok, tracked_why = tracked_verdict(scenario, res) if res.plan is not None \
+            else (False, res.reason)
         loop = res.closed_loop
         st = loop.solve_times_s
         # the first step of a run is the cold start (several linearisations from a guess)
@@ -119,11 +154,13 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
                      "speed_factor": route.deviation.speed_factor, "gap_offset_m": off,
                      "width_needed_m": need, "gap_model_passable": need <= width,
                      **oracle_class(scenario, route, grid), "ok": res.success,
+                     "tracked_ok": tracked_ok, "first_tracked_violation": tracked_why,
                      "steps": int(st.size), "fallbacks": loop.fallbacks,
                      "rejected": json.dumps(why), "step_median_s": float(np.median(st)),
                      "step_max_s": float(np.max(st)), "wall_s": wall,
                      "first_violation": "" if res.success else loop.report.violations[0].message})
-        print(f"seed {s}: {'ok' if res.success else 'FAILED'} (oracle: "
+        held = "held" if tracked_ok else "tracked FAILED" if res.success else "FAILED"
+        print(f"seed {s}: {held} (oracle: "
               f"{rows[-1]['oracle_verdict']}; gap offset {off:.3f} m, long-gap model needs "
               f"{need:.3f} m; {loop.fallbacks} fallbacks; {wall:.1f} s)", file=sys.stderr,
               flush=True)
@@ -132,7 +169,13 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
     summary = {
         "scenario": scenario.name, "width_m": width,
         "limit_width_m": narrowest_passable_width(team).width_m, "runs": runs,
-        "runs_ok": int(sum(r["ok"] for r in rows)), **held_by_class(rows, "ok"),
+        # held: the tracked flight (and the desired formation) kept every constraint
+        "runs_held": int(sum(r["tracked_ok"] for r in rows)),
+        **held_by_class(rows, "tracked_ok"),
+        # the desired formation alone (what these figures counted before the tracked flight)
+        "runs_ok": int(sum(r["ok"] for r in rows)),
+        "desired": {k: v for k, v in held_by_class(rows, "ok").items()
+                    if k.endswith("_runs_ok")},
         "step_median_s": float(np.median(steps)), "step_p99_s": float(np.percentile(steps, 99)),
         "step_max_s": float(np.max(steps)), "steps": int(steps.size),
         # processor time of the same steps: what the step costs whatever else the machine runs
@@ -142,6 +185,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         "cold_start_median_s": float(np.median(cold)), "cold_start_max_s": float(np.max(cold)),
         "fallback_steps": int(sum(r["fallbacks"] for r in rows)),
         "build_time_s": build, "guided": guide is not None, "guide_time_s": guide_s,
+        "tracker_tube": tube, "rehearsal_s": rehearsal_s,
         "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
         "machine": machine(),
     }
@@ -257,12 +301,26 @@ def main(argv: list[str] | None = None) -> int:
                          "--seed .. --seed + --runs - 1; writes OUT/bench_mpc_compare.json")
     ap.add_argument("--planners", nargs="+", default=["mpc", "nlp"],
                     help="with --compare: the planners (default mpc nlp)")
+    ap.add_argument("--option", "-O", action="append", default=[], metavar="KEY=VALUE",
+                    help="an MPC setting (mpc.*, repeatable), e.g. "
+                         "-O mpc.speed_margin_window_s=0")
     args = ap.parse_args(argv)
+    try:
+        extra = parse_options(args.option, option="--option")
+        for key in extra:
+            if not key.startswith("mpc."):
+                raise InputError(f"expected an mpc.* key, got {key!r}", field="--option")
+        settings = replace(MPCSettings(period_s=args.period, scheme=args.scheme,
+                                       guide=args.guide),
+                           **{k[len("mpc."):]: v for k, v in extra.items()})
+    except (InputError, ConfigError, TypeError) as e:
+        print(f"bench_mpc: {e}", file=sys.stderr)
+        return 2
 
     if args.compare:
         seeds = list(range(args.seed, args.seed + (5 if args.quick else max(1, args.runs))))
         mpc_opts = {"mpc.scheme": args.scheme, "mpc.period_s": args.period,
-                    "mpc.guide": args.guide}
+                    "mpc.guide": args.guide, **extra}
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
 
@@ -280,9 +338,7 @@ def main(argv: list[str] | None = None) -> int:
     width = args.width if args.width is not None else \
         round(narrowest_passable_width(narrow_gap().team).width_m + 0.3, 3)
     runs = 5 if args.quick else max(1, args.runs)
-    summary, rows = run(width, runs, args.seed, MPCSettings(period_s=args.period,
-                                                            scheme=args.scheme,
-                                                            guide=args.guide))
+    summary, rows = run(width, runs, args.seed, settings)
     write_summary_and_rows(args.out, "bench_mpc", summary, rows)
     print(json.dumps({k: v for k, v in summary.items() if k not in ("settings", "machine")},
                      indent=1, default=float))
