@@ -73,6 +73,8 @@ def wide_gap() -> tuple[PlanningProblem, MPCController]:
      "mpc.speed_margin_window_s: expected a finite number >= 0, got -1.0"),
     ({"speed_margin_window_s": math.inf}, "mpc.speed_margin_window_s: expected a finite"),
     ({"speed_margin_window_s": True}, "mpc.speed_margin_window_s: expected a finite"),
+    ({"stray_margin_m": -0.01}, "mpc.stray_margin_m: expected a finite number >= 0"),
+    ({"stray_lambda_margin": math.nan}, "mpc.stray_lambda_margin: expected a finite number"),
 ])
 def test_settings_reject_bad_values(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -823,3 +825,30 @@ def test_the_horizon_keeps_a_speed_margin_for_the_dogs_prediction_error(wide_gap
             ctl.settings = dataclasses.replace(ctl.settings, speed_margin_window_s=window)
     finally:
         del ctl._work
+
+
+@pytest.mark.parametrize("offset_m", [0.0, 0.04, 0.25])
+def test_a_horizon_demands_the_stray_margins_as_far_as_the_dog_strays(wide_gap, offset_m
+                                                                      ) -> None:
+    """A dog measured beside its route (and predicted to stay there): the horizon's
+    separation, enclosure and lambda2 margins grow by the stray margins in proportion to
+    its distance from the route, in full from ``guide_blend_m`` on; none on the route."""
+    pb, ctl = wide_gap
+    ctl.reset()
+    st = ctl.settings
+    seen: list = []
+    build = ctl._work
+    ctl._work = lambda t, dog: seen.append(build(t, dog)) or seen[-1]
+    try:
+        meas = pb.route.sample(np.array([2.0]))
+        beside = dataclasses.replace(meas, position=meas.position + [0.0, offset_m])
+        rec = ctl.step(2.0, beside)
+    finally:
+        del ctl._work
+    share = min(1.0, offset_m / st.guide_blend_m)
+    assert rec.stray_share == pytest.approx(share, abs=1e-6)
+    np.testing.assert_allclose(seen[-1].shape_margin,
+                               pb.limits.margin + share * st.stray_margin_m, atol=1e-7)
+    np.testing.assert_allclose(seen[-1].lambda_margin,
+                               pb.limits.lambda_margin + share * st.stray_lambda_margin,
+                               atol=1e-7)

@@ -155,6 +155,18 @@ class MPCSettings:
     guide_blend_m
         The guide's weight in a warm step's start falls linearly from 1 to 0 as the predicted
         dog's largest distance from its route over the horizon grows to this, m.
+    stray_margin_m, stray_lambda_margin
+        Extra margins on the separation and enclosure constraints (m) and on lambda2
+        (dimensionless) that a horizon demands where the predicted dog strays from its
+        route, in proportion to its largest distance from it up to ``guide_blend_m`` (all of
+        them beyond; :attr:`MPCStep.stray_share`), for the tracker's lag. The PX4 cascade
+        flies the formation a few centimetres behind where its drones accelerate; on the
+        route the tracker tube rehearsed there covers it (``tube_passes``), off it the
+        loop squeezes elsewhere and the tube does not. With neither, 24 of the 75
+        oracle-feasible loops of ``bench_mpc --runs 100`` broke a constraint in their
+        tracked flight (separation by up to 4.7 cm, lambda2 by up to 0.025, the dog's
+        enclosure by up to 1.9 cm) while every desired formation held; the same margins on
+        every horizon cost the suite's 1.52 m centred and 1.78 m offset gaps.
     speed_margin_window_s
         The horizon's speed bound, and the dense check's, are lowered by the largest error
         the dog's prediction made in a drone's speed over the last this many seconds, s
@@ -182,6 +194,8 @@ class MPCSettings:
     tube_passes: int = 3
     guide: bool = True
     guide_blend_m: float = 0.1
+    stray_margin_m: float = 0.025
+    stray_lambda_margin: float = 0.028
     speed_margin_window_s: float = 2.0
 
     def __post_init__(self) -> None:
@@ -206,12 +220,13 @@ class MPCSettings:
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
                 what = "a positive integer" if low else "an integer >= 0"
                 raise ConfigError(f"expected {what}, got {v!r}", field=f"mpc.{name}")
-        w = self.speed_margin_window_s
-        if isinstance(w, bool) or not isinstance(w, (int, float, np.integer, np.floating)) \
-                or not 0.0 <= float(w) < math.inf:
-            raise ConfigError(f"expected a finite number >= 0, got {w!r}",
-                              field="mpc.speed_margin_window_s")
-        object.__setattr__(self, "speed_margin_window_s", float(w))
+        for name in ("speed_margin_window_s", "stray_margin_m", "stray_lambda_margin"):
+            w = getattr(self, name)
+            if isinstance(w, bool) or not isinstance(w, (int, float, np.integer, np.floating)) \
+                    or not 0.0 <= float(w) < math.inf:
+                raise ConfigError(f"expected a finite number >= 0, got {w!r}",
+                                  field=f"mpc.{name}")
+            object.__setattr__(self, name, float(w))
 
 
 @dataclass(frozen=True)
@@ -256,6 +271,10 @@ class MPCStep:
     speed_margin
         How far below the team's speed limit the step kept the horizon (and its dense
         check) for the dog's prediction error, m/s (``MPCSettings.speed_margin_window_s``).
+    stray_share
+        The share of ``MPCSettings.stray_margin_m`` and ``stray_lambda_margin`` the step's
+        horizon demanded: 0 with the predicted dog on its route, 1 where it strays
+        ``guide_blend_m`` or more from it.
     """
 
     t: float
@@ -267,6 +286,7 @@ class MPCStep:
     cpu_time_s: float = 0.0
     guide: str = ""
     speed_margin: float = 0.0
+    stray_share: float = 0.0
 
 
 def hermite_sampling_matrices(t_knots: np.ndarray, t: np.ndarray
@@ -555,6 +575,10 @@ class MPCController:
         self._predicted = predicted
         if margin > 0.0:
             wk.speed[:] = np.maximum(wk.speed - margin, _SPEED_FLOOR * self.team.v_max)
+        stray = min(1.0, self._stray(predicted) / self.settings.guide_blend_m)
+        if stray > 0.0:
+            wk.shape_margin[:] += stray * self.settings.stray_margin_m
+            wk.lambda_margin[:] += stray * self.settings.stray_lambda_margin
         wk.fix_knot(0, v0, r0, a0)
         cold = self._current is None
         attempts: list[Any] = []
@@ -630,7 +654,7 @@ class MPCController:
         rec = MPCStep(t=float(t), solve_time_s=wall,
                       iterations=int(sum(a.iterations for a in attempts)),
                       status=res.status, accepted=accepted, rejected_because=why,
-                      cpu_time_s=cpu, guide=guide, speed_margin=margin)
+                      cpu_time_s=cpu, guide=guide, speed_margin=margin, stray_share=stray)
         self.steps.append(rec)
         return rec
 
@@ -717,19 +741,26 @@ class MPCController:
         pace along the route), or ``(0, None)`` without a guide or off the route."""
         if self.guide is None:
             return 0.0, None
-        route = self.mission.route
-        ts = predicted.route_time(self._tau_knots)
-        pred = np.asarray(predicted.sample(self._tau_knots).position, float)[:, :2]
-        nominal = np.asarray(route.sample(np.clip(ts, 0.0, float(route.duration))).position,
-                             float)[:, :2]
-        off = float(np.max(np.linalg.norm(pred - nominal, axis=1)))
-        weight = float(np.clip(1.0 - off / self.settings.guide_blend_m, 0.0, 1.0))
+        weight = float(np.clip(1.0 - self._stray(predicted) / self.settings.guide_blend_m,
+                               0.0, 1.0))
         if weight <= 0.0:
             return 0.0, None
-        s = self.guide.sample(ts)
+        s = self.guide.sample(predicted.route_time(self._tau_knots))
         pace = predicted.pace
         return weight, (np.asarray(s.values, float), np.asarray(s.rates, float) * pace,
                         np.asarray(s.accels, float) * pace ** 2)
+
+    def _stray(self, predicted: _PredictedRoute) -> float:
+        """The predicted dog's largest distance from its nominal route at the horizon's
+        knots (each against the route at the route time it reaches), m; made once per
+        prediction."""
+        if predicted.stray_m is None:
+            route = self.mission.route
+            ts = np.clip(predicted.route_time(self._tau_knots), 0.0, float(route.duration))
+            pred = np.asarray(predicted.sample(self._tau_knots).position, float)[:, :2]
+            nominal = np.asarray(route.sample(ts).position, float)[:, :2]
+            predicted.stray_m = float(np.max(np.linalg.norm(pred - nominal, axis=1)))
+        return predicted.stray_m
 
     def _nlp(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any], t_start: float
              ) -> tuple[Any, str]:
@@ -1040,6 +1071,8 @@ class _PredictedRoute:
         self._on_grid = controller.predict(self.t, measured, self._grid)
         self._s0, self._ratio = controller._projection
         self._dense: DogState | None = None
+        #: the largest distance from the nominal route (:meth:`MPCController._stray`), m
+        self.stray_m: float | None = None
 
     def dense_sample(self, tau: np.ndarray) -> DogState:
         """:meth:`sample` at the controller's dense check times ``tau`` (always the same
@@ -1184,6 +1217,9 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
              "guide_refused_steps": int(sum(s.guide == "refused" for s in steps)),
              # the largest speed margin a step kept for the dog's prediction error, m/s
              "max_speed_margin_mps": float(max((s.speed_margin for s in steps), default=0.0)),
+             # steps whose horizon demanded 1 % of the stray margins or more (the dog
+             # predicted a millimetre or more off its route)
+             "stray_steps": int(sum(s.stray_share >= 0.01 for s in steps)),
              "scheme": st.scheme,
              "period_s": float(st.period_s)}
     return PlanResult(success=ok, status="ok" if ok else "infeasible", planner="mpc",
