@@ -991,6 +991,7 @@ _DOG_FIELDS = ("position", "velocity", "acceleration", "heading", "heading_rate"
 #: The lowest speed bound the prediction's margin leaves the horizon, as a share of the
 #: team's limit (a dog measured far off its prediction does not stop the team).
 _SPEED_FLOOR = 0.5
+
 #: OSQP's other settings. Termination is checked every 5 iterations, not every 25: most warm
 #: steps converge in the first 5, and a step that converges between two checks stops there
 #: (3 closed loops on the 1.758 m gap: mean 48 -> 32 iterations, 47 -> 37 rejected QPs).
