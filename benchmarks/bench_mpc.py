@@ -5,6 +5,8 @@ Run from the repository root::
     python -m benchmarks.bench_mpc --out bench-out [--runs 100] [--width W] [--scheme rti|nlp]
         [--guide | --no-guide] [--quick]
     python -m benchmarks.bench_mpc --compare 2.3 2.0 --runs 20 --out bench-out
+    python -m benchmarks.bench_mpc --held-out pillar-forest-v0 corridor-turn-v0 --runs 5 \
+        --out bench-out
 
 
 One controller is built (its horizon NLP and distance field; with ``--guide`` also the
@@ -203,29 +205,85 @@ def _walked_dog(width: float, seed: int) -> tuple[Any, Any]:
 
 
 def compare_one(width: float, seed: int, planner: str, options: dict[str, Any]) -> dict:
+    """One ``plan-from-map`` run (:func:`pipeline_row`) of ``planner`` on the centred gap of
+    ``width`` with ``--disturbances dog --seed seed``."""
+    return {"width_m": width, **pipeline_row(narrow_gap(width=width), seed, planner, options)}
+
+
+def pipeline_row(scenario: Any, seed: int, planner: str, options: dict[str, Any]) -> dict:
     """One ``plan-from-map`` run (:func:`planner.pipeline.run`, no figures) of ``planner`` on
-    the centred gap of ``width`` with ``--disturbances dog --seed seed``: whether the tracked
-    flight held every constraint, and the MPC's step figures from ``report.json``."""
+    ``scenario`` with ``--disturbances dog --seed seed``: whether the tracked flight held
+    every constraint, and the MPC's step figures from ``report.json``."""
     import tempfile
 
     from planner.pipeline import run as run_pipeline
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        out = run_pipeline(narrow_gap(width=width), Path(tmp) / "plan", planner=planner,
+        out = run_pipeline(scenario, Path(tmp) / "plan", planner=planner,
                            disturbances="dog", seed=seed, plots=False,
                            planner_options=options or None)
     report = out.report
     stats = (report.get("plan") or {}).get("stats") or {}
-    row = {"width_m": width, "seed": seed, "planner": planner, "status": out.status,
+    row = {"seed": seed, "planner": planner, "status": out.status,
            "held": out.status == "ok", "reason": report.get("reason", ""),
            "replans": len(report.get("replans") or ()), "wall_s": time.perf_counter() - t0,
            "min_clearance_m": report.get("min_clearance_m")}
     for key in ("median_step_s", "p99_step_s", "max_step_s", "late_steps", "fallback_steps",
-                "steps"):
+                "steps", "stray_steps"):
         if key in stats:
             row[key] = stats[key]
     return row
+
+
+def held_out(scenes: list[str], seeds: list[int], planners: list[str],
+             options: dict[str, dict[str, Any]], save: Any = None) -> dict[str, Any]:
+    """The planners on registered scenes (none of them the gap the MPC's margins were sized
+    on) with the dog straying as ``--disturbances dog`` makes it: per scene and planner, the
+    runs whose tracked flight held every constraint, among all seeds and per class of the
+    oracle on the walked dog. ``save(result)`` is called after every run."""
+    from environments.registry import make
+    from planner.pipeline import disturbances_for
+    from planner.simulate.closed_loop import walk_dog
+
+    rows: list[dict[str, Any]] = []
+    for name in scenes:
+        scenario = make(name)
+        grid = ShapeGrid.build(scenario.team)
+        for seed in seeds:
+            walked = walk_dog(scenario.route, disturbances_for("dog"), seed)
+            judged = oracle_class(scenario, walked, grid)
+            for planner in planners:
+                row = {"scene": name, **pipeline_row(scenario, seed, planner,
+                                                     options.get(planner, {})), **judged}
+                rows.append(row)
+                print(f"{name} seed {seed} {planner}: {row['status']} (oracle: "
+                      f"{row['oracle_verdict']}; {row['wall_s']:.0f} s) {row['reason'][:120]}",
+                      file=sys.stderr, flush=True)
+                if save is not None:
+                    save(_held_out_summary(rows, scenes, planners))
+    return _held_out_summary(rows, scenes, planners)
+
+
+def _held_out_summary(rows: list[dict[str, Any]], scenes: list[str], planners: list[str]
+                      ) -> dict[str, Any]:
+    """Per scene and planner: runs, held, runs and held per oracle class, and for the MPC the
+    worst run's p99 step and the late steps."""
+    summary: dict[str, Any] = {}
+    for name in scenes:
+        for planner in planners:
+            mine = [r for r in rows if r["scene"] == name and r["planner"] == planner]
+            entry: dict[str, Any] = {"runs": len(mine), "held": sum(r["held"] for r in mine)}
+            for verdict in ("feasible", "marginal", "infeasible"):
+                cls = [r for r in mine if r["oracle_verdict"] == verdict]
+                entry[f"runs_oracle_{verdict}"] = len(cls)
+                entry[f"oracle_{verdict}_runs_ok"] = sum(r["held"] for r in cls)
+            p99 = [r["p99_step_s"] for r in mine if r.get("p99_step_s") is not None]
+            if p99:
+                entry["p99_step_s"] = float(np.max(p99))
+                entry["late_steps"] = int(sum(r.get("late_steps") or 0 for r in mine))
+            summary[f"{name} {planner}"] = entry
+    return {"summary": summary, "rows": rows}
 
 
 def compare(widths: list[float], seeds: list[int], planners: list[str],
@@ -299,8 +357,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="instead: plan-from-map's pipeline with --disturbances dog on centred "
                          "gaps of these widths, --planner mpc against --planner nlp, seeds "
                          "--seed .. --seed + --runs - 1; writes OUT/bench_mpc_compare.json")
+    ap.add_argument("--held-out", nargs="+", metavar="SCENE", default=None,
+                    help="instead: the same on these registered scenes (e.g. pillar-forest-v0 "
+                         "corridor-turn-v0 paper-mixed-v0); writes OUT/bench_mpc_held_out.json")
     ap.add_argument("--planners", nargs="+", default=["mpc", "nlp"],
-                    help="with --compare: the planners (default mpc nlp)")
+                    help="with --compare or --held-out: the planners (default mpc nlp)")
     ap.add_argument("--option", "-O", action="append", default=[], metavar="KEY=VALUE",
                     help="an MPC setting (mpc.*, repeatable), e.g. "
                          "-O mpc.speed_margin_window_s=0")
@@ -317,20 +378,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_mpc: {e}", file=sys.stderr)
         return 2
 
-    if args.compare:
+    if args.compare and args.held_out:
+        print("bench_mpc: --held-out: give --compare or --held-out, not both", file=sys.stderr)
+        return 2
+    if args.compare or args.held_out:
         seeds = list(range(args.seed, args.seed + (5 if args.quick else max(1, args.runs))))
         mpc_opts = {"mpc.scheme": args.scheme, "mpc.period_s": args.period,
                     "mpc.guide": args.guide, **extra}
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
+        name = "bench_mpc_compare.json" if args.compare else "bench_mpc_held_out.json"
 
         def save(result: dict[str, Any]) -> None:
-            result.update(widths_m=args.compare, seeds=seeds, mpc_options=mpc_opts,
-                          machine=machine())
-            (out / "bench_mpc_compare.json").write_text(json.dumps(result, indent=2,
-                                                                   default=float))
+            where = {"widths_m": args.compare} if args.compare else {"scenes": args.held_out}
+            result.update(**where, seeds=seeds, mpc_options=mpc_opts, machine=machine())
+            (out / name).write_text(json.dumps(result, indent=2, default=float))
 
-        result = compare(args.compare, seeds, args.planners, {"mpc": mpc_opts}, save)
+        if args.compare:
+            result = compare(args.compare, seeds, args.planners, {"mpc": mpc_opts}, save)
+        else:
+            result = held_out(args.held_out, seeds, args.planners, {"mpc": mpc_opts}, save)
         save(result)
         print(json.dumps(result["summary"], indent=1, default=float))
         return 0

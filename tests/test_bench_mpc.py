@@ -1,0 +1,33 @@
+"""bench_mpc's tallies: runs held per oracle class, per scene and planner."""
+
+from __future__ import annotations
+
+import pytest
+
+from benchmarks.bench_mpc import _held_out_summary, held_by_class
+
+
+def _row(scene: str, planner: str, held: bool, verdict: str, p99: float | None = None) -> dict:
+    return {"scene": scene, "planner": planner, "held": held, "oracle_verdict": verdict,
+            "p99_step_s": p99, "late_steps": 0, "gap_model_passable": verdict != "infeasible"}
+
+
+def test_held_out_runs_are_tallied_per_scene_planner_and_oracle_class() -> None:
+    rows = [_row("a", "mpc", True, "feasible", 0.010), _row("a", "mpc", False, "feasible", 0.030),
+            _row("a", "mpc", True, "marginal", 0.020), _row("a", "nlp", False, "feasible"),
+            _row("b", "mpc", True, "feasible", 0.005)]
+    s = _held_out_summary(rows, ["a", "b"], ["mpc", "nlp"])["summary"]
+    assert s["a mpc"] == {"runs": 3, "held": 2, "runs_oracle_feasible": 2,
+                          "oracle_feasible_runs_ok": 1, "runs_oracle_marginal": 1,
+                          "oracle_marginal_runs_ok": 1, "runs_oracle_infeasible": 0,
+                          "oracle_infeasible_runs_ok": 0, "p99_step_s": pytest.approx(0.030),
+                          "late_steps": 0}
+    assert s["a nlp"]["held"] == 0 and "p99_step_s" not in s["a nlp"]
+    assert s["b mpc"]["runs"] == 1 and s["b nlp"]["runs"] == 0
+
+
+def test_a_held_run_the_oracle_calls_infeasible_is_reported(capsys) -> None:
+    rows = [_row("a", "mpc", True, "infeasible"), _row("a", "mpc", True, "feasible")]
+    out = held_by_class(rows, "held")
+    assert out["oracle_infeasible_runs_ok"] == 1 and out["oracle_feasible_runs_ok"] == 1
+    assert "held that the oracle calls infeasible" in capsys.readouterr().err
