@@ -97,21 +97,27 @@ def tracked_verdict(scenario: Any, result: Any) -> tuple[bool, str]:
     return bool(report.ok), "" if report.ok else report.violations[0].message
 
 
-def held_by_class(rows: list[dict[str, Any]], held: str) -> dict[str, int]:
-    """How many runs of each oracle class there are and how many held (``row[held]``); also
-    the long-gap model's class. A held run the oracle calls infeasible contradicts the
-    oracle or the verification, and is printed."""
+def oracle_tally(rows: list[dict[str, Any]], held: str) -> dict[str, int]:
+    """How many runs of each oracle class there are and how many held (``row[held]``). A
+    held run the oracle calls infeasible contradicts the oracle or the verification, and is
+    printed."""
     out: dict[str, int] = {}
     for verdict in ("feasible", "marginal", "infeasible"):
         mine = [r for r in rows if r["oracle_verdict"] == verdict]
         out[f"runs_oracle_{verdict}"] = len(mine)
         out[f"oracle_{verdict}_runs_ok"] = int(sum(bool(r[held]) for r in mine))
-    model = [r for r in rows if r["gap_model_passable"]]
-    out["runs_gap_model_passable"] = len(model)
-    out["gap_model_passable_runs_ok"] = int(sum(bool(r[held]) for r in model))
     if out["oracle_infeasible_runs_ok"]:
         print(f"WARNING: {out['oracle_infeasible_runs_ok']} run(s) held that the oracle calls "
               "infeasible: the oracle or the verification is wrong", file=sys.stderr)
+    return out
+
+
+def held_by_class(rows: list[dict[str, Any]], held: str) -> dict[str, int]:
+    """:func:`oracle_tally`, and the same for the long-gap model's class."""
+    out = oracle_tally(rows, held)
+    model = [r for r in rows if r["gap_model_passable"]]
+    out["runs_gap_model_passable"] = len(model)
+    out["gap_model_passable_runs_ok"] = int(sum(bool(r[held]) for r in model))
     return out
 
 
@@ -273,11 +279,8 @@ def _held_out_summary(rows: list[dict[str, Any]], scenes: list[str], planners: l
     for name in scenes:
         for planner in planners:
             mine = [r for r in rows if r["scene"] == name and r["planner"] == planner]
-            entry: dict[str, Any] = {"runs": len(mine), "held": sum(r["held"] for r in mine)}
-            for verdict in ("feasible", "marginal", "infeasible"):
-                cls = [r for r in mine if r["oracle_verdict"] == verdict]
-                entry[f"runs_oracle_{verdict}"] = len(cls)
-                entry[f"oracle_{verdict}_runs_ok"] = sum(r["held"] for r in cls)
+            entry: dict[str, Any] = {"runs": len(mine), "held": sum(r["held"] for r in mine),
+                                     **oracle_tally(mine, "held")}
             p99 = [r["p99_step_s"] for r in mine if r.get("p99_step_s") is not None]
             if p99:
                 entry["p99_step_s"] = float(np.max(p99))

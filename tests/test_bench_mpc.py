@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
-from benchmarks.bench_mpc import _held_out_summary, held_by_class
+from benchmarks.bench_mpc import _held_out_summary, held_by_class, main
 
 
 def _row(scene: str, planner: str, held: bool, verdict: str, p99: float | None = None) -> dict:
@@ -31,3 +33,20 @@ def test_a_held_run_the_oracle_calls_infeasible_is_reported(capsys) -> None:
     out = held_by_class(rows, "held")
     assert out["oracle_infeasible_runs_ok"] == 1 and out["oracle_feasible_runs_ok"] == 1
     assert "held that the oracle calls infeasible" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["-O", "nlp.tol=1e-3"], "bench_mpc: --option: expected an mpc.* key, got 'nlp.tol'"),
+    (["-O", "mpc.speed_margin_window_s=-1"],
+     "bench_mpc: mpc.speed_margin_window_s: expected a finite number >= 0, got -1"),
+    (["-O", "mpc.no_such_setting=1"], "bench_mpc: .*no_such_setting"),
+    (["-O", "mpc.guide"], "bench_mpc: --option: expected KEY=VALUE, got 'mpc.guide'"),
+    (["--compare", "2.0", "--held-out", "paper-mixed-v0"],
+     "bench_mpc: --held-out: give --compare or --held-out, not both"),
+])
+def test_bad_arguments_exit_2_naming_them_before_anything_runs(argv, match, tmp_path,
+                                                               capsys) -> None:
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and re.match(match, err), err
+    assert not (tmp_path / "out").exists()

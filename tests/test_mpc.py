@@ -5,9 +5,11 @@ Closed loops use a 6 m route (20 s, 100 control steps) through a gap at x = 3 m 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
+from collections.abc import Iterator
 from types import SimpleNamespace
 
 import numpy as np
@@ -785,6 +787,19 @@ def test_a_start_past_a_bound_at_the_pinned_point_leaves_the_qp_solvable(wide_ga
     assert why_plain == "solver"
 
 
+@contextlib.contextmanager
+def _workspaces(ctl: MPCController) -> Iterator[list]:
+    """The workspaces ``ctl``'s steps solve, in order, as they leave each step's set-up
+    (the demands they hold are the ones the step solved with)."""
+    seen: list = []
+    build = ctl._work
+    ctl._work = lambda t, dog: seen.append(build(t, dog)) or seen[-1]
+    try:
+        yield seen
+    finally:
+        del ctl._work
+
+
 def test_the_horizon_keeps_a_speed_margin_for_the_dogs_prediction_error(wide_gap) -> None:
     """A dog measured walking faster than the previous step predicted: the next steps keep
     the horizon's speed bound lower by the error that made in a drone's speed (the flown
@@ -794,10 +809,7 @@ def test_the_horizon_keeps_a_speed_margin_for_the_dogs_prediction_error(wide_gap
     pb, ctl = wide_gap
     ctl.reset()
     route = pb.route
-    seen: list = []
-    build = ctl._work
-    ctl._work = lambda t, dog: seen.append(build(t, dog)) or seen[-1]
-    try:
+    with _workspaces(ctl) as seen:
         ctl.step(0.0, route.sample(np.array([0.0])))
         rec = ctl.step(0.2, route.sample(np.array([0.2])))
         bound = pb.team.v_max * pb.limits.speed_fraction
@@ -823,8 +835,6 @@ def test_the_horizon_keeps_a_speed_margin_for_the_dogs_prediction_error(wide_gap
             assert ctl.step(3.0, fast).speed_margin == 0.0
         finally:
             ctl.settings = dataclasses.replace(ctl.settings, speed_margin_window_s=window)
-    finally:
-        del ctl._work
 
 
 @pytest.mark.parametrize("offset_m", [0.0, 0.04, 0.25])
@@ -836,15 +846,10 @@ def test_a_horizon_demands_the_stray_margins_as_far_as_the_dog_strays(wide_gap, 
     pb, ctl = wide_gap
     ctl.reset()
     st = ctl.settings
-    seen: list = []
-    build = ctl._work
-    ctl._work = lambda t, dog: seen.append(build(t, dog)) or seen[-1]
-    try:
+    with _workspaces(ctl) as seen:
         meas = pb.route.sample(np.array([2.0]))
         beside = dataclasses.replace(meas, position=meas.position + [0.0, offset_m])
         rec = ctl.step(2.0, beside)
-    finally:
-        del ctl._work
     share = min(1.0, offset_m / st.guide_blend_m)
     assert rec.stray_share == pytest.approx(share, abs=1e-6)
     np.testing.assert_allclose(seen[-1].shape_margin,

@@ -49,7 +49,7 @@ from __future__ import annotations
 import gc
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -575,7 +575,7 @@ class MPCController:
         self._predicted = predicted
         if margin > 0.0:
             wk.speed[:] = np.maximum(wk.speed - margin, _SPEED_FLOOR * self.team.v_max)
-        stray = min(1.0, self._stray(predicted) / self.settings.guide_blend_m)
+        stray = min(1.0, predicted.stray_m() / self.settings.guide_blend_m)
         if stray > 0.0:
             wk.shape_margin[:] += stray * self.settings.stray_margin_m
             wk.lambda_margin[:] += stray * self.settings.stray_lambda_margin
@@ -741,7 +741,7 @@ class MPCController:
         pace along the route), or ``(0, None)`` without a guide or off the route."""
         if self.guide is None:
             return 0.0, None
-        weight = float(np.clip(1.0 - self._stray(predicted) / self.settings.guide_blend_m,
+        weight = float(np.clip(1.0 - predicted.stray_m() / self.settings.guide_blend_m,
                                0.0, 1.0))
         if weight <= 0.0:
             return 0.0, None
@@ -749,18 +749,6 @@ class MPCController:
         pace = predicted.pace
         return weight, (np.asarray(s.values, float), np.asarray(s.rates, float) * pace,
                         np.asarray(s.accels, float) * pace ** 2)
-
-    def _stray(self, predicted: _PredictedRoute) -> float:
-        """The predicted dog's largest distance from its nominal route at the horizon's
-        knots (each against the route at the route time it reaches), m; made once per
-        prediction."""
-        if predicted.stray_m is None:
-            route = self.mission.route
-            ts = np.clip(predicted.route_time(self._tau_knots), 0.0, float(route.duration))
-            pred = np.asarray(predicted.sample(self._tau_knots).position, float)[:, :2]
-            nominal = np.asarray(route.sample(ts).position, float)[:, :2]
-            predicted.stray_m = float(np.max(np.linalg.norm(pred - nominal, axis=1)))
-        return predicted.stray_m
 
     def _nlp(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any], t_start: float
              ) -> tuple[Any, str]:
@@ -984,9 +972,8 @@ _RTI_REPEAT_BUDGET = 0.1
 #: accelerated at 2.07-2.23 m/s^2 against 2.0 in 3 of 16 runs (0 with 0.9).
 _GUIDED_LIMIT_SHARE = 0.9
 
-#: A dog state's arrays, one row per sample.
-_DOG_FIELDS = ("position", "velocity", "acceleration", "heading", "heading_rate",
-               "heading_accel")
+#: A dog state's arrays, one row per sample (every field but the times).
+_DOG_FIELDS = tuple(f.name for f in fields(DogState) if f.name != "t")
 
 #: The lowest speed bound the prediction's margin leaves the horizon, as a share of the
 #: team's limit (a dog measured far off its prediction does not stop the team).
@@ -1072,8 +1059,7 @@ class _PredictedRoute:
         self._on_grid = controller.predict(self.t, measured, self._grid)
         self._s0, self._ratio = controller._projection
         self._dense: DogState | None = None
-        #: the largest distance from the nominal route (:meth:`MPCController._stray`), m
-        self.stray_m: float | None = None
+        self._stray: float | None = None
 
     def dense_sample(self, tau: np.ndarray) -> DogState:
         """:meth:`sample` at the controller's dense check times ``tau`` (always the same
@@ -1081,6 +1067,17 @@ class _PredictedRoute:
         if self._dense is None:
             self._dense = self.sample(tau)
         return self._dense
+
+    def stray_m(self) -> float:
+        """The predicted dog's largest distance from its nominal route at the horizon's
+        knots (each against the route at the route time it reaches), m; made once."""
+        if self._stray is None:
+            tau, route = self.controller._tau_knots, self.controller.mission.route
+            ts = np.clip(self.route_time(tau), 0.0, float(route.duration))
+            pred = np.asarray(self.sample(tau).position, float)[:, :2]
+            nominal = np.asarray(route.sample(ts).position, float)[:, :2]
+            self._stray = float(np.max(np.linalg.norm(pred - nominal, axis=1)))
+        return self._stray
 
     def route_time(self, tau: Any) -> np.ndarray:
         """Time along the nominal route of the predicted dog ``tau`` s from now, s."""
