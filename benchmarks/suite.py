@@ -375,7 +375,9 @@ def _plan_and_fly(planner: str, scenario: Any, job: dict[str, Any], rec: dict[st
         return pipeline.Flown(result, None if rec["success"] else report, rec["reason"])
 
     settings = registry.settings(planner, _job_options(planner, job))
-    _, replans = pipeline.plan_and_fly(planner, settings, attempt, registry=registry)
+    _, replans = pipeline.plan_and_fly(planner, settings, attempt, registry=registry,
+                                       room=lambda limits: pipeline.replan_room(scenario,
+                                                                                limits))
     rec["replans"] = len(replans)
     return first[0], walls
 

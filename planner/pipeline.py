@@ -70,6 +70,7 @@ __all__ = [
     "DEFAULT_PLANNER",
     "DEFAULT_TRACKER",
     "plan_and_fly",
+    "replan_room",
     "Flown",
     "TRACKERS",
     "EXPORTS",
@@ -687,9 +688,43 @@ class Flown:
     reason: str = ""
 
 
+def replan_room(scenario: Any, limits: Any) -> str | None:
+    """Why no plan can keep ``limits.clearance_margin`` along the scenario's route, or None.
+
+    The long-gap model: at a passage of :func:`planner.optimise.limits.route_passages`, a plan
+    that keeps the margin needs the narrowest width the team passes with the dog there
+    (``required_m``) plus the margin on each side. Only passages at least as long as the
+    team's reference shape are judged, since the whole team is inside those at once; the team
+    may straddle a shorter one.
+
+    Returns
+    -------
+    str or None
+        One sentence naming the passage and the widths, e.g. ``"a clearance margin of 0.298 m
+        needs the gap at x = 4.60 m, y = 0.00 m to be 2.05 m wide for this team; it is 2.00
+        m"``.
+    """
+    if scenario.scene is None:
+        return None
+    from planner.optimise.limits import route_passages
+
+    team = scenario.team
+    margin = float(limits.clearance_margin)
+    along = [float(x) for x, _ in team.reference_positions()]
+    length = max(along) - min(along)
+    for p in route_passages(scenario.scene, scenario.route, team):
+        need = p.required_m + 2.0 * margin
+        if p.passable and p.s_exit_m - p.s_enter_m >= length and need > p.width_m:
+            return (f"a clearance margin of {margin:.3f} m needs the gap at x = {p.x:.2f} m, "
+                    f"y = {p.y:.2f} m to be {need:.2f} m wide for this team; it is "
+                    f"{p.width_m:.2f} m")
+    return None
+
+
 def plan_and_fly(planner: str, settings: PlannerSettings, attempt: Callable[[PlannerSettings],
                  Flown], *, registry: PlannerRegistry | None = None,
-                 max_replans: int = DEFAULT_REPLANS, progress: Progress | None = None
+                 max_replans: int = DEFAULT_REPLANS, progress: Progress | None = None,
+                 room: Callable[[Any], str | None] | None = None
                  ) -> tuple[Any, list[dict[str, Any]]]:
     """The one re-plan loop: plan and fly, and while the tracked flight falls short, plan again
     with the optimiser's margins grown by the shortfall.
@@ -708,6 +743,13 @@ def plan_and_fly(planner: str, settings: PlannerSettings, attempt: Callable[[Pla
         Plans with the settings given, flies and verifies; returns a :class:`Flown`.
     max_replans
         At most this many re-plans.
+    room
+        Given a re-plan's ``Limits``, why no plan can meet them, or None (e.g.
+        :func:`replan_room` of the scenario). A re-plan it rules out is not made: the loop
+        stops with the last attempt and says why. With ``--disturbances dog`` the open-loop
+        NLP's tracked flight around the walked dog can fall short of clearance by the dog's
+        stray (corridor-turn-v0, seed 2: 0.29 m); its re-plan demanded that much more
+        clearance all along the route and failed after 30 solves, 42 s.
 
     Returns
     -------
@@ -725,6 +767,10 @@ def plan_and_fly(planner: str, settings: PlannerSettings, attempt: Callable[[Pla
         if widened is None:
             break
         limits, grown = widened
+        why = room(limits) if room is not None else None
+        if why:
+            say(f"not re-planned: {why}")
+            break
         settings = settings.with_problem(limits=limits)
         replans.append({"reason": flown.reason, "limits": grown})
         say("the tracked flight fell short; re-planning with larger margins ("
@@ -891,8 +937,18 @@ def _load_and_fly(source: Any, load_kw: dict[str, Any], planner: str, settings: 
         solve_times.append(0.0 if f.result is None else float(f.result.solve_time_s))
         return Flown(f, f.report if f.status == "infeasible" else None, f.reason)
 
+    ruled_out: list[str] = []
+
+    def room(limits: Any) -> str | None:
+        why = replan_room(scenario, limits)
+        if why:
+            ruled_out.append(why)
+        return why
+
     flight, replans = plan_and_fly(planner, settings, attempt, registry=reg,
-                                   max_replans=max_replans, progress=say)
+                                   max_replans=max_replans, progress=say, room=room)
+    if ruled_out:
+        flight.reason = f"{flight.reason}; not re-planned: {ruled_out[-1]}"
     return scenario, flight, replans, scenario.team, scenario.name, sum(solve_times)
 
 

@@ -364,3 +364,49 @@ def test_run_replans_until_the_tracked_flight_passes(tmp_path, monkeypatch):
     assert len(seen) == 1 and outcome.status == "infeasible" and "replans" not in outcome.report
     with pytest.raises(ConfigError, match=r"--replans: must be an integer >= 0, got -1"):
         pipeline.run("paper-mixed-v0", tmp_path / "other", max_replans=-1)
+
+
+def test_replan_room_names_the_passage_a_clearance_margin_closes():
+    """The corridor turn is 2.00 m wide where the long-gap model needs 1.458 m of this team
+    (its stretch far longer than the team): a margin of 0.271 m per side is all it leaves.
+    The 1 m wall of narrow-gap-v0 is shorter than the team's 1.875 m reference shape, which
+    may straddle it, so no margin is ruled out there; nor in free space."""
+    from types import SimpleNamespace
+
+    from planner.optimise.problem import Limits
+
+    corridor = pipeline.load("corridor-turn-v0")
+    assert pipeline.replan_room(corridor, Limits(clearance_margin=0.26)) is None
+    assert pipeline.replan_room(corridor, Limits(clearance_margin=0.30)) == (
+        "a clearance margin of 0.300 m needs the gap at x = 4.60 m, y = 0.00 m to be 2.06 m "
+        "wide for this team; it is 2.00 m")
+    assert pipeline.replan_room(pipeline.load("narrow-gap-v0"),
+                                Limits(clearance_margin=0.6)) is None
+    assert pipeline.replan_room(SimpleNamespace(scene=None), Limits(clearance_margin=5.0)) \
+        is None
+
+
+def test_run_does_not_replan_a_margin_no_plan_can_keep(tmp_path, monkeypatch):
+    """A tracked flight 0.3 m short of clearance in the corridor turn (the dog strayed past
+    what an open-loop plan absorbs): the re-plan would demand 0.31 m more clearance
+    everywhere, which the corridor cannot give, so the loop stops after the first flight and
+    its reason says why, instead of solving for tens of seconds."""
+    from types import SimpleNamespace
+
+    seen = []
+    real = pipeline._plan_fly_verify
+
+    def fake(scenario, planner, settings, registry, *rest):
+        seen.append(settings.problem.get("limits"))
+        flight = real(scenario, "quintic", registry.settings("quintic"), registry, *rest)
+        flight.status, flight.reason = "infeasible", "tracked clearance short"
+        flight.report = SimpleNamespace(violations=(_violation("clearance", -0.2, 0.1),))
+        return flight
+
+    monkeypatch.setattr(pipeline, "_plan_fly_verify", fake)
+    outcome = pipeline.run("corridor-turn-v0", tmp_path / "plan", planner="nlp", plots=False)
+    assert len(seen) == 1 and outcome.status == "infeasible"
+    assert "replans" not in outcome.report
+    assert outcome.report["reason"] == (
+        "tracked clearance short; not re-planned: a clearance margin of 0.315 m needs the gap "
+        "at x = 4.60 m, y = 0.00 m to be 2.09 m wide for this team; it is 2.00 m")
