@@ -700,9 +700,9 @@ def replan_room(scenario: Any, limits: Any) -> str | None:
     Returns
     -------
     str or None
-        One sentence naming the passage and the widths, e.g. ``"a clearance margin of 0.298 m
-        needs the gap at x = 4.60 m, y = 0.00 m to be 2.05 m wide for this team; it is 2.00
-        m"``.
+        The narrowest such passage's :attr:`planner.optimise.limits.Passage.reason` with the
+        margin, e.g. ``"the gap at x = 4.60 m, y = 0.00 m is 2.00 m wide; this team needs at
+        least 2.05 m with a clearance margin of 0.298 m"``.
     """
     if scenario.scene is None:
         return None
@@ -712,13 +712,15 @@ def replan_room(scenario: Any, limits: Any) -> str | None:
     margin = float(limits.clearance_margin)
     along = [float(x) for x, _ in team.reference_positions()]
     length = max(along) - min(along)
-    for p in route_passages(scenario.scene, scenario.route, team):
-        need = p.required_m + 2.0 * margin
-        if p.passable and p.s_exit_m - p.s_enter_m >= length and need > p.width_m:
-            return (f"a clearance margin of {margin:.3f} m needs the gap at x = {p.x:.2f} m, "
-                    f"y = {p.y:.2f} m to be {need:.2f} m wide for this team; it is "
-                    f"{p.width_m:.2f} m")
-    return None
+    short = [q for q in (dataclasses.replace(p, required_m=p.required_m + 2.0 * margin)
+                         for p in route_passages(scenario.scene, scenario.route, team)
+                         if p.passable and p.s_exit_m - p.s_enter_m >= length)
+             if q.required_m > q.width_m]
+    if not short:
+        return None
+    # the narrowest, as planner.optimise.limits.mission_refusal names a blocked passage
+    worst = min(short, key=lambda p: p.width_m - p.required_m)
+    return f"{worst.reason} with a clearance margin of {margin:.3f} m"
 
 
 def plan_and_fly(planner: str, settings: PlannerSettings, attempt: Callable[[PlannerSettings],

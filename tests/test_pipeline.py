@@ -378,8 +378,8 @@ def test_replan_room_names_the_passage_a_clearance_margin_closes():
     corridor = pipeline.load("corridor-turn-v0")
     assert pipeline.replan_room(corridor, Limits(clearance_margin=0.26)) is None
     assert pipeline.replan_room(corridor, Limits(clearance_margin=0.30)) == (
-        "a clearance margin of 0.300 m needs the gap at x = 4.60 m, y = 0.00 m to be 2.06 m "
-        "wide for this team; it is 2.00 m")
+        "the gap at x = 4.60 m, y = 0.00 m is 2.00 m wide; this team needs at least 2.06 m "
+        "with a clearance margin of 0.300 m")
     assert pipeline.replan_room(pipeline.load("narrow-gap-v0"),
                                 Limits(clearance_margin=0.6)) is None
     assert pipeline.replan_room(SimpleNamespace(scene=None), Limits(clearance_margin=5.0)) \
@@ -408,5 +408,5 @@ def test_run_does_not_replan_a_margin_no_plan_can_keep(tmp_path, monkeypatch):
     assert len(seen) == 1 and outcome.status == "infeasible"
     assert "replans" not in outcome.report
     assert outcome.report["reason"] == (
-        "tracked clearance short; not re-planned: a clearance margin of 0.315 m needs the gap "
-        "at x = 4.60 m, y = 0.00 m to be 2.09 m wide for this team; it is 2.00 m")
+        "tracked clearance short; not re-planned: the gap at x = 4.60 m, y = 0.00 m is 2.00 m "
+        "wide; this team needs at least 2.09 m with a clearance margin of 0.315 m")
