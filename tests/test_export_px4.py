@@ -103,9 +103,12 @@ def test_setpoints_at_plan_samples_are_the_plan_in_ned(desired: SimpleNamespace)
         v = desired.motion.velocities[:, i]
         np.testing.assert_allclose(sp.velocity, np.column_stack([v[:, 1], v[:, 0], -v[:, 2]]),
                                    atol=1e-9)
+        # the feed-forward that cancels PX4's D term: (1 + MPC_XY_VEL_D_ACC) horizontally,
+        # (1 + MPC_Z_VEL_D_ACC) = 1 vertically with PX4's default gains
         a = desired.motion.accelerations[:, i]
         np.testing.assert_allclose(sp.acceleration,
-                                   np.column_stack([a[:, 1], a[:, 0], -a[:, 2]]), atol=1e-9)
+                                   np.column_stack([1.2 * a[:, 1], 1.2 * a[:, 0], -a[:, 2]]),
+                                   atol=1e-9)
         np.testing.assert_array_equal(sp.timestamp, np.rint(desired.t * 1e6).astype(np.int64))
         assert np.all(np.isnan(sp.jerk))
         # every drone faces the dog's heading: yaw_ned = pi/2 - theta0, yawspeed = -theta0'
@@ -127,7 +130,7 @@ def test_resampled_setpoints_match_the_exact_motion(desired: SimpleNamespace) ->
     for i, sp in enumerate(sps):
         p_ned = enu_to_ned_vector(exact.motion.positions[:, i])
         v_ned = enu_to_ned_vector(exact.motion.velocities[:, i])
-        a_ned = enu_to_ned_vector(exact.motion.accelerations[:, i])
+        a_ned = enu_to_ned_vector(exact.motion.accelerations[:, i]) * [1.2, 1.2, 1.0]
         assert np.max(np.abs(sp.position - p_ned)) < 1e-6
         assert np.max(np.abs(sp.velocity - v_ned)) < 1e-5
         assert np.max(np.abs(sp.acceleration - a_ned)) < 1e-3
@@ -436,9 +439,34 @@ def test_limits_are_those_of_the_setpoints_as_written(tmp_path) -> None:
     export_px4(desired, tmp_path, team=team, bag=False)
     limits = json.loads((tmp_path / "px4_export.json").read_text())["limits"]
     written = [read_px4_csv(tmp_path / f"q{i}_trajectory_setpoint.csv") for i in (1, 2, 3)]
+    # the written feed-forward is 1.2 x the motion's acceleration (PX4's D term cancelled);
+    # the limits are the motion's
+    manifest = json.loads((tmp_path / "px4_export.json").read_text())
+    assert manifest["acceleration_feedforward"]["scale_horizontal"] == pytest.approx(1.2)
     accel = max(float(np.max(np.linalg.norm(w["acceleration"][:, :2], axis=1)))
-                for w in written)
+                for w in written) / 1.2
     speed = max(float(np.max(np.linalg.norm(w["velocity"][:, :2], axis=1))) for w in written)
     assert limits["max_horizontal_accel_mps2"] == pytest.approx(accel, rel=1e-6)
     assert limits["max_horizontal_speed_mps"] == pytest.approx(speed, rel=1e-6)
     assert accel > team.a_max and limits["within_limits"] is False
+
+
+def test_the_feed_forward_follows_the_vehicles_gains_or_is_left_plain(
+        desired: SimpleNamespace, tmp_path) -> None:
+    """``acceleration`` carries (1 + kd) times the plan's acceleration for the gains given,
+    and the plan's own without the compensation; the manifest says which was written."""
+    from planner.simulate.px4 import PX4Gains
+
+    gains = PX4Gains(mpc_xy_vel_d_acc=0.5, mpc_z_vel_d_acc=0.25)
+    tuned = px4_setpoints(desired, rate_hz=20.0, gains=gains)
+    plain = px4_setpoints(desired, rate_hz=20.0, d_compensation=False)
+    for i, (sp_t, sp_p) in enumerate(zip(tuned, plain, strict=True)):
+        a_ned = enu_to_ned_vector(desired.motion.accelerations[:, i])
+        np.testing.assert_allclose(sp_p.acceleration, a_ned, atol=1e-9)
+        np.testing.assert_allclose(sp_t.acceleration, a_ned * [1.5, 1.5, 1.25], atol=1e-9)
+        np.testing.assert_array_equal(sp_t.position, sp_p.position)
+    export_px4(desired, tmp_path, bag=False, d_compensation=False)
+    ff = json.loads((tmp_path / "px4_export.json").read_text())["acceleration_feedforward"]
+    assert ff["d_compensation"] is False and ff["scale_horizontal"] == 1.0
+    with pytest.raises(ConfigError, match=r"px4.d_compensation: expected true or false"):
+        px4_setpoints(desired, d_compensation="yes")

@@ -720,9 +720,10 @@ def test_a_guided_step_past_the_teams_limits_is_solved_again_without_the_guide()
 
 def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
     """1.78 m with the dog 0.2 m off the gap's centre line (1.03 x the limit): the NLP's plan
-    flies; the MPC guided by it (``mpc.guide``) and with its tracker tube flies too (PX4-tracked
-    flight verified), where the loop alone compresses in its last two seconds and PX4's flight
-    falls short."""
+    flies; the MPC guided by it (``mpc.guide``) flies too (PX4-tracked flight verified) and
+    deforms when the NLP's plan does, where the loop alone compresses in its last two seconds.
+    (Fed the plain accelerations, PX4's flight of that late squeeze fell short; with the
+    feed-forward that cancels the D term it passes as well.)"""
     from planner import pipeline
     from planner.optimise.mpc import plan_scenario
 
@@ -739,14 +740,18 @@ def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
         tracked = pipeline.track(desired, sc.team, "px4", seed=0)
         return res, pipeline.verify(sc.team, sc.scene, desired, tracked)
 
+    t = np.array([17.0, 18.0, 19.0])
+    nlp = pipeline.plan(sc, "nlp")
+    assert nlp.success
     res, report = fly(guide=True)
     assert res.stats["guided"] and report.ok, report.violations[:3]
-    # compressed well before the gap (x = 6 m, reached at about 20 s), as the NLP is
-    early = res.plan.sample(np.array([18.0])).values[0]
-    assert early[0] < 0.8
+    # compressing before the gap (x = 6 m, reached at about 20 s) as the NLP's plan does
+    np.testing.assert_allclose(res.plan.sample(t).values[:, 0], nlp.plan.sample(t).values[:, 0],
+                               atol=0.03)
     alone, report = fly(guide=False, tube_passes=0)
-    assert not alone.stats["guided"] and not report.ok
-    assert alone.plan.sample(np.array([18.0])).values[0, 0] > 0.95
+    assert not alone.stats["guided"] and report.ok, report.violations[:3]
+    assert alone.plan.sample(np.array([18.0])).values[0, 0] > \
+        res.plan.sample(np.array([18.0])).values[0, 0] + 0.2
 
 
 def test_a_start_past_a_bound_at_the_pinned_point_leaves_the_qp_solvable(wide_gap) -> None:
@@ -842,14 +847,21 @@ def test_a_horizon_demands_the_stray_margins_as_far_as_the_dog_strays(wide_gap, 
                                                                       ) -> None:
     """A dog measured beside its route (and predicted to stay there): the horizon's
     separation, enclosure and lambda2 margins grow by the stray margins in proportion to
-    its distance from the route, in full from ``guide_blend_m`` on; none on the route."""
+    its distance from the route, in full from ``guide_blend_m`` on; none on the route. (Off
+    by default since the PX4 cascade's feed-forward cancels its lag: set here.)"""
     pb, ctl = wide_gap
+    assert ctl.settings.stray_margin_m == 0.0 and ctl.settings.stray_lambda_margin == 0.0
     ctl.reset()
-    st = ctl.settings
-    with _workspaces(ctl) as seen:
-        meas = pb.route.sample(np.array([2.0]))
-        beside = dataclasses.replace(meas, position=meas.position + [0.0, offset_m])
-        rec = ctl.step(2.0, beside)
+    saved = ctl.settings
+    st = ctl.settings = dataclasses.replace(saved, stray_margin_m=0.025,
+                                            stray_lambda_margin=0.028)
+    try:
+        with _workspaces(ctl) as seen:
+            meas = pb.route.sample(np.array([2.0]))
+            beside = dataclasses.replace(meas, position=meas.position + [0.0, offset_m])
+            rec = ctl.step(2.0, beside)
+    finally:
+        ctl.settings = saved
     share = min(1.0, offset_m / st.guide_blend_m)
     assert rec.stray_share == pytest.approx(share, abs=1e-6)
     np.testing.assert_allclose(seen[-1].shape_margin,

@@ -222,10 +222,15 @@ def test_mpc_follows_a_feasible_reference_within_2_cm():
     assert tr.controller == "mpc"
     assert tr.stats["fallbacks"] == 0
     assert tr.step_times_s.size == pytest.approx(des.t[-1] / 0.02, abs=2)
-    # the PX4 cascade on the same reference: a cross-check that the MPC's preview pays
+    # the PX4 cascade on the same reference: the MPC's preview beats it fed the plan's own
+    # accelerations (its D term lags them); fed the feed-forward that cancels the D term (the
+    # default), the cascade follows this reference to under a millimetre
+    plain = track(des, team, PX4Cascade.for_team(team, d_compensation=False))
+    err_plain = np.linalg.norm(plain.positions - des.motion.positions, axis=-1)
+    assert err.max() < err_plain.max()
     px4 = track(des, team, "px4")
     err_px4 = np.linalg.norm(px4.positions - des.motion.positions, axis=-1)
-    assert err.max() < err_px4.max()
+    assert err_px4.max() < 1e-3 and err_px4.max() < 0.5 * err_plain.max()
 
 
 def test_mpc_keeps_velocity_and_acceleration_limits_on_an_infeasible_reference():

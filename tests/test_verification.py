@@ -85,7 +85,8 @@ def test_paper_run_is_ok_and_the_figures_are_the_minima_of_the_samples():
     if sc.scene is not None and not sc.scene.world.is_empty:
         at_samples = min(sc.scene.world.distance(p.reshape(-1, 3), team.r_drone).distance.min()
                          for p in (des.positions, tr.positions))
-        assert at_samples - 1e-3 <= rep.min_clearance_m <= at_samples + 1e-12
+        # the report's distances and these are computed apart and round apart (4e-12 m seen)
+        assert at_samples - 1e-3 <= rep.min_clearance_m <= at_samples + 1e-9
     assert verify(team, None, des, tr).min_clearance_m is None     # free space
     d = rep.to_dict()
     for key in ("min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",

@@ -159,14 +159,16 @@ class MPCSettings:
         Extra margins on the separation and enclosure constraints (m) and on lambda2
         (dimensionless) that a horizon demands where the predicted dog strays from its
         route, in proportion to its largest distance from it up to ``guide_blend_m`` (all of
-        them beyond; :attr:`MPCStep.stray_share`), for the tracker's lag. The PX4 cascade
-        flies the formation a few centimetres behind where its drones accelerate; on the
-        route the tracker tube rehearsed there covers it (``tube_passes``), off it the
-        loop squeezes elsewhere and the tube does not. With neither, 24 of the 75
-        oracle-feasible loops of ``bench_mpc --runs 100`` broke a constraint in their
-        tracked flight (separation by up to 4.7 cm, lambda2 by up to 0.025, the dog's
-        enclosure by up to 1.9 cm) while every desired formation held; the same margins on
-        every horizon cost the suite's 1.52 m centred and 1.78 m offset gaps.
+        them beyond; :attr:`MPCStep.stray_share`), for a tracker that lags the plan off the
+        route, where the rehearsed tracker tube (``tube_passes``) does not reach. 0 by
+        default: the PX4 cascade is fed the acceleration that cancels its D term
+        (:func:`planner.simulate.px4.acceleration_setpoint`) and no longer lags. Fed the plain
+        accelerations it flew the formation a few centimetres behind where the drones
+        accelerate, and margins of 0.025 m and 0.028 held 197 of the 209 oracle-feasible loops
+        of ``bench_mpc --runs 100`` over seeds 0-299 (the horizons they made infeasible beside
+        the wall fell back); with the compensated feed-forward and no margins, 75 of 75 on
+        seeds 0-99 and 61 of 63 on seeds 100-199 (``benchmarks/results/mpc/``, the commit
+        that made them 0).
     speed_margin_window_s
         The horizon's speed bound, and the dense check's, are lowered by the largest error
         the dog's prediction made in a drone's speed over the last this many seconds, s
@@ -194,8 +196,8 @@ class MPCSettings:
     tube_passes: int = 3
     guide: bool = True
     guide_blend_m: float = 0.1
-    stray_margin_m: float = 0.025
-    stray_lambda_margin: float = 0.028
+    stray_margin_m: float = 0.0
+    stray_lambda_margin: float = 0.0
     speed_margin_window_s: float = 2.0
 
     def __post_init__(self) -> None:

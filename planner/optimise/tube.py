@@ -1,8 +1,13 @@
 """The tracker tube: plans whose PX4-tracked flight keeps every limit the plan keeps.
 
-The NLP's plan meets its limits with millimetres to spare; the PX4 cascade flies it a few
-centimetres behind wherever the drones accelerate (:mod:`planner.simulate.tracking_error`), so
-the tracked flight fell short near the limit and the pipeline had to re-plan. Here, after
+The NLP's plan meets its limits with millimetres to spare; a PX4 cascade fed the plan's own
+accelerations flies it a few centimetres behind wherever the drones accelerate
+(:mod:`planner.simulate.tracking_error`), so the tracked flight fell short near the limit and
+the pipeline had to re-plan. The default tracker is now fed the feed-forward that cancels PX4's
+D term (:func:`planner.simulate.px4.acceleration_setpoint`) and follows the plan to a fraction
+of a millimetre while no limit acts, so the tube rarely has anything to do; it stays for the
+flights where the cascade saturates (the prediction is then the simulated cascade) and for a
+cascade fed the plain accelerations. Here, after
 the NLP's plan has passed the dense check of its desired motion, its tracked flight is
 predicted (exactly, by the cascade's linear error dynamics, while no limit of the cascade
 acts; by the simulated cascade itself otherwise) and checked with the same dense

@@ -18,7 +18,7 @@ from planner.model.formation import Team
 from planner.simulate.drones import DroneState, ReferenceWindow, clamp, saturate_xy
 from planner.validation import number as _number
 
-__all__ = ["PX4Gains", "PX4Cascade"]
+__all__ = ["PX4Gains", "PX4Cascade", "acceleration_setpoint", "acceleration_scale"]
 
 
 _PX4_NAMES = ("MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_XY_VEL_D_ACC",
@@ -74,6 +74,42 @@ class PX4Gains:
         return {n: float(getattr(self, n.lower())) for n in _PX4_NAMES}
 
 
+def acceleration_scale(gains: PX4Gains | None = None, d_compensation: bool = True
+                       ) -> np.ndarray:
+    """Per-axis factor from a planned acceleration to the offboard set-point's, shape ``(3,)``
+    (ENU or NED: ``x, y`` horizontal, ``z`` vertical).
+
+    ``1 + MPC_XY_VEL_D_ACC`` horizontally and ``1 + MPC_Z_VEL_D_ACC`` vertically with
+    ``d_compensation`` (see :func:`acceleration_setpoint`), ones without.
+    """
+    g = gains if gains is not None else PX4Gains()
+    if not isinstance(g, PX4Gains):
+        raise ConfigError(f"expected PX4Gains, got {type(gains).__name__}", field="px4.gains")
+    if not isinstance(d_compensation, bool):
+        raise ConfigError(f"expected true or false, got {d_compensation!r}",
+                          field="px4.d_compensation")
+    if not d_compensation:
+        return np.ones(3)
+    return 1.0 + np.array([g.mpc_xy_vel_d_acc, g.mpc_xy_vel_d_acc, g.mpc_z_vel_d_acc])
+
+
+def acceleration_setpoint(accelerations: np.ndarray, gains: PX4Gains | None = None,
+                          d_compensation: bool = True) -> np.ndarray:
+    """The acceleration feed-forward to send PX4 for planned ``accelerations`` (m/s^2, shape
+    ``(..., 3)``, last axis ``x, y`` horizontal and ``z`` vertical).
+
+    PX4's velocity loop computes ``a_ff + P e_v + I - MPC_*_VEL_D_ACC a_measured``: its D term
+    acts on the measured acceleration, not on the velocity error. A drone that follows the
+    plan exactly therefore gets ``(1 - kd) a`` and falls behind, about ``kd / (kp kv)`` =
+    0.117 s^2 times the acceleration with PX4's default gains, until the integrator makes it
+    up over seconds (:mod:`planner.simulate.tracking_error`). Sending ``(1 + kd) a`` cancels the
+    D term on the plan, so the cascade's output is the planned acceleration and the drone flies
+    the plan; off the plan the D term damps as before. With ``d_compensation=False`` the
+    planned accelerations are returned as they are.
+    """
+    return np.asarray(accelerations, float) * acceleration_scale(gains, d_compensation)
+
+
 def _constrain_xy(primary: np.ndarray, secondary: np.ndarray, limit: float) -> np.ndarray:
     """Horizontal ``primary + secondary`` limited to ``limit``, keeping as much of
     ``primary`` as fits and then as much of ``secondary`` (along its own direction) as is left,
@@ -118,6 +154,10 @@ class PX4Cascade:
     (``MPC_TILTMAX_AIR``); here the output is saturated at ``a_max`` directly, which is the
     role DESIGN.md gives ``MPC_ACC_HOR``.
 
+    The reference's accelerations are sent as :func:`acceleration_setpoint` makes them (the
+    offboard set-point that cancels the D term on the plan; ``d_compensation``), as the PX4
+    export (:mod:`planner.io.export.px4`) writes them.
+
     Parameters
     ----------
     gains
@@ -130,6 +170,10 @@ class PX4Cascade:
         Vertical limits, m/s and m/s^2; default ``v_max`` and ``a_max``.
     period_s
         Time between calls, s, or ``None`` for every simulation step.
+    d_compensation
+        Send the acceleration feed-forward scaled by ``1 + MPC_*_VEL_D_ACC``
+        (:func:`acceleration_setpoint`); ``False`` sends the planned accelerations, and the
+        drones lag the plan by the D term.
     """
 
     name = "px4"
@@ -137,7 +181,7 @@ class PX4Cascade:
 
     def __init__(self, gains: PX4Gains | None = None, *, v_max: float = 1.0, a_max: float = 2.0,
                  v_max_z: float | None = None, a_max_z: float | None = None,
-                 period_s: float | None = None) -> None:
+                 period_s: float | None = None, d_compensation: bool = True) -> None:
         self.gains = gains if gains is not None else PX4Gains()
         if not isinstance(self.gains, PX4Gains):
             raise ConfigError(f"expected PX4Gains, got {type(gains).__name__}", field="px4.gains")
@@ -153,6 +197,8 @@ class PX4Cascade:
         self._kv = np.array([g.mpc_xy_vel_p_acc, g.mpc_xy_vel_p_acc, g.mpc_z_vel_p_acc])
         self._ki = np.array([g.mpc_xy_vel_i_acc, g.mpc_xy_vel_i_acc, g.mpc_z_vel_i_acc])
         self._kd = np.array([g.mpc_xy_vel_d_acc, g.mpc_xy_vel_d_acc, g.mpc_z_vel_d_acc])
+        self._ff_scale = acceleration_scale(self.gains, d_compensation)
+        self.d_compensation = bool(d_compensation)
         self.reset()
 
     @classmethod
@@ -186,7 +232,7 @@ class PX4Cascade:
         p, v, a = state.positions, state.velocities, state.accelerations
         p_ref = reference.positions[0]
         v_ff = reference.velocities[0]
-        a_ff = reference.accelerations[0]
+        a_ff = reference.accelerations[0] * self._ff_scale
         if self._integral is None or self._integral.shape != p.shape:
             self._integral = np.zeros_like(p)
         dt = 0.0 if self._t_last is None else max(0.0, float(t) - self._t_last)

@@ -13,12 +13,16 @@ command) and ``I`` the velocity integrator, one control step ``h`` is::
     e_a' = s + w3,                       w3 = a_ref(k+1) - a_ref(k)
     I'   = I + ki h (e_v + kp e_p)
 
-Measured on near-limit gaps, the driving term that matters is ``kd a_ref``: PX4's D term acts
-on the *measured* acceleration (``MPC_XY_VEL_D_ACC``), so while a drone accelerates it
-subtracts ``kd a`` from the feed-forward and the P/I loops must make it up from a position
+The driving term ``kd a_ref`` is what PX4's D term leaves of the feed-forward: it acts on the
+*measured* acceleration (``MPC_XY_VEL_D_ACC``), so while a drone accelerates as planned it
+subtracts ``kd a`` from the feed-forward, and the P/I loops must make that up from a position
 error (about ``kd / (kp kv) = 0.117 s^2`` times the acceleration before the integrator takes
-over, over some seconds). The jerk terms ``w1..w3`` (sample-and-hold) are micrometres. The
-drones start on the reference, so the error starts at zero. The prediction equals the
+over, over some seconds): measured on near-limit gaps, 1-3 cm. The cascade therefore gets the
+feed-forward ``(1 + kd) a_ref`` (:func:`planner.simulate.px4.acceleration_setpoint`, the
+default ``d_compensation``), which cancels that term: ``s`` loses its ``kd a_ref`` and the
+error is driven by the sample-and-hold terms ``w1..w3`` alone, micrometres, while no limit
+acts. ``d_compensation=False`` predicts the cascade fed the plain acceleration. The drones
+start on the reference, so the error starts at zero. The prediction equals the
 simulated flight (to the round-off of the reference, micrometres) while no limit acts;
 :attr:`TrackingPrediction.linear` says whether one would (velocity set-point or command over
 ``v_max`` / ``a_max``, where the cascade saturates and the prediction is no longer exact).
@@ -35,15 +39,15 @@ import numpy as np
 
 from planner.errors import ConfigError
 from planner.model.formation import Team, team_motion
-from planner.simulate.px4 import PX4Gains
+from planner.simulate.px4 import PX4Gains, acceleration_scale
 from planner.validation import number as _number
 
 __all__ = ["TrackingPrediction", "error_system", "predict_tracking", "predicted_tracked",
            "error_bound"]
 
 
-def error_system(gains: PX4Gains, h: float, vertical: bool = False
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def error_system(gains: PX4Gains, h: float, vertical: bool = False,
+                 d_compensation: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The cascade's error dynamics over one step: ``x' = F x + G w``.
 
     Parameters
@@ -52,6 +56,9 @@ def error_system(gains: PX4Gains, h: float, vertical: bool = False
         PX4 gains (horizontal ones, or vertical ones with ``vertical``).
     h
         Control step, s.
+    d_compensation
+        The feed-forward is ``(1 + kd) a_ref`` (:func:`planner.simulate.px4.acceleration_setpoint`):
+        the input ``a_ref`` then drives nothing (its column of ``G`` is zero).
 
     Returns
     -------
@@ -65,7 +72,8 @@ def error_system(gains: PX4Gains, h: float, vertical: bool = False
     else:
         kp, kv, ki, kd = gains.mpc_xy_p, gains.mpc_xy_vel_p_acc, gains.mpc_xy_vel_i_acc, \
             gains.mpc_xy_vel_d_acc
-    # s = S x + kd a_ref, with S the row below
+    # s = S x + kd a_ref, with S the row below; the compensated feed-forward cancels kd a_ref
+    drive = 0.0 if d_compensation else kd
     S = np.array([-kp * kv, -kv, -kd, -1.0])
     F = np.zeros((4, 4))
     F[0] = np.array([1.0, h, 0.0, 0.0]) + 0.5 * h * h * S
@@ -74,7 +82,7 @@ def error_system(gains: PX4Gains, h: float, vertical: bool = False
     F[3] = [ki * h * kp, ki * h, 0.0, 1.0]
     G = np.zeros((4, 4))
     G[0, 0] = G[1, 1] = G[2, 2] = 1.0
-    G[:3, 3] = np.array([0.5 * h * h, h, 1.0]) * kd
+    G[:3, 3] = np.array([0.5 * h * h, h, 1.0]) * drive
     return F, G
 
 
@@ -146,7 +154,8 @@ def _filter(F: np.ndarray, G: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 def predict_tracking(team: Team, plan: object, route: object, t_end: float, *,
-                     gains: PX4Gains | None = None, dt: float = 0.01) -> TrackingPrediction:
+                     gains: PX4Gains | None = None, dt: float = 0.01,
+                     d_compensation: bool = True) -> TrackingPrediction:
     """The PX4-tracked error of ``plan`` around ``route``, predicted by the linear model.
 
     Parameters
@@ -164,6 +173,9 @@ def predict_tracking(team: Team, plan: object, route: object, t_end: float, *,
         PX4 gains (PX4's defaults when omitted).
     dt
         Control step, s (:func:`planner.simulate.closed_loop.track` uses 0.01 s).
+    d_compensation
+        As :class:`planner.simulate.px4.PX4Cascade`'s (the feed-forward that cancels the D
+        term on the plan; the default tracker's).
 
     Returns
     -------
@@ -185,7 +197,7 @@ def predict_tracking(team: Team, plan: object, route: object, t_end: float, *,
     N = P.shape[1]
     x = np.zeros((n, 4, N, 3))
     for axis, vertical in ((slice(0, 2), False), (slice(2, 3), True)):
-        F, G = error_system(g, h, vertical)
+        F, G = error_system(g, h, vertical, d_compensation)
         sub = w[:, :, :, axis].reshape(n, 4, -1)
         # strictly proper: the state at step k sees inputs up to k - 1 (x[0] = 0, on the
         # reference)
@@ -195,8 +207,10 @@ def predict_tracking(team: Team, plan: object, route: object, t_end: float, *,
     kv = np.array([g.mpc_xy_vel_p_acc, g.mpc_xy_vel_p_acc, g.mpc_z_vel_p_acc])
     kd = np.array([g.mpc_xy_vel_d_acc, g.mpc_xy_vel_d_acc, g.mpc_z_vel_d_acc])
     v_sp = V[:-1] + kp * e_p
-    # the command the cascade gives: a_ref - s
-    s = -kp * kv * e_p - kv * e_v - kd * x[:, 2] - x[:, 3] + kd * A[:-1]
+    # the command the cascade gives: a_ref - s, its feed-forward c a_ref (c = 1 + kd with
+    # the compensation, which cancels the D term's kd a_ref)
+    c = acceleration_scale(g, d_compensation)
+    s = -kp * kv * e_p - kv * e_v - kd * x[:, 2] - x[:, 3] + (1.0 + kd - c) * A[:-1]
     u = A[:-1] - s
     vsp = float(np.max(np.hypot(v_sp[..., 0], v_sp[..., 1])))
     cmd = float(np.max(np.hypot(u[..., 0], u[..., 1])))
@@ -226,17 +240,18 @@ def predicted_tracked(desired: object, prediction: TrackingPrediction) -> object
 
 
 def error_bound(gains: PX4Gains | None = None, dt: float = 0.01, horizon_s: float = 60.0,
-                vertical: bool = False) -> np.ndarray:
+                vertical: bool = False, d_compensation: bool = True) -> np.ndarray:
     """A-priori bound: ``|e_p| <= sum_j gain[j] * max |w_j|`` along any trajectory, per axis.
 
     Returns
     -------
     Shape ``(4,)``: the l1 norms of the position error's impulse responses from ``w1``, ``w2``,
-    ``w3`` and ``a_ref`` (dimensionless, s, s^2, s^2), over ``horizon_s``.
+    ``w3`` and ``a_ref`` (dimensionless, s, s^2, s^2), over ``horizon_s``; the last is zero
+    with ``d_compensation`` (the cascade's default feed-forward).
     """
     g = gains if gains is not None else PX4Gains()
     h = _number("tracking_error.dt", dt, positive=True, unit="s")
-    F, G = error_system(g, h, vertical)
+    F, G = error_system(g, h, vertical, d_compensation)
     n = int(np.ceil(horizon_s / h))
     # the l1 norm of e_p's response to a unit impulse on each input
     return np.abs(_markov(F, G, n + 1)[1:, 0, :]).sum(axis=0)

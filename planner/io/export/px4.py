@@ -8,6 +8,17 @@ Every drone gets the fields of PX4's ``TrajectorySetpoint`` message in PX4's loc
 ``rate_hz`` by quintic Hermite interpolation (position, velocity, acceleration), so they agree
 with the plan exactly at its own samples and are C2 in between.
 
+Acceleration feed-forward. ``acceleration`` is the plan's acceleration times ``1 +
+MPC_XY_VEL_D_ACC`` horizontally and ``1 + MPC_Z_VEL_D_ACC`` vertically
+(:func:`planner.simulate.px4.acceleration_setpoint`, PX4's default gains unless ``gains`` are
+given): PX4's velocity loop subtracts ``MPC_*_VEL_D_ACC`` times the measured acceleration, and
+this feed-forward cancels that on the plan, so the drones fly the plan instead of lagging it by
+about 0.117 s^2 times its acceleration. It is the feed-forward the planner's simulated tracker
+sends, so the tracked flight the planner verified is the one these setpoints ask for.
+``d_compensation=False`` writes the plan's accelerations as they are; use the same gains as
+the vehicles' parameters. The manifest's ``limits`` are those of the motion asked for (the
+setpoints' velocities and their accelerations without the scale), which PX4's output follows.
+
 Files written into ``out_dir``:
 
 - ``q<i>_trajectory_setpoint.csv``: one row per setpoint, columns in the message's field order
@@ -75,6 +86,7 @@ from planner.io.export.frames import (
     enu_to_ned_yawspeed,
     world_to_origin,
 )
+from planner.simulate.px4 import PX4Gains, acceleration_scale
 from planner.validation import number
 
 __all__ = [
@@ -298,7 +310,8 @@ def px4_setpoints(desired: Any, *, yaw: str | Sequence[float] | np.ndarray = "he
                   origin: LocalOrigin | Sequence[float] | Sequence[Any] | None = None,
                   include_jerk: bool = False, namespaces: Sequence[str] | None = None,
                   timestamp_offset_us: int = 0, lead_in_s: float = 0.0,
-                  hold_after_s: float = 0.0) -> list[Px4Setpoints]:
+                  hold_after_s: float = 0.0, gains: PX4Gains | None = None,
+                  d_compensation: bool = True) -> list[Px4Setpoints]:
     """Compute every drone's ``TrajectorySetpoint`` values without writing anything.
 
     Parameters
@@ -327,12 +340,17 @@ def px4_setpoints(desired: Any, *, yaw: str | Sequence[float] | np.ndarray = "he
         offboard mode once setpoints have been streaming for a while, and leaves it (failsafe)
         when they stop; holds give a replay that margin. Their plan times ``t`` run before 0
         and after the end. If the plan starts or ends moving, the hold meets it with a step.
+    gains, d_compensation
+        The vehicles' PX4 gains (:class:`planner.simulate.px4.PX4Gains`, PX4's defaults when
+        omitted) and whether ``acceleration`` carries the feed-forward that cancels their D
+        term (the module docstring).
 
     Returns
     -------
     One :class:`Px4Setpoints` per drone, in agent order.
     """
     traj = as_export_trajectory(desired)
+    scale = acceleration_scale(gains, d_compensation)
     rate_hz = _positive(rate_hz, "px4.rate_hz")
     offset = _integer(timestamp_offset_us, "px4.timestamp_offset_us")
     if not isinstance(include_jerk, bool):
@@ -353,7 +371,9 @@ def px4_setpoints(desired: Any, *, yaw: str | Sequence[float] | np.ndarray = "he
                                     -1) for i in range(n)], 1)
     else:
         jerk_r = np.full(res.positions.shape, np.nan)
-    arrays = [res.positions, res.velocities, res.accelerations, jerk_r, yaw_r, yaw_rate_r]
+    # ENU and NED share the horizontal plane, so the per-axis scale commutes with the frames
+    arrays = [res.positions, res.velocities, res.accelerations * scale, jerk_r, yaw_r,
+              yaw_rate_r]
     n_lead = int(math.ceil(_nonneg(lead_in_s, "px4.lead_in_s") * rate_hz - 1e-9))
     n_hold = int(math.ceil(_nonneg(hold_after_s, "px4.hold_after_s") * rate_hz - 1e-9))
     step = 1.0 / rate_hz
@@ -493,6 +513,15 @@ def write_px4_bag(setpoints: Sequence[Px4Setpoints], path: str | Path, *,
     return path
 
 
+def _feedforward(gains: PX4Gains | None, d_compensation: bool) -> dict[str, Any]:
+    """The manifest's ``acceleration_feedforward``: the scale written and the gains it is for."""
+    scale = acceleration_scale(gains, d_compensation)
+    g = gains if gains is not None else PX4Gains()
+    return {"d_compensation": bool(d_compensation), "scale_horizontal": float(scale[0]),
+            "scale_vertical": float(scale[2]), "MPC_XY_VEL_D_ACC": float(g.mpc_xy_vel_d_acc),
+            "MPC_Z_VEL_D_ACC": float(g.mpc_z_vel_d_acc)}
+
+
 def export_px4(desired: Any, out_dir: str | Path, *,
                yaw: str | Sequence[float] | np.ndarray = "heading", rate_hz: float = 50.0,
                bag: bool = True,
@@ -502,7 +531,8 @@ def export_px4(desired: Any, out_dir: str | Path, *,
                offboard_mode: bool = True,
                timestamp_offset_us: int = 0, start_time_ns: int = 0,
                px4_release: str = "1.16", lead_in_s: float = 0.0, hold_after_s: float = 0.0,
-               team: Any | None = None) -> list[Path]:
+               team: Any | None = None, gains: PX4Gains | None = None,
+               d_compensation: bool = True) -> list[Path]:
     """Write PX4 offboard setpoints for every drone: CSVs, a ROS 2 bag and a manifest.
 
     See the module docstring for the files, the frame and the topic names, and
@@ -528,11 +558,15 @@ def export_px4(desired: Any, out_dir: str | Path, *,
     setpoints = px4_setpoints(desired, yaw=yaw, rate_hz=rate_hz, origin=origin,
                               include_jerk=include_jerk, namespaces=namespaces,
                               timestamp_offset_us=timestamp_offset_us, lead_in_s=lead_in_s,
-                              hold_after_s=hold_after_s)
+                              hold_after_s=hold_after_s, gains=gains,
+                              d_compensation=d_compensation)
     traj = as_export_trajectory(desired)
-    # from the setpoints as written (holds and the even last step included)
+    feedforward = _feedforward(gains, d_compensation)
+    # from the setpoints as written (holds and the even last step included), their
+    # accelerations without the feed-forward's scale: the motion PX4's output follows
     limits = limit_summary(np.stack([sp.velocity for sp in setpoints]),
-                           np.stack([sp.acceleration for sp in setpoints]), team)
+                           np.stack([sp.acceleration for sp in setpoints])
+                           / acceleration_scale(gains, d_compensation), team)
     residual = traj.kinematic_residual()
     if residual.max() > RESIDUAL_WARNING_M:
         _LOG.warning("PX4 export: the plan's samples are not one smooth motion (position and "
@@ -562,6 +596,7 @@ def export_px4(desired: Any, out_dir: str | Path, *,
         "jerk": "finite differences" if include_jerk else "NaN (not set)",
         "timestamp_offset_us": int(timestamp_offset_us),
         "limits": limits,
+        "acceleration_feedforward": feedforward,
         "kinematic_residual_m": [float(r) for r in residual],
         "drones": [
             {"agent": sp.agent, "csv": f"{sp.agent}_trajectory_setpoint.csv",
