@@ -106,6 +106,11 @@ def acceleration_setpoint(accelerations: np.ndarray, gains: PX4Gains | None = No
     D term on the plan, so the cascade's output is the planned acceleration and the drone flies
     the plan; off the plan the D term damps as before. With ``d_compensation=False`` the
     planned accelerations are returned as they are.
+
+    On a vehicle the D term acts on PX4's estimate of the acceleration (``vehicle_local_position``
+    ``ax, ay``), which lags the true one by its filtering; the cancellation is then exact up to
+    that lag, where this model's cascade (which measures the last command) has it exactly. Pass
+    the vehicles' own ``MPC_*_VEL_D_ACC`` in ``gains``.
     """
     return np.asarray(accelerations, float) * acceleration_scale(gains, d_compensation)
 
