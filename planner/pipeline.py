@@ -816,6 +816,17 @@ def _check_run_arguments(planner: str, tracker: str, registry: PlannerRegistry,
     return settings, exports, disturb
 
 
+def _px4_feedforward() -> dict[str, Any]:
+    """What the PX4 cascade's acceleration feed-forward is (PX4's default gains): the planned
+    acceleration times these scales, which cancel PX4's D term on the plan."""
+    from planner.simulate.px4 import PX4Gains, acceleration_scale
+
+    g = PX4Gains()
+    return {"acceleration_scale": [float(v) for v in acceleration_scale(g)],
+            "MPC_XY_VEL_D_ACC": float(g.mpc_xy_vel_d_acc),
+            "MPC_Z_VEL_D_ACC": float(g.mpc_z_vel_d_acc)}
+
+
 def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
             disturbances: Any, seed: int, replans: list[dict[str, Any]],
             solve_time: float | None) -> dict[str, Any]:
@@ -831,6 +842,8 @@ def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
         "worst_constraint": result.worst_constraint if result is not None else None,
         "scenario": name,
         "tracker": tracker if flight.tracked is not None else None,
+        "tracker_feedforward": (_px4_feedforward() if flight.tracked is not None
+                                and tracker == "px4" else None),
         "disturbances": (disturbances if isinstance(disturbances, str) or disturbances is None
                          else dataclasses.asdict(disturbances)),
         "seed": seed,

@@ -275,6 +275,7 @@ def test_a_diverged_simulation_is_reported_as_failed(tmp_path, monkeypatch):
     report = json.loads((out / "report.json").read_text())
     assert report["reason"] == "the px4 tracker diverged: non-finite state at t = 3.20 s"
     assert report["max_tracking_error_m"] is None and report["tracker"] is None
+    assert report["tracker_feedforward"] is None
     assert (out / "unverified" / "trajectory.csv").is_file()
     assert not (out / "trajectory.csv").exists()
 

@@ -77,6 +77,8 @@ def test_every_run_writes_a_self_contained_report(ok_run, bad_run):
     figures = [f for f in ok_run.report["figures"] if f.endswith(".png")]
     assert len(figures) == 7
     assert len(re.findall(r'<img alt="[^"]*" src="data:image/png;base64,', ok_text)) == 7
+    # the tracker row says which acceleration feed-forward the verified flight was given
+    assert "<th>Tracker</th><td>px4, acceleration feed-forward x 1.20</td>" in ok_text
 
 
 def _rect(page: Page, selector: str) -> tuple[int, int, int, int]:

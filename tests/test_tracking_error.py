@@ -156,6 +156,9 @@ def test_a_near_limit_gap_passes_the_tracked_check_with_no_replan(tmp_path):
     assert out.status == "ok" and rep["replan_count"] == 0 and "replans" not in rep
     tube = rep["plan"]["stats"]["tracker_tube"]
     assert tube["predicted_ok"] and tube["linear_model"] and tube["passes"] == 0
+    # the report says which feed-forward the flight it verified was given
+    assert rep["tracker"] == "px4"
+    assert rep["tracker_feedforward"]["acceleration_scale"] == pytest.approx([1.2, 1.2, 1.0])
     assert tube["predicted_max_error_m"] < 1e-3
     # the prediction the NLP accepted is the flight the pipeline verified; the smallest
     # separation is now the desired motion's, the tracked flight no closer

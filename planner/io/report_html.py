@@ -193,8 +193,13 @@ def _numbers_rows(report: Mapping[str, Any]) -> str:
 
 def _run_rows(report: Mapping[str, Any]) -> str:
     plan = report.get("plan") or {}
+    tracker = report.get("tracker")
+    ff = report.get("tracker_feedforward")
+    if isinstance(ff, Mapping) and isinstance(ff.get("acceleration_scale"), list) and tracker:
+        # the feed-forward the verified flight was given (PX4's D term cancelled)
+        tracker = f"{tracker}, acceleration feed-forward x {_fmt(ff['acceleration_scale'][0], 2)}"
     items = [("Scenario", report.get("scenario")), ("Planner", report.get("planner")),
-             ("Tracker", report.get("tracker")), ("Disturbances", report.get("disturbances")),
+             ("Tracker", tracker), ("Disturbances", report.get("disturbances")),
              ("Seed", report.get("seed")), ("Duration (s)", report.get("duration_s")),
              ("Solve time (s)", report.get("solve_time_s")), ("Knots", plan.get("knots")),
              ("Re-plans", len(report.get("replans") or []))]
