@@ -166,9 +166,8 @@ class MPCSettings:
         accelerations it flew the formation a few centimetres behind where the drones
         accelerate, and margins of 0.025 m and 0.028 held 197 of the 209 oracle-feasible loops
         of ``bench_mpc --runs 100`` over seeds 0-299 (the horizons they made infeasible beside
-        the wall fell back); with the compensated feed-forward and no margins, 75 of 75 on
-        seeds 0-99 and 61 of 63 on seeds 100-199 (``benchmarks/results/mpc/``, the commit
-        that made them 0).
+        the wall fell back); with the compensated feed-forward and no margins, 209 of 209
+        (``benchmarks/results/mpc/059b188/``).
     speed_margin_window_s
         The horizon's speed bound, and the dense check's, are lowered by the largest error
         the dog's prediction made in a drone's speed over the last this many seconds, s

@@ -17,15 +17,17 @@ The driving term ``kd a_ref`` is what PX4's D term leaves of the feed-forward: i
 *measured* acceleration (``MPC_XY_VEL_D_ACC``), so while a drone accelerates as planned it
 subtracts ``kd a`` from the feed-forward, and the P/I loops must make that up from a position
 error (about ``kd / (kp kv) = 0.117 s^2`` times the acceleration before the integrator takes
-over, over some seconds): measured on near-limit gaps, 1-3 cm. The cascade therefore gets the
-feed-forward ``(1 + kd) a_ref`` (:func:`planner.simulate.px4.acceleration_setpoint`, the
+over, over some seconds): measured on near-limit gaps, centimetres. The cascade therefore gets
+the feed-forward ``(1 + kd) a_ref`` (:func:`planner.simulate.px4.acceleration_setpoint`, the
 default ``d_compensation``), which cancels that term: ``s`` loses its ``kd a_ref`` and the
-error is driven by the sample-and-hold terms ``w1..w3`` alone, micrometres, while no limit
-acts. ``d_compensation=False`` predicts the cascade fed the plain acceleration. The drones
-start on the reference, so the error starts at zero. The prediction equals the
-simulated flight (to the round-off of the reference, micrometres) while no limit acts;
-:attr:`TrackingPrediction.linear` says whether one would (velocity set-point or command over
-``v_max`` / ``a_max``, where the cascade saturates and the prediction is no longer exact).
+error is driven by the sample-and-hold terms ``w1..w3`` alone (the D term meets each step's
+change of acceleration one step late), a fraction of a millimetre while no limit acts (0.36 mm
+on a centred gap at 1.05 x the team's limit). ``d_compensation=False`` predicts the cascade
+fed the plain acceleration. The drones start on the reference, so the error starts at zero.
+The prediction equals the simulated flight (to the round-off of the reference, micrometres)
+while no limit acts; :attr:`TrackingPrediction.linear` says whether one would (velocity
+set-point or command over ``v_max`` / ``a_max``, where the cascade saturates and the
+prediction is no longer exact).
 
 :func:`error_bound` is the a-priori form: the l1 norm of the error's impulse response from
 each input times the input's largest magnitude bounds the error along any trajectory.
@@ -72,8 +74,9 @@ def error_system(gains: PX4Gains, h: float, vertical: bool = False,
     else:
         kp, kv, ki, kd = gains.mpc_xy_p, gains.mpc_xy_vel_p_acc, gains.mpc_xy_vel_i_acc, \
             gains.mpc_xy_vel_d_acc
-    # s = S x + kd a_ref, with S the row below; the compensated feed-forward cancels kd a_ref
-    drive = 0.0 if d_compensation else kd
+    # s = S x + (1 + kd - c) a_ref with the feed-forward c a_ref and S the row below: kd a_ref
+    # for the plain feed-forward, nothing for the compensated one (c = 1 + kd)
+    drive = 1.0 + kd - float(acceleration_scale(gains, d_compensation)[2 if vertical else 0])
     S = np.array([-kp * kv, -kv, -kd, -1.0])
     F = np.zeros((4, 4))
     F[0] = np.array([1.0, h, 0.0, 0.0]) + 0.5 * h * h * S
