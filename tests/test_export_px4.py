@@ -470,3 +470,59 @@ def test_the_feed_forward_follows_the_vehicles_gains_or_is_left_plain(
     assert ff["d_compensation"] is False and ff["scale_horizontal"] == 1.0
     with pytest.raises(ConfigError, match=r"px4.d_compensation: expected true or false"):
         px4_setpoints(desired, d_compensation="yes")
+
+
+class _SetpointReplay:
+    """A PX4 cascade that adds no feed-forward of its own, fed the exported setpoints (ENU)
+    instead of the reference: what a vehicle receives from the bag. Steps at the setpoints'
+    own times (the simulation step equals their period)."""
+
+    name, horizon_s = "replay", 0.0
+
+    def __init__(self, team: Team, t: np.ndarray, p: np.ndarray, v: np.ndarray,
+                 a: np.ndarray) -> None:
+        from planner.simulate.px4 import PX4Cascade
+
+        self.cascade = PX4Cascade.for_team(team, d_compensation=False)
+        self.t, self.p, self.v, self.a = t, p, v, a
+
+    def reset(self) -> None:
+        self.cascade.reset()
+
+    def command(self, t: float, state, reference):
+        from planner.simulate.drones import ReferenceWindow
+
+        k = int(np.argmin(np.abs(self.t - t)))
+        assert abs(self.t[k] - t) < 1e-9  # a setpoint at every step
+        sent = ReferenceWindow(np.array([t]), self.p[k][None], self.v[k][None], self.a[k][None])
+        return self.cascade.command(t, state, sent)
+
+
+@pytest.mark.parametrize("planner", ["quintic", "nlp"])
+def test_the_exported_setpoints_fly_as_the_verified_flight(planner: str) -> None:
+    """What is verified is what is exported: a plan's PX4 setpoints, read back into ENU and
+    given as they are to a cascade that adds no feed-forward of its own, fly the tracked flight
+    the pipeline verifies (the cascade fed ``acceleration_setpoint`` of the plan) to round-off.
+    Given the plan's plain accelerations instead, the flight lags it by millimetres."""
+    from environments.generators import narrow_gap
+    from planner import pipeline
+    from planner.io.export.frames import ned_to_enu_vector
+    from planner.simulate.closed_loop import track
+    from planner.simulate.px4 import PX4Cascade
+
+    sc = narrow_gap(width=1.8, offset=0.0, gap_length=0.5, route_length=7.5)
+    team = sc.team
+    desired = pipeline.desired_trajectory(sc, pipeline.plan(sc, planner))
+    h = float(desired.t[1] - desired.t[0])
+    # the verified flight, simulated at the setpoints' period
+    verified = track(desired, team, "px4", dt=h).positions
+    sps = px4_setpoints(desired, rate_hz=1.0 / h)
+    assert sps[0].t.size == desired.t.size
+    p, v, a = (np.stack([ned_to_enu_vector(getattr(sp, f)) for sp in sps], 1)
+               for f in ("position", "velocity", "acceleration"))
+    replayed = track(desired, team, _SetpointReplay(team, sps[0].t, p, v, a),
+                     dt=h).positions
+    np.testing.assert_allclose(replayed, verified, atol=1e-9, rtol=0.0)
+    plain = track(desired, team, PX4Cascade.for_team(team, d_compensation=False),
+                  dt=h).positions
+    assert np.max(np.abs(plain - verified)) > 1e-3
