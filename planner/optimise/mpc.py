@@ -24,15 +24,19 @@ densely (:func:`planner.verification.checks.verify_desired`), returning a
 :func:`closed_loop_trials` runs N seeded simulations and counts the runs that hold every
 constraint.
 
-The tracker's lag. A horizon that meets its limits with millimetres to spare is flown by the
-PX4 cascade a few centimetres behind wherever the drones accelerate, and the MPC compresses
-late (it sees a passage only when the passage enters its horizon), so near the limit the
-tracked flight fell short where the desired one did not. :func:`rehearse` runs the loop on the
-nominal route before the mission, predicts that flight's PX4-tracked error
-(:func:`planner.optimise.tube.check_tracked`) and, where it falls short, raises the demand and
-limits the drones' acceleration along the route there (:class:`planner.optimise.tube.RouteTube`,
-the NLP's tracker tube keyed by route time) and rehearses again; every horizon of the real loop
-then demands what the tube holds at the route times its predicted dog reaches.
+The tracker's lag. A horizon that meets its limits with millimetres to spare was flown by a
+PX4 cascade fed the plain planned accelerations a few centimetres behind wherever the drones
+accelerate, and the MPC compresses late (it sees a passage only when the passage enters its
+horizon), so near the limit the tracked flight fell short where the desired one did not. The
+default cascade is now fed the feed-forward that cancels PX4's D term
+(:func:`planner.simulate.px4.acceleration_setpoint`) and follows the plan to a fraction of a
+millimetre while no limit acts; the rehearsal then rarely finds anything to raise.
+:func:`rehearse` runs the loop on the nominal route before the mission, predicts that flight's
+PX4-tracked error (:func:`planner.optimise.tube.check_tracked`) and, where it falls short,
+raises the demand and limits the drones' acceleration along the route there
+(:class:`planner.optimise.tube.RouteTube`, the NLP's tracker tube keyed by route time) and
+rehearses again; every horizon of the real loop then demands what the tube holds at the route
+times its predicted dog reaches.
 
 The mission plan as a guide (``MPCSettings.guide``, off by default). Even with the tube, a
 horizon that sees a passage only when it enters compresses in its last seconds. With the guide

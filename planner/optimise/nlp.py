@@ -199,8 +199,10 @@ class NLPOptions:
         clearance (and ``_STEADY_WINDOW_S`` either side), the drones' horizontal acceleration
         is then bounded by what the dog's own motion needs of a rigid team plus this, m/s^2,
         and the NLP solved again (kept only if it solves). A tracker lags a shape that still
-        changes in a tight passage (PX4's cascade by about 0.1 s^2 times the acceleration);
-        a shape held steady there is flown as planned. 0 switches it off.
+        changes in a tight passage (PX4's cascade fed the plain accelerations by about 0.1
+        s^2 times the acceleration; the default feed-forward cancels most of that, see
+        :func:`planner.simulate.px4.acceleration_setpoint`); a shape held steady there is
+        flown as planned. 0 switches it off.
     open_spacing
         Knot spacing, s, where the route is open (see :func:`knots_by_need`): far from every
         obstacle the team keeps its shape and the dog neither turns nor speeds up, so knots
