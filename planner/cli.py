@@ -211,6 +211,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="planners that re-plan (nlp, mpc): when the tracked flight falls short "
                         "of a limit the plan met, plan again with margins grown by the "
                         "shortfall, at most N times (default: %(default)s)")
+    p.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
+                   dest="px4_params",
+                   help="a PX4 gain of your vehicles (MPC_XY_P, MPC_XY_VEL_P_ACC, "
+                        "MPC_XY_VEL_I_ACC, MPC_XY_VEL_D_ACC, MPC_Z_...; repeatable; default "
+                        "PX4's): the simulated px4 tracker and --export px4 use it, so the "
+                        "acceleration feed-forward cancels your MPC_*_VEL_D_ACC")
     p.add_argument("--tracker", choices=pipeline.TRACKERS, default=pipeline.DEFAULT_TRACKER,
                    help="simulated flight controller: px4 cascade or OSQP mpc "
                         "(default: %(default)s)")
@@ -556,6 +562,8 @@ def _run(args: argparse.Namespace, watch: _InterruptWatch, out: IO[str], err: IO
                 plots=args.plots, animate=args.animate, export=args.export,
                 disturbances=args.disturbances, seed=args.seed, planner_options=options,
                 max_replans=args.replans, export_options=export_options,
+                px4_params=(parse_options(args.px4_params, "--px4-param")
+                            if args.px4_params else None),
                 progress=progress)
     except InputError as exc:
         err.write(f"{_PROG}: error: {exc}\n")

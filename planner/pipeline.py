@@ -390,7 +390,8 @@ def disturbances_for(name: Any) -> Any:
 
 
 def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
-          disturbances: Any = None, dt: float = TRACK_DT_S, seed: int = 0) -> Any:
+          disturbances: Any = None, dt: float = TRACK_DT_S, seed: int = 0,
+          px4_gains: Any = None) -> Any:
     """Fly the desired motion with simulated double-integrator drones.
 
     Parameters
@@ -408,6 +409,9 @@ def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
         Control period, s.
     seed
         Seed of the random disturbances.
+    px4_gains
+        The vehicles' PX4 gains for ``px4`` (a ``planner.simulate.px4.PX4Gains`` or PX4
+        parameters, as :func:`resolve_px4_gains` takes them); PX4's defaults when ``None``.
 
     Returns
     -------
@@ -426,8 +430,41 @@ def track(desired: Any, team: Team, controller: str = DEFAULT_TRACKER, *,
                           f"{', '.join(TRACKERS)}", field="--tracker")
     from planner.simulate.closed_loop import track as _track
 
-    return _track(desired, team, controller=controller,
+    ctrl: Any = controller
+    if controller == "px4" and px4_gains is not None:
+        from planner.simulate.px4 import PX4Cascade
+
+        ctrl = PX4Cascade.for_team(team, resolve_px4_gains(px4_gains))
+    return _track(desired, team, controller=ctrl,
                   disturbances=disturbances_for(disturbances), dt=dt, seed=seed)
+
+
+def resolve_px4_gains(params: Any = None) -> Any:
+    """The vehicles' PX4 gains: a ``planner.simulate.px4.PX4Gains`` from PX4 parameters
+    (``{"MPC_XY_VEL_D_ACC": 0.3, ...}``, the others PX4's defaults), one given as it is, or
+    PX4's defaults for ``None``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown parameter or a bad value, naming it; ``MPC_XY_VEL_MAX`` and
+        ``MPC_ACC_HOR``, which are the team's ``v_max`` and ``a_max``.
+    """
+    from planner.simulate.px4 import PX4Gains
+
+    if params is None:
+        return PX4Gains()
+    if isinstance(params, PX4Gains):
+        return params
+    if not isinstance(params, Mapping):
+        raise ConfigError(f"expected PX4 parameters NAME=VALUE, got {params!r}",
+                          field="--px4-param")
+    for key in params:
+        if str(key).upper() in ("MPC_XY_VEL_MAX", "MPC_ACC_HOR"):
+            raise ConfigError(f"{str(key).upper()} is the team's "
+                              f"{'v_max' if str(key).upper() == 'MPC_XY_VEL_MAX' else 'a_max'}: "
+                              "set it in the team file (--team)", field="--px4-param")
+    return PX4Gains.from_params(params)
 
 
 def verify(team: Team, scene: Any, desired: Any, tracked: Any = None) -> Any:
@@ -582,7 +619,8 @@ class _Flight:
 
 def _plan_fly_verify(scenario: Any, planner: str, settings: PlannerSettings, registry:
                      PlannerRegistry, tracker: str, disturbances: Any, seed: int, say: Progress,
-                     timed: Callable[[str, Callable[[], Any]], Any]) -> _Flight:
+                     timed: Callable[[str, Callable[[], Any]], Any], *,
+                     px4_gains: Any = None) -> _Flight:
     """Plan; sample the plan; fly it; verify desired and tracked. Each failure is a status."""
     team = scenario.team
     say(f"planning with {planner}")
@@ -606,7 +644,7 @@ def _plan_fly_verify(scenario: Any, planner: str, settings: PlannerSettings, reg
     say(f"plan found in {result.solve_time_s:.2f} s; tracking with the {tracker} controller")
     try:
         flight.tracked = tracked = timed("track", lambda: track(
-            desired, team, tracker, disturbances=disturbances, seed=seed))
+            desired, team, tracker, disturbances=disturbances, seed=seed, px4_gains=px4_gains))
     except SolverError as exc:
         # The simulation diverged: a finding about this plan and tracker, reported like a
         # solver breakdown rather than lost in a traceback.
@@ -816,12 +854,11 @@ def _check_run_arguments(planner: str, tracker: str, registry: PlannerRegistry,
     return settings, exports, disturb
 
 
-def _px4_feedforward() -> dict[str, Any]:
-    """What the PX4 cascade's acceleration feed-forward is (PX4's default gains): the planned
+def _px4_feedforward(g: Any) -> dict[str, Any]:
+    """What the PX4 cascade's acceleration feed-forward is for gains ``g``: the planned
     acceleration times these scales, which cancel PX4's D term on the plan."""
-    from planner.simulate.px4 import PX4Gains, acceleration_scale
+    from planner.simulate.px4 import acceleration_scale
 
-    g = PX4Gains()
     return {"acceleration_scale": [float(v) for v in acceleration_scale(g)],
             "MPC_XY_VEL_D_ACC": float(g.mpc_xy_vel_d_acc),
             "MPC_Z_VEL_D_ACC": float(g.mpc_z_vel_d_acc)}
@@ -829,7 +866,7 @@ def _px4_feedforward() -> dict[str, Any]:
 
 def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
             disturbances: Any, seed: int, replans: list[dict[str, Any]],
-            solve_time: float | None) -> dict[str, Any]:
+            solve_time: float | None, px4_gains: Any = None) -> dict[str, Any]:
     """The content of ``report.json`` before figures, exports and timings."""
     result, desired = flight.result, flight.desired
     report: dict[str, Any] = {
@@ -842,8 +879,8 @@ def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
         "worst_constraint": result.worst_constraint if result is not None else None,
         "scenario": name,
         "tracker": tracker if flight.tracked is not None else None,
-        "tracker_feedforward": (_px4_feedforward() if flight.tracked is not None
-                                and tracker == "px4" else None),
+        "tracker_feedforward": (_px4_feedforward(resolve_px4_gains(px4_gains))
+                                if flight.tracked is not None and tracker == "px4" else None),
         "disturbances": (disturbances if isinstance(disturbances, str) or disturbances is None
                          else dataclasses.asdict(disturbances)),
         "seed": seed,
@@ -925,7 +962,8 @@ def _write_folder(tmp: Path, flight: _Flight, scenario: Any, team: Team, report:
 
 def _load_and_fly(source: Any, load_kw: dict[str, Any], planner: str, settings: PlannerSettings,
                   reg: PlannerRegistry, tracker: str, disturb: Any, seed: int,
-                  max_replans: int, say: Progress, timed: Callable[[str, Callable[[], Any]], Any]
+                  max_replans: int, say: Progress, timed: Callable[[str, Callable[[], Any]], Any],
+                  *, px4_gains: Any = None
                   ) -> tuple[Any, _Flight, list[dict[str, Any]], Team, str, float | None]:
     """Load the scenario, then plan and fly it through :func:`plan_and_fly`.
 
@@ -948,7 +986,7 @@ def _load_and_fly(source: Any, load_kw: dict[str, Any], planner: str, settings: 
 
     def attempt(settings_: PlannerSettings) -> Flown:
         f = _plan_fly_verify(scenario, planner, settings_, reg, tracker, disturb, seed, say,
-                             timed)
+                             timed, px4_gains=px4_gains)
         solve_times.append(0.0 if f.result is None else float(f.result.solve_time_s))
         return Flown(f, f.report if f.status == "infeasible" else None, f.reason)
 
@@ -967,6 +1005,30 @@ def _load_and_fly(source: Any, load_kw: dict[str, Any], planner: str, settings: 
     return scenario, flight, replans, scenario.team, scenario.name, sum(solve_times)
 
 
+def _px4_options(px4_params: Any, export_options: Mapping[str, Mapping[str, Any]] | None
+                 ) -> tuple[Any, Mapping[str, Mapping[str, Any]] | None]:
+    """The vehicles' PX4 gains, and the export options with them given to the PX4 export."""
+    gains = resolve_px4_gains(px4_params)
+    if px4_params is None:
+        return gains, export_options
+    given = dict(export_options or {})
+    return gains, {**given, "px4": {**given.get("px4", {}), "gains": gains}}
+
+
+def _timer(timings: dict[str, float]) -> Callable[[str, Callable[[], Any]], Any]:
+    """``timed(stage, fn)``: ``fn()``, its wall time added to ``timings[stage]``."""
+
+    def timed(stage: str, fn: Callable[[], Any]) -> Any:
+        t = time.perf_counter()
+        try:
+            return fn()
+        finally:
+            # Summed: a re-plan runs the stages again.
+            timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t
+
+    return timed
+
+
 def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         planner: str = DEFAULT_PLANNER, tracker: str = DEFAULT_TRACKER,
         start: Sequence[float] | None = None, goal: Sequence[float] | None = None,
@@ -976,7 +1038,8 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         disturbances: Any = DEFAULT_DISTURBANCES, seed: int = 0,
         progress: Progress | None = None, planner_options: Mapping[str, Any] | None = None,
         max_replans: int = DEFAULT_REPLANS, registry: PlannerRegistry | None = None,
-        export_options: Mapping[str, Mapping[str, Any]] | None = None) -> RunOutcome:
+        export_options: Mapping[str, Mapping[str, Any]] | None = None,
+        px4_params: Any = None) -> RunOutcome:
     """Load, plan, track, verify, and write the plan folder of DESIGN.md section 4.
 
     Parameters
@@ -1013,6 +1076,10 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
         attempt is listed in ``report.json``'s ``replans``; ``solve_time_s`` sums them.
     registry
         The planner registry (default :func:`planner.planners.builtin_registry`).
+    px4_params
+        The vehicles' PX4 gains (:func:`resolve_px4_gains`) for the simulated ``px4`` tracker
+        and the PX4 export (``report.json``'s ``tracker_feedforward``); the planners' own
+        predictions of the tracked flight use PX4's defaults.
 
     Returns
     -------
@@ -1032,23 +1099,16 @@ def run(source: Any = None, out_dir: str | os.PathLike = "plan-out", *,
     reg = registry or builtin_registry()
     settings, exports, disturb = _check_run_arguments(planner, tracker, reg, planner_options,
                                                       export, disturbances, max_replans, seed)
+    gains, export_options = _px4_options(px4_params, export_options)
     inputs = outputs.input_files(source, team)  # they must survive replacing the folder
     out = outputs.check_output_dir(out_dir, inputs)
     timings: dict[str, float] = {}
-
-    def timed(stage: str, fn: Callable[[], Any]) -> Any:
-        t = time.perf_counter()
-        try:
-            return fn()
-        finally:
-            # Summed: a re-plan runs the stages again.
-            timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t
-
+    timed = _timer(timings)
     scenario, flight, replans, team_, name, solve_time = _load_and_fly(
         source, dict(start=start, goal=goal, waypoints=waypoints, speed=speed, team=team),
-        planner, settings, reg, tracker, disturb, seed, max_replans, say, timed)
+        planner, settings, reg, tracker, disturb, seed, max_replans, say, timed, px4_gains=gains)
     report = _report(flight, planner, tracker, team_, name, disturbances, seed, replans,
-                     solve_time)
+                     solve_time, gains)
 
     with outputs.StagedOutput(out, inputs) as tmp:
         _write_folder(tmp, flight, scenario, team_, report, exports, plots, animate, say, timed,

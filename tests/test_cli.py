@@ -161,6 +161,11 @@ def test_infeasible_team_exits_3_with_the_reason(tmp_path, capsys):
     (["map.yaml", "--waypoints", "1,2;3,4", "--start", "0,0", "--goal", "1,1"],
      "give either --waypoints or --start/--goal"),
     (["--speed", "-1"], "--speed: must be a positive speed"),
+    (["--px4-param", "MPC_FOO=1"], "px4.MPC_FOO: unknown PX4 gain 'MPC_FOO'"),
+    (["--px4-param", "MPC_XY_P=abc"], "px4.MPC_XY_P: expected a number, got 'abc'"),
+    (["--px4-param", "MPC_XY_VEL_D_ACC=-0.1"], "px4.MPC_XY_VEL_D_ACC: must be >= 0, got -0.1"),
+    (["--px4-param", "MPC_ACC_HOR=3"], "--px4-param: MPC_ACC_HOR is the team's a_max"),
+    (["--px4-param", "MPC_XY_P"], "--px4-param: expected KEY=VALUE"),
 ])
 def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, argv, message):
     out = tmp_path / "plan"
@@ -391,3 +396,20 @@ def test_animate_adds_the_movie_to_the_plots(tmp_path, monkeypatch):
     assert calls == [("paper-mixed-v0", True)]
     assert json.loads((out / "report.json").read_text())["figures"] == ["top_view.gif"]
     assert (out / "plots" / "top_view.gif").is_file()
+
+
+def test_the_vehicles_px4_gains_set_the_feed_forward_flown_and_exported(tmp_path, capsys):
+    """``--px4-param MPC_XY_VEL_D_ACC=0.4``: the simulated cascade and the PX4 export both
+    scale the acceleration feed-forward by 1.4, the report says so, and the tracked flight
+    still follows the plan to under a millimetre (the D term cancelled for that gain)."""
+    out = tmp_path / "gains"
+    code = cli.main(["narrow-gap-v0", "--out", str(out), "--no-plots", "--quiet",
+                     "--export", "px4", "--px4-param", "MPC_XY_VEL_D_ACC=0.4"])
+    assert code == 0, capsys.readouterr().err
+    report = json.loads((out / "report.json").read_text())
+    assert report["tracker_feedforward"]["acceleration_scale"] == pytest.approx([1.4, 1.4, 1.0])
+    assert report["tracker_feedforward"]["MPC_XY_VEL_D_ACC"] == pytest.approx(0.4)
+    assert report["max_tracking_error_m"] < 1e-3
+    ff = json.loads((out / "export" / "px4" / "px4_export.json").read_text())[
+        "acceleration_feedforward"]
+    assert ff["scale_horizontal"] == pytest.approx(1.4) and ff["MPC_XY_VEL_D_ACC"] == 0.4

@@ -345,7 +345,7 @@ def test_run_replans_until_the_tracked_flight_passes(tmp_path, monkeypatch):
     seen = []
     real = pipeline._plan_fly_verify
 
-    def fake(scenario, planner, settings, registry, *rest):
+    def fake(scenario, planner, settings, registry, *rest, **kwargs):
         seen.append(settings.problem.get("limits"))
         flight = real(scenario, "quintic", registry.settings("quintic"), registry, *rest)
         if len(seen) == 1:  # the first flight "falls short" by 5 mm on the enclosure
@@ -397,7 +397,7 @@ def test_run_does_not_replan_a_margin_no_plan_can_keep(tmp_path, monkeypatch):
     seen = []
     real = pipeline._plan_fly_verify
 
-    def fake(scenario, planner, settings, registry, *rest):
+    def fake(scenario, planner, settings, registry, *rest, **kwargs):
         seen.append(settings.problem.get("limits"))
         flight = real(scenario, "quintic", registry.settings("quintic"), registry, *rest)
         flight.status, flight.reason = "infeasible", "tracked clearance short"
@@ -411,3 +411,17 @@ def test_run_does_not_replan_a_margin_no_plan_can_keep(tmp_path, monkeypatch):
     assert outcome.report["reason"] == (
         "tracked clearance short; not re-planned: the gap at x = 4.60 m, y = 0.00 m is 2.00 m "
         "wide; this team needs at least 2.09 m with a clearance margin of 0.315 m")
+
+
+def test_the_vehicles_px4_gains_are_read_as_px4_parameters():
+    from planner.errors import ConfigError
+    from planner.simulate.px4 import PX4Gains
+
+    assert pipeline.resolve_px4_gains(None) == PX4Gains()
+    g = pipeline.resolve_px4_gains({"MPC_XY_VEL_D_ACC": 0.3, "mpc_xy_p": 1.2})
+    assert g.mpc_xy_vel_d_acc == 0.3 and g.mpc_xy_p == 1.2 and g.mpc_z_p == PX4Gains().mpc_z_p
+    assert pipeline.resolve_px4_gains(g) is g
+    with pytest.raises(ConfigError, match=r"--px4-param: MPC_XY_VEL_MAX is the team's v_max"):
+        pipeline.resolve_px4_gains({"MPC_XY_VEL_MAX": 2.0})
+    with pytest.raises(ConfigError, match=r"--px4-param: expected PX4 parameters NAME=VALUE"):
+        pipeline.resolve_px4_gains([0.3])
