@@ -460,10 +460,10 @@ def resolve_px4_gains(params: Any = None) -> Any:
         raise ConfigError(f"expected PX4 parameters NAME=VALUE, got {params!r}",
                           field="--px4-param")
     for key in params:
-        if str(key).upper() in ("MPC_XY_VEL_MAX", "MPC_ACC_HOR"):
-            raise ConfigError(f"{str(key).upper()} is the team's "
-                              f"{'v_max' if str(key).upper() == 'MPC_XY_VEL_MAX' else 'a_max'}: "
-                              "set it in the team file (--team)", field="--px4-param")
+        limit = {"MPC_XY_VEL_MAX": "v_max", "MPC_ACC_HOR": "a_max"}.get(str(key).upper())
+        if limit is not None:
+            raise ConfigError(f"{str(key).upper()} is the team's {limit}: set it in the team "
+                              "file (--team)", field="--px4-param")
     return PX4Gains.from_params(params)
 
 
@@ -854,20 +854,12 @@ def _check_run_arguments(planner: str, tracker: str, registry: PlannerRegistry,
     return settings, exports, disturb
 
 
-def _px4_feedforward(g: Any) -> dict[str, Any]:
-    """What the PX4 cascade's acceleration feed-forward is for gains ``g``: the planned
-    acceleration times these scales, which cancel PX4's D term on the plan."""
-    from planner.simulate.px4 import acceleration_scale
-
-    return {"acceleration_scale": [float(v) for v in acceleration_scale(g)],
-            "MPC_XY_VEL_D_ACC": float(g.mpc_xy_vel_d_acc),
-            "MPC_Z_VEL_D_ACC": float(g.mpc_z_vel_d_acc)}
-
-
 def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
             disturbances: Any, seed: int, replans: list[dict[str, Any]],
-            solve_time: float | None, px4_gains: Any = None) -> dict[str, Any]:
+            solve_time: float | None, px4_gains: Any) -> dict[str, Any]:
     """The content of ``report.json`` before figures, exports and timings."""
+    from planner.simulate.px4 import feedforward_record
+
     result, desired = flight.result, flight.desired
     report: dict[str, Any] = {
         "status": flight.status,
@@ -879,7 +871,7 @@ def _report(flight: _Flight, planner: str, tracker: str, team: Team, name: str,
         "worst_constraint": result.worst_constraint if result is not None else None,
         "scenario": name,
         "tracker": tracker if flight.tracked is not None else None,
-        "tracker_feedforward": (_px4_feedforward(resolve_px4_gains(px4_gains))
+        "tracker_feedforward": (feedforward_record(px4_gains)
                                 if flight.tracked is not None and tracker == "px4" else None),
         "disturbances": (disturbances if isinstance(disturbances, str) or disturbances is None
                          else dataclasses.asdict(disturbances)),

@@ -18,7 +18,8 @@ from planner.model.formation import Team
 from planner.simulate.drones import DroneState, ReferenceWindow, clamp, saturate_xy
 from planner.validation import number as _number
 
-__all__ = ["PX4Gains", "PX4Cascade", "acceleration_setpoint", "acceleration_scale"]
+__all__ = ["PX4Gains", "PX4Cascade", "acceleration_setpoint", "acceleration_scale",
+           "feedforward_record"]
 
 
 _PX4_NAMES = ("MPC_XY_P", "MPC_Z_P", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_XY_VEL_D_ACC",
@@ -91,6 +92,21 @@ def acceleration_scale(gains: PX4Gains | None = None, d_compensation: bool = Tru
     if not d_compensation:
         return np.ones(3)
     return 1.0 + np.array([g.mpc_xy_vel_d_acc, g.mpc_xy_vel_d_acc, g.mpc_z_vel_d_acc])
+
+
+def feedforward_record(gains: PX4Gains | None = None, d_compensation: bool = True
+                       ) -> dict[str, object]:
+    """The acceleration feed-forward as ``report.json`` (``tracker_feedforward``) and the PX4
+    export's manifest (``acceleration_feedforward``) record it: whether the D term is
+    cancelled, the per-axis scale (also as ``scale_horizontal``, ``scale_vertical``) and the
+    gains it is for."""
+    g = gains if gains is not None else PX4Gains()
+    scale = acceleration_scale(g, d_compensation)
+    return {"d_compensation": bool(d_compensation),
+            "acceleration_scale": [float(v) for v in scale],
+            "scale_horizontal": float(scale[0]), "scale_vertical": float(scale[2]),
+            "MPC_XY_VEL_D_ACC": float(g.mpc_xy_vel_d_acc),
+            "MPC_Z_VEL_D_ACC": float(g.mpc_z_vel_d_acc)}
 
 
 def acceleration_setpoint(accelerations: np.ndarray, gains: PX4Gains | None = None,

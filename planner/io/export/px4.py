@@ -86,7 +86,7 @@ from planner.io.export.frames import (
     enu_to_ned_yawspeed,
     world_to_origin,
 )
-from planner.simulate.px4 import PX4Gains, acceleration_scale
+from planner.simulate.px4 import PX4Gains, acceleration_scale, feedforward_record
 from planner.validation import number
 
 __all__ = [
@@ -513,15 +513,6 @@ def write_px4_bag(setpoints: Sequence[Px4Setpoints], path: str | Path, *,
     return path
 
 
-def _feedforward(gains: PX4Gains | None, d_compensation: bool) -> dict[str, Any]:
-    """The manifest's ``acceleration_feedforward``: the scale written and the gains it is for."""
-    scale = acceleration_scale(gains, d_compensation)
-    g = gains if gains is not None else PX4Gains()
-    return {"d_compensation": bool(d_compensation), "scale_horizontal": float(scale[0]),
-            "scale_vertical": float(scale[2]), "MPC_XY_VEL_D_ACC": float(g.mpc_xy_vel_d_acc),
-            "MPC_Z_VEL_D_ACC": float(g.mpc_z_vel_d_acc)}
-
-
 def export_px4(desired: Any, out_dir: str | Path, *,
                yaw: str | Sequence[float] | np.ndarray = "heading", rate_hz: float = 50.0,
                bag: bool = True,
@@ -561,12 +552,12 @@ def export_px4(desired: Any, out_dir: str | Path, *,
                               hold_after_s=hold_after_s, gains=gains,
                               d_compensation=d_compensation)
     traj = as_export_trajectory(desired)
-    feedforward = _feedforward(gains, d_compensation)
+    feedforward = feedforward_record(gains, d_compensation)
     # from the setpoints as written (holds and the even last step included), their
     # accelerations without the feed-forward's scale: the motion PX4's output follows
     limits = limit_summary(np.stack([sp.velocity for sp in setpoints]),
                            np.stack([sp.acceleration for sp in setpoints])
-                           / acceleration_scale(gains, d_compensation), team)
+                           / np.asarray(feedforward["acceleration_scale"]), team)
     residual = traj.kinematic_residual()
     if residual.max() > RESIDUAL_WARNING_M:
         _LOG.warning("PX4 export: the plan's samples are not one smooth motion (position and "
