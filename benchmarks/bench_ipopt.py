@@ -5,17 +5,19 @@ Run from the repository root::
     python -m benchmarks.bench_ipopt --out DIR [--variant NAME=YAML ...] [--quick]
 
 Each variant is a set of extra IPOPT options (``nlp.ipopt``, the same as ``plan-from-map -O
-'nlp.ipopt={...}'``), applied last to every solve of the plan; ``default`` (none) is always
-run. The cases are fifteen of the headline suite's (narrow gaps centred and at 0.2 m offset,
-the pillar forest, the corridor turn; ``--quick``: four), each planned by the whole call
-``plan-from-map --planner nlp`` makes (:func:`planner.pipeline.plan`: the passage check,
-every solve, the dense verification, the tracker tube's passes). One untimed plan of every
-case first compiles the solvers; then, per round, every case is planned by every variant in
-turn, so the variants share the machine's state. Writes ``DIR/bench_ipopt.json`` (per
-variant: cases verified, IPOPT iterations in all and per stage, the median planning call, its
-median ratio to the default's over the cases both verified, the costs' change against the
-default's; and one KKT system of the 1.8 m gap's NLP factorised by MUMPS and by CasADi's
-sparse LDL^T, :func:`kkt_factorisation`), ``DIR/bench_ipopt.csv`` (one row per plan) and
+'nlp.ipopt={...}'``), applied last to every solve of the plan, and of planner options by their
+dotted names (``nlp.open_spacing``, ``problem.knot_spacing``: the same as ``-O KEY=VALUE``),
+e.g. ``--variant 'sparse={nlp.open_spacing: 3.0, mu_oracle: probing}'``; ``default`` (none) is
+always run. The cases are fifteen of the headline suite's (narrow gaps centred and at 0.2 m
+offset, the pillar forest, the corridor turn; ``--quick``: four), each planned by the whole
+call ``plan-from-map --planner nlp`` makes (:func:`planner.pipeline.plan`: the passage check,
+every solve, the dense verification, the tracker tube's passes). One untimed plan of every case
+first compiles the solvers; then, per round, every case is planned by every variant in turn, so
+the variants share the machine's state. Writes ``DIR/bench_ipopt.json`` (per variant: cases
+verified, IPOPT iterations in all and per stage, the median planning call, its median ratio to
+the default's over the cases both verified, the costs' change against the default's; and one
+KKT system of the 1.8 m gap's NLP factorised by MUMPS and by CasADi's sparse LDL^T,
+:func:`kkt_factorisation`), ``DIR/bench_ipopt.csv`` (one row per plan) and
 ``DIR/bench_ipopt.png``. Asserts nothing.
 
 Iterations and costs are the machine-independent figures; wall times are medians over rounds
@@ -74,10 +76,15 @@ def run(cases: tuple[tuple[str, dict[str, float]], ...], variants: dict[str, dic
     reg = builtin_registry()
     settings = {"default": reg.settings("nlp")}
     for name, extra in variants.items():
-        settings[name] = reg.settings("nlp", {"nlp.ipopt": extra})
+        settings[name] = reg.settings("nlp", variant_options(extra))
     scenarios = [(_case_name(n, kw), registry.make(n, **kw)) for n, kw in cases]
-    for case, sc in scenarios:  # compiles the solvers each structure needs, untimed
-        pipeline.plan(sc, "nlp", registry=reg, settings=settings["default"])
+    # compiles the solvers each structure needs, untimed: planner options can change the
+    # structure (knots, points), IPOPT's cannot
+    structural = ["default"] + [n for n, extra in variants.items()
+                                if any("." in k for k in extra)]
+    for case, sc in scenarios:
+        for name in structural:
+            pipeline.plan(sc, "nlp", registry=reg, settings=settings[name])
         say(f"compiled for {case}")
     rows: list[dict[str, Any]] = []
     for k in range(rounds):
@@ -90,6 +97,8 @@ def run(cases: tuple[tuple[str, dict[str, float]], ...], variants: dict[str, dic
                 for a in res.stats.get("attempts", []):
                     stages[_stage(a["name"])] = stages.get(_stage(a["name"]), 0) \
                         + int(a["iterations"])
+                if "first_try" in res.stats:  # a first try with fewer points, not kept
+                    stages["first_try"] = int(res.stats["first_try"]["iterations"])
                 rows.append({"round": k, "case": case, "variant": name,
                              "success": bool(res.success), "status": res.status,
                              "iterations": int(res.iterations),
@@ -101,6 +110,16 @@ def run(cases: tuple[tuple[str, dict[str, float]], ...], variants: dict[str, dic
                 say(f"round {k + 1} {case} {name}: {res.status}, {res.iterations} "
                     f"iterations, {wall:.2f} s")
     return _summary(rows, list(settings), rounds), rows
+
+
+def variant_options(extra: dict[str, Any]) -> dict[str, Any]:
+    """A variant's mapping as planner options: dotted names (``nlp.open_spacing``) as they
+    are, the rest gathered as IPOPT's (``nlp.ipopt``)."""
+    options = {k: v for k, v in extra.items() if "." in k}
+    ipopt = {k: v for k, v in extra.items() if "." not in k}
+    if ipopt:
+        options["nlp.ipopt"] = ipopt
+    return options
 
 
 def kkt_factorisation(scenario: Any, repeats: int = 20) -> dict[str, Any]:
@@ -238,7 +257,7 @@ def _variant(text: str) -> tuple[str, dict[str, Any]]:
         raise ConfigError(f"expected NAME=YAML, got {text!r}", field="--variant")
     options = parse_yaml(value, field="--variant")
     if not isinstance(options, dict):
-        raise ConfigError(f"expected a mapping of IPOPT options, got {value!r}",
+        raise ConfigError(f"expected a mapping of IPOPT or planner options, got {value!r}",
                           field="--variant")
     return name, options
 
@@ -247,8 +266,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--variant", action="append", default=[], metavar="NAME=YAML",
-                    help="a variant's extra IPOPT options, e.g. "
-                         "'ma27={linear_solver: ma27, hsllib: libhsl.so}' (repeatable; "
+                    help="a variant's extra IPOPT options and planner options (dotted), "
+                         "e.g. 'ma27={linear_solver: ma27, hsllib: libhsl.so}', "
+                         "'sparse={nlp.open_spacing: 3.0}' (repeatable; "
                          "default: " + ", ".join(VARIANTS) + ")")
     ap.add_argument("--rounds", type=int, default=1, help="timed plans per case and variant")
     ap.add_argument("--quick", action="store_true", help="four cases, the variants given")
@@ -261,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         from planner.planners import builtin_registry
 
         for extra in variants.values():
-            builtin_registry().settings("nlp", {"nlp.ipopt": extra})
+            builtin_registry().settings("nlp", variant_options(extra))
     except ConfigError as exc:
         ap.error(str(exc))
     if args.rounds < 1:

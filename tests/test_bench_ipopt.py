@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from benchmarks.bench_ipopt import _stage, _summary, main
+from benchmarks.bench_ipopt import _stage, _summary, main, variant_options
 
 
 def _row(variant: str, case: str, ok: bool, iters: int, stages: str, wall: float,
@@ -40,10 +40,12 @@ def test_summary_counts_iterations_and_pairs_times_and_costs_with_the_default() 
 
 @pytest.mark.parametrize(("variant", "match"), [
     ("nameless", "expected NAME=YAML"),
-    ("x=[1, 2]", "expected a mapping of IPOPT options"),
+    ("x=[1, 2]", "expected a mapping of IPOPT or planner options"),
     ("default={mu_oracle: probing}", "'default' is always run"),
     ("x={no_such_option: 1}", "No such IPOPT option: no_such_option"),
     ("x={tol: 1e-6}", "has its own option: nlp.tol"),
+    ("x={nlp.open_spacing: 9.0}", "nlp.open_spacing: must be <= 5 s"),
+    ("x={nlp.no_such_field: 1}", "nlp.no_such_field"),
 ])
 def test_bad_variants_are_refused_before_any_plan(variant: str, match: str, tmp_path,
                                                   capsys) -> None:
@@ -52,3 +54,10 @@ def test_bad_variants_are_refused_before_any_plan(variant: str, match: str, tmp_
     assert exc.value.code == 2
     assert match in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_dotted_names_are_planner_options_and_the_rest_ipopts() -> None:
+    assert variant_options({"nlp.open_spacing": 3.0, "mu_oracle": "probing"}) == \
+        {"nlp.open_spacing": 3.0, "nlp.ipopt": {"mu_oracle": "probing"}}
+    assert variant_options({"problem.knot_spacing": 0.7}) == {"problem.knot_spacing": 0.7}
+    assert variant_options({"max_soc": 0}) == {"nlp.ipopt": {"max_soc": 0}}

@@ -741,8 +741,10 @@ def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
         return res, pipeline.verify(sc.team, sc.scene, desired, tracked)
 
     t = np.array([17.0, 18.0, 19.0])
-    nlp = pipeline.plan(sc, "nlp")
-    assert nlp.success
+    # the guide: the NLP's plan with the horizons' points (mission_guide)
+    nlp = pipeline.plan(sc, "nlp", settings=builtin_registry().settings(
+        "nlp", {"nlp.first_subsamples": 0}))
+    assert nlp.success and nlp.stats["subsamples"] == base.problem_for(sc).subsamples
     res, report = fly(guide=True)
     assert res.stats["guided"] and report.ok, report.violations[:3]
     # compressing before the gap (x = 6 m, reached at about 20 s) as the NLP's plan does

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
@@ -38,6 +39,7 @@ from planner.optimise.nlp import (
     solve,
 )
 from planner.optimise.problem import CostWeights, Limits, PlanningProblem
+from planner.results import PlanResult
 
 ROUTE_M = 8.0
 
@@ -161,6 +163,8 @@ def test_problem_rejects_non_route() -> None:
     (NLPOptions, {"start_tol": float("inf")}, "nlp.start_tol: must be a positive number"),
     (NLPOptions, {"open_spacing": 6.0}, "nlp.open_spacing: must be <= 5 s"),
     (NLPOptions, {"open_clearance": -0.1}, "nlp.open_clearance: must be >= 0"),
+    (NLPOptions, {"first_subsamples": -1}, "nlp.first_subsamples: expected a non-negative"),
+    (NLPOptions, {"first_subsamples": 1.5}, "nlp.first_subsamples: expected a non-negative"),
     (NLPOptions, {"ipopt": ["linear_solver"]}, "nlp.ipopt: expected a mapping"),
     (NLPOptions, {"ipopt": {"tol": 1e-6}}, "nlp.ipopt: 'tol' has its own option: nlp.tol"),
     (NLPOptions, {"ipopt": {"mu_init": True}}, "takes a string or a finite number"),
@@ -561,6 +565,66 @@ def test_off_centre_dog_passes_a_gap_fixed_thetas_cannot(planner: NLPPlanner) ->
     th = res.knots[:, 2:4]
     ref = np.array([team.theta2_0, team.theta3_0])
     assert np.max(np.abs(th - ref)) > 0.1  # the thetas moved, which fixed shapes cannot
+
+
+def test_a_verified_first_try_with_fewer_points_is_kept(planner: NLPPlanner) -> None:
+    """The first try imposes the constraints at the knots only; its plan stands because the
+    dense verification, which every plan passes, holds it (here against the independent
+    box distance too)."""
+    pb, meta = gap_problem(2.4)
+    assert pb.subsamples == 2 and planner.options.first_subsamples == 1
+    res = planner.solve(pb)
+    assert res.success, res.reason
+    assert res.stats["subsamples"] == 1 and "first_try" not in res.stats
+    assert res.stats["verification"]["ok"]
+    margins = independent_check(pb, res.plan, meta)
+    assert min(margins.values()) >= -1e-6, margins
+    # without the first try: the problem's own points, a plan of about the same cost
+    own = NLPPlanner(NLPOptions(first_subsamples=0)).solve(pb)
+    assert own.success and own.stats["subsamples"] == 2
+    assert res.stats["objective"] <= 1.05 * own.stats["objective"]
+
+
+def test_a_failed_first_try_is_solved_again_with_the_problems_points(
+        planner: NLPPlanner, monkeypatch) -> None:
+    """Where the knots-only NLP finds no verified plan, the problem is solved with its own
+    points, and the result carries both tries' time and iterations."""
+    pb, _ = gap_problem(1.8)
+    calls: list[int] = []
+    real = NLPPlanner._solve
+
+    def fail_first(self: NLPPlanner, problem: PlanningProblem) -> PlanResult:
+        calls.append(problem.subsamples)
+        res = real(self, problem)
+        if problem.subsamples == 1:
+            return replace(res, success=False, status="infeasible", plan=None,
+                           reason="no plan passed the dense verification: (stand-in)")
+        return res
+
+    monkeypatch.setattr(NLPPlanner, "_solve", fail_first)
+    first = real(planner, replace(pb, subsamples=1))
+    res = planner.solve(pb)
+    assert calls == [1, 2]
+    assert res.success and res.stats["subsamples"] == 2
+    tried = res.stats["first_try"]
+    assert tried["subsamples"] == 1 and tried["status"] == "infeasible"
+    assert "(stand-in)" in tried["reason"]
+    assert res.iterations == tried["iterations"] + sum(
+        a["iterations"] for a in res.stats["attempts"])
+    assert tried["iterations"] == first.iterations > 0
+    assert res.solve_time_s == pytest.approx(
+        tried["solve_time_s"] + sum(a["time_s"] for a in res.stats["attempts"]))
+
+
+def test_a_refusal_is_not_tried_again_with_more_points(planner: NLPPlanner,
+                                                       monkeypatch) -> None:
+    calls: list[int] = []
+    real = NLPPlanner._solve
+    monkeypatch.setattr(NLPPlanner, "_solve", lambda self, problem: (
+        calls.append(problem.subsamples), real(self, problem))[1])
+    limit = narrowest_passable_width(Team()).width_m
+    res = planner.solve(gap_problem(round(limit - 0.06, 2))[0])
+    assert not res.success and res.stats["refused"] and calls == [1]
 
 
 def test_unverified_result_is_never_success() -> None:

@@ -96,7 +96,8 @@ def test_list_planners_prints_each_with_its_availability(capsys, monkeypatch):
 @pytest.mark.parametrize(("options", "match"), [
     ({"mpc.horizon_s": 4.0}, r"the nlp planner does not use 'mpc.horizon_s'"),
     ({"horizon_s": 4.0}, r"unknown planner option 'horizon_s'; known: limits\."),
-    ({"nlp.max_itr": 4}, r"unknown planner option 'nlp.max_itr'; known: nlp.hessian"),
+    ({"nlp.max_itr": 4},
+     r"unknown planner option 'nlp.max_itr'; known: nlp.first_subsamples, nlp.hessian"),
     ({"limit.margin": 0.1}, r"unknown planner option group 'limit'"),
     ({"team": 1}, r"'team' comes from the scenario"),
 ])

@@ -229,9 +229,10 @@ def test_compiled_formation_nlp_solves_as_the_one_in_memory(tmp_path: Path) -> N
     """Cross-check: the compiled library and the in-memory graph give one solution; the
     second planner loads the library (no build) and a missing compiler builds in memory."""
     pb = PlanningProblem(route=StraightRoute(length=1.5), knot_spacing=1.0)
-    memory = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
-    compiled = NLPPlanner(NLPOptions(), solver_cache=cache(tmp_path)).solve(pb)
-    loaded = NLPPlanner(NLPOptions(), solver_cache=cache(tmp_path))
+    opts = NLPOptions(first_subsamples=0)  # one structure: the problem's own points
+    memory = NLPPlanner(opts, solver_cache=None).solve(pb)
+    compiled = NLPPlanner(opts, solver_cache=cache(tmp_path)).solve(pb)
+    loaded = NLPPlanner(opts, solver_cache=cache(tmp_path))
     res = loaded.solve(pb)
     tr = loaded.transcription(pb)
     assert tr.compiled and memory.success and compiled.success and res.success
@@ -240,7 +241,7 @@ def test_compiled_formation_nlp_solves_as_the_one_in_memory(tmp_path: Path) -> N
     assert len(cache(tmp_path).info()["entries"]) == 1
     no_cc = cache(tmp_path, compiler=str(tmp_path / "no-such-cc"))
     with pytest.warns(SolverCacheWarning):
-        fallback = NLPPlanner(NLPOptions(), solver_cache=no_cc)
+        fallback = NLPPlanner(opts, solver_cache=no_cc)
         assert not fallback.transcription(pb).compiled
     np.testing.assert_allclose(fallback.solve(pb).knots, memory.knots, atol=1e-7)
 

@@ -1237,14 +1237,21 @@ def mission_guide(scenario: Any) -> tuple[Any | None, float]:
     """The NLP's plan of the scenario's mission (its own problem defaults), for
     :class:`MPCController`'s ``guide``; ``(None, s)`` when the NLP finds no verified plan.
 
+    The NLP imposes its constraints at the problem's own points per interval, as the
+    horizons do, without the first try at the knots only
+    (:attr:`planner.optimise.nlp.NLPOptions.first_subsamples`): that plan is freer between
+    knots (the 1.78 m gap at 0.2 m offset: compressing about a second later), so a guided
+    horizon would start from a shape its own points refuse.
+
     Returns
     -------
     The plan (or ``None``) and the time the NLP took, s.
     """
+    from planner.optimise.nlp import NLPOptions
     from planner.optimise.nlp import solve as nlp_solve
 
     t0 = time.perf_counter()
-    result = nlp_solve(PlanningProblem.from_scenario(scenario))
+    result = nlp_solve(PlanningProblem.from_scenario(scenario), NLPOptions(first_subsamples=0))
     return (result.plan if result.success else None), time.perf_counter() - t0
 
 

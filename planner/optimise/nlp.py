@@ -211,6 +211,16 @@ class NLPOptions:
     open_clearance
         How much more than its required clearance every drone of the team in its reference
         shape must keep from the obstacles for the route to count as open there, m.
+    first_subsamples
+        Points per knot interval of a first, smaller NLP solved before the problem's own
+        (``problem.subsamples``); 1 imposes the constraints at the knots only. Its plan is
+        kept when it passes the dense verification and the tracker tube, as every plan
+        must: the dense check, not the points, decides what is safe. Otherwise (it does not
+        converge, or between its points the plan breaks a constraint that its refinements
+        cannot repair) the problem is solved again with its own points, and the first try's
+        time and iterations count in the result's. 0, or not below ``problem.subsamples``:
+        no first try. Fewer points make a smaller KKT system per IPOPT iteration and leave
+        the formation freer between knots.
     ipopt
         More IPOPT options by IPOPT's own names, applied last to every solve (they replace the
         planner's own of the same name), e.g. ``{"linear_solver": "ma27", "hsllib":
@@ -236,6 +246,7 @@ class NLPOptions:
     steady_accel: float = 0.08
     open_spacing: float = 1.5
     open_clearance: float = 0.3
+    first_subsamples: int = 1
     ipopt: Any = ()
 
     def __post_init__(self) -> None:
@@ -245,7 +256,8 @@ class NLPOptions:
         if self.hessian not in ("exact", "limited-memory"):
             raise ConfigError(f"unknown hessian '{self.hessian}', expected exact or "
                               "limited-memory", field="nlp.hessian")
-        for name in ("max_iter", "max_refinements", "print_level", "tube_passes"):
+        for name in ("max_iter", "max_refinements", "print_level", "tube_passes",
+                     "first_subsamples"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ConfigError(f"expected a non-negative integer, got {v!r}",
@@ -1890,18 +1902,44 @@ class NLPPlanner:
         return best if best is not None else (sol, plan, values, report, False)
 
     def solve(self, problem: PlanningProblem) -> PlanResult:
-        """Plan, verify, refine; see the module docstring.
+        """Plan, verify, refine; see the module docstring. With
+        :attr:`NLPOptions.first_subsamples` below ``problem.subsamples``, first with that
+        many points per interval, then, only if that finds no verified plan, with the
+        problem's own.
 
         Returns
         -------
         PlanResult
             ``success`` only for a densely verified plan; ``infeasible`` with a located reason
             when a passage is narrower than the team can pass or no verified plan was found;
-            ``failed`` when the solver broke down in free space.
+            ``failed`` when the solver broke down in free space. ``stats["subsamples"]`` is
+            the points per interval of the NLP that made the result; ``stats["first_try"]``
+            what the first try found where it was not kept.
         """
+        first = int(self.options.first_subsamples)
+        if not 0 < first < problem.subsamples:
+            return self._solve(problem)
+        t_all = time.perf_counter()
+        tried = self._solve(replace(problem, subsamples=first))
+        if tried.success or tried.stats.get("refused"):
+            # a verified plan, or a refusal that more points would not change (the passage
+            # check, the shape search finding no shapes)
+            return tried
+        result = self._solve(problem)
+        stats = dict(result.stats, first_try={
+            "subsamples": first, "status": tried.status, "reason": tried.reason,
+            "iterations": tried.iterations, "solve_time_s": tried.solve_time_s,
+            "total_time_s": tried.stats.get("total_time_s")},
+            total_time_s=time.perf_counter() - t_all)
+        return replace(result, solve_time_s=result.solve_time_s + tried.solve_time_s,
+                       iterations=result.iterations + tried.iterations, stats=stats)
+
+    def _solve(self, problem: PlanningProblem) -> PlanResult:
+        """:meth:`solve` with the problem's own points per interval (no first try)."""
         t_all = time.perf_counter()
         team = problem.team
-        stats: dict[str, Any] = {"solver": self.options.solver, "hessian": self.options.hessian}
+        stats: dict[str, Any] = {"solver": self.options.solver, "hessian": self.options.hessian,
+                                 "subsamples": problem.subsamples}
         passages = self._passages(problem, stats)
         if self.options.precheck:
             from planner.optimise.limits import mission_refusal
@@ -1947,6 +1985,7 @@ class NLPPlanner:
 
         if ends.reason:
             # the shape search, run once the NLP's own starts failed, found no shapes
+            stats["refused"] = True
             return finish(success=False, status="infeasible", plan=None,
                           knots=np.zeros((0, 5)), reason=ends.reason)
         if sol is None:
@@ -1978,6 +2017,7 @@ def _refusal(problem: PlanningProblem, reason: str, stats: dict[str, Any],
              t_all: float) -> PlanResult:
     """The refusal before any solve: no plan exists, for ``reason`` (a place and a cause)."""
     stats["total_time_s"] = time.perf_counter() - t_all
+    stats["refused"] = True
     return PlanResult(success=False, status="infeasible", planner="nlp", plan=None,
                       t_knots=problem.t_knots, knots=np.zeros((0, 5)), solve_time_s=0.0,
                       iterations=0, reason=reason, stats=stats)
