@@ -585,10 +585,12 @@ def test_a_verified_first_try_with_fewer_points_is_kept(planner: NLPPlanner) -> 
     assert res.stats["objective"] <= 1.05 * own.stats["objective"]
 
 
+@pytest.mark.parametrize("fails", ["verification", "tracked"])
 def test_a_failed_first_try_is_solved_again_with_the_problems_points(
-        planner: NLPPlanner, monkeypatch) -> None:
-    """Where the knots-only NLP finds no verified plan, the problem is solved with its own
-    points, and the result carries both tries' time and iterations."""
+        planner: NLPPlanner, monkeypatch, fails: str) -> None:
+    """Where the knots-only NLP finds no verified plan, or its PX4-tracked flight is
+    predicted to fall short, the problem is solved with its own points, and the result
+    carries both tries' time and iterations."""
     pb, _ = gap_problem(1.8)
     calls: list[int] = []
     real = NLPPlanner._solve
@@ -596,9 +598,12 @@ def test_a_failed_first_try_is_solved_again_with_the_problems_points(
     def fail_first(self: NLPPlanner, problem: PlanningProblem) -> PlanResult:
         calls.append(problem.subsamples)
         res = real(self, problem)
-        if problem.subsamples == 1:
+        if problem.subsamples == 1 and fails == "verification":
             return replace(res, success=False, status="infeasible", plan=None,
                            reason="no plan passed the dense verification: (stand-in)")
+        if problem.subsamples == 1:
+            tube = dict(res.stats.get("tracker_tube", {}), predicted_ok=False)
+            return replace(res, reason="(stand-in)", stats=dict(res.stats, tracker_tube=tube))
         return res
 
     monkeypatch.setattr(NLPPlanner, "_solve", fail_first)
@@ -607,8 +612,8 @@ def test_a_failed_first_try_is_solved_again_with_the_problems_points(
     assert calls == [1, 2]
     assert res.success and res.stats["subsamples"] == 2
     tried = res.stats["first_try"]
-    assert tried["subsamples"] == 1 and tried["status"] == "infeasible"
-    assert "(stand-in)" in tried["reason"]
+    assert tried["subsamples"] == 1 and "(stand-in)" in tried["reason"]
+    assert tried["status"] == ("infeasible" if fails == "verification" else "ok")
     assert res.iterations == tried["iterations"] + sum(
         a["iterations"] for a in res.stats["attempts"])
     assert tried["iterations"] == first.iterations > 0

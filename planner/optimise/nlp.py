@@ -24,7 +24,9 @@ obstacle clearance of every drone, and every drone's horizontal speed and accele
 deformation, the rotation of agents 2 and 3 about the dog, the rates, the accelerations and
 (exactly, by Gauss quadrature) the squared jerk of every segment. Points inside the intervals
 bound how far a drone moves between checked points (at most ``v_max h / subsamples``), which
-keeps knots from jumping through thin walls.
+keeps knots from jumping through thin walls. A first try imposes them at the knots only
+(:attr:`NLPOptions.first_subsamples`): a KKT system about half the size, kept wherever the dense
+verification passes its plan, the problem's own points solved only where it does not.
 
 Obstacles. The clearance of each drone at each point is a linear model ``d(x0) + grad d(x0) .
 (x - x0) >= required`` of the scene's distance field (:class:`ClearanceModel`), re-linearised
@@ -214,13 +216,14 @@ class NLPOptions:
     first_subsamples
         Points per knot interval of a first, smaller NLP solved before the problem's own
         (``problem.subsamples``); 1 imposes the constraints at the knots only. Its plan is
-        kept when it passes the dense verification and the tracker tube, as every plan
-        must: the dense check, not the points, decides what is safe. Otherwise (it does not
+        kept when its desired motion passes the dense verification, as every plan must (the
+        dense check, not the points, decides what is safe), and its predicted PX4-tracked
+        flight passes too (the tracker tube, where it runs). Otherwise (it does not
         converge, or between its points the plan breaks a constraint that its refinements
-        cannot repair) the problem is solved again with its own points, and the first try's
-        time and iterations count in the result's. 0, or not below ``problem.subsamples``:
-        no first try. Fewer points make a smaller KKT system per IPOPT iteration and leave
-        the formation freer between knots.
+        and tube passes cannot repair) the problem is solved again with its own points, and
+        the first try's time and iterations count in the result's. 0, or not below
+        ``problem.subsamples``: no first try. Fewer points make a smaller KKT system per
+        IPOPT iteration and leave the formation freer between knots.
     ipopt
         More IPOPT options by IPOPT's own names, applied last to every solve (they replace the
         planner's own of the same name), e.g. ``{"linear_solver": "ma27", "hsllib":
@@ -1921,7 +1924,8 @@ class NLPPlanner:
             return self._solve(problem)
         t_all = time.perf_counter()
         tried = self._solve(replace(problem, subsamples=first))
-        if tried.success or tried.stats.get("refused"):
+        tracked = tried.stats.get("tracker_tube", {}).get("predicted_ok", True)
+        if (tried.success and tracked) or tried.stats.get("refused"):
             # a verified plan, or a refusal that more points would not change (the passage
             # check, the shape search finding no shapes)
             return tried
@@ -2143,6 +2147,12 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     ``settings.options`` is the :class:`NLPOptions`.
     """
     problem = settings.problem_for(scenario)
-    progress(f"NLP over [{problem.t0:.1f}, {problem.tf:.1f}] s with {problem.n_knots} knots, "
-             f"constraints at {problem.t_points.size} points; solving and verifying")
+    first = int((settings.options or NLPOptions()).first_subsamples)
+    where = f"constraints at {problem.t_points.size} points"
+    if 0 < first < problem.subsamples:
+        coarse = replace(problem, subsamples=first).t_points.size
+        where = f"constraints at {coarse} points first, at {problem.t_points.size} if no plan " \
+                "passes"
+    progress(f"NLP over [{problem.t0:.1f}, {problem.tf:.1f}] s with up to {problem.n_knots} "
+             f"knots, {where}; solving and verifying")
     return solve(problem, settings.options)
