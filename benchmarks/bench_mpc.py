@@ -31,8 +31,9 @@ inside the wall against :func:`planner.optimise.limits.narrowest_passable_width`
 offset, the class these figures used before) is kept as ``gap_model_passable``: it calls runs
 impassable that the team passes by straddling a short wall. Writes ``OUT/bench_mpc.json`` (counts;
 step times median / p99 / max over the warm-started steps, wall and processor time, the cold
-first step of each run apart; fallbacks) and ``OUT/bench_mpc.csv`` (one row per run). Asserts
-nothing.
+first step of each run apart; fallbacks; the largest speed and acceleration margins a step
+kept for the dog's prediction error, ``max_speed_margin_mps`` and ``max_accel_margin_mps2``)
+and ``OUT/bench_mpc.csv`` (one row per run). Asserts nothing.
 """
 
 from __future__ import annotations
@@ -164,6 +165,8 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
                      **oracle_class(scenario, route, grid), "ok": res.success,
                      "tracked_ok": tracked_ok, "first_tracked_violation": tracked_why,
                      "steps": int(st.size), "fallbacks": loop.fallbacks,
+                     "max_speed_margin_mps": res.stats.get("max_speed_margin_mps"),
+                     "max_accel_margin_mps2": res.stats.get("max_accel_margin_mps2"),
                      "rejected": json.dumps(why), "step_median_s": float(np.median(st)),
                      "step_max_s": float(np.max(st)), "wall_s": wall,
                      "first_violation": "" if res.success else loop.report.violations[0].message})
@@ -192,12 +195,25 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         "late_steps": int(np.sum(steps > settings.max_solve_s)),
         "cold_start_median_s": float(np.median(cold)), "cold_start_max_s": float(np.max(cold)),
         "fallback_steps": int(sum(r["fallbacks"] for r in rows)),
+        **_largest_margins(rows),
         "build_time_s": build, "guided": guide is not None, "guide_time_s": guide_s,
         "tracker_tube": tube, "rehearsal_s": rehearsal_s,
         "settings": {k: getattr(settings, k) for k in settings.__dataclass_fields__},
         "machine": machine(),
     }
     return summary, rows
+
+
+def _largest_margins(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """The largest ``max_speed_margin_mps`` (m/s) and ``max_accel_margin_mps2`` (m/s^2)
+    the MPC's steps kept for the dog's prediction error in any of ``rows`` (each key left
+    out where no row has it)."""
+    out: dict[str, float] = {}
+    for key in ("max_speed_margin_mps", "max_accel_margin_mps2"):
+        vals = [r[key] for r in rows if r.get(key) is not None]
+        if vals:
+            out[key] = float(max(vals))
+    return out
 
 
 def _walked_dog(width: float, seed: int) -> tuple[Any, Any]:
@@ -236,7 +252,7 @@ def pipeline_row(scenario: Any, seed: int, planner: str, options: dict[str, Any]
            "replans": len(report.get("replans") or ()), "wall_s": time.perf_counter() - t0,
            "min_clearance_m": report.get("min_clearance_m")}
     for key in ("median_step_s", "p99_step_s", "max_step_s", "late_steps", "fallback_steps",
-                "steps", "stray_steps"):
+                "steps", "stray_steps", "max_speed_margin_mps", "max_accel_margin_mps2"):
         if key in stats:
             row[key] = stats[key]
     return row
@@ -285,6 +301,7 @@ def _held_out_summary(rows: list[dict[str, Any]], scenes: list[str], planners: l
             if p99:
                 entry["p99_step_s"] = float(np.max(p99))
                 entry["late_steps"] = int(sum(r.get("late_steps") or 0 for r in mine))
+                entry.update(_largest_margins(mine))
             summary[f"{name} {planner}"] = entry
     return {"summary": summary, "rows": rows}
 

@@ -28,6 +28,19 @@ def test_held_out_runs_are_tallied_per_scene_planner_and_oracle_class() -> None:
     assert s["b mpc"]["runs"] == 1 and s["b nlp"]["runs"] == 0
 
 
+def test_held_out_runs_keep_the_largest_margins_the_mpc_kept() -> None:
+    """The MPC's largest speed and acceleration margins for the dog's prediction error, over
+    a scene's runs (``plan.stats``' ``max_speed_margin_mps``, ``max_accel_margin_mps2``)."""
+    rows = [{**_row("a", "mpc", True, "feasible", 0.010), "max_speed_margin_mps": 0.02,
+             "max_accel_margin_mps2": 0.31},
+            {**_row("a", "mpc", False, "feasible", 0.020), "max_speed_margin_mps": 0.05,
+             "max_accel_margin_mps2": 0.12}, _row("a", "nlp", True, "feasible")]
+    s = _held_out_summary(rows, ["a"], ["mpc", "nlp"])["summary"]
+    assert s["a mpc"]["max_speed_margin_mps"] == pytest.approx(0.05, abs=1e-12)
+    assert s["a mpc"]["max_accel_margin_mps2"] == pytest.approx(0.31, abs=1e-12)
+    assert "max_accel_margin_mps2" not in s["a nlp"]
+
+
 def test_a_held_run_the_oracle_calls_infeasible_is_reported(capsys) -> None:
     rows = [_row("a", "mpc", True, "infeasible"), _row("a", "mpc", True, "feasible")]
     out = held_by_class(rows, "held")

@@ -842,6 +842,96 @@ def test_the_horizon_keeps_a_speed_margin_for_the_dogs_prediction_error(wide_gap
             ctl.settings = dataclasses.replace(ctl.settings, speed_margin_window_s=window)
 
 
+def test_the_horizon_keeps_an_acceleration_margin_for_the_dogs_prediction_error(wide_gap
+                                                                             ) -> None:
+    """A dog measured accelerating where the previous step predicted it walking steadily:
+    the next steps keep the horizon's acceleration bound lower by the error that made in a
+    drone's acceleration (the flown formation's drone accelerations are the planned ones
+    shifted by the dog's acceleration error, so at most that error) until the window has
+    passed it, while the speed margin stays zero; with no window there is no margin."""
+    pb, ctl = wide_gap
+    ctl.reset()
+    assert not ctl.tube.active  # the premise: nothing else lowers the horizon's bound
+    route = pb.route
+    with _workspaces(ctl) as seen:
+        ctl.step(0.0, route.sample(np.array([0.0])))
+        rec = ctl.step(0.2, route.sample(np.array([0.2])))
+        bound = pb.team.a_max * pb.limits.speed_fraction
+        assert rec.accel_margin == pytest.approx(0.0, abs=1e-9)
+        np.testing.assert_allclose(seen[-1].accel, bound, rtol=1e-12)
+        da = 0.3  # m/s^2 along the route, which the prediction does not extrapolate
+        meas = route.sample(np.array([0.4]))
+        pushed = dataclasses.replace(meas, acceleration=meas.acceleration + [[da, 0.0]])
+        rec = ctl.step(0.4, pushed)
+        assert 0.8 * da <= rec.accel_margin <= da + 1e-9
+        assert rec.speed_margin == pytest.approx(0.0, abs=1e-9)
+        np.testing.assert_allclose(seen[-1].accel, bound - rec.accel_margin, rtol=1e-12)
+        np.testing.assert_allclose(seen[-1].speed, pb.team.v_max * pb.limits.speed_fraction,
+                                   rtol=1e-12)
+        # back on the route the predictions are exact again: the margin lasts its window
+        t, margins = 0.6, {}
+        while t < 3.0:
+            margins[round(t, 1)] = ctl.step(t, route.sample(np.array([t]))).accel_margin
+            t += 0.2
+        window = ctl.settings.speed_margin_window_s
+        assert all(m == pytest.approx(rec.accel_margin, abs=1e-9)
+                   for k, m in margins.items() if k <= 0.4 + window - 0.1)
+        assert margins[2.6] == pytest.approx(0.0, abs=1e-9)
+        ctl.settings = dataclasses.replace(ctl.settings, speed_margin_window_s=0.0)
+        try:
+            rec = ctl.step(3.0, pushed)
+            assert rec.accel_margin == 0.0 and rec.speed_margin == 0.0
+        finally:
+            ctl.settings = dataclasses.replace(ctl.settings, speed_margin_window_s=window)
+
+
+def test_the_dense_check_lowers_the_acceleration_limit_by_the_margin(wide_gap) -> None:
+    """A horizon whose drone 2 swings to about 1.62 m/s^2 (l2 a sine, 0.18 m at 3 rad/s,
+    from rest in acceleration, the dog walking straight on) passes the dense check against
+    the team's 2 m/s^2 less a margin of 0.2, fails it with a margin of 0.5, and with any
+    larger margin too: the limit never falls below half the team's (1 m/s^2)."""
+    pb, ctl = wide_gap
+    ctl.reset()
+    t = 1.0
+    pred = _PredictedRoute(ctl, t, pb.route.sample(np.array([t])), ctl.settings.horizon_s)
+    tau = ctl._tau_knots
+    values = np.tile(np.asarray(pb.initial, float), (tau.size, 1))
+    rates, accels = np.zeros_like(values), np.zeros_like(values)
+    c, w = 0.18, 3.0
+    values[:, 0] -= c * np.sin(w * tau)
+    rates[:, 0] = -c * w * np.cos(w * tau)
+    accels[:, 0] = c * w * w * np.sin(w * tau)
+    x = ctl.tr.pack(values, rates, accels, ctl.h)
+    peak = c * w * w
+    assert 1.5 < peak < pb.team.a_max - 0.3  # the premise, with room for the dense samples
+    try:
+        for margin, ok in ((0.0, True), (0.2, True), (0.5, False), (1.5, False)):
+            ctl._accel_margin = margin
+            assert ctl._within_limits(x, t, pred) == ok, margin
+    finally:
+        ctl._accel_margin = 0.0
+
+
+def test_the_loops_stats_record_the_largest_margins_its_steps_kept(wide_gap) -> None:
+    """``plan.stats``' ``max_speed_margin_mps`` and ``max_accel_margin_mps2``: the largest
+    margins the loop's steps kept for the dog's prediction error; none with the dog on its
+    planned route (until its last step, where this route's dog stops dead at 0.3 m/s and
+    the prediction runs on), some with the dog straying and running fast."""
+    pb, ctl = wide_gap
+    strayed = WaveDeviation(lateral_m=0.25, speed_factor=1.2, period_s=8.0).walk(pb.route)
+    for route, strays in ((None, False), (strayed, True)):
+        res = simulate(pb, route, controller=ctl)
+        for key, name in (("max_speed_margin_mps", "speed_margin"),
+                          ("max_accel_margin_mps2", "accel_margin")):
+            assert res.stats[key] == max(getattr(step, name) for step in ctl.steps), key
+            before_end = [getattr(step, name) for step in ctl.steps
+                          if step.t < pb.route.duration - 0.5 * ctl.settings.period_s]
+            if strays:
+                assert max(before_end) > 1e-3, key
+            else:
+                assert max(before_end) == pytest.approx(0.0, abs=1e-9), key
+
+
 @pytest.mark.parametrize("offset_m", [0.0, 0.04, 0.25])
 def test_a_horizon_demands_the_stray_margins_as_far_as_the_dog_strays(wide_gap, offset_m
                                                                       ) -> None:

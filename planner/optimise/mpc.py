@@ -174,16 +174,25 @@ class MPCSettings:
         (``benchmarks/results/mpc/059b188/``).
     speed_margin_window_s
         The horizon's speed bound, and the dense check's, are lowered by the largest error
-        the dog's prediction made in a drone's speed over the last this many seconds, s
-        (each step compares the flown formation at its time around the dog the previous
-        step predicted and around the dog measured now; :attr:`MPCStep.speed_margin`).
-        The flown formation's speed is the planned one around the walked dog, so a plan
-        that keeps the limit only around the predicted dog leaves it by that error; 0: no
-        margin. ``bench_mpc --compare 2.3 2.0 --runs 20 --planners mpc``, with and without
-        it side by side: 40 of 40 tracked flights held against 39 (the miss, 2.0 m seed 14,
-        flew 1.005 m/s, the prediction 0.03-0.05 m/s off the walked dog's drone speeds at
-        18.2-18.8 s); ``bench_mpc --runs 100``: the same runs held, 669 fallback steps
-        against 652, about 0.3 ms a step.
+        the dog's prediction made in a drone's speed over the last this many seconds, s,
+        and their acceleration bound by the largest error it made in a drone's
+        acceleration over the same window (each step compares the flown formation at its
+        time around the dog the previous step predicted and around the dog measured now;
+        :attr:`MPCStep.speed_margin`, :attr:`MPCStep.accel_margin`). The flown formation's
+        speed and acceleration are the planned ones around the walked dog, so a plan that
+        keeps a limit only around the predicted dog leaves it by that error; 0: neither
+        margin. Speeds: ``bench_mpc --compare 2.3 2.0 --runs 20 --planners mpc``, with and
+        without the margin side by side: 40 of 40 tracked flights held against 39 (the miss,
+        2.0 m seed 14, flew 1.005 m/s, the prediction 0.03-0.05 m/s off the walked dog's
+        drone speeds at 18.2-18.8 s); ``bench_mpc --runs 100``: the same runs held, 669
+        fallback steps against 652, about 0.3 ms a step. Accelerations: without their
+        margin, ``bench_mpc --held-out pillar-forest-v0 --seed 9 --runs 1`` flew q2 at
+        2.014 m/s^2 at 30.6 s against 2.0 (1.760 around the dog the step before
+        predicted; the prediction's acceleration error in the 2 s before up to
+        0.45 m/s^2); with it, 13 of that run's 13 oracle-feasible walks held
+        (``--held-out pillar-forest-v0 corridor-turn-v0 paper-mixed-v0 --runs 5 --seed 5``;
+        ``benchmarks/README.md``). One window serves both: the two errors come from the
+        same prediction, measured in the same comparison.
     """
 
     horizon_s: float = 5.0
@@ -276,6 +285,9 @@ class MPCStep:
     speed_margin
         How far below the team's speed limit the step kept the horizon (and its dense
         check) for the dog's prediction error, m/s (``MPCSettings.speed_margin_window_s``).
+    accel_margin
+        The same for the team's acceleration limit, m/s^2 (the error the dog's prediction
+        made in a drone's horizontal acceleration over the same window).
     stray_share
         The share of ``MPCSettings.stray_margin_m`` and ``stray_lambda_margin`` the step's
         horizon demanded: 0 with the predicted dog on its route, 1 where it strays
@@ -291,6 +303,7 @@ class MPCStep:
     cpu_time_s: float = 0.0
     guide: str = ""
     speed_margin: float = 0.0
+    accel_margin: float = 0.0
     stray_share: float = 0.0
 
 
@@ -461,10 +474,12 @@ class MPCController:
         self._current: _Segment | None = None
         self._pending: _Segment | None = None
         self._last: Any = None
-        # the last step's prediction, and (time, s; error, m/s) of the drone speeds it made
+        # the last step's prediction, and (time, s; error in the drone speeds it made, m/s;
+        # error in their accelerations, m/s^2) of each step in the margins' window
         self._predicted: _PredictedRoute | None = None
-        self._speed_errors: list[tuple[float, float]] = []
+        self._prediction_errors: list[tuple[float, float, float]] = []
         self._speed_margin = 0.0
+        self._accel_margin = 0.0
         self.steps: list[MPCStep] = []
         #: The tracker tube along the nominal route (empty until :func:`rehearse` grows it;
         #: kept by :meth:`reset`).
@@ -530,8 +545,9 @@ class MPCController:
         self._pending = None
         self._last = None
         self._predicted = None
-        self._speed_errors = []
+        self._prediction_errors = []
         self._speed_margin = 0.0
+        self._accel_margin = 0.0
         self.steps = []
 
     def _work(self, t: float, dog: DogState) -> Any:
@@ -576,10 +592,15 @@ class MPCController:
         wk = self._work(t, predicted.sample(self._tau_points))
         self.tube.apply(wk, predicted.route_time(self._tau_points))
         v0, r0, a0 = self._start_state(t, state)
-        margin = self._speed_margin = self._prediction_speed_margin(t, measured, v0, r0, a0)
+        margin, a_margin = self._prediction_margins(t, measured, v0, r0, a0)
+        self._speed_margin, self._accel_margin = margin, a_margin
         self._predicted = predicted
         if margin > 0.0:
             wk.speed[:] = np.maximum(wk.speed - margin, _SPEED_FLOOR * self.team.v_max)
+        if a_margin > 0.0:
+            # the floor never raises a point the tracker tube limited below it
+            wk.accel[:] = np.minimum(wk.accel, np.maximum(wk.accel - a_margin,
+                                                          _SPEED_FLOOR * self.team.a_max))
         stray = min(1.0, predicted.stray_m() / self.settings.guide_blend_m)
         if stray > 0.0:
             wk.shape_margin[:] += stray * self.settings.stray_margin_m
@@ -659,19 +680,21 @@ class MPCController:
         rec = MPCStep(t=float(t), solve_time_s=wall,
                       iterations=int(sum(a.iterations for a in attempts)),
                       status=res.status, accepted=accepted, rejected_because=why,
-                      cpu_time_s=cpu, guide=guide, speed_margin=margin, stray_share=stray)
+                      cpu_time_s=cpu, guide=guide, speed_margin=margin,
+                      accel_margin=a_margin, stray_share=stray)
         self.steps.append(rec)
         return rec
 
-    def _prediction_speed_margin(self, t: float, measured: DogState, v0: np.ndarray,
-                                 r0: np.ndarray, a0: np.ndarray) -> float:
-        """The largest error in a drone's speed that the dog's prediction made over the last
-        ``settings.speed_margin_window_s``, m/s, this step's included: the formation flown at
-        ``t`` (values ``v0``, rates ``r0``, accelerations ``a0``) around the dog the previous
-        step predicted for ``t`` and around the dog measured at ``t``."""
+    def _prediction_margins(self, t: float, measured: DogState, v0: np.ndarray,
+                            r0: np.ndarray, a0: np.ndarray) -> tuple[float, float]:
+        """The largest errors in a drone's horizontal speed, m/s, and acceleration, m/s^2,
+        that the dog's prediction made over the last ``settings.speed_margin_window_s``,
+        this step's included: the formation flown at ``t`` (values ``v0``, rates ``r0``,
+        accelerations ``a0``) around the dog the previous step predicted for ``t`` and
+        around the dog measured at ``t``."""
         window = self.settings.speed_margin_window_s
         if window <= 0.0 or self._predicted is None:
-            return 0.0
+            return 0.0, 0.0
         # one call of two samples: the same formation around the predicted and measured dog
         two = np.array([t, t])
         flown = FormationSample(t=two, values=np.tile(v0, (2, 1)), rates=np.tile(r0, (2, 1)),
@@ -680,11 +703,15 @@ class MPCController:
         dogs = DogState(t=two, **{k: np.concatenate([np.asarray(getattr(pred, k), float),
                                                      np.asarray(getattr(measured, k), float)])
                                   for k in _DOG_FIELDS})
-        v = np.asarray(team_motion(self.team, flown, dogs).velocities)
-        speed = np.hypot(v[..., 0], v[..., 1])
-        self._speed_errors.append((t, float(np.max(np.abs(speed[1] - speed[0])))))
-        self._speed_errors = [e for e in self._speed_errors if e[0] > t - window - 1e-9]
-        return max(e for _, e in self._speed_errors)
+        motion = team_motion(self.team, flown, dogs)
+        v, a = np.asarray(motion.velocities), np.asarray(motion.accelerations)
+        speed, accel = np.hypot(v[..., 0], v[..., 1]), np.hypot(a[..., 0], a[..., 1])
+        self._prediction_errors.append((t, float(np.max(np.abs(speed[1] - speed[0]))),
+                                        float(np.max(np.abs(accel[1] - accel[0])))))
+        self._prediction_errors = [e for e in self._prediction_errors
+                                   if e[0] > t - window - 1e-9]
+        return (max(e[1] for e in self._prediction_errors),
+                max(e[2] for e in self._prediction_errors))
 
     def _within_limits(self, x: np.ndarray, t: float, predicted: _PredictedRoute,
                        share: float = 1.0) -> bool:
@@ -707,9 +734,10 @@ class MPCController:
         # drone is held to its own start, shape (T, N)
         v_lim = max(share * self.team.v_max - self._speed_margin,
                     _SPEED_FLOOR * self.team.v_max)
+        a_lim = max(share * self.team.a_max - self._accel_margin,
+                    _SPEED_FLOOR * self.team.a_max)
         return bool(np.all(speed.max(axis=0) <= np.maximum(v_lim, speed[0]))
-                    and np.all(accel.max(axis=0) <= np.maximum(share * self.team.a_max,
-                                                               accel[0])))
+                    and np.all(accel.max(axis=0) <= np.maximum(a_lim, accel[0])))
 
     def _warm_point(self, t: float, predicted: _PredictedRoute, v0: np.ndarray, wk: Any
                     ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -980,8 +1008,9 @@ _GUIDED_LIMIT_SHARE = 0.9
 #: A dog state's arrays, one row per sample (every field but the times).
 _DOG_FIELDS = tuple(f.name for f in fields(DogState) if f.name != "t")
 
-#: The lowest speed bound the prediction's margin leaves the horizon, as a share of the
-#: team's limit (a dog measured far off its prediction does not stop the team).
+#: The lowest speed and acceleration bounds the prediction's margins leave the horizon and
+#: its dense check, as shares of the team's limits (a dog measured far off its prediction
+#: does not stop the team).
 _SPEED_FLOOR = 0.5
 
 #: OSQP's other settings. Termination is checked every 5 iterations, not every 25: most warm
@@ -1220,6 +1249,9 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
              "guide_refused_steps": int(sum(s.guide == "refused" for s in steps)),
              # the largest speed margin a step kept for the dog's prediction error, m/s
              "max_speed_margin_mps": float(max((s.speed_margin for s in steps), default=0.0)),
+             # and the largest acceleration margin, m/s^2
+             "max_accel_margin_mps2": float(max((s.accel_margin for s in steps),
+                                                default=0.0)),
              # steps whose horizon demanded 1 % of the stray margins or more (the dog
              # predicted a millimetre or more off its route)
              "stray_steps": int(sum(s.stray_share >= 0.01 for s in steps)),
