@@ -165,6 +165,8 @@ def test_problem_rejects_non_route() -> None:
     (NLPOptions, {"open_clearance": -0.1}, "nlp.open_clearance: must be >= 0"),
     (NLPOptions, {"first_subsamples": -1}, "nlp.first_subsamples: expected a non-negative"),
     (NLPOptions, {"first_subsamples": 1.5}, "nlp.first_subsamples: expected a non-negative"),
+    (NLPOptions, {"first_try_width_ratio": 0.9}, "nlp.first_try_width_ratio: must be a finite"),
+    (NLPOptions, {"first_try_width_ratio": "x"}, "nlp.first_try_width_ratio: must be a finite"),
     (NLPOptions, {"ipopt": ["linear_solver"]}, "nlp.ipopt: expected a mapping"),
     (NLPOptions, {"ipopt": {"tol": 1e-6}}, "nlp.ipopt: 'tol' has its own option: nlp.tol"),
     (NLPOptions, {"ipopt": {"mu_init": True}}, "takes a string or a finite number"),
@@ -595,9 +597,10 @@ def test_a_failed_first_try_is_solved_again_with_the_problems_points(
     calls: list[int] = []
     real = NLPPlanner._solve
 
-    def fail_first(self: NLPPlanner, problem: PlanningProblem) -> PlanResult:
+    def fail_first(self: NLPPlanner, problem: PlanningProblem,
+                   passages: list | None = None) -> PlanResult:
         calls.append(problem.subsamples)
-        res = real(self, problem)
+        res = real(self, problem, passages)
         if problem.subsamples == 1 and fails == "verification":
             return replace(res, success=False, status="infeasible", plan=None,
                            reason="no plan passed the dense verification: (stand-in)")
@@ -621,15 +624,29 @@ def test_a_failed_first_try_is_solved_again_with_the_problems_points(
         tried["solve_time_s"] + sum(a["time_s"] for a in res.stats["attempts"]))
 
 
-def test_a_refusal_is_not_tried_again_with_more_points(planner: NLPPlanner,
-                                                       monkeypatch) -> None:
+def test_near_the_limit_the_first_try_is_skipped(planner: NLPPlanner, monkeypatch) -> None:
+    """Within ``first_try_width_ratio`` of the team's narrowest passable width the problem is
+    solved with its own points at once, and the result says why; a refusal (a passage the
+    team cannot pass is always that near) is made once."""
     calls: list[int] = []
     real = NLPPlanner._solve
-    monkeypatch.setattr(NLPPlanner, "_solve", lambda self, problem: (
-        calls.append(problem.subsamples), real(self, problem))[1])
+    monkeypatch.setattr(NLPPlanner, "_solve", lambda self, problem, passages=None: (
+        calls.append(problem.subsamples), real(self, problem, passages))[1])
     limit = narrowest_passable_width(Team()).width_m
+    assert planner.options.first_try_width_ratio == 1.15
+    res = planner.solve(gap_problem(1.6)[0])  # 1.10 x the limit
+    assert res.success and calls == [2] and res.stats["subsamples"] == 2
+    skipped = res.stats["first_try"]
+    assert skipped["status"] == "skipped"
+    assert re.search(rf"x = (3\.9[5-9]|4\.0[0-5]) m, y = 0\.00 m is 1\.60 m wide, under 1\.15 x the "
+                     rf"{limit:.2f} m this team needs", skipped["reason"]), skipped["reason"]
+    calls.clear()
     res = planner.solve(gap_problem(round(limit - 0.06, 2))[0])
-    assert not res.success and res.stats["refused"] and calls == [1]
+    assert not res.success and res.stats["refused"] and calls == [2]
+    # a ratio of 1 tries the knots-only NLP first wherever the team can pass
+    calls.clear()
+    res = NLPPlanner(NLPOptions(first_try_width_ratio=1.0)).solve(gap_problem(1.6)[0])
+    assert calls[0] == 1 and res.success
 
 
 def test_unverified_result_is_never_success() -> None:

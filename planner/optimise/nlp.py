@@ -224,6 +224,14 @@ class NLPOptions:
         the first try's time and iterations count in the result's. 0, or not below
         ``problem.subsamples``: no first try. Fewer points make a smaller KKT system per
         IPOPT iteration and leave the formation freer between knots.
+    first_try_width_ratio
+        The first try is made only where every passage of the route is at least this many
+        times as wide as the team's narrowest passable width there (``stats["passages"]``'
+        ``width_m`` and ``required_m``), >= 1. Nearer the limit the plan needs its
+        constraints between the knots: the centred gaps of 1.58 and 1.60 m (1.08 and 1.10
+        times the limit) failed their first tries, which doubled their planning calls
+        (0.62 -> 1.11 s, 0.54 -> 1.0 s), and what a first try that passes saves there is
+        small. A skipped first try is named in ``stats["first_try"]``.
     ipopt
         More IPOPT options by IPOPT's own names, applied last to every solve (they replace the
         planner's own of the same name), e.g. ``{"linear_solver": "ma27", "hsllib":
@@ -250,6 +258,7 @@ class NLPOptions:
     open_spacing: float = 1.5
     open_clearance: float = 0.3
     first_subsamples: int = 1
+    first_try_width_ratio: float = 1.15
     ipopt: Any = ()
 
     def __post_init__(self) -> None:
@@ -275,6 +284,11 @@ class NLPOptions:
         number("nlp.steady_accel", self.steady_accel, nonnegative=True, unit="m/s^2")
         number("nlp.open_spacing", self.open_spacing, nonnegative=True, unit="s")
         number("nlp.open_clearance", self.open_clearance, nonnegative=True, unit="m")
+        v = self.first_try_width_ratio
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or v < 1.0:
+            raise ConfigError(f"must be a finite number >= 1, got {v!r}",
+                              field="nlp.first_try_width_ratio")
         if self.open_spacing > 5.0:
             raise ConfigError(f"must be <= 5 s, got {self.open_spacing!r}",
                               field="nlp.open_spacing")
@@ -1738,15 +1752,18 @@ class NLPPlanner:
 
     # -- solve -----------------------------------------------------------------------------------
     @staticmethod
-    def _passages(problem: PlanningProblem, stats: dict[str, Any]) -> list[Any]:
+    def _passages(problem: PlanningProblem, stats: dict[str, Any],
+                  passages: list[Any] | None = None) -> list[Any]:
         """The route's passages near the planned interval (their widths and the team's
-        narrowest passable width), recorded in ``stats``; none in free space."""
+        narrowest passable width; ``passages`` when already found), recorded in ``stats``;
+        none in free space."""
         if problem.scene is None:
             return []
         from planner.optimise.limits import mission_passages
 
         t_pre = time.perf_counter()
-        passages = mission_passages(problem)
+        if passages is None:
+            passages = mission_passages(problem)
         stats["precheck_time_s"] = time.perf_counter() - t_pre
         stats["passages"] = [{"t": p.t, "x": p.x, "y": p.y, "width_m": p.width_m,
                               "required_m": p.required_m, "passable": p.passable}
@@ -1923,13 +1940,26 @@ class NLPPlanner:
         if not 0 < first < problem.subsamples:
             return self._solve(problem)
         t_all = time.perf_counter()
-        tried = self._solve(replace(problem, subsamples=first))
+        from planner.optimise.limits import mission_passages
+
+        passages = mission_passages(problem)
+        ratio = float(self.options.first_try_width_ratio)
+        near = [p for p in passages if p.width_m < ratio * p.required_m]
+        if near:
+            p = min(near, key=lambda q: q.width_m / q.required_m)
+            result = self._solve(problem, passages)
+            result.stats["first_try"] = {
+                "subsamples": first, "status": "skipped",
+                "reason": f"the passage at x = {p.x:.2f} m, y = {p.y:.2f} m is {p.width_m:.2f} m "
+                          f"wide, under {ratio:g} x the {p.required_m:.2f} m this team needs"}
+            return result
+        tried = self._solve(replace(problem, subsamples=first), passages)
         tracked = tried.stats.get("tracker_tube", {}).get("predicted_ok", True)
         if (tried.success and tracked) or tried.stats.get("refused"):
             # a verified plan, or a refusal that more points would not change (the passage
             # check, the shape search finding no shapes)
             return tried
-        result = self._solve(problem)
+        result = self._solve(problem, passages)
         stats = dict(result.stats, first_try={
             "subsamples": first, "status": tried.status, "reason": tried.reason,
             "iterations": tried.iterations, "solve_time_s": tried.solve_time_s,
@@ -1938,13 +1968,15 @@ class NLPPlanner:
         return replace(result, solve_time_s=result.solve_time_s + tried.solve_time_s,
                        iterations=result.iterations + tried.iterations, stats=stats)
 
-    def _solve(self, problem: PlanningProblem) -> PlanResult:
-        """:meth:`solve` with the problem's own points per interval (no first try)."""
+    def _solve(self, problem: PlanningProblem, passages: list[Any] | None = None
+               ) -> PlanResult:
+        """:meth:`solve` with the problem's own points per interval (no first try); the
+        route's ``passages`` when already found."""
         t_all = time.perf_counter()
         team = problem.team
         stats: dict[str, Any] = {"solver": self.options.solver, "hessian": self.options.hessian,
                                  "subsamples": problem.subsamples}
-        passages = self._passages(problem, stats)
+        passages = self._passages(problem, stats, passages)
         if self.options.precheck:
             from planner.optimise.limits import mission_refusal
 
