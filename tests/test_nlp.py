@@ -638,8 +638,9 @@ def test_near_the_limit_the_first_try_is_skipped(planner: NLPPlanner, monkeypatc
     assert res.success and calls == [2] and res.stats["subsamples"] == 2
     skipped = res.stats["first_try"]
     assert skipped["status"] == "skipped"
-    assert re.search(rf"x = (3\.9[5-9]|4\.0[0-5]) m, y = 0\.00 m is 1\.60 m wide, under 1\.15 x the "
-                     rf"{limit:.2f} m this team needs", skipped["reason"]), skipped["reason"]
+    assert re.search(rf"x = (3\.9[5-9]|4\.0[0-5]) m, y = 0\.00 m is 1\.60 m wide, under "
+                     rf"1\.15 x the {limit:.2f} m this team needs", skipped["reason"]), \
+        skipped["reason"]
     calls.clear()
     res = planner.solve(gap_problem(round(limit - 0.06, 2))[0])
     assert not res.success and res.stats["refused"] and calls == [2]
