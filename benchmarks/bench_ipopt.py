@@ -97,8 +97,9 @@ def run(cases: tuple[tuple[str, dict[str, float]], ...], variants: dict[str, dic
                 for a in res.stats.get("attempts", []):
                     stages[_stage(a["name"])] = stages.get(_stage(a["name"]), 0) \
                         + int(a["iterations"])
-                if "first_try" in res.stats:  # a first try with fewer points, not kept
-                    stages["first_try"] = int(res.stats["first_try"]["iterations"])
+                tried = res.stats.get("first_try") or {}
+                if tried.get("iterations"):  # a first try with fewer points, not kept
+                    stages["first_try"] = int(tried["iterations"])
                 rows.append({"round": k, "case": case, "variant": name,
                              "success": bool(res.success), "status": res.status,
                              "iterations": int(res.iterations),
