@@ -807,6 +807,16 @@ def _workspaces(ctl: MPCController) -> Iterator[list]:
         del ctl._work
 
 
+def _margins_back_on_route(ctl: MPCController, route: object, name: str) -> dict[float, float]:
+    """Steps every 0.2 s from 0.6 to 2.8 s with the dog measured on its route: each step's
+    margin ``name`` (``speed_margin`` or ``accel_margin``) by its time, rounded to 0.1 s."""
+    margins = {}
+    for t in np.arange(0.6, 3.0 - 1e-9, 0.2):
+        margins[round(float(t), 1)] = getattr(ctl.step(float(t), route.sample(np.array([t]))),
+                                              name)
+    return margins
+
+
 def test_the_horizon_keeps_a_speed_margin_for_the_dogs_prediction_error(wide_gap) -> None:
     """A dog measured walking faster than the previous step predicted: the next steps keep
     the horizon's speed bound lower by the error that made in a drone's speed (the flown
@@ -830,10 +840,7 @@ def test_the_horizon_keeps_a_speed_margin_for_the_dogs_prediction_error(wide_gap
         np.testing.assert_allclose(seen[-1].speed, bound - rec.speed_margin, rtol=1e-12)
         # back on the route: the prediction made from the fast dog errs once more, then the
         # predictions are exact and the margin lapses when its window has passed them
-        t, margins = 0.6, {}
-        while t < 3.0:
-            margins[round(t, 1)] = ctl.step(t, route.sample(np.array([t]))).speed_margin
-            t += 0.2
+        margins = _margins_back_on_route(ctl, route, "speed_margin")
         window = ctl.settings.speed_margin_window_s
         assert all(m > 0.5 * dv for k, m in margins.items() if k <= 0.6 + window - 0.1)
         assert margins[2.8] == pytest.approx(0.0, abs=1e-9)
@@ -871,10 +878,7 @@ def test_the_horizon_keeps_an_acceleration_margin_for_the_dogs_prediction_error(
         np.testing.assert_allclose(seen[-1].speed, pb.team.v_max * pb.limits.speed_fraction,
                                    rtol=1e-12)
         # back on the route the predictions are exact again: the margin lasts its window
-        t, margins = 0.6, {}
-        while t < 3.0:
-            margins[round(t, 1)] = ctl.step(t, route.sample(np.array([t]))).accel_margin
-            t += 0.2
+        margins = _margins_back_on_route(ctl, route, "accel_margin")
         window = ctl.settings.speed_margin_window_s
         assert all(m == pytest.approx(rec.accel_margin, abs=1e-9)
                    for k, m in margins.items() if k <= 0.4 + window - 0.1)

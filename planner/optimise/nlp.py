@@ -1936,8 +1936,8 @@ class NLPPlanner:
             the points per interval of the NLP that made the result; ``stats["first_try"]``
             what the first try found where it was not kept.
         """
-        first = int(self.options.first_subsamples)
-        if not 0 < first < problem.subsamples:
+        first = _first_try_points(self.options, problem)
+        if not first:
             return self._solve(problem)
         t_all = time.perf_counter()
         from planner.optimise.limits import mission_passages
@@ -2047,6 +2047,13 @@ class NLPPlanner:
         return finish(success=False, status="infeasible", plan=None, knots=values,
                       reason="no plan passed the dense verification: "
                              + _first_violation(report))
+
+
+def _first_try_points(options: NLPOptions, problem: PlanningProblem) -> int:
+    """Points per interval of the first try (:attr:`NLPOptions.first_subsamples`), or 0 where
+    there is none (not below the problem's own)."""
+    first = int(options.first_subsamples)
+    return first if 0 < first < problem.subsamples else 0
 
 
 def _refusal(problem: PlanningProblem, reason: str, stats: dict[str, Any],
@@ -2179,12 +2186,12 @@ def plan_scenario(scenario: Any, settings: Any, *, progress: Any) -> PlanResult:
     ``settings.options`` is the :class:`NLPOptions`.
     """
     problem = settings.problem_for(scenario)
-    first = int((settings.options or NLPOptions()).first_subsamples)
+    first = _first_try_points(settings.options or NLPOptions(), problem)
     where = f"constraints at {problem.t_points.size} points"
-    if 0 < first < problem.subsamples:
+    if first:
         coarse = replace(problem, subsamples=first).t_points.size
-        where = f"constraints at {coarse} points first, at {problem.t_points.size} if no plan " \
-                "passes"
+        where = f"constraints at {coarse} points first (at {problem.t_points.size} near the " \
+                "limit, or if no plan passes)"
     progress(f"NLP over [{problem.t0:.1f}, {problem.tf:.1f}] s with up to {problem.n_knots} "
              f"knots, {where}; solving and verifying")
     return solve(problem, settings.options)
