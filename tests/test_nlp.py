@@ -32,6 +32,7 @@ from planner.optimise.nlp import (
     NLPOptions,
     NLPPlanner,
     Transcription,
+    fence_implied,
     hermite_basis,
     hermite_jerk_basis,
     initial_guess,
@@ -167,6 +168,8 @@ def test_problem_rejects_non_route() -> None:
     (NLPOptions, {"first_subsamples": 1.5}, "nlp.first_subsamples: expected a non-negative"),
     (NLPOptions, {"first_try_width_ratio": 0.9}, "nlp.first_try_width_ratio: must be a finite"),
     (NLPOptions, {"first_try_width_ratio": "x"}, "nlp.first_try_width_ratio: must be a finite"),
+    (NLPOptions, {"fence_rows": "never"},
+     "nlp.fence_rows: unknown fence_rows 'never', expected needed or always"),
     (NLPOptions, {"ipopt": ["linear_solver"]}, "nlp.ipopt: expected a mapping"),
     (NLPOptions, {"ipopt": {"tol": 1e-6}}, "nlp.ipopt: 'tol' has its own option: nlp.tol"),
     (NLPOptions, {"ipopt": {"mu_init": True}}, "takes a string or a finite number"),
@@ -332,6 +335,65 @@ def test_transcriptions_of_one_planner_share_their_point_functions() -> None:
             for i in range(f.n_in())]
     np.testing.assert_array_equal(np.asarray(alone._fn["point_g"](*args)),
                                   np.asarray(a._fn["point_g"](*args)))
+
+
+def _reach_margins(pb: PlanningProblem) -> np.ndarray:
+    """Least distance, m, from the dog (route sampled every 0.01 s) to each of the flight
+    volume's sides (xmin, ymin, xmax, ymax), less the team's reach and a drone's radius: what
+    decides whether a wall can bind."""
+    pos = pb.route.sample(np.arange(0.0, pb.route.duration + 1e-9, 0.01)).position[:, :2]
+    lo, hi = pb.scene.bounds.lower[:2], pb.scene.bounds.upper[:2]
+    team = pb.team
+    return np.min(np.c_[pos - lo, hi - pos], axis=0) - max(team.l1_0, team.l0) - team.r_drone
+
+
+def _moved_fence(pb: PlanningProblem, ymax: float) -> PlanningProblem:
+    from environments.scene import Bounds
+
+    b = pb.scene.bounds
+    return replace(pb, scene=replace(pb.scene, bounds=Bounds(
+        b.lower, np.r_[b.upper[0], ymax, b.upper[2]])))
+
+
+def test_fence_rows_are_left_out_only_where_the_reach_keeps_inside_the_volume() -> None:
+    """The volume's rows cannot bind where the team's reach around the route keeps inside
+    it: the NLP then leaves them out; a side moved within that reach brings them back, and
+    ``always`` keeps them."""
+    pb, _ = gap_problem(2.4)
+    margins = _reach_margins(pb)
+    margin, m_ymax = float(margins.min()), float(margins[3])
+    assert margin > 0.1  # the premise: the gap scene's volume is far from the route
+    pl = NLPPlanner(NLPOptions(), solver_cache=None, knot_buckets=0)
+    assert fence_implied(pb)
+    assert not any(n.startswith("fence_") for n in pl.transcription(pb).g_names)
+    # the MPC plans around a predicted dog up to its pad off the route
+    assert fence_implied(pb, pad=margin - 0.05) and not fence_implied(pb, pad=margin + 0.05)
+    ymax = pb.scene.bounds.upper[1]
+    for shift, implied in ((m_ymax - 0.05, True), (m_ymax + 0.05, False)):
+        moved = _moved_fence(pb, ymax - shift)
+        assert fence_implied(moved) is implied
+        names = pl.transcription(moved).g_names
+        assert sum(n.startswith("fence_") for n in names) == (0 if implied else 4 * 3)
+    always = NLPPlanner(NLPOptions(fence_rows="always"), solver_cache=None, knot_buckets=0)
+    assert sum(n.startswith("fence_") for n in always.transcription(pb).g_names) == 12
+
+
+def test_a_plan_without_the_fence_rows_is_the_plan_with_them(planner: NLPPlanner) -> None:
+    """Leaving out rows that cannot bind changes the plan only by the solver's tolerance, and
+    every drone keeps inside the volume (checked here from the drones' positions)."""
+    pb, meta = gap_problem(2.4)
+    without = planner.solve(pb)
+    kept = NLPPlanner(NLPOptions(fence_rows="always")).solve(pb)
+    assert without.success and kept.success, (without.reason, kept.reason)
+    assert without.stats["fence_rows"] is False and kept.stats["fence_rows"] is True
+    assert without.stats["n_constraints"] < kept.stats["n_constraints"]
+    assert without.stats["objective"] == pytest.approx(kept.stats["objective"], rel=0.02)
+    t = np.arange(0.0, pb.tf + 1e-9, 0.01)
+    P = team_motion(pb.team, without.plan.sample(t), pb.route.sample(t)).positions[..., :2]
+    lo, hi = pb.scene.bounds.lower[:2], pb.scene.bounds.upper[:2]
+    assert float(np.min(np.minimum(P - lo, hi - P))) >= pb.team.r_drone
+    margins = independent_check(pb, without.plan, meta)
+    assert min(margins.values()) >= -1e-6, margins
 
 
 def test_narrowest_guess_fits_the_offset_passage_not_its_mirror() -> None:

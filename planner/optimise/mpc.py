@@ -443,7 +443,7 @@ class MPCController:
                               f"{st.horizon_s} s", field="problem.knot_spacing")
         self.horizon = replace(problem, t0=0.0, tf=st.horizon_s)
         t_b = time.perf_counter()
-        self.tr = self._planner.transcription(self.horizon)
+        self.tr = self._planner.transcription(self.horizon, fence_pad=deviation_pad)
         region = route_region(problem)
         region = (region[0] - deviation_pad, region[1] - deviation_pad,
                   region[2] + deviation_pad, region[3] + deviation_pad)

@@ -232,6 +232,13 @@ class NLPOptions:
         times the limit) failed their first tries, which doubled their planning calls
         (0.62 -> 1.11 s, 0.54 -> 1.0 s), and what a first try that passes saves there is
         small. A skipped first try is named in ``stats["first_try"]``.
+    fence_rows
+        ``needed``: the flight volume's rows (four per drone at every knot) are left out of
+        the NLP where the team's reach around the route keeps inside the volume
+        (:func:`fence_implied`), as it does in most scenes: the variable bounds then imply
+        them, and they were 12 of the 30 rows per knot of a knots-only NLP. ``always``: kept
+        wherever the scene has a volume. The dense verification checks the volume either
+        way.
     ipopt
         More IPOPT options by IPOPT's own names, applied last to every solve (they replace the
         planner's own of the same name), e.g. ``{"linear_solver": "ma27", "hsllib":
@@ -259,6 +266,7 @@ class NLPOptions:
     open_clearance: float = 0.3
     first_subsamples: int = 1
     first_try_width_ratio: float = 1.15
+    fence_rows: str = "needed"
     ipopt: Any = ()
 
     def __post_init__(self) -> None:
@@ -289,6 +297,9 @@ class NLPOptions:
                 or v < 1.0:
             raise ConfigError(f"must be a finite number >= 1, got {v!r}",
                               field="nlp.first_try_width_ratio")
+        if self.fence_rows not in ("needed", "always"):
+            raise ConfigError(f"unknown fence_rows '{self.fence_rows}', expected needed or "
+                              "always", field="nlp.fence_rows")
         if self.open_spacing > 5.0:
             raise ConfigError(f"must be <= 5 s, got {self.open_spacing!r}",
                               field="nlp.open_spacing")
@@ -480,6 +491,33 @@ def _geofence(scene: Any) -> np.ndarray:
         return np.array([-_FAR, -_FAR, -_FAR, _FAR, _FAR, _FAR])
     lo, hi = b.lower, b.upper
     return np.r_[np.asarray(lo, float).reshape(3), np.asarray(hi, float).reshape(3)]
+
+
+def fence_implied(problem: PlanningProblem, pad: float = 0.0) -> bool:
+    """Whether the flight volume's walls can never bind anywhere along ``problem``'s route.
+
+    A drone centre is never farther from the dog than the team's reach, ``max(l1_0, l0)``:
+    agent 1 sits at ``l1_0`` in the dog's frame, agents 2 and 3 at ``l2, l3 <= l0`` (variable
+    bounds at every point) and interior agents inside their triangle. Where that reach plus
+    the drone's radius and ``pad`` (m: how far the dog a plan is made around may be from the
+    route, the MPC's prediction) keeps inside the volume's horizontal box at every time of
+    the route (sampled every 0.02 s, each sample's margin less the largest step between
+    samples), the variable bounds imply the walls' rows at every point, and the NLP leaves
+    them out. ``False`` without a flight volume. The dense verification checks the volume
+    either way.
+    """
+    geo = _geofence(problem.scene)
+    if geo[0] <= -_FAR:
+        return False
+    team = problem.team
+    route = problem.route
+    t = np.arange(0.0, float(route.duration) + 0.02, 0.02)
+    pos = np.asarray(route.sample(t).position, float)[:, :2]
+    step = float(np.max(np.linalg.norm(np.diff(pos, axis=0), axis=1))) if t.size > 1 else 0.0
+    need = max(team.l1_0, team.l0) + team.r_drone + float(pad) + step
+    margin = np.min(np.c_[pos[:, 0] - geo[0], geo[3] - pos[:, 0], pos[:, 1] - geo[1],
+                          geo[4] - pos[:, 1]])
+    return bool(margin >= need)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1643,12 +1681,17 @@ class NLPPlanner:
         return problem.scene.distance_field(problem.team.z_d, region=region,
                                             resolution=problem.field_resolution)
 
-    def transcription(self, problem: PlanningProblem) -> Transcription:
-        """The (cached) transcription of ``problem``'s structure."""
+    def transcription(self, problem: PlanningProblem, fence_pad: float = 0.0) -> Transcription:
+        """The (cached) transcription of ``problem``'s structure; with
+        :attr:`NLPOptions.fence_rows` ``needed``, without the flight volume's rows where
+        :func:`fence_implied` (with ``fence_pad``, m) says they cannot bind."""
+        fence = bool(_geofence(problem.scene)[0] > -_FAR)
+        if fence and self.options.fence_rows == "needed":
+            fence = not fence_implied(problem, fence_pad)
         key = _Structure(team=problem.team, n_knots=problem.n_knots,
                          subsamples=problem.subsamples, n_design=problem.n_design,
                          limits=problem.limits, weights=problem.weights, options=self.options,
-                         fence=_geofence(problem.scene)[0] > -_FAR)
+                         fence=fence)
         bucket = knot_bucket(problem.n_knots, self._buckets_per_doubling(problem))
         inner = None
         if bucket != problem.n_knots:
@@ -1998,6 +2041,8 @@ class NLPPlanner:
         tr = self.transcription(problem)
         stats["build_time_s"] = time.perf_counter() - t_b
         stats["n_variables"], stats["n_constraints"] = tr.n_x, tr.n_g
+        # whether the flight volume's rows are in the NLP (see NLPOptions.fence_rows)
+        stats["fence_rows"] = tr.fence
         ends = self._ends(problem, field_, stats)
         if ends.reason:
             return _refusal(problem, ends.reason, stats, t_all)
