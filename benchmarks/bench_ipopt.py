@@ -243,7 +243,8 @@ def plot(summary: dict[str, Any], rows: list[dict[str, Any]], path: Path) -> Pat
     ax2.axhline(1.0, color="k", lw=0.8)
     ax2.set_xticks(range(1, len(names)), names[1:], rotation=20)
     ax2.set_ylabel("planning call / default's (per case)")
-    fig.suptitle("NLP with extra IPOPT options (nlp.ipopt) on suite cases")
+    fig.suptitle("NLP variants (extra IPOPT options, nlp.ipopt, or planner options) on suite "
+                 "cases")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -1224,7 +1224,14 @@ def _solver_options(options: NLPOptions) -> dict[str, Any]:
               # back-solve costs about what its factorisation does here; over 15 suite cases
               # the same iterations (653 against 658) and costs, each planning call a median
               # 0.93 x as long (benchmarks/results/ipopt/5f3d29b/README.md)
-              "min_refinement_steps": 0}
+              "min_refinement_steps": 0,
+              # a cold start's constraint multipliers at zero, not IPOPT's least-squares
+              # estimate: the Lagrangian's Hessian then starts as the cost's (convex), and the
+              # first iterations need no large regularisation with their tiny steps. Over 15
+              # suite cases 534 iterations against 612, the first solve 14-16 instead of 19-26
+              # where it changed anything, each planning call a median 0.89 x as long
+              # (benchmarks/results/ipopt/dd1e0dd-mult0/README.md); warm starts bring their own
+              "constr_mult_init_max": 0.0}
         if options.hessian == "limited-memory":
             ip["hessian_approximation"] = "limited-memory"
         opts["ipopt"] = dict(ip, **dict(options.ipopt))
