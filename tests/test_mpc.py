@@ -718,6 +718,19 @@ def test_a_guided_step_past_the_teams_limits_is_solved_again_without_the_guide()
         sum(bool(s.guide) for s in ctl.steps)
 
 
+def test_the_horizons_keep_the_rows_and_the_start_the_nlp_planner_drops(wide_gap) -> None:
+    """The NLP planner leaves out the flight volume's rows where they cannot bind and starts
+    IPOPT from zero multipliers; the MPC's horizons keep both as they were measured."""
+    from planner.optimise.nlp import NLPPlanner, fence_implied
+
+    pb, ctl = wide_gap
+    assert fence_implied(pb)
+    assert sum(n.startswith("fence_") for n in ctl.tr.g_names) == 4 * pb.team.n_agents
+    nlp_tr = NLPPlanner(solver_cache=None, knot_buckets=0).transcription(pb)
+    assert not any(n.startswith("fence_") for n in nlp_tr.g_names)
+    assert dict(ctl._planner.options.ipopt)["constr_mult_init_max"] == 1000.0
+
+
 def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
     """1.78 m with the dog 0.2 m off the gap's centre line (1.03 x the limit): the NLP's plan
     flies; the MPC guided by it (``mpc.guide``) flies too (PX4-tracked flight verified) and
@@ -725,7 +738,7 @@ def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
     (Fed the plain accelerations, PX4's flight of that late squeeze fell short; with the
     feed-forward that cancels the D term it passes as well.)"""
     from planner import pipeline
-    from planner.optimise.mpc import plan_scenario
+    from planner.optimise.mpc import mission_guide, plan_scenario
 
     sc = narrow_gap(width=1.78, offset=0.2)
     base = builtin_registry().settings("mpc")
@@ -741,14 +754,13 @@ def test_the_guided_mpc_passes_the_offset_gap_the_nlp_passes() -> None:
         return res, pipeline.verify(sc.team, sc.scene, desired, tracked)
 
     t = np.array([17.0, 18.0, 19.0])
-    # the guide: the NLP's plan with the horizons' points (mission_guide)
-    nlp = pipeline.plan(sc, "nlp", settings=builtin_registry().settings(
-        "nlp", {"nlp.first_subsamples": 0}))
-    assert nlp.success and nlp.stats["subsamples"] == base.problem_for(sc).subsamples
+    # the guide: the NLP's plan with the horizons' points and rows
+    guide, _ = mission_guide(sc)
+    assert guide is not None
     res, report = fly(guide=True)
     assert res.stats["guided"] and report.ok, report.violations[:3]
     # compressing before the gap (x = 6 m, reached at about 20 s) as the NLP's plan does
-    np.testing.assert_allclose(res.plan.sample(t).values[:, 0], nlp.plan.sample(t).values[:, 0],
+    np.testing.assert_allclose(res.plan.sample(t).values[:, 0], guide.sample(t).values[:, 0],
                                atol=0.03)
     alone, report = fly(guide=False, tube_passes=0)
     assert not alone.stats["guided"] and report.ok, report.violations[:3]
