@@ -500,10 +500,10 @@ def fence_implied(problem: PlanningProblem, pad: float = 0.0) -> bool:
     agent 1 sits at ``l1_0`` in the dog's frame, agents 2 and 3 at ``l2, l3 <= l0`` (variable
     bounds at every point) and interior agents inside their triangle. Where that reach plus
     the drone's radius and ``pad`` (m: how far the dog a plan is made around may be from the
-    route, the MPC's prediction) keeps inside the volume's horizontal box at every time of
-    the route (sampled every 0.02 s, each sample's margin less the largest step between
-    samples), the variable bounds imply the walls' rows at every point, and the NLP leaves
-    them out. ``False`` without a flight volume. The dense verification checks the volume
+    route, e.g. a prediction of its motion) keeps inside the volume's horizontal box at every
+    time of the route (sampled every 0.02 s, each sample's margin less the largest step
+    between samples), the variable bounds imply the walls' rows at every point, and the NLP
+    leaves them out. ``False`` without a flight volume. The dense verification checks the volume
     either way.
     """
     geo = _geofence(problem.scene)
@@ -1228,8 +1228,8 @@ def _solver_options(options: NLPOptions) -> dict[str, Any]:
               # a cold start's constraint multipliers at zero, not IPOPT's least-squares
               # estimate: the Lagrangian's Hessian then starts as the cost's (convex), and the
               # first iterations need no large regularisation with their tiny steps. Over 15
-              # suite cases 534 iterations against 612, the first solve 14-16 instead of 19-26
-              # where it changed anything, each planning call a median 0.89 x as long
+              # suite cases 534 iterations against 612, the first solve 14-18 instead of 19-26
+              # on eleven of them, each planning call a median 0.89 x as long
               # (benchmarks/results/ipopt/dd1e0dd-mult0/README.md); warm starts bring their own
               "constr_mult_init_max": 0.0}
         if options.hessian == "limited-memory":
