@@ -88,7 +88,8 @@ FIXED_THETA_TUNING: tuple[tuple[float, float, float], ...] = (
 
 #: Per-run fields written to the CSV files, in column order.
 RUN_FIELDS: tuple[str, ...] = (
-    "family", "case_id", "planner", "scenario", "width_m", "offset_m", "x_value", "status",
+    "family", "case_id", "planner", "scenario", "width_m", "offset_m", "x_value",
+    "route_width_m", "status",
     "success", "planner_claimed_success", "verified_desired", "verified_tracked",
     "min_clearance_m", "min_separation_m", "min_lambda2", "min_enclosure_margin_m",
     "max_tracking_error_m", "deformation_effort", "solve_time_s", "track_time_s",
@@ -464,8 +465,11 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
 
         preload([planner], job.get("registry"))  # free where the suite's process did it
         scenario = builtin_registry().make(job["scenario"], **job["params"])
+        # the narrowest free width the route meets, measured: a family's width parameter
+        # can be a lower bound of it (the pillar forest's channel)
+        rec["route_width_m"] = _measured_width(scenario)
         if rec["width_m"] is None:
-            rec["width_m"] = _measured_width(scenario)
+            rec["width_m"] = rec["route_width_m"]
             if rec["x_value"] is None:
                 rec["x_value"] = rec["width_m"]
         baseline = planner in _SCHEDULES

@@ -172,7 +172,19 @@ def test_paper_schedule_in_a_wide_gap_is_a_verified_success():
     assert rec["verified_desired"] and rec["verified_tracked"]
     assert rec["min_clearance_m"] >= Team().clearance
     assert rec["max_tracking_error_m"] is not None and rec["deformation_effort"] == 0.0
+    # the gap's walls are the route's narrowest free width
+    assert rec["route_width_m"] == pytest.approx(3.0, abs=0.01)
     json.dumps(rec)
+
+
+def test_the_pillar_forests_channel_is_a_lower_bound_of_the_width_the_route_meets():
+    """The pillar forest's width parameter is the generator's free channel: pillars are
+    rejected inside it, not placed at its edge, so the measured width the route meets, which
+    the records carry beside it, can be much larger."""
+    rec = suite.run_job(dict(_job("paper", 1.6), family="pillar-forest",
+                             case_id="w=1.600,seed=0", scenario="pillar-forest-v0",
+                             params={"channel": 1.6, "seed": 0}))
+    assert rec["width_m"] == 1.6 and rec["route_width_m"] > 1.6 + 0.5
 
 
 def test_a_claimed_success_that_fails_verification_is_unsafe(monkeypatch):
