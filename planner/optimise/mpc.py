@@ -428,15 +428,8 @@ class MPCController:
                  options: NLPOptions | None = None, deviation_pad: float = 1.0,
                  guide: Any | None = None, passages: list[Any] | None = None) -> None:
         self.settings = st = settings or MPCSettings()
-        # The horizons keep the flight volume's rows (NLPOptions.fence_rows) and IPOPT's own
-        # least-squares start of the multipliers (constr_mult_init_max 1000), which the NLP
-        # planner no longer uses, so the closed loop is the one measured before: without the
-        # rows the held-out corridor turn's seed 6 (bench_mpc --held-out corridor-turn-v0
-        # --runs 2 --seed 5) lost its desired separation in two runs, though they cannot bind
-        # there (the loop is that sensitive near the limit; see mission_guide too)
-        base = options or NLPOptions()
-        opts = replace(base, max_iter=st.max_iter, max_refinements=0, fence_rows="always",
-                       ipopt={"constr_mult_init_max": 1000.0, **dict(base.ipopt)})
+        opts = replace(_as_measured(options or NLPOptions()), max_iter=st.max_iter,
+                       max_refinements=0)
         self.mission = problem
         self.team = problem.team
         self._planner = NLPPlanner(opts, scp_iterations=1, scp_tol=st.accept_tol)
@@ -1281,11 +1274,10 @@ def mission_guide(scenario: Any) -> tuple[Any | None, float]:
     horizons do, without the first try at the knots only
     (:attr:`planner.optimise.nlp.NLPOptions.first_subsamples`): that plan is freer between
     knots (the 1.78 m gap at 0.2 m offset: compressing about a second later), so a guided
-    horizon would start from a shape its own points refuse. Like the horizons it keeps the
-    flight volume's rows (:attr:`planner.optimise.nlp.NLPOptions.fence_rows` ``always``) and
-    IPOPT's least-squares start of the multipliers, which the NLP planner no longer uses:
-    guided by a plan made with zero multipliers (its knots within 1 mm of this one's at 17-20
-    s), the MPC on that gap compressed 0.08 m earlier at 19 s than its guide.
+    horizon would start from a shape its own points refuse. Like the horizons it solves the
+    NLP as the loop was measured (:func:`_as_measured`): guided by a plan made with zero
+    multipliers (its knots within 1 mm of this one's at 17-20 s), the MPC on that gap
+    compressed 0.08 m earlier at 19 s than its guide.
 
     Returns
     -------
@@ -1296,9 +1288,23 @@ def mission_guide(scenario: Any) -> tuple[Any | None, float]:
 
     t0 = time.perf_counter()
     result = nlp_solve(PlanningProblem.from_scenario(scenario),
-                       NLPOptions(first_subsamples=0, fence_rows="always",
-                                  ipopt={"constr_mult_init_max": 1000.0}))
+                       _as_measured(NLPOptions(first_subsamples=0)))
     return (result.plan if result.success else None), time.perf_counter() - t0
+
+
+def _as_measured(options: NLPOptions) -> NLPOptions:
+    """``options`` with the NLP as the MPC's closed loop was measured (its horizons and
+    :func:`mission_guide` alike): the flight volume's rows kept
+    (:attr:`planner.optimise.nlp.NLPOptions.fence_rows` ``always``) and IPOPT's own
+    least-squares start of the multipliers (``constr_mult_init_max`` 1000), which the NLP
+    planner no longer uses; options the caller gave IPOPT still come last.
+
+    Without the rows the held-out corridor turn's seed 6 (``bench_mpc --held-out
+    corridor-turn-v0 --runs 2 --seed 5``) lost its desired separation in two runs, though
+    they cannot bind there: the loop is that sensitive near the limit.
+    """
+    return replace(options, fence_rows="always",
+                   ipopt={"constr_mult_init_max": 1000.0, **dict(options.ipopt)})
 
 
 def rehearse(problem: PlanningProblem, controller: MPCController | None = None,
