@@ -1688,13 +1688,13 @@ class NLPPlanner:
         return problem.scene.distance_field(problem.team.z_d, region=region,
                                             resolution=problem.field_resolution)
 
-    def transcription(self, problem: PlanningProblem, fence_pad: float = 0.0) -> Transcription:
+    def transcription(self, problem: PlanningProblem) -> Transcription:
         """The (cached) transcription of ``problem``'s structure; with
         :attr:`NLPOptions.fence_rows` ``needed``, without the flight volume's rows where
-        :func:`fence_implied` (with ``fence_pad``, m) says they cannot bind."""
+        :func:`fence_implied` says they cannot bind."""
         fence = bool(_geofence(problem.scene)[0] > -_FAR)
         if fence and self.options.fence_rows == "needed":
-            fence = not fence_implied(problem, fence_pad)
+            fence = not fence_implied(problem)
         key = _Structure(team=problem.team, n_knots=problem.n_knots,
                          subsamples=problem.subsamples, n_design=problem.n_design,
                          limits=problem.limits, weights=problem.weights, options=self.options,
