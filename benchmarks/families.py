@@ -253,13 +253,17 @@ def build_families(quick: bool, limits: dict[float, float],
                              x_value=w) for w in widths),
             limit_spec=LimitSpec("slalom-v0", "passage")))
     if "pillar-forest" in want:
-        grid = [(1.9, 0)] if quick else [(c, s) for c in (2.2, 1.9, 1.7, 1.6) for s in (0, 1, 2)]
+        grid = [(1.9, 0)] if quick else [(c, s) for c in (2.2, 1.9, 1.7, 1.6, 1.52)
+                                         for s in (0, 1, 2)]
+        # v1: the channel is pinched by pillar pairs, so the route meets exactly its width
+        # (v0's channel is only a lower bound of it: 2.0-3.2 m met at a 1.6 m channel)
         out.append(Family(
-            name="pillar-forest", description="seeded random pillars around a free channel",
-            cases=tuple(Case("pillar-forest", f"w={c:.3f},seed={s}", "pillar-forest-v0",
+            name="pillar-forest",
+            description="seeded random pillars around a free channel, pinched twice",
+            cases=tuple(Case("pillar-forest", f"w={c:.3f},seed={s}", "pillar-forest-v1",
                              {"channel": c, "seed": s}, width_m=c, x_value=c)
                         for c, s in grid),
-            limit_spec=LimitSpec("pillar-forest-v0", "channel",
+            limit_spec=LimitSpec("pillar-forest-v1", "channel",
                                  tuple({"seed": s} for s in sorted({s for _, s in grid})))))
     for name, reg, pairs in (
             ("depot", "depot-v0", [None, ((28.5, 9.0), (2.0, 7.5))]),

@@ -23,7 +23,8 @@ from planner.errors import ConfigError
 from planner.model.formation import Team
 from planner.validation import number
 
-__all__ = ["narrow_gap", "slalom", "corridor_turn", "pillar_forest", "doorway", "doorway_mesh",
+__all__ = ["narrow_gap", "slalom", "corridor_turn", "pillar_forest", "pillar_forest_narrows",
+           "doorway", "doorway_mesh",
            "SCENES_DIR", "CEILING"]
 
 #: Folder of the bundled scene files, maps and meshes.
@@ -253,13 +254,48 @@ def pillar_forest(seed: int = 0, n_pillars: int = 14, length: float = 10.0,
     ``|y| <= half_width``, rejecting any whose surface comes closer than ``channel / 2`` to the
     dog's line ``y = 0`` or closer than ``min_gap`` to another pillar; so a straight channel of
     width ``channel`` stays free (passable when it exceeds the team's narrowest width, 1.46 m
-    under the defaults) while the pillars crowd the reference formation.
+    under the defaults) while the pillars crowd the reference formation. ``channel`` is a
+    lower bound of the width the route meets (2.0-3.2 m at a 1.6 m channel for seeds 0-2):
+    :func:`pillar_forest_narrows` (``pillar-forest-v1``) pinches it to exactly ``channel``.
 
     Returns
     -------
     Scenario
         ``metadata``: the parameters and ``pillars`` (list of ``(x, y)``).
     """
+    return _pillar_forest("pillar-forest-v0", seed, n_pillars, length, half_width, radius,
+                          channel, min_gap, speed, 0, team)
+
+
+def pillar_forest_narrows(seed: int = 0, n_pillars: int = 14, length: float = 10.0,
+                          half_width: float = 3.5, radius: float = 0.2, channel: float = 1.7,
+                          min_gap: float = 1.0, speed: float = 0.3, narrows: int = 2, *,
+                          team: Team | dict | None = None) -> Scenario:
+    """The pillar forest whose free channel the route really meets, at ``narrows`` places.
+
+    As :func:`pillar_forest`, but first ``narrows`` pairs of pillars are set tangent to the
+    channel's two edges, at ``x = 3 + length * k / (narrows + 1)`` for ``k = 1..narrows``
+    (pillar centres at ``y = +-(channel / 2 + radius)``); the ``n_pillars`` random pillars are
+    then drawn around them under the same rules. So the narrowest free width across the route
+    is ``channel`` itself, and a sweep over ``channel`` is a sweep over the width the team
+    meets.
+
+    Returns
+    -------
+    Scenario
+        ``metadata``: the parameters, ``pillars`` (list of ``(x, y)``, the narrows' pairs
+        first) and ``narrows_x`` (list of x, m).
+    """
+    if isinstance(narrows, bool) or not isinstance(narrows, int) or narrows < 1:
+        raise ConfigError(f"must be an integer >= 1, got {narrows!r}",
+                          field="pillar_forest.narrows")
+    return _pillar_forest("pillar-forest-v1", seed, n_pillars, length, half_width, radius,
+                          channel, min_gap, speed, narrows, team)
+
+
+def _pillar_forest(name: str, seed: Any, n_pillars: Any, length: Any, half_width: Any,
+                   radius: Any, channel: Any, min_gap: Any, speed: Any, narrows: int,
+                   team: Team | dict | None) -> Scenario:
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ConfigError(f"expected an integer seed, got {seed!r}", field="pillar_forest.seed")
     if isinstance(n_pillars, bool) or not isinstance(n_pillars, int) or n_pillars < 0:
@@ -275,10 +311,13 @@ def pillar_forest(seed: int = 0, n_pillars: int = 14, length: float = 10.0,
     if 0.5 * channel + radius >= half_width:
         raise ConfigError(f"channel {channel} m leaves no room for pillars within |y| <= "
                           f"{half_width} m", field="pillar_forest.channel")
+    narrows_x = [3.0 + length * k / (narrows + 1) for k in range(1, narrows + 1)]
+    edge = 0.5 * channel + radius
+    pillars: list[tuple[float, float]] = [(x, sy * edge) for x in narrows_x for sy in (1.0, -1.0)]
+    n_total = len(pillars) + n_pillars
     rng = np.random.default_rng(seed)
-    pillars: list[tuple[float, float]] = []
     for _ in range(200 * max(1, n_pillars)):
-        if len(pillars) == n_pillars:
+        if len(pillars) == n_total:
             break
         x = rng.uniform(3.0, 3.0 + length)
         y = rng.uniform(-half_width + radius, half_width - radius)
@@ -287,24 +326,27 @@ def pillar_forest(seed: int = 0, n_pillars: int = 14, length: float = 10.0,
         if any(math.hypot(x - px, y - py) - 2 * radius < min_gap for px, py in pillars):
             continue
         pillars.append((float(x), float(y)))
-    if len(pillars) < n_pillars:
-        raise ConfigError(f"could place only {len(pillars)} of {n_pillars} pillars with these "
-                          "spacings", field="pillar_forest.n_pillars")
+    if len(pillars) < n_total:
+        raise ConfigError(f"could place only {len(pillars) - 2 * narrows} of {n_pillars} "
+                          "pillars with these spacings", field="pillar_forest.n_pillars")
     x_end = 6.0 + length
     lead = _lead(team)
     obstacles = tuple(Cylinder(center=(x, y, 0.5 * CEILING), radius=radius, height=CEILING)
                       for x, y in pillars)
     bounds = Bounds(lower=(-lead, -half_width - 0.5, 0.0),
                     upper=(x_end + lead, half_width + 0.5, CEILING))
-    name = "pillar-forest-v0"
     scene = Scene(name=name, source=name, obstacles=obstacles, bounds=bounds)
     route = StraightRoute(start=(0.0, 0.0), heading=0.0, speed=speed, length=x_end)
     meta = {"seed": seed, "n_pillars": n_pillars, "length": length, "half_width": half_width,
             "radius": radius, "channel": channel, "min_gap": min_gap, "speed": speed,
             "pillars": pillars}
+    where = ""
+    if narrows:
+        meta.update(narrows=narrows, narrows_x=narrows_x)
+        where = " met at x = " + ", ".join(f"{x:.2f}" for x in narrows_x) + " m"
     return Scenario(name=name, scene=scene, route=route, team=team,
                     description=f"{n_pillars} seeded pillars (seed {seed}) around a straight "
-                                f"walk; free channel {channel:.2f} m", metadata=meta)
+                                f"walk; free channel {channel:.2f} m{where}", metadata=meta)
 
 
 def doorway_mesh(span: float = 8.0, thickness: float = 0.2, height: float = CEILING,

@@ -124,6 +124,8 @@ _BUILTIN = (
      "L-shaped corridor narrower than the team, with a 90-degree turn"),
     ("pillar-forest-v0", f"{_GEN}:pillar_forest",
      "Seeded random pillars around a straight walk with a passable channel"),
+    ("pillar-forest-v1", f"{_GEN}:pillar_forest_narrows",
+     "The pillar forest with its channel pinched by pillar pairs: the route meets its width"),
     ("doorway-v0", f"{_GEN}:doorway", "Wall mesh (STL) with a 2.0 m door"),
     ("depot-v0", f"{_GEN}:depot",
      "Real SLAM map (Nav2 depot), route planned between the pillar rows"),

@@ -177,14 +177,22 @@ def test_paper_schedule_in_a_wide_gap_is_a_verified_success():
     json.dumps(rec)
 
 
-def test_the_pillar_forests_channel_is_a_lower_bound_of_the_width_the_route_meets():
-    """The pillar forest's width parameter is the generator's free channel: pillars are
-    rejected inside it, not placed at its edge, so the measured width the route meets, which
-    the records carry beside it, can be much larger."""
-    rec = suite.run_job(dict(_job("paper", 1.6), family="pillar-forest",
-                             case_id="w=1.600,seed=0", scenario="pillar-forest-v0",
-                             params={"channel": 1.6, "seed": 0}))
-    assert rec["width_m"] == 1.6 and rec["route_width_m"] > 1.6 + 0.5
+def test_the_pillar_forests_v0_channel_is_a_lower_bound_v1_pinches_it_to_the_width_met():
+    """v0's width parameter is the generator's free channel: pillars are rejected inside it,
+    not placed at its edge, so the measured width the route meets, which the records carry
+    beside it, can be much larger. The suite's family is v1, whose pillar pairs pinch the
+    channel: the route meets its width."""
+    for scenario, measured in (("pillar-forest-v0", None), ("pillar-forest-v1", 1.6)):
+        rec = suite.run_job(dict(_job("paper", 1.6), family="pillar-forest",
+                                 case_id="w=1.600,seed=0", scenario=scenario,
+                                 params={"channel": 1.6, "seed": 0}))
+        assert rec["width_m"] == 1.6
+        if measured is None:
+            assert rec["route_width_m"] > 1.6 + 0.5
+        else:
+            assert rec["route_width_m"] == pytest.approx(measured, abs=0.01)
+    fam = build_families(False, LIMITS, only=["pillar-forest"])[0]
+    assert {c.scenario for c in fam.cases} == {"pillar-forest-v1"}
 
 
 def test_a_claimed_success_that_fails_verification_is_unsafe(monkeypatch):

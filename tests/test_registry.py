@@ -15,6 +15,7 @@ from environments.generators import (
     doorway_mesh,
     narrow_gap,
     pillar_forest,
+    pillar_forest_narrows,
     slalom,
 )
 from environments.registry import builtin_registry, make, names
@@ -23,8 +24,9 @@ from environments.scenario import Scenario
 from planner.errors import ConfigError, InputError
 from planner.model.formation import Team, team_motion
 
-EXPECTED = {"narrow-gap-v0", "slalom-v0", "corridor-turn-v0", "pillar-forest-v0", "doorway-v0",
-            "depot-v0", "tb3-sandbox-v0", "paper-mixed-v0", "paper-hardware-v0"}
+EXPECTED = {"narrow-gap-v0", "slalom-v0", "corridor-turn-v0", "pillar-forest-v0",
+            "pillar-forest-v1", "doorway-v0", "depot-v0", "tb3-sandbox-v0", "paper-mixed-v0",
+            "paper-hardware-v0"}
 
 
 def test_every_scenario_is_registered_and_described():
@@ -109,6 +111,25 @@ def test_paper_mixed_passage_keeps_the_schedule_clear():
     assert dog[0] < x0 < x1 < dog[1]
 
 
+def test_the_pinched_pillar_forest_meets_its_channel_at_each_narrows():
+    """v1 sets a pillar pair tangent to both channel edges at each narrows (so the free width
+    across the route there is the channel, to float precision), then draws v0's random
+    pillars around them under v0's rules."""
+    sc = pillar_forest_narrows(seed=2, channel=1.55, narrows=2, radius=0.2)
+    meta, pillars = sc.metadata, sc.metadata["pillars"]
+    assert meta["narrows_x"] == pytest.approx([3.0 + 10.0 / 3, 3.0 + 20.0 / 3], abs=1e-12)
+    assert len(pillars) == 2 * 2 + 14 == len(sc.scene.obstacles)
+    for k, x in enumerate(meta["narrows_x"]):
+        (xa, ya), (xb, yb) = pillars[2 * k], pillars[2 * k + 1]
+        assert xa == xb == x
+        assert (ya - 0.2) - (yb + 0.2) == pytest.approx(1.55, abs=1e-12)
+    assert min(abs(y) - 0.2 for _, y in pillars) == pytest.approx(1.55 / 2, abs=1e-12)
+    for i, (xi, yi) in enumerate(pillars):
+        for xj, yj in pillars[max(i + 1, 4):]:
+            assert np.hypot(xi - xj, yi - yj) - 0.4 >= 1.0 - 1e-12
+    assert sc.name == "pillar-forest-v1" and "met at x = 6.33, 9.67 m" in sc.description
+
+
 def test_generators_take_keyword_parameters_and_validate():
     assert make("slalom-v0", n_baffles=2).metadata["n_baffles"] == 2
     assert make("corridor-turn-v0", width=1.8).metadata["width"] == 1.8
@@ -118,6 +139,7 @@ def test_generators_take_keyword_parameters_and_validate():
     assert a.metadata["pillars"] == b.metadata["pillars"] != c.metadata["pillars"]
     assert min(abs(y) for _, y in a.metadata["pillars"]) - 0.2 >= a.metadata["channel"] / 2
     assert make("depot-v0", team={"r_dog": 0.2}).team.r_dog == 0.2
+    assert make("pillar-forest-v1", narrows=3).metadata["narrows"] == 3
     assert make("narrow-gap-v0", team=Team(l0=1.1)).team.l0 == 1.1
     with pytest.raises(TypeError):
         make("narrow-gap-v0", widht=1.5)
@@ -138,6 +160,8 @@ def test_generators_take_keyword_parameters_and_validate():
     (pillar_forest, dict(channel=7.0), "leaves no room"),
     (pillar_forest, dict(n_pillars=500), "could place only"),
     (pillar_forest, dict(seed=1.5), "integer seed"),
+    (pillar_forest_narrows, dict(narrows=0), r"pillar_forest\.narrows: must be an integer >= 1"),
+    (pillar_forest_narrows, dict(n_pillars=500), "could place only"),
     (doorway, dict(speed=0.0), r"doorway\.speed"),
     (doorway, dict(door_width=9.0), "smaller than the wall"),
     (doorway, dict(offset=1.2), "outside the door"),
