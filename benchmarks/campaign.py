@@ -29,6 +29,7 @@ import os
 import subprocess
 import sys
 import time
+import zlib
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -237,11 +238,11 @@ def _markdown(summary: dict[str, Any]) -> str:
 # figures
 # ----------------------------------------------------------------------------------------------
 def plot_success(out: Path, recs: list[dict[str, Any]]) -> Path:
-    """Solved / missed against the swept width, per family (PNG)."""
+    """Solved or not against the swept width, per family, marked by the oracle's verdict (PNG)."""
     import matplotlib.pyplot as plt
 
     fams = [f for f in CAMPAIGN_FAMILIES if any(r["family"] == f for r in recs)]
-    ncol = 4
+    ncol = max(1, min(4, len(fams)))
     nrow = max(1, math.ceil(len(fams) / ncol))
     fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3.2 * nrow), squeeze=False)
     style = {"feasible": ("o", "tab:blue"), "marginal": ("s", "tab:orange"),
@@ -256,18 +257,19 @@ def plot_success(out: Path, recs: list[dict[str, Any]]) -> Path:
                 continue
             m, c = style.get(r["oracle"].get("verdict"), ("d", "k"))
             y = 1.0 if r["status"] == "ok" else 0.0
-            ax.scatter([x], [y + np.random.default_rng(hash(r["case_id"]) % 2**32)
+            # jitter seeded by the case id (crc32: the same in every process)
+            ax.scatter([x], [y + np.random.default_rng(zlib.crc32(r["case_id"].encode()))
                              .uniform(-0.08, 0.08)], marker=m, color=c, s=22)
         ax.set_title(fam)
-        ax.set_yticks([0, 1], ["miss", "solved"])
+        ax.set_yticks([0, 1], ["not solved", "solved"])  # a miss only where feasible
         ax.set_xlabel("width (m)" if fam != "maps" else "oracle linked spare (m)")
         ax.set_ylim(-0.4, 1.4)
     for ax in axes.ravel()[len(fams):]:
         ax.axis("off")
     handles = [plt.Line2D([], [], marker=m, color=c, ls="", label=f"oracle {k}")
                for k, (m, c) in style.items()]
-    fig.legend(handles=handles, loc="lower right", ncol=4)
-    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=min(4, 2 * ncol))
+    fig.tight_layout(rect=(0, {1: 0.22, 2: 0.12}.get(ncol, 0.1) / nrow, 1, 1))
     path = out / "success_vs_width.png"
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -347,7 +349,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.campaign", description=__doc__
                                 .splitlines()[0])
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--cases", type=int, default=None, help="total cases (default 200)")
+    p.add_argument("--cases", type=int, default=None, help="total cases (default 220)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--families", default=None, metavar="LIST",
                    help=f"comma-separated subset of {', '.join(CAMPAIGN_FAMILIES)}")

@@ -16,7 +16,10 @@ Families (:data:`CAMPAIGN_FAMILIES`, default counts in :data:`DEFAULT_COUNTS`):
 - ``door-grid``: a wall with one door 1.5-2.8 m wide and random clutter, in a generated
   occupancy grid (a ROS map), start and goal planned by ``plan_route``;
 - ``maps``: random start/goal pairs on the two bundled SLAM maps;
-- ``warehouse``: rack rows with aisles 1.8-3.5 m wide, random start/goal pairs.
+- ``warehouse``: rack rows with aisles 1.8-3.5 m wide, random start/goal pairs;
+- ``forest``: round pillars (radius 0.15-0.3 m) around a walk that bends by up to 60 degrees,
+  its free channel 1.02-1.5 x the team's limit wide and pinched to that width by a pillar pair
+  on each leg.
 """
 
 from __future__ import annotations
@@ -35,10 +38,11 @@ __all__ = ["CampaignCase", "CAMPAIGN_FAMILIES", "DEFAULT_COUNTS", "make_cases", 
 
 #: Families in report order.
 CAMPAIGN_FAMILIES: tuple[str, ...] = ("gap", "slalom", "l-corridor", "u-corridor", "inside",
-                                      "door-grid", "maps", "warehouse")
-#: Cases per family of the default 200-case campaign.
+                                      "door-grid", "maps", "warehouse", "forest")
+#: Cases per family of the default 220-case campaign.
 DEFAULT_COUNTS: dict[str, int] = {"gap": 50, "slalom": 20, "l-corridor": 25, "u-corridor": 20,
-                                  "inside": 20, "door-grid": 25, "maps": 20, "warehouse": 20}
+                                  "inside": 20, "door-grid": 25, "maps": 20, "warehouse": 20,
+                                  "forest": 20}
 CEILING = 3.0
 
 
@@ -292,6 +296,72 @@ def _warehouse(rng: np.random.Generator, team: Any) -> tuple[dict, dict, float]:
     return scene, {"rows": rows, "rack_length_m": length}, aisle
 
 
+def _forest(rng: np.random.Generator, team: Any) -> tuple[dict, dict, float]:
+    import shapely
+
+    from environments.routes import WaypointRoute
+    from planner.optimise.limits import narrowest_passable_width
+
+    limit = float(narrowest_passable_width(team, 0.0).width_m)
+    factor = float(rng.uniform(1.02, 1.5))
+    width = round(factor * limit, 4)
+    radius = float(rng.uniform(0.15, 0.3))
+    leg1, leg2 = float(rng.uniform(6.0, 8.0)), float(rng.uniform(5.0, 7.0))
+    bend = math.radians(float(rng.uniform(-60.0, 60.0)))
+    corner = float(rng.uniform(0.5, 1.5))
+    wp = np.array([[0.0, 0.0], [leg1, 0.0],
+                   [leg1 + leg2 * math.cos(bend), leg2 * math.sin(bend)]])
+    # the walk as the dog really takes it (the rounded corner cuts inside the waypoint)
+    route = WaypointRoute(wp, speed=0.3, corner_radius=corner)
+    walk = route.sample(np.linspace(0.0, route.duration, 600)).position[:, :2]
+    path = shapely.LineString(walk)
+    edge = width / 2 + radius
+    pillars: list[tuple[float, float, float]] = []
+    # one pinching pair on each leg, across the walk, away from the ends and the corner
+    for (p0, p1), lo, hi in (((wp[0], wp[1]), 3.0, leg1 - 2.0), ((wp[1], wp[2]), 2.0,
+                                                                 leg2 - 2.5)):
+        u = (p1 - p0) / np.linalg.norm(p1 - p0)
+        c = p0 + float(rng.uniform(lo, hi)) * u
+        n = np.array([-u[1], u[0]])
+        pillars += [(float(x), float(y), radius) for x, y in (c + edge * n, c - edge * n)]
+    ends = [walk[0], walk[-1]]
+    side = team.l0 + team.r_drone + team.clearance + 1.0
+    lo_xy = np.minimum(walk.min(axis=0) - side, [-2.6, -side])
+    hi_xy = walk.max(axis=0) + side
+    heading = np.gradient(walk, axis=0)
+    normal = np.stack([-heading[:, 1], heading[:, 0]], axis=1)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    n_random = int(rng.integers(8, 17))
+    for _ in range(200 * n_random):
+        if len(pillars) == 2 + 2 + n_random:
+            break
+        # beside the walk, up to 2 m beyond the channel's edge, where the team flies
+        r = float(rng.uniform(0.15, 0.3))
+        k = int(rng.integers(0, len(walk)))
+        x, y = walk[k] + (width / 2 + r + float(rng.uniform(0.0, 2.0))) * \
+            float(rng.choice([-1.0, 1.0])) * normal[k]
+        if not (lo_xy[0] + r <= x <= hi_xy[0] - r and lo_xy[1] + r <= y <= hi_xy[1] - r):
+            continue
+        if path.distance(shapely.Point(x, y)) - r < width / 2:
+            continue
+        # the team starts and ends in its reference shape: keep 3 m round both ends clear
+        if min(math.hypot(x - e[0], y - e[1]) for e in ends) - r < 3.0:
+            continue
+        if any(math.hypot(x - px, y - py) - r - pr < 0.9 for px, py, pr in pillars):
+            continue
+        pillars.append((float(x), float(y), r))
+    obstacles = [{"type": "cylinder", "center": _r([x, y, CEILING / 2]), "radius": _r(r),
+                  "height": CEILING} for x, y, r in pillars]
+    scene = {"bounds": _bounds(float(lo_xy[0]), float(lo_xy[1]), float(hi_xy[0]),
+                               float(hi_xy[1])),
+             "obstacles": obstacles,
+             "quadruped": {"waypoints": _r(wp.tolist()), "speed": 0.3,
+                           "corner_radius": _r(corner)}}
+    params = {"factor": factor, "limit_m": limit, "bend_deg": math.degrees(bend),
+              "corner_radius_m": corner, "pillars": len(pillars), "pinch_radius_m": radius}
+    return scene, params, width
+
+
 def _case(family: str, index: int, seed: int, team: Any) -> CampaignCase:
     # One generator per case: any case can be rebuilt alone from (seed, family, index).
     key = CAMPAIGN_FAMILIES.index(family)
@@ -305,7 +375,8 @@ def _case(family: str, index: int, seed: int, team: Any) -> CampaignCase:
         width = None
     else:
         make = {"gap": _gap, "slalom": _slalom, "l-corridor": _l_corridor,
-                "u-corridor": _u_corridor, "inside": _inside, "warehouse": _warehouse}[family]
+                "u-corridor": _u_corridor, "inside": _inside, "warehouse": _warehouse,
+                "forest": _forest}[family]
         scene, params, width = make(rng, team)
     scene = {"name": cid, **scene}
     return CampaignCase(family, cid, width, params, scene, grid, maps)

@@ -134,9 +134,12 @@ def _narrowest_plot(results: dict[str, Any], folder: Path) -> Path | None:
         h = [np.nan if v is None else v for v in vals]
         ax.bar(x + (k - (len(planners) - 1) / 2) * width, h, width, color=_COLOURS.get(p, "k"),
                label=p)
+    methods = {f.get("limit_method") for f in fams.values()}
+    what = ("straight-gap bound at each family's offset" if methods == {"straight-gap bound"}
+            else "physical limit (each family's own)")
     for j, f in enumerate(fams.values()):
         ax.hlines(f["limit_m"], j - 0.45, j + 0.45, colors="k", linewidth=1.5,
-                  label="physical limit (each family's own)" if j == 0 else None)
+                  label=what if j == 0 else None)
     ax.set_xticks(x, list(fams), rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("narrowest width passed (m)")
     lo = min(f["limit_m"] for f in fams.values())

@@ -1,0 +1,59 @@
+"""The campaign's seeded scene families: pure functions of (seed, family, index), files a
+user can run, and the geometry each family promises."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from benchmarks.campaign_scenes import make_cases, write_case
+from environments.checker import check_scene
+from environments.routes import WaypointRoute
+from planner.model.formation import Team
+from planner.optimise.limits import narrowest_passable_width
+
+
+def test_a_forest_case_is_a_pure_function_of_seed_and_index():
+    a = make_cases({"forest": 3}, seed=4)
+    b = make_cases({"forest": 3}, seed=4)
+    c = make_cases({"forest": 3}, seed=5)
+    assert [x.scene for x in a] == [x.scene for x in b]
+    assert a[0].scene["obstacles"] != c[0].scene["obstacles"]
+    # adding a family leaves every other family's cases as they were
+    gaps = make_cases({"gap": 2}, seed=4)
+    assert [x.scene for x in make_cases({"gap": 2, "forest": 1}, seed=4)[:2]] == \
+        [x.scene for x in gaps]
+
+
+@pytest.mark.parametrize("seed", [0, 7])
+def test_forest_pillars_pinch_the_channel_to_its_width_on_each_leg(seed, tmp_path):
+    """The first two pairs of pillars sit across the walk, their surfaces exactly the case's
+    width apart, centred on a leg; every pillar's surface keeps half that width from the walk
+    the dog really takes; the width is 1.02-1.5 x the team's limit."""
+    limit = narrowest_passable_width(Team(), 0.0).width_m
+    for case in make_cases({"forest": 4}, seed=seed):
+        path = write_case(case, tmp_path)
+        assert check_scene(path) == []
+        scene = yaml.safe_load(path.read_text(encoding="utf-8"))
+        width = case.width_m
+        assert 1.02 * limit - 1e-3 <= width <= 1.5 * limit + 1e-3
+        pillars = [(o["center"][0], o["center"][1], o["radius"]) for o in scene["obstacles"]]
+        assert all(o["type"] == "cylinder" for o in scene["obstacles"]) and len(pillars) >= 12
+        wp = np.array(scene["quadruped"]["waypoints"])
+        for k in range(2):
+            (xa, ya, ra), (xb, yb, rb) = pillars[2 * k], pillars[2 * k + 1]
+            assert math.hypot(xa - xb, ya - yb) - ra - rb == pytest.approx(width, abs=2e-4)
+            # the pair's midpoint on leg k, the pair across it
+            mid, u = np.array([xa + xb, ya + yb]) / 2, wp[k + 1] - wp[k]
+            rel = mid - wp[k]
+            assert abs(u[0] * rel[1] - u[1] * rel[0]) / np.linalg.norm(u) < 2e-4
+            assert abs(u[0] * (xa - xb) + u[1] * (ya - yb)) < 1e-3
+        route = WaypointRoute(wp, speed=0.3,
+                              corner_radius=scene["quadruped"]["corner_radius"])
+        walk = route.sample(np.linspace(0.0, route.duration, 4000)).position[:, :2]
+        for x, y, r in pillars:
+            gap = np.min(np.hypot(walk[:, 0] - x, walk[:, 1] - y)) - r
+            assert gap >= width / 2 - 5e-3
