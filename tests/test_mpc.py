@@ -71,6 +71,9 @@ def wide_gap() -> tuple[PlanningProblem, MPCController]:
     ({"tube_passes": -1}, "mpc.tube_passes: expected an integer >= 0"),
     ({"guide": "yes"}, "mpc.guide: expected true or false, got 'yes'"),
     ({"guide_blend_m": 0.0}, "mpc.guide_blend_m: must be a positive number"),
+    ({"lateral_model": "spline"},
+     "mpc.lateral_model: unknown model 'spline', expected linear or harmonic"),
+    ({"lateral_period_s": 0.0}, "mpc.lateral_period_s: must be a positive number"),
     ({"speed_margin_window_s": -1.0},
      "mpc.speed_margin_window_s: expected a finite number >= 0, got -1.0"),
     ({"speed_margin_window_s": math.inf}, "mpc.speed_margin_window_s: expected a finite"),
@@ -185,6 +188,30 @@ def test_prediction_follows_the_route_with_the_measured_offset_and_speed(wide_ga
     np.testing.assert_allclose(p.position[:, 0], np.minimum(0.36 * (5.0 + tau), ROUTE_M),
                                atol=0.03)
     np.testing.assert_allclose(p.velocity[0], [0.36, 0.0], atol=1e-3)
+
+
+def test_the_harmonic_prediction_follows_a_dog_weaving_at_its_period(wide_gap, monkeypatch
+                                                                     ) -> None:
+    """A dog weaving as one sinusoid of 6 s, 0.25 m either side of a straight route: the
+    harmonic model of that period predicts its offset over the whole 5 s horizon from the
+    offset and rate measured now (to the wave's own ramp-in, long past), the linear one
+    overshoots the swing by more than 0.1 m."""
+    pb, ctl = wide_gap
+    dev = WaveDeviation(lateral_m=0.25, speed_factor=1.0, phase=0.3, period_s=6.0,
+                        ramp_s=1e-3).walk(pb.route)
+    tau = ctl._tau_points
+    errors = {}
+    for model in ("harmonic", "linear"):
+        monkeypatch.setattr(ctl, "settings", dataclasses.replace(
+            ctl.settings, lateral_model=model, lateral_period_s=6.0))
+        ctl.reset()
+        for t in (3.0, 4.0, 5.0):  # the projection settles near the route as in a loop
+            p = ctl.predict(t, dev.sample(np.array([t])))
+        truth = dev.sample(5.0 + tau)
+        errors[model] = float(np.max(np.abs(p.position[:, 1] - truth.position[:, 1])))
+        if model == "harmonic":
+            np.testing.assert_allclose(p.velocity[:, 1], truth.velocity[:, 1], atol=2e-3)
+    assert errors["harmonic"] < 2e-3 and errors["linear"] > 0.1, errors
 
 
 def test_one_prediction_serves_the_points_and_the_passage_guess(wide_gap) -> None:

@@ -92,6 +92,8 @@ __all__ = [
 
 #: The warm step's schemes (see :attr:`MPCSettings.scheme`).
 SCHEMES = ("rti", "nlp")
+#: How the dog's sideways offset is predicted (:attr:`MPCSettings.lateral_model`).
+LATERAL_MODELS = ("linear", "harmonic")
 
 
 def _positive(name: str, value: Any, allow_inf: bool = False) -> float:
@@ -118,7 +120,18 @@ class MPCSettings:
     max_iter
         IPOPT iteration limit per step.
     lateral_lookahead_s
-        The dog's measured sideways rate is extrapolated over this much of the horizon, s.
+        With ``lateral_model = "linear"``, the dog's measured sideways rate is extrapolated
+        over this much of the horizon, s, and the offset then held.
+    lateral_model
+        How the dog's sideways offset from its route is predicted over the horizon:
+        ``"linear"`` (extrapolated at its measured rate over ``lateral_lookahead_s``, then
+        held) or ``"harmonic"`` (it swings back towards the route like an undamped spring of
+        period ``lateral_period_s``: ``e(tau) = e0 cos(w tau) + (de0 / w) sin(w tau)``,
+        ``w = 2 pi / lateral_period_s``, exact for a dog weaving as one sinusoid of that
+        period; bounded, where the linear one overshoots the peak of a swing).
+    lateral_period_s
+        The period of the ``harmonic`` prediction, s, > 0 (``--disturbances dog`` weaves in
+        waves of 3-9 s).
     accept_tol
         A step's solution is flown only if the distance field (not the linear model) misses
         the required clearance by at most this, m; else one more linearisation is solved
@@ -200,6 +213,8 @@ class MPCSettings:
     max_solve_s: float = 0.2
     max_iter: int = 60
     lateral_lookahead_s: float = 1.0
+    lateral_model: str = "linear"
+    lateral_period_s: float = 6.0
     accept_tol: float = 0.01
     dual_warm_start: bool = True
     scheme: str = "rti"
@@ -218,8 +233,11 @@ class MPCSettings:
                               field="mpc.scheme")
         if not isinstance(self.guide, (bool, np.bool_)):
             raise ConfigError(f"expected true or false, got {self.guide!r}", field="mpc.guide")
+        if self.lateral_model not in LATERAL_MODELS:
+            raise ConfigError(f"unknown model {self.lateral_model!r}, expected linear or "
+                              "harmonic", field="mpc.lateral_model")
         for name in ("horizon_s", "period_s", "max_solve_s", "lateral_lookahead_s",
-                     "accept_tol", "rti_violation_tol", "guide_blend_m"):
+                     "lateral_period_s", "accept_tol", "rti_violation_tol", "guide_blend_m"):
             object.__setattr__(self, name, _positive(f"mpc.{name}", getattr(self, name),
                                                      allow_inf=name == "max_solve_s"))
         if not 1.0 <= self.horizon_s <= 20.0:
@@ -493,8 +511,8 @@ class MPCController:
 
         The measured position is projected on the nominal route (near the last projection);
         the prediction runs along the route from there at the measured speed, with the
-        measured lateral offset extrapolated at its measured rate for
-        ``settings.lateral_lookahead_s`` and then held.
+        measured lateral offset predicted from it and its measured rate by
+        ``settings.lateral_model``.
 
         Parameters
         ----------
@@ -526,17 +544,27 @@ class MPCController:
         nom = self.mission.route.sample(s)
         n = np.stack([-np.sin(nom.heading), np.cos(nom.heading)], -1)
         dn = -nom.heading_rate[:, None] * np.stack([np.cos(nom.heading), np.sin(nom.heading)], -1)
-        # the lateral offset is extrapolated at its measured rate over the first second of the
-        # horizon and then held (a walking dog does not drift sideways for long)
-        tau = np.minimum(tau_all, self.settings.lateral_lookahead_s)
-        e = lateral + lateral_rate * tau
-        de = np.where(tau_all < self.settings.lateral_lookahead_s, lateral_rate, 0.0)
+        e, de = self._lateral(tau_all, lateral, lateral_rate)
         position = nom.position + e[:, None] * n
         velocity = ratio * (nom.velocity + e[:, None] * dn) + de[:, None] * n
         return DogState(t=t + tau_all, position=position, velocity=velocity,
                         acceleration=ratio**2 * nom.acceleration, heading=nom.heading,
                         heading_rate=ratio * nom.heading_rate,
                         heading_accel=ratio**2 * nom.heading_accel)
+
+    def _lateral(self, tau: np.ndarray, e0: float, rate: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """The predicted sideways offset, m, and its rate, m/s, at ``tau`` after a measured
+        offset ``e0`` and rate ``rate`` (:attr:`MPCSettings.lateral_model`)."""
+        st = self.settings
+        if st.lateral_model == "harmonic":
+            w = 2.0 * math.pi / st.lateral_period_s
+            c, s = np.cos(w * tau), np.sin(w * tau)
+            return e0 * c + rate / w * s, rate * c - e0 * w * s
+        # extrapolated at the measured rate over the first second of the horizon and then
+        # held (a walking dog does not drift sideways for long)
+        e = e0 + rate * np.minimum(tau, st.lateral_lookahead_s)
+        return e, np.where(tau < st.lateral_lookahead_s, rate, 0.0)
 
     # -- control -----------------------------------------------------------------------------------
     def reset(self) -> None:
