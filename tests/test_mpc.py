@@ -19,6 +19,7 @@ from environments.generators import narrow_gap
 from environments.routes import StraightRoute
 from planner.errors import ConfigError
 from planner.model.formation import FormationSample, Team, enclosure_margin, team_motion
+from planner.optimise.constraint_index import ConstraintIndex
 from planner.optimise.limits import narrowest_passable_width, widest_fitting_design
 from planner.optimise.mpc import (
     DeviatedRoute,
@@ -1004,3 +1005,42 @@ def test_a_horizon_demands_the_stray_margins_as_far_as_the_dog_strays(wide_gap, 
     np.testing.assert_allclose(seen[-1].lambda_margin,
                                pb.limits.lambda_margin + share * st.stray_lambda_margin,
                                atol=1e-7)
+
+
+def test_a_reset_controller_flies_a_walk_as_it_did_before_another(wide_gap) -> None:
+    """One controller flies walk A, then walk B, then A again: the second loop of A is the
+    first one step for step (no wall-clock budget, so the loop is deterministic), because
+    ``reset`` also forgets the real-time QP's solver state (OSQP's duals and step size), not
+    only the plans. Benchmarks fly a hundred seeded walks with one controller: each walk's
+    result is then its own, not its predecessors'."""
+    pb, ctl = wide_gap
+    walk_a = WaveDeviation(lateral_m=0.2, speed_factor=1.1, period_s=15.0).walk(pb.route)
+    walk_b = WaveDeviation(lateral_m=-0.25, speed_factor=0.9, period_s=20.0,
+                           phase=1.0).walk(pb.route)
+    first = simulate(pb, walk_a, controller=ctl)
+    simulate(pb, walk_b, controller=ctl)
+    again = simulate(pb, walk_a, controller=ctl)
+    np.testing.assert_array_equal(first.closed_loop.iterations, again.closed_loop.iterations)
+    assert first.closed_loop.fallbacks == again.closed_loop.fallbacks
+    t = np.linspace(0.0, float(walk_a.duration), 400)
+    np.testing.assert_allclose(first.plan.sample(t).values, again.plan.sample(t).values,
+                               rtol=0.0, atol=1e-12)
+
+
+def test_the_shape_rows_judge_the_shape_alone(wide_gap) -> None:
+    """The rows a step flown past its check must still keep (``shape_violation``) are the
+    shape's own: the reference shape keeps them, one squeezed to 0.3 m arms breaks the
+    separations (0.758 m needed) by more than 0.3, and the dog's position plays no part."""
+    pb, ctl = wide_gap
+    simulate(pb, controller=ctl)  # leaves the last step's linearisation
+    rti, tr = ctl._rti_solver, ctl.tr
+    K = tr.n_knots
+    ref = pb.team.reference_design()
+    zeros = np.zeros((K, ref.size))
+    names = [str(n) for n in ConstraintIndex.from_transcription(tr).g_name[rti._shape_rows]]
+    assert {n.split("_")[0] for n in names} == {"theta", "lambda", "det", "enclosure",
+                                                "separation"}
+    assert rti.shape_violation(tr.pack(np.tile(ref, (K, 1)), zeros, zeros, ctl.h)) == 0.0
+    squeezed = ref.copy()
+    squeezed[:2] = 0.3
+    assert rti.shape_violation(tr.pack(np.tile(squeezed, (K, 1)), zeros, zeros, ctl.h)) > 0.3

@@ -139,7 +139,7 @@ def _changed(value):
     if value == ():  # nlp.ipopt: IPOPT's own options, kept as sorted (name, value) pairs
         return {"mu_oracle": "probing"}
     return {"ipopt": "sqpmethod", "exact": "limited-memory", "RRTConnect": "RRT",
-            "nlp": "rti", "rti": "nlp", "needed": "always"}[value]
+            "nlp": "rti", "rti": "nlp", "needed": "always", "linear": "harmonic"}[value]
 
 
 def _documented_options():

@@ -92,6 +92,9 @@ __all__ = [
 
 #: The warm step's schemes (see :attr:`MPCSettings.scheme`).
 SCHEMES = ("rti", "nlp")
+#: Name prefixes of the horizon's constraint rows that hold the shape itself, wherever the
+#: dog is (:meth:`_RealTimeIteration.shape_violation`; teams of any size).
+SHAPE_ROWS = ("theta_order", "lambda_", "det_q", "enclosure_", "separation_")
 #: How the dog's sideways offset is predicted (:attr:`MPCSettings.lateral_model`).
 LATERAL_MODELS = ("linear", "harmonic")
 
@@ -578,6 +581,8 @@ class MPCController:
         self._speed_margin = 0.0
         self._accel_margin = 0.0
         self.steps = []
+        if self._rti_solver is not None:
+            self._rti_solver.reset()
 
     def _work(self, t: float, dog: DogState) -> Any:
         return self._planner.work(self.horizon, self.tr, self.model, dog=dog)
@@ -676,19 +681,8 @@ class MPCController:
                     self._within_limits(res.x, t, predicted):
                 why = "model-flown"
         elif why == "constraints" and self._current is not None and \
-                self._rti_solver is not None:
-            # The same for an iteration-capped QP whose step breaks a nonlinear constraint:
-            # flown only if it breaks them less than the previous plan does under the new
-            # prediction, and misses the field's requirement no more than that plan does.
-            s = self._current.sample(t + self._tau_knots)
-            x_old = tr.pack(s.values, s.rates, s.accels, self.h)
-            x_old[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
-            old = self._current.sample(t + self._tau_points).values
-            if self._rti_solver.violation(x_old) > res.max_violation and \
-                    wk.clearance_shortfall(res.x) <= max(wk.shortfall_of(old),
-                                                         self.settings.accept_tol) and \
-                    self._within_limits(res.x, t, predicted):
-                why = "constraints-flown"
+                self._rti_solver is not None and self._breaks_less(wk, res, t, predicted):
+            why = "constraints-flown"
         if accepted or why in ("model-flown", "constraints-flown"):
             values, rates, accels = tr.unpack(res.x, self.team.z_d)
             self._current = _Segment(t + self._tau_knots, values, rates, accels)
@@ -713,6 +707,22 @@ class MPCController:
                       accel_margin=a_margin, stray_share=stray)
         self.steps.append(rec)
         return rec
+
+    def _breaks_less(self, wk: Any, res: Any, t: float, predicted: _PredictedRoute) -> bool:
+        """Whether an iteration-capped QP's step ``res`` that breaks a nonlinear constraint
+        is flown all the same: only if it breaks them less than the previous plan does under
+        the new prediction, misses the field's requirement no more than that plan does, keeps
+        the shape's own rows (:meth:`_RealTimeIteration.shape_violation`) and the limits."""
+        tr, rti = self.tr, self._rti_solver
+        s = self._current.sample(t + self._tau_knots)
+        x_old = tr.pack(s.values, s.rates, s.accels, self.h)
+        x_old[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
+        old = self._current.sample(t + self._tau_points).values
+        return rti.violation(x_old) > res.max_violation and \
+            rti.shape_violation(res.x) <= self.settings.rti_violation_tol and \
+            wk.clearance_shortfall(res.x) <= max(wk.shortfall_of(old),
+                                                 self.settings.accept_tol) and \
+            self._within_limits(res.x, t, predicted)
 
     def _prediction_margins(self, t: float, measured: DogState, v0: np.ndarray,
                             r0: np.ndarray, a0: np.ndarray) -> tuple[float, float]:
@@ -921,8 +931,11 @@ class _RealTimeIteration:
         # nonlinear check judges the points a step can change.
         from planner.optimise.constraint_index import ConstraintIndex
 
-        self._pinned_rows = ConstraintIndex.from_transcription(tr).g_point == 0
+        index = ConstraintIndex.from_transcription(tr)
+        self._pinned_rows = index.g_point == 0
         self._free_rows = ~self._pinned_rows
+        self._shape_rows = self._free_rows & np.array(
+            [str(name).startswith(SHAPE_ROWS) for name in index.g_name], dtype=bool)
         self._sparse = sparse
         self._osqp = osqp
         self._qp: Any = None
@@ -931,11 +944,33 @@ class _RealTimeIteration:
         self._eps = _QP_EPS if eps is None else float(eps)
         self._max_iter = _QP_MAX_ITER if max_iter is None else int(max_iter)
 
+    def reset(self) -> None:
+        """Forget the QP's solver state (OSQP's duals, step size and factorisation): the next
+        step sets the QP up afresh, as the first step of a new process would. Without it a
+        loop flown after another started from the other's last duals and OSQP's adapted step
+        size (``tests/test_mpc.py``: the same walk flown again after a second one took other
+        iterations)."""
+        self._qp = None
+        self._p = None
+        self._p_nz = None
+
     def violation(self, x: np.ndarray) -> float:
         """Largest violation of the nonlinear constraints at ``x`` under the last step's
         linearisation (its parameters), in their scaled units; 0 when all hold."""
         _, g = self.constraints(x, self._p)
         return self._violation(g)
+
+    def shape_violation(self, x: np.ndarray) -> float:
+        """Largest violation at ``x`` of the rows that hold the shape itself (named by
+        :data:`SHAPE_ROWS`: its order, strain eigenvalues, orientation, enclosure and
+        separations) at the points a step can change; 0 when all hold. None of them depends
+        on where the dog is, so no prediction excuses breaking them: a step flown although
+        it failed its check must keep them. Without that, corridor-turn-v0 seed 6 with
+        ``--disturbances dog`` flew lambda2 down to 0.295 once each loop's QP started afresh
+        (:meth:`reset`)."""
+        _, g = self.constraints(x, self._p)
+        rows, tr = self._shape_rows, self.tr
+        return float(max(np.max(tr.lbg[rows] - g[rows]), np.max(g[rows] - tr.ubg[rows]), 0.0))
 
     def _violation(self, g: np.ndarray) -> float:
         """Largest violation of ``g``'s rows a step can change (not the pinned first point's),
