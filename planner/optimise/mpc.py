@@ -131,7 +131,7 @@ class MPCSettings:
         held) or ``"harmonic"`` (it swings back towards the route like an undamped spring of
         period ``lateral_period_s``: ``e(tau) = e0 cos(w tau) + (de0 / w) sin(w tau)``,
         ``w = 2 pi / lateral_period_s``, exact for a dog weaving as one sinusoid of that
-        period; bounded, where the linear one overshoots the peak of a swing).
+        period; it turns back at the peak of a swing, which the linear one runs past).
     lateral_period_s
         The period of the ``harmonic`` prediction, s, > 0 (``--disturbances dog`` weaves in
         waves of 3-9 s).
