@@ -718,8 +718,9 @@ class MPCController:
         x_old = tr.pack(s.values, s.rates, s.accels, self.h)
         x_old[:wk.knot_bounds(0).size] = wk.knot_bounds(0)
         old = self._current.sample(t + self._tau_points).values
+        # res.g is the step's constraints at res.x under this linearisation already
         return rti.violation(x_old) > res.max_violation and \
-            rti.shape_violation(res.x) <= self.settings.rti_violation_tol and \
+            rti._violation(res.g, rti._shape_rows) <= self.settings.rti_violation_tol and \
             wk.clearance_shortfall(res.x) <= max(wk.shortfall_of(old),
                                                  self.settings.accept_tol) and \
             self._within_limits(res.x, t, predicted)
@@ -969,14 +970,13 @@ class _RealTimeIteration:
         ``--disturbances dog`` flew lambda2 down to 0.295 once each loop's QP started afresh
         (:meth:`reset`)."""
         _, g = self.constraints(x, self._p)
-        rows, tr = self._shape_rows, self.tr
-        return float(max(np.max(tr.lbg[rows] - g[rows]), np.max(g[rows] - tr.ubg[rows]), 0.0))
+        return self._violation(g, self._shape_rows)
 
-    def _violation(self, g: np.ndarray) -> float:
-        """Largest violation of ``g``'s rows a step can change (not the pinned first point's),
-        in their scaled units; 0 when all hold."""
-        free, tr = self._free_rows, self.tr
-        return float(max(np.max(tr.lbg[free] - g[free]), np.max(g[free] - tr.ubg[free]), 0.0))
+    def _violation(self, g: np.ndarray, rows: np.ndarray | None = None) -> float:
+        """Largest violation of ``g``'s ``rows`` (default: those a step can change, not the
+        pinned first point's), in their scaled units; 0 when all hold."""
+        rows, tr = self._free_rows if rows is None else rows, self.tr
+        return float(max(np.max(tr.lbg[rows] - g[rows]), np.max(g[rows] - tr.ubg[rows]), 0.0))
 
     def _matrix(self, sp: Any, data: np.ndarray) -> Any:
         colind, row = sp.get_ccs()
