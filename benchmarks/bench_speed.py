@@ -8,10 +8,13 @@ Run from the repository root::
 Part 1, pipelines: for each scene, one process per command as a user types it
 (``plan-from-map SCENE --no-plots``), interleaved so load on the machine hits every pipeline
 alike: ``--planner quintic``; the NLP with a cold solver cache (a fresh, empty cache folder: the
-first run generates and compiles its solver) and with a warm one (the same folder again); the
-MPC (``--planner mpc``, warm); and the OMPL peer (``--planner ompl``). Each process's wall
-time is measured from outside; the plan stage's own time and, for the MPC, report.json's step
-statistics (``plan.stats``) are read back.
+first run builds its solver in memory and compiles it in the background, as a user's first run
+does), with the same cold cache waiting for the compile (``nlp-compile``,
+``QFP_SOLVER_BUILD=wait``: what the compile itself costs) and with a warm one (a folder filled
+before); the MPC (``--planner mpc``, warm); and the OMPL peer (``--planner ompl``). Each
+process's wall time is measured from outside; the plan stage's own time and, for the MPC,
+report.json's step statistics (``plan.stats``) are read back. A background compile a cold run
+started is waited for (untimed) before the next command.
 
 Part 2, scaling, in this process with solvers built in memory (a compile per size would
 dominate): the NLP's build and solve time on the narrow gap against mission length (20-320 s)
@@ -48,7 +51,9 @@ LENGTHS_S = (20.0, 40.0, 80.0, 160.0, 320.0)
 #: Drone counts of part 2.
 DRONES = (3, 6, 9, 12)
 #: Pipelines of part 1, in the order they are run within a repeat.
-PIPELINES = ("quintic", "nlp-cold", "nlp-warm", "mpc", "ompl")
+PIPELINES = ("quintic", "nlp-cold", "nlp-compile", "nlp-warm", "mpc", "ompl")
+#: Pipelines run once per scene on a fresh cache folder.
+_COLD = ("nlp-cold", "nlp-compile")
 
 
 def _command(pipeline: str, scene: str, out: Path) -> list[str]:
@@ -57,15 +62,20 @@ def _command(pipeline: str, scene: str, out: Path) -> list[str]:
             "--planner", planner]
 
 
-def _time_process(pipeline: str, scene: str, work: Path, cache_dir: Path) -> dict[str, Any]:
-    """Run one command in its own process; wall time and what its report says."""
+def _time_process(pipeline: str, scene: str, work: Path, cache_dir: Path,
+                  build: str = "background") -> dict[str, Any]:
+    """Run one command in its own process; wall time and what its report says. A compile it
+    left running in the background is then waited for, outside the timed call."""
+    from planner.optimise.solver_cache import SolverCache
+
     out = work / f"out-{pipeline}"
     env = dict(os.environ, MPLBACKEND="Agg", QFP_CACHE_DIR=str(cache_dir),
-               QFP_SOLVER_CACHE="on")
+               QFP_SOLVER_CACHE="on", QFP_SOLVER_BUILD=build)
     t0 = time.perf_counter()
     proc = subprocess.run(_command(pipeline, scene, out), env=env, capture_output=True,
                           text=True)
     wall = time.perf_counter() - t0
+    SolverCache(root=cache_dir).wait_for_builds()
     row: dict[str, Any] = {"pipeline": pipeline, "scene": scene, "wall_s": wall,
                            "exit_code": proc.returncode}
     report = out / "report.json"
@@ -87,19 +97,17 @@ def pipelines(scenes: tuple[str, ...], repeats: int, work: Path,
     rows = []
     for scene in scenes:
         warm_dir = work / f"cache-{scene}"
-        if "nlp-cold" not in names and {"nlp-warm", "mpc"} & set(names):
-            # warm means compiled before: one untimed run fills the cache
-            _time_process("nlp-warm", scene, work, warm_dir)
+        for name in ("nlp-warm", "mpc"):
+            if name in names:
+                # warm means compiled before: one untimed run that waits for its compile
+                _time_process(name, scene, work, warm_dir, build="wait")
         for rep in range(repeats):
             for name in names:
-                if name == "nlp-cold" and rep > 0:
+                if name in _COLD and rep > 0:
                     continue  # one compile per scene and structure is what a user pays
-                cache_dir = Path(tempfile.mkdtemp(dir=work)) if name == "nlp-cold" \
-                    else warm_dir
-                if name == "nlp-cold":
-                    # the warm runs reuse what the cold run compiled
-                    warm_dir = cache_dir
-                row = _time_process(name, scene, work, cache_dir)
+                cache_dir = Path(tempfile.mkdtemp(dir=work)) if name in _COLD else warm_dir
+                row = _time_process(name, scene, work, cache_dir,
+                                    build="wait" if name == "nlp-compile" else "background")
                 row["repeat"] = rep
                 rows.append(row)
                 print(f"{scene} {name} #{rep}: {row['wall_s']:.2f} s "

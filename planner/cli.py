@@ -528,8 +528,13 @@ def _dispatch(args: argparse.Namespace, watch: _InterruptWatch) -> int:
     if args.list_planners:
         _list_planners(out)
         return EXIT_OK
-    from planner.optimise.solver_cache import cache_folder
+    from planner.optimise.solver_cache import SolverCache, cache_folder
 
+    try:
+        SolverCache.from_environment()  # its environment variables, before anything runs
+    except InputError as exc:
+        err.write(f"{_PROG}: error: {exc}\n")
+        return EXIT_INPUT
     with cache_folder(args.cache_dir) as cache:
         if args.cache:
             out.write(cache.describe() if args.cache == "info" else

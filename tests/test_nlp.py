@@ -366,8 +366,6 @@ def test_fence_rows_are_left_out_only_where_the_reach_keeps_inside_the_volume() 
     pl = NLPPlanner(NLPOptions(), solver_cache=None, knot_buckets=0)
     assert fence_implied(pb)
     assert not any(n.startswith("fence_") for n in pl.transcription(pb).g_names)
-    # the MPC plans around a predicted dog up to its pad off the route
-    assert fence_implied(pb, pad=margin - 0.05) and not fence_implied(pb, pad=margin + 0.05)
     ymax = pb.scene.bounds.upper[1]
     for shift, implied in ((m_ymax - 0.05, True), (m_ymax + 0.05, False)):
         moved = _moved_fence(pb, ymax - shift)

@@ -1,5 +1,6 @@
-"""The cache of compiled solvers: hit, miss, corruption, no compiler, concurrent builders, and
-a compiled formation NLP that solves exactly as the one built in memory.
+"""The cache of compiled solvers: hit, miss, corruption, no compiler, concurrent builders, a
+miss compiled in the background, and a compiled formation NLP that solves exactly as the one
+built in memory.
 
 The cache's own behaviour is tested on a two-variable NLP (compiles in a fraction of a second);
 one test compiles a short formation plan (the slow one, about 15 s at -O0).
@@ -18,9 +19,11 @@ import numpy as np
 import pytest
 
 from environments.routes import StraightRoute
+from planner.errors import ConfigError
 from planner.optimise.nlp import NLPOptions, NLPPlanner
 from planner.optimise.problem import PlanningProblem
 from planner.optimise.solver_cache import (
+    ENV_BUILD,
     ENV_DIR,
     ENV_SWITCH,
     SolverCache,
@@ -59,7 +62,18 @@ def solve_toy(lib: Path) -> np.ndarray:
 
 
 def cache(tmp_path: Path, **kw) -> SolverCache:
-    return SolverCache(root=tmp_path / "cache", flags=("-O0",), **kw)
+    """A cache that compiles a miss before returning (the background mode has its tests)."""
+    return SolverCache(root=tmp_path / "cache", flags=("-O0",), **{"build": "wait", **kw})
+
+
+def slow_compiler(tmp_path: Path, seconds: float = 2.0, fail: bool = False) -> str:
+    """A compiler that takes ``seconds`` before compiling (or failing), so a test can act
+    while a build is under way."""
+    script = tmp_path / ("failing-cc" if fail else "slow-cc")
+    script.write_text(f"#!/bin/sh\nsleep {seconds}\n" + ("exit 1\n" if fail else
+                                                         'exec cc "$@"\n'))
+    script.chmod(0o755)
+    return str(script)
 
 
 KEY = {"kind": "toy", "n": 2}
@@ -76,6 +90,83 @@ def test_miss_builds_then_hit_loads_without_building(tmp_path: Path) -> None:
     assert other is not None and other != lib and toy.calls == 2
     info = c.info()
     assert len(info["entries"]) == 2 and all(e["intact"] for e in info["entries"])
+
+
+def test_a_miss_compiles_in_the_background_and_a_later_call_loads_it(tmp_path: Path) -> None:
+    """The default: a miss writes the code, returns None at once (the caller builds in memory)
+    with one warning, and a detached process installs the library the next call loads."""
+    c, toy = cache(tmp_path, build="background", compiler=slow_compiler(tmp_path, 1.0)), Toy()
+    with pytest.warns(SolverCacheWarning, match="in the background"):
+        assert c.library(KEY, toy.generate) is None
+    assert toy.calls == 1 and c.builds_in_progress() == 1
+    assert "1 compiling now" in c.describe()
+    c.wait_for_builds()
+    assert c.builds_in_progress() == 0
+    lib = c.library(KEY, toy.generate)
+    assert lib is not None and toy.calls == 1  # loaded, not generated again
+    np.testing.assert_allclose(solve_toy(lib), [0.5, 0.5], atol=1e-6)
+    (entry,) = c.info()["entries"]
+    assert entry["intact"] and entry["compile_s"] >= 1.0
+    leftovers = [p.name for p in (tmp_path / "cache" / "nlp").iterdir()
+                 if p.suffix not in (".so", ".json", ".lock")]
+    assert leftovers == []  # the builder removed its folder
+
+
+def test_during_a_background_build_others_build_in_memory_or_wait(tmp_path: Path) -> None:
+    """A second background caller of the same key does not start a second compile (it builds
+    in memory, warning why); a ``wait`` caller blocks until the build is installed."""
+    cc = slow_compiler(tmp_path, 2.0)
+    first, toy = cache(tmp_path, build="background", compiler=cc), Toy()
+    with pytest.warns(SolverCacheWarning, match="in the background"):
+        assert first.library(KEY, toy.generate) is None
+    with pytest.warns(SolverCacheWarning, match="another process is compiling"):
+        assert cache(tmp_path, build="background", compiler=cc).library(KEY, toy.generate) \
+            is None
+    lib = cache(tmp_path, compiler=cc).library(KEY, toy.generate)  # waits on the lock
+    assert lib is not None and toy.calls == 1
+    np.testing.assert_allclose(solve_toy(lib), [0.5, 0.5], atol=1e-6)
+    first.wait_for_builds()
+
+
+def test_a_background_compile_that_fails_leaves_no_entry(tmp_path: Path) -> None:
+    c, toy = cache(tmp_path, build="background",
+                   compiler=slow_compiler(tmp_path, 0.0, fail=True)), Toy()
+    with pytest.warns(SolverCacheWarning, match="in the background"):
+        assert c.library(KEY, toy.generate) is None
+    c.wait_for_builds()
+    assert c.info()["entries"] == []
+    assert [p.name for p in (tmp_path / "cache" / "nlp").iterdir()] != [] and all(
+        p.suffix == ".lock" for p in (tmp_path / "cache" / "nlp").iterdir())
+    with pytest.warns(SolverCacheWarning, match="in the background"):  # tried again
+        assert c.library(KEY, toy.generate) is None
+    assert toy.calls == 2
+    c.wait_for_builds()
+
+
+def test_a_killed_builders_folder_is_swept_and_a_fresh_one_kept(tmp_path: Path) -> None:
+    import os
+    import time
+
+    from planner.optimise import solver_cache
+
+    folder = tmp_path / "cache" / "nlp"
+    dead, fresh = folder / ".build-dead", folder / ".build-fresh"
+    for d in (dead, fresh):
+        d.mkdir(parents=True)
+        (d / "job.json").write_text("{}")
+    old = time.time() - 3.0 * solver_cache._COMPILE_TIMEOUT_S
+    os.utime(dead, (old, old))
+    assert cache(tmp_path).library(KEY, Toy().generate) is not None
+    assert not dead.exists() and fresh.exists()
+
+
+def test_build_mode_from_environment_and_validated(tmp_path: Path) -> None:
+    assert SolverCache.from_environment({}).build == "background"
+    assert SolverCache.from_environment({ENV_BUILD: "wait"}).build == "wait"
+    with pytest.raises(ConfigError, match="QFP_SOLVER_BUILD.*expected one of background, wait"):
+        SolverCache.from_environment({ENV_BUILD: "later"})
+    with pytest.raises(ConfigError, match="solver_cache.build"):
+        SolverCache(root=tmp_path, build="soon")
 
 
 def test_key_covers_casadi_version_compiler_and_flags(tmp_path: Path) -> None:
@@ -216,6 +307,7 @@ def test_narrowest_width_is_kept_on_disk_and_read_back_equal(
 def test_cli_cache_info_and_clear(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(ENV_SWITCH, "on")
     cmd = [sys.executable, "-m", "planner", "--cache-dir", str(tmp_path / "c")]
+    monkeypatch.setenv(ENV_BUILD, "wait")
     with cache_folder(tmp_path / "c") as c:
         c.library(KEY, Toy().generate)
     info = subprocess.run([*cmd, "--cache", "info"], capture_output=True, text=True)
@@ -225,18 +317,49 @@ def test_cli_cache_info_and_clear(tmp_path: Path, monkeypatch: pytest.MonkeyPatc
     assert not list((tmp_path / "c" / "nlp").iterdir())
 
 
-def test_compiled_formation_nlp_solves_as_the_one_in_memory(tmp_path: Path) -> None:
-    """Cross-check: the compiled library and the in-memory graph give one solution; the
-    second planner loads the library (no build) and a missing compiler builds in memory."""
+def test_cli_rejects_an_unknown_build_mode_in_one_line(tmp_path: Path) -> None:
+    import os
+
+    env = dict(os.environ, QFP_SOLVER_BUILD="later", QFP_CACHE_DIR=str(tmp_path / "c"))
+    for args in (["--cache", "info"], ["paper-hardware-v0", "--out", str(tmp_path / "out")]):
+        proc = subprocess.run([sys.executable, "-m", "planner", *args], env=env,
+                              capture_output=True, text=True)
+        assert proc.returncode == 2 and proc.stdout == ""
+        assert proc.stderr.splitlines() == [
+            "plan-from-map: error: QFP_SOLVER_BUILD: expected one of background, wait, "
+            "got 'later'"]
+    assert not (tmp_path / "out").exists()
+
+
+def test_compiled_formation_nlp_solves_as_the_one_in_memory(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Cross-check: the compiled library and the in-memory graph give one solution. The first
+    planner misses: it solves with the solver it generated the code from while the library
+    compiles in the background; the second loads the library (no build) and a missing
+    compiler builds in memory."""
     pb = PlanningProblem(route=StraightRoute(length=1.5), knot_spacing=1.0)
     opts = NLPOptions(first_subsamples=0)  # one structure: the problem's own points
     memory = NLPPlanner(opts, solver_cache=None).solve(pb)
-    compiled = NLPPlanner(opts, solver_cache=cache(tmp_path)).solve(pb)
+    first = NLPPlanner(opts, solver_cache=cache(tmp_path, build="background"))
+    made: list[str] = []
+    nlpsol = ca.nlpsol
+
+    def counted(name: str, *args):
+        made.append(name)
+        return nlpsol(name, *args)
+
+    monkeypatch.setattr(ca, "nlpsol", counted)
+    with pytest.warns(SolverCacheWarning, match="in the background"):
+        missed = first.solve(pb)
+    monkeypatch.undo()
+    assert made.count("formation_nlp") == 1  # the solver the code was generated from
+    assert not first.transcription(pb).compiled
+    cache(tmp_path).wait_for_builds()
     loaded = NLPPlanner(opts, solver_cache=cache(tmp_path))
     res = loaded.solve(pb)
     tr = loaded.transcription(pb)
-    assert tr.compiled and memory.success and compiled.success and res.success
-    np.testing.assert_allclose(compiled.knots, memory.knots, atol=1e-7)
+    assert tr.compiled and memory.success and missed.success and res.success
+    np.testing.assert_allclose(missed.knots, memory.knots, atol=1e-7)
     np.testing.assert_allclose(res.knots, memory.knots, atol=1e-7)
     assert len(cache(tmp_path).info()["entries"]) == 1
     no_cc = cache(tmp_path, compiler=str(tmp_path / "no-such-cc"))

@@ -493,14 +493,13 @@ def _geofence(scene: Any) -> np.ndarray:
     return np.r_[np.asarray(lo, float).reshape(3), np.asarray(hi, float).reshape(3)]
 
 
-def fence_implied(problem: PlanningProblem, pad: float = 0.0) -> bool:
+def fence_implied(problem: PlanningProblem) -> bool:
     """Whether the flight volume's walls can never bind anywhere along ``problem``'s route.
 
     A drone centre is never farther from the dog than the team's reach, ``max(l1_0, l0)``:
     agent 1 sits at ``l1_0`` in the dog's frame, agents 2 and 3 at ``l2, l3 <= l0`` (variable
     bounds at every point) and interior agents inside their triangle. Where that reach plus
-    the drone's radius and ``pad`` (m: how far the dog a plan is made around may be from the
-    route, e.g. a prediction of its motion) keeps inside the volume's horizontal box at every
+    the drone's radius keeps inside the volume's horizontal box at every
     time of the route (sampled every 0.02 s, each sample's margin less the largest step
     between samples), the variable bounds imply the walls' rows at every point, and the NLP
     leaves them out. ``False`` without a flight volume. The dense verification checks the volume
@@ -514,7 +513,7 @@ def fence_implied(problem: PlanningProblem, pad: float = 0.0) -> bool:
     t = np.arange(0.0, float(route.duration) + 0.02, 0.02)
     pos = np.asarray(route.sample(t).position, float)[:, :2]
     step = float(np.max(np.linalg.norm(np.diff(pos, axis=0), axis=1))) if t.size > 1 else 0.0
-    need = max(team.l1_0, team.l0) + team.r_drone + float(pad) + step
+    need = max(team.l1_0, team.l0) + team.r_drone + step
     margin = np.min(np.c_[pos[:, 0] - geo[0], geo[3] - pos[:, 0], pos[:, 1] - geo[1],
                           geo[4] - pos[:, 1]])
     return bool(margin >= need)
@@ -628,6 +627,7 @@ class Transcription:
         self._cache = cache
         self._nlp: dict[str, Any] | None = None
         self._library: Any = None
+        self._generated: Any = None
         self._warm_solver: Any = None
         self._start_solver: Any = None
         self._g_fn: Any = None
@@ -761,6 +761,8 @@ class Transcription:
     def _generate(self, directory: Path, name: str) -> Path:
         """Write the C code of the solver's functions to ``directory/name.c``."""
         solver = ca.nlpsol("formation_nlp", self.options.solver, self._graph(), self._opts)
+        # compiled in the background, this process solves with the one just made in memory
+        self._generated = solver
         cg = ca.CodeGenerator(name)
         cg.add(solver.oracle())
         for f in solver.get_function():
@@ -785,8 +787,11 @@ class Transcription:
         """The solver: loaded from the compiled cache where it can be, else built in memory."""
         if self._library is None and self._cache is not None:
             self._library = self._cache.library(self.cache_key(), self._generate) or False
+        made, self._generated = self._generated, None
         if self._library:
             return ca.nlpsol(name, self.options.solver, str(self._library), opts)
+        if made is not None and name == "formation_nlp" and opts is self._opts:
+            return made
         return ca.nlpsol(name, self.options.solver, self._graph(), opts)
 
     # -- graph pieces --------------------------------------------------------------------------

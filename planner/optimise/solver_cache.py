@@ -27,9 +27,19 @@ run with a passage needs) are kept beside them as ``values/<key>.json`` (:meth:`
 the key's fields and the value; a file that does not parse or whose fields differ is computed
 again and replaced (written to a temporary file and renamed).
 
+A miss is compiled in the background by default (``build = "background"``): the calling process
+writes the C code (about a second), starts a detached compiler process that holds the key's lock
+and installs the library as above, and builds its own solver in memory for this run (a few
+seconds) instead of waiting 10-150 s for the compiler; the next process that needs the
+structure loads the library. A process that finds a background build of its key under way also
+builds in memory; one warning line says which of the two happened. ``build = "wait"``
+(``QFP_SOLVER_BUILD=wait``) compiles before returning, for benchmarks that time compiled solves
+from the first plan; it also waits for a background build of the same key to finish.
+
 Without a C compiler (``CC`` unset and no ``cc``/``gcc`` on the path, or ``CC`` naming a program
 that does not exist), with an unwritable cache folder or a failed compile, :meth:`library`
-returns ``None`` and the caller builds its solver in memory; one warning line says so.
+returns ``None`` and the caller builds its solver in memory; one warning line says so (a compile
+that fails in the background leaves no entry, so a later run tries again).
 """
 
 from __future__ import annotations
@@ -53,12 +63,17 @@ from typing import Any
 from planner.errors import ConfigError, SolverCacheWarning
 
 __all__ = ["SolverCache", "SolverCacheWarning", "cache_folder", "default_cache_dir", "ENV_DIR",
-           "ENV_SWITCH"]
+           "ENV_SWITCH", "ENV_BUILD", "BUILD_MODES"]
 
 #: Environment variable that names the cache folder.
 ENV_DIR = "QFP_CACHE_DIR"
 #: Environment variable that switches compiled solvers off (``off``, ``0``, ``no``).
 ENV_SWITCH = "QFP_SOLVER_CACHE"
+#: Environment variable that says how a miss is compiled (:data:`BUILD_MODES`).
+ENV_BUILD = "QFP_SOLVER_BUILD"
+#: ``background``: compile in a detached process and build in memory meanwhile; ``wait``:
+#: compile before returning.
+BUILD_MODES = ("background", "wait")
 #: Folder name under the XDG cache home.
 _APP = "quadruped-formation-planner"
 #: Flags the library is compiled with. -O1 costs a longer compile once per problem structure
@@ -79,9 +94,10 @@ def default_cache_dir(environ: Mapping[str, str] | None = None) -> Path:
     return Path(base) / _APP
 
 
-def _warn(message: str) -> None:
-    """One warning line (the CLI shows each distinct message once)."""
-    warnings.warn(message, SolverCacheWarning, stacklevel=3)
+def _warn(message: str, depth: int = 0) -> None:
+    """One warning line (the CLI shows each distinct message once), attributed to the caller
+    of the public method ``depth`` frames above the one that warns."""
+    warnings.warn(message, SolverCacheWarning, stacklevel=3 + depth)
 
 
 @dataclass(frozen=True)
@@ -99,12 +115,15 @@ class SolverCache:
         Compiler flags (besides ``-shared -fPIC``); part of the key.
     enabled
         False: :meth:`library` always returns ``None`` without a warning.
+    build
+        How a miss is compiled, one of :data:`BUILD_MODES` (see the module docstring).
     """
 
     root: Path
     compiler: str | None = None
     flags: tuple[str, ...] = DEFAULT_FLAGS
     enabled: bool = True
+    build: str = "background"
     _env: Mapping[str, str] = field(default_factory=lambda: dict(os.environ), repr=False,
                                     compare=False)
 
@@ -114,13 +133,20 @@ class SolverCache:
             raise ConfigError(f"expected a tuple of strings, got {self.flags!r}",
                               field="solver_cache.flags")
         object.__setattr__(self, "flags", tuple(self.flags))
+        if self.build not in BUILD_MODES:
+            raise ConfigError(f"expected one of {', '.join(BUILD_MODES)}, got {self.build!r}",
+                              field="solver_cache.build")
 
     @classmethod
     def from_environment(cls, environ: Mapping[str, str] | None = None) -> SolverCache:
         """The cache the environment asks for (folder, ``CC``, on/off)."""
         env = dict(os.environ if environ is None else environ)
         on = env.get(ENV_SWITCH, "on").strip().lower() not in ("off", "0", "no", "false")
-        return cls(root=default_cache_dir(env), enabled=on, _env=env)
+        build = env.get(ENV_BUILD, "").strip().lower() or "background"
+        if build not in BUILD_MODES:
+            raise ConfigError(f"expected one of {', '.join(BUILD_MODES)}, got "
+                              f"{env[ENV_BUILD]!r}", field=ENV_BUILD)
+        return cls(root=default_cache_dir(env), enabled=on, build=build, _env=env)
 
     # -- the compiler ----------------------------------------------------------------------------
     def compiler_command(self) -> list[str] | None:
@@ -162,7 +188,8 @@ class SolverCache:
         Returns
         -------
         The path of the library to load, or ``None`` (no compiler, cache switched off or
-        unwritable, or the compile failed: the caller builds in memory).
+        unwritable, the compile failed, or it runs in the background: the caller builds in
+        memory).
         """
         if not self.enabled:
             return None
@@ -177,7 +204,9 @@ class SolverCache:
         if hit is not None:
             return hit
         try:
-            return self._build(digest, full, command, generate)
+            if self.build == "wait":
+                return self._build(digest, full, command, generate)
+            return self._build_in_background(digest, full, command, generate)
         except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
             # an unwritable folder, a failed compile or code generation (CasADi raises
             # RuntimeError): the solver still works, built in memory
@@ -206,28 +235,92 @@ class SolverCache:
             hit = self._lookup(digest, full)  # built by another process while we waited
             if hit is not None:
                 return hit
+            self._sweep()
             with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
                 t0 = time.perf_counter()
                 name = f"qfp_{digest[:16]}"
                 source = generate(Path(tmp), name)
                 t1 = time.perf_counter()
                 out = Path(tmp) / f"{name}.so"
-                subprocess.run([*command, *self.flags, "-fPIC", "-shared", str(source),
-                                "-o", str(out), "-lm"], check=True, capture_output=True,
-                               timeout=_COMPILE_TIMEOUT_S)
+                subprocess.run(self._compile_args(command, source, out), check=True,
+                               capture_output=True, timeout=_COMPILE_TIMEOUT_S)
                 t2 = time.perf_counter()
-                sha = _sha256(out)
-                lib = folder / f"{digest}-{sha[:16]}.so"
-                os.replace(out, lib)
-                entry = {"key": full, "library": lib.name, "sha256": sha,
-                         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                         "generate_s": round(t1 - t0, 3), "compile_s": round(t2 - t1, 3),
-                         "source_bytes": source.stat().st_size}
-                tmp_manifest = Path(tmp) / "manifest.json"
-                tmp_manifest.write_text(json.dumps(entry, indent=1, sort_keys=True))
-                os.replace(tmp_manifest, folder / f"{digest}.json")
-            self._drop_stale(digest, lib)
-        return lib
+                return _install(folder, digest, full, out, source, generate_s=t1 - t0,
+                                compile_s=t2 - t1)
+
+    def _sweep(self) -> None:
+        """Remove build folders older than any compile may take: left by a builder that was
+        killed (a container stopped mid-compile), they would stay for good."""
+        now = time.time()
+        for old in self._folder().glob(".build-*"):
+            with contextlib.suppress(OSError):
+                if now - old.stat().st_mtime > 2.0 * _COMPILE_TIMEOUT_S:
+                    shutil.rmtree(old, ignore_errors=True)
+
+    def _compile_args(self, command: list[str], source: Path, out: Path) -> list[str]:
+        return [*command, *self.flags, "-fPIC", "-shared", str(source), "-o", str(out), "-lm"]
+
+    def _build_in_background(self, digest: str, full: Mapping[str, Any], command: list[str],
+                             generate: Callable[[Path, str], Path]) -> Path | None:
+        """Write the code and leave its compile and install to a detached process that
+        holds the key's lock (an entry another process finished meanwhile is returned)."""
+        folder = self._folder()
+        folder.mkdir(parents=True, exist_ok=True)
+        self._sweep()
+        lock = _Lock(folder / f"{digest}.lock")
+        if not lock.acquire(block=False):
+            _warn("another process is compiling the solver for this problem structure: "
+                  "this run builds it in memory, later runs load it compiled", depth=1)
+            return None
+        try:
+            hit = self._lookup(digest, full)
+            if hit is not None:
+                return hit
+            tmp = Path(tempfile.mkdtemp(dir=folder, prefix=".build-"))
+            try:
+                t0 = time.perf_counter()
+                name = f"qfp_{digest[:16]}"
+                source = generate(tmp, name)
+                out = tmp / f"{name}.so"
+                job = {"folder": str(folder), "digest": digest, "key": full,
+                       "args": self._compile_args(command, source, out), "out": str(out),
+                       "source": str(source), "generate_s": time.perf_counter() - t0}
+                (tmp / "job.json").write_text(json.dumps(job))
+                # The builder inherits the lock's open file, so the lock is held until it
+                # exits. A shell starts it in the background and returns at once: the builder
+                # is nobody's child here and outlives this process.
+                subprocess.run(
+                    ["/bin/sh", "-c", '"$@" &', "sh", sys.executable, "-m",
+                     "planner.optimise.solver_cache", str(tmp / "job.json")],
+                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL, pass_fds=lock.fds(), start_new_session=True,
+                    cwd=folder, check=True, timeout=60)
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
+        finally:
+            lock.close()  # closing only our descriptor: the child's keeps the lock
+        _warn("compiling the solver for this problem structure in the background (cached for "
+              "later runs): this run builds it in memory", depth=1)
+        return None
+
+    def wait_for_builds(self) -> None:
+        """Block until every build of this folder under way has finished (any process's that
+        holds a key's lock, the background builders among them)."""
+        for path in sorted(self._folder().glob("*.lock")):
+            with _Lock(path):
+                pass
+
+    def builds_in_progress(self) -> int:
+        """How many keys of this folder a builder holds the lock of."""
+        n = 0
+        for path in self._folder().glob("*.lock"):
+            lock = _Lock(path)
+            if lock.acquire(block=False):
+                lock.release()
+            else:
+                n += 1
+        return n
 
     def value(self, key: Mapping[str, Any], compute: Callable[[], Any], *,
               encode: Callable[[Any], Any], decode: Callable[[Any], Any]) -> Any:
@@ -268,12 +361,6 @@ class SolverCache:
             pass  # an unwritable cache only costs the computation next time
         return value
 
-    def _drop_stale(self, digest: str, keep: Path) -> None:
-        """Remove libraries of this key that the manifest no longer names."""
-        for old in self._folder().glob(f"{digest}-*.so"):
-            if old != keep:
-                old.unlink(missing_ok=True)
-
     # -- housekeeping ----------------------------------------------------------------------------
     def info(self) -> dict[str, Any]:
         """What the cache holds: folder, compiler, entries (key fields, size, build times)."""
@@ -296,7 +383,9 @@ class SolverCache:
         values = sorted((self.root / "values").glob("*.json"))
         return {"folder": str(self.root), "enabled": self.enabled,
                 "compiler": None if command is None else " ".join(command),
-                "flags": list(self.flags), "entries": entries,
+                "flags": list(self.flags), "build": self.build,
+                "building": self.builds_in_progress() if self._folder().is_dir() else 0,
+                "entries": entries,
                 "bytes": int(sum(int(e.get("bytes", 0)) for e in entries)),
                 "values": len(values)}
 
@@ -307,7 +396,8 @@ class SolverCache:
                  f"compiler {i['compiler'] or 'none'} {' '.join(i['flags'])})",
                  f"  {len(i['entries'])} entr{'y' if len(i['entries']) == 1 else 'ies'}, "
                  f"{i['bytes'] / 1e6:.1f} MB; {i['values']} stored "
-                 f"value{'' if i['values'] == 1 else 's'}"]
+                 f"value{'' if i['values'] == 1 else 's'}"
+                 + (f"; {i['building']} compiling now" if i["building"] else "")]
         for e in i["entries"]:
             lines.append(f"  {e['entry']}  {e.get('kind') or '?'}  knots {e.get('n_knots')}  "
                          f"subsamples {e.get('subsamples')}  casadi {e.get('casadi')}  "
@@ -371,25 +461,98 @@ def _sha256(path: Path) -> str:
 
 
 class _Lock:
-    """An exclusive advisory lock on ``path`` (POSIX ``flock``; no-op where unavailable)."""
+    """An exclusive advisory lock on ``path`` (POSIX ``flock``; no-op where unavailable).
+
+    The lock belongs to the open file, so a child process given the descriptor
+    (:meth:`fds`) keeps holding it after this process closes its own (:meth:`close`).
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self._fd: int | None = None
 
-    def __enter__(self) -> _Lock:
+    def acquire(self, block: bool = True) -> bool:
+        """Take the lock; with ``block=False`` return False at once if another holds it."""
         try:
             import fcntl
         except ImportError:  # not POSIX: concurrent builders still never clash (renames)
-            return self
-        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        fcntl.flock(self._fd, fcntl.LOCK_EX)
-        return self
+            return True
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if block else fcntl.LOCK_NB))
+        except BlockingIOError:
+            os.close(fd)
+            return False
+        except BaseException:
+            os.close(fd)
+            raise
+        self._fd = fd
+        return True
 
-    def __exit__(self, *exc: Any) -> None:
+    def fds(self) -> tuple[int, ...]:
+        """The descriptor that holds the lock (empty where locks are not available)."""
+        return () if self._fd is None else (self._fd,)
+
+    def release(self) -> None:
+        """Unlock (for every process that shares the open file) and close."""
         if self._fd is not None:
             import fcntl
 
             fcntl.flock(self._fd, fcntl.LOCK_UN)
+            self.close()
+
+    def close(self) -> None:
+        """Close this process's descriptor without unlocking the open file."""
+        if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+
+    def __enter__(self) -> _Lock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.release()
+
+
+def _install(folder: Path, digest: str, full: Mapping[str, Any], out: Path, source: Path, *,
+             generate_s: float, compile_s: float) -> Path:
+    """Move the compiled ``out`` into ``folder`` under its content's name, then its manifest
+    (both atomic renames), and remove the key's older libraries; the installed library."""
+    sha = _sha256(out)
+    lib = folder / f"{digest}-{sha[:16]}.so"
+    os.replace(out, lib)
+    entry = {"key": full, "library": lib.name, "sha256": sha,
+             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+             "generate_s": round(generate_s, 3), "compile_s": round(compile_s, 3),
+             "source_bytes": source.stat().st_size}
+    tmp_manifest = out.parent / "manifest.json"
+    tmp_manifest.write_text(json.dumps(entry, indent=1, sort_keys=True))
+    os.replace(tmp_manifest, folder / f"{digest}.json")
+    for old in folder.glob(f"{digest}-*.so"):
+        if old != lib:
+            old.unlink(missing_ok=True)
+    return lib
+
+
+def _compile_job(job_file: Path) -> int:
+    """The background builder: compile and install the job :meth:`SolverCache.library` wrote
+    (its folder is removed either way); the exit code."""
+    tmp = job_file.parent
+    try:
+        job = json.loads(job_file.read_text())
+        t0 = time.perf_counter()
+        subprocess.run(job["args"], check=True, capture_output=True,
+                       timeout=_COMPILE_TIMEOUT_S)
+        _install(Path(job["folder"]), job["digest"], job["key"], Path(job["out"]),
+                 Path(job["source"]), generate_s=float(job["generate_s"]),
+                 compile_s=time.perf_counter() - t0)
+        return 0
+    except (OSError, ValueError, KeyError, subprocess.SubprocessError):
+        return 1
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(_compile_job(Path(sys.argv[1])))
