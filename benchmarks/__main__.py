@@ -13,6 +13,7 @@ import os
 import sys
 
 from planner.errors import InputError
+from planner.optimise.solver_cache import ENV_BUILD
 
 #: Defaults that differ between quick (CI-sized) and full runs.
 QUICK_DEFAULTS = {"ompl_budget_s": 2.0, "job_timeout_s": 40.0, "repeats": 1,
@@ -108,6 +109,10 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"python -m benchmarks: {exc}", file=sys.stderr)
         return 2
+    # The suite times compiled solvers: a miss compiles before its case goes on (a first,
+    # untimed run then fills the cache for the timed one) rather than in the background,
+    # which compiles a few structures at a time and solves the rest in memory meanwhile.
+    os.environ.setdefault(ENV_BUILD, "wait")
     results = run_suite(config, progress=lambda msg: print(msg, flush=True),
                         plots=not args.no_plots)
     print()

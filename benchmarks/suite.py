@@ -1003,7 +1003,6 @@ def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None
     """Build the families, run every job, write ``results.json``, CSVs and plots."""
     from planner.model.formation import Team
     from planner.optimise.limits import narrowest_passable_width
-    from planner.optimise.solver_cache import SolverCache
 
     say = progress or (lambda _msg: None)
     t0 = time.perf_counter()
@@ -1018,9 +1017,6 @@ def run_suite(config: SuiteConfig, progress: Callable[[str], None] | None = None
     say(f"{len(jobs)} jobs over {len(families)} families"
         + (f" on Dask at {config.dask}" if config.dask else f" on {config.workers} processes"))
     runs = execute(jobs, config, say)
-    # a compile a job left running in the background finishes before the suite returns: a run
-    # leaves this machine's cache complete (so a first, untimed run warms it for the next)
-    SolverCache.from_environment().wait_for_builds()
     results = aggregate(families, runs, config, elapsed_s=time.perf_counter() - t0)
     write_results(results, config.out)
     if plots:

@@ -128,6 +128,20 @@ def test_during_a_background_build_others_build_in_memory_or_wait(tmp_path: Path
     first.wait_for_builds()
 
 
+def test_background_compiles_beyond_the_limit_are_left_to_a_later_run(tmp_path: Path) -> None:
+    cc = slow_compiler(tmp_path, 2.0)
+    c, toy = cache(tmp_path, build="background", compiler=cc, background_builds=1), Toy()
+    with pytest.warns(SolverCacheWarning, match="in the background"):
+        assert c.library(KEY, toy.generate) is None
+    with pytest.warns(SolverCacheWarning, match="1 solver compile is already under way"):
+        assert c.library({**KEY, "n": 3}, toy.generate) is None
+    assert toy.calls == 1  # no code written for the second structure
+    c.wait_for_builds()
+    assert len(c.info()["entries"]) == 1
+    with pytest.raises(ConfigError, match="background_builds"):
+        SolverCache(root=tmp_path, background_builds=0)
+
+
 def test_a_background_compile_that_fails_leaves_no_entry(tmp_path: Path) -> None:
     c, toy = cache(tmp_path, build="background",
                    compiler=slow_compiler(tmp_path, 0.0, fail=True)), Toy()

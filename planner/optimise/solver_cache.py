@@ -117,6 +117,11 @@ class SolverCache:
         False: :meth:`library` always returns ``None`` without a warning.
     build
         How a miss is compiled, one of :data:`BUILD_MODES` (see the module docstring).
+    background_builds
+        Most compiles under way in the background in this folder at once (``None``: half
+        the machine's cores, at least one). A miss beyond it builds in memory and leaves the
+        compile to a later run: a campaign on an empty cache would otherwise start one gcc
+        (up to a gigabyte of memory each) per new structure within seconds.
     """
 
     root: Path
@@ -124,6 +129,7 @@ class SolverCache:
     flags: tuple[str, ...] = DEFAULT_FLAGS
     enabled: bool = True
     build: str = "background"
+    background_builds: int | None = None
     _env: Mapping[str, str] = field(default_factory=lambda: dict(os.environ), repr=False,
                                     compare=False)
 
@@ -136,6 +142,11 @@ class SolverCache:
         if self.build not in BUILD_MODES:
             raise ConfigError(f"expected one of {', '.join(BUILD_MODES)}, got {self.build!r}",
                               field="solver_cache.build")
+        if self.background_builds is not None and (
+                isinstance(self.background_builds, bool)
+                or not isinstance(self.background_builds, int) or self.background_builds < 1):
+            raise ConfigError(f"expected a whole number >= 1 or None, got "
+                              f"{self.background_builds!r}", field="solver_cache.background_builds")
 
     @classmethod
     def from_environment(cls, environ: Mapping[str, str] | None = None) -> SolverCache:
@@ -276,6 +287,13 @@ class SolverCache:
             hit = self._lookup(digest, full)
             if hit is not None:
                 return hit
+            limit = self.background_builds or max(1, (os.cpu_count() or 2) // 2)
+            others = self.builds_in_progress() - 1  # the lock just taken counts too
+            if others >= limit:
+                _warn(f"{others} solver compile{'s are' if others > 1 else ' is'} already "
+                      "under way: this run builds its solver in memory, a later run compiles "
+                      "it", depth=1)
+                return None
             tmp = Path(tempfile.mkdtemp(dir=folder, prefix=".build-"))
             try:
                 t0 = time.perf_counter()
