@@ -307,12 +307,17 @@ class SolverCache:
                 # The builder inherits the lock's open file, so the lock is held until it
                 # exits. A shell starts it in the background and returns at once: the builder
                 # is nobody's child here and outlives this process.
+                # It imports this package from where this process did (a source checkout
+                # run without installing it included).
+                root = str(Path(__file__).resolve().parents[2])
+                env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+                    [root, *filter(None, [os.environ.get("PYTHONPATH")])]))
                 subprocess.run(
                     ["/bin/sh", "-c", '"$@" &', "sh", sys.executable, "-m",
                      "planner.optimise.solver_cache", str(tmp / "job.json")],
                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                     stderr=subprocess.DEVNULL, pass_fds=lock.fds(), start_new_session=True,
-                    cwd=folder, check=True, timeout=60)
+                    cwd=folder, env=env, check=True, timeout=60)
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
                 raise
