@@ -3,7 +3,7 @@
 ::
 
     python -m benchmarks.campaign --out DIR [--cases N] [--seed S] [--families gap,maps]
-                                  [--jobs 2] [--timeout 300]
+                                  [--jobs 2] [--timeout 300] [--teams default|random]
 
 Each case is written as a scene file (``DIR/scenes/<case>.yaml``, see
 :mod:`benchmarks.campaign_scenes`) and run in its own process exactly as ``plan-from-map
@@ -37,7 +37,13 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.campaign_scenes import CAMPAIGN_FAMILIES, DEFAULT_COUNTS, make_cases, write_case
+from benchmarks.campaign_scenes import (
+    CAMPAIGN_FAMILIES,
+    DEFAULT_COUNTS,
+    TEAM_MODES,
+    make_cases,
+    write_case,
+)
 from planner.errors import ConfigError, InfeasibleError, InputError
 
 __all__ = ["run_case", "run_campaign", "summarise", "main"]
@@ -110,13 +116,15 @@ def _one(case: Any, out: Path, timeout: float) -> dict[str, Any]:
 
 def run_campaign(out: Path, counts: dict[str, int], seed: int, jobs: int = 2,
                  timeout: float = 300.0, say: Any = print,
-                 only: Sequence[str] | None = None) -> list[dict[str, Any]]:
+                 only: Sequence[str] | None = None, teams: str = "default"
+                 ) -> list[dict[str, Any]]:
     """Write every case, run the missing ones ``jobs`` at a time, return all records.
 
     ``only``: case ids (``gap-027``) to keep of the ``counts`` cases; an id not among them is
-    a ``ConfigError``.
+    a ``ConfigError``. ``teams``: :data:`benchmarks.campaign_scenes.TEAM_MODES` (``random``:
+    each case its own drawn team).
     """
-    cases = make_cases(counts, seed)
+    cases = make_cases(counts, seed, teams=teams)
     if only:
         known = {c.case_id for c in cases}
         unknown = [c for c in only if c not in known]
@@ -355,6 +363,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help=f"comma-separated subset of {', '.join(CAMPAIGN_FAMILIES)}")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--timeout", type=float, default=300.0, metavar="S")
+    p.add_argument("--teams", choices=TEAM_MODES, default="default",
+                   help="the default team in every case, or a team drawn per case")
     p.add_argument("--cases-only", default=None, metavar="IDS",
                    help="comma-separated case ids (e.g. gap-027,slalom-000) to run of the "
                         "--families/--cases selection")
@@ -386,13 +396,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         recs = _judge_unjudged(out, recs)
     else:
         try:
-            recs = run_campaign(out, counts, args.seed, args.jobs, args.timeout, only=only)
+            recs = run_campaign(out, counts, args.seed, args.jobs, args.timeout, only=only,
+                                teams=args.teams)
         except InputError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
     meta = {"command": "python -m benchmarks.campaign " + " ".join(
         a for a in (argv if argv is not None else sys.argv[1:])),
-        "seed": args.seed, "counts": counts, "commit": _commit(), "jobs": args.jobs,
+        "seed": args.seed, "counts": counts, "teams": args.teams, "commit": _commit(),
+        "jobs": args.jobs,
         "timeout_s": args.timeout,
         "wall_s_this_session": time.perf_counter() - t0}
     summary = summarise(out, recs, meta)

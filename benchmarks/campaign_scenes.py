@@ -20,6 +20,11 @@ Families (:data:`CAMPAIGN_FAMILIES`, default counts in :data:`DEFAULT_COUNTS`):
 - ``forest``: round pillars (radius 0.15-0.3 m) around a walk that bends by up to 60 degrees,
   its free channel 1.02-1.5 x the team's limit wide and pinched to that width by a pillar pair
   on each leg.
+
+Teams (``teams``): ``default`` flies the default team everywhere; ``random`` draws a team per
+case (:func:`random_team`: drone radius, clearances, dog radius, reference shape, lambda_min,
+altitude and limits over ranges a lab's teams span), writes it into the scene file's ``team:``
+and sizes the case's passages for that team, so the planner meets teams it was not tuned on.
 """
 
 from __future__ import annotations
@@ -34,7 +39,8 @@ import numpy as np
 
 from planner.errors import ConfigError
 
-__all__ = ["CampaignCase", "CAMPAIGN_FAMILIES", "DEFAULT_COUNTS", "make_cases", "write_case"]
+__all__ = ["CampaignCase", "CAMPAIGN_FAMILIES", "DEFAULT_COUNTS", "TEAM_MODES", "make_cases",
+           "random_team", "write_case"]
 
 #: Families in report order.
 CAMPAIGN_FAMILIES: tuple[str, ...] = ("gap", "slalom", "l-corridor", "u-corridor", "inside",
@@ -44,6 +50,15 @@ DEFAULT_COUNTS: dict[str, int] = {"gap": 50, "slalom": 20, "l-corridor": 25, "u-
                                   "inside": 20, "door-grid": 25, "maps": 20, "warehouse": 20,
                                   "forest": 20}
 CEILING = 3.0
+#: How the cases' teams are chosen (see the module docstring).
+TEAM_MODES = ("default", "random")
+#: Ranges :func:`random_team` draws from (uniformly), by team parameter; the reference angles
+#: are offsets from 120 and 240 degrees, rad, and ``l1_0`` an offset from ``l0``, m.
+TEAM_RANGES: dict[str, tuple[float, float]] = {
+    "r_drone": (0.12, 0.30), "clearance": (0.05, 0.15), "r_dog": (0.20, 0.35),
+    "l0": (1.0, 1.6), "l1_0": (0.0, 0.3), "theta2_0": (-0.25, 0.25),
+    "theta3_0": (-0.25, 0.25), "lambda_min": (0.30, 0.45), "z_d": (1.3, 1.8),
+    "v_max": (0.8, 1.5), "a_max": (1.5, 3.0)}
 
 
 @dataclass(frozen=True)
@@ -362,11 +377,40 @@ def _forest(rng: np.random.Generator, team: Any) -> tuple[dict, dict, float]:
     return scene, params, width
 
 
-def _case(family: str, index: int, seed: int, team: Any) -> CampaignCase:
+def random_team(rng: np.random.Generator) -> dict[str, float]:
+    """A team no shape of which contradicts another (:func:`planner.optimise.limits.
+    check_team_exists`), drawn from :data:`TEAM_RANGES`: the scene file's ``team:`` mapping
+    (values rounded to the millimetre or milliradian)."""
+    from planner.model.formation import Team
+    from planner.optimise.limits import check_team_exists
+
+    for _ in range(50):
+        d = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in TEAM_RANGES.items()}
+        d["l1_0"] += d["l0"]
+        d["theta2_0"] += 2.0 * math.pi / 3.0
+        d["theta3_0"] += 4.0 * math.pi / 3.0
+        d = {k: round(v, 3) for k, v in d.items()}
+        try:
+            check_team_exists(Team.from_mapping(d))
+        except ConfigError:
+            continue
+        return d
+    raise ConfigError("no team among 50 draws exists", field="teams")
+
+
+def _case(family: str, index: int, seed: int, team: Any, teams: str = "default"
+          ) -> CampaignCase:
     # One generator per case: any case can be rebuilt alone from (seed, family, index).
     key = CAMPAIGN_FAMILIES.index(family)
     rng = np.random.default_rng([seed, key, index])
     cid = f"{family}-{index:03d}"
+    drawn = None
+    if teams == "random":
+        from planner.model.formation import Team
+
+        # its own stream: the default campaign's scenes stay what they were
+        drawn = random_team(np.random.default_rng([seed, key, index, 1]))
+        team = Team.from_mapping(drawn)
     grid, maps = None, ()
     if family == "door-grid":
         scene, params, grid, width = _door_grid(rng, team)
@@ -379,19 +423,27 @@ def _case(family: str, index: int, seed: int, team: Any) -> CampaignCase:
                 "forest": _forest}[family]
         scene, params, width = make(rng, team)
     scene = {"name": cid, **scene}
+    if drawn is not None:
+        scene["team"] = dict(drawn)
+        params = {**params, "team": dict(drawn)}
     return CampaignCase(family, cid, width, params, scene, grid, maps)
 
 
-def make_cases(counts: dict[str, int], seed: int, team: Any = None) -> list[CampaignCase]:
-    """The campaign's cases, ``counts[family]`` of each family, in report order.
+def make_cases(counts: dict[str, int], seed: int, team: Any = None, teams: str = "default"
+               ) -> list[CampaignCase]:
+    """The campaign's cases, ``counts[family]`` of each family, in report order; ``teams``
+    one of :data:`TEAM_MODES` (``random`` replaces ``team`` by a drawn one per case).
 
     Raises
     ------
     ConfigError
-        For an unknown family or a negative count.
+        For an unknown family, a negative count or an unknown team mode.
     """
     from planner.model.formation import Team
 
+    if teams not in TEAM_MODES:
+        raise ConfigError(f"expected one of {', '.join(TEAM_MODES)}, got {teams!r}",
+                          field="--teams")
     team = team if team is not None else Team()
     for fam, n in counts.items():
         if fam not in CAMPAIGN_FAMILIES:
@@ -399,7 +451,8 @@ def make_cases(counts: dict[str, int], seed: int, team: Any = None) -> list[Camp
                               f"{', '.join(CAMPAIGN_FAMILIES)}", field="--families")
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
             raise ConfigError(f"must be an integer >= 0, got {n!r}", field="--cases")
-    return [_case(f, k, seed, team) for f in CAMPAIGN_FAMILIES for k in range(counts.get(f, 0))]
+    return [_case(f, k, seed, team, teams) for f in CAMPAIGN_FAMILIES
+            for k in range(counts.get(f, 0))]
 
 
 def _write_pgm(path: Path, occ: np.ndarray) -> None:

@@ -57,3 +57,32 @@ def test_forest_pillars_pinch_the_channel_to_its_width_on_each_leg(seed, tmp_pat
         for x, y, r in pillars:
             gap = np.min(np.hypot(walk[:, 0] - x, walk[:, 1] - y)) - r
             assert gap >= width / 2 - 5e-3
+
+
+def test_random_teams_are_written_into_the_scene_and_size_its_passages(tmp_path):
+    """``teams="random"``: each case flies its own team (written as the scene's ``team:``,
+    read back equal by the loader, one no shape of which contradicts another), drawn within
+    the stated ranges, the gaps sized 1.02-1.4 x that team's own limit; the default mode
+    writes no team and draws the same scenes as before."""
+    from benchmarks.campaign_scenes import TEAM_RANGES
+    from planner.errors import ConfigError
+    from planner.pipeline import load
+
+    cases = make_cases({"gap": 4, "forest": 1}, seed=3, teams="random")
+    assert [c.scene for c in cases] == [c.scene for c in make_cases(
+        {"gap": 4, "forest": 1}, seed=3, teams="random")]
+    teams = [c.scene["team"] for c in cases]
+    assert len({tuple(sorted(t.items())) for t in teams}) == len(cases)
+    for case, drawn in zip(cases, teams, strict=True):
+        lo, hi = TEAM_RANGES["r_drone"]
+        assert lo <= drawn["r_drone"] <= hi and drawn["l1_0"] >= drawn["l0"]
+        assert case.params["team"] == drawn
+        sc = load(write_case(case, tmp_path))
+        assert sc.team == Team.from_mapping(drawn)
+        if case.family == "gap":
+            off = abs(case.params["offset_m"])
+            limit = narrowest_passable_width(sc.team, off).width_m
+            assert 1.02 * limit - 1e-3 <= case.width_m <= 1.4 * limit + 1e-3
+    assert all("team" not in c.scene for c in make_cases({"gap": 2}, seed=3))
+    with pytest.raises(ConfigError, match="expected one of default, random"):
+        make_cases({"gap": 1}, seed=3, teams="mixed")
