@@ -16,6 +16,7 @@ import pytest
 
 from environments.generators import narrow_gap
 from environments.routes import StraightRoute
+from environments.scene import Bounds
 from planner.errors import ConfigError
 from planner.model.formation import (
     Team,
@@ -339,17 +340,17 @@ def test_transcriptions_of_one_planner_share_their_point_functions() -> None:
 
 def _reach_margins(pb: PlanningProblem) -> np.ndarray:
     """Least distance, m, from the dog (route sampled every 0.01 s) to each of the flight
-    volume's sides (xmin, ymin, xmax, ymax), less the team's reach and a drone's radius: what
+    volume's sides (xmin, ymin, xmax, ymax), less the team's reach and the rows' inset: what
     decides whether a wall can bind."""
+    from planner.optimise.nlp import _FENCE_INSET_M
+
     pos = pb.route.sample(np.arange(0.0, pb.route.duration + 1e-9, 0.01)).position[:, :2]
     lo, hi = pb.scene.bounds.lower[:2], pb.scene.bounds.upper[:2]
     team = pb.team
-    return np.min(np.c_[pos - lo, hi - pos], axis=0) - max(team.l1_0, team.l0) - team.r_drone
+    return np.min(np.c_[pos - lo, hi - pos], axis=0) - max(team.l1_0, team.l0) - _FENCE_INSET_M
 
 
 def _moved_fence(pb: PlanningProblem, ymax: float) -> PlanningProblem:
-    from environments.scene import Bounds
-
     b = pb.scene.bounds
     return replace(pb, scene=replace(pb.scene, bounds=Bounds(
         b.lower, np.r_[b.upper[0], ymax, b.upper[2]])))
@@ -716,3 +717,50 @@ def test_unverified_result_is_never_success() -> None:
     assert not res.success and res.status == "failed"
     assert "unverified" in res.reason
     assert res.plan is not None and math.isfinite(res.solve_time_s)
+
+
+def test_a_route_that_brings_agent_1_within_a_radius_of_the_volume_plans() -> None:
+    """The flight volume holds drone centres (as the verification and PX4's geofence have it):
+    a route whose end carries agent 1 (placed by the route alone) 0.15 m from the volume's
+    xmax wall, less than a drone's radius, plans and verifies, its centres inside; the rows
+    demanded the radius once and refused it."""
+    from planner.model.smoothing import desired_trajectory
+    from planner.optimise.nlp import _FENCE_INSET_M
+    from planner.verification.checks import verify_desired
+
+    pb, _ = gap_problem(2.4)
+    end_x = float(pb.route.sample(np.array([pb.route.duration])).position[0, 0])
+    xmax = end_x + pb.team.l1_0 + 0.15
+    assert _FENCE_INSET_M < 0.15 < pb.team.r_drone
+    moved = replace(pb, scene=replace(pb.scene, bounds=Bounds(
+        pb.scene.bounds.lower, np.r_[xmax, pb.scene.bounds.upper[1:]])))
+    assert fence_implied(moved)  # the rows cannot bind with the inset: left out
+    pl = NLPPlanner(NLPOptions(fence_rows="always"), solver_cache=None)  # kept all the same
+    res = pl.solve(moved)
+    assert res.success, res.reason
+    assert any(n.startswith("fence_xmax") for n in pl.transcription(moved).g_names)
+    rep = verify_desired(moved.team, moved.scene,
+                         desired_trajectory(moved.team, res.plan, moved.route))
+    assert rep.ok and 0.0 < rep.min_geofence_margin_m <= 0.15 + 1e-6
+
+
+def test_a_centre_outside_between_knots_moves_the_rows_further_in() -> None:
+    """_tighten on a geofence violation: the knots' inset grows by the shortfall and 0.02 m
+    (the clearances stay), and the box the rows are given shrinks by it on every side."""
+    from types import SimpleNamespace
+
+    from planner.optimise.nlp import _FENCE_INSET_M, _tighten
+
+    pb, _ = gap_problem(2.4)
+    pb = _moved_fence(pb, 1.9)
+    pl = NLPPlanner(NLPOptions(fence_rows="always"), solver_cache=None, knot_buckets=0)
+    tr = pl.transcription(pb)
+    assert tr.fence
+    wk = pl.work(pb, tr, ClearanceModel(None))
+    required = wk.required.copy()
+    v = SimpleNamespace(kind="geofence", limit=0.0, value=-0.03, t_start=10.0, t_end=10.5)
+    assert _tighten(pb, SimpleNamespace(violations=[v]), wk)
+    assert wk.fence_inset == pytest.approx(_FENCE_INSET_M + 0.05, abs=1e-12)
+    np.testing.assert_array_equal(wk.required, required)
+    np.testing.assert_allclose(wk.inset_geofence[[0, 1, 3, 4]] - wk.geofence[[0, 1, 3, 4]],
+                               [0.1, 0.1, -0.1, -0.1], atol=1e-12)

@@ -242,7 +242,7 @@ def _row(tr: Any, wk: Any, index: ConstraintIndex, x: np.ndarray, r: int, g: flo
         parts = name.split("_")
         agents = (parts[2],) if len(parts) > 2 else ()
         family, unit = f"distance to the flight volume's {parts[1]} wall", "m"
-        limit = team.r_drone
+        limit = float(wk.fence_inset)
         value = g + limit
     elif name in ("speed_z", "accel_z"):
         speed = name == "speed_z"

@@ -143,6 +143,14 @@ _P_HEAD = 11
 #: Penalty on the clearance slacks, 1/m (per metre of shortfall summed over points): far above
 #: any deformation cost, so slack is only used where no feasible shape exists yet.
 _SLACK_WEIGHT = 1.0e3
+#: How far inside the flight volume a drone's centre is kept at the knots, m, at first (a
+#: violation found between knots by the dense check raises it: :func:`_tighten`). The
+#: verification checks the centres (as PX4's geofence does); this small inset covers the
+#: centres' excursion between knots. It was the drone's radius, which refused routes that
+#: carry agent 1 (placed by the route alone) within a radius of a wall of the volume although
+#: every centre stayed inside (campaign maps-001 at seed 31 with a drawn team, maps-019 of
+#: the 200-case campaign at seed 1).
+_FENCE_INSET_M = 0.05
 #: Stand-in for "no flight volume": far beyond any indoor scene, m.
 _FAR = 1.0e4
 #: Up to this many constraint points the graph is inlined as SX, beyond it mapped as MX.
@@ -493,13 +501,13 @@ def _geofence(scene: Any) -> np.ndarray:
     return np.r_[np.asarray(lo, float).reshape(3), np.asarray(hi, float).reshape(3)]
 
 
-def fence_implied(problem: PlanningProblem) -> bool:
+def fence_implied(problem: PlanningProblem, inset: float = _FENCE_INSET_M) -> bool:
     """Whether the flight volume's walls can never bind anywhere along ``problem``'s route.
 
     A drone centre is never farther from the dog than the team's reach, ``max(l1_0, l0)``:
     agent 1 sits at ``l1_0`` in the dog's frame, agents 2 and 3 at ``l2, l3 <= l0`` (variable
     bounds at every point) and interior agents inside their triangle. Where that reach plus
-    the drone's radius keeps inside the volume's horizontal box at every
+    the rows' ``inset`` (m) keeps inside the volume's horizontal box at every
     time of the route (sampled every 0.02 s, each sample's margin less the largest step
     between samples), the variable bounds imply the walls' rows at every point, and the NLP
     leaves them out. ``False`` without a flight volume. The dense verification checks the volume
@@ -513,7 +521,7 @@ def fence_implied(problem: PlanningProblem) -> bool:
     t = np.arange(0.0, float(route.duration) + 0.02, 0.02)
     pos = np.asarray(route.sample(t).position, float)[:, :2]
     step = float(np.max(np.linalg.norm(np.diff(pos, axis=0), axis=1))) if t.size > 1 else 0.0
-    need = max(team.l1_0, team.l0) + team.r_drone + step
+    need = max(team.l1_0, team.l0) + float(inset) + step
     margin = np.min(np.c_[pos[:, 0] - geo[0], geo[3] - pos[:, 0], pos[:, 1] - geo[1],
                           geo[4] - pos[:, 1]])
     return bool(margin >= need)
@@ -648,8 +656,9 @@ class Transcription:
         sl_s = ca.SX.sym("slack", N)
         args = [q_s, r_s, a_s, pp_s, geo_s, sl_s]
         g_expr, self.g_names = self._point_constraints(*args)
-        # The flight volume's walls are imposed at the knots only (its margin is the drone's
-        # radius and the dense check covers the rest); they cost a third of all constraints.
+        # The flight volume's walls are imposed at the knots only (on the box the workspace
+        # passes, inset by its margin; the dense check covers the rest): they cost a third of
+        # all constraints.
         fence_on = self.fence
         self.fence = False
         g_inner, self.g_names_inner = self._point_constraints(*args)
@@ -858,7 +867,6 @@ class Transcription:
                 d2 = (p_loc[i][0] - p_loc[j][0]) ** 2 + (p_loc[i][1] - p_loc[j][1]) ** 2
                 add(d2 / team.d_sep**2 - ((team.d_sep + mshape) / team.d_sep) ** 2,
                     f"separation_{i + 1}{j + 1}")
-        rad = team.r_drone
         for i, (x, y, vx, vy, ax, ay) in enumerate(kin):
             gx = dx + c * x - s * y
             gy = dy + s * x + c * y
@@ -879,14 +887,14 @@ class Transcription:
             add((vmax * vmax - vlx * vlx - vly * vly) / (v_scale * v_scale), f"speed_q{i + 1}")
             add((amax * amax - alx * alx - aly * aly) / (a_scale * a_scale), f"accel_q{i + 1}")
             if self.fence:
-                add(gx - geo[0] - rad, f"fence_xmin_q{i + 1}")
-                add(geo[3] - rad - gx, f"fence_xmax_q{i + 1}")
-                add(gy - geo[1] - rad, f"fence_ymin_q{i + 1}")
-                add(geo[4] - rad - gy, f"fence_ymax_q{i + 1}")
+                add(gx - geo[0], f"fence_xmin_q{i + 1}")
+                add(geo[3] - gx, f"fence_xmax_q{i + 1}")
+                add(gy - geo[1], f"fence_ymin_q{i + 1}")
+                add(geo[4] - gy, f"fence_ymax_q{i + 1}")
         if nd == 5:
             # with a fixed altitude the planner checks it against the volume before solving
-            add(z - geo[2] - rad, "fence_zmin")
-            add(geo[5] - rad - z, "fence_zmax")
+            add(z - geo[2], "fence_zmin")
+            add(geo[5] - z, "fence_zmax")
             add(1.0 - (r[4] / lim.vz_max) ** 2, "speed_z")
             add(1.0 - (a[4] / team.a_max) ** 2, "accel_z")
         return ca.vertcat(*g), names
@@ -1574,6 +1582,8 @@ class Workspace:
     lambda_margin: np.ndarray
     lbx: np.ndarray
     ubx: np.ndarray
+    #: How far inside the flight volume the knots keep every drone's centre, m.
+    fence_inset: float = _FENCE_INSET_M
     #: Decision vectors of every solve so far, for the worst constraint of a failure.
     iterates: list[np.ndarray] = field(default_factory=list)
 
@@ -1588,7 +1598,14 @@ class Workspace:
         cm = self.model.linearise(xy, self.drone_required(d, scale), at=(d, g))
         return self.tr.parameters(self.h, self.problem.team.reference_design(), self.dog,
                                   self.speed, self.accel, self.shape_margin, self.lambda_margin,
-                                  cm, self.geofence)
+                                  cm, self.inset_geofence)
+
+    @property
+    def inset_geofence(self) -> np.ndarray:
+        """The flight volume the fence rows hold the knots' centres in: ``geofence``
+        ``(xmin, ymin, zmin, xmax, ymax, zmax)`` inset by :attr:`fence_inset` on every side, m."""
+        m = float(self.fence_inset)
+        return np.asarray(self.geofence, float) + np.array([m, m, m, -m, -m, -m])
 
     def clearance_shortfall(self, x: np.ndarray) -> float:
         """Largest amount, m, by which the field (not the model) misses the requirement."""
@@ -2176,13 +2193,18 @@ def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:
     """
     tp, tk = problem.t_points, problem.t_knots
     team = problem.team
-    steps = {"clearance": (wk.required, 0.03), "geofence": (wk.required, 0.0),
+    steps = {"clearance": (wk.required, 0.03),
              "speed": (wk.speed, -0.03 * team.v_max),
              "acceleration": (wk.accel, -0.05 * team.a_max),
              "enclosure": (wk.shape_margin, 0.01), "separation": (wk.shape_margin, 0.01),
              "lambda2": (wk.lambda_margin, 0.005), "lambda2_affine": (wk.lambda_margin, 0.005)}
     changed = False
     for v in report.violations:
+        if v.kind == "geofence" and wk.tr.fence:
+            # a centre outside between knots: the knots keep every centre further inside
+            wk.fence_inset += abs(float(v.limit) - float(v.value)) + 0.02
+            changed = True
+            continue
         arr, step = steps.get(str(v.kind), (None, 0.0))
         if arr is None or step == 0.0:
             continue
