@@ -67,6 +67,12 @@ class DogTrajectory(Protocol):
         """The state at times ``t`` (shape ``(T,)``, s); held at the end after ``duration``."""
 
 
+#: Most a speed profile (:attr:`WaypointRoute.speed_limits`) may slow a route's walk, as a
+#: factor on the drones' speed and acceleration limits or on the walk's duration: beyond it the
+#: path has a turn no team can follow at a pace worth planning (a corner that doubles back on a
+#: short leg, whose rounded arcs overlap), and the route is refused rather than timed over
+#: years (campaign warehouse-003 at seed 37: a 1e9-fold slowdown and a 790 GiB sample array).
+_MAX_PROFILE_SLOWDOWN = 50.0
 #: Default time the dog takes to reach its walking speed from rest (and to stop), s. With the
 #: quintic ramp the peak acceleration is ``1.875 speed / ramp_s`` (0.28 m/s^2 at 0.3 m/s), well
 #: within a Go1's and the drones' limits, and no setpoint steps; ``ramp_s=0`` gives the paper's
@@ -496,13 +502,30 @@ class WaypointRoute:
                                        t_start=0.0, ramp_s=ramp),
                 speed=float(self.speed), tau_end=tau_end, t_start=float(self.t_start))
             object.__setattr__(self, "_progress", progress)
+            if not self.duration <= _MAX_PROFILE_SLOWDOWN * tau_end:
+                where = self._geometry(s[int(np.argmin(cap))][None])[0][0]
+                self._refuse_profile(where, f"a walk of {self.duration:.3g} s instead of "
+                                     f"{tau_end:.3g} s")
             tt = np.linspace(0.0, self.duration, max(2, int(self.duration / 0.02)))
             v, a = attached_motion(self.sample(tt), offsets)
             worst = max(float(np.max(v)) / (lim.fraction * lim.v_max),
                         float(np.max(a)) / (lim.fraction * lim.a_max))
             if worst <= 1.0:
                 return
+            if not worst <= _MAX_PROFILE_SLOWDOWN:
+                k = int(np.argmax(np.maximum(v / lim.v_max, a / lim.a_max)))
+                self._refuse_profile(self.sample(tt[k:k + 1]).position[0],
+                                     f"{worst:.3g} times the drones' limits")
             lim = lim.scaled(0.97 / worst)
+
+    def _refuse_profile(self, where: np.ndarray, why: str) -> None:
+        """Refuse a path the team cannot follow at a pace worth planning (see
+        :data:`_MAX_PROFILE_SLOWDOWN`); ``where`` the place, ``why`` what it would take."""
+        from planner.errors import InfeasibleError
+
+        x, y = float(where[0]), float(where[1])
+        raise InfeasibleError(f"the route's turn at ({x:.2f}, {y:.2f}) is too sharp for this "
+                              f"team: following it would take {why}", location=(x, y))
 
     def _geometry(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """Position ``(K, 2)``, heading, curvature (1/m) and its rate along the path (1/m^2)

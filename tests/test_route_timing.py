@@ -158,3 +158,21 @@ def test_map_route_that_was_refused_now_plans_and_flies(tmp_path):
     assert report["status"] == "ok" and report["tracker"] == "px4"
     assert report["verification"]["checked"]["trajectories"] == ["desired", "tracked"]
     assert report["verification"]["max_accel_mps2"] <= team.a_max
+
+
+def test_a_turn_no_team_can_follow_is_refused_not_timed_over_years():
+    """A corner that doubles back on short legs, rounded at a radius its arcs overlap at (a
+    campaign route candidate, warehouse-003 at seed 37 with its drawn team), asked the
+    profile for a 1e9-fold slowdown and a 790 GiB array of samples; it is now an
+    InfeasibleError naming the place, before any sampling."""
+    from planner.errors import InfeasibleError
+
+    team = Team(r_drone=0.254, clearance=0.145, r_dog=0.313, l0=1.477, l1_0=1.678,
+                theta2_0=2.176, theta3_0=4.401, lambda_min=0.375, z_d=1.702, v_max=1.074,
+                a_max=1.785)
+    wp = np.array([[4.962, 8.44], [2.818, 8.822], [4.6, 8.5], [7.5, 8.6], [7.662, 10.121],
+                   [8.736, 12.016]])
+    with pytest.raises(InfeasibleError, match=r"the route's turn at \(\d+\.\d\d, \d+\.\d\d\) "
+                                              r"is too sharp for this team"):
+        WaypointRoute(wp, speed=0.3, corner_radius=0.7804651162790697, corner_shape="smooth",
+                      corner_tolerance=np.inf, speed_limits=SpeedLimits.for_team(team))
