@@ -746,7 +746,7 @@ def test_a_route_that_brings_agent_1_within_a_radius_of_the_volume_plans() -> No
 
 def test_a_centre_outside_between_knots_moves_the_rows_further_in() -> None:
     """_tighten on a geofence violation: the knots' inset grows by the shortfall and 0.02 m
-    (the clearances stay), and the box the rows are given shrinks by it on every side."""
+    (the clearances stay), and the box the rows are given shrinks by it on its four sides."""
     from types import SimpleNamespace
 
     from planner.optimise.nlp import _FENCE_INSET_M, _tighten
@@ -762,5 +762,5 @@ def test_a_centre_outside_between_knots_moves_the_rows_further_in() -> None:
     assert _tighten(pb, SimpleNamespace(violations=[v]), wk)
     assert wk.fence_inset == pytest.approx(_FENCE_INSET_M + 0.05, abs=1e-12)
     np.testing.assert_array_equal(wk.required, required)
-    np.testing.assert_allclose(wk.inset_geofence[[0, 1, 3, 4]] - wk.geofence[[0, 1, 3, 4]],
-                               [0.1, 0.1, -0.1, -0.1], atol=1e-12)
+    np.testing.assert_allclose(wk.inset_geofence - wk.geofence,
+                               [0.1, 0.1, 0.0, -0.1, -0.1, 0.0], atol=1e-12)  # floor, ceiling kept

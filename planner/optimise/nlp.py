@@ -143,10 +143,11 @@ _P_HEAD = 11
 #: Penalty on the clearance slacks, 1/m (per metre of shortfall summed over points): far above
 #: any deformation cost, so slack is only used where no feasible shape exists yet.
 _SLACK_WEIGHT = 1.0e3
-#: How far inside the flight volume a drone's centre is kept at the knots, m, at first (a
-#: violation found between knots by the dense check raises it: :func:`_tighten`). The
-#: verification checks the centres (as PX4's geofence does); this small inset covers the
-#: centres' excursion between knots. It was the drone's radius, which refused routes that
+#: How far inside the flight volume's sides (x, y) a drone's centre is kept at the knots, m,
+#: at first (a violation found between knots by the dense check raises it: :func:`_tighten`).
+#: The verification checks the centres (as PX4's geofence does); this small inset covers the
+#: centres' excursion between knots. The floor and the ceiling (free altitude) keep a drone's
+#: radius: the ground is the volume's floor. It was the drone's radius, which refused routes that
 #: carry agent 1 (placed by the route alone) within a radius of a wall of the volume although
 #: every centre stayed inside (campaign maps-001 at seed 31 with a drawn team, maps-019 of
 #: the 200-case campaign at seed 1).
@@ -892,9 +893,10 @@ class Transcription:
                 add(gy - geo[1], f"fence_ymin_q{i + 1}")
                 add(geo[4] - gy, f"fence_ymax_q{i + 1}")
         if nd == 5:
-            # with a fixed altitude the planner checks it against the volume before solving
-            add(z - geo[2], "fence_zmin")
-            add(geo[5] - z, "fence_zmax")
+            # With a fixed altitude the planner checks it against the volume before solving.
+            # The floor (the ground) and the ceiling are physical: a drone's radius from them.
+            add(z - geo[2] - team.r_drone, "fence_zmin")
+            add(geo[5] - team.r_drone - z, "fence_zmax")
             add(1.0 - (r[4] / lim.vz_max) ** 2, "speed_z")
             add(1.0 - (a[4] / team.a_max) ** 2, "accel_z")
         return ca.vertcat(*g), names
@@ -1582,7 +1584,7 @@ class Workspace:
     lambda_margin: np.ndarray
     lbx: np.ndarray
     ubx: np.ndarray
-    #: How far inside the flight volume the knots keep every drone's centre, m.
+    #: How far inside the flight volume's sides (x, y) the knots keep every drone's centre, m.
     fence_inset: float = _FENCE_INSET_M
     #: Decision vectors of every solve so far, for the worst constraint of a failure.
     iterates: list[np.ndarray] = field(default_factory=list)
@@ -1603,9 +1605,10 @@ class Workspace:
     @property
     def inset_geofence(self) -> np.ndarray:
         """The flight volume the fence rows hold the knots' centres in: ``geofence``
-        ``(xmin, ymin, zmin, xmax, ymax, zmax)`` inset by :attr:`fence_inset` on every side, m."""
+        ``(xmin, ymin, zmin, xmax, ymax, zmax)`` with its sides inset by :attr:`fence_inset`,
+        m (its floor and ceiling as they are: their rows keep a drone's radius)."""
         m = float(self.fence_inset)
-        return np.asarray(self.geofence, float) + np.array([m, m, m, -m, -m, -m])
+        return np.asarray(self.geofence, float) + np.array([m, m, 0.0, -m, -m, 0.0])
 
     def clearance_shortfall(self, x: np.ndarray) -> float:
         """Largest amount, m, by which the field (not the model) misses the requirement."""
