@@ -342,12 +342,12 @@ def _reach_margins(pb: PlanningProblem) -> np.ndarray:
     """Least distance, m, from the dog (route sampled every 0.01 s) to each of the flight
     volume's sides (xmin, ymin, xmax, ymax), less the team's reach and the rows' inset: what
     decides whether a wall can bind."""
-    from planner.optimise.nlp import _FENCE_INSET_M
+    from planner.optimise.problem import FENCE_INSET_M
 
     pos = pb.route.sample(np.arange(0.0, pb.route.duration + 1e-9, 0.01)).position[:, :2]
     lo, hi = pb.scene.bounds.lower[:2], pb.scene.bounds.upper[:2]
     team = pb.team
-    return np.min(np.c_[pos - lo, hi - pos], axis=0) - max(team.l1_0, team.l0) - _FENCE_INSET_M
+    return np.min(np.c_[pos - lo, hi - pos], axis=0) - max(team.l1_0, team.l0) - FENCE_INSET_M
 
 
 def _moved_fence(pb: PlanningProblem, ymax: float) -> PlanningProblem:
@@ -725,13 +725,13 @@ def test_a_route_that_brings_agent_1_within_a_radius_of_the_volume_plans() -> No
     xmax wall, less than a drone's radius, plans and verifies, its centres inside; the rows
     demanded the radius once and refused it."""
     from planner.model.smoothing import desired_trajectory
-    from planner.optimise.nlp import _FENCE_INSET_M
+    from planner.optimise.problem import FENCE_INSET_M
     from planner.verification.checks import verify_desired
 
     pb, _ = gap_problem(2.4)
     end_x = float(pb.route.sample(np.array([pb.route.duration])).position[0, 0])
     xmax = end_x + pb.team.l1_0 + 0.15
-    assert _FENCE_INSET_M < 0.15 < pb.team.r_drone
+    assert FENCE_INSET_M < 0.15 < pb.team.r_drone
     moved = replace(pb, scene=replace(pb.scene, bounds=Bounds(
         pb.scene.bounds.lower, np.r_[xmax, pb.scene.bounds.upper[1:]])))
     assert fence_implied(moved)  # the rows cannot bind with the inset: left out
@@ -749,7 +749,8 @@ def test_a_centre_outside_between_knots_moves_the_rows_further_in() -> None:
     (the clearances stay), and the box the rows are given shrinks by it on its four sides."""
     from types import SimpleNamespace
 
-    from planner.optimise.nlp import _FENCE_INSET_M, _tighten
+    from planner.optimise.nlp import _tighten
+    from planner.optimise.problem import FENCE_INSET_M
 
     pb, _ = gap_problem(2.4)
     pb = _moved_fence(pb, 1.9)
@@ -760,7 +761,58 @@ def test_a_centre_outside_between_knots_moves_the_rows_further_in() -> None:
     required = wk.required.copy()
     v = SimpleNamespace(kind="geofence", limit=0.0, value=-0.03, t_start=10.0, t_end=10.5)
     assert _tighten(pb, SimpleNamespace(violations=[v]), wk)
-    assert wk.fence_inset == pytest.approx(_FENCE_INSET_M + 0.05, abs=1e-12)
+    assert wk.fence_inset == pytest.approx(FENCE_INSET_M + 0.05, abs=1e-12)
     np.testing.assert_array_equal(wk.required, required)
     np.testing.assert_allclose(wk.inset_geofence - wk.geofence,
                                [0.1, 0.1, 0.0, -0.1, -0.1, 0.0], atol=1e-12)  # floor, ceiling kept
+
+
+_VOLUME_SIDE = """name: volume-side-corridor
+bounds: {min: [-3.0, -0.65, 0.0], max: [11.0, 5.0, 3.0]}
+obstacles:
+  - {type: box, center: [4.0, 2.0, 1.5], size: [4.0, 2.5, 3.0]}
+quadruped:
+  waypoints: [[0.0, 0.0], [8.0, 0.0]]
+  speed: 0.3
+"""
+
+
+def test_a_corridor_between_an_obstacle_and_the_volume_side_plans(tmp_path) -> None:
+    """A 1.40 m corridor between a box (its face 0.75 m left of the dog) and the flight
+    volume's side (0.65 m right): the drones need their clearance from the box but only their
+    centres inside the volume, so a team whose narrowest shape needs 1.458 m between two
+    obstacles passes (the oracle: feasible, spare 0.07 m). The passage is measured with the
+    volume's side as a wall ``min_obstacle_distance - FENCE_INSET_M`` beyond it (the pre-check
+    refused it as 1.40 m before), the start shape fits the volume (the reference one did not:
+    its q3 was outside), and the plan verifies with every centre inside."""
+    from planner.model.smoothing import desired_trajectory
+    from planner.optimise.limits import route_passages
+    from planner.optimise.problem import FENCE_INSET_M
+    from planner.pipeline import load
+    from planner.verification.checks import verify_desired
+
+    path = tmp_path / "volume-side.yaml"
+    path.write_text(_VOLUME_SIDE, encoding="utf-8")
+    sc = load(path)
+    (p,) = route_passages(sc.scene, sc.route, sc.team)
+    grow = sc.team.min_obstacle_distance - FENCE_INSET_M
+    assert p.width_m == pytest.approx(1.40 + grow, abs=0.01) and p.passable
+    pb = PlanningProblem.from_scenario(sc)
+    res = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
+    assert res.success, res.reason
+    assert res.stats["start_shape"]["chosen"]
+    rep = verify_desired(pb.team, pb.scene, desired_trajectory(pb.team, res.plan, pb.route))
+    assert rep.ok and rep.min_geofence_margin_m > 0.0
+
+
+def test_a_pinned_start_shape_outside_the_volume_is_refused_naming_it(tmp_path) -> None:
+    from planner.pipeline import load
+
+    path = tmp_path / "volume-side.yaml"
+    path.write_text(_VOLUME_SIDE, encoding="utf-8")
+    pb = replace(PlanningProblem.from_scenario(load(path)), initial_pinned=True)
+    res = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
+    assert not res.success
+    assert re.search(r"the pinned start shape problem.initial = \(.*\) puts a drone at "
+                     r"x = -0\.63, y = -1\.08 m, 0\.43 m outside the flight volume's side; "
+                     r"it needs to be 0\.05 m inside", res.reason), res.reason

@@ -18,6 +18,7 @@ import pytest
 from environments.generators import corridor_turn, narrow_gap, paper_mixed, slalom
 from planner.model.formation import Team
 from planner.optimise.limits import admissible_margin
+from planner.optimise.problem import FENCE_INSET_M
 from planner.optimise.shape_search import (
     ShapeSearchSettings,
     _grid,
@@ -41,7 +42,7 @@ def _reference_grid(team, settings):
     return lengths, th[k2[0]:k2[-1] + 1], th[k3[0]:k3[-1] + 1], ok
 
 
-def _reference_spares(team, field, grid, p, heading):
+def _reference_spares(team, field, grid, p, heading, bounds=None):
     lengths, th2, th3, ok = grid
     c, s = math.cos(heading), math.sin(heading)
     need = team.r_drone + team.clearance
@@ -49,7 +50,13 @@ def _reference_spares(team, field, grid, p, heading):
     def spare(local):
         xy = p[None, :] + np.column_stack([c * local[:, 0] - s * local[:, 1],
                                            s * local[:, 0] + c * local[:, 1]])
-        return field(xy) - field.error_bound - need
+        out = field(xy) - field.error_bound - need
+        if bounds is not None:
+            # each drone centre FENCE_INSET_M inside the volume's four sides
+            for axis in (0, 1):
+                out = np.minimum(out, xy[:, axis] - bounds.lower[axis] - FENCE_INSET_M)
+                out = np.minimum(out, bounds.upper[axis] - xy[:, axis] - FENCE_INSET_M)
+        return out
 
     L = lengths[:, None]
     a1 = float(spare(np.array([[team.l1_0, 0.0]]))[0])
@@ -71,7 +78,8 @@ def _reference_search(scene, route, team, t, settings):
     state = route.sample(t)
     fast = _grid(team, settings)
     moves = _moves(team, fast, state, float(np.mean(np.diff(t))))
-    spares = [_reference_spares(team, field, grid, state.position[k], float(state.heading[k]))
+    spares = [_reference_spares(team, field, grid, state.position[k], float(state.heading[k]),
+                                scene.bounds)
               for k in range(t.size)]
     best = np.array([float(np.max(s)) for s in spares])
     value = spares[0]

@@ -9,7 +9,8 @@ clear the obstacles all along, the one nearest the reference shape. A shape the 
 planner refuses.
 
 The clearance test is the NLP's: the distance field, less its error bound, must leave every
-drone ``r_drone + clearance + clearance_margin`` from the obstacles.
+drone ``r_drone + clearance + clearance_margin`` from the obstacles, and its centre
+:data:`planner.optimise.problem.FENCE_INSET_M` inside the flight volume's sides.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+
+from planner.optimise.problem import FENCE_INSET_M
 
 __all__ = ["EndShapes", "choose_ends", "search_guess"]
 
@@ -74,9 +77,10 @@ class EndShapes:
 
 
 def _spare(problem: Any, field: Any, design: np.ndarray, t: float) -> tuple[float, np.ndarray]:
-    """Least spare, m, over the drones of ``design`` with the dog at ``t``, and the worst
-    drone's ``(x, y)``."""
+    """Least spare, m, over the drones of ``design`` with the dog at ``t`` (to the obstacles
+    and the flight volume's sides), and the worst drone's ``(x, y)``."""
     from planner.model.formation import local_positions
+    from planner.optimise.shape_search import volume_spare
 
     st = problem.route.sample(np.array([t]))
     c, s = float(np.cos(st.heading[0])), float(np.sin(st.heading[0]))
@@ -85,7 +89,8 @@ def _spare(problem: Any, field: Any, design: np.ndarray, t: float) -> tuple[floa
                                                     s * loc[:, 0] + c * loc[:, 1]])
     need = problem.team.min_obstacle_distance + field.error_bound \
         + problem.limits.clearance_margin
-    spare = field(xy) - need
+    spare = np.minimum(field(xy) - need,
+                       volume_spare(getattr(problem.scene, "bounds", None), xy))
     k = int(np.argmin(spare))
     return float(spare[k]), xy[k]
 
@@ -104,6 +109,15 @@ def _pinned_reason(problem: Any, field: Any, name: str, design: np.ndarray, t: f
     spare, xy = _spare(problem, field, design, t)
     if spare >= 0.0:
         return ""
+    from planner.optimise.shape_search import volume_spare
+
+    inside = float(volume_spare(getattr(problem.scene, "bounds", None), xy[None])[0])
+    if inside <= spare:
+        depth = inside + FENCE_INSET_M
+        side = f"{depth:.2f} m inside" if depth >= 0.0 else f"{-depth:.2f} m outside"
+        return (f"the pinned {where} shape {name} = ({', '.join(f'{v:.3g}' for v in design)}) "
+                f"puts a drone at x = {xy[0]:.2f}, y = {xy[1]:.2f} m, {side} the flight "
+                f"volume's side; it needs to be {FENCE_INSET_M:.2f} m inside")
     need = problem.team.clearance + problem.limits.clearance_margin
     return (f"the pinned {where} shape {name} = ({', '.join(f'{v:.3g}' for v in design)}) "
             f"collides at x = {xy[0]:.2f}, y = {xy[1]:.2f} m with "

@@ -880,7 +880,9 @@ def route_width_profile(scene: Any, route: Any, team: Team, *, z: float | None =
     scene
         Anything with ``footprint(z)`` returning a shapely geometry of the obstacles' cross
         section at altitude ``z`` (an :class:`environments.scene.Scene`); its ``bounds`` (flight
-        volume), when present, count as walls. ``None``: free space.
+        volume), when present, count as walls ``team.min_obstacle_distance - FENCE_INSET_M``
+        beyond its sides (where a drone's centre may come as near them as it may come to an
+        obstacle's surface less the obstacle's requirement). ``None``: free space.
     route
         A :class:`environments.routes.DogTrajectory`.
     team
@@ -906,7 +908,13 @@ def route_width_profile(scene: Any, route: Any, team: Team, *, z: float | None =
     footprint = scene.footprint(zz)
     outline = _bounds_polygon(scene)
     if outline is not None:
-        walls = outline.exterior.buffer(1e-6)
+        # The volume's sides hold drone centres (FENCE_INSET_M inside), not their spheres: as
+        # a wall it stands as far beyond them as an obstacle's requirement exceeds that, so
+        # one required width serves passages between obstacles and the volume alike.
+        from planner.optimise.problem import FENCE_INSET_M
+
+        grow = max(0.0, m - FENCE_INSET_M)
+        walls = outline.buffer(grow, join_style="mitre").exterior.buffer(1e-6)
         footprint = walls if footprint is None or footprint.is_empty else footprint.union(walls)
     th = st.heading
     left_n = np.stack([-np.sin(th), np.cos(th)], axis=1)

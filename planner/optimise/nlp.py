@@ -106,7 +106,7 @@ from planner.model.formation import (
     lambda_polynomials,
     local_kinematics_elements,
 )
-from planner.optimise.problem import PlanningProblem
+from planner.optimise.problem import FENCE_INSET_M, PlanningProblem
 from planner.optimise.solver_cache import SolverCache
 from planner.results import PlanResult
 from planner.validation import number
@@ -143,15 +143,6 @@ _P_HEAD = 11
 #: Penalty on the clearance slacks, 1/m (per metre of shortfall summed over points): far above
 #: any deformation cost, so slack is only used where no feasible shape exists yet.
 _SLACK_WEIGHT = 1.0e3
-#: How far inside the flight volume's sides (x, y) a drone's centre is kept at the knots, m,
-#: at first (a violation found between knots by the dense check raises it: :func:`_tighten`).
-#: The verification checks the centres (as PX4's geofence does); this small inset covers the
-#: centres' excursion between knots. The floor and the ceiling (free altitude) keep a drone's
-#: radius: the ground is the volume's floor. It was the drone's radius, which refused routes that
-#: carry agent 1 (placed by the route alone) within a radius of a wall of the volume although
-#: every centre stayed inside (campaign maps-001 at seed 31 with a drawn team, maps-019 of
-#: the 200-case campaign at seed 1).
-_FENCE_INSET_M = 0.05
 #: Stand-in for "no flight volume": far beyond any indoor scene, m.
 _FAR = 1.0e4
 #: Up to this many constraint points the graph is inlined as SX, beyond it mapped as MX.
@@ -502,7 +493,7 @@ def _geofence(scene: Any) -> np.ndarray:
     return np.r_[np.asarray(lo, float).reshape(3), np.asarray(hi, float).reshape(3)]
 
 
-def fence_implied(problem: PlanningProblem, inset: float = _FENCE_INSET_M) -> bool:
+def fence_implied(problem: PlanningProblem, inset: float = FENCE_INSET_M) -> bool:
     """Whether the flight volume's walls can never bind anywhere along ``problem``'s route.
 
     A drone centre is never farther from the dog than the team's reach, ``max(l1_0, l0)``:
@@ -1585,7 +1576,7 @@ class Workspace:
     lbx: np.ndarray
     ubx: np.ndarray
     #: How far inside the flight volume's sides (x, y) the knots keep every drone's centre, m.
-    fence_inset: float = _FENCE_INSET_M
+    fence_inset: float = FENCE_INSET_M
     #: Decision vectors of every solve so far, for the worst constraint of a failure.
     iterates: list[np.ndarray] = field(default_factory=list)
 

@@ -21,7 +21,17 @@ from planner.errors import ConfigError
 from planner.model.formation import DESIGN_VARIABLES, Team
 from planner.validation import number as _number
 
-__all__ = ["CostWeights", "Limits", "PlanningProblem"]
+__all__ = ["CostWeights", "Limits", "PlanningProblem", "FENCE_INSET_M"]
+
+#: How far inside the flight volume's sides (x, y) a drone's centre is kept, m: by the NLP's
+#: rows at the knots at first (a violation found between knots by the dense check raises it),
+#: and by the end shapes and the shape search. The verification checks the centres (as PX4's
+#: geofence does); this small inset covers the centres' excursion between knots. The floor and
+#: the ceiling (free altitude) keep a drone's radius: the ground is the volume's floor. It was
+#: the drone's radius, which refused routes that carry agent 1 (placed by the route alone)
+#: within a radius of a wall of the volume although every centre stayed inside (campaign
+#: maps-001 at seed 31 with a drawn team, maps-019 of the 200-case campaign at seed 1).
+FENCE_INSET_M = 0.05
 
 
 @dataclass(frozen=True)

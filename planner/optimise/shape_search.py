@@ -162,10 +162,24 @@ def _grid(team: Any, settings: ShapeSearchSettings) -> _Grid:
     return grid
 
 
-def _drone_spares(team: Any, field: Any, grid: _Grid,
-                  state: Any) -> tuple[np.ndarray, np.ndarray]:
+def volume_spare(bounds: Any, xy: np.ndarray) -> np.ndarray:
+    """How far each point ``(..., 2)`` is inside the flight volume's sides beyond
+    :data:`planner.optimise.problem.FENCE_INSET_M`, m (``inf`` without a volume)."""
+    from planner.optimise.problem import FENCE_INSET_M
+
+    xy = np.asarray(xy, float)
+    if bounds is None:
+        return np.full(xy.shape[:-1], np.inf)
+    lo, hi = np.asarray(bounds.lower, float), np.asarray(bounds.upper, float)
+    return np.minimum(np.minimum(xy[..., 0] - lo[0], hi[0] - xy[..., 0]),
+                      np.minimum(xy[..., 1] - lo[1], hi[1] - xy[..., 1])) - FENCE_INSET_M
+
+
+def _drone_spares(team: Any, field: Any, grid: _Grid, state: Any,
+                  bounds: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """Spare of drones 2 and 3 at every sample and grid value, m, drone 1's folded into
-    drone 2's: ``(T, nL, n2)`` and ``(T, nL, n3)``.
+    drone 2's: ``(T, nL, n2)`` and ``(T, nL, n3)``; the flight volume's sides (``bounds``)
+    count as :func:`volume_spare` says.
 
     A shape's spare is the least of its drones' (drone ``i`` depends on ``(l_i, theta_i)``
     only), so the 4-D spares are ``min(a2[:, :, None, None], a3[None, None])`` masked by
@@ -183,6 +197,7 @@ def _drone_spares(team: Any, field: Any, grid: _Grid,
     xy = np.stack([p[:, 0:1] + (c * loc[:, 0] - s * loc[:, 1]),
                    p[:, 1:2] + (s * loc[:, 0] + c * loc[:, 1])], -1)
     spare = (field(xy.reshape(-1, 2)) - field.error_bound - need).reshape(xy.shape[:2])
+    spare = np.minimum(spare, volume_spare(bounds, xy))
     n2 = local[1].shape[0]
     a2 = np.minimum(spare[:, 1:1 + n2], spare[:, :1]).reshape(-1, *L.shape[:1], grid.th2.size)
     a3 = spare[:, 1 + n2:].reshape(-1, L.shape[0], grid.th3.size)
@@ -308,7 +323,7 @@ def _samples(scene: Any, route: Any, team: Any, t: np.ndarray,
     state = route.sample(t)
     steps = np.minimum(_moves(team, grid, state, float(np.mean(np.diff(t)))
                               if t.size > 1 else 1.0), 3)
-    a2, a3 = _drone_spares(team, field, grid, state)
+    a2, a3 = _drone_spares(team, field, grid, state, getattr(scene, "bounds", None))
     return grid, state, steps, a2, a3
 
 
