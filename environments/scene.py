@@ -58,9 +58,11 @@ class Bounds:
         return np.all((p >= self.lower) & (p <= self.upper), axis=1)
 
     def margin(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance to the volume's nearest face, m, ``(K,)`` (positive inside)."""
+        """Signed distance to the volume's nearest face, m, ``(K,)`` (positive inside), of
+        points ``(K, 3)``; of points ``(K, 2)``, to its nearest side (x, y faces alone)."""
         p = np.atleast_2d(np.asarray(points, dtype=float))
-        return np.min(np.minimum(p - self.lower, self.upper - p), axis=1)
+        n = p.shape[1]
+        return np.min(np.minimum(p - self.lower[:n], self.upper[:n] - p), axis=1)
 
 
 @dataclass(frozen=True, eq=False)

@@ -308,3 +308,15 @@ def test_quadruped_ramp_gives_a_smooth_start(tmp_path):
     assert route.duration == pytest.approx(6.0 / 0.3 + 2.0, abs=1e-9)
     d = route.sample(np.array([0.0, 1.0, 2.0]))
     np.testing.assert_allclose(d.velocity[:, 0], [0.0, 0.15, 0.3], atol=1e-12)
+
+
+def test_bounds_margin_of_points_and_of_their_horizontal_positions():
+    """Bounds.margin: the signed distance to the nearest face of 3-D points, and to the
+    nearest side (x, y faces alone) of 2-D positions; negative outside."""
+    from environments.scene import Bounds
+
+    b = Bounds(np.array([0.0, -1.0, 0.0]), np.array([4.0, 1.0, 3.0]))
+    np.testing.assert_allclose(b.margin(np.array([[1.0, 0.0, 0.2], [3.5, 0.5, 1.5]])),
+                               [0.2, 0.5], atol=1e-12)  # the floor, then the ymax side
+    np.testing.assert_allclose(b.margin(np.array([[1.0, 0.0], [3.5, 0.5], [4.3, 0.0]])),
+                               [1.0, 0.5, -0.3], atol=1e-12)

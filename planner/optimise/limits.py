@@ -39,6 +39,7 @@ from planner.model.formation import (
     local_kinematics_elements,
     local_positions,
 )
+from planner.optimise.problem import FENCE_INSET_M
 from planner.validation import number
 
 __all__ = [
@@ -911,8 +912,6 @@ def route_width_profile(scene: Any, route: Any, team: Team, *, z: float | None =
         # The volume's sides hold drone centres (FENCE_INSET_M inside), not their spheres: as
         # a wall it stands as far beyond them as an obstacle's requirement exceeds that, so
         # one required width serves passages between obstacles and the volume alike.
-        from planner.optimise.problem import FENCE_INSET_M
-
         grow = max(0.0, m - FENCE_INSET_M)
         walls = outline.buffer(grow, join_style="mitre").exterior.buffer(1e-6)
         footprint = walls if footprint is None or footprint.is_empty else footprint.union(walls)

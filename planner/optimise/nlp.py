@@ -493,14 +493,14 @@ def _geofence(scene: Any) -> np.ndarray:
     return np.r_[np.asarray(lo, float).reshape(3), np.asarray(hi, float).reshape(3)]
 
 
-def fence_implied(problem: PlanningProblem, inset: float = FENCE_INSET_M) -> bool:
+def fence_implied(problem: PlanningProblem) -> bool:
     """Whether the flight volume's walls can never bind anywhere along ``problem``'s route.
 
     A drone centre is never farther from the dog than the team's reach, ``max(l1_0, l0)``:
     agent 1 sits at ``l1_0`` in the dog's frame, agents 2 and 3 at ``l2, l3 <= l0`` (variable
     bounds at every point) and interior agents inside their triangle. Where that reach plus
-    the rows' ``inset`` (m) keeps inside the volume's horizontal box at every
-    time of the route (sampled every 0.02 s, each sample's margin less the largest step
+    the rows' inset (:data:`planner.optimise.problem.FENCE_INSET_M`) keeps inside the volume's
+    horizontal box at every time of the route (sampled every 0.02 s, each sample's margin less the largest step
     between samples), the variable bounds imply the walls' rows at every point, and the NLP
     leaves them out. ``False`` without a flight volume. The dense verification checks the volume
     either way.
@@ -513,7 +513,7 @@ def fence_implied(problem: PlanningProblem, inset: float = FENCE_INSET_M) -> boo
     t = np.arange(0.0, float(route.duration) + 0.02, 0.02)
     pos = np.asarray(route.sample(t).position, float)[:, :2]
     step = float(np.max(np.linalg.norm(np.diff(pos, axis=0), axis=1))) if t.size > 1 else 0.0
-    need = max(team.l1_0, team.l0) + float(inset) + step
+    need = max(team.l1_0, team.l0) + FENCE_INSET_M + step
     margin = np.min(np.c_[pos[:, 0] - geo[0], geo[3] - pos[:, 0], pos[:, 1] - geo[1],
                           geo[4] - pos[:, 1]])
     return bool(margin >= need)

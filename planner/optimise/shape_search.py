@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from planner.errors import ConfigError
+from planner.optimise.problem import FENCE_INSET_M
 from planner.validation import number
 
 __all__ = ["ShapeSearchSettings", "ShapePath", "search_shapes", "shape_bottleneck"]
@@ -163,16 +164,13 @@ def _grid(team: Any, settings: ShapeSearchSettings) -> _Grid:
 
 
 def volume_spare(bounds: Any, xy: np.ndarray) -> np.ndarray:
-    """How far each point ``(..., 2)`` is inside the flight volume's sides beyond
-    :data:`planner.optimise.problem.FENCE_INSET_M`, m (``inf`` without a volume)."""
-    from planner.optimise.problem import FENCE_INSET_M
-
+    """How far each point ``(..., 2)`` is inside the flight volume's sides (``bounds``, an
+    :class:`environments.scene.Bounds`) beyond :data:`planner.optimise.problem.FENCE_INSET_M`,
+    m (``inf`` without a volume)."""
     xy = np.asarray(xy, float)
     if bounds is None:
         return np.full(xy.shape[:-1], np.inf)
-    lo, hi = np.asarray(bounds.lower, float), np.asarray(bounds.upper, float)
-    return np.minimum(np.minimum(xy[..., 0] - lo[0], hi[0] - xy[..., 0]),
-                      np.minimum(xy[..., 1] - lo[1], hi[1] - xy[..., 1])) - FENCE_INSET_M
+    return bounds.margin(xy.reshape(-1, 2)).reshape(xy.shape[:-1]) - FENCE_INSET_M
 
 
 def _drone_spares(team: Any, field: Any, grid: _Grid, state: Any,
