@@ -45,10 +45,37 @@ def test_states_valid_agrees_with_direct_fcl_checks():
         ok = shape_is_admissible(team, X[k, 1:], tol=0.0)
         if ok:
             d = sc.scene.world.distance(P[k], team.r_drone).distance
-            ok = bool(np.all(d >= team.clearance)
-                      and np.all(sc.scene.bounds.margin(P[k]) >= team.r_drone))
+            lo, hi = sc.scene.bounds.lower, sc.scene.bounds.upper
+            side = np.minimum(P[k][:, :2] - lo[:2], hi[:2] - P[k][:, :2])
+            vertical = np.minimum(P[k][:, 2] - lo[2], hi[2] - P[k][:, 2])
+            ok = bool(np.all(d >= team.clearance) and np.all(side >= 0.05)
+                      and np.all(vertical >= team.r_drone))
         assert got[k] == ok, k
     assert 0 < got.sum() < len(got)
+
+
+@pytest.mark.parametrize("half_width, valid", [(1.2, True), (1.1, False)])
+def test_volume_sides_hold_centres_as_the_nlp_does(half_width, valid):
+    """The reference shape's drones 2 and 3 sit 1.25 sin(120 deg) = 1.083 m off the route: a
+    side 1.2 m off leaves their centres 0.117 m inside (valid: the NLP's rows and the
+    verification ask 0.05 m, not the 0.25 m radius), 1.1 m off only 0.017 m."""
+    from environments.scene import Bounds, Scene
+
+    bounds = Bounds(lower=np.array([-3.0, -half_width, 0.0]),
+                    upper=np.array([9.0, half_width, 3.0]))
+    sc = Scenario(name="walled", scene=Scene(name="walled", bounds=bounds),
+                  route=StraightRoute(speed=0.3, length=6.0))
+    val = FormationValidity(sc, OMPLSettings())
+    team = sc.team
+    X = np.array([[f * val.u_end, team.l0, team.l0, TH2, TH3] for f in (0.0, 0.5, 1.0)])
+    assert val.states_valid(X).tolist() == [valid] * 3
+    # the ceiling is physical: a sphere's radius below it, not the sides' inset
+    low = Bounds(lower=np.array([-3.0, -3.0, 0.0]),
+                 upper=np.array([9.0, 3.0, team.z_d + 0.2]))
+    val_low = FormationValidity(Scenario(name="low", scene=Scene(name="low", bounds=low),
+                                         route=StraightRoute(speed=0.3, length=6.0)),
+                                OMPLSettings())
+    assert not val_low.states_valid(X).any()
 
 
 def test_motions_are_directed_and_rate_limited():

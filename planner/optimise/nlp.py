@@ -500,10 +500,10 @@ def fence_implied(problem: PlanningProblem) -> bool:
     agent 1 sits at ``l1_0`` in the dog's frame, agents 2 and 3 at ``l2, l3 <= l0`` (variable
     bounds at every point) and interior agents inside their triangle. Where that reach plus
     the rows' inset (:data:`planner.optimise.problem.FENCE_INSET_M`) keeps inside the volume's
-    horizontal box at every time of the route (sampled every 0.02 s, each sample's margin less the largest step
-    between samples), the variable bounds imply the walls' rows at every point, and the NLP
-    leaves them out. ``False`` without a flight volume. The dense verification checks the volume
-    either way.
+    horizontal box at every time of the route (sampled every 0.02 s, each sample's margin less
+    the largest step between samples), the variable bounds imply the walls' rows at every
+    point, and the NLP leaves them out. ``False`` without a flight volume. The dense
+    verification checks the volume either way.
     """
     geo = _geofence(problem.scene)
     if geo[0] <= -_FAR:

@@ -10,7 +10,9 @@ progress along its route (``u = v_ref t``: metres of nominal walking times
   :func:`planner.optimise.limits.admissible_margin`)
   and every drone, placed with that shape around the dog at time ``u / v_ref``, keeps
   ``r_drone + clearance + clearance_margin_m`` from the obstacles (FCL, through the scene's
-  :class:`environments.collision.CollisionWorld`) and stays inside the flight volume.
+  :class:`environments.collision.CollisionWorld`) and stays inside the flight volume as the
+  NLP keeps it: its centre :data:`planner.optimise.problem.FENCE_INSET_M` inside the sides,
+  its sphere above the floor and below the ceiling.
 * A motion is valid only forward in time (``u`` strictly increasing: the dog does not wait for
   the team), when no drone's local displacement asks for more than the speed the drones have
   left after following the dog, and when the states interpolated along it are valid. This is a
@@ -34,6 +36,7 @@ import numpy as np
 from planner.errors import ConfigError
 from planner.model.formation import Team, global_positions, local_positions
 from planner.optimise.limits import admissible_margin
+from planner.optimise.shape_search import volume_spare
 from planner.results import PlanResult
 
 __all__ = ["OMPLSettings", "FormationValidity", "plan", "plan_scenario", "OMPL_ALGORITHMS"]
@@ -183,7 +186,11 @@ class FormationValidity:
         bounds = getattr(self.scene, "bounds", None)
         good = np.ones(len(flat), dtype=bool)
         if bounds is not None:
-            good &= bounds.margin(flat) >= self.team.r_drone
+            # As the NLP's rows and the verification: the sides hold drone centres
+            # FENCE_INSET_M inside; the floor and the ceiling are physical, a radius away.
+            good &= volume_spare(bounds, flat[:, :2]) >= 0.0
+            z = flat[:, 2]
+            good &= np.minimum(z - bounds.lower[2], bounds.upper[2] - z) >= self.team.r_drone
         world = self.scene.world
         if not world.is_empty:
             rows = np.nonzero(good)[0]
