@@ -258,28 +258,66 @@ def pipeline_row(scenario: Any, seed: int, planner: str, options: dict[str, Any]
     return row
 
 
+def label(name: str) -> str:
+    """A scene's name in the held-out rows: the registry name, or a scene file's stem."""
+    p = Path(name)
+    return p.stem if p.suffix.lower() in (".yaml", ".yml") else name
+
+
+def load_scene(name: str) -> Any:
+    """The scenario of a registered scene (``pillar-forest-v0``) or of a scene file (a path
+    ending in ``.yaml`` or ``.yml``); None when the file's map goal has no route for its team
+    (:class:`planner.errors.InfeasibleError`)."""
+    from environments.registry import make
+    from planner.errors import InfeasibleError
+    from planner.pipeline import load
+
+    if Path(name).suffix.lower() not in (".yaml", ".yml"):
+        return make(name)
+    try:
+        return load(Path(name))
+    except InfeasibleError:
+        return None
+
+
+def campaign_scenes(folder: Path, cases: int, seed: int, families: str | None = None
+                    ) -> list[str]:
+    """Write ``cases`` scenes drawn as ``python -m benchmarks.campaign --cases N --seed S``
+    draws them (the default team; ``families`` as its ``--families``) under ``folder``;
+    returns their scene files, in the campaign's order."""
+    from benchmarks.campaign import family_counts
+    from benchmarks.campaign_scenes import make_cases, write_case
+
+    return [str(write_case(case, folder))
+            for case in make_cases(family_counts(cases, families), seed)]
+
+
 def held_out(scenes: list[str], seeds: list[int], planners: list[str],
              options: dict[str, dict[str, Any]], save: Any = None) -> dict[str, Any]:
-    """The planners on registered scenes (none of them the gap the MPC's margins were sized
-    on) with the dog straying as ``--disturbances dog`` makes it: per scene and planner, the
-    runs whose tracked flight held every constraint, among all seeds and per class of the
-    oracle on the walked dog. ``save(result)`` is called after every run."""
-    from environments.registry import make
+    """The planners on registered scenes or scene files (none of them the gap the MPC's
+    margins were sized on) with the dog straying as ``--disturbances dog`` makes it: per scene
+    and planner, the runs whose tracked flight held every constraint, among all seeds and per
+    class of the oracle on the walked dog (a scene file whose map goal has no route is
+    skipped). ``save(result)`` is called after every run."""
     from planner.pipeline import disturbances_for
     from planner.simulate.closed_loop import walk_dog
 
     rows: list[dict[str, Any]] = []
     for name in scenes:
-        scenario = make(name)
+        scenario = load_scene(name)
+        if scenario is None:
+            print(f"{name}: no route for the team (the planner's route search refuses it); "
+                  "skipped", file=sys.stderr, flush=True)
+            continue
         grid = ShapeGrid.build(scenario.team)
         for seed in seeds:
             walked = walk_dog(scenario.route, disturbances_for("dog"), seed)
             judged = oracle_class(scenario, walked, grid)
             for planner in planners:
-                row = {"scene": name, **pipeline_row(scenario, seed, planner,
+                row = {"scene": label(name), **pipeline_row(scenario, seed, planner,
                                                      options.get(planner, {})), **judged}
                 rows.append(row)
-                print(f"{name} seed {seed} {planner}: {row['status']} (oracle: "
+                print(f"{label(name)} seed {seed} {planner}: {row['status']} (oracle: "
                       f"{row['oracle_verdict']}; {row['wall_s']:.0f} s) {row['reason'][:120]}",
                       file=sys.stderr, flush=True)
                 if save is not None:
@@ -294,7 +332,7 @@ def _held_out_summary(rows: list[dict[str, Any]], scenes: list[str], planners: l
     summary: dict[str, Any] = {}
     for name in scenes:
         for planner in planners:
-            mine = [r for r in rows if r["scene"] == name and r["planner"] == planner]
+            mine = [r for r in rows if r["scene"] == label(name) and r["planner"] == planner]
             entry: dict[str, Any] = {"runs": len(mine), "held": sum(r["held"] for r in mine),
                                      **oracle_tally(mine, "held")}
             p99 = [r["p99_step_s"] for r in mine if r.get("p99_step_s") is not None]
@@ -302,7 +340,7 @@ def _held_out_summary(rows: list[dict[str, Any]], scenes: list[str], planners: l
                 entry["p99_step_s"] = float(np.max(p99))
                 entry["late_steps"] = int(sum(r.get("late_steps") or 0 for r in mine))
                 entry.update(_largest_margins(mine))
-            summary[f"{name} {planner}"] = entry
+            summary[f"{label(name)} {planner}"] = entry
     return {"summary": summary, "rows": rows}
 
 
@@ -380,6 +418,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--held-out", nargs="+", metavar="SCENE", default=None,
                     help="instead: the same on these registered scenes (e.g. pillar-forest-v0 "
                          "corridor-turn-v0 paper-mixed-v0); writes OUT/bench_mpc_held_out.json")
+    ap.add_argument("--campaign", type=int, default=None, metavar="N",
+                    help="instead: the same on N scenes drawn as python -m benchmarks.campaign "
+                         "--cases N --seed SEED draws them (default team; written to "
+                         "OUT/scenes/), each walked at --runs seeds from --seed; writes "
+                         "OUT/bench_mpc_held_out.json")
+    ap.add_argument("--families", default=None, metavar="LIST",
+                    help="with --campaign: the campaign's families (comma-separated)")
     ap.add_argument("--planners", nargs="+", default=["mpc", "nlp"],
                     help="with --compare or --held-out: the planners (default mpc nlp)")
     ap.add_argument("--option", "-O", action="append", default=[], metavar="KEY=VALUE",
@@ -398,9 +443,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench_mpc: {e}", file=sys.stderr)
         return 2
 
-    if args.compare and args.held_out:
-        print("bench_mpc: --held-out: give --compare or --held-out, not both", file=sys.stderr)
+    if sum(x is not None for x in (args.compare, args.held_out, args.campaign)) > 1:
+        print("bench_mpc: give one of --compare, --held-out and --campaign", file=sys.stderr)
         return 2
+    if args.campaign is not None:
+        try:
+            if args.campaign < 1:
+                raise ConfigError(f"must be >= 1, got {args.campaign}", field="--campaign")
+            args.held_out = campaign_scenes(Path(args.out) / "scenes", args.campaign,
+                                            args.seed, args.families)
+        except ConfigError as e:
+            print(f"bench_mpc: {e}", file=sys.stderr)
+            return 2
     if args.compare or args.held_out:
         seeds = list(range(args.seed, args.seed + (5 if args.quick else max(1, args.runs))))
         mpc_opts = {"mpc.scheme": args.scheme, "mpc.period_s": args.period,
@@ -410,7 +464,11 @@ def main(argv: list[str] | None = None) -> int:
         name = "bench_mpc_compare.json" if args.compare else "bench_mpc_held_out.json"
 
         def save(result: dict[str, Any]) -> None:
-            where = {"widths_m": args.compare} if args.compare else {"scenes": args.held_out}
+            where = {"widths_m": args.compare} if args.compare else \
+                {"scenes": [label(name) for name in args.held_out]}
+            if args.campaign is not None:
+                where["campaign"] = {"cases": args.campaign, "seed": args.seed,
+                                     "families": args.families, "scene_files": "scenes/"}
             result.update(**where, seeds=seeds, mpc_options=mpc_opts, machine=machine())
             (out / name).write_text(json.dumps(result, indent=2, default=float))
 

@@ -46,7 +46,7 @@ from benchmarks.campaign_scenes import (
 )
 from planner.errors import ConfigError, InfeasibleError, InputError
 
-__all__ = ["run_case", "run_campaign", "summarise", "main"]
+__all__ = ["run_case", "run_campaign", "summarise", "family_counts", "main"]
 
 
 def _oracle(scene_file: Path) -> dict[str, Any]:
@@ -329,7 +329,9 @@ def plot_misses(out: Path, recs: list[dict[str, Any]], limit: int = 24) -> Path 
 # ----------------------------------------------------------------------------------------------
 # command line
 # ----------------------------------------------------------------------------------------------
-def _counts(cases: int | None, families: str | None) -> dict[str, int]:
+def family_counts(cases: int | None, families: str | None) -> dict[str, int]:
+    """Cases per family: the default mix of ``families`` (comma-separated; all when None),
+    scaled to ``cases`` in total with at least one a family (the mix itself when None)."""
     names = CAMPAIGN_FAMILIES if not families else tuple(f.strip() for f in families.split(","))
     for n in names:
         if n not in CAMPAIGN_FAMILIES:
@@ -382,7 +384,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     only = [c.strip() for c in args.cases_only.split(",") if c.strip()] if args.cases_only else None
     try:
-        counts = _counts(args.cases, args.families)
+        counts = family_counts(args.cases, args.families)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

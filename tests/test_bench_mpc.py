@@ -55,7 +55,11 @@ def test_a_held_run_the_oracle_calls_infeasible_is_reported(capsys) -> None:
     (["-O", "mpc.no_such_setting=1"], "bench_mpc: .*no_such_setting"),
     (["-O", "mpc.guide"], "bench_mpc: --option: expected KEY=VALUE, got 'mpc.guide'"),
     (["--compare", "2.0", "--held-out", "paper-mixed-v0"],
-     "bench_mpc: --held-out: give --compare or --held-out, not both"),
+     "bench_mpc: give one of --compare, --held-out and --campaign"),
+    (["--campaign", "3", "--held-out", "paper-mixed-v0"],
+     "bench_mpc: give one of --compare, --held-out and --campaign"),
+    (["--campaign", "0"], "bench_mpc: --campaign: must be >= 1, got 0"),
+    (["--campaign", "2", "--families", "gap,moat"], "bench_mpc: --families: unknown family 'moat'"),
 ])
 def test_bad_arguments_exit_2_naming_them_before_anything_runs(argv, match, tmp_path,
                                                                capsys) -> None:
@@ -63,3 +67,20 @@ def test_bad_arguments_exit_2_naming_them_before_anything_runs(argv, match, tmp_
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and re.match(match, err), err
     assert not (tmp_path / "out").exists()
+
+
+def test_campaign_scenes_are_the_campaigns_and_load_by_file(tmp_path) -> None:
+    """``--campaign N`` flies the scenes ``benchmarks.campaign --cases N`` draws: the same
+    files, loaded as plan-from-map loads them, named by their case ids."""
+    from benchmarks.bench_mpc import campaign_scenes, label, load_scene
+    from benchmarks.campaign import family_counts
+    from benchmarks.campaign_scenes import make_cases
+
+    files = campaign_scenes(tmp_path / "scenes", 2, 5, "gap,forest")
+    cases = make_cases(family_counts(2, "gap,forest"), 5)
+    assert [label(f) for f in files] == [c.case_id for c in cases] == ["gap-000", "forest-000"]
+    for f, case in zip(files, cases, strict=True):
+        scenario = load_scene(f)
+        assert scenario.scene.name == case.case_id
+        assert scenario.route.duration > 0.0
+    assert label("pillar-forest-v0") == "pillar-forest-v0"
