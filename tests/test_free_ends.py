@@ -78,6 +78,34 @@ def test_l_corridor_entered_from_inside_is_planned(tmp_path):
     assert not report["plan"]["end_shape"]["chosen"]
 
 
+def test_the_mpc_takes_off_in_the_shape_the_nlp_chooses_inside_a_corridor(tmp_path):
+    """The MPC's first knot is the flown state: held at the reference shape, which collides
+    inside the corridor, no step could pass its check (every one fell back and the flight
+    collided from t = 0). It takes off in the shape the NLP chooses there."""
+    import csv
+
+    from planner.optimise.ends import choose_ends
+    from planner.optimise.mpc import MPCController
+    from planner.pipeline import load
+    from planner.planners import builtin_registry
+
+    scene = _straight(tmp_path)
+    out = tmp_path / "out"
+    outcome = planner.run(scene, out, planner="mpc", plots=False)
+    assert outcome.exit_code == 0, outcome.report.get("reason")
+    report = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    assert report["plan"]["stats"]["fallback_steps"] <= 2
+    with open(out / "formation.csv", encoding="utf-8") as fh:
+        first = next(csv.DictReader(fh))
+    problem = builtin_registry().settings("mpc").problem_for(load(scene))
+    controller = MPCController(problem)
+    chosen = choose_ends(problem, controller._planner.distance_field(problem)).start
+    assert not np.allclose(chosen, Team().reference_design())
+    np.testing.assert_allclose(controller.start_design, chosen, atol=1e-12)
+    np.testing.assert_allclose([float(first[k]) for k in ("l2", "l3", "theta2", "theta3")],
+                               chosen[:4], atol=1e-5)
+
+
 def test_a_pinned_start_that_collides_is_exit_3_naming_it(tmp_path):
     ref = Team().reference_design()
     out = tmp_path / "out"

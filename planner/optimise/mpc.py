@@ -418,6 +418,18 @@ class ExecutedPlan:
         return FormationSample(t=t, values=vals, rates=rates, accels=accs)
 
 
+def _take_off_shape(problem: PlanningProblem, field_: Any) -> np.ndarray:
+    """:attr:`MPCController.start_design` of ``problem`` in the distance field ``field_``
+    (``None`` in free space)."""
+    if field_ is None or problem.scene is None:
+        return np.asarray(problem.initial, float)
+    from planner.optimise.ends import choose_ends
+
+    # a refusal (a pinned shape that collides, no shape path) keeps the mission's shape: the
+    # loop then fails its checks and the flight's verification says where
+    return np.asarray(choose_ends(problem, field_, search=False).start, float)
+
+
 class MPCController:
     """Receding-horizon formation planner on one horizon NLP built once.
 
@@ -469,7 +481,13 @@ class MPCController:
         region = route_region(problem)
         region = (region[0] - deviation_pad, region[1] - deviation_pad,
                   region[2] + deviation_pad, region[3] + deviation_pad)
-        self.model = ClearanceModel(self._planner.distance_field(problem, region))
+        field_ = self._planner.distance_field(problem, region)
+        self.model = ClearanceModel(field_)
+        #: The shape the team takes off in, ``(5,)``: the mission's (``problem.initial``)
+        #: where it is pinned or clears the obstacles at the route's start, else the one the
+        #: NLP chooses there (:func:`planner.optimise.ends.choose_ends`). Held at the
+        #: reference shape inside a corridor, every step of the loop failed its check.
+        self.start_design = _take_off_shape(problem, field_)
         # the mission's passages, once: the horizon's guess takes the shape that fits each
         # one's sides where the predicted route comes near it (see _passage_guess)
         self._passages = _mission_passages(problem, passages)
@@ -599,8 +617,8 @@ class MPCController:
             The dog's measured state at ``t`` (arrays of one sample).
         state
             The formation's state at ``t`` (values, rates, accelerations of one sample);
-            default: the currently flown solution at ``t`` (or the mission's initial shape at
-            rest on the first step).
+            default: the currently flown solution at ``t`` (or :attr:`start_design` at rest
+            on the first step).
 
         Returns
         -------
@@ -863,7 +881,7 @@ class MPCController:
             return tuple(np.asarray(a, float).reshape(-1, 5)[0]  # type: ignore[return-value]
                          for a in (state.values, state.rates, state.accels))
         if self._current is None:
-            return np.asarray(self.mission.initial, float), np.zeros(5), np.zeros(5)
+            return self.start_design.copy(), np.zeros(5), np.zeros(5)
         s = self._current.sample(np.array([t]))
         return s.values[0], s.rates[0], s.accels[0]
 
