@@ -327,20 +327,28 @@ def held_out(scenes: list[str], seeds: list[int], planners: list[str],
 
 def _held_out_summary(rows: list[dict[str, Any]], scenes: list[str], planners: list[str]
                       ) -> dict[str, Any]:
-    """Per scene and planner: runs, held, runs and held per oracle class, and for the MPC the
-    worst run's p99 step and the late steps."""
+    """Per scene and planner (and, over several scenes, ``all PLANNER`` over every one of
+    them): runs, held, runs and held per oracle class, and for the MPC the worst run's p99
+    step and the late steps."""
+
+    def entry(mine: list[dict[str, Any]]) -> dict[str, Any]:
+        out: dict[str, Any] = {"runs": len(mine), "held": sum(r["held"] for r in mine),
+                               **oracle_tally(mine, "held")}
+        p99 = [r["p99_step_s"] for r in mine if r.get("p99_step_s") is not None]
+        if p99:
+            out["p99_step_s"] = float(np.max(p99))
+            out["late_steps"] = int(sum(r.get("late_steps") or 0 for r in mine))
+            out.update(_largest_margins(mine))
+        return out
+
     summary: dict[str, Any] = {}
     for name in scenes:
         for planner in planners:
-            mine = [r for r in rows if r["scene"] == label(name) and r["planner"] == planner]
-            entry: dict[str, Any] = {"runs": len(mine), "held": sum(r["held"] for r in mine),
-                                     **oracle_tally(mine, "held")}
-            p99 = [r["p99_step_s"] for r in mine if r.get("p99_step_s") is not None]
-            if p99:
-                entry["p99_step_s"] = float(np.max(p99))
-                entry["late_steps"] = int(sum(r.get("late_steps") or 0 for r in mine))
-                entry.update(_largest_margins(mine))
-            summary[f"{label(name)} {planner}"] = entry
+            summary[f"{label(name)} {planner}"] = entry(
+                [r for r in rows if r["scene"] == label(name) and r["planner"] == planner])
+    if len(scenes) > 1:
+        for planner in planners:
+            summary[f"all {planner}"] = entry([r for r in rows if r["planner"] == planner])
     return {"summary": summary, "rows": rows}
 
 

@@ -26,6 +26,12 @@ def test_held_out_runs_are_tallied_per_scene_planner_and_oracle_class() -> None:
                           "late_steps": 0}
     assert s["a nlp"]["held"] == 0 and "p99_step_s" not in s["a nlp"]
     assert s["b mpc"]["runs"] == 1 and s["b nlp"]["runs"] == 0
+    # over both scenes
+    assert s["all mpc"]["runs"] == 4 and s["all mpc"]["held"] == 3
+    assert s["all mpc"]["runs_oracle_feasible"] == 3
+    assert s["all mpc"]["oracle_feasible_runs_ok"] == 2
+    assert s["all mpc"]["p99_step_s"] == pytest.approx(0.030)
+    assert s["all nlp"]["runs"] == 1 and s["all nlp"]["held"] == 0
 
 
 def test_held_out_runs_keep_the_largest_margins_the_mpc_kept() -> None:
