@@ -7,6 +7,7 @@ Run from the repository root::
     python -m benchmarks.bench_mpc --compare 2.3 2.0 --runs 20 --out bench-out
     python -m benchmarks.bench_mpc --held-out pillar-forest-v0 corridor-turn-v0 --runs 5 \
         --out bench-out
+    python -m benchmarks.bench_mpc --campaign 20 --runs 2 --seed 3 --out bench-out
 
 
 One controller is built (its horizon NLP and distance field; with ``--guide`` also the
@@ -280,16 +281,16 @@ def load_scene(name: str) -> Any:
         return None
 
 
-def campaign_scenes(folder: Path, cases: int, seed: int, families: str | None = None
-                    ) -> list[str]:
+def campaign_scenes(folder: Path, cases: int, seed: int, families: str | None = None,
+                    teams: str = "default") -> list[str]:
     """Write ``cases`` scenes drawn as ``python -m benchmarks.campaign --cases N --seed S``
-    draws them (the default team; ``families`` as its ``--families``) under ``folder``;
-    returns their scene files, in the campaign's order."""
+    draws them (``families`` and ``teams`` as its ``--families`` and ``--teams``) under
+    ``folder``; returns their scene files, in the campaign's order."""
     from benchmarks.campaign import family_counts
     from benchmarks.campaign_scenes import make_cases, write_case
 
     return [str(write_case(case, folder))
-            for case in make_cases(family_counts(cases, families), seed)]
+            for case in make_cases(family_counts(cases, families), seed, teams=teams)]
 
 
 def held_out(scenes: list[str], seeds: list[int], planners: list[str],
@@ -425,14 +426,17 @@ def main(argv: list[str] | None = None) -> int:
                          "--seed .. --seed + --runs - 1; writes OUT/bench_mpc_compare.json")
     ap.add_argument("--held-out", nargs="+", metavar="SCENE", default=None,
                     help="instead: the same on these registered scenes (e.g. pillar-forest-v0 "
-                         "corridor-turn-v0 paper-mixed-v0); writes OUT/bench_mpc_held_out.json")
+                         "corridor-turn-v0 paper-mixed-v0) or scene files; writes "
+                         "OUT/bench_mpc_held_out.json")
     ap.add_argument("--campaign", type=int, default=None, metavar="N",
                     help="instead: the same on N scenes drawn as python -m benchmarks.campaign "
-                         "--cases N --seed SEED draws them (default team; written to "
-                         "OUT/scenes/), each walked at --runs seeds from --seed; writes "
-                         "OUT/bench_mpc_held_out.json")
+                         "--cases N --seed SEED draws them (written to OUT/scenes/), each "
+                         "walked at --runs seeds from --seed; writes OUT/bench_mpc_held_out.json")
     ap.add_argument("--families", default=None, metavar="LIST",
                     help="with --campaign: the campaign's families (comma-separated)")
+    ap.add_argument("--teams", default="default", metavar="MODE",
+                    help="with --campaign: the default team in every scene, or a team drawn "
+                         "per scene (default, random; as the campaign's --teams)")
     ap.add_argument("--planners", nargs="+", default=["mpc", "nlp"],
                     help="with --compare or --held-out: the planners (default mpc nlp)")
     ap.add_argument("--option", "-O", action="append", default=[], metavar="KEY=VALUE",
@@ -459,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.campaign < 1:
                 raise ConfigError(f"must be >= 1, got {args.campaign}", field="--campaign")
             args.held_out = campaign_scenes(Path(args.out) / "scenes", args.campaign,
-                                            args.seed, args.families)
+                                            args.seed, args.families, args.teams)
         except ConfigError as e:
             print(f"bench_mpc: {e}", file=sys.stderr)
             return 2
@@ -476,7 +480,8 @@ def main(argv: list[str] | None = None) -> int:
                 {"scenes": [label(name) for name in args.held_out]}
             if args.campaign is not None:
                 where["campaign"] = {"cases": args.campaign, "seed": args.seed,
-                                     "families": args.families, "scene_files": "scenes/"}
+                                     "families": args.families, "teams": args.teams,
+                                     "scene_files": "scenes/"}
             result.update(**where, seeds=seeds, mpc_options=mpc_opts, machine=machine())
             (out / name).write_text(json.dumps(result, indent=2, default=float))
 

@@ -66,6 +66,8 @@ def test_a_held_run_the_oracle_calls_infeasible_is_reported(capsys) -> None:
      "bench_mpc: give one of --compare, --held-out and --campaign"),
     (["--campaign", "0"], "bench_mpc: --campaign: must be >= 1, got 0"),
     (["--campaign", "2", "--families", "gap,moat"], "bench_mpc: --families: unknown family 'moat'"),
+    (["--campaign", "2", "--teams", "tall"],
+     "bench_mpc: --teams: expected one of default, random, got 'tall'"),
 ])
 def test_bad_arguments_exit_2_naming_them_before_anything_runs(argv, match, tmp_path,
                                                                capsys) -> None:
@@ -90,3 +92,7 @@ def test_campaign_scenes_are_the_campaigns_and_load_by_file(tmp_path) -> None:
         assert scenario.scene.name == case.case_id
         assert scenario.route.duration > 0.0
     assert label("pillar-forest-v0") == "pillar-forest-v0"
+    # a drawn team is the scene file's
+    drawn = campaign_scenes(tmp_path / "random", 1, 5, "gap", "random")
+    case = make_cases(family_counts(1, "gap"), 5, teams="random")[0]
+    assert load_scene(drawn[0]).team.r_drone == pytest.approx(case.params["team"]["r_drone"])
