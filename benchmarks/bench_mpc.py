@@ -266,17 +266,14 @@ def label(name: str) -> str:
 
 
 def load_scene(name: str) -> Any:
-    """The scenario of a registered scene (``pillar-forest-v0``) or of a scene file (a path
-    ending in ``.yaml`` or ``.yml``); None when the file's map goal has no route for its team
-    (:class:`planner.errors.InfeasibleError`)."""
-    from environments.registry import make
+    """The scenario of a registered scene (``pillar-forest-v0``) or of a scene file, as
+    ``plan-from-map NAME`` loads it (:func:`planner.pipeline.load`); None when the file's map
+    goal has no route for its team (:class:`planner.errors.InfeasibleError`)."""
     from planner.errors import InfeasibleError
     from planner.pipeline import load
 
-    if Path(name).suffix.lower() not in (".yaml", ".yml"):
-        return make(name)
     try:
-        return load(Path(name))
+        return load(name)
     except InfeasibleError:
         return None
 
@@ -307,7 +304,7 @@ def held_out(scenes: list[str], seeds: list[int], planners: list[str],
     for name in scenes:
         scenario = load_scene(name)
         if scenario is None:
-            print(f"{name}: no route for the team (the planner's route search refuses it); "
+            print(f"{label(name)}: no route for the team (the planner's route search refuses it); "
                   "skipped", file=sys.stderr, flush=True)
             continue
         grid = ShapeGrid.build(scenario.team)
