@@ -252,7 +252,8 @@ def pipeline_row(scenario: Any, seed: int, planner: str, options: dict[str, Any]
            "held": out.status == "ok", "reason": report.get("reason", ""),
            "replans": len(report.get("replans") or ()), "wall_s": time.perf_counter() - t0,
            "min_clearance_m": report.get("min_clearance_m")}
-    for key in ("median_step_s", "p99_step_s", "max_step_s", "late_steps", "fallback_steps",
+    for key in ("median_step_s", "p99_step_s", "max_step_s", "median_step_cpu_s",
+                "p99_step_cpu_s", "max_step_cpu_s", "late_steps", "fallback_steps",
                 "steps", "stray_steps", "max_speed_margin_mps", "max_accel_margin_mps2"):
         if key in stats:
             row[key] = stats[key]
@@ -326,15 +327,21 @@ def held_out(scenes: list[str], seeds: list[int], planners: list[str],
 def _held_out_summary(rows: list[dict[str, Any]], scenes: list[str], planners: list[str]
                       ) -> dict[str, Any]:
     """Per scene and planner (and, over several scenes, ``all PLANNER`` over every one of
-    them): runs, held, runs and held per oracle class, and for the MPC the worst run's p99
-    step and the late steps."""
+    them): runs, held, runs and held per oracle class, and for the MPC the median of the
+    runs' median steps, the worst run's p99 step (wall and processor time) and the late
+    steps."""
 
     def entry(mine: list[dict[str, Any]]) -> dict[str, Any]:
         out: dict[str, Any] = {"runs": len(mine), "held": sum(r["held"] for r in mine),
                                **oracle_tally(mine, "held")}
         p99 = [r["p99_step_s"] for r in mine if r.get("p99_step_s") is not None]
         if p99:
+            out["median_step_s"] = float(np.median([r["median_step_s"] for r in mine
+                                                    if r.get("median_step_s") is not None]))
             out["p99_step_s"] = float(np.max(p99))
+            cpu = [r["p99_step_cpu_s"] for r in mine if r.get("p99_step_cpu_s") is not None]
+            if cpu:
+                out["p99_step_cpu_s"] = float(np.max(cpu))
             out["late_steps"] = int(sum(r.get("late_steps") or 0 for r in mine))
             out.update(_largest_margins(mine))
         return out
@@ -393,8 +400,8 @@ def _compare_summary(rows: list[dict[str, Any]], widths: list[float], planners: 
                      **held_by_class(mine, "held")}
             if planner == "mpc":
                 for key, agg in (("median_step_s", np.median), ("p99_step_s", np.max),
-                                 ("max_step_s", np.max), ("late_steps", np.sum),
-                                 ("fallback_steps", np.sum)):
+                                 ("max_step_s", np.max), ("p99_step_cpu_s", np.max),
+                                 ("late_steps", np.sum), ("fallback_steps", np.sum)):
                     vals = [r[key] for r in mine if r.get(key) is not None]
                     entry[key] = float(agg(vals)) if vals else None
             summary[f"{width:g} m {planner}"] = entry

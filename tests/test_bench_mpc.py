@@ -10,8 +10,11 @@ from benchmarks.bench_mpc import _held_out_summary, held_by_class, main
 
 
 def _row(scene: str, planner: str, held: bool, verdict: str, p99: float | None = None) -> dict:
+    # an MPC row's median step a third of its p99, its processor time's p99 a half
+    steps = {} if p99 is None else {"median_step_s": p99 / 3.0, "p99_step_cpu_s": p99 / 2.0}
     return {"scene": scene, "planner": planner, "held": held, "oracle_verdict": verdict,
-            "p99_step_s": p99, "late_steps": 0, "gap_model_passable": verdict != "infeasible"}
+            "p99_step_s": p99, "late_steps": 0, "gap_model_passable": verdict != "infeasible",
+            **steps}
 
 
 def test_held_out_runs_are_tallied_per_scene_planner_and_oracle_class() -> None:
@@ -22,8 +25,11 @@ def test_held_out_runs_are_tallied_per_scene_planner_and_oracle_class() -> None:
     assert s["a mpc"] == {"runs": 3, "held": 2, "runs_oracle_feasible": 2,
                           "oracle_feasible_runs_ok": 1, "runs_oracle_marginal": 1,
                           "oracle_marginal_runs_ok": 1, "runs_oracle_infeasible": 0,
-                          "oracle_infeasible_runs_ok": 0, "p99_step_s": pytest.approx(0.030),
-                          "late_steps": 0}
+                          "oracle_infeasible_runs_ok": 0,
+                          # the median of the runs' medians, the worst run's p99s
+                          "median_step_s": pytest.approx(0.020 / 3.0),
+                          "p99_step_s": pytest.approx(0.030),
+                          "p99_step_cpu_s": pytest.approx(0.015), "late_steps": 0}
     assert s["a nlp"]["held"] == 0 and "p99_step_s" not in s["a nlp"]
     assert s["b mpc"]["runs"] == 1 and s["b nlp"]["runs"] == 0
     # over both scenes

@@ -15,6 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+import planner.optimise.mpc as mpc_module
 from environments.generators import narrow_gap
 from environments.routes import StraightRoute
 from planner.errors import ConfigError
@@ -322,10 +323,9 @@ def test_a_segment_is_the_quintic_through_its_knot_data() -> None:
     (["constraints"] * 9, {}, 1e-3, 4, "constraints"),          # rti_iterations = 4 default
     (["constraints"] * 9, {"rti_iterations": 1}, 1e-3, 1, "constraints"),
     (["constraints", "solver", ""], {}, 1e-3, 2, "solver"),     # a failed QP ends the step
-    (["model", ""], {"max_solve_s": 1e-9}, 0.0, 1, "model"),    # no budget left for another
-    # another would end past a tenth of the 0.2 s budget at the last one's cost (25 ms)
-    (["model", ""], {"max_solve_s": 0.2}, 0.025, 1, "model"),
-    (["model", ""], {"max_solve_s": 0.2}, 0.015, 2, ""),
+    # the clock decides nothing: another iteration though the budget is spent already
+    (["model", ""], {"max_solve_s": 1e-9}, 0.5, 2, ""),
+    (["model", "model", ""], {"max_solve_s": 0.2}, 0.1, 3, ""),
 ])
 def test_real_time_iterations_repeat_while_the_step_fails_its_check(
         wide_gap, verdicts, settings, cost, calls, why) -> None:
@@ -343,7 +343,7 @@ def test_real_time_iterations_repeat_while_the_step_fails_its_check(
     ctl.settings = dataclasses.replace(ctl.settings, **settings)
     try:
         attempts: list = []
-        res, got = ctl._rti(None, np.zeros(3), None, attempts, time.perf_counter())
+        res, got = ctl._rti(None, np.zeros(3), None, attempts)
     finally:
         ctl._rti_solver, ctl.settings = saved
     assert (len(seen), got, len(attempts)) == (calls, why, calls)
@@ -1024,6 +1024,32 @@ def test_a_reset_controller_flies_a_walk_as_it_did_before_another(wide_gap) -> N
     assert first.closed_loop.fallbacks == again.closed_loop.fallbacks
     t = np.linspace(0.0, float(walk_a.duration), 400)
     np.testing.assert_allclose(first.plan.sample(t).values, again.plan.sample(t).values,
+                               rtol=0.0, atol=1e-12)
+
+
+def test_a_seeded_loop_flies_the_same_formation_on_a_slower_machine(wide_gap,
+                                                                    monkeypatch) -> None:
+    """The real-time budget (``max_solve_s = 0.2``, the default) decides only whether a step
+    is late: how many real-time iterations a step makes is the count's alone. So a machine on
+    which every step takes three times as long (the controller's clock runs three times as
+    fast), but none is late, flies the same formation, step for step."""
+    pb, _ = wide_gap
+    ctl = MPCController(pb, MPCSettings())
+    walk = WaveDeviation(lateral_m=0.25, speed_factor=1.1, period_s=12.0).walk(pb.route)
+    here = simulate(pb, walk, controller=ctl)
+    # the walk makes steps iterate again (else the budget would have had nothing to decide)
+    assert int(np.max(here.closed_loop.iterations)) >= 2
+    real = time.perf_counter
+    start = real()
+    monkeypatch.setattr(mpc_module, "time", SimpleNamespace(
+        perf_counter=lambda: start + 3.0 * (real() - start), process_time=time.process_time))
+    slow = simulate(pb, walk, controller=ctl)
+    monkeypatch.undo()
+    assert slow.stats["late_steps"] == 0
+    assert slow.stats["median_step_s"] > 2.0 * here.stats["median_step_s"]
+    np.testing.assert_array_equal(here.closed_loop.iterations, slow.closed_loop.iterations)
+    t = np.linspace(0.0, float(walk.duration), 400)
+    np.testing.assert_allclose(here.plan.sample(t).values, slow.plan.sample(t).values,
                                rtol=0.0, atol=1e-12)
 
 

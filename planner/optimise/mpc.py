@@ -153,9 +153,14 @@ class MPCSettings:
         within this, in their scaled units (order one; for the distance-like ones, m).
     rti_iterations
         Most real-time iterations in one step: the first, and more from its result while
-        the step fails its check, each begun only if it should end (at the cost of the
-        last) within the first tenth of ``max_solve_s``
-        (a step that passes is flown at once; an iteration costs a few milliseconds).
+        the step fails its check (a step that passes is flown at once; an iteration costs a
+        few milliseconds). The count alone bounds a step's work, not the wall clock, so a
+        seeded loop flies the same formation on any machine and under any load; the clock
+        only decides whether a step is late (``max_solve_s``). Before, another iteration
+        was begun only if it should end within a tenth of ``max_solve_s``: a loaded machine
+        made fewer, and a run moved with the load. ``bench_mpc --runs 100``, the two rules
+        side by side: 75 of 75 oracle-feasible runs held either way, 766 fallback steps
+        against 724, step p99 15.4 against 14.8 ms, max 27.8 against 22.9 ms, none late.
     tube_passes
         Most rehearsals of the loop on the nominal route that grow the tracker tube
         (:func:`rehearse`) after the first, the ``mpc`` planner's; 0 rehearses nothing and
@@ -670,7 +675,7 @@ class MPCController:
             x0, x_guided = self._warm_point(t, predicted, v0, wk)
             warm = self._last if self.settings.dual_warm_start else None
             res, why = self._warm_solve(wk, x0 if x_guided is None else x_guided, warm,
-                                        attempts, t_start)
+                                        attempts)
             guide = "" if x_guided is None else "guided"
             if guide and (why or not self._within_limits(res.x, t, predicted,
                                                          share=_GUIDED_LIMIT_SHARE)):
@@ -680,7 +685,7 @@ class MPCController:
                 # and the flown dog is not the predicted one. Such a step is solved again from
                 # the shifted previous solution.
                 guide = "refused"
-                res, why = self._warm_solve(wk, x0, warm, attempts, t_start)
+                res, why = self._warm_solve(wk, x0, warm, attempts)
                 if not why and not self._within_limits(res.x, t, predicted):
                     why = "limits"
             elif not guide and not why and not self._within_limits(res.x, t, predicted):
@@ -818,12 +823,12 @@ class MPCController:
         x_guided[:pinned.size] = pinned
         return x0, x_guided
 
-    def _warm_solve(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any],
-                    t_start: float) -> tuple[Any, str]:
+    def _warm_solve(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any]
+                    ) -> tuple[Any, str]:
         """A warm step from ``x0`` by the settings' scheme (:meth:`_rti` or :meth:`_nlp`)."""
         if self.settings.scheme == "rti":
-            return self._rti(wk, x0, warm, attempts, t_start)
-        return self._nlp(wk, x0, warm, attempts, t_start)
+            return self._rti(wk, x0, warm, attempts)
+        return self._nlp(wk, x0, warm, attempts)
 
     def _guide_start(self, predicted: _PredictedRoute
                      ) -> tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray] | None]:
@@ -841,35 +846,30 @@ class MPCController:
         return weight, (np.asarray(s.values, float), np.asarray(s.rates, float) * pace,
                         np.asarray(s.accels, float) * pace ** 2)
 
-    def _nlp(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any], t_start: float
+    def _nlp(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any]
              ) -> tuple[Any, str]:
         """IPOPT to convergence on one linearisation, and on a second if the field disagrees
-        with the model and half the time budget is left; returns the result and the reason
-        to reject it (``""`` to fly it)."""
+        with the model (whatever the clock says, as :meth:`_rti`); returns the result and
+        the reason to reject it (``""`` to fly it)."""
         res = self._planner.scp(wk, x0, attempts, "mpc", warm=warm, iterations=1)
-        if not res.success and time.perf_counter() - t_start < \
-                0.5 * self.settings.max_solve_s:
+        if not res.success:
             res = self._planner.scp(wk, res.x, attempts, "mpc-again", warm=res, iterations=1)
         # Slack left in the obstacle model shows up in the field check scp already made (the
         # shortfall against the requirement, margin included), so it needs no test of its own.
         return res, "" if res.success else "model" if res.solved else "solver"
 
-    def _rti(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any], t_start: float
+    def _rti(self, wk: Any, x0: np.ndarray, warm: Any, attempts: list[Any]
              ) -> tuple[Any, str]:
         """Real-time iterations, each from the last one's result, until one passes its check,
-        the QP fails, ``settings.rti_iterations`` are done or another would end past
-        :data:`_RTI_REPEAT_BUDGET` of the time budget (at the last one's cost); returns the
-        last result and the reason to reject it (``""`` to fly it)."""
+        the QP fails or ``settings.rti_iterations`` are done; returns the last result and
+        the reason to reject it (``""`` to fly it). The wall clock decides nothing here (see
+        :attr:`MPCSettings.rti_iterations`)."""
         if self._rti_solver is None:
             self._rti_solver = _RealTimeIteration(self.tr)
         st = self.settings
         res, why = self._rti_solver.step(wk, x0, warm, st)
         attempts.append(res)
-        # the next iteration costs about what the last one did: it is begun only if it
-        # should end within the budget, so a step's tail is bounded, not only its start
-        while why and why != "solver" and len(attempts) < st.rti_iterations and \
-                time.perf_counter() - t_start + res.time_s <= \
-                _RTI_REPEAT_BUDGET * st.max_solve_s:
+        while why and why != "solver" and len(attempts) < st.rti_iterations:
             res, why = self._rti_solver.step(wk, res.x, res, st)
             attempts.append(res)
         return res, why
@@ -1070,16 +1070,6 @@ _QP_SOLVED = ("solved", "solved inaccurate", "maximum iterations reached")
 #: steps), each in about half the time.
 _QP_EPS = 1e-3
 _QP_MAX_ITER = 100
-#: Share of ``max_solve_s`` within which a rejected real-time iteration is followed by another
-#: (:attr:`MPCSettings.rti_iterations`). 20 seeded runs of the 2.0 m gap, dog straying
-#: (``bench_mpc --compare 2.0 --planners mpc``): a second iteration within 25 % (the rule
-#: before) 18 held, 86 fallback steps; up to four within 5 % 19 held, 74; within 10 % 20
-#: held, 50 (worst run's p99 step 22 ms); within 25 % 20 held, 50 (25 ms). An iteration is
-#: begun only if it should *end* within it (at the last one's cost) rather than begin: the
-#: tail steps are the three- and four-iteration ones the field keeps rejecting; in one session,
-#: ``bench_mpc --runs 100`` p99 18.3 / 17.8 ms against 19.4 / 21.6 ms (interleaved), 78 of 81
-#: held either way.
-_RTI_REPEAT_BUDGET = 0.1
 #: Share of the team's speed and acceleration limits a step solved from the guide's start
 #: may use over its horizon, densely, around the predicted dog (else it is solved again from
 #: the shifted previous solution): the walked dog is not the predicted one, and with the
@@ -1314,6 +1304,7 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
     # the first step is the cold start (several linearisations from a guess): the per-period
     # figures are over the warm steps, as benchmarks/bench_mpc.py reports them
     warm = times[1:]
+    cpu = np.array([s.cpu_time_s for s in steps[1:]])
     stats = {"steps": int(times.size), "fallbacks": loop.fallbacks,
              "fallback_steps": loop.fallbacks,
              "build_time_s": loop.build_time_s, "knots": int(controller.tr.n_knots),
@@ -1321,6 +1312,11 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
              "median_step_s": float(np.median(warm)) if warm.size else None,
              "p99_step_s": float(np.percentile(warm, 99)) if warm.size else None,
              "max_step_s": float(np.max(warm)) if warm.size else None,
+             # the same in processor time: the wall time less what other processes took
+             # while a step waited for a core (the figures to compare across loads)
+             "median_step_cpu_s": float(np.median(cpu)) if cpu.size else None,
+             "p99_step_cpu_s": float(np.percentile(cpu, 99)) if cpu.size else None,
+             "max_step_cpu_s": float(np.max(cpu)) if cpu.size else None,
              "late_steps": int(sum(s.rejected_because == "late" for s in steps)),
              # why the other fallbacks were not flown (the step's check failed)
              "unsafe_steps": int(sum(s.rejected_because in ("solver", "constraints", "model",
