@@ -166,6 +166,7 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
                      **oracle_class(scenario, route, grid), "ok": res.success,
                      "tracked_ok": tracked_ok, "first_tracked_violation": tracked_why,
                      "steps": int(st.size), "fallbacks": loop.fallbacks,
+                     "rescued_steps": res.stats.get("rescued_steps"),
                      "max_speed_margin_mps": res.stats.get("max_speed_margin_mps"),
                      "max_accel_margin_mps2": res.stats.get("max_accel_margin_mps2"),
                      "rejected": json.dumps(why), "step_median_s": float(np.median(st)),
@@ -196,6 +197,8 @@ def run(width: float, runs: int, seed: int, settings: MPCSettings) -> tuple[dict
         "late_steps": int(np.sum(steps > settings.max_solve_s)),
         "cold_start_median_s": float(np.median(cold)), "cold_start_max_s": float(np.max(cold)),
         "fallback_steps": int(sum(r["fallbacks"] for r in rows)),
+        # failed steps IPOPT solved again and flown (MPCSettings.rescue)
+        "rescued_steps": int(sum(r["rescued_steps"] or 0 for r in rows)),
         **_largest_margins(rows),
         "build_time_s": build, "guided": guide is not None, "guide_time_s": guide_s,
         "tracker_tube": tube, "rehearsal_s": rehearsal_s,
@@ -254,6 +257,7 @@ def pipeline_row(scenario: Any, seed: int, planner: str, options: dict[str, Any]
            "min_clearance_m": report.get("min_clearance_m")}
     for key in ("median_step_s", "p99_step_s", "max_step_s", "median_step_cpu_s",
                 "p99_step_cpu_s", "max_step_cpu_s", "late_steps", "fallback_steps",
+                "rescued_steps",
                 "steps", "stray_steps", "max_speed_margin_mps", "max_accel_margin_mps2"):
         if key in stats:
             row[key] = stats[key]

@@ -27,6 +27,7 @@ from planner.optimise.mpc import (
     ExecutedPlan,
     MPCController,
     MPCSettings,
+    MPCStep,
     _Evaluator,
     _PredictedRoute,
     _RealTimeIteration,
@@ -72,6 +73,7 @@ def wide_gap() -> tuple[PlanningProblem, MPCController]:
     ({"rti_iterations": 0}, "mpc.rti_iterations: expected a positive integer"),
     ({"tube_passes": -1}, "mpc.tube_passes: expected an integer >= 0"),
     ({"guide": "yes"}, "mpc.guide: expected true or false, got 'yes'"),
+    ({"rescue": 1}, "mpc.rescue: expected true or false, got 1"),
     ({"guide_blend_m": 0.0}, "mpc.guide_blend_m: must be a positive number"),
     ({"lateral_model": "spline"},
      "mpc.lateral_model: unknown model 'spline', expected linear or harmonic"),
@@ -378,14 +380,82 @@ def test_a_step_flown_though_it_breaks_a_constraint_must_keep_the_limits_densely
     assert not ctl._within_limits(jolt, 2.0, pred)
 
 
+def test_a_failed_step_is_solved_again_only_where_flying_on_nears_an_obstacle(wide_gap
+                                                                             ) -> None:
+    """The rescue (``mpc.rescue``) is tried only where the plan a failed step would fly on
+    misses the field's clearance requirement under the new prediction. The reference shape
+    held through the 2.0 m gap misses it by more than 0.2 m (with its clearance it needs
+    about 2.6 m); the team's narrowest shape held there clears it."""
+    pb, ctl = wide_gap
+    ctl.reset()
+    team, K, t = pb.team, ctl.tr.n_knots, 8.0     # the dog reaches the wall 2 s later
+    pred = _PredictedRoute(ctl, t, pb.route.sample(np.array([t])), ctl.settings.horizon_s)
+    wk = ctl._work(t, pred.sample(ctl._tau_points))
+
+    def held(design: np.ndarray) -> _Segment:
+        return _Segment(t + ctl._tau_knots, np.tile(design, (K, 1)), np.zeros((K, 5)),
+                        np.zeros((K, 5)))
+
+    narrowest = np.r_[narrowest_passable_width(team).design, team.z_d]
+    saved = ctl.settings
+    try:
+        ctl._current = held(narrowest)
+        assert wk.shortfall_of(ctl._current.sample(t + ctl._tau_points).values) == 0.0
+        assert not ctl._needs_rescue(wk, t)
+        ctl._current = held(team.reference_design())
+        assert wk.shortfall_of(ctl._current.sample(t + ctl._tau_points).values) > 0.2
+        assert ctl._needs_rescue(wk, t)
+        # once per run of failed steps: not again after a failed try, until a step is flown
+        failed = MPCStep(t=t - 0.4, solve_time_s=0.05, iterations=20, status="",
+                         accepted=False, rejected_because="constraints", rescue="failed")
+        later = dataclasses.replace(failed, t=t - 0.2, rescue="")
+        ctl.steps = [failed, later]
+        assert not ctl._needs_rescue(wk, t)
+        ctl.steps = [failed, dataclasses.replace(later, accepted=True, rejected_because="")]
+        assert ctl._needs_rescue(wk, t)
+        ctl.steps = []
+        for off in ({"rescue": False}, {"scheme": "nlp"}):
+            ctl.settings = dataclasses.replace(saved, **off)
+            assert not ctl._needs_rescue(wk, t)
+    finally:
+        ctl.settings = saved
+        ctl.reset()
+
+
+@pytest.mark.parametrize(("solved", "within", "want"), [
+    ("", True, "flown"), ("model", True, "failed"), ("", False, "failed")])
+def test_a_rescue_is_flown_only_if_it_passes_its_check_and_the_limits(
+        wide_gap, monkeypatch, solved, within, want) -> None:
+    """IPOPT's solve replaces the failed real-time step only if it passes the field's check
+    and keeps the team's limits densely; else the step goes on as it was."""
+    _, ctl = wide_gap
+    rti = SimpleNamespace(x=np.zeros(3))
+    ipopt = SimpleNamespace(x=np.ones(3))
+    ipopt.success = solved == ""
+    starts = []
+
+    def scripted(wk, x0, attempts, name, iterations, until_feasible):
+        starts.append((x0, iterations, until_feasible))
+        return ipopt
+
+    monkeypatch.setattr(ctl._planner, "scp", scripted)
+    monkeypatch.setattr(ctl, "_within_limits", lambda x, t, predicted: within)
+    x0 = np.full(3, 0.5)
+    res, why, rescue = ctl._rescue(None, x0, rti, "constraints", [], 8.0, None)
+    # one linearisation, from the shifted previous solution, to a first feasible solution
+    assert rescue == want and starts[0][0] is x0 and starts[0][1:] == (1, True)
+    assert (res, why) == ((ipopt, "") if want == "flown" else (rti, "constraints"))
+
+
 def test_a_step_defers_garbage_collection_and_restores_the_callers_setting(wide_gap) -> None:
     """The step runs with the collector off (a full collection would make it late) and
-    leaves it as the caller had it; the real-time iteration is built with the controller,
-    not in the first warm step."""
+    leaves it as the caller had it; the real-time iteration and the rescue's IPOPT are built
+    with the controller, not in the first warm step or the first rescue."""
     import gc
 
     pb, ctl = wide_gap
     assert isinstance(ctl._rti_solver, _RealTimeIteration)
+    assert ctl.tr._start_solver is not None
     ctl.reset()
     seen, after = [], []
     inner = ctl._step
@@ -1070,3 +1140,47 @@ def test_the_shape_rows_judge_the_shape_alone(wide_gap) -> None:
     squeezed = ref.copy()
     squeezed[:2] = 0.3
     assert rti.shape_violation(tr.pack(np.tile(squeezed, (K, 1)), zeros, zeros, ctl.h)) > 0.3
+
+
+#: A U-shaped corridor, as ``python -m benchmarks.campaign --cases 20 --seed 21`` draws it
+#: (``u-corridor-001``): 2.14 m wide along its first leg.
+U_CORRIDOR = """\
+name: u-corridor
+bounds: {min: [-2.6, -2.6685, 0.0], max: [7.8685, 7.4315, 3.0]}
+obstacles:
+- type: prism
+  polygon: [[2.5, 6.1315], [7.3685, 6.1315], [7.3685, -1.3685], [2.5, -1.3685],
+            [2.5, -1.0685], [7.0685, -1.0685], [7.0685, 5.8315], [2.5, 5.8315]]
+  z: [0.0, 3.0]
+- type: prism
+  polygon: [[2.5, 3.6945], [4.9315, 3.6945], [4.9315, 1.0685], [2.5, 1.0685]]
+  z: [0.0, 3.0]
+quadruped:
+  waypoints: [[0.0, 0.0], [6.0, 0.0], [6.0, 4.763], [0.0, 4.763]]
+  speed: 0.3
+  corner_radius: 0.9856
+"""
+
+
+def test_the_rescue_holds_a_walk_whose_real_time_steps_fail_beside_a_wall(tmp_path) -> None:
+    """``--disturbances dog --seed 22`` walks the dog 0.15 m towards the corridor's outer
+    wall at 15-17 s. There four real-time iterations a step failed their check, and the loop
+    flew on a plan made for where the dog was: q3 came 0.018 m from the wall (0.10 m needed;
+    the oracle calls the walk feasible, and the open-loop NLP holds it). IPOPT's solve of the
+    first such step (``mpc.rescue``) passes its check, and the walk holds, PX4-tracked."""
+    from planner.pipeline import load, run
+
+    scene = tmp_path / "u-corridor.yaml"
+    scene.write_text(U_CORRIDOR)
+
+    def fly(**options: object) -> object:
+        return run(load(str(scene)), tmp_path / f"out-{len(options)}", planner="mpc",
+                   disturbances="dog", seed=22, plots=False, planner_options=options or None)
+
+    rescued = fly()
+    assert rescued.status == "ok", rescued.report.get("reason")
+    assert rescued.report["plan"]["stats"]["rescued_steps"] >= 1
+    assert rescued.report["min_clearance_m"] >= 0.1
+    alone = fly(**{"mpc.rescue": False})
+    assert alone.status == "infeasible"
+    assert "desired clearance to obstacles" in alone.report["reason"]

@@ -214,6 +214,19 @@ class MPCSettings:
         (``--held-out pillar-forest-v0 corridor-turn-v0 paper-mixed-v0 --runs 5 --seed 5``;
         ``benchmarks/README.md``). One window serves both: the two errors come from the
         same prediction, measured in the same comparison.
+    rescue
+        With ``scheme = "rti"``: where a warm step fails its check and the previous plan,
+        under the new prediction, misses the field's clearance requirement by more than
+        ``accept_tol`` (flying on would take a drone towards an obstacle), the step is solved
+        again by IPOPT on one linearisation at the shifted previous solution (at most
+        ``max_iter`` iterations; tens of milliseconds, inside the period), and
+        flown if it passes its check and keeps the team's limits densely
+        (:attr:`MPCStep.rescue`). It is tried once per run of failed steps: not again after
+        a try that failed, until a step is flown. Without it, a few real-time
+        iterations that did not converge there left the loop flying a plan made for where
+        the dog was: three walks of ``bench_mpc --campaign 20 --runs 2 --seed 21`` that the
+        open-loop NLP held (a U-corridor, a depot map, a forest) flew a drone 0.007-0.082 m
+        inside the clearance it needs.
     """
 
     horizon_s: float = 5.0
@@ -234,13 +247,16 @@ class MPCSettings:
     stray_margin_m: float = 0.0
     stray_lambda_margin: float = 0.0
     speed_margin_window_s: float = 2.0
+    rescue: bool = True
 
     def __post_init__(self) -> None:
         if self.scheme not in SCHEMES:
             raise ConfigError(f"unknown scheme {self.scheme!r}, expected rti or nlp",
                               field="mpc.scheme")
-        if not isinstance(self.guide, (bool, np.bool_)):
-            raise ConfigError(f"expected true or false, got {self.guide!r}", field="mpc.guide")
+        for name in ("guide", "rescue"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ConfigError(f"expected true or false, got {getattr(self, name)!r}",
+                                  field=f"mpc.{name}")
         if self.lateral_model not in LATERAL_MODELS:
             raise ConfigError(f"unknown model {self.lateral_model!r}, expected linear or "
                               "harmonic", field="mpc.lateral_model")
@@ -318,6 +334,11 @@ class MPCStep:
         The share of ``MPCSettings.stray_margin_m`` and ``stray_lambda_margin`` the step's
         horizon demanded: 0 with the predicted dog on its route, 1 where it strays
         ``guide_blend_m`` or more from it.
+    rescue
+        ``""`` (none tried), ``flown`` (the step failed its check where the previous plan
+        misses the clearance requirement, and IPOPT's solve of it passed and was flown:
+        :attr:`MPCSettings.rescue`) or ``failed`` (that solve did not pass either; the step
+        went on as without it).
     """
 
     t: float
@@ -331,6 +352,7 @@ class MPCStep:
     speed_margin: float = 0.0
     accel_margin: float = 0.0
     stray_share: float = 0.0
+    rescue: str = ""
 
 
 def hermite_sampling_matrices(t_knots: np.ndarray, t: np.ndarray
@@ -500,6 +522,10 @@ class MPCController:
         # warm step (deriving them took 0.3-0.9 s: the one late step of every run's process)
         self._rti_solver: _RealTimeIteration | None = \
             _RealTimeIteration(self.tr) if st.scheme == "rti" else None
+        if self._rti_solver is not None and st.rescue:
+            # so is the rescue's IPOPT (MPCSettings.rescue): built in memory on the first
+            # rescue, it took 0.13 s of a 0.18 s step, which a busier process made late
+            self.tr.start_solver()
         self.build_time_s = time.perf_counter() - t_b
         self.h = float(self.horizon.t_knots[1] - self.horizon.t_knots[0])
         self._tau_knots = self.horizon.t_knots - self.horizon.t0
@@ -665,7 +691,7 @@ class MPCController:
         wk.fix_knot(0, v0, r0, a0)
         cold = self._current is None
         attempts: list[Any] = []
-        guide = ""
+        guide = rescue = ""
         if cold:
             pb = replace(self.horizon, initial=v0)
             x0 = tr.pack(*_shift_guess(initial_guess(pb, None, None), v0, r0, a0), self.h)
@@ -690,6 +716,8 @@ class MPCController:
                     why = "limits"
             elif not guide and not why and not self._within_limits(res.x, t, predicted):
                 why = "limits"
+            if why and self._needs_rescue(wk, t):
+                res, why, rescue = self._rescue(wk, x0, res, why, attempts, t, predicted)
         wall = time.perf_counter() - t_start
         cpu = time.process_time() - cpu_start
         if wall > self.settings.max_solve_s and not cold:
@@ -727,9 +755,40 @@ class MPCController:
                       iterations=int(sum(a.iterations for a in attempts)),
                       status=res.status, accepted=accepted, rejected_because=why,
                       cpu_time_s=cpu, guide=guide, speed_margin=margin,
-                      accel_margin=a_margin, stray_share=stray)
+                      accel_margin=a_margin, stray_share=stray, rescue=rescue)
         self.steps.append(rec)
         return rec
+
+    def _needs_rescue(self, wk: Any, t: float) -> bool:
+        """Whether a warm real-time step that failed its check is solved again by IPOPT
+        (:attr:`MPCSettings.rescue`): the plan flown on instead misses the field's clearance
+        requirement under the new prediction by more than ``accept_tol``."""
+        st = self.settings
+        if not st.rescue or st.scheme != "rti" or self._current is None:
+            return False
+        # one try per run of failed steps: where IPOPT failed too, the steps after it rarely
+        # fare better, and each try costs tens of milliseconds
+        for step in reversed(self.steps):
+            if step.accepted:
+                break
+            if step.rescue == "failed":
+                return False
+        old = self._current.sample(t + self._tau_points).values
+        return wk.shortfall_of(old) > st.accept_tol
+
+    def _rescue(self, wk: Any, x0: np.ndarray, res: Any, why: str, attempts: list[Any],
+                t: float, predicted: _PredictedRoute) -> tuple[Any, str, str]:
+        """IPOPT on one linearisation at the shifted previous solution ``x0``, to the first
+        solution that clears the field (at most ``settings.max_iter`` iterations, with the
+        looser optimality of the NLP's first solves: the rescue needs a plan that passes, and
+        it took a fifth less time than to full optimality, for the same walks held):
+        ``(its result, "", "flown")`` when it passes its check and keeps the team's limits
+        densely, else the real-time step's ``(res, why, "failed")`` as they were."""
+        again = self._planner.scp(wk, x0, attempts, "mpc-rescue", iterations=1,
+                                  until_feasible=True)
+        if again.success and self._within_limits(again.x, t, predicted):
+            return again, "", "flown"
+        return res, why, "failed"
 
     def _breaks_less(self, wk: Any, res: Any, t: float, predicted: _PredictedRoute) -> bool:
         """Whether an iteration-capped QP's step ``res`` that breaks a nonlinear constraint
@@ -1325,6 +1384,10 @@ def simulate(problem: PlanningProblem, route: Any | None = None,
              # steps solved from the guide's start, and those solved again without it
              "guided_steps": int(sum(s.guide == "guided" for s in steps)),
              "guide_refused_steps": int(sum(s.guide == "refused" for s in steps)),
+             # failed steps solved again by IPOPT where flying on would near an obstacle
+             # (MPCSettings.rescue): flown, and tried but not flown
+             "rescued_steps": int(sum(s.rescue == "flown" for s in steps)),
+             "rescue_failed_steps": int(sum(s.rescue == "failed" for s in steps)),
              # the largest speed margin a step kept for the dog's prediction error, m/s
              "max_speed_margin_mps": float(max((s.speed_margin for s in steps), default=0.0)),
              # and the largest acceleration margin, m/s^2
