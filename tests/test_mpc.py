@@ -35,6 +35,7 @@ from planner.optimise.mpc import (
     closed_loop_trials,
     simulate,
 )
+from planner.optimise.nlp import drone_xy
 from planner.optimise.problem import PlanningProblem
 from planner.planners import builtin_registry
 from planner.simulate.dog import WaveDeviation
@@ -420,6 +421,36 @@ def test_a_failed_step_is_solved_again_only_where_flying_on_nears_an_obstacle(wi
     finally:
         ctl.settings = saved
         ctl.reset()
+
+
+def test_the_horizons_first_point_asks_only_what_the_present_gives(wide_gap) -> None:
+    """The first point is the flown present (its knot pinned): its demand is the clearance
+    the present has, capped at the requirement, so a formation already short there leaves
+    the field check, IPOPT's rows and "fly the one that misses less" to the points a plan
+    can change. The planner's own workspace for the same horizon still demands it there."""
+    pb, ctl = wide_gap
+    ctl.reset()
+    team, P = pb.team, ctl.tr.n_points
+    t = 11.0                                      # the team in the gap
+    for s in np.arange(0.0, t + 1e-9, 1.0):       # the dog's progress, found step by step
+        pred = _PredictedRoute(ctl, s, pb.route.sample(np.array([s])), ctl.settings.horizon_s)
+    dog = pred.sample(ctl._tau_points)
+    assert dog.position[0, 0] == pytest.approx(0.3 * t)
+    wk = ctl._work(t, dog)
+    plain = ctl._planner.work(ctl.horizon, ctl.tr, ctl.model, dog=dog)
+    # the reference shape at the present (too wide for the gap), the narrowest one after it
+    values = np.tile(np.r_[narrowest_passable_width(team).design, team.z_d], (P, 1))
+    values[0] = team.reference_design()
+    short = plain.shortfall_of(values)
+    assert short > 0.1
+    assert wk.shortfall_of(values) == 0.0
+    d, _ = wk.model.evaluate(drone_xy(team, values, wk.dog))
+    req, full = wk.drone_required(d), plain.drone_required(d)
+    np.testing.assert_array_equal(req[0], np.minimum(full[0], d[0]))
+    np.testing.assert_array_equal(req[1:], full[1:])
+    # every point but the first still asks the full requirement: the wide shape held on
+    values[:] = team.reference_design()
+    assert wk.shortfall_of(values) > 0.1
 
 
 @pytest.mark.parametrize(("solved", "within", "want"), [

@@ -1,9 +1,9 @@
 """Receding-horizon form of the NLP, and its closed-loop simulation with a dog that deviates.
 
-:class:`MPCController` holds one :class:`planner.optimise.nlp.Transcription` of a short horizon
-(4-6 s),
-built once. Every control period it takes the dog's *measured* state, predicts the dog's path
-over the horizon (the planned route, shifted by the measured lateral offset and run at the
+:class:`MPCController` holds one :class:`planner.optimise.transcription.Transcription` of a
+short horizon (4-6 s), built once. Every control period it takes the dog's *measured*
+state, predicts the dog's path over the horizon (the planned route, shifted by the measured
+lateral offset and run at the
 measured speed), fixes the first knot at the formation's current state (value, rate and
 acceleration, so the commanded formation stays C2), re-linearises the obstacle model at the
 previous solution shifted in time, and takes one real-time iteration (``scheme = "rti"``, the
@@ -66,6 +66,7 @@ from planner.optimise.nlp import (
     NLPOptions,
     NLPPlanner,
     SolveResult,
+    Workspace,
     initial_guess,
     route_region,
 )
@@ -634,7 +635,8 @@ class MPCController:
             self._rti_solver.reset()
 
     def _work(self, t: float, dog: DogState) -> Any:
-        return self._planner.work(self.horizon, self.tr, self.model, dog=dog)
+        wk = self._planner.work(self.horizon, self.tr, self.model, dog=dog)
+        return _HorizonWorkspace(**{f.name: getattr(wk, f.name) for f in fields(wk)})
 
     def step(self, t: float, measured: DogState, state: FormationSample | None = None
              ) -> MPCStep:
@@ -1119,6 +1121,24 @@ class _RealTimeIteration:
             "" if res_.model_agrees else "model"
         return res_, why
 
+
+
+class _HorizonWorkspace(Workspace):
+    """A horizon's :class:`planner.optimise.nlp.Workspace`, whose first point is the present.
+
+    The horizon's first knot is pinned to the flown state, so no plan changes its drones'
+    clearance at the first point: the demand there is what the present gives (capped at the
+    requirement). Without this, once the flown formation is short of the requirement by more
+    than ``accept_tol``, every step's field check fails at that point alone, IPOPT's rows there
+    cannot be met, and "fly the plan that misses less" compares two equal maxima, so the loop
+    flies its stale plan on, deeper into the obstacle. (The QP already leaves the pinned rows
+    out, :class:`_RealTimeIteration`.)
+    """
+
+    def drone_required(self, d: np.ndarray, scale: float = 1.0) -> np.ndarray:
+        req = super().drone_required(d, scale)
+        req[0] = np.minimum(req[0], d[0])
+        return req
 
 #: OSQP's statuses of a QP whose step may be taken: it is checked on the nonlinear model
 #: before it is flown, so an inexact step (iteration cap) costs at most a fallback.
