@@ -6,9 +6,10 @@ Run from the repository root::
 
 FATROP (shipped with CasADi) exploits an optimal-control structure: a stage's variables may only
 couple to the next stage's through gap-closing equalities. The NLP of
-:class:`planner.optimise.nlp.Transcription` lifts the points inside each interval into variables
-tied to both of its knots, which is not that structure, so this benchmark writes the same NLP
-stage-wise: knot ``k``'s design values, rates, accelerations and clearance slacks are stage
+:class:`planner.optimise.transcription.Transcription` lifts the points inside each interval
+into variables tied to both of its knots, which is not that structure, so this benchmark
+writes the same NLP stage-wise: knot ``k``'s design values, rates, accelerations and clearance
+slacks are stage
 ``k``'s state, the next knot's copy and the slacks of the points inside the interval its
 controls, the inner points eliminated (each one the interval's Hermite interpolation, its
 bounds general constraints). The per-point constraint and cost functions are the
@@ -38,15 +39,15 @@ import numpy as np
 
 from benchmarks.records import write_summary_and_rows
 from environments.registry import make
-from planner.optimise.nlp import (
+from planner.optimise.nlp import NLPPlanner
+from planner.optimise.problem import PlanningProblem
+from planner.optimise.transcription import (
     _P_HEAD,
     _SLACK_WEIGHT,
-    NLPPlanner,
     Transcription,
     _solver_options,
     hermite_basis,
 )
-from planner.optimise.problem import PlanningProblem
 
 
 def stagewise_nlp(tr: Transcription) -> tuple[dict[str, Any], list[bool], np.ndarray,

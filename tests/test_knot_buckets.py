@@ -1,5 +1,5 @@
 """Knot-count buckets: a plan solved by a larger transcription padded with knots that do not
-touch it gives the plan of its own transcription (planner.optimise.nlp.knot_bucket,
+touch it gives the plan of its own transcription (planner.optimise.transcription.knot_bucket,
 _KnotPadding); mission lengths in one bucket share one solver."""
 
 from __future__ import annotations

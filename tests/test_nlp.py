@@ -167,6 +167,7 @@ def test_problem_rejects_non_route() -> None:
     (NLPOptions, {"open_clearance": -0.1}, "nlp.open_clearance: must be >= 0"),
     (NLPOptions, {"first_subsamples": -1}, "nlp.first_subsamples: expected a non-negative"),
     (NLPOptions, {"first_subsamples": 1.5}, "nlp.first_subsamples: expected a non-negative"),
+    (NLPOptions, {"dense_subsamples": -1}, "nlp.dense_subsamples: expected a non-negative"),
     (NLPOptions, {"first_try_width_ratio": 0.9}, "nlp.first_try_width_ratio: must be a finite"),
     (NLPOptions, {"first_try_width_ratio": "x"}, "nlp.first_try_width_ratio: must be a finite"),
     (NLPOptions, {"fence_rows": "never"},
@@ -775,6 +776,46 @@ quadruped:
   waypoints: [[0.0, 0.0], [8.0, 0.0]]
   speed: 0.3
 """
+
+
+_CORNER_WEAVE = """name: corner-weave
+bounds: {min: [-2.6, -4.0, 0.0], max: [10.1, 4.0, 3.0]}
+obstacles:
+  - {type: box, center: [3.75, -2.45, 1.5], size: [0.6, 3.1, 3.0]}
+  - {type: box, center: [3.75, 2.45, 1.5], size: [0.6, 3.1, 3.0]}
+quadruped:
+  waypoints: [[0.0, 0.0], [3.0, -0.3], [4.5, 0.3], [7.5, 0.3]]
+  speed: 0.3
+"""
+
+
+def test_a_dip_between_the_points_is_planned_again_with_more_points(tmp_path) -> None:
+    """The dog weaves through a 1.8 m gap in a 0.6 m wall (the oracle: feasible, linked
+    spare 0.02 m). With two points per interval every solve converges, but between the
+    points q2 sweeps round the wall's corner to 0.085 m of clearance (0.10 m needed), and
+    raising the demand at the points asks for more room than the corner leaves: refused.
+    The last try with ``dense_subsamples`` points sees the dip and passes the dense check;
+    both tries' time and iterations count in the result."""
+    from planner.model.smoothing import desired_trajectory
+    from planner.pipeline import load
+    from planner.verification.checks import verify_desired
+
+    path = tmp_path / "corner-weave.yaml"
+    path.write_text(_CORNER_WEAVE, encoding="utf-8")
+    pb = PlanningProblem.from_scenario(load(path))
+    assert pb.subsamples == 2
+    refused = NLPPlanner(NLPOptions(dense_subsamples=0), solver_cache=None).solve(pb)
+    assert not refused.success and refused.stats["dense_failed"]
+    assert refused.reason.startswith("no plan passed the dense verification: desired "
+                                     "clearance to obstacles"), refused.reason
+    assert "dense_try" not in refused.stats
+    res = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
+    assert res.success, res.reason
+    tried = res.stats["dense_try"]
+    assert tried["subsamples"] == 4 == res.stats["subsamples"] and tried["status"] == "ok"
+    assert res.iterations == refused.iterations + tried["iterations"]
+    rep = verify_desired(pb.team, pb.scene, desired_trajectory(pb.team, res.plan, pb.route))
+    assert rep.ok and rep.min_clearance_m >= pb.team.clearance
 
 
 def test_a_corridor_between_an_obstacle_and_the_volume_side_plans(tmp_path) -> None:

@@ -97,8 +97,8 @@ def test_list_planners_prints_each_with_its_availability(capsys, monkeypatch):
     ({"mpc.horizon_s": 4.0}, r"the nlp planner does not use 'mpc.horizon_s'"),
     ({"horizon_s": 4.0}, r"unknown planner option 'horizon_s'; known: limits\."),
     ({"nlp.max_itr": 4},
-     r"unknown planner option 'nlp.max_itr'; known: nlp.fence_rows, nlp.first_subsamples, "
-     r"nlp.first_try_width_ratio, nlp.hessian"),
+     r"unknown planner option 'nlp.max_itr'; known: nlp.dense_subsamples, nlp.fence_rows, "
+     r"nlp.first_subsamples, nlp.first_try_width_ratio, nlp.hessian"),
     ({"limit.margin": 0.1}, r"unknown planner option group 'limit'"),
     ({"team": 1}, r"'team' comes from the scenario"),
 ])

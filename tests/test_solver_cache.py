@@ -386,12 +386,12 @@ def test_compiled_formation_nlp_solves_as_the_one_in_memory(
 def test_inlined_and_mapped_graphs_give_one_solution(monkeypatch: pytest.MonkeyPatch) -> None:
     """Cross-check of the two forms of the graph (SX inlined for short horizons, MX mapped
     beyond): the same problem solved both ways."""
-    from planner.optimise import nlp
+    from planner.optimise import transcription
 
     pb = PlanningProblem(route=StraightRoute(length=3.0), knot_spacing=1.0)
-    assert pb.t_points.size <= nlp._INLINE_POINTS
+    assert pb.t_points.size <= transcription._INLINE_POINTS
     inlined = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
-    monkeypatch.setattr(nlp, "_INLINE_POINTS", 0)
+    monkeypatch.setattr(transcription, "_INLINE_POINTS", 0)
     mapped = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
     assert inlined.success and mapped.success
     np.testing.assert_allclose(mapped.knots, inlined.knots, atol=1e-7)

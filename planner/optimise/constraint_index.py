@@ -5,9 +5,10 @@ iterate: its family (clearance of a drone, separation of a pair, lambda2, enclos
 acceleration limit, flight volume, continuity of the Hermite segments, variable bounds), where
 (time and the dog's position) and by how much (the value against its limit, in physical
 units). The constraint values are the transcription's own (its ``g`` and its bounds, evaluated
-with :meth:`planner.optimise.nlp.Transcription.constraint_function`); this module only maps
-each row of ``g`` and each entry of ``x`` back to its family, agent(s) and constraint point,
-by an index built from the same names and ordering the transcription used to build them.
+with :meth:`planner.optimise.transcription.Transcription.constraint_function`); this module
+only maps each row of ``g`` and each entry of ``x`` back to its family, agent(s) and
+constraint point, by an index built from the same names and ordering the transcription
+used to build them.
 """
 
 from __future__ import annotations
@@ -113,7 +114,7 @@ class ConstraintIndex:
 
     @classmethod
     def from_transcription(cls, tr: Any) -> ConstraintIndex:
-        """The index of :class:`planner.optimise.nlp.Transcription` ``tr``."""
+        """The index of :class:`planner.optimise.transcription.Transcription` ``tr``."""
         nd, K, P, N = tr.n_design, tr.n_knots, tr.n_points, tr.team.n_agents
         m = 3 * nd
         knot_pts = np.flatnonzero(tr.point_knot >= 0)
@@ -153,7 +154,7 @@ def worst_constraint(tr: Any, wk: Any, x: np.ndarray, index: ConstraintIndex | N
     Parameters
     ----------
     tr
-        The :class:`planner.optimise.nlp.Transcription`.
+        The :class:`planner.optimise.transcription.Transcription`.
     wk
         The :class:`planner.optimise.nlp.Workspace` of the solve (per-point demands, dog).
     x
