@@ -40,6 +40,7 @@ import numpy as np
 from benchmarks.campaign_scenes import (
     CAMPAIGN_FAMILIES,
     DEFAULT_COUNTS,
+    DEFAULT_FAMILIES,
     TEAM_MODES,
     make_cases,
     write_case,
@@ -330,9 +331,10 @@ def plot_misses(out: Path, recs: list[dict[str, Any]], limit: int = 24) -> Path 
 # command line
 # ----------------------------------------------------------------------------------------------
 def family_counts(cases: int | None, families: str | None) -> dict[str, int]:
-    """Cases per family: the default mix of ``families`` (comma-separated; all when None),
+    """Cases per family: the default mix of ``families`` (comma-separated; when None, the
+    :data:`benchmarks.campaign_scenes.DEFAULT_FAMILIES`),
     scaled to ``cases`` in total with at least one a family (the mix itself when None)."""
-    names = CAMPAIGN_FAMILIES if not families else tuple(f.strip() for f in families.split(","))
+    names = DEFAULT_FAMILIES if not families else tuple(f.strip() for f in families.split(","))
     for n in names:
         if n not in CAMPAIGN_FAMILIES:
             raise ConfigError(f"unknown family '{n}', expected some of "
@@ -362,7 +364,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--cases", type=int, default=None, help="total cases (default 220)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--families", default=None, metavar="LIST",
-                   help=f"comma-separated subset of {', '.join(CAMPAIGN_FAMILIES)}")
+                   help=f"comma-separated subset of {', '.join(CAMPAIGN_FAMILIES)} "
+                        f"(default: {', '.join(DEFAULT_FAMILIES)})")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--timeout", type=float, default=300.0, metavar="S")
     p.add_argument("--teams", choices=TEAM_MODES, default="default",

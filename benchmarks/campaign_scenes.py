@@ -19,7 +19,11 @@ Families (:data:`CAMPAIGN_FAMILIES`, default counts in :data:`DEFAULT_COUNTS`):
 - ``warehouse``: rack rows with aisles 1.8-3.5 m wide, random start/goal pairs;
 - ``forest``: round pillars (radius 0.15-0.3 m) around a walk that bends by up to 60 degrees,
   its free channel 1.02-1.5 x the team's limit wide and pinched to that width by a pillar pair
-  on each leg.
+  on each leg;
+- ``weave`` (run only when named, see :data:`DEFAULT_FAMILIES`): a centred gap 1.1-1.6 x the
+  team's limit in a wall 0.2-1.0 m thick, which the dog crosses on a diagonal from 0.15-0.45 m
+  on one side of the centre line to as far on the other, over 1.5-3 m: the team turns in the
+  gap and sweeps round its corners.
 
 Teams (``teams``): ``default`` flies the default team everywhere; ``random`` draws a team per
 case (:func:`random_team`: drone radius, clearances, dog radius, reference shape, lambda_min,
@@ -39,16 +43,20 @@ import numpy as np
 
 from planner.errors import ConfigError
 
-__all__ = ["CampaignCase", "CAMPAIGN_FAMILIES", "DEFAULT_COUNTS", "TEAM_MODES", "make_cases",
-           "random_team", "write_case"]
+__all__ = ["CampaignCase", "CAMPAIGN_FAMILIES", "DEFAULT_COUNTS", "DEFAULT_FAMILIES",
+           "TEAM_MODES", "make_cases", "random_team", "write_case"]
 
-#: Families in report order.
+#: Families in report order (a family's place is part of its cases' seeds).
 CAMPAIGN_FAMILIES: tuple[str, ...] = ("gap", "slalom", "l-corridor", "u-corridor", "inside",
-                                      "door-grid", "maps", "warehouse", "forest")
-#: Cases per family of the default 220-case campaign.
+                                      "door-grid", "maps", "warehouse", "forest", "weave")
+#: The families a campaign runs when none are named: those before ``weave``. A family added
+#: later runs only when named (``--families``), so a seed's default campaign keeps drawing
+#: the scenes it drew and its results stay comparable.
+DEFAULT_FAMILIES: tuple[str, ...] = CAMPAIGN_FAMILIES[:CAMPAIGN_FAMILIES.index("weave")]
+#: Cases per family of the default 220-case campaign (and of ``weave`` when named).
 DEFAULT_COUNTS: dict[str, int] = {"gap": 50, "slalom": 20, "l-corridor": 25, "u-corridor": 20,
                                   "inside": 20, "door-grid": 25, "maps": 20, "warehouse": 20,
-                                  "forest": 20}
+                                  "forest": 20, "weave": 20}
 CEILING = 3.0
 #: How the cases' teams are chosen (see the module docstring).
 TEAM_MODES = ("default", "random")
@@ -136,6 +144,25 @@ def _gap(rng: np.random.Generator, team: Any) -> tuple[dict, dict, float]:
     scene = {"bounds": _bounds(-2.6, -hs, 10.1, hs), "obstacles": obstacles,
              "quadruped": {"waypoints": [[0.0, 0.0], [7.5, 0.0]], "speed": 0.3}}
     return scene, {"offset_m": off, "factor": factor, "limit_m": limit, "wall_m": thick}, width
+
+
+def _weave(rng: np.random.Generator, team: Any) -> tuple[dict, dict, float]:
+    from planner.optimise.limits import narrowest_passable_width
+
+    factor = float(rng.uniform(1.1, 1.6))
+    limit = float(narrowest_passable_width(team).width_m)
+    width = round(factor * limit, 4)
+    thick = float(rng.uniform(0.2, 1.0))
+    side = round(float(rng.uniform(0.15, 0.45)), 3)
+    run = round(float(rng.uniform(0.75, 1.5)), 3)
+    gx, hs = 3.75, 4.0
+    obstacles = [_box(gx, (-hs - 1 - width / 2) / 2, thick, hs + 1 - width / 2),
+                 _box(gx, (width / 2 + hs + 1) / 2, thick, hs + 1 - width / 2)]
+    wp = [[0.0, 0.0], [gx - run, -side], [gx + run, side], [7.5, side]]
+    scene = {"bounds": _bounds(-2.6, -hs, 10.1, hs), "obstacles": obstacles,
+             "quadruped": {"waypoints": _r(wp), "speed": 0.3}}
+    return scene, {"factor": factor, "limit_m": limit, "wall_m": thick, "side_m": side,
+                   "run_m": run}, width
 
 
 def _slalom(rng: np.random.Generator, team: Any) -> tuple[dict, dict, float]:
@@ -420,7 +447,7 @@ def _case(family: str, index: int, seed: int, team: Any, teams: str = "default"
     else:
         make = {"gap": _gap, "slalom": _slalom, "l-corridor": _l_corridor,
                 "u-corridor": _u_corridor, "inside": _inside, "warehouse": _warehouse,
-                "forest": _forest}[family]
+                "forest": _forest, "weave": _weave}[family]
         scene, params, width = make(rng, team)
     scene = {"name": cid, **scene}
     if drawn is not None:

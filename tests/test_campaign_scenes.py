@@ -86,3 +86,32 @@ def test_random_teams_are_written_into_the_scene_and_size_its_passages(tmp_path)
     assert all("team" not in c.scene for c in make_cases({"gap": 2}, seed=3))
     with pytest.raises(ConfigError, match="expected one of default, random"):
         make_cases({"gap": 1}, seed=3, teams="mixed")
+
+
+def test_weave_cases_cross_a_centred_gap_on_a_diagonal(tmp_path):
+    """A weave case is a valid scene: a centred gap 1.1-1.6 x the team's limit in one wall,
+    which the dog crosses on a straight diagonal from one side of the centre line to the
+    other, the wall's thickness inside the diagonal's run; the default campaign leaves the
+    family out, so a seed's default campaign draws what it drew before the family."""
+    from benchmarks.campaign import family_counts
+    from benchmarks.campaign_scenes import DEFAULT_FAMILIES
+
+    limit = narrowest_passable_width(Team(), 0.0).width_m
+    for case in make_cases({"weave": 4}, seed=3):
+        path = write_case(case, tmp_path)
+        assert check_scene(path) == []
+        scene = yaml.safe_load(path.read_text(encoding="utf-8"))
+        low, high = scene["obstacles"]
+        gap = (high["center"][1] - high["size"][1] / 2) - (low["center"][1] + low["size"][1] / 2)
+        assert gap == pytest.approx(case.width_m, abs=2e-4)
+        assert 1.1 * limit - 1e-3 <= case.width_m <= 1.6 * limit + 1e-3
+        assert low["center"][1] + low["size"][1] / 2 == pytest.approx(-case.width_m / 2,
+                                                                      abs=2e-4)
+        (x0, y0), (xa, ya), (xb, yb), (x1, y1) = scene["quadruped"]["waypoints"]
+        side, run = case.params["side_m"], case.params["run_m"]
+        assert (ya, yb, y1) == (-side, side, side) and 0.15 <= side <= 0.45
+        assert xa < low["center"][0] - low["size"][0] / 2
+        assert xb > low["center"][0] + low["size"][0] / 2
+        assert xb - xa == pytest.approx(2.0 * run, abs=2e-3)
+    assert "weave" not in DEFAULT_FAMILIES and "weave" not in family_counts(30, None)
+    assert family_counts(4, "weave") == {"weave": 4}

@@ -24,6 +24,7 @@ from planner.optimise.limits import (
     fixed_theta_width,
     narrowest_passable_width,
     route_passages,
+    route_width_profile,
     shape_constraint_margins,
     shape_is_admissible,
     shape_width,
@@ -238,6 +239,16 @@ def test_unknown_method():
         widest_fitting_design(Team(), 0.8, 0.8, method="bfgs")
 
 
+class _Footprint:
+    """A scene of one fixed footprint."""
+
+    def __init__(self, fp) -> None:
+        self.fp = fp
+
+    def footprint(self, z: float):
+        return self.fp
+
+
 class _Gap:
     """A scene with one straight gap of ``width`` across x in [5.8, 6.2], centre at ``-off``."""
 
@@ -278,6 +289,42 @@ def test_route_passages_off_centre():
     assert route_passages(None, route, team) == []
     with pytest.raises(ConfigError, match="spacing"):
         route_passages(_Gap(1.6), route, team, spacing=0.0)
+
+
+def test_a_diagonal_crossing_is_not_refused_by_its_cross_section():
+    """The campaign's weave-011: a 1.86 m gap in a 0.82 m wall, crossed on a diagonal from
+    0.4 m right of the centre line to 0.4 m left. Just past the wall the dog's cross section
+    meets the gap's upper face obliquely (28 degrees) and nothing on its other side: a "gap
+    3.09 m wide" that needed 3.11 m was refused there, where the oracle fits a shape with
+    0.08 m to spare. Such a place is reported, but not as a refusal; the straight 1.35 m gap
+    and the pillar forest's pinches (round pillars met at their nearest points) still are."""
+    from environments.routes import WaypointRoute
+
+    team = Team()
+    half = 1.858 / 2
+    scene = _Footprint(unary_union([box(3.339, half, 4.161, 5.0),
+                                    box(3.339, -5.0, 4.161, -half)]))
+    route = WaypointRoute([[0.0, 0.0], [2.999, -0.405], [4.501, 0.405], [7.5, 0.405]],
+                          speed=0.3)
+    prof = route_width_profile(scene, route, team)
+    k = int(np.argmin(np.abs(prof.position[:, 0] - 4.37)))
+    assert prof.left[k] < 1.0 and prof.right[k] == pytest.approx(prof.reach_m)
+    assert not prof.section_is_the_teams(k)
+    passages = route_passages(scene, route, team)
+    assert passages and all(p.passable for p in passages)
+    # a wall beside the walk: its faces run along the heading, slant 0
+    straight = StraightRoute(start=(0.0, 0.0), speed=0.3, length=12.0, ramp_s=0.0)
+    prof = route_width_profile(_Gap(1.35), straight, team)
+    k = int(np.argmin(np.abs(prof.position[:, 0] - 6.0)))
+    assert prof.left_slant[k] == pytest.approx(0.0, abs=1e-12) == prof.right_slant[k]
+    assert prof.section_is_the_teams(k)
+    (p,) = route_passages(_Gap(1.35), straight, team)
+    assert not p.passable
+    from environments.registry import builtin_registry
+
+    forest = builtin_registry().make("pillar-forest-v1", seed=0, channel=1.3)
+    assert [p.passable for p in route_passages(forest.scene, forest.route, forest.team)
+            ].count(False) == 2
 
 
 def test_true_runs_are_the_maximal_runs_of_true():

@@ -65,6 +65,10 @@ __all__ = [
 _CHECK_TOL = 1e-6
 #: Margin added to every constraint inside the solver so that its answers pass the re-check.
 _SOLVER_MARGIN = 1e-7
+#: A passage's cross section refuses a plan only where the faces its rays meet run within
+#: this of the dog's heading (the sine of the angle; 10 degrees): a round pillar met near its
+#: closest point, a wall beside the walk (:meth:`WidthProfile.section_is_the_teams`).
+_SLANT_MAX = math.sin(math.radians(10.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,7 +119,10 @@ class Passage:
         The narrowest width this team passes with the dog ``(right_m - left_m) / 2`` off the
         passage's centre line, m.
     passable
-        True when some admissible shape fits between the two sides there.
+        False only where no admissible shape fits between the two sides and the cross
+        section is the team's there (:meth:`WidthProfile.section_is_the_teams`: walls on
+        both sides whose faces run along the dog's heading). Elsewhere True, which is only a
+        necessary condition.
     s_enter_m, s_exit_m
         Extent along the route of the stretch around this place where the reference shape does
         not fit, m.
@@ -781,7 +788,7 @@ def _route_samples(route: Any, spacing: float) -> tuple[np.ndarray, Any, np.ndar
 
 
 def _side_distances(footprint: Any, points: np.ndarray, normals: np.ndarray,
-                    reach: float) -> np.ndarray:
+                    reach: float, *, slants: bool = False) -> Any:
     """Distance along each ray ``point + r normal`` (``0 <= r <= reach``) to the footprint.
 
     Exact: 0 where the point is in (or on) the footprint, else the nearest crossing of the
@@ -789,13 +796,19 @@ def _side_distances(footprint: Any, points: np.ndarray, normals: np.ndarray,
     gives for the ray and solved in NumPy; ``reach`` where the ray meets none. (GEOS's
     intersection of each ray with the whole footprint, the first way this was written, took
     80 ms for the 800 rays of one side of the depot's route.)
+
+    With ``slants``, also the sine of the angle between the heading (normal to the ray) and
+    the boundary segment each ray meets first, ``|cos|`` of the segment against the ray: 0
+    for a face that runs along the heading, 1 for one across it; NaN where the ray meets
+    none, 0 where the point is inside. Returns ``(distances, slants)`` then.
     """
     import shapely
 
     from environments.distance_field import boundary_segments
 
     if footprint is None or footprint.is_empty:
-        return np.full(len(points), reach)
+        far = np.full(len(points), reach)
+        return (far, np.full(len(points), np.nan)) if slants else far
     points = np.asarray(points, float)
     normals = np.asarray(normals, float)
     seg = boundary_segments(footprint)
@@ -815,7 +828,16 @@ def _side_distances(footprint: Any, points: np.ndarray, normals: np.ndarray,
     np.minimum.at(dist, ray, r)
     shapely.prepare(footprint)
     inside = shapely.intersects_xy(footprint, points[:, 0], points[:, 1])
-    return np.where(inside, 0.0, dist)
+    dist = np.where(inside, 0.0, dist)
+    if not slants:
+        return dist
+    slant = np.full(len(points), np.nan)
+    # each ray's nearest crossing: pairs sorted by ray, then distance, the first of each ray
+    order = np.lexsort((r, ray))
+    first = order[np.r_[True, np.diff(ray[order]) != 0]] if order.size else order
+    d_len = np.maximum(np.hypot(d[first, 0], d[first, 1]), 1e-300)
+    slant[ray[first]] = np.abs(np.einsum("ij,ij->i", d[first], n[first])) / d_len
+    return dist, np.where(inside, 0.0, slant)
 
 
 def _bounds_polygon(scene: Any) -> Any:
@@ -852,6 +874,10 @@ class WidthProfile:
         at ``reach_m``.
     reach_m
         How far the rays looked, m.
+    left_slant, right_slant
+        Sine of the angle between the dog's heading and the face each side's ray meets, shape
+        ``(K,)``: 0 for a wall along the heading; NaN where the ray meets nothing. ``None``
+        where not measured.
     """
 
     t: np.ndarray
@@ -861,6 +887,21 @@ class WidthProfile:
     left: np.ndarray
     right: np.ndarray
     reach_m: float
+    left_slant: np.ndarray | None = None
+    right_slant: np.ndarray | None = None
+
+    def section_is_the_teams(self, k: int) -> bool:
+        """Whether sample ``k``'s cross section is the team's: walls on both sides within
+        ``reach_m`` whose faces there run within :data:`_SLANT_MAX` of the dog's heading.
+        Only there is the free width across the route the room the drones have beside the
+        dog; a dog crossing a gap on a diagonal meets a face of it obliquely near the wall's
+        end, with open space on the other side (the campaign's weave-011: a "gap 3.09 m
+        wide" just past a 1.86 m gap, where the oracle fits a shape with 0.08 m to spare)."""
+        if self.left_slant is None or self.right_slant is None:
+            return True
+        sides = np.array([self.left[k], self.right[k]])
+        slant = np.array([self.left_slant[k], self.right_slant[k]])
+        return bool(np.all(sides < self.reach_m - 1e-9) and np.all(slant <= _SLANT_MAX))
 
     @property
     def width(self) -> np.ndarray:
@@ -903,8 +944,10 @@ def route_width_profile(scene: Any, route: Any, team: Team, *, z: float | None =
     ts, st, s = _route_samples(route, spacing)
     if scene is None:
         full = np.full(len(ts), reach)
+        none = np.full(len(ts), np.nan)
         return WidthProfile(t=ts, s=s, position=st.position, heading=st.heading, left=full,
-                            right=full.copy(), reach_m=reach)
+                            right=full.copy(), reach_m=reach, left_slant=none,
+                            right_slant=none.copy())
     zz = team.z_d if z is None else float(z)
     footprint = scene.footprint(zz)
     outline = _bounds_polygon(scene)
@@ -918,10 +961,12 @@ def route_width_profile(scene: Any, route: Any, team: Team, *, z: float | None =
     th = st.heading
     left_n = np.stack([-np.sin(th), np.cos(th)], axis=1)
     # both sides' rays in one call: one segment tree and one inside test serve them
-    left, right = np.split(_side_distances(footprint, np.vstack([st.position, st.position]),
-                                           np.vstack([left_n, -left_n]), reach), 2)
+    dist, slant = _side_distances(footprint, np.vstack([st.position, st.position]),
+                                  np.vstack([left_n, -left_n]), reach, slants=True)
+    left, right = np.split(dist, 2)
+    left_slant, right_slant = np.split(slant, 2)
     return WidthProfile(t=ts, s=s, position=st.position, heading=th, left=left, right=right,
-                        reach_m=reach)
+                        reach_m=reach, left_slant=left_slant, right_slant=right_slant)
 
 
 def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None,
@@ -958,7 +1003,8 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
     list of Passage
         In route order. A passage with ``passable = False`` means no admissible shape fits
         (the planner can refuse with :attr:`Passage.reason`); ``passable = True`` is only a
-        necessary condition.
+        necessary condition, and so is every place whose cross section is not the team's
+        (see :attr:`Passage.passable`).
     """
     number("window_m", window_m, positive=True, unit="m")
     prof = route_width_profile(scene, route, team, z=z, spacing=spacing, reach_m=reach_m)
@@ -1004,6 +1050,8 @@ def route_passages(scene: Any, route: Any, team: Team, *, z: float | None = None
                             and -y_min + m <= right[c] + _CHECK_TOL)
         except InfeasibleError:
             required, passable = math.inf, False
+        # a refusal only where the cross section is the team's (walls along the heading)
+        passable = passable or not prof.section_is_the_teams(c)
         out.append(Passage(t=float(ts[c]), x=float(pos[c, 0]),
                            y=float(pos[c, 1]), s_m=float(s[c]), width_m=float(width[c]),
                            left_m=float(left[c]), right_m=float(right[c]),
