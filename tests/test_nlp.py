@@ -818,6 +818,41 @@ def test_a_dip_between_the_points_is_planned_again_with_more_points(tmp_path) ->
     assert rep.ok and rep.min_clearance_m >= pb.team.clearance
 
 
+_INSIDE_CORRIDOR = """name: inside-corridor
+bounds: {min: [-3.0, -2.0595, 0.0], max: [12.6, 2.0595, 3.0]}
+obstacles:
+  - {type: box, center: [2.5, -1.4095, 1.5], size: [11.0, 0.3, 3.0]}
+  - {type: box, center: [2.5, 1.4095, 1.5], size: [11.0, 0.3, 3.0]}
+quadruped:
+  waypoints: [[0.0, 0.0], [6.0, 0.0]]
+  speed: 0.3
+"""
+
+
+def test_a_margin_the_start_cannot_give_grows_in_from_it(tmp_path, monkeypatch) -> None:
+    """The route starts inside a 2.52 m corridor, where the reference shape does not fit: the
+    team takes off in a chosen shape with no clearance to spare. A re-plan's grown margin
+    (``--disturbances dog``, the campaign's inside-000 at seed 3: 0.285 m) cannot hold at
+    the pinned start; it grows in from what the start gives over ``_MARGIN_RAMP_S`` and the
+    plan verifies. Held at the start too, the NLP does not converge, its worst constraint a
+    clearance at t = 0."""
+    from planner.optimise import nlp as nlp_module
+    from planner.pipeline import load
+
+    path = tmp_path / "inside-corridor.yaml"
+    path.write_text(_INSIDE_CORRIDOR, encoding="utf-8")
+    pb = PlanningProblem.from_scenario(load(path))
+    pb = replace(pb, limits=replace(pb.limits, clearance_margin=0.285))
+    res = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
+    assert res.success, res.reason
+    assert res.stats["start_shape"]["chosen"]
+    monkeypatch.setattr(nlp_module, "_ease_the_start", lambda wk, start: None)
+    held = NLPPlanner(NLPOptions(), solver_cache=None).solve(pb)
+    assert not held.success
+    assert re.search(r"worst constraint: clearance of q\d at t = 0\.0 s", held.reason), \
+        held.reason
+
+
 def test_a_corridor_between_an_obstacle_and_the_volume_side_plans(tmp_path) -> None:
     """A 1.40 m corridor between a box (its face 0.75 m left of the dog) and the flight
     volume's side (0.65 m right): the drones need their clearance from the box but only their

@@ -122,6 +122,9 @@ _STEADY_WINDOW_S = 1.0
 #: either side of every busy or near-obstacle time, s (room for the shape to change).
 _BUSY_RATE = 0.02
 _DENSE_PAD_S = 2.0
+#: Over this long from the start, s, a clearance margin the pinned start shape does not give
+#: grows in from what it gives (:func:`_ease_the_start`).
+_MARGIN_RAMP_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -1222,6 +1225,7 @@ class NLPPlanner:
         # in the pinned shape if there is one
         wk.fix_knot(0, ends.start, np.zeros(5), np.zeros(5))
         wk.fix_knot(-1, ends.end, np.zeros(5), np.zeros(5))
+        _ease_the_start(wk, ends.start)
         attempts: list[_Attempt] = []
 
         sol, ends = self._first_solution(problem, wk, passages, model, attempts, ends, stats)
@@ -1326,6 +1330,29 @@ def _verify(problem: PlanningProblem, plan: Any, dt: float) -> Any:
 
     desired = desired_trajectory(problem.team, plan, problem.route, dt=dt)
     return verify_desired(problem.team, problem.scene, desired, exact_minimum=True)
+
+
+def _ease_the_start(wk: Workspace, start: np.ndarray) -> None:
+    """Let the clearance margin grow in from what the pinned start gives (in place).
+
+    The plan starts at rest in ``start`` (design values, ``(5,)``), so its drones have at
+    ``t0`` the clearance that shape has, whatever margin the limits ask for. Where that is
+    less than the requirement, the demand above the bare requirement
+    (``team.min_obstacle_distance``) is met from the start's least field distance over
+    :data:`_MARGIN_RAMP_S`, rising linearly to the full demand. Without it a re-plan's grown
+    ``clearance_margin`` (``--disturbances dog``: the margin for a dog that strays, which it
+    has not at the start) could not hold at ``t0`` on a route that starts near a wall, and
+    the NLP did not converge ("clearance of q3 at t = 0.0 s: 0.2 m, needs 0.385 m"). The
+    dense verification still checks the bare clearance everywhere."""
+    if wk.model.field is None:
+        return
+    team = wk.problem.team
+    d0, _ = wk.model.evaluate(drone_xy(team, np.asarray(start, float)[None, :], wk.dog[:1]))
+    bare = team.min_obstacle_distance
+    tp = wk.problem.t_points
+    rise = np.clip((tp - tp[0]) / _MARGIN_RAMP_S, 0.0, 1.0)
+    wk.required[:] = np.minimum(wk.required,
+                                max(float(np.min(d0)), bare) + (wk.required - bare) * rise)
 
 
 def _tighten(problem: PlanningProblem, report: Any, wk: Workspace) -> bool:
