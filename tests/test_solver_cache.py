@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from environments.routes import StraightRoute
-from planner.errors import ConfigError
+from planner.errors import ConfigError, SolverError
 from planner.optimise.nlp import NLPOptions, NLPPlanner
 from planner.optimise.problem import PlanningProblem
 from planner.optimise.solver_cache import (
@@ -376,6 +376,23 @@ def test_compiled_formation_nlp_solves_as_the_one_in_memory(
     np.testing.assert_allclose(missed.knots, memory.knots, atol=1e-7)
     np.testing.assert_allclose(res.knots, memory.knots, atol=1e-7)
     assert len(cache(tmp_path).info()["entries"]) == 1
+    # loaded, the solver needs no per-point functions: its rows' names come from the
+    # cache's values, and the functions are built only for the graph, their names checked
+    assert tr._fn is None
+    in_memory = NLPPlanner(opts, solver_cache=None).transcription(pb)
+    assert (tr.g_names, tr.g_names_inner) == (in_memory.g_names, in_memory.g_names_inner)
+    tr.constraint_function()
+    assert tr._fn is not None
+    (rows,) = [f for f in (tmp_path / "cache" / "values").glob("*.json")
+               if '"formation_nlp_rows"' in f.read_text()]
+    kept = rows.read_text()
+    entry = json.loads(kept)
+    entry["value"][0] = entry["value"][0][1:]
+    rows.write_text(json.dumps(entry))
+    damaged = NLPPlanner(opts, solver_cache=cache(tmp_path)).transcription(pb)
+    with pytest.raises(SolverError, match="cached names of the NLP's rows differ"):
+        damaged.constraint_function()
+    rows.write_text(kept)
     no_cc = cache(tmp_path, compiler=str(tmp_path / "no-such-cc"))
     with pytest.warns(SolverCacheWarning):
         fallback = NLPPlanner(opts, solver_cache=no_cc)

@@ -49,7 +49,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from planner.errors import ConfigError
+from planner.errors import ConfigError, SolverError
 from planner.model import quintic
 from planner.model.formation import (
     Team,
@@ -281,13 +281,14 @@ class Transcription:
         self.point_knot[::ns] = np.arange(K)
         self.point_sub[self.point_knot < 0] = np.arange(S)
         # the per-point functions do not depend on the knot count: a plan padded to a larger
-        # bucket, and every later plan of the process, share them (0.05 s each to build)
-        key = (team, limits, weights, nd, self.fence)
-        shared = None if pieces is None else pieces.get(key)
+        # bucket, and every later plan of the process, share them (0.03-0.05 s each to
+        # build); a solver loaded from the cache needs only their rows' names, kept beside it
+        self._pieces, self._pieces_key = pieces, (team, limits, weights, nd, self.fence)
+        shared = None if pieces is None else pieces.get(self._pieces_key)
         if shared is None:
-            shared = (self._point_functions(), self.g_names, self.g_names_inner)
+            shared = self._row_names(cache)
             if pieces is not None:
-                pieces[key] = shared
+                pieces[self._pieces_key] = shared
         self._fn, self.g_names, self.g_names_inner = shared
         # Slack of each drone's clearance at each point (elastic constraint, L1 penalty): a
         # start inside an obstacle or a stale obstacle model never makes the NLP infeasible,
@@ -318,6 +319,50 @@ class Transcription:
         self.build_time_s = time.perf_counter() - t_build
 
     # -- building the solver -------------------------------------------------------------------
+    def _row_names(self, cache: Any) -> tuple[dict[str, ca.Function] | None, list[str],
+                                               list[str]]:
+        """The per-point functions (``None`` when not built) and the names of their rows at
+        the knots and inside the intervals.
+
+        The names fix the constraint vector's layout, and depend on the structure and on
+        this module's code only: a cache (``cache``, a
+        :class:`planner.optimise.solver_cache.SolverCache`) keeps them among its small values,
+        so a process that loads a compiled solver builds the functions only if it needs the
+        graph (:meth:`_functions`). On the 2.1 m gap building them was 0.026 s of a 0.35 s
+        planning call."""
+        built: dict[str, Any] = {}
+
+        def compute() -> list[list[str]]:
+            built["fn"] = self._point_functions()
+            return [list(self.g_names), list(self.g_names_inner)]
+
+        if cache is None or not cache.enabled or cache.compiler_command() is None:
+            names = compute()  # built in memory: the graph needs the functions anyway
+        else:
+            from planner.model import formation
+            from planner.optimise.solver_cache import source_digests
+
+            key = {"kind": "formation_nlp_rows", "team": repr(self.team),
+                   "limits": [self.limits.theta_gap_min, self.limits.det_min,
+                              self.limits.vz_max],
+                   "n_design": self.n_design, "fence": self.fence,
+                   "sources": source_digests(__file__, formation.__file__, quintic.__file__)}
+            names = cache.value(key, compute, encode=lambda v: v,
+                                decode=lambda v: [[str(n) for n in v[0]], [str(n) for n in v[1]]])
+        return built.get("fn"), names[0], names[1]
+
+    def _functions(self) -> dict[str, ca.Function]:
+        """The per-point functions, built on first use (and shared, see ``pieces``)."""
+        if self._fn is None:
+            knot_names, inner_names = self.g_names, self.g_names_inner
+            self._fn = self._point_functions()
+            if (self.g_names, self.g_names_inner) != (knot_names, inner_names):
+                raise SolverError("the cached names of the NLP's rows differ from its graph's; "
+                                  "clear the cache (plan-from-map --cache clear)")
+            if self._pieces is not None:
+                self._pieces[self._pieces_key] = (self._fn, self.g_names, self.g_names_inner)
+        return self._fn
+
     def _point_functions(self) -> dict[str, ca.Function]:
         """The per-point pieces as small SX functions (the NLP maps them over the points)."""
         nd, N, m = self.n_design, self.team.n_agents, 3 * self.n_design
@@ -364,7 +409,7 @@ class Transcription:
             return self._nlp
         K, P, ns, nd = self.n_knots, self.n_points, self.subsamples, self.n_design
         S, N, m = P - K, self.team.n_agents, 3 * nd
-        fn = self._fn
+        fn = self._functions()
         # A short horizon (the MPC's) is inlined as SX: its code stays small and runs faster
         # than the mapped form, whose per-call overhead dominates there.
         sym = ca.SX.sym if inlined(P) else ca.MX.sym
