@@ -76,9 +76,7 @@ import numpy as np
 
 from planner.errors import ConfigError
 from planner.model import quintic
-from planner.model.formation import (
-    Team,
-)
+from planner.model.formation import Team
 from planner.optimise.problem import FENCE_INSET_M, PlanningProblem
 from planner.optimise.solver_cache import SolverCache
 from planner.optimise.transcription import (
