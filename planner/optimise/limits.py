@@ -876,8 +876,7 @@ class WidthProfile:
         How far the rays looked, m.
     left_slant, right_slant
         Sine of the angle between the dog's heading and the face each side's ray meets, shape
-        ``(K,)``: 0 for a wall along the heading; NaN where the ray meets nothing. ``None``
-        where not measured.
+        ``(K,)``: 0 for a wall along the heading; NaN where the ray meets nothing.
     """
 
     t: np.ndarray
@@ -887,8 +886,8 @@ class WidthProfile:
     left: np.ndarray
     right: np.ndarray
     reach_m: float
-    left_slant: np.ndarray | None = None
-    right_slant: np.ndarray | None = None
+    left_slant: np.ndarray
+    right_slant: np.ndarray
 
     def section_is_the_teams(self, k: int) -> bool:
         """Whether sample ``k``'s cross section is the team's: walls on both sides within
@@ -897,8 +896,6 @@ class WidthProfile:
         dog; a dog crossing a gap on a diagonal meets a face of it obliquely near the wall's
         end, with open space on the other side (the campaign's weave-011: a "gap 3.09 m
         wide" just past a 1.86 m gap, where the oracle fits a shape with 0.08 m to spare)."""
-        if self.left_slant is None or self.right_slant is None:
-            return True
         sides = np.array([self.left[k], self.right[k]])
         slant = np.array([self.left_slant[k], self.right_slant[k]])
         return bool(np.all(sides < self.reach_m - 1e-9) and np.all(slant <= _SLANT_MAX))

@@ -1,21 +1,19 @@
 """Receding-horizon form of the NLP, and its closed-loop simulation with a dog that deviates.
 
 :class:`MPCController` holds one :class:`planner.optimise.transcription.Transcription` of a
-short horizon (4-6 s), built once. Every control period it takes the dog's *measured*
-state, predicts the dog's path over the horizon (the planned route, shifted by the measured
-lateral offset and run at the
-measured speed), fixes the first knot at the formation's current state (value, rate and
-acceleration, so the commanded formation stays C2), re-linearises the obstacle model at the
-previous solution shifted in time, and takes one real-time iteration (``scheme = "rti"``, the
-default: one linearisation of the horizon NLP and one sparse QP solved by OSQP, warm-started)
-or solves the NLP with IPOPT (``scheme = "nlp"``). Every result is checked
-before it is flown (for the RTI the nonlinear constraints at the new iterate; for both the
-distance field against the required clearance, and the deadline); when a step fails the check,
-or takes longer than the control period allows, the team keeps flying the previous solution
-(which was feasible for the previous prediction) and the step is counted as a fallback. The
-first knot of every new solution is the flown state exactly, and a fallback keeps the flown
-plan, so the reference is continuous in value, rate and acceleration across every re-plan and
-fallback.
+short horizon (4-6 s), built once. Every control period it takes the dog's *measured* state,
+predicts the dog's path over the horizon (the planned route, shifted by the measured lateral
+offset and run at the measured speed), fixes the first knot at the formation's current state
+(value, rate and acceleration, so the commanded formation stays C2), re-linearises the obstacle
+model at the previous solution shifted in time, and takes one real-time iteration (``scheme =
+"rti"``, the default: one linearisation of the horizon NLP and one sparse QP solved by OSQP,
+warm-started) or solves the NLP with IPOPT (``scheme = "nlp"``). Every result is checked before
+it is flown (for the RTI the nonlinear constraints at the new iterate; for both the distance
+field against the required clearance, and the deadline); when a step fails the check, or takes
+longer than the control period allows, the team keeps flying the previous solution (which was
+feasible for the previous prediction) and the step is counted as a fallback. The first knot of
+every new solution is the flown state exactly, and a fallback keeps the flown plan, so the
+reference is continuous in value, rate and acceleration across every re-plan and fallback.
 
 :func:`simulate` runs the loop against a dog that walks off its planned route
 (:class:`DeviatedRoute`) and verifies the formation actually flown around the actual dog
@@ -1122,7 +1120,6 @@ class _RealTimeIteration:
         return res_, why
 
 
-
 class _HorizonWorkspace(Workspace):
     """A horizon's :class:`planner.optimise.nlp.Workspace`, whose first point is the present.
 
@@ -1139,6 +1136,7 @@ class _HorizonWorkspace(Workspace):
         req = super().drone_required(d, scale)
         req[0] = np.minimum(req[0], d[0])
         return req
+
 
 #: OSQP's statuses of a QP whose step may be taken: it is checked on the nonlinear model
 #: before it is flown, so an inexact step (iteration cap) costs at most a fallback.

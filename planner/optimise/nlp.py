@@ -1135,22 +1135,16 @@ class NLPPlanner:
             return result
         t_all = time.perf_counter()
         retried = self._solve(replace(problem, subsamples=dense), passages)
-        stats = dict(retried.stats, first_try=result.stats.get("first_try")) \
-            if retried.success else dict(result.stats)
-        stats.update(dense_try={
-            "subsamples": dense, "status": retried.status, "reason": retried.reason,
-            "iterations": retried.iterations, "solve_time_s": retried.solve_time_s,
-            "total_time_s": retried.stats.get("total_time_s")})
-        if stats.get("first_try") is None:
-            stats.pop("first_try", None)
+        kept = retried if retried.success else result
+        stats = dict(kept.stats, dense_try=_try_summary(dense, retried))
+        if retried.success and "first_try" in result.stats:
+            stats["first_try"] = result.stats["first_try"]
         stats["total_time_s"] = float(result.stats.get("total_time_s", 0.0)) \
             + time.perf_counter() - t_all
-        kept = retried if retried.success else result
         return replace(kept, solve_time_s=result.solve_time_s + retried.solve_time_s,
                        iterations=result.iterations + retried.iterations, stats=stats)
 
-    def _solve_tries(self, problem: PlanningProblem, passages: list[Any] | None
-                     ) -> PlanResult:
+    def _solve_tries(self, problem: PlanningProblem, passages: list[Any]) -> PlanResult:
         """:meth:`solve` without its last, denser try: the first try with fewer points per
         interval (where it is made) and the problem's own."""
         first = _first_try_points(self.options, problem)
@@ -1174,11 +1168,8 @@ class NLPPlanner:
             # check, the shape search finding no shapes)
             return tried
         result = self._solve(problem, passages)
-        stats = dict(result.stats, first_try={
-            "subsamples": first, "status": tried.status, "reason": tried.reason,
-            "iterations": tried.iterations, "solve_time_s": tried.solve_time_s,
-            "total_time_s": tried.stats.get("total_time_s")},
-            total_time_s=time.perf_counter() - t_all)
+        stats = dict(result.stats, first_try=_try_summary(first, tried),
+                     total_time_s=time.perf_counter() - t_all)
         return replace(result, solve_time_s=result.solve_time_s + tried.solve_time_s,
                        iterations=result.iterations + tried.iterations, stats=stats)
 
@@ -1266,6 +1257,14 @@ class NLPPlanner:
         return finish(success=False, status="infeasible", plan=None, knots=values,
                       reason="no plan passed the dense verification: "
                              + _first_violation(report))
+
+
+def _try_summary(subsamples: int, tried: PlanResult) -> dict[str, Any]:
+    """``stats["first_try"]`` or ``stats["dense_try"]``: what a try with ``subsamples`` points
+    per interval found (its status, reason, iterations and times)."""
+    return {"subsamples": subsamples, "status": tried.status, "reason": tried.reason,
+            "iterations": tried.iterations, "solve_time_s": tried.solve_time_s,
+            "total_time_s": tried.stats.get("total_time_s")}
 
 
 def _first_try_points(options: NLPOptions, problem: PlanningProblem) -> int:
